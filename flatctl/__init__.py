@@ -1,0 +1,63 @@
+"""flatctl: constrained control of differentially flat robots by IC-TVO.
+
+Input-constrained time-varying optimization (Hall, Simpson-Porco and Schoellig): an output layer
+that drives the gradient of a log-barrier surrogate along a Hurwitz target system, cascaded with an
+input layer that keeps the applied input strictly inside time-varying actuator limits. Both layers
+are ODEs built symbolically with CasADi; no solver runs at deployment.
+"""
+
+from .barrier import LogBarrier, RelaxedLogBarrier
+from .constraint import Constraint
+from .cost import Cost, Tracking
+from .errors import (
+    AlgebraicLoopError,
+    ConfigurationError,
+    ConstraintViolation,
+    FlatctlError,
+    FlatctlWarning,
+    FlatnessError,
+    InfeasibleStartError,
+    IntegrationError,
+    NonConvexConstraintError,
+    ReferenceSmoothnessError,
+    ScenarioError,
+    SingularityError,
+    UnknownPluginError,
+)
+from .reference import ConstantReference, Reference, SplineReference
+from .registry import available_constraints, available_systems, load_constraint, load_system
+from .system import FlatSystem
+from .timevarying import TimeVarying, as_time_function
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AlgebraicLoopError",
+    "ConfigurationError",
+    "ConstantReference",
+    "Constraint",
+    "ConstraintViolation",
+    "Cost",
+    "FlatSystem",
+    "FlatctlError",
+    "FlatctlWarning",
+    "FlatnessError",
+    "InfeasibleStartError",
+    "IntegrationError",
+    "LogBarrier",
+    "NonConvexConstraintError",
+    "Reference",
+    "ReferenceSmoothnessError",
+    "RelaxedLogBarrier",
+    "ScenarioError",
+    "SingularityError",
+    "SplineReference",
+    "TimeVarying",
+    "Tracking",
+    "UnknownPluginError",
+    "as_time_function",
+    "available_constraints",
+    "available_systems",
+    "load_constraint",
+    "load_system",
+]

@@ -1,0 +1,118 @@
+"""Barrier functions and their penalty schedules (MATH.md M1–M3, §4)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+
+from .errors import ConfigurationError
+
+__all__ = ["LogBarrier", "RelaxedLogBarrier"]
+
+
+class LogBarrier:
+    """Log barrier ``-(1/c(t)) sum_i log(-f_i)`` with ``c(t) = c0 exp(rate t)`` (M1–M3).
+
+    Parameters
+    ----------
+    c0 : float
+        Initial penalty ``c(0) > 0`` (dimensionless; the barrier scales as ``1/c``).
+    rate : float
+        Growth rate ``alpha >= 0`` (1/s) of the schedule.
+    c_max : float, optional
+        Cap on the penalty. The cap is smooth, ``c = (1/(c0 e^{alpha t}) + 1/c_max)^-1``, so every
+        time derivative the layers take of ``c`` stays continuous; it bounds the stiffness.
+
+    Raises
+    ------
+    ConfigurationError
+        For a non-positive ``c0`` or ``c_max``, a negative or non-finite ``rate``.
+    """
+
+    relaxed = False
+
+    def __init__(self, c0: float, rate: float = 0.0, c_max: float | None = None) -> None:
+        c0, rate = float(c0), float(rate)
+        if not (c0 > 0 and c0 < float("inf")):
+            raise ConfigurationError(f"LogBarrier: c0 must be positive and finite, got {c0}")
+        if not (rate >= 0 and rate < float("inf")):
+            raise ConfigurationError(f"LogBarrier: rate must be >= 0 and finite, got {rate}")
+        if c_max is not None and not (float(c_max) > 0):
+            raise ConfigurationError(f"LogBarrier: c_max must be positive, got {c_max}")
+        self.c0, self.rate = c0, rate
+        self.c_max = None if c_max is None else float(c_max)
+
+    def penalty(self, t: Any) -> Any:
+        """Penalty ``c(t)`` (M3), a CasADi expression or number."""
+        c = self.c0 * ca.exp(self.rate * t)
+        if self.c_max is not None:
+            c = 1.0 / (1.0 / c + 1.0 / self.c_max)
+        return c
+
+    def slack_barrier(self, slack: Any) -> Any:
+        """``-log(s)`` applied elementwise to slacks ``s = -f > 0``."""
+        return -ca.log(slack)
+
+    def __call__(self, values: Any, t: Any) -> Any:
+        """Barrier term ``(1/c(t)) sum_i B(-f_i)`` for constraint values ``f`` (shape (p, 1))."""
+        if values.numel() == 0:
+            return 0
+        return ca.sum1(self.slack_barrier(-values)) / self.penalty(t)
+
+    def __repr__(self) -> str:
+        cap = "" if self.c_max is None else f", c_max={self.c_max:g}"
+        return f"{type(self).__name__}(c0={self.c0:g}, rate={self.rate:g}{cap})"
+
+
+class RelaxedLogBarrier(LogBarrier):
+    """Relaxed log barrier: ``-log s`` for ``s > delta``, an even Taylor extension below (§4).
+
+    Below ``delta`` the barrier is ``T_p(s) = -ln delta + sum_{j=1}^p (-1)^j w^j / j`` with
+    ``w = (s - delta)/delta``: the Taylor polynomial of degree ``p`` of ``-log`` at ``delta``, so the
+    barrier is ``C^p`` there and, ``p`` even, convex. It is finite everywhere, so a relaxed constraint may be slightly violated: ``max_violation()``
+    reports it.
+
+    Parameters
+    ----------
+    c0, rate, c_max
+        As :class:`LogBarrier`.
+    delta : float
+        Relaxation threshold on the slack ``s = -f`` (units of the constraint), ``> 0``.
+    degree : int
+        Even degree ``p`` of the extension; the output law needs ``p >= k + 2`` (checked by the
+        layer).
+    """
+
+    relaxed = True
+
+    def __init__(
+        self, c0: float, rate: float = 0.0, delta: float = 1e-2, degree: int = 4,
+        c_max: float | None = None,
+    ) -> None:
+        super().__init__(c0, rate, c_max)
+        if not float(delta) > 0:
+            raise ConfigurationError(f"RelaxedLogBarrier: delta must be > 0, got {delta}")
+        if int(degree) < 2 or int(degree) % 2:
+            raise ConfigurationError(
+                f"RelaxedLogBarrier: degree must be even and >= 2 (convexity), got {degree}"
+            )
+        self.delta, self.degree = float(delta), int(degree)
+
+    @property
+    def smoothness(self) -> int:
+        """Order of continuity ``p`` of the barrier at ``delta``."""
+        return self.degree
+
+    def slack_barrier(self, slack: Any) -> Any:
+        """Relaxed ``B_delta(s)`` elementwise (MATH.md §4)."""
+        delta = self.delta
+        w = (slack - delta) / delta
+        poly = -ca.log(delta) + sum((-1) ** j * w**j / j for j in range(1, self.degree + 1))
+        return ca.if_else(slack > delta, -ca.log(ca.fmax(slack, delta)), poly)
+
+    def __repr__(self) -> str:
+        return (
+            f"RelaxedLogBarrier(c0={self.c0:g}, rate={self.rate:g}, delta={self.delta:g}, "
+            f"degree={self.degree})"
+        )

@@ -1,0 +1,132 @@
+"""Constraints ``f(signal, t[, x]) <= 0``, convex in the signal (MATH.md §1).
+
+The output layer applies constraints to the flat output ``y``; the input layer to its state ``ub``,
+optionally also to the plant state ``x`` (state-dependent actuator limits, WMR.md).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigurationError, NonConvexConstraintError
+from .timevarying import TimeLike, TimeVarying, as_time_function
+
+__all__ = ["Constraint"]
+
+
+class Constraint(ABC):
+    """A vector of inequalities ``f(signal, t[, x]) <= 0``, each convex in ``signal``.
+
+    Subclasses implement :meth:`evaluate` with CasADi operations, and :attr:`size`.
+
+    Attributes
+    ----------
+    uses_state : bool
+        True when the constraint also depends on the plant state ``x`` (input layer only).
+    dim : int or None
+        Size of the signal it applies to, when fixed by its parameters; ``None`` if any size works.
+    """
+
+    uses_state: bool = False
+    dim: int | None = None
+
+    @property
+    @abstractmethod
+    def size(self) -> int:
+        """Number of scalar inequalities."""
+
+    @abstractmethod
+    def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
+        """Constraint values, shape ``(size, 1)``; the set is where every entry is ``<= 0``."""
+
+    def __call__(self, signal: Any, t: Any, x: Any = None) -> Any:
+        """Evaluate ``f(signal, t[, x])``; see :meth:`evaluate`."""
+        if self.uses_state and x is None:
+            raise ConfigurationError(f"{self!r} depends on the plant state; pass x")
+        return ca.vec(self.evaluate(signal, t, x))
+
+    def labels(self) -> tuple[str, ...]:
+        """A name for each inequality, used in results and error messages."""
+        base = type(self).__name__
+        return tuple(f"{base}[{i}]" for i in range(self.size))
+
+    @staticmethod
+    def parameter(value: TimeLike | TimeVarying, name: str) -> TimeVarying:
+        """Wrap a time-varying parameter (number, array or callable of the time symbol)."""
+        return as_time_function(value, name)
+
+    def check_dimension(self, dim: int, where: str = "") -> None:
+        """Raise :class:`ConfigurationError` when the constraint does not fit a signal of ``dim``."""
+        if self.dim is not None and self.dim != dim:
+            raise ConfigurationError(
+                f"{self!r} applies to a signal of size {self.dim}, but {where or 'the signal'} "
+                f"has size {dim}"
+            )
+
+    def check_convex(
+        self,
+        dim: int | None = None,
+        *,
+        n_samples: int = 32,
+        seed: int = 0,
+        scale: float = 3.0,
+        t_range: tuple[float, float] = (0.0, 10.0),
+        n_states: int | None = None,
+        tol: float = 1e-9,
+    ) -> None:
+        """Spot check of convexity: every Hessian ``d2 f_i / d signal^2`` is PSD at samples.
+
+        Parameters
+        ----------
+        dim : int, optional
+            Signal size (default :attr:`dim`).
+        n_samples : int
+            Number of sampled points ``(signal, t[, x])``.
+        seed : int
+            Sampler seed.
+        scale : float
+            Signal and state entries are drawn uniformly in ``[-scale, scale]``.
+        t_range : (float, float)
+            Times are drawn uniformly in this interval (s).
+        n_states : int, optional
+            Plant state size, for constraints with :attr:`uses_state`.
+        tol : float
+            A smallest eigenvalue below ``-tol (1 + |lambda_max|)`` fails the check.
+
+        Raises
+        ------
+        NonConvexConstraintError
+            Naming the inequality, the point and the eigenvalue.
+        """
+        dim = self.dim if dim is None else dim
+        if dim is None:
+            raise ConfigurationError(f"{self!r}.check_convex needs the signal size `dim`")
+        s, t = ca.SX.sym("s", dim), ca.SX.sym("t")
+        x = ca.SX.sym("x", n_states or 0) if self.uses_state else None
+        if self.uses_state and not n_states:
+            raise ConfigurationError(f"{self!r} depends on the state; pass n_states")
+        values = self(s, t, x)
+        hessians = [ca.hessian(values[i], s)[0] for i in range(values.numel())]
+        args = [s, t] + ([x] if x is not None else [])
+        hess = ca.Function("constraint_hessians", args, hessians)
+        rng = np.random.default_rng(seed)
+        labels = self.labels()
+        for _ in range(n_samples):
+            point = [rng.uniform(-scale, scale, dim), rng.uniform(*t_range)]
+            if x is not None:
+                point.append(rng.uniform(-scale, scale, n_states))
+            for i, h in enumerate(hess(*point) if len(hessians) > 1 else [hess(*point)]):
+                eig = np.linalg.eigvalsh(np.asarray(h, dtype=float).reshape(dim, dim))
+                if eig[0] < -tol * (1.0 + abs(eig[-1])):
+                    raise NonConvexConstraintError(
+                        f"{labels[i]} is not convex in its signal: the Hessian has eigenvalue "
+                        f"{eig[0]:.3g} at signal = {np.round(point[0], 4).tolist()}, "
+                        f"t = {point[1]:.3f} s"
+                    )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(size={self.size})"

@@ -1,0 +1,109 @@
+"""Exceptions and warnings raised by flatctl.
+
+Every error is a subclass of :class:`FlatctlError`, so ``except FlatctlError`` catches everything
+the library raises on purpose. Each message names the cause, the time (where one applies) and the
+offending value.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "FlatctlError",
+    "ConfigurationError",
+    "NonConvexConstraintError",
+    "ReferenceSmoothnessError",
+    "AlgebraicLoopError",
+    "FlatnessError",
+    "InfeasibleStartError",
+    "ConstraintViolation",
+    "SingularityError",
+    "IntegrationError",
+    "ScenarioError",
+    "UnknownPluginError",
+    "FlatctlWarning",
+]
+
+
+class FlatctlError(Exception):
+    """Base class of every error flatctl raises."""
+
+
+class ConfigurationError(FlatctlError, ValueError):
+    """A parameter, shape or setting is invalid (wrong size, NaN, non-Hurwitz poles, ...)."""
+
+
+class NonConvexConstraintError(ConfigurationError):
+    """A constraint failed the convexity spot check (a Hessian with a negative eigenvalue)."""
+
+
+class ReferenceSmoothnessError(ConfigurationError):
+    """A reference is less smooth in time than the flat order of the system requires."""
+
+
+class AlgebraicLoopError(ConfigurationError):
+    """A cascade's signal graph has a cycle or a signal nobody produces."""
+
+
+class ScenarioError(ConfigurationError):
+    """A scenario file is malformed; the message gives the file, line and field."""
+
+
+class UnknownPluginError(ConfigurationError, KeyError):
+    """A plug-in name is not registered; the message lists the known ones."""
+
+    def __str__(self) -> str:  # KeyError would print the repr of the message
+        return str(self.args[0]) if self.args else ""
+
+
+class FlatnessError(FlatctlError):
+    """A system fails a flatness check of :meth:`FlatSystem.verify`."""
+
+
+class InfeasibleStartError(FlatctlError):
+    """The initial state violates an output or input constraint at ``t = t0``."""
+
+
+class SingularityError(FlatctlError):
+    """A state lies where the flatness maps are undefined (WMR speed 0, quadrotor thrust 0)."""
+
+
+class _RunError(FlatctlError):
+    """An error raised during a run; carries the partial :class:`~flatctl.result.Result`."""
+
+    def __init__(self, message: str, *, time: float | None = None, partial: Any = None) -> None:
+        super().__init__(message)
+        self.time = time
+        self.partial = partial
+
+
+class ConstraintViolation(_RunError):
+    """A constraint reached or crossed zero during a run (strict feasibility lost)."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        time: float | None = None,
+        constraint: str | None = None,
+        value: float | None = None,
+        partial: Any = None,
+    ) -> None:
+        super().__init__(message, time=time, partial=partial)
+        self.constraint = constraint
+        self.value = value
+
+
+class IntegrationError(_RunError):
+    """The integrator failed (CVODES flag, non-finite state); carries the state and partial result."""
+
+    def __init__(
+        self, message: str, *, time: float | None = None, state: Any = None, partial: Any = None
+    ) -> None:
+        super().__init__(message, time=time, partial=partial)
+        self.state = state
+
+
+class FlatctlWarning(UserWarning):
+    """Base class of flatctl's warnings."""

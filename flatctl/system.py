@@ -1,0 +1,315 @@
+"""The flat-system abstraction: a control-affine plant with a 0-flat structure (MATH.md §0).
+
+A :class:`FlatSystem` declares its state and input labels and its flat order ``k`` and provides the
+plant ``xdot = f(x) + g(x) u`` and the two flatness maps in python-control's vocabulary:
+``forward(x, u) -> (z, v)`` and ``reverse(z, v) -> (x, u)``, where ``z = col(y, ydot, ...,
+y^(k-1))`` (zero-based, shape ``(k m,)``) depends on ``x`` alone and ``v = y^(k)`` (shape ``(m,)``).
+Everything else (compiled functions, the Brunovsky check) is derived by CasADi AD.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from functools import cached_property
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigurationError, FlatnessError, SingularityError
+
+__all__ = ["FlatSystem"]
+
+
+class FlatSystem(ABC):
+    """A control-affine, 0-flat plant.
+
+    Subclasses set the class attributes and implement :meth:`dynamics`, :meth:`forward` and
+    :meth:`reverse` with CasADi operations (they are called with SX symbols once, then compiled).
+
+    Attributes
+    ----------
+    states : tuple of str
+        Labels of the state ``x``, shape ``(n,)``; ``n = order * len(inputs)``.
+    inputs : tuple of str
+        Labels of the input ``u``, shape ``(m,)``; there are ``m`` flat outputs.
+    outputs : tuple of str
+        Labels of the flat output ``y`` (default ``y0 ... y{m-1}``).
+    order : int
+        Flat order ``k``: the flat input is ``v = y^(k)``.
+
+    Notes
+    -----
+    ``forward`` and ``reverse`` are python-control's names (``control.flatsys``), restricted to
+    the 0-flat case: ``z = phi(x)`` is a diffeomorphism, ``u = psi^-1(z, v)`` (MATH.md §0).
+    """
+
+    states: tuple[str, ...] = ()
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    order: int = 0
+
+    def __init__(self) -> None:
+        cls = type(self)
+        if not self.states or not self.inputs or int(self.order) < 1:
+            raise ConfigurationError(
+                f"{cls.__name__} must set class attributes `states`, `inputs` (non-empty tuples) "
+                f"and `order` >= 1; got states={self.states!r}, inputs={self.inputs!r}, "
+                f"order={self.order!r}"
+            )
+        if len(self.states) != self.order * len(self.inputs):
+            raise ConfigurationError(
+                f"{cls.__name__} is not 0-flat as declared: n = {len(self.states)} states but "
+                f"order * m = {self.order} * {len(self.inputs)}; add a dynamic extension "
+                "(MATH.md §0)"
+            )
+        if not self.outputs:
+            self.outputs = tuple(f"y{i}" for i in range(len(self.inputs)))
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def n_states(self) -> int:
+        """Number of states ``n``."""
+        return len(self.states)
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of inputs and of flat outputs ``m``."""
+        return len(self.inputs)
+
+    # ------------------------------------------------------------- abstract
+    @abstractmethod
+    def dynamics(self, x: Any, u: Any) -> Any:
+        """Plant vector field ``xdot = f(x) + g(x) u``.
+
+        Parameters
+        ----------
+        x : casadi.SX or casadi.MX, shape (n, 1)
+            State.
+        u : casadi.SX or casadi.MX, shape (m, 1)
+            Input.
+
+        Returns
+        -------
+        casadi expression, shape (n, 1)
+            State derivative (units of state per second).
+        """
+
+    @abstractmethod
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        """Flat flag of a state and input: ``(z, v)``.
+
+        Returns
+        -------
+        z : casadi expression, shape (k m, 1)
+            ``col(y, ydot, ..., y^(k-1))``; must not depend on ``u``.
+        v : casadi expression, shape (m, 1)
+            Flat input ``y^(k)``.
+        """
+
+    @abstractmethod
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        """State and input from the flat flag: ``(x, u) = (phi^-1(z), psi^-1(z, v))``.
+
+        Returns
+        -------
+        x : casadi expression, shape (n, 1)
+        u : casadi expression, shape (m, 1)
+        """
+
+    def regular(self, x: Any) -> Any | None:
+        """Inequalities ``r(x) > 0`` that define where the flatness maps are defined.
+
+        Returns ``None`` (the default) when the maps are defined everywhere; otherwise a CasADi
+        column, shape ``(n_r, 1)``, each entry of which must be strictly positive.
+        """
+        return None
+
+    def regular_labels(self) -> tuple[str, ...]:
+        """Names of the entries of :meth:`regular`, used in error messages."""
+        return tuple(f"regular[{i}]" for i in range(self.functions["regular"].size1_out(0)))
+
+    def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Draw a flat flag ``(z, v)`` for :meth:`verify`; override to stay in a regular region.
+
+        Returns
+        -------
+        z : ndarray, shape (k m,)
+        v : ndarray, shape (m,)
+        """
+        return rng.normal(size=self.order * self.n_inputs), rng.normal(size=self.n_inputs)
+
+    # --------------------------------------------------------- given maps
+    def flat_output(self, x: Any) -> Any:
+        """Flat output ``y = h(x)``, shape ``(m, 1)``: the first block of :meth:`flat_state`."""
+        return self.flat_state(x)[: self.n_inputs]
+
+    def flat_state(self, x: Any) -> Any:
+        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0)."""
+        return self.functions["flat_state"](x)
+
+    def state_from_flat(self, z: Any) -> Any:
+        """Inverse flat state map ``x = phi^-1(z)``, shape ``(n, 1)``."""
+        return self.functions["state_from_flat"](z)
+
+    def input_from_flat(self, z: Any, v: Any) -> Any:
+        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8)."""
+        return self.functions["input_from_flat"](z, v)
+
+    @cached_property
+    def functions(self) -> dict[str, ca.Function]:
+        """Compiled maps, built once: ``dynamics``, ``flat_state``, ``flat_input``,
+        ``state_from_flat``, ``input_from_flat``, ``regular`` (named inputs and outputs)."""
+        n, m, k = self.n_states, self.n_inputs, self.order
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+        z, v = ca.SX.sym("z", k * m), ca.SX.sym("v", m)
+        name = type(self).__name__
+        xdot = self._column(self.dynamics(x, u), n, "dynamics(x, u)")
+        zf, vf = self.forward(x, u)
+        zf = self._column(zf, k * m, "forward(x, u)[0] (z)")
+        vf = self._column(vf, m, "forward(x, u)[1] (v)")
+        if ca.depends_on(zf, u):
+            raise FlatnessError(
+                f"{name}.forward: the flat state z depends on the input u; the system is not "
+                "0-flat in this form (MATH.md §0)"
+            )
+        xr, ur = self.reverse(z, v)
+        xr = self._column(xr, n, "reverse(z, v)[0] (x)")
+        ur = self._column(ur, m, "reverse(z, v)[1] (u)")
+        reg = self.regular(x)
+        reg = ca.SX(0, 1) if reg is None else ca.vec(ca.SX(reg) if not isinstance(reg, ca.SX) else reg)
+        return {
+            "dynamics": ca.Function("dynamics", [x, u], [xdot], ["x", "u"], ["xdot"]),
+            "flat_state": ca.Function("flat_state", [x], [zf], ["x"], ["z"]),
+            "flat_input": ca.Function("flat_input", [x, u], [vf], ["x", "u"], ["v"]),
+            "state_from_flat": ca.Function("state_from_flat", [z], [xr], ["z"], ["x"]),
+            "input_from_flat": ca.Function("input_from_flat", [z, v], [ur], ["z", "v"], ["u"]),
+            "regular": ca.Function("regular", [x], [reg], ["x"], ["r"]),
+        }
+
+    def _column(self, expr: Any, size: int, what: str) -> Any:
+        expr = ca.vec(ca.vertcat(*expr)) if isinstance(expr, (list, tuple)) else ca.vec(expr)
+        if expr.numel() != size:
+            raise ConfigurationError(
+                f"{type(self).__name__}.{what} has {expr.numel()} entries, expected {size}"
+            )
+        return expr
+
+    # ------------------------------------------------------------ checks
+    def check_state(self, x: Any, t: float = 0.0, what: str = "state") -> np.ndarray:
+        """Validate a numeric state: size, finiteness and regularity.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+        t : float
+            Time (s), for the message.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+
+        Raises
+        ------
+        ConfigurationError
+            Wrong size or a non-finite entry.
+        SingularityError
+            ``regular(x) <= 0``: the flatness maps are undefined there.
+        """
+        array = np.asarray(x, dtype=float).reshape(-1)
+        if array.size != self.n_states:
+            raise ConfigurationError(
+                f"{what} of {type(self).__name__} must have {self.n_states} entries "
+                f"{self.states}, got {array.size}"
+            )
+        if not np.all(np.isfinite(array)):
+            bad = [self.states[i] for i in np.flatnonzero(~np.isfinite(array))]
+            raise ConfigurationError(f"{what} at t = {t:g} s is not finite in {bad}: {array.tolist()}")
+        reg = np.asarray(self.functions["regular"](array), dtype=float).reshape(-1)
+        if reg.size and np.any(reg <= 0):
+            i = int(np.argmin(reg))
+            raise SingularityError(
+                f"{what} at t = {t:g} s is singular for {type(self).__name__}: "
+                f"{self.regular_labels()[i]} = {reg[i]:.3g} must be > 0 (x = {array.tolist()})"
+            )
+        return array
+
+    def verify(self, n_samples: int = 20, seed: int = 0, tol: float = 1e-8) -> None:
+        """Check the flatness structure numerically at sampled regular states.
+
+        At each sample ``(z, v)`` from :meth:`sample_flat` (kept when ``regular`` holds) with
+        ``(x, u) = reverse(z, v)``, checks, in order: the round trips
+        ``forward(reverse(z, v)) == (z, v)`` and ``reverse(forward(x, u)) == (x, u)``; that ``z``
+        does not depend on ``u`` (zero Jacobian); that ``dz/dt`` along ``dynamics`` is the Brunovsky
+        chain ``(z_1, ..., z_{k-1}, v)``; that ``dynamics`` is affine in ``u``.
+
+        Parameters
+        ----------
+        n_samples : int
+            Number of regular samples to check.
+        seed : int
+            Seed of the sampler.
+        tol : float
+            Tolerance on each residual, relative to ``1 + |value|``.
+
+        Raises
+        ------
+        FlatnessError
+            Naming the first failing check, the sample and the residual.
+        """
+        f = self.functions
+        n, m, k = self.n_states, self.n_inputs, self.order
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+        xdot = f["dynamics"](x, u)
+        zx = f["flat_state"](x)
+        chain = ca.Function(
+            "chain", [x, u], [ca.jtimes(zx, x, xdot), ca.jacobian(zx, u), ca.jacobian(xdot, u)]
+        )
+        rng = np.random.default_rng(seed)
+        name = type(self).__name__
+        checked, attempts = 0, 0
+        while checked < n_samples:
+            attempts += 1
+            if attempts > 100 * n_samples:
+                raise FlatnessError(
+                    f"{name}.verify: only {checked} of {n_samples} samples were regular after "
+                    f"{attempts} draws; override sample_flat to draw regular flat flags"
+                )
+            z0, v0 = self.sample_flat(rng)
+            x0 = np.asarray(f["state_from_flat"](z0)).reshape(-1)
+            u0 = np.asarray(f["input_from_flat"](z0, v0)).reshape(-1)
+            if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(u0))):
+                continue
+            reg = np.asarray(f["regular"](x0)).reshape(-1)
+            if reg.size and np.any(reg <= 1e-6):
+                continue
+            sample = f"sample {checked} (x = {np.round(x0, 6).tolist()}, u = {np.round(u0, 6).tolist()})"
+            zf = np.asarray(f["flat_state"](x0)).reshape(-1)
+            vf = np.asarray(f["flat_input"](x0, u0)).reshape(-1)
+            self._expect("forward(reverse(z, v)) == (z, v)", np.r_[zf, vf], np.r_[z0, v0], sample, tol)
+            xr = np.asarray(f["state_from_flat"](zf)).reshape(-1)
+            ur = np.asarray(f["input_from_flat"](zf, vf)).reshape(-1)
+            self._expect("reverse(forward(x, u)) == (x, u)", np.r_[xr, ur], np.r_[x0, u0], sample, tol)
+            zdot, dz_du, g0 = (np.asarray(a) for a in chain(x0, u0))
+            self._expect("z does not depend on u", dz_du.reshape(-1), np.zeros(dz_du.size), sample, tol)
+            brunovsky = np.r_[z0[m:], v0]
+            self._expect("dz/dt along dynamics is the Brunovsky chain", zdot.reshape(-1), brunovsky, sample, 1e3 * tol)
+            u1 = u0 + rng.normal(size=m)
+            g1 = np.asarray(chain(x0, u1)[2])
+            self._expect("dynamics is control-affine (dxdot/du independent of u)", g1.reshape(-1), g0.reshape(-1), sample, tol)
+            checked += 1
+
+    @staticmethod
+    def _expect(check: str, got: np.ndarray, want: np.ndarray, sample: str, tol: float) -> None:
+        residual = np.abs(got - want) / (1.0 + np.abs(want))
+        if not np.all(np.isfinite(got)) or np.max(residual, initial=0.0) > tol:
+            worst = float(np.nanmax(residual)) if np.any(np.isfinite(residual)) else float("nan")
+            raise FlatnessError(
+                f"verify failed: {check} at {sample}: relative residual {worst:.3g} > {tol:g} "
+                f"(got {np.round(got, 8).tolist()}, expected {np.round(want, 8).tolist()})"
+            )
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(states={self.states}, inputs={self.inputs}, order={self.order})"
+        )

@@ -1,0 +1,88 @@
+"""Time-varying parameters: a number, an array, or a callable of the CasADi time symbol.
+
+Every constraint and cost parameter that may vary in time goes through :func:`as_time_function`,
+so a plug-in can treat all three kinds alike: ``param(t)`` returns a CasADi column.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Union
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigurationError
+
+__all__ = ["TimeVarying", "as_time_function", "TimeLike"]
+
+TimeLike = Union[float, int, np.ndarray, list, tuple, Callable[[Any], Any]]
+
+
+def _to_column(value: Any, name: str) -> Any:
+    """Convert a numeric or symbolic value to a CasADi column (DM, SX or MX)."""
+    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+        return ca.vec(value)
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (ca.SX, ca.MX)) for v in value):
+        return ca.vertcat(*value)
+    array = np.asarray(value, dtype=float).reshape(-1)
+    return ca.DM(array)
+
+
+class TimeVarying:
+    """A parameter that is a constant or a function of time.
+
+    Parameters
+    ----------
+    value : float, array_like or callable
+        A constant (number or array, shape ``(n,)``) or a callable ``value(t)`` of the CasADi
+        time symbol returning a number, an array or a CasADi expression, shape ``(n,)``.
+    name : str
+        Name used in error messages.
+
+    Raises
+    ------
+    ConfigurationError
+        If a constant is not finite, or a callable fails on a symbolic time.
+    """
+
+    def __init__(self, value: TimeLike, name: str = "parameter") -> None:
+        self.name = name
+        self.is_constant = not callable(value)
+        self._value = value
+        probe = self(ca.SX.sym("t"))
+        self.size = int(probe.numel())
+        if self.is_constant:
+            array = np.asarray(value, dtype=float).reshape(-1)
+            if not np.all(np.isfinite(array)):
+                raise ConfigurationError(f"{name} must be finite, got {array.tolist()}")
+
+    def __call__(self, t: Any) -> Any:
+        """Evaluate at time ``t`` (a number or a CasADi symbol); returns a column, shape ``(n, 1)``."""
+        if self.is_constant:
+            return _to_column(self._value, self.name)
+        try:
+            return _to_column(self._value(t), self.name)
+        except Exception as exc:  # the user's callable: report which parameter broke
+            raise ConfigurationError(
+                f"{self.name}: the callable failed on time {t!r}: {exc}"
+            ) from exc
+
+    def numeric(self, t: float) -> np.ndarray:
+        """Evaluate at a numeric time; returns shape ``(n,)``."""
+        value = self(float(t))
+        if isinstance(value, (ca.SX, ca.MX)):
+            tsym = ca.SX.sym("t")
+            value = ca.Function("p", [tsym], [self(tsym)])(float(t))
+        return np.asarray(ca.DM(value), dtype=float).reshape(-1)
+
+    def __repr__(self) -> str:
+        kind = "constant" if self.is_constant else "callable"
+        return f"TimeVarying({self.name}, {kind}, size={self.size})"
+
+
+def as_time_function(value: TimeLike | TimeVarying, name: str = "parameter") -> TimeVarying:
+    """Wrap a number, an array or a callable of time as a :class:`TimeVarying` (idempotent)."""
+    if isinstance(value, TimeVarying):
+        return value
+    return TimeVarying(value, name)

@@ -1,0 +1,1 @@
+"""Bundled scenario files (TOML), installed as ``flatctl.scenarios``."""
