@@ -128,7 +128,7 @@ class SplineReference(Reference):
         end_value = self.points[-1]
         start_value = self.points[0]
         # pw_const(t, tval, val): val[0] before tval[0], val[i] on [tval[i-1], tval[i]), ...
-        self._knots = np.r_[starts, self.times[-1]]
+        self._knots = np.r_[starts, np.nextafter(self.times[-1], np.inf)]  # t_end is in the last piece
         self._origins = np.r_[starts[0], starts, self.times[-1]]
         self._coeffs = np.zeros((coeffs.shape[0], n_pieces + 2, self.dim))
         self._coeffs[:, 1:-1, :] = coeffs

@@ -1,0 +1,336 @@
+"""Cascades of layers over a networkx graph, and the closed-loop vector field they define.
+
+A :class:`CascadeBuilder` adds layers, connects named ports (``"layer.port"``; the plant state is
+``"plant.x"``) and builds a :class:`Cascade`, checking the whole graph once: missing inputs and
+cycles are refused with the path. The evaluation order is stored once (topological sort). A built
+cascade is itself a :class:`~flatctl.layers.base.Layer`, so cascades nest.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import casadi as ca
+import networkx as nx
+import numpy as np
+
+from .errors import AlgebraicLoopError, ConfigurationError
+from .layers.base import BuildContext, Guard, Layer
+from .system import FlatSystem
+
+__all__ = ["Cascade", "CascadeBuilder", "ClosedLoop"]
+
+PLANT = "plant"
+
+
+def _split(signal: str) -> tuple[str, str]:
+    if signal.count(".") != 1:
+        raise ConfigurationError(f"a signal is named 'layer.port', got {signal!r}")
+    node, port = signal.split(".")
+    return node, port
+
+
+class CascadeBuilder:
+    """Wire layers by named ports, then :meth:`build` a :class:`Cascade`.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant; its state is the signal ``"plant.x"``.
+
+    Examples
+    --------
+    >>> b = CascadeBuilder(robot)
+    >>> out = b.add(OutputTVO(cost, [wall]))
+    >>> inp = b.add(InputTVO([limits]))
+    >>> b.connect("output_tvo.u", "input_tvo.u")
+    >>> b.connect("input_tvo.u", "plant.u")
+    >>> cascade = b.build()
+    """
+
+    def __init__(self, system: FlatSystem) -> None:
+        if not isinstance(system, FlatSystem):
+            raise ConfigurationError(f"a cascade needs a FlatSystem, got {system!r}")
+        self.system = system
+        self.layers: dict[str, Layer] = {}
+        self.wires: dict[tuple[str, str], tuple[str, str]] = {}
+
+    def add(self, layer: Layer) -> str:
+        """Add a layer; returns its (unique) name."""
+        if not isinstance(layer, Layer):
+            raise ConfigurationError(f"{layer!r} is not a flatctl Layer")
+        if layer.name in self.layers or layer.name == PLANT:
+            raise ConfigurationError(
+                f"a layer named {layer.name!r} is already in the cascade; pass name=... to make it unique"
+            )
+        self.layers[layer.name] = layer
+        return layer.name
+
+    def connect(self, source: str, destination: str) -> CascadeBuilder:
+        """Feed output ``source`` (``"layer.port"`` or ``"plant.x"``) into input ``destination``
+        (``"layer.port"``, or ``"plant.u"`` for the applied input)."""
+        src, dst = _split(source), _split(destination)
+        if dst in self.wires:
+            raise ConfigurationError(f"input {destination!r} is already fed by {'.'.join(self.wires[dst])!r}")
+        self.wires[dst] = src
+        return self
+
+    def build(self) -> Cascade:
+        """Check the graph and return the built :class:`Cascade`.
+
+        Raises
+        ------
+        AlgebraicLoopError
+            An unknown layer or port, an input nobody feeds, no applied input, or a cycle among
+            layers (named by its path).
+        """
+        wires = dict(self.wires)
+        for name, layer in self.layers.items():
+            if "x" in layer.input_ports and (name, "x") not in wires:
+                wires[(name, "x")] = (PLANT, "x")
+        graph = nx.DiGraph()
+        graph.add_node(PLANT)
+        graph.add_nodes_from(self.layers)
+        for (dst, dport), (src, sport) in wires.items():
+            self._check_port(src, sport, output=True)
+            self._check_port(dst, dport, output=False)
+            graph.add_edge(src, dst, ports=[(sport, dport)]) if not graph.has_edge(src, dst) else graph.edges[src, dst]["ports"].append((sport, dport))
+        for name, layer in self.layers.items():
+            for port in layer.input_ports:
+                if (name, port) not in wires:
+                    raise AlgebraicLoopError(
+                        f"input {name}.{port} is not connected; available signals: "
+                        f"{self._available()}"
+                    )
+        if (PLANT, "u") not in wires:
+            raise AlgebraicLoopError(
+                "no layer feeds the plant input: connect(..., 'plant.u'); available signals: "
+                f"{self._available()}"
+            )
+        layer_graph = graph.subgraph(self.layers)
+        try:
+            cycle = nx.find_cycle(layer_graph)
+        except nx.NetworkXNoCycle:
+            cycle = None
+        if cycle:
+            path = " -> ".join([cycle[0][0], *[edge[1] for edge in cycle]])
+            raise AlgebraicLoopError(
+                f"the layers form a cycle {path}: an algebraic loop. Feedback goes through the "
+                "plant state ('plant.x'); break the cycle or put a stateful layer's output there"
+            )
+        order = [n for n in nx.topological_sort(layer_graph)]
+        return Cascade._from_graph(self.system, [self.layers[n] for n in order], wires, graph)
+
+    def _check_port(self, node: str, port: str, output: bool) -> None:
+        if node == PLANT:
+            allowed = ("x",) if output else ("u",)
+        elif node in self.layers:
+            layer = self.layers[node]
+            allowed = layer.output_ports if output else layer.input_ports
+        else:
+            raise AlgebraicLoopError(f"unknown layer {node!r}; layers: {[PLANT, *self.layers]}")
+        if port not in allowed:
+            kind = "output" if output else "input"
+            raise AlgebraicLoopError(f"{node} has no {kind} port {port!r}; its {kind}s: {list(allowed)}")
+
+    def _available(self) -> list[str]:
+        return ["plant.x"] + [f"{n}.{p}" for n, layer in self.layers.items() for p in layer.output_ports]
+
+
+@dataclass
+class ClosedLoop:
+    """The compiled closed loop of a cascade and its plant (built once).
+
+    Attributes
+    ----------
+    rhs : casadi.Function
+        ``(X, t) -> Xdot``: the closed-loop vector field, ``X`` = plant state then layer states.
+    signals : casadi.Function
+        ``(X, t) -> named signals`` (``y``, ``u``, ``u_nominal``, guards, monitors).
+    guards : list of Guard
+        Inequalities that must stay strictly negative.
+    state_labels : tuple of str
+        Label of each entry of ``X``.
+    """
+
+    rhs: ca.Function
+    signals: ca.Function
+    guards: list[Guard]
+    regular_labels: tuple[str, ...]
+    state_labels: tuple[str, ...]
+    n_plant: int
+    initializers: list[tuple[Layer, ca.Function, slice]]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_states(self) -> int:
+        """Size of the closed-loop state ``X``."""
+        return len(self.state_labels)
+
+    def guard_labels(self) -> list[tuple[str, str, str]]:
+        """``(kind, layer, label)`` for each entry of the stacked guard vector."""
+        return [(g.kind, g.name, label) for g in self.guards for label in g.labels]
+
+
+class Cascade(Layer):
+    """A built chain or graph of layers driving a flat system; itself a :class:`Layer`.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant.
+    layers : sequence of Layer
+        A chain: each layer's input ``u`` is the previous layer's output ``u``; every ``x`` input is
+        the plant state; the last layer's ``u`` is applied to the plant. Use
+        :class:`CascadeBuilder` for a general graph.
+    name : str
+        Name when nested in another cascade.
+
+    Raises
+    ------
+    ConfigurationError
+        Empty chain, or a layer that fails its setup against the plant.
+    """
+
+    input_ports = ("x",)
+    output_ports = ("u",)
+
+    def __init__(self, system: FlatSystem, layers: Sequence[Layer], name: str = "cascade") -> None:
+        layers = list(layers)
+        if not layers:
+            raise ConfigurationError("a cascade needs at least one layer")
+        builder = CascadeBuilder(system)
+        for layer in layers:
+            builder.add(layer)
+        for previous, layer in zip(layers, layers[1:], strict=False):
+            if "u" in layer.input_ports:
+                builder.connect(f"{previous.name}.u", f"{layer.name}.u")
+        builder.connect(f"{layers[-1].name}.u", "plant.u")
+        built = builder.build()
+        self.__dict__.update(built.__dict__)
+        self.name = name
+
+    @classmethod
+    def _from_graph(
+        cls, system: FlatSystem, layers: list[Layer], wires: dict, graph: nx.DiGraph
+    ) -> Cascade:
+        self = cls.__new__(cls)
+        Layer.__init__(self, "cascade")
+        self.system, self.layers, self.wires, self.graph = system, layers, wires, graph
+        for layer in layers:
+            layer.setup(system)
+        return self
+
+    # ------------------------------------------------------------ as a Layer
+    def declare(self, ctx: BuildContext) -> None:
+        for layer in self.layers:
+            layer.declare(ctx)
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        signals: dict[tuple[str, str], Any] = {(PLANT, "x"): inputs["x"]}
+        layer_inputs: dict[str, dict[str, Any]] = {}
+        for layer in self.layers:
+            ins = {port: signals[self.wires[(layer.name, port)]] for port in layer.input_ports}
+            layer_inputs[layer.name] = ins
+            outs = layer.outputs(ctx, ins)
+            missing = set(layer.output_ports) - set(outs)
+            if missing:
+                raise AlgebraicLoopError(f"layer {layer.name} did not produce outputs {sorted(missing)}")
+            for port, expr in outs.items():
+                signals[(layer.name, port)] = expr
+        ctx.info.setdefault("cascades", {})[id(self)] = layer_inputs
+        return {"u": signals[self.wires[(PLANT, "u")]]}
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        layer_inputs = ctx.info["cascades"][id(self)]
+        for layer in self.layers:
+            ins = layer_inputs[layer.name]
+            before = len(ctx.rates)
+            layer.state_rate(ctx, ins)
+            owned = [i for i, o in enumerate(ctx.state_owners) if o == layer.name]
+            if owned and not all(i in ctx.rates for i in owned) and len(ctx.rates) == before:
+                raise AlgebraicLoopError(f"layer {layer.name} declared a state but set no rate")
+            if owned and not isinstance(layer, Cascade):
+                ctx.stateful.append((layer, ins, owned[0]))
+
+    # ------------------------------------------------------------ the closed loop
+    @cached_property
+    def closed_loop(self) -> ClosedLoop:
+        """Build the closed loop with the plant once (cached): vector field, signals, guards."""
+        system = self.system
+        ctx = BuildContext(system)
+        self.declare(ctx)
+        u = self.outputs(ctx, {"x": ctx.x})["u"]
+        ctx.set_rate(ctx.x, system.functions["dynamics"](ctx.x, u))
+        self.state_rate(ctx, {"x": ctx.x})
+        X, t = ctx.state, ctx.t
+        regular = system.functions["regular"](ctx.x)
+        guards = ctx.guards
+        guard_expr = ca.vertcat(*[g.expr for g in guards]) if guards else ca.SX(0, 1)
+        # The nominal input is the first output layer's u (MATH.md M8).
+        nominal = ctx.info.get("nominal", ca.SX.nan(system.n_inputs, 1))
+        names = ["y", "u", "u_nominal", "guards", "regular", *ctx.monitors]
+        exprs = [system.flat_output(ctx.x), u, nominal, guard_expr, regular, *ctx.monitors.values()]
+        signals = ca.Function("signals", [X, t], exprs, ["X", "t"], names)
+        rhs = ca.Function("closed_loop", [X, t], [ctx.state_rate], ["X", "t"], ["Xdot"])
+        offsets = np.cumsum([0] + [s.numel() for s in ctx.state_symbols])
+        initializers = []
+        for layer, ins, index in ctx.stateful:
+            names_in = list(ins)
+            f = ca.Function(f"init_{layer.name}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in)
+            initializers.append((layer, f, slice(int(offsets[index]), int(offsets[index + 1]))))
+        labels = tuple(label for group in ctx.state_labels for label in group)
+        return ClosedLoop(
+            rhs=rhs, signals=signals, guards=guards, regular_labels=system.regular_labels(),
+            state_labels=labels, n_plant=system.n_states, initializers=initializers,
+            info={"output_layers": ctx.info.get("output_layers", []), "input_layers": ctx.info.get("input_layers", [])},
+        )
+
+    def initial_state(self, x0: Any, t0: float = 0.0) -> np.ndarray:  # type: ignore[override]
+        """Closed-loop initial state ``X0`` (plant state then layer states) at ``t0``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Plant state.
+        t0 : float
+            Initial time (s).
+        """
+        loop = self.closed_loop
+        X0 = np.zeros(loop.n_states)
+        X0[: loop.n_plant] = np.asarray(x0, dtype=float).reshape(-1)
+        for layer, f, where in loop.initializers:
+            ins = {k: np.asarray(v, float).reshape(-1) for k, v in f.call({"X": X0, "t": t0}).items()}
+            X0[where] = layer.initial_state(self.system, ins, t0)
+        return X0
+
+    # ------------------------------------------------------------ inspection
+    def connection_table(self) -> str:
+        """A table of every wire: source signal -> destination input."""
+        rows = [("from", "to")]
+        for (dst, dport), (src, sport) in sorted(self.wires.items(), key=lambda kv: (kv[1], kv[0])):
+            rows.append((f"{src}.{sport}", f"{dst}.{dport}"))
+        width = max(len(r[0]) for r in rows)
+        return "\n".join(f"{a:<{width}}  ->  {b}" for a, b in rows)
+
+    def draw(self, ax: Any = None) -> Any:
+        """Draw the block diagram with matplotlib; returns the Axes."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6, 3))
+        order = [PLANT] + [layer.name for layer in self.layers]
+        pos = {name: (i, 0.0) for i, name in enumerate(order)}
+        nx.draw_networkx_nodes(self.graph, pos, ax=ax, node_shape="s", node_size=2500, node_color="#dde6f5")
+        nx.draw_networkx_labels(self.graph, pos, ax=ax, font_size=8)
+        nx.draw_networkx_edges(self.graph, pos, ax=ax, arrows=True, connectionstyle="arc3,rad=0.3", node_size=2500)
+        labels = {(u, v): ", ".join(f"{a}->{b}" for a, b in d["ports"]) for u, v, d in self.graph.edges(data=True)}
+        nx.draw_networkx_edge_labels(self.graph, pos, edge_labels=labels, ax=ax, font_size=7, connectionstyle="arc3,rad=0.3")
+        ax.set_axis_off()
+        return ax
+
+    def __repr__(self) -> str:
+        return f"Cascade({type(self.system).__name__}, [{', '.join(layer.name for layer in self.layers)}])"

@@ -1,0 +1,168 @@
+"""Simulation results: arrays, metrics, and atomic save / load."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Result"]
+
+_ARRAYS = (
+    "times", "states", "controller_states", "y", "reference", "u", "u_nominal",
+    "output_constraints", "input_constraints", "c_output", "c_input", "eta", "sigma",
+    "input_lower", "input_upper",
+)
+
+
+@dataclass
+class Result:
+    """One closed-loop run, sampled on an output grid.
+
+    Attributes
+    ----------
+    times : ndarray, shape (N,)
+        Sample times (s).
+    states : ndarray, shape (N, n)
+        Plant state.
+    controller_states : ndarray, shape (N, q)
+        Controller (layer) states, e.g. the input layer's ``ub``.
+    y : ndarray, shape (N, m)
+        Flat output.
+    reference : ndarray, shape (N, m)
+        Tracked reference (NaN when the cost has none).
+    u : ndarray, shape (N, m)
+        Applied input (``ub`` with an input layer).
+    u_nominal : ndarray, shape (N, m)
+        Nominal input ``ur`` of the output layer (M8); NaN for a baseline.
+    output_constraints, input_constraints : ndarray, shape (N, p), (N, q)
+        Constraint values; strictly negative means strictly feasible.
+    c_output, c_input : ndarray, shape (N,)
+        Barrier penalties ``c(t)``, ``c_u(t)`` (NaN without such a layer).
+    eta : ndarray, shape (N, k m)
+        Output-layer gradient stack ``(eta_0, ..., eta_{k-1})`` (M6).
+    sigma : ndarray, shape (N, m)
+        Input-layer gradient ``sigma`` (M9).
+    input_lower, input_upper : ndarray, shape (N, m)
+        Box input bounds over time, for plots (NaN where there is none).
+    output_labels, input_labels, state_labels, input_names : list of str
+        Column names.
+    meta : dict
+        Run information (system, controller, method, wall time in s, tolerances, ...).
+    constraint_field : dict
+        For 2-D flat outputs: output-constraint values on a plane grid at a few times
+        (``xs``, ``ys``, ``times``, ``values`` of shape (T, P, G, G)), for drawing moving sets.
+    """
+
+    times: np.ndarray
+    states: np.ndarray
+    controller_states: np.ndarray
+    y: np.ndarray
+    reference: np.ndarray
+    u: np.ndarray
+    u_nominal: np.ndarray
+    output_constraints: np.ndarray
+    input_constraints: np.ndarray
+    c_output: np.ndarray
+    c_input: np.ndarray
+    eta: np.ndarray
+    sigma: np.ndarray
+    input_lower: np.ndarray
+    input_upper: np.ndarray
+    output_labels: list[str] = field(default_factory=list)
+    input_labels: list[str] = field(default_factory=list)
+    state_labels: list[str] = field(default_factory=list)
+    input_names: list[str] = field(default_factory=list)
+    meta: dict[str, Any] = field(default_factory=dict)
+    constraint_field: dict[str, np.ndarray] = field(default_factory=dict)
+
+    # ---------------------------------------------------------------- metrics
+    def rmse(self) -> float:
+        """Root-mean-square tracking error ``sqrt(mean_t ||y - r||^2)`` (units of ``y``)."""
+        if self.reference.size == 0 or np.all(np.isnan(self.reference)):
+            return float("nan")
+        err = np.sum((self.y - self.reference) ** 2, axis=1)
+        return float(np.sqrt(np.mean(err)))
+
+    def max_violation(self) -> float:
+        """Largest constraint value over the run; negative means strictly feasible throughout.
+
+        Returns ``-inf`` when the run has no constraint.
+        """
+        values = [a for a in (self.output_constraints, self.input_constraints) if a.size]
+        if not values:
+            return float("-inf")
+        return float(max(np.max(a) for a in values))
+
+    def truncated(self, n: int) -> Result:
+        """The first ``n`` samples (for a partial result)."""
+        kwargs = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in _ARRAYS:
+            kwargs[name] = kwargs[name][:n]
+        kwargs["meta"] = dict(self.meta, partial=True)
+        return Result(**kwargs)
+
+    def summary(self) -> dict[str, Any]:
+        """Metrics as a JSON-ready dict: rmse (m), max_violation, wall_s, samples."""
+        return {
+            "rmse": self.rmse(),
+            "max_violation": self.max_violation(),
+            "wall_s": self.meta.get("wall_s"),
+            "samples": int(self.times.size),
+        }
+
+    # ---------------------------------------------------------------- figures
+    def plot(self, path: str | os.PathLike | None = None, *, title: str | None = None) -> list[Any]:
+        """The paper's figures: trajectory with reference and moving constraint (Fig. 2), inputs
+        with their bounds (Fig. 3). Writes ``<path>_trajectory.png`` and ``<path>_inputs.png``
+        when ``path`` is given; returns the matplotlib figures."""
+        from . import plotting
+
+        return plotting.plot_result(self, path, title=title)
+
+    # ---------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write an ``.npz`` file atomically (temporary file in the same folder, then rename)."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        text = {
+            "output_labels": self.output_labels, "input_labels": self.input_labels,
+            "state_labels": self.state_labels, "input_names": self.input_names, "meta": self.meta,
+        }
+        payload["_json"] = np.array(json.dumps(text, default=_json_default))
+        for key, value in self.constraint_field.items():
+            payload[f"_field_{key}"] = np.asarray(value)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                np.savez(handle, **payload)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Result:
+        """Read a file written by :meth:`save`."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            arrays = {name: data[name] for name in _ARRAYS}
+            text = json.loads(str(data["_json"]))
+            cfield = {k[len("_field_"):]: data[k] for k in data.files if k.startswith("_field_")}
+        return cls(**arrays, **text, constraint_field=cfield)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)

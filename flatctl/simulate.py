@@ -1,0 +1,359 @@
+"""Closed-loop simulation: the vector field built once, integrated by CVODES or fixed-step RK4.
+
+Strict feasibility is checked at every output sample (and every RK4 step): the barrier law stays
+finite and flips sign past a boundary (MATH.md §1), so without this check a trajectory could leave
+the feasible set silently.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .cascade import Cascade, ClosedLoop
+from .errors import (
+    ConfigurationError,
+    ConstraintViolation,
+    InfeasibleStartError,
+    IntegrationError,
+    SingularityError,
+)
+from .result import Result
+
+__all__ = ["simulate", "Simulator"]
+
+_CVODES_CAUSES = {
+    "CV_TOO_MUCH_WORK": "too many internal steps: the closed loop is very stiff here; typically a "
+    "barrier that is already sharp (large c) as the trajectory first meets a constraint drives the "
+    "nominal input to 1e4-1e6 and the input layer loses authority. Lower c0 or rate, cap c with "
+    "c_max, raise the input gain, or use RelaxedLogBarrier",
+    "CV_CONV_FAILURE": "Newton iteration failures: the vector field is nearly singular (close to a "
+    "flatness singularity or a constraint boundary)",
+    "CV_ERR_FAILURE": "repeated error-test failures: the solution varies too fast (a boundary or a "
+    "singularity is being approached)",
+    "CV_TOO_CLOSE": "the output interval is too short",
+    "CV_RHSFUNC_FAIL": "the right-hand side failed (a NaN: a state left the domain of the maps)",
+    "CV_REPTD_RHSFUNC_ERR": "the right-hand side repeatedly returned NaN or Inf",
+}
+
+
+@dataclass
+class _Grid:
+    times: np.ndarray
+    chunk: int
+
+
+class Simulator:
+    """Integrates a cascade's closed loop; built once per (method, step, tolerances) and reused.
+
+    Parameters
+    ----------
+    cascade : Cascade
+    method : {"cvodes", "rk4"}
+    dt : float, optional
+        RK4 step (s); default 1e-3. For CVODES, the output sample spacing (default 1e-3, 1 kHz).
+    rtol, atol : float
+        CVODES tolerances.
+    max_num_steps : int
+        CVODES step budget per output chunk.
+    chunk : float
+        Length (s) of one integrator call; a failure keeps everything before its chunk.
+    """
+
+    def __init__(
+        self,
+        cascade: Cascade,
+        method: str = "cvodes",
+        dt: float | None = None,
+        rtol: float = 1e-8,
+        atol: float = 1e-10,
+        max_num_steps: int = 20000,
+        chunk: float = 1.0,
+    ) -> None:
+        if method not in ("cvodes", "rk4"):
+            raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
+        self.cascade, self.method = cascade, method
+        self.dt = 1e-3 if dt is None else float(dt)
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
+        self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
+        self.chunk_steps = max(1, int(round(chunk / self.dt)))
+        self.loop: ClosedLoop = cascade.closed_loop
+        self._steppers: dict[int, ca.Function] = {}
+
+    # ------------------------------------------------------------ integrators
+    def _stepper(self, n_steps: int) -> ca.Function:
+        """Function ``(X0, t0) -> X at t0 + dt, ..., t0 + n dt``, shape (nX, n)."""
+        if n_steps in self._steppers:
+            return self._steppers[n_steps]
+        rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
+        Xt = ca.SX.sym("Xt", nX + 1)
+        X, t = Xt[:nX], Xt[nX]
+        if self.method == "cvodes":
+            ode = ca.vertcat(rhs(X, t), 1)
+            grid = [h * (i + 1) for i in range(n_steps)]
+            opts = {"abstol": self.atol, "reltol": self.rtol, "max_num_steps": self.max_num_steps}
+            F = ca.integrator("closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts)
+            X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
+            out = F(x0=ca.vertcat(X0, t0))["xf"][:nX, :]
+            stepper = ca.Function(f"cvodes_{n_steps}", [X0, t0], [out], ["X0", "t0"], ["X"])
+        else:
+            k1 = rhs(X, t)
+            k2 = rhs(X + h / 2 * k1, t + h / 2)
+            k3 = rhs(X + h / 2 * k2, t + h / 2)
+            k4 = rhs(X + h * k3, t + h)
+            step = ca.Function("rk4_step", [Xt], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)], ["Xt"], ["Xt_next"])
+            roll = step.mapaccum("rk4_roll", n_steps)
+            X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
+            out = roll(ca.vertcat(X0, t0))[:nX, :]
+            stepper = ca.Function(f"rk4_{n_steps}", [X0, t0], [out], ["X0", "t0"], ["X"])
+        self._steppers[n_steps] = stepper
+        return stepper
+
+    # ------------------------------------------------------------ run
+    def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
+        """Simulate from plant state ``x0`` at ``t0`` to ``t_final`` (s); see :func:`simulate`."""
+        cascade, loop = self.cascade, self.loop
+        t0, t_final = float(t0), float(t_final)
+        if not (np.isfinite(t_final) and t_final > t0):
+            raise ConfigurationError(f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}")
+        x0 = cascade.system.check_state(x0, t0, "initial state")
+        start = _time.perf_counter()
+        X0 = cascade.initial_state(x0, t0)
+        if not np.all(np.isfinite(X0)):
+            raise InfeasibleStartError(f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}")
+        self._check_start(X0, t0)
+        n_total = int(round((t_final - t0) / self.dt))
+        blocks = [np.asarray(X0)[:, None]]
+        done, X, failure = 0, X0, None
+        while done < n_total:
+            n = min(self.chunk_steps, n_total - done)
+            tc = t0 + done * self.dt
+            try:
+                chunk = np.asarray(self._stepper(n)(X, tc))
+            except RuntimeError as exc:
+                failure = (tc, X, str(exc))
+                break
+            finite = np.all(np.isfinite(chunk), axis=0)
+            if not np.all(finite):
+                bad = int(np.argmin(finite))
+                blocks.append(chunk[:, :bad])
+                failure = (tc + (bad + 1) * self.dt, chunk[:, bad], "the state became NaN or Inf")
+                break
+            blocks.append(chunk)
+            X = chunk[:, -1]
+            done += n
+            if progress is not None:
+                progress(done / n_total)
+        states = np.hstack(blocks).T
+        times = t0 + self.dt * np.arange(states.shape[0])
+        integrate_s = _time.perf_counter() - start
+        result = self._result(times, states, integrate_s)
+        self._check_run(result)
+        if failure is not None:
+            tf, Xf, message = failure
+            raise IntegrationError(_integration_message(self.method, tf, Xf, message, loop),
+                                   time=tf, state=np.asarray(Xf), partial=result)
+        return result
+
+    def _check_start(self, X0: np.ndarray, t0: float) -> None:
+        sig = self.loop.signals.call({"X": X0, "t": t0})
+        g = np.asarray(sig["guards"]).reshape(-1)
+        labels = self.loop.guard_labels()
+        for i, value in enumerate(g):
+            if not value < 0:
+                kind, layer, label = labels[i]
+                raise InfeasibleStartError(
+                    f"the start is outside the {kind} constraint {label} of {layer} at t = {t0:g} s: "
+                    f"value {value:.6g} must be < 0 (x0 = {np.round(X0[: self.loop.n_plant], 6).tolist()})"
+                )
+
+    def _result(self, times: np.ndarray, states: np.ndarray, integrate_s: float) -> Result:
+        loop, cascade = self.loop, self.cascade
+        evaluate = loop.signals.map(times.size)
+        sig = {k: np.asarray(v).T for k, v in evaluate.call({"X": states.T, "t": times[None, :]}).items()}
+        n, m = loop.n_plant, cascade.system.n_inputs
+        outs = loop.info["output_layers"]
+        ins = loop.info["input_layers"]
+        nan_m = np.full((times.size, m), np.nan)
+
+        def pick(layers: list, key: str, width: int | None = None) -> np.ndarray:
+            cols = [sig[f"{layer.name}.{key}"] for layer in layers if f"{layer.name}.{key}" in sig]
+            if not cols:
+                return np.full((times.size, width), np.nan) if width is not None else np.zeros((times.size, 0))
+            return np.hstack(cols) if width is None else cols[0]
+
+        lower, upper = _box_bounds(ins, times, m)
+        result = Result(
+            times=times, states=states[:, :n], controller_states=states[:, n:],
+            y=sig["y"], reference=pick(outs, "reference", m), u=sig["u"], u_nominal=sig["u_nominal"] if outs else nan_m,
+            output_constraints=pick(outs, "constraints"), input_constraints=pick(ins, "constraints"),
+            c_output=pick(outs, "c", 1).reshape(-1), c_input=pick(ins, "c", 1).reshape(-1),
+            eta=pick(outs, "eta", cascade.system.order * m) if outs else np.zeros((times.size, 0)),
+            sigma=pick(ins, "sigma", m) if ins else np.zeros((times.size, 0)),
+            input_lower=lower, input_upper=upper,
+            output_labels=[lab for layer in outs for lab in layer.constraint_labels()],
+            input_labels=[lab for layer in ins for lab in layer.constraint_labels()],
+            state_labels=list(loop.state_labels), input_names=list(cascade.system.inputs),
+            meta={
+                "system": type(cascade.system).__name__, "controller": "IC-TVO", "method": self.method,
+                "dt": self.dt, "rtol": self.rtol, "atol": self.atol, "wall_s": integrate_s,
+                "regular": sig["regular"].tolist() if sig["regular"].size and sig["regular"].min() <= 0 else None,
+            },
+            constraint_field=_constraint_field(outs, sig["y"], times),
+        )
+        result.meta.pop("regular")
+        result._regular = sig["regular"]  # type: ignore[attr-defined]
+        result._guards = sig["guards"]  # type: ignore[attr-defined]
+        return result
+
+    def _check_run(self, result: Result) -> None:
+        """Raise at the first sample where a strict guard or regularity is lost."""
+        loop = self.loop
+        guards, regular = result._guards, result._regular  # type: ignore[attr-defined]
+        strict = np.array([not g.relaxed for g in loop.guards for _ in g.labels], dtype=bool)
+        bad_g = ~(guards[:, strict] < 0) if guards.size and strict.any() else np.zeros((guards.shape[0], 0), bool)
+        bad_r = ~(regular > 0) if regular.size else np.zeros((guards.shape[0], 0), bool)
+        first_g = int(np.argmax(bad_g.any(axis=1))) if bad_g.size and bad_g.any() else None
+        first_r = int(np.argmax(bad_r.any(axis=1))) if bad_r.size and bad_r.any() else None
+        if first_r is not None and (first_g is None or first_r <= first_g):
+            j = int(np.argmax(bad_r[first_r]))
+            t = float(result.times[first_r])
+            raise SingularityError(
+                f"the trajectory reached a singular region at t = {t:.4f} s: "
+                f"{loop.regular_labels[j]} = {regular[first_r, j]:.4g} must be > 0 "
+                f"(state {np.round(result.states[first_r], 5).tolist()})"
+            ) if first_r == 0 else _singular(loop, result, first_r, j)
+        if first_g is not None:
+            columns = np.flatnonzero(strict)
+            j = int(columns[np.argmax(bad_g[first_g])])
+            kind, layer, label = loop.guard_labels()[j]
+            t = float(result.times[first_g])
+            value = float(guards[first_g, j])
+            raise ConstraintViolation(
+                f"strict feasibility lost at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
+                f"{value:.4g} (must stay < 0); the barrier law stays finite past a boundary, so the "
+                "run is stopped here. Partial result attached.",
+                time=t, constraint=label, value=value, partial=result.truncated(first_g + 1),
+            )
+
+
+def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityError:
+    t = float(result.times[i])
+    err = SingularityError(
+        f"the trajectory reached a singular region at t = {t:.4f} s: {loop.regular_labels[j]} = "
+        f"{result._regular[i, j]:.4g} must be > 0 (state {np.round(result.states[i], 5).tolist()}). "  # type: ignore[attr-defined]
+        "Partial result attached."
+    )
+    err.time, err.partial = t, result.truncated(i)  # type: ignore[attr-defined]
+    return err
+
+
+def _integration_message(method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop) -> str:
+    flag = next((f for f in _CVODES_CAUSES if f in message), None)
+    cause = _CVODES_CAUSES.get(flag, "") if flag else ""
+    x = np.round(np.asarray(X, float)[: loop.n_plant], 6).tolist()
+    head = f"{method} failed near t = {t:.4f} s"
+    detail = f" ({flag}): {cause}" if flag else f": {message.strip().splitlines()[-1] if message.strip() else message}"
+    return f"{head}{detail}. Plant state {x}. Partial result attached."
+
+
+def _box_bounds(input_layers: list, times: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    lower = np.full((times.size, m), np.nan)
+    upper = np.full((times.size, m), np.nan)
+    for layer in input_layers:
+        for c in layer.constraints:
+            if hasattr(c, "lower") and hasattr(c, "upper") and not c.uses_state:
+                t = ca.SX.sym("t")
+                f = ca.Function("bounds", [t], [c.lower(t), c.upper(t)]).map(times.size)
+                lo, hi = f(times[None, :])
+                lower, upper = np.fmax(lower, np.asarray(lo).T), np.fmin(upper, np.asarray(hi).T)
+    return lower, upper
+
+
+def _constraint_field(output_layers: list, y: np.ndarray, times: np.ndarray) -> dict[str, np.ndarray]:
+    if not output_layers or y.shape[1] != 2 or not any(layer.constraints for layer in output_layers):
+        return {}
+    span = np.ptp(y, axis=0).max() if y.size else 1.0
+    pad = 0.5 * span + 0.5
+    xs = np.linspace(y[:, 0].min() - pad, y[:, 0].max() + pad, 81)
+    ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, 81)
+    gx, gy = np.meshgrid(xs, ys)
+    snap_times = np.linspace(times[0], times[-1], 6)
+    ysym, tsym = ca.SX.sym("y", 2), ca.SX.sym("t")
+    values = ca.vertcat(*[layer.constraint_values(ysym, tsym) for layer in output_layers])
+    f = ca.Function("field", [ysym, tsym], [values]).map(gx.size)
+    field = np.stack([
+        np.asarray(f(np.vstack([gx.ravel(), gy.ravel()]), np.full((1, gx.size), ts))).reshape(-1, *gx.shape)
+        for ts in snap_times
+    ])
+    return {"xs": xs, "ys": ys, "times": snap_times, "values": field}
+
+
+def simulate(
+    controller: Any,
+    x0: Any,
+    t_final: float,
+    *,
+    t0: float = 0.0,
+    method: str = "cvodes",
+    dt: float | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_num_steps: int = 20000,
+    progress: Any = None,
+) -> Result:
+    """Simulate a controller in closed loop with its plant.
+
+    Parameters
+    ----------
+    controller : Cascade or baseline
+        A :class:`~flatctl.cascade.Cascade`, or any object with a ``simulate(x0, t_final, ...)``
+        method returning a :class:`Result` (e.g. :class:`flatctl.baselines.NMPC`).
+    x0 : array_like, shape (n,)
+        Initial plant state.
+    t_final : float
+        Final time (s).
+    t0 : float
+        Initial time (s).
+    method : {"cvodes", "rk4"}
+        CVODES (adaptive BDF with AD Jacobians) or fixed-step RK4.
+    dt : float, optional
+        Output sample spacing for CVODES, step for RK4 (s); default 1e-3 (1 kHz).
+    rtol, atol : float
+        CVODES tolerances.
+    max_num_steps : int
+        CVODES step budget per one-second chunk.
+    progress : callable, optional
+        Called with the completed fraction in [0, 1].
+
+    Returns
+    -------
+    Result
+
+    Raises
+    ------
+    ConfigurationError
+        Wrong sizes, non-finite values, bad options.
+    InfeasibleStartError
+        The start violates an output or input constraint.
+    SingularityError
+        The start or the trajectory reaches a singular region of the flatness maps.
+    ConstraintViolation
+        A strict constraint reached 0 (``.time``, ``.constraint``, ``.value``, ``.partial``).
+    IntegrationError
+        The integrator failed (``.time``, ``.state``, ``.partial``).
+    """
+    if not isinstance(controller, Cascade):
+        if hasattr(controller, "simulate"):
+            return controller.simulate(x0, t_final, t0=t0, dt=dt, progress=progress)
+        raise ConfigurationError(f"simulate: {controller!r} is neither a Cascade nor a baseline")
+    cache = controller.__dict__.setdefault("_simulators", {})
+    key = (method, dt, rtol, atol, max_num_steps)
+    if key not in cache:
+        cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps)
+    return cache[key].run(x0, t_final, t0, progress)
