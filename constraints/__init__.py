@@ -1,0 +1,32 @@
+"""Bundled constraint plug-ins ``f(signal, t[, x]) <= 0``, each convex in the signal.
+
+Every parameter that may vary in time is a number, an array or a callable of the CasADi time
+symbol (:func:`flatctl.as_time_function`). The classes register under the entry-point group
+``flatctl.constraints`` exactly as a third party's would, so ``flatctl.load_constraint("box",
+lower=..., upper=...)`` and a direct import give the same object.
+
+- :class:`HalfSpace`: ``normal . s + offset(t) <= 0``.
+- :class:`Box`: ``lower(t) <= s <= upper(t)`` elementwise.
+- :class:`Ball`: keep-in ball ``||s - c(t)||^2 <= r(t)^2``.
+- :class:`Polytope`: ``A s <= b(t)``.
+- :class:`NormBound`: ``||s - center|| <= radius(t)``.
+- :class:`SpeedLimit`, :class:`ThrustLimit`: state limits as control-barrier-function input
+  constraints (state-dependent; input layer only).
+"""
+
+from .ball import Ball
+from .box import Box
+from .halfspace import HalfSpace
+from .norm import NormBound
+from .polytope import Polytope
+from .state_limits import SpeedLimit, ThrustLimit
+
+__all__ = [
+    "Ball",
+    "Box",
+    "HalfSpace",
+    "NormBound",
+    "Polytope",
+    "SpeedLimit",
+    "ThrustLimit",
+]

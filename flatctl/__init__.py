@@ -7,6 +7,7 @@ are ODEs built symbolically with CasADi; no solver runs at deployment.
 """
 
 from .barrier import LogBarrier, RelaxedLogBarrier
+from .cascade import Cascade, CascadeBuilder
 from .constraint import Constraint
 from .cost import Cost, Tracking
 from .errors import (
@@ -24,8 +25,12 @@ from .errors import (
     SingularityError,
     UnknownPluginError,
 )
+from .layers import InputTVO, Layer, OutputTVO
 from .reference import ConstantReference, Reference, SplineReference
 from .registry import available_constraints, available_systems, load_constraint, load_system
+from .result import Result
+from .scenario import Scenario, bundled_scenario, load_scenario
+from .simulate import simulate
 from .system import FlatSystem
 from .timevarying import TimeVarying, as_time_function
 
@@ -33,6 +38,16 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AlgebraicLoopError",
+    "Cascade",
+    "CascadeBuilder",
+    "InputTVO",
+    "Layer",
+    "OutputTVO",
+    "Result",
+    "Scenario",
+    "bundled_scenario",
+    "load_scenario",
+    "simulate",
     "ConfigurationError",
     "ConstantReference",
     "Constraint",

@@ -177,7 +177,12 @@ class FlatSystem(ABC):
         xr = self._column(xr, n, "reverse(z, v)[0] (x)")
         ur = self._column(ur, m, "reverse(z, v)[1] (u)")
         reg = self.regular(x)
-        reg = ca.SX(0, 1) if reg is None else ca.vec(ca.SX(reg) if not isinstance(reg, ca.SX) else reg)
+        if reg is None:
+            reg = ca.SX(0, 1)
+        elif isinstance(reg, (list, tuple)):
+            reg = ca.vec(ca.vertcat(*reg))
+        else:
+            reg = ca.vec(ca.SX(reg) if not isinstance(reg, ca.SX) else reg)
         return {
             "dynamics": ca.Function("dynamics", [x, u], [xdot], ["x", "u"], ["xdot"]),
             "flat_state": ca.Function("flat_state", [x], [zf], ["x"], ["z"]),
@@ -204,6 +209,8 @@ class FlatSystem(ABC):
         x : array_like, shape (n,)
         t : float
             Time (s), for the message.
+        what : str
+            What the state is, for the message (e.g. ``"initial state"``).
 
         Returns
         -------
@@ -239,9 +246,10 @@ class FlatSystem(ABC):
 
         At each sample ``(z, v)`` from :meth:`sample_flat` (kept when ``regular`` holds) with
         ``(x, u) = reverse(z, v)``, checks, in order: the round trips
-        ``forward(reverse(z, v)) == (z, v)`` and ``reverse(forward(x, u)) == (x, u)``; that ``z``
-        does not depend on ``u`` (zero Jacobian); that ``dz/dt`` along ``dynamics`` is the Brunovsky
-        chain ``(z_1, ..., z_{k-1}, v)``; that ``dynamics`` is affine in ``u``.
+        ``forward(reverse(z, v)) == (z, v)`` and ``reverse(forward(x, u)) == (x, u)``; that ``dz/dt``
+        along ``dynamics`` is the Brunovsky chain ``(z_1, ..., z_{k-1}, v)``; that ``dynamics`` is
+        affine in ``u``. That ``z`` does not depend on ``u`` is checked structurally (exactly) when
+        :attr:`functions` is first built, which every check uses.
 
         Parameters
         ----------
@@ -262,9 +270,7 @@ class FlatSystem(ABC):
         x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
         xdot = f["dynamics"](x, u)
         zx = f["flat_state"](x)
-        chain = ca.Function(
-            "chain", [x, u], [ca.jtimes(zx, x, xdot), ca.jacobian(zx, u), ca.jacobian(xdot, u)]
-        )
+        chain = ca.Function("chain", [x, u], [ca.jtimes(zx, x, xdot), ca.jacobian(xdot, u)])
         rng = np.random.default_rng(seed)
         name = type(self).__name__
         checked, attempts = 0, 0
@@ -290,12 +296,11 @@ class FlatSystem(ABC):
             xr = np.asarray(f["state_from_flat"](zf)).reshape(-1)
             ur = np.asarray(f["input_from_flat"](zf, vf)).reshape(-1)
             self._expect("reverse(forward(x, u)) == (x, u)", np.r_[xr, ur], np.r_[x0, u0], sample, tol)
-            zdot, dz_du, g0 = (np.asarray(a) for a in chain(x0, u0))
-            self._expect("z does not depend on u", dz_du.reshape(-1), np.zeros(dz_du.size), sample, tol)
+            zdot, g0 = (np.asarray(a) for a in chain(x0, u0))
             brunovsky = np.r_[z0[m:], v0]
             self._expect("dz/dt along dynamics is the Brunovsky chain", zdot.reshape(-1), brunovsky, sample, 1e3 * tol)
             u1 = u0 + rng.normal(size=m)
-            g1 = np.asarray(chain(x0, u1)[2])
+            g1 = np.asarray(chain(x0, u1)[1])
             self._expect("dynamics is control-affine (dxdot/du independent of u)", g1.reshape(-1), g0.reshape(-1), sample, tol)
             checked += 1
 

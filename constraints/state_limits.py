@@ -1,0 +1,373 @@
+"""State-dependent input constraints in control-barrier-function form (WMR.md, "Speed limits").
+
+A limit on a *state* (the WMR's speed, the quadrotor's thrust) is not an input set, but it becomes
+one through a control barrier function (CBF): with ``h(x, t) >= 0`` the state limit, an input
+inequality that enforces ``hdot >= -lam h`` (relative degree 1) or ``hddot + 2 lam hdot + lam^2 h
+>= 0`` (relative degree 2, an exponential CBF with a double pole at ``-lam``) keeps ``h >= 0`` along
+the closed loop. Each inequality is affine in the input, so convex, and depends on the plant state
+``x``: the input layer takes its total time derivative along the closed loop by AD (M9).
+
+Time derivatives of the limits are taken by CasADi AD of the time-varying parameter; at a numeric
+time they come from a :class:`casadi.Function` of a time symbol.
+"""
+
+from __future__ import annotations
+
+import operator
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from flatctl.constraint import Constraint
+from flatctl.errors import ConfigurationError
+from flatctl.timevarying import TimeLike, TimeVarying
+
+__all__ = ["SpeedLimit", "ThrustLimit"]
+
+
+def _column(value: Any) -> Any:
+    """A signal or state as a CasADi column (symbols pass through, numbers become a DM)."""
+    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+        return ca.vec(value)
+    return ca.DM(np.asarray(value, dtype=float).reshape(-1))
+
+
+def _index(value: Any, name: str, owner: str) -> int:
+    try:
+        index = operator.index(value)
+    except TypeError:
+        raise ConfigurationError(f"{owner}: {name} must be an integer, got {value!r}") from None
+    if index < 0:
+        raise ConfigurationError(f"{owner}: {name} must be >= 0, got {index}")
+    return index
+
+
+def _gain(value: Any, owner: str) -> float:
+    gain = float(value)
+    if not (np.isfinite(gain) and gain > 0):
+        raise ConfigurationError(f"{owner}: gain must be positive and finite (1/s), got {gain}")
+    return gain
+
+
+def _scalar(param: TimeVarying, owner: str) -> TimeVarying:
+    if param.size != 1:
+        raise ConfigurationError(
+            f"{owner}: {param.name} must be a scalar (or a callable returning one), got size "
+            f"{param.size}"
+        )
+    return param
+
+
+class _Derivatives:
+    """``[p(t), p'(t), ..., p^(order)(t)]`` of a scalar time-varying parameter, by AD.
+
+    A symbolic time (an SX/MX symbol) is differentiated directly, so later AD by the layers sees a
+    plain expression; a number or a compound expression goes through a cached Function.
+    """
+
+    def __init__(self, param: TimeVarying, order: int) -> None:
+        self.param, self.order = param, order
+        self._function: ca.Function | None = None
+
+    def __call__(self, t: Any) -> list[Any]:
+        if self.param.is_constant:
+            return [self.param(t)] + [ca.DM(0.0)] * self.order
+        if isinstance(t, (ca.SX, ca.MX)) and t.is_symbolic():
+            values = [type(t)(self.param(t))]
+            for _ in range(self.order):
+                values.append(ca.jacobian(values[-1], t))
+            return values
+        if self._function is None:
+            tau = ca.SX.sym("t")
+            exprs = [ca.SX(self.param(tau))]
+            for _ in range(self.order):
+                exprs.append(ca.jacobian(exprs[-1], tau))
+            names = [f"d{j}" for j in range(self.order + 1)]
+            self._function = ca.Function(
+                self.param.name.replace(".", "_"), [tau], exprs, ["t"], names
+            )
+        return list(self._function.call([t]))
+
+
+class SpeedLimit(Constraint):
+    """Speed limits ``s_min(t) <= s <= s_max(t)`` of the WMR as CBF input constraints.
+
+    For the wheeled mobile robot (state ``(px, py, th, s)``, input ``(a, w)``, ``sdot = a``) the
+    speed has relative degree 1 with respect to the acceleration ``a``.
+
+    Parameters
+    ----------
+    s_min : float or callable, optional
+        Lower speed limit ``s_min(t)`` (m/s); ``None`` for no lower limit.
+    s_max : float or callable, optional
+        Upper speed limit ``s_max(t)`` (m/s); ``None`` for no upper limit. At least one of the two
+        must be given.
+    gain : float
+        CBF gain ``lam > 0`` (1/s): how fast the speed may approach a limit (``h`` decays at most
+        like ``exp(-lam t)``).
+    speed_index : int
+        Index of the speed ``s`` in the plant state ``x`` (default 3).
+    accel_index : int
+        Index of the acceleration ``a`` in the input signal (default 0).
+
+    Raises
+    ------
+    ConfigurationError
+        If neither limit is given, a limit is not a scalar or not finite, constant limits have
+        ``s_min >= s_max``, the gain is not positive and finite, or an index is negative (or, at
+        evaluation, out of range of the signal or state).
+
+    Notes
+    -----
+    With ``h+ = s_max(t) - s`` and ``hdot+ >= -lam h+`` (WMR.md):
+
+    ``f_max(a, x, t) = a - s_max'(t) - lam (s_max(t) - s) <= 0``
+
+    and with ``h- = s - s_min(t)``:
+
+    ``f_min(a, x, t) = -a + s_min'(t) - lam (s - s_min(t)) <= 0``.
+
+    Both are affine in the input (convex). If the speed starts within its limits it stays there
+    (forward invariance of ``h >= 0``); the input layer must start strictly inside, i.e. with
+    ``f < 0``. The WMR is singular at ``s = 0``, so a lower limit ``s_min > 0`` also keeps the
+    flatness maps regular. The values have units of acceleration (m/s^2).
+    ``s_max'`` is computed by AD of the parameter.
+
+    Examples
+    --------
+    >>> limit = SpeedLimit(s_max=1.2, gain=5.0)
+    >>> round(float(limit([0.5, 0.0], 0.0, [0.0, 0.0, 0.0, 1.0])), 12)
+    -0.5
+    """
+
+    uses_state = True
+
+    def __init__(
+        self,
+        s_min: TimeLike | TimeVarying | None = None,
+        s_max: TimeLike | TimeVarying | None = None,
+        gain: float = 1.0,
+        speed_index: int = 3,
+        accel_index: int = 0,
+    ) -> None:
+        owner = "SpeedLimit"
+        if s_min is None and s_max is None:
+            raise ConfigurationError("SpeedLimit: give s_max, s_min or both")
+        self.gain = _gain(gain, owner)
+        self.speed_index = _index(speed_index, "speed_index", owner)
+        self.accel_index = _index(accel_index, "accel_index", owner)
+        self.s_max = (
+            None if s_max is None else _scalar(self.parameter(s_max, "SpeedLimit.s_max"), owner)
+        )
+        self.s_min = (
+            None if s_min is None else _scalar(self.parameter(s_min, "SpeedLimit.s_min"), owner)
+        )
+        if (
+            self.s_min is not None and self.s_max is not None
+            and self.s_min.is_constant and self.s_max.is_constant
+            and not self.s_min.numeric(0.0)[0] < self.s_max.numeric(0.0)[0]
+        ):
+            raise ConfigurationError(
+                f"SpeedLimit: need s_min < s_max, got s_min = {self.s_min.numeric(0.0)[0]:g}, "
+                f"s_max = {self.s_max.numeric(0.0)[0]:g} m/s"
+            )
+        self._d_max = None if self.s_max is None else _Derivatives(self.s_max, 1)
+        self._d_min = None if self.s_min is None else _Derivatives(self.s_min, 1)
+
+    @property
+    def size(self) -> int:
+        """One inequality per given limit: the upper one first."""
+        return int(self.s_max is not None) + int(self.s_min is not None)
+
+    def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
+        """CBF values ``[f_max; f_min]`` (those given), shape ``(size, 1)``, in m/s^2.
+
+        Parameters
+        ----------
+        signal : CasADi column or array_like
+            The input, with the acceleration ``a`` (m/s^2) at :attr:`accel_index`.
+        t : float or CasADi scalar
+            Time (s).
+        x : CasADi column or array_like
+            The plant state, with the speed ``s`` (m/s) at :attr:`speed_index`.
+        """
+        u, state = _column(signal), _column(x)
+        if u.numel() <= self.accel_index:
+            raise ConfigurationError(
+                f"SpeedLimit: accel_index {self.accel_index} is out of range of an input of size "
+                f"{u.numel()}"
+            )
+        if state.numel() <= self.speed_index:
+            raise ConfigurationError(
+                f"SpeedLimit: speed_index {self.speed_index} is out of range of a state of size "
+                f"{state.numel()}"
+            )
+        a, s = u[self.accel_index], state[self.speed_index]
+        rows = []
+        if self._d_max is not None:
+            s_max, s_max_dot = self._d_max(t)
+            rows.append(a - s_max_dot - self.gain * (s_max - s))
+        if self._d_min is not None:
+            s_min, s_min_dot = self._d_min(t)
+            rows.append(-a + s_min_dot - self.gain * (s - s_min))
+        return ca.vertcat(*rows)
+
+    def labels(self) -> tuple[str, ...]:
+        """``SpeedLimit.max`` and/or ``SpeedLimit.min``."""
+        return tuple(
+            name for name, p in (("SpeedLimit.max", self.s_max), ("SpeedLimit.min", self.s_min))
+            if p is not None
+        )
+
+    def __repr__(self) -> str:
+        def kind(p: TimeVarying | None) -> str:
+            if p is None:
+                return "None"
+            return f"{p.numeric(0.0)[0]:g}" if p.is_constant else "callable"
+
+        return f"SpeedLimit(s_min={kind(self.s_min)}, s_max={kind(self.s_max)}, gain={self.gain:g})"
+
+
+class ThrustLimit(Constraint):
+    """Thrust limits ``T_min(t) <= T <= T_max(t)`` of the planar quadrotor (second-order CBF).
+
+    For the planar quadrotor with dynamic extension (state
+    ``(x, z, th, xdot, zdot, thdot, T, Tdot)``, input ``(Tddot, tau)``, MATH.md §5) the thrust has
+    relative degree 2 with respect to ``Tddot``.
+
+    Parameters
+    ----------
+    T_min : float or callable
+        Lower thrust limit ``T_min(t) > 0`` (N). Must be positive: the flatness maps are singular
+        at ``T = 0``.
+    T_max : float or callable
+        Upper thrust limit ``T_max(t)`` (N).
+    gain : float
+        CBF gain ``lam > 0`` (1/s): both poles of the barrier dynamics sit at ``-lam``.
+    thrust_index : int
+        Index of ``T`` in the plant state (default 6).
+    thrust_rate_index : int
+        Index of ``Tdot`` in the plant state (default 7).
+    input_index : int
+        Index of ``Tddot`` in the input signal (default 0).
+
+    Raises
+    ------
+    ConfigurationError
+        If a limit is not a scalar or not finite, a constant ``T_min`` is not positive, constant
+        limits have ``T_min >= T_max``, the gain is not positive and finite, an index is negative,
+        the two state indices coincide, or (at evaluation) an index is out of range.
+
+    Notes
+    -----
+    Exponential CBF for ``h+ = T_max(t) - T``: ``hddot + 2 lam hdot + lam^2 h >= 0``, i.e.
+
+    ``f_max = Tddot - T_max'' + 2 lam (Tdot - T_max') - lam^2 (T_max - T) <= 0``,
+
+    and for ``h- = T - T_min(t)``:
+
+    ``f_min = -Tddot + T_min'' - 2 lam (Tdot - T_min') - lam^2 (T - T_min) <= 0``.
+
+    With ``psi = hdot + lam h``, the condition reads ``psidot + lam psi >= 0``; so ``h >= 0`` is
+    kept for all time when it holds at the start together with ``hdot(0) + lam h(0) >= 0`` (the
+    thrust must not start moving towards a limit too fast). The values have units of N/s^2;
+    ``T'`` and ``T''`` of the limits are computed by AD of the parameters.
+
+    Examples
+    --------
+    >>> limit = ThrustLimit(T_min=1.0, T_max=20.0, gain=4.0)
+    >>> limit.labels()
+    ('ThrustLimit.max', 'ThrustLimit.min')
+    """
+
+    uses_state = True
+
+    def __init__(
+        self,
+        T_min: TimeLike | TimeVarying,
+        T_max: TimeLike | TimeVarying,
+        gain: float,
+        thrust_index: int = 6,
+        thrust_rate_index: int = 7,
+        input_index: int = 0,
+    ) -> None:
+        owner = "ThrustLimit"
+        self.gain = _gain(gain, owner)
+        self.thrust_index = _index(thrust_index, "thrust_index", owner)
+        self.thrust_rate_index = _index(thrust_rate_index, "thrust_rate_index", owner)
+        self.input_index = _index(input_index, "input_index", owner)
+        if self.thrust_index == self.thrust_rate_index:
+            raise ConfigurationError(
+                f"ThrustLimit: thrust_index and thrust_rate_index must differ, both are "
+                f"{self.thrust_index}"
+            )
+        self.T_min = _scalar(self.parameter(T_min, "ThrustLimit.T_min"), owner)
+        self.T_max = _scalar(self.parameter(T_max, "ThrustLimit.T_max"), owner)
+        if self.T_min.is_constant and not self.T_min.numeric(0.0)[0] > 0:
+            raise ConfigurationError(
+                f"ThrustLimit: T_min must be positive (the quadrotor is singular at T = 0), got "
+                f"{self.T_min.numeric(0.0)[0]:g} N"
+            )
+        if (
+            self.T_min.is_constant and self.T_max.is_constant
+            and not self.T_min.numeric(0.0)[0] < self.T_max.numeric(0.0)[0]
+        ):
+            raise ConfigurationError(
+                f"ThrustLimit: need T_min < T_max, got T_min = {self.T_min.numeric(0.0)[0]:g}, "
+                f"T_max = {self.T_max.numeric(0.0)[0]:g} N"
+            )
+        self._d_max = _Derivatives(self.T_max, 2)
+        self._d_min = _Derivatives(self.T_min, 2)
+
+    @property
+    def size(self) -> int:
+        """Two inequalities: upper, then lower."""
+        return 2
+
+    def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
+        """CBF values ``[f_max; f_min]``, shape ``(2, 1)``, in N/s^2.
+
+        Parameters
+        ----------
+        signal : CasADi column or array_like
+            The input, with ``Tddot`` (N/s^2) at :attr:`input_index`.
+        t : float or CasADi scalar
+            Time (s).
+        x : CasADi column or array_like
+            The plant state, with ``T`` (N) and ``Tdot`` (N/s) at :attr:`thrust_index` and
+            :attr:`thrust_rate_index`.
+        """
+        u, state = _column(signal), _column(x)
+        if u.numel() <= self.input_index:
+            raise ConfigurationError(
+                f"ThrustLimit: input_index {self.input_index} is out of range of an input of size "
+                f"{u.numel()}"
+            )
+        needed = max(self.thrust_index, self.thrust_rate_index)
+        if state.numel() <= needed:
+            raise ConfigurationError(
+                f"ThrustLimit: state index {needed} is out of range of a state of size "
+                f"{state.numel()}"
+            )
+        tddot = u[self.input_index]
+        thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
+        lam = self.gain
+        hi, hi_dot, hi_ddot = self._d_max(t)
+        lo, lo_dot, lo_ddot = self._d_min(t)
+        upper = tddot - hi_ddot + 2 * lam * (rate - hi_dot) - lam**2 * (hi - thrust)
+        lower = -tddot + lo_ddot - 2 * lam * (rate - lo_dot) - lam**2 * (thrust - lo)
+        return ca.vertcat(upper, lower)
+
+    def labels(self) -> tuple[str, ...]:
+        """``("ThrustLimit.max", "ThrustLimit.min")``."""
+        return ("ThrustLimit.max", "ThrustLimit.min")
+
+    def __repr__(self) -> str:
+        def kind(p: TimeVarying) -> str:
+            return f"{p.numeric(0.0)[0]:g}" if p.is_constant else "callable"
+
+        return (
+            f"ThrustLimit(T_min={kind(self.T_min)}, T_max={kind(self.T_max)}, "
+            f"gain={self.gain:g})"
+        )

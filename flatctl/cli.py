@@ -1,0 +1,167 @@
+"""Command line: ``flatctl demo | run | compare | bench | list | campaign``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FlatctlError
+
+__all__ = ["main"]
+
+
+def _progress(label: str) -> Any:
+    if not sys.stderr.isatty():
+        return None
+    state = {"last": -1}
+
+    def report(fraction: float) -> None:
+        pct = int(100 * fraction)
+        if pct // 5 != state["last"]:
+            state["last"] = pct // 5
+            print(f"\r{label}: {pct:3d} %", end="" if pct < 100 else "\n", file=sys.stderr, flush=True)
+
+    return report
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+    tmp.replace(path)
+
+
+def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[str, Any]:
+    """Run a scenario with IC-TVO; write figures and ``metrics.json`` into ``out``."""
+    from .plotting import plot_result
+    from .scenario import load_scenario
+    from .simulate import simulate
+
+    scenario = load_scenario(path)
+    build_start = time.perf_counter()
+    loop = scenario.cascade.closed_loop
+    build_s = time.perf_counter() - build_start
+    result = simulate(scenario.cascade, scenario.x0, scenario.t_final, progress=None if quiet else _progress(scenario.name), **scenario.simulation)
+    start = time.perf_counter()
+    simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+    wall = time.perf_counter() - start
+    out.mkdir(parents=True, exist_ok=True)
+    figs = plot_result(result, out / scenario.name, title=f"{scenario.name}: IC-TVO")
+    nominal_crosses = _nominal_crosses_bounds(result)
+    metrics = {
+        "scenario": scenario.name,
+        "system": type(scenario.system).__name__,
+        "rmse": result.rmse(),
+        "max_violation": result.max_violation(),
+        "max_output_constraint": float(result.output_constraints.max()) if result.output_constraints.size else None,
+        "max_input_constraint": float(result.input_constraints.max()) if result.input_constraints.size else None,
+        "wall_s": wall,
+        "build_s": build_s,
+        "closed_loop_states": loop.n_states,
+        "nominal_input_crosses_bounds": nominal_crosses,
+        "figures": [str(f.saved_path) for f in figs],
+        "result": str(result.save(out / f"{scenario.name}.npz")),
+    }
+    _write_json(out / f"{scenario.name}_metrics.json", metrics)
+    metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
+    return metrics
+
+
+def _nominal_crosses_bounds(result: Any) -> bool:
+    lo, hi, ur = result.input_lower, result.input_upper, result.u_nominal
+    with np.errstate(invalid="ignore"):
+        return bool(np.any(ur < lo) or np.any(ur > hi))
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    print(f"scenario        {m['scenario']} ({m['system']})")
+    print(f"RMSE            {m['rmse']:.4f} m")
+    print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
+    print(f"wall time       {1e3 * m['wall_s']:.2f} ms for the whole run (build {1e3 * m['build_s']:.0f} ms, once)")
+    print(f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}")
+    for f in m["figures"]:
+        print(f"figure          {f}")
+    print(f"metrics         {m['metrics_file']}")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .scenario import bundled_scenario
+
+    metrics = run_scenario(bundled_scenario("wmr_paper"), Path(args.out), quiet=args.quiet)
+    _print_metrics(metrics)
+    return 0 if metrics["max_violation"] < 0 else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    metrics = run_scenario(args.scenario, Path(args.out), quiet=args.quiet)
+    _print_metrics(metrics)
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from .registry import available_constraints, available_systems, load_system, plugin_class, CONSTRAINTS_GROUP
+    from .scenario import bundled_scenarios
+
+    print("systems (entry-point group flatctl.systems):")
+    for name in available_systems():
+        system = load_system(name)
+        status = ""
+        if args.verify:
+            system.verify(n_samples=args.samples)
+            status = "  verify: ok"
+        print(f"  {name:<18} order {system.order}  states {', '.join(system.states)}  inputs {', '.join(system.inputs)}{status}")
+    print("constraints (entry-point group flatctl.constraints):")
+    for name in available_constraints():
+        cls = plugin_class(CONSTRAINTS_GROUP, name)
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        print(f"  {name:<18} {cls.__name__}: {doc}")
+    print("bundled scenarios: " + ", ".join(bundled_scenarios()))
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="flatctl", description="IC-TVO control of differentially flat robots")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="run the paper's WMR experiment; write figures and metrics")
+    p.add_argument("--out", default="flatctl-out", help="output folder (default ./flatctl-out)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_demo)
+    p = sub.add_parser("run", help="run a scenario file with IC-TVO")
+    p.add_argument("scenario")
+    p.add_argument("--out", default="flatctl-out")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_run)
+    p = sub.add_parser("list", help="list registered systems, constraints and scenarios")
+    p.add_argument("--verify", action="store_true", help="run each system's flatness check")
+    p.add_argument("--samples", type=int, default=20)
+    p.set_defaults(func=cmd_list)
+    _add_optional_commands(sub)
+    return parser
+
+
+def _add_optional_commands(sub: Any) -> None:
+    try:
+        from . import cli_compare
+    except ImportError:
+        return
+    cli_compare.add_commands(sub)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``flatctl`` command."""
+    args = _parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FlatctlError as exc:
+        print(f"flatctl: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

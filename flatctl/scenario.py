@@ -1,0 +1,262 @@
+"""TOML scenario files -> system, layers, cascade and run settings (validated field by field).
+
+A scenario names a registered system, its start, the reference, the output and input layers
+with their constraints (registered constraint plug-ins; time-varying values as expressions of
+``t``), the run settings and, optionally, the NMPC baseline. See ``scenarios/*.toml``.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .barrier import LogBarrier, RelaxedLogBarrier
+from .cascade import Cascade
+from .cost import Tracking
+from .errors import ConfigurationError, FlatctlError, ScenarioError
+from .layers import InputTVO, OutputTVO
+from .reference import SplineReference
+from .registry import load_constraint, load_system
+from .expressions import parse_time_parameter
+
+__all__ = ["Scenario", "load_scenario", "bundled_scenario", "bundled_scenarios"]
+
+_SECTIONS = {
+    "name": None, "description": None, "system": {"name", "params"},
+    "initial": {"state"},
+    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps"},
+    "reference": {"times", "points", "degree"},
+    "cost": {"weight"},
+    "output_layer": {"c0", "rate", "c_max", "poles", "coefficients", "constraints", "barrier", "delta", "degree"},
+    "input_layer": {"c0", "rate", "c_max", "gain", "constraints", "barrier", "delta", "degree", "initial"},
+    "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
+}
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: the objects and the run settings.
+
+    Attributes
+    ----------
+    name : str
+    system : FlatSystem
+    cascade : Cascade
+    x0 : ndarray, shape (n,)
+        Initial plant state.
+    t_final : float
+        Run length (s).
+    simulation : dict
+        Keyword arguments for :func:`flatctl.simulate`.
+    cost : Tracking
+    output_constraints, input_constraints : list of Constraint
+    nmpc : dict
+        Settings of the NMPC baseline.
+    path : str
+    """
+
+    name: str
+    description: str
+    system: Any
+    cascade: Cascade
+    x0: np.ndarray
+    t_final: float
+    simulation: dict[str, Any]
+    cost: Tracking
+    output_constraints: list[Any]
+    input_constraints: list[Any]
+    nmpc: dict[str, Any] = field(default_factory=dict)
+    path: str = ""
+
+
+def _line_of(text: str, section: str | None, key: str) -> int | None:
+    lines = text.splitlines()
+    start = 0
+    if section:
+        pattern = re.compile(rf"^\s*\[\[?\s*{re.escape(section)}(\.[^\]]*)?\s*\]\]?\s*$")
+        hits = [i for i, line in enumerate(lines) if pattern.match(line)]
+        if hits:
+            start = hits[0]
+    key_re = re.compile(rf"^\s*{re.escape(key)}\s*=")
+    for i in range(start, len(lines)):
+        if key_re.match(lines[i]) or (not section and lines[i].strip().startswith(f"[{key}")):
+            return i + 1
+    return start + 1 if section else None
+
+
+class _Reader:
+    def __init__(self, text: str, path: str) -> None:
+        self.text, self.path = text, path
+
+    def fail(self, section: str | None, key: str, message: str) -> ScenarioError:
+        line = _line_of(self.text, section, key)
+        where = f"{self.path}:{line}" if line else self.path
+        field_name = f"{section}.{key}" if section else key
+        return ScenarioError(f"{where}: field {field_name!r}: {message}")
+
+    def get(self, data: dict, section: str, key: str, kind: Any = None, default: Any = ..., check: Any = None) -> Any:
+        if key not in data:
+            if default is ...:
+                raise self.fail(section, key, "is required")
+            return default
+        value = data[key]
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise self.fail(section, key, f"must be a finite number, got {value!r}")
+            value = float(value)
+        elif kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self.fail(section, key, f"must be an integer, got {value!r}")
+        elif kind == "vector":
+            try:
+                value = np.asarray(value, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise self.fail(section, key, f"must be a list of numbers, got {value!r}") from None
+            if not np.all(np.isfinite(value)):
+                raise self.fail(section, key, f"must be finite, got {value.tolist()}")
+        elif kind is str and not isinstance(value, str):
+            raise self.fail(section, key, f"must be a string, got {value!r}")
+        if check is not None:
+            problem = check(value)
+            if problem:
+                raise self.fail(section, key, problem)
+        return value
+
+
+def _barrier(reader: _Reader, data: dict, section: str, defaults: tuple[float, float]) -> LogBarrier:
+    c0 = reader.get(data, section, "c0", float, defaults[0], lambda v: None if v > 0 else "must be > 0")
+    rate = reader.get(data, section, "rate", float, defaults[1], lambda v: None if v >= 0 else "must be >= 0")
+    c_max = reader.get(data, section, "c_max", float, None)
+    kind = reader.get(data, section, "barrier", str, "log", lambda v: None if v in ("log", "relaxed") else "must be 'log' or 'relaxed'")
+    if kind == "relaxed":
+        delta = reader.get(data, section, "delta", float, 1e-2)
+        degree = reader.get(data, section, "degree", int, 4)
+        return RelaxedLogBarrier(c0, rate, delta=delta, degree=degree, c_max=c_max)
+    return LogBarrier(c0, rate, c_max=c_max)
+
+
+def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
+    if not isinstance(items, list):
+        raise reader.fail(section, "constraints", "must be an array of tables [[...constraints]]")
+    out = []
+    for item in items:
+        if not isinstance(item, dict) or "type" not in item:
+            raise reader.fail(f"{section}.constraints", "type", "each constraint needs a 'type' (a registered constraint name)")
+        params = {k: parse_time_parameter(v) for k, v in item.items() if k != "type"}
+        try:
+            out.append(load_constraint(item["type"], **params))
+        except FlatctlError as exc:
+            raise reader.fail(f"{section}.constraints", "type", f"{item['type']}: {exc}") from exc
+    return out
+
+
+def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
+    """Build a :class:`Scenario` from TOML text.
+
+    Raises
+    ------
+    ScenarioError
+        Malformed TOML (the line from the parser), an unknown section or field, a missing or
+        ill-typed field (its line), or objects that refuse their parameters.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML: {exc}") from exc
+    reader = _Reader(text, path)
+    for key, value in data.items():
+        if key not in _SECTIONS:
+            raise reader.fail(None, key, f"unknown section; known: {sorted(_SECTIONS)}")
+        allowed = _SECTIONS[key]
+        if allowed is not None and isinstance(value, dict):
+            for sub in value:
+                if sub not in allowed:
+                    raise reader.fail(key, sub, f"unknown field; known: {sorted(allowed)}")
+    sys_data = reader.get(data, "", "system", dict)
+    sys_name = reader.get(sys_data, "system", "name", str)
+    try:
+        system = load_system(sys_name, **sys_data.get("params", {}))
+    except FlatctlError as exc:
+        raise reader.fail("system", "name", str(exc)) from exc
+    init = reader.get(data, "", "initial", dict)
+    x0 = reader.get(init, "initial", "state", "vector", check=lambda v: None if v.size == system.n_states else f"needs {system.n_states} entries {system.states}, got {v.size}")
+    sim = data.get("simulation", {})
+    t_final = reader.get(sim, "simulation", "t_final", float, check=lambda v: None if v > 0 else "must be > 0")
+    simulation = {
+        "method": reader.get(sim, "simulation", "method", str, "cvodes", lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'"),
+        "dt": reader.get(sim, "simulation", "dt", float, None),
+        "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
+        "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+    }
+    ref_data = reader.get(data, "", "reference", dict)
+    times = reader.get(ref_data, "reference", "times", "vector")
+    points = ref_data.get("points")
+    degree = reader.get(ref_data, "reference", "degree", int, 3 if system.order <= 2 else 5)
+    try:
+        reference = SplineReference(times, np.asarray(points, dtype=float), degree=degree)
+    except (FlatctlError, TypeError, ValueError) as exc:
+        raise reader.fail("reference", "points", str(exc)) from exc
+    weight = data.get("cost", {}).get("weight", 1.0)
+    try:
+        cost = Tracking(reference, weight=weight)
+    except FlatctlError as exc:
+        raise reader.fail("cost", "weight", str(exc)) from exc
+    out_data = reader.get(data, "", "output_layer", dict)
+    in_data = data.get("input_layer")
+    out_cons = _constraints(reader, out_data.get("constraints", []), "output_layer")
+    layers: list[Any] = []
+    try:
+        poles = out_data.get("poles")
+        coefficients = out_data.get("coefficients")
+        layers.append(OutputTVO(cost, out_cons, barrier=_barrier(reader, out_data, "output_layer", (5.0, 0.5)), poles=poles, coefficients=coefficients))
+    except FlatctlError as exc:
+        raise reader.fail("output_layer", "poles", str(exc)) from exc
+    in_cons: list[Any] = []
+    if in_data is not None:
+        in_cons = _constraints(reader, in_data.get("constraints", []), "input_layer")
+        gain = reader.get(in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0")
+        initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
+        layers.append(InputTVO(in_cons, barrier=_barrier(reader, in_data, "input_layer", (20.0, 0.5)), gain=gain, initial=initial))
+    try:
+        cascade = Cascade(system, layers)
+    except FlatctlError as exc:
+        raise ScenarioError(f"{path}: the cascade could not be built: {exc}") from exc
+    for c in in_cons:
+        if hasattr(c, "validate"):
+            try:
+                c.validate(t_final)
+            except FlatctlError as exc:
+                raise reader.fail("input_layer", "constraints", str(exc)) from exc
+    nmpc = dict(data.get("nmpc", {}))
+    return Scenario(
+        name=str(data.get("name", Path(path).stem)), description=str(data.get("description", "")),
+        system=system, cascade=cascade, x0=x0, t_final=t_final, simulation=simulation, cost=cost,
+        output_constraints=out_cons, input_constraints=in_cons, nmpc=nmpc, path=path,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and build a scenario file (see :func:`parse_scenario`)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigurationError(f"no scenario file at {p}")
+    return parse_scenario(p.read_text(), str(p))
+
+
+def bundled_scenarios() -> list[str]:
+    """Names of the scenarios shipped with flatctl."""
+    return sorted(f.name[:-5] for f in resources.files("flatctl.scenarios").iterdir() if f.name.endswith(".toml"))
+
+
+def bundled_scenario(name: str) -> Path:
+    """Path of a bundled scenario (``"wmr_paper"``, ...)."""
+    target = resources.files("flatctl.scenarios") / f"{name}.toml"
+    if not target.is_file():
+        raise ConfigurationError(f"no bundled scenario {name!r}; known: {bundled_scenarios()}")
+    return Path(str(target))

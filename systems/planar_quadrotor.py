@@ -1,0 +1,242 @@
+"""The planar quadrotor with its thrust extended twice: a 0-flat plant of order 4 (MATH.md §5).
+
+``m xddot = T sin th``, ``m zddot = T cos th - m g``, ``J thddot = tau``. With the thrust ``T`` and
+its rate ``Tdot`` as states and ``Tddot`` as an input, the flat output ``y = (x, z)`` has order
+``k = 4`` and the 8 states map one to one onto ``z = (y, ydot, yddot, y''')`` where ``T > 0``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from functools import cached_property
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from flatctl.errors import ConfigurationError
+from flatctl.system import FlatSystem
+
+__all__ = ["PlanarQuadrotor"]
+
+
+def _as_casadi(a: Any) -> Any:
+    """Pass CasADi values through; turn numbers and arrays into a ``DM`` column."""
+    if isinstance(a, (ca.SX, ca.MX, ca.DM)):
+        return a
+    return ca.DM(np.asarray(a, dtype=float).reshape(-1))
+
+
+def _positive(name: str, value: Any) -> float:
+    """``value`` as a float, or :class:`ConfigurationError` unless it is finite and ``> 0``."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ConfigurationError(
+            f"PlanarQuadrotor: {name} must be a positive finite number, got {value!r}"
+        )
+    return float(value)
+
+
+class PlanarQuadrotor(FlatSystem):
+    """Planar (vertical-plane) quadrotor with thrust and thrust rate as states (MATH.md §5).
+
+    State ``x = (x, z, th, xdot, zdot, thdot, T, Tdot)``, shape ``(8,)``: position (m), pitch
+    (rad, from the vertical, positive tilting the thrust towards ``+x``), their rates (m/s, rad/s),
+    thrust (N) and thrust rate (N/s). Input ``u = (Tddot, tau)``, shape ``(2,)``: thrust
+    acceleration (N/s²) and torque (N m). Flat output ``y = (x, z)`` (m), flat order ``k = 4``.
+
+    Parameters
+    ----------
+    mass : float
+        Mass ``m`` (kg), positive and finite.
+    inertia : float
+        Moment of inertia ``J`` about the pitch axis (kg m²), positive and finite.
+    gravity : float
+        Gravitational acceleration ``g`` (m/s²), positive and finite; acts along ``-z``.
+
+    Raises
+    ------
+    ConfigurationError
+        When a parameter is not a positive finite number.
+
+    Notes
+    -----
+    ``forward`` is ``phi`` and ``psi``: ``y^(i)`` for ``i = 0 ... 4`` are the Lie derivatives of
+    ``y`` along :meth:`dynamics`, computed by CasADi AD (``jtimes``), never by hand.
+    ``reverse`` uses the closed form of MATH.md §5, with ``fx = xddot``, ``fz = zddot + g``,
+    ``rho = sqrt(fx^2 + fz^2)``, ``n = x''' fz - fx z'''``, ``q = fx x''' + fz z'''``:
+    ``th = atan2(fx, fz)``, ``T = m rho``, ``thdot = n / rho^2``, ``Tdot = m q / rho``,
+    ``tau = J [(x'''' fz - fx z'''') / rho^2 - 2 n q / rho^4]``,
+    ``Tddot = m [(x'''^2 + z'''^2 + fx x'''' + fz z'''') / rho - q^2 / rho^3]``.
+    The maps are singular at ``T = 0`` (:meth:`regular` is ``T``); ``reverse`` returns ``T > 0``
+    and ``th`` in ``(-pi, pi]``, so ``reverse(forward(x, u))`` recovers ``th`` modulo ``2 pi``.
+
+    Examples
+    --------
+    >>> from flatctl.systems import PlanarQuadrotor
+    >>> quad = PlanarQuadrotor(mass=0.5)
+    >>> quad.verify()
+    """
+
+    states = ("x", "z", "th", "xdot", "zdot", "thdot", "T", "Tdot")
+    inputs = ("Tddot", "tau")
+    outputs = ("x", "z")
+    order = 4
+
+    def __init__(self, mass: float = 1.0, inertia: float = 0.01, gravity: float = 9.81) -> None:
+        self.mass = _positive("mass", mass)
+        self.inertia = _positive("inertia", inertia)
+        self.gravity = _positive("gravity", gravity)
+        super().__init__()
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        """Plant vector field: rigid body in the plane, thrust extended twice.
+
+        ``(xdot, zdot, thdot, T sin th / m, T cos th / m - g, tau / J, Tdot, Tddot)``.
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (8,)
+            State ``(x, z, th, xdot, zdot, thdot, T, Tdot)`` (m, m, rad, m/s, m/s, rad/s, N, N/s).
+        u : casadi.SX, casadi.MX or array_like, shape (2,)
+            Input ``(Tddot, tau)`` (N/s², N m).
+
+        Returns
+        -------
+        casadi expression, shape (8, 1)
+            State derivative.
+        """
+        x, u = _as_casadi(x), _as_casadi(u)
+        m, J, g = self.mass, self.inertia, self.gravity
+        th, T = x[2], x[6]
+        return ca.vertcat(
+            x[3],
+            x[4],
+            x[5],
+            T * ca.sin(th) / m,
+            T * ca.cos(th) / m - g,
+            u[1] / J,
+            x[7],
+            u[0],
+        )
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        """Flat flag ``z = (y, ydot, yddot, y''')``, ``v = y''''`` (MATH.md §0, §5).
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (8,)
+            State ``(x, z, th, xdot, zdot, thdot, T, Tdot)``.
+        u : casadi.SX, casadi.MX or array_like, shape (2,)
+            Input ``(Tddot, tau)`` (N/s², N m).
+
+        Returns
+        -------
+        z : casadi expression, shape (8, 1)
+            Flat state (m, m/s, m/s², m/s³), each block ``(x, z)``.
+        v : casadi expression, shape (2, 1)
+            Flat input ``y''''`` (m/s⁴).
+        """
+        return self._flag(_as_casadi(x), _as_casadi(u))
+
+    @cached_property
+    def _flag(self) -> ca.Function:
+        """``(x, u) -> (z, v)``: repeated Lie derivatives of ``y`` along the dynamics, by AD."""
+        x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
+        xdot = self.dynamics(x, u)
+        derivatives = [x[:2]]
+        for _ in range(self.order):
+            derivatives.append(ca.jtimes(derivatives[-1], x, xdot))
+        return ca.Function(
+            "planar_quadrotor_flag",
+            [x, u],
+            [ca.vertcat(*derivatives[:-1]), derivatives[-1]],
+            ["x", "u"],
+            ["z", "v"],
+        )
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        """State and input from the flat flag, by the closed form of MATH.md §5.
+
+        Parameters
+        ----------
+        z : casadi.SX, casadi.MX or array_like, shape (8,)
+            Flat state ``(y, ydot, yddot, y''')`` (m, m/s, m/s², m/s³).
+        v : casadi.SX, casadi.MX or array_like, shape (2,)
+            Flat input ``y''''`` (m/s⁴).
+
+        Returns
+        -------
+        x : casadi expression, shape (8, 1)
+            State ``(x, z, th, xdot, zdot, thdot, T, Tdot)``; ``T >= 0``, ``th`` in ``(-pi, pi]``.
+        u : casadi expression, shape (2, 1)
+            Input ``(Tddot, tau)`` (N/s², N m); not finite where ``yddot + (0, g) = 0``.
+        """
+        z, v = _as_casadi(z), _as_casadi(v)
+        m, J, g = self.mass, self.inertia, self.gravity
+        fx, fz = z[4], z[5] + g
+        jx, jz = z[6], z[7]
+        sx, sz = v[0], v[1]
+        rho2 = fx**2 + fz**2
+        rho = ca.sqrt(rho2)
+        n = jx * fz - fx * jz
+        q = fx * jx + fz * jz
+        th = ca.atan2(fx, fz)
+        state = ca.vertcat(z[0], z[1], th, z[2], z[3], n / rho2, m * rho, m * q / rho)
+        tau = J * ((sx * fz - fx * sz) / rho2 - 2 * n * q / rho2**2)
+        tddot = m * ((jx**2 + jz**2 + fx * sx + fz * sz) / rho - q**2 / (rho * rho2))
+        return state, ca.vertcat(tddot, tau)
+
+    def regular(self, x: Any) -> Any:
+        """The thrust ``T`` (N): the flatness maps are defined where it is ``> 0``.
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (8,)
+            State ``(x, z, th, xdot, zdot, thdot, T, Tdot)``.
+
+        Returns
+        -------
+        casadi expression, shape (1, 1)
+        """
+        return _as_casadi(x)[6]
+
+    def regular_labels(self) -> tuple[str, ...]:
+        """``("thrust T",)``: the name of :meth:`regular`'s entry in error messages."""
+        return ("thrust T",)
+
+    def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Draw a regular flat flag for :meth:`verify`, with the specific thrust well positive.
+
+        ``xddot`` and ``zddot`` are uniform in ``[-g/2, g/2]``, so ``fz = zddot + g >= g/2`` and
+        ``T >= m g / 2``; positions, velocities, jerks and snaps are normal with unit scale
+        (jerk and snap twice that).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of randomness.
+
+        Returns
+        -------
+        z : ndarray, shape (8,)
+            Flat state (m, m/s, m/s², m/s³).
+        v : ndarray, shape (2,)
+            Snap ``y''''`` (m/s⁴).
+        """
+        g = self.gravity
+        position, velocity = rng.normal(size=2), rng.normal(size=2)
+        acceleration = rng.uniform(-0.5 * g, 0.5 * g, size=2)
+        jerk = 2.0 * rng.normal(size=2)
+        return np.r_[position, velocity, acceleration, jerk], 2.0 * rng.normal(size=2)
+
+    def __repr__(self) -> str:
+        return (
+            f"PlanarQuadrotor(mass={self.mass:g}, inertia={self.inertia:g}, "
+            f"gravity={self.gravity:g})"
+        )

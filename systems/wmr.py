@@ -1,0 +1,181 @@
+"""The wheeled mobile robot (unicycle) with its speed as a state: a 0-flat plant (WMR.md).
+
+The bare kinematic unicycle is flat of order 2 with 3 states, so it is not 0-flat; the dynamic
+extension (Oriolo, De Luca and Vendittelli, IEEE TCST 2002) makes the speed ``s`` a state and the
+acceleration ``a`` an input. Then ``x = (px, py, th, s)``, ``u = (a, w)``, ``y = (px, py)``,
+``k = 2``, and the flatness maps are defined where ``s > 0``.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from flatctl.system import FlatSystem
+
+__all__ = ["WheeledMobileRobot"]
+
+
+def _as_casadi(a: Any) -> Any:
+    """Pass CasADi values through; turn numbers and arrays into a ``DM`` column."""
+    if isinstance(a, (ca.SX, ca.MX, ca.DM)):
+        return a
+    return ca.DM(np.asarray(a, dtype=float).reshape(-1))
+
+
+class WheeledMobileRobot(FlatSystem):
+    """Unicycle with acceleration and turn-rate inputs (the dynamic extension of WMR.md).
+
+    State ``x = (px, py, th, s)``: position (m), heading (rad), forward speed (m/s), shape
+    ``(4,)``. Input ``u = (a, w)``: forward acceleration (m/s²), turn rate (rad/s), shape ``(2,)``.
+    Flat output ``y = (px, py)`` (m), flat order ``k = 2``.
+
+    Notes
+    -----
+    With ``e_th = (cos th, sin th)`` and ``e_th_perp = (-sin th, cos th)`` (WMR.md):
+
+    - ``phi``: ``z = (p, s e_th)``; ``v = yddot = a e_th + s w e_th_perp`` (by AD along
+      :meth:`dynamics`).
+    - ``phi^-1``: ``th = atan2(ydot_2, ydot_1)`` in ``(-pi, pi]``, ``s = ||ydot||``.
+    - ``psi^-1``: ``a = e_th . yddot``, ``w = e_th_perp . yddot / s``.
+
+    The maps are singular at ``s = 0`` (:meth:`regular` is ``s``): a start at rest raises
+    :class:`~flatctl.errors.SingularityError` in :meth:`~flatctl.system.FlatSystem.check_state`.
+    ``reverse`` returns the heading wrapped to ``(-pi, pi]``, so ``reverse(forward(x, u))``
+    recovers ``th`` only modulo ``2 pi``, and a state with ``s < 0`` comes back as the same motion
+    with ``s > 0`` and the heading turned by ``pi``.
+
+    Examples
+    --------
+    >>> from flatctl.systems import WheeledMobileRobot
+    >>> robot = WheeledMobileRobot()
+    >>> robot.check_state([0.0, -3.0, 1.1526, 1.0])
+    array([ 0.    , -3.    ,  1.1526,  1.    ])
+    """
+
+    states = ("px", "py", "th", "s")
+    inputs = ("a", "w")
+    outputs = ("px", "py")
+    order = 2
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        """Plant vector field ``(s cos th, s sin th, w, a)``.
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (4,)
+            State ``(px, py, th, s)`` (m, m, rad, m/s).
+        u : casadi.SX, casadi.MX or array_like, shape (2,)
+            Input ``(a, w)`` (m/s², rad/s).
+
+        Returns
+        -------
+        casadi expression, shape (4, 1)
+            ``(pxdot, pydot, thdot, sdot)`` (m/s, m/s, rad/s, m/s²).
+        """
+        x, u = _as_casadi(x), _as_casadi(u)
+        th, s = x[2], x[3]
+        return ca.vertcat(s * ca.cos(th), s * ca.sin(th), u[1], u[0])
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        """Flat flag ``z = (p, s e_th)`` and ``v = yddot`` (WMR.md).
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (4,)
+            State ``(px, py, th, s)`` (m, m, rad, m/s).
+        u : casadi.SX, casadi.MX or array_like, shape (2,)
+            Input ``(a, w)`` (m/s², rad/s).
+
+        Returns
+        -------
+        z : casadi expression, shape (4, 1)
+            Flat state ``(y, ydot)`` (m, m/s).
+        v : casadi expression, shape (2, 1)
+            Flat input ``yddot`` (m/s²).
+        """
+        return self._flag(_as_casadi(x), _as_casadi(u))
+
+    @cached_property
+    def _flag(self) -> ca.Function:
+        """``(x, u) -> (z, v)``: ``z`` is ``phi``; ``v`` is the derivative of ``ydot`` by AD."""
+        x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
+        th, s = x[2], x[3]
+        ydot = ca.vertcat(s * ca.cos(th), s * ca.sin(th))
+        yddot = ca.jtimes(ydot, x, self.dynamics(x, u))
+        return ca.Function(
+            "wmr_flag", [x, u], [ca.vertcat(x[:2], ydot), yddot], ["x", "u"], ["z", "v"]
+        )
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        """State and input from the flat flag (WMR.md).
+
+        ``th = atan2(ydot_2, ydot_1)``, ``s = ||ydot||``, ``a = e_th . yddot``,
+        ``w = e_th_perp . yddot / s``.
+
+        Parameters
+        ----------
+        z : casadi.SX, casadi.MX or array_like, shape (4,)
+            Flat state ``(y, ydot)`` (m, m/s).
+        v : casadi.SX, casadi.MX or array_like, shape (2,)
+            Flat input ``yddot`` (m/s²).
+
+        Returns
+        -------
+        x : casadi expression, shape (4, 1)
+            State ``(px, py, th, s)`` (m, m, rad, m/s); ``th`` in ``(-pi, pi]``.
+        u : casadi expression, shape (2, 1)
+            Input ``(a, w)`` (m/s², rad/s); undefined (not finite) at ``ydot = 0``.
+        """
+        z, v = _as_casadi(z), _as_casadi(v)
+        ydot = z[2:4]
+        s = ca.sqrt(ydot[0] ** 2 + ydot[1] ** 2)
+        th = ca.atan2(ydot[1], ydot[0])
+        e_th = ydot / s
+        a = e_th[0] * v[0] + e_th[1] * v[1]
+        w = (e_th[0] * v[1] - e_th[1] * v[0]) / s
+        return ca.vertcat(z[0], z[1], th, s), ca.vertcat(a, w)
+
+    def regular(self, x: Any) -> Any:
+        """The speed ``s`` (m/s): the flatness maps are defined where it is ``> 0``.
+
+        Parameters
+        ----------
+        x : casadi.SX, casadi.MX or array_like, shape (4,)
+            State ``(px, py, th, s)``.
+
+        Returns
+        -------
+        casadi expression, shape (1, 1)
+        """
+        return _as_casadi(x)[3]
+
+    def regular_labels(self) -> tuple[str, ...]:
+        """``("speed s",)``: the name of :meth:`regular`'s entry in error messages."""
+        return ("speed s",)
+
+    def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Draw a regular flat flag for :meth:`verify`, speed bounded away from zero.
+
+        The velocity is drawn as ``s e_th`` with ``s`` uniform in ``[0.2, 3]`` m/s and ``th``
+        uniform in ``(-pi, pi)``, so ``reverse`` returns that very heading.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Source of randomness.
+
+        Returns
+        -------
+        z : ndarray, shape (4,)
+            Position (m) and velocity (m/s).
+        v : ndarray, shape (2,)
+            Acceleration ``yddot`` (m/s²).
+        """
+        p = rng.normal(size=2)
+        s = rng.uniform(0.2, 3.0)
+        th = rng.uniform(-np.pi, np.pi)
+        return np.r_[p, s * np.cos(th), s * np.sin(th)], rng.normal(size=2)
