@@ -87,7 +87,11 @@ class RelaxedLogBarrier(LogBarrier):
     relaxed = True
 
     def __init__(
-        self, c0: float, rate: float = 0.0, delta: float = 1e-2, degree: int = 4,
+        self,
+        c0: float,
+        rate: float = 0.0,
+        delta: float = 1e-2,
+        degree: int = 4,
         c_max: float | None = None,
     ) -> None:
         super().__init__(c0, rate, c_max)

@@ -74,7 +74,9 @@ class CascadeBuilder:
         (``"layer.port"``, or ``"plant.u"`` for the applied input)."""
         src, dst = _split(source), _split(destination)
         if dst in self.wires:
-            raise ConfigurationError(f"input {destination!r} is already fed by {'.'.join(self.wires[dst])!r}")
+            raise ConfigurationError(
+                f"input {destination!r} is already fed by {'.'.join(self.wires[dst])!r}"
+            )
         self.wires[dst] = src
         return self
 
@@ -97,7 +99,9 @@ class CascadeBuilder:
         for (dst, dport), (src, sport) in wires.items():
             self._check_port(src, sport, output=True)
             self._check_port(dst, dport, output=False)
-            graph.add_edge(src, dst, ports=[(sport, dport)]) if not graph.has_edge(src, dst) else graph.edges[src, dst]["ports"].append((sport, dport))
+            graph.add_edge(src, dst, ports=[(sport, dport)]) if not graph.has_edge(
+                src, dst
+            ) else graph.edges[src, dst]["ports"].append((sport, dport))
         for name, layer in self.layers.items():
             for port in layer.input_ports:
                 if (name, port) not in wires:
@@ -134,10 +138,14 @@ class CascadeBuilder:
             raise AlgebraicLoopError(f"unknown layer {node!r}; layers: {[PLANT, *self.layers]}")
         if port not in allowed:
             kind = "output" if output else "input"
-            raise AlgebraicLoopError(f"{node} has no {kind} port {port!r}; its {kind}s: {list(allowed)}")
+            raise AlgebraicLoopError(
+                f"{node} has no {kind} port {port!r}; its {kind}s: {list(allowed)}"
+            )
 
     def _available(self) -> list[str]:
-        return ["plant.x"] + [f"{n}.{p}" for n, layer in self.layers.items() for p in layer.output_ports]
+        return ["plant.x"] + [
+            f"{n}.{p}" for n, layer in self.layers.items() for p in layer.output_ports
+        ]
 
 
 @dataclass
@@ -238,7 +246,9 @@ class Cascade(Layer):
             outs = layer.outputs(ctx, ins)
             missing = set(layer.output_ports) - set(outs)
             if missing:
-                raise AlgebraicLoopError(f"layer {layer.name} did not produce outputs {sorted(missing)}")
+                raise AlgebraicLoopError(
+                    f"layer {layer.name} did not produce outputs {sorted(missing)}"
+                )
             for port, expr in outs.items():
                 signals[(layer.name, port)] = expr
         ctx.info.setdefault("cascades", {})[id(self)] = layer_inputs
@@ -280,13 +290,23 @@ class Cascade(Layer):
         initializers = []
         for layer, ins, index in ctx.stateful:
             names_in = list(ins)
-            f = ca.Function(f"init_{layer.name}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in)
+            f = ca.Function(
+                f"init_{layer.name}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in
+            )
             initializers.append((layer, f, slice(int(offsets[index]), int(offsets[index + 1]))))
         labels = tuple(label for group in ctx.state_labels for label in group)
         return ClosedLoop(
-            rhs=rhs, signals=signals, guards=guards, regular_labels=system.regular_labels(),
-            state_labels=labels, n_plant=system.n_states, initializers=initializers,
-            info={"output_layers": ctx.info.get("output_layers", []), "input_layers": ctx.info.get("input_layers", [])},
+            rhs=rhs,
+            signals=signals,
+            guards=guards,
+            regular_labels=system.regular_labels(),
+            state_labels=labels,
+            n_plant=system.n_states,
+            initializers=initializers,
+            info={
+                "output_layers": ctx.info.get("output_layers", []),
+                "input_layers": ctx.info.get("input_layers", []),
+            },
         )
 
     def initial_state(self, x0: Any, t0: float = 0.0) -> np.ndarray:  # type: ignore[override]
@@ -303,7 +323,9 @@ class Cascade(Layer):
         X0 = np.zeros(loop.n_states)
         X0[: loop.n_plant] = np.asarray(x0, dtype=float).reshape(-1)
         for layer, f, where in loop.initializers:
-            ins = {k: np.asarray(v, float).reshape(-1) for k, v in f.call({"X": X0, "t": t0}).items()}
+            ins = {
+                k: np.asarray(v, float).reshape(-1) for k, v in f.call({"X": X0, "t": t0}).items()
+            }
             X0[where] = layer.initial_state(self.system, ins, t0)
         return X0
 
@@ -324,11 +346,20 @@ class Cascade(Layer):
             _, ax = plt.subplots(figsize=(6, 3))
         order = [PLANT] + [layer.name for layer in self.layers]
         pos = {name: (i, 0.0) for i, name in enumerate(order)}
-        nx.draw_networkx_nodes(self.graph, pos, ax=ax, node_shape="s", node_size=2500, node_color="#dde6f5")
+        nx.draw_networkx_nodes(
+            self.graph, pos, ax=ax, node_shape="s", node_size=2500, node_color="#dde6f5"
+        )
         nx.draw_networkx_labels(self.graph, pos, ax=ax, font_size=8)
-        nx.draw_networkx_edges(self.graph, pos, ax=ax, arrows=True, connectionstyle="arc3,rad=0.3", node_size=2500)
-        labels = {(u, v): ", ".join(f"{a}->{b}" for a, b in d["ports"]) for u, v, d in self.graph.edges(data=True)}
-        nx.draw_networkx_edge_labels(self.graph, pos, edge_labels=labels, ax=ax, font_size=7, connectionstyle="arc3,rad=0.3")
+        nx.draw_networkx_edges(
+            self.graph, pos, ax=ax, arrows=True, connectionstyle="arc3,rad=0.3", node_size=2500
+        )
+        labels = {
+            (u, v): ", ".join(f"{a}->{b}" for a, b in d["ports"])
+            for u, v, d in self.graph.edges(data=True)
+        }
+        nx.draw_networkx_edge_labels(
+            self.graph, pos, edge_labels=labels, ax=ax, font_size=7, connectionstyle="arc3,rad=0.3"
+        )
         ax.set_axis_off()
         return ax
 

@@ -25,7 +25,9 @@ def _progress(label: str) -> Any:
         pct = int(100 * fraction)
         if pct // 5 != state["last"]:
             state["last"] = pct // 5
-            print(f"\r{label}: {pct:3d} %", end="" if pct < 100 else "\n", file=sys.stderr, flush=True)
+            print(
+                f"\r{label}: {pct:3d} %", end="" if pct < 100 else "\n", file=sys.stderr, flush=True
+            )
 
     return report
 
@@ -47,7 +49,13 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
     build_start = time.perf_counter()
     loop = scenario.cascade.closed_loop
     build_s = time.perf_counter() - build_start
-    result = simulate(scenario.cascade, scenario.x0, scenario.t_final, progress=None if quiet else _progress(scenario.name), **scenario.simulation)
+    result = simulate(
+        scenario.cascade,
+        scenario.x0,
+        scenario.t_final,
+        progress=None if quiet else _progress(scenario.name),
+        **scenario.simulation,
+    )
     start = time.perf_counter()
     simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     wall = time.perf_counter() - start
@@ -59,8 +67,12 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "system": type(scenario.system).__name__,
         "rmse": result.rmse(),
         "max_violation": result.max_violation(),
-        "max_output_constraint": float(result.output_constraints.max()) if result.output_constraints.size else None,
-        "max_input_constraint": float(result.input_constraints.max()) if result.input_constraints.size else None,
+        "max_output_constraint": float(result.output_constraints.max())
+        if result.output_constraints.size
+        else None,
+        "max_input_constraint": float(result.input_constraints.max())
+        if result.input_constraints.size
+        else None,
         "wall_s": wall,
         "build_s": build_s,
         "closed_loop_states": loop.n_states,
@@ -83,8 +95,12 @@ def _print_metrics(m: dict[str, Any]) -> None:
     print(f"scenario        {m['scenario']} ({m['system']})")
     print(f"RMSE            {m['rmse']:.4f} m")
     print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
-    print(f"wall time       {1e3 * m['wall_s']:.2f} ms for the whole run (build {1e3 * m['build_s']:.0f} ms, once)")
-    print(f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}")
+    print(
+        f"wall time       {1e3 * m['wall_s']:.2f} ms for the whole run (build {1e3 * m['build_s']:.0f} ms, once)"
+    )
+    print(
+        f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
+    )
     for f in m["figures"]:
         print(f"figure          {f}")
     print(f"metrics         {m['metrics_file']}")
@@ -105,7 +121,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from .registry import available_constraints, available_systems, load_system, plugin_class, CONSTRAINTS_GROUP
+    from .registry import (
+        CONSTRAINTS_GROUP,
+        available_constraints,
+        available_systems,
+        load_system,
+        plugin_class,
+    )
     from .scenario import bundled_scenarios
 
     print("systems (entry-point group flatctl.systems):")
@@ -115,7 +137,9 @@ def cmd_list(args: argparse.Namespace) -> int:
         if args.verify:
             system.verify(n_samples=args.samples)
             status = "  verify: ok"
-        print(f"  {name:<18} order {system.order}  states {', '.join(system.states)}  inputs {', '.join(system.inputs)}{status}")
+        print(
+            f"  {name:<18} order {system.order}  states {', '.join(system.states)}  inputs {', '.join(system.inputs)}{status}"
+        )
     print("constraints (entry-point group flatctl.constraints):")
     for name in available_constraints():
         cls = plugin_class(CONSTRAINTS_GROUP, name)
@@ -126,7 +150,9 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flatctl", description="IC-TVO control of differentially flat robots")
+    parser = argparse.ArgumentParser(
+        prog="flatctl", description="IC-TVO control of differentially flat robots"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="run the paper's WMR experiment; write figures and metrics")
     p.add_argument("--out", default="flatctl-out", help="output folder (default ./flatctl-out)")

@@ -65,7 +65,9 @@ class Tracking(Cost):
         elif w.ndim == 1:
             w = np.diag(w)
         if w.shape != (m, m) or not np.all(np.isfinite(w)):
-            raise ConfigurationError(f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; got shape {w.shape}")
+            raise ConfigurationError(
+                f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; got shape {w.shape}"
+            )
         if not np.allclose(w, w.T):
             raise ConfigurationError(f"Tracking: weight must be symmetric, got {w.tolist()}")
         eig = np.linalg.eigvalsh(w)

@@ -10,19 +10,19 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
-    "FlatctlError",
-    "ConfigurationError",
-    "NonConvexConstraintError",
-    "ReferenceSmoothnessError",
     "AlgebraicLoopError",
+    "ConfigurationError",
+    "ConstraintViolation",
+    "FlatctlError",
+    "FlatctlWarning",
     "FlatnessError",
     "InfeasibleStartError",
-    "ConstraintViolation",
-    "SingularityError",
     "IntegrationError",
+    "NonConvexConstraintError",
+    "ReferenceSmoothnessError",
     "ScenarioError",
+    "SingularityError",
     "UnknownPluginError",
-    "FlatctlWarning",
 ]
 
 

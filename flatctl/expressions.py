@@ -15,16 +15,36 @@ import casadi as ca
 
 from .errors import ConfigurationError
 
-__all__ = ["time_expression", "parse_time_parameter"]
+__all__ = ["parse_time_parameter", "time_expression"]
 
 _FUNCTIONS: dict[str, Callable[..., Any]] = {
-    "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt,
-    "tanh": ca.tanh, "atan": ca.atan, "fabs": ca.fabs, "abs": ca.fabs,
+    "sin": ca.sin,
+    "cos": ca.cos,
+    "tan": ca.tan,
+    "exp": ca.exp,
+    "log": ca.log,
+    "sqrt": ca.sqrt,
+    "tanh": ca.tanh,
+    "atan": ca.atan,
+    "fabs": ca.fabs,
+    "abs": ca.fabs,
 }
 _CONSTANTS = {"pi": ca.pi}
 _ALLOWED = (
-    ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load, ast.Constant,
-    ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd,
+    ast.Expression,
+    ast.BinOp,
+    ast.UnaryOp,
+    ast.Call,
+    ast.Name,
+    ast.Load,
+    ast.Constant,
+    ast.Add,
+    ast.Sub,
+    ast.Mult,
+    ast.Div,
+    ast.Pow,
+    ast.USub,
+    ast.UAdd,
 )
 
 
@@ -42,19 +62,32 @@ def time_expression(text: str) -> Callable[[Any], Any]:
         raise ConfigurationError(f"bad time expression {text!r}: {exc.msg}") from exc
     for node in ast.walk(tree):
         if not isinstance(node, _ALLOWED):
-            raise ConfigurationError(f"time expression {text!r}: {type(node).__name__} is not allowed")
-        if isinstance(node, ast.Name) and node.id not in _FUNCTIONS and node.id not in _CONSTANTS and node.id != "t":
+            raise ConfigurationError(
+                f"time expression {text!r}: {type(node).__name__} is not allowed"
+            )
+        if (
+            isinstance(node, ast.Name)
+            and node.id not in _FUNCTIONS
+            and node.id not in _CONSTANTS
+            and node.id != "t"
+        ):
             raise ConfigurationError(
                 f"time expression {text!r}: unknown name {node.id!r}; use t, pi and {sorted(_FUNCTIONS)}"
             )
-        if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS):
-            raise ConfigurationError(f"time expression {text!r}: only {sorted(_FUNCTIONS)} may be called")
+        if isinstance(node, ast.Call) and not (
+            isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS
+        ):
+            raise ConfigurationError(
+                f"time expression {text!r}: only {sorted(_FUNCTIONS)} may be called"
+            )
         if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
-            raise ConfigurationError(f"time expression {text!r}: constant {node.value!r} is not a number")
+            raise ConfigurationError(
+                f"time expression {text!r}: constant {node.value!r} is not a number"
+            )
     code = compile(tree, "<time expression>", "eval")
 
     def value(t: Any) -> Any:
-        return eval(code, {"__builtins__": {}}, {**_FUNCTIONS, **_CONSTANTS, "t": t})  # noqa: S307
+        return eval(code, {"__builtins__": {}}, {**_FUNCTIONS, **_CONSTANTS, "t": t})
 
     value.__doc__ = text
     return value

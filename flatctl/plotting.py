@@ -12,11 +12,13 @@ from typing import Any
 
 import matplotlib
 
-matplotlib.use("Agg") if os.environ.get("MPLBACKEND") is None and not os.environ.get("DISPLAY") else None
+matplotlib.use("Agg") if os.environ.get("MPLBACKEND") is None and not os.environ.get(
+    "DISPLAY"
+) else None
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_result", "plot_comparison", "trajectory_figure", "inputs_figure"]
+__all__ = ["inputs_figure", "plot_comparison", "plot_result", "trajectory_figure"]
 
 _COLORS = {"IC-TVO": "tab:blue", "NMPC": "tab:orange"}
 
@@ -41,9 +43,29 @@ def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> A
             for s, ts in enumerate(cf["times"]):
                 alpha = 0.15 + 0.85 * (s + 1) / n_snap
                 for p in range(cf["values"].shape[1]):
-                    ax.contour(cf["xs"], cf["ys"], cf["values"][s, p], levels=[0.0], colors="tab:red", alpha=alpha, linewidths=1.2)
-                    ax.contourf(cf["xs"], cf["ys"], cf["values"][s, p], levels=[0.0, np.inf], colors="tab:red", alpha=0.04)
-            ax.plot([], [], color="tab:red", label=f"constraint, t = {cf['times'][0]:.1f}..{cf['times'][-1]:.1f} s (darker later)")
+                    ax.contour(
+                        cf["xs"],
+                        cf["ys"],
+                        cf["values"][s, p],
+                        levels=[0.0],
+                        colors="tab:red",
+                        alpha=alpha,
+                        linewidths=1.2,
+                    )
+                    ax.contourf(
+                        cf["xs"],
+                        cf["ys"],
+                        cf["values"][s, p],
+                        levels=[0.0, np.inf],
+                        colors="tab:red",
+                        alpha=0.04,
+                    )
+            ax.plot(
+                [],
+                [],
+                color="tab:red",
+                label=f"constraint, t = {cf['times'][0]:.1f}..{cf['times'][-1]:.1f} s (darker later)",
+            )
         ref = first.reference
         if ref.size and not np.all(np.isnan(ref)):
             ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
@@ -83,7 +105,14 @@ def inputs_figure(results: Mapping[str, Any], title: str | None = None) -> Any:
         for name, r in results.items():
             color = _COLORS.get(name)
             if not np.all(np.isnan(r.u_nominal[:, j])):
-                ax.plot(r.times, r.u_nominal[:, j], color=color, ls=":", lw=1.2, label=f"{name} nominal $u_r$")
+                ax.plot(
+                    r.times,
+                    r.u_nominal[:, j],
+                    color=color,
+                    ls=":",
+                    lw=1.2,
+                    label=f"{name} nominal $u_r$",
+                )
             ax.plot(r.times, r.u[:, j], color=color, lw=1.6, label=f"{name} applied")
             for bound in (r.input_lower, r.input_upper):
                 if bound.size and not np.all(np.isnan(bound[:, j])):
@@ -110,12 +139,16 @@ def _save(figs: list[Any], path: str | os.PathLike | None) -> list[Path]:
     return out
 
 
-def plot_result(result: Any, path: str | os.PathLike | None = None, *, title: str | None = None) -> list[Any]:
+def plot_result(
+    result: Any, path: str | os.PathLike | None = None, *, title: str | None = None
+) -> list[Any]:
     """Both figures for one run; saved as ``<path>_trajectory.png`` and ``<path>_inputs.png``."""
     return plot_comparison({_label(result): result}, path, title=title)
 
 
-def plot_comparison(results: Mapping[str, Any], path: str | os.PathLike | None = None, *, title: str | None = None) -> list[Any]:
+def plot_comparison(
+    results: Mapping[str, Any], path: str | os.PathLike | None = None, *, title: str | None = None
+) -> list[Any]:
     """Both figures with several runs overlaid (e.g. IC-TVO and NMPC on the same scenario)."""
     figs = [trajectory_figure(results, title), inputs_figure(results, title)]
     paths = _save(figs, path)

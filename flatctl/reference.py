@@ -10,7 +10,7 @@ from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
 from .errors import ConfigurationError
 
-__all__ = ["Reference", "SplineReference", "ConstantReference"]
+__all__ = ["ConstantReference", "Reference", "SplineReference"]
 
 
 class Reference:
@@ -105,7 +105,9 @@ class SplineReference(Reference):
         self.dim = points.shape[1]
         self.smoothness = self.degree - 1
         if degree == 3:
-            spline = CubicSpline(times, points, bc_type="not-a-knot" if bc_type is None else bc_type)
+            spline = CubicSpline(
+                times, points, bc_type="not-a-knot" if bc_type is None else bc_type
+            )
             self.scipy_spline: Any = spline
             self.ppoly = PPoly(spline.c, spline.x)
         else:
@@ -128,7 +130,9 @@ class SplineReference(Reference):
         end_value = self.points[-1]
         start_value = self.points[0]
         # pw_const(t, tval, val): val[0] before tval[0], val[i] on [tval[i-1], tval[i]), ...
-        self._knots = np.r_[starts, np.nextafter(self.times[-1], np.inf)]  # t_end is in the last piece
+        self._knots = np.r_[
+            starts, np.nextafter(self.times[-1], np.inf)
+        ]  # t_end is in the last piece
         self._origins = np.r_[starts[0], starts, self.times[-1]]
         self._coeffs = np.zeros((coeffs.shape[0], n_pieces + 2, self.dim))
         self._coeffs[:, 1:-1, :] = coeffs

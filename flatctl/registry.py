@@ -12,12 +12,12 @@ from typing import Any
 from .errors import ConfigurationError, UnknownPluginError
 
 __all__ = [
-    "SYSTEMS_GROUP",
     "CONSTRAINTS_GROUP",
-    "available_systems",
+    "SYSTEMS_GROUP",
     "available_constraints",
-    "load_system",
+    "available_systems",
     "load_constraint",
+    "load_system",
     "plugin_class",
 ]
 

@@ -14,9 +14,21 @@ import numpy as np
 __all__ = ["Result"]
 
 _ARRAYS = (
-    "times", "states", "controller_states", "y", "reference", "u", "u_nominal",
-    "output_constraints", "input_constraints", "c_output", "c_input", "eta", "sigma",
-    "input_lower", "input_upper",
+    "times",
+    "states",
+    "controller_states",
+    "y",
+    "reference",
+    "u",
+    "u_nominal",
+    "output_constraints",
+    "input_constraints",
+    "c_output",
+    "c_input",
+    "eta",
+    "sigma",
+    "input_lower",
+    "input_upper",
 )
 
 
@@ -53,7 +65,10 @@ class Result:
     output_labels, input_labels, state_labels, input_names : list of str
         Column names.
     meta : dict
-        Run information (system, controller, method, wall time in s, tolerances, ...).
+        Run information: system, controller, method, tolerances; ``wall_s`` is the controller's
+        cost of the run (s): initialisation and closed-loop integration for IC-TVO, solves and
+        plant integration for a baseline; ``total_s`` adds building this Result (evaluating every
+        signal on the output grid and checking feasibility).
     constraint_field : dict
         For 2-D flat outputs: output-constraint values on a plane grid at a few times
         (``xs``, ``ys``, ``times``, ``values`` of shape (T, P, G, G)), for drawing moving sets.
@@ -134,8 +149,11 @@ class Result:
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
         text = {
-            "output_labels": self.output_labels, "input_labels": self.input_labels,
-            "state_labels": self.state_labels, "input_names": self.input_names, "meta": self.meta,
+            "output_labels": self.output_labels,
+            "input_labels": self.input_labels,
+            "state_labels": self.state_labels,
+            "input_names": self.input_names,
+            "meta": self.meta,
         }
         payload["_json"] = np.array(json.dumps(text, default=_json_default))
         for key, value in self.constraint_field.items():
@@ -156,7 +174,7 @@ class Result:
         with np.load(Path(path), allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             text = json.loads(str(data["_json"]))
-            cfield = {k[len("_field_"):]: data[k] for k in data.files if k.startswith("_field_")}
+            cfield = {k[len("_field_") :]: data[k] for k in data.files if k.startswith("_field_")}
         return cls(**arrays, **text, constraint_field=cfield)
 
 

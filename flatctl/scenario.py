@@ -20,21 +20,43 @@ from .barrier import LogBarrier, RelaxedLogBarrier
 from .cascade import Cascade
 from .cost import Tracking
 from .errors import ConfigurationError, FlatctlError, ScenarioError
+from .expressions import parse_time_parameter
 from .layers import InputTVO, OutputTVO
 from .reference import SplineReference
 from .registry import load_constraint, load_system
-from .expressions import parse_time_parameter
 
-__all__ = ["Scenario", "load_scenario", "bundled_scenario", "bundled_scenarios"]
+__all__ = ["Scenario", "bundled_scenario", "bundled_scenarios", "load_scenario"]
 
 _SECTIONS = {
-    "name": None, "description": None, "system": {"name", "params"},
+    "name": None,
+    "description": None,
+    "system": {"name", "params"},
     "initial": {"state"},
-    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps"},
+    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit"},
     "reference": {"times", "points", "degree"},
     "cost": {"weight"},
-    "output_layer": {"c0", "rate", "c_max", "poles", "coefficients", "constraints", "barrier", "delta", "degree"},
-    "input_layer": {"c0", "rate", "c_max", "gain", "constraints", "barrier", "delta", "degree", "initial"},
+    "output_layer": {
+        "c0",
+        "rate",
+        "c_max",
+        "poles",
+        "coefficients",
+        "constraints",
+        "barrier",
+        "delta",
+        "degree",
+    },
+    "input_layer": {
+        "c0",
+        "rate",
+        "c_max",
+        "gain",
+        "constraints",
+        "barrier",
+        "delta",
+        "degree",
+        "initial",
+    },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
 }
 
@@ -100,14 +122,26 @@ class _Reader:
         field_name = f"{section}.{key}" if section else key
         return ScenarioError(f"{where}: field {field_name!r}: {message}")
 
-    def get(self, data: dict, section: str, key: str, kind: Any = None, default: Any = ..., check: Any = None) -> Any:
+    def get(
+        self,
+        data: dict,
+        section: str,
+        key: str,
+        kind: Any = None,
+        default: Any = ...,
+        check: Any = None,
+    ) -> Any:
         if key not in data:
             if default is ...:
                 raise self.fail(section, key, "is required")
             return default
         value = data[key]
         if kind is float:
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not np.isfinite(value)
+            ):
                 raise self.fail(section, key, f"must be a finite number, got {value!r}")
             value = float(value)
         elif kind is int:
@@ -129,11 +163,24 @@ class _Reader:
         return value
 
 
-def _barrier(reader: _Reader, data: dict, section: str, defaults: tuple[float, float]) -> LogBarrier:
-    c0 = reader.get(data, section, "c0", float, defaults[0], lambda v: None if v > 0 else "must be > 0")
-    rate = reader.get(data, section, "rate", float, defaults[1], lambda v: None if v >= 0 else "must be >= 0")
+def _barrier(
+    reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
+) -> LogBarrier:
+    c0 = reader.get(
+        data, section, "c0", float, defaults[0], lambda v: None if v > 0 else "must be > 0"
+    )
+    rate = reader.get(
+        data, section, "rate", float, defaults[1], lambda v: None if v >= 0 else "must be >= 0"
+    )
     c_max = reader.get(data, section, "c_max", float, None)
-    kind = reader.get(data, section, "barrier", str, "log", lambda v: None if v in ("log", "relaxed") else "must be 'log' or 'relaxed'")
+    kind = reader.get(
+        data,
+        section,
+        "barrier",
+        str,
+        "log",
+        lambda v: None if v in ("log", "relaxed") else "must be 'log' or 'relaxed'",
+    )
     if kind == "relaxed":
         delta = reader.get(data, section, "delta", float, 1e-2)
         degree = reader.get(data, section, "degree", int, 4)
@@ -147,7 +194,11 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
     out = []
     for item in items:
         if not isinstance(item, dict) or "type" not in item:
-            raise reader.fail(f"{section}.constraints", "type", "each constraint needs a 'type' (a registered constraint name)")
+            raise reader.fail(
+                f"{section}.constraints",
+                "type",
+                "each constraint needs a 'type' (a registered constraint name)",
+            )
         params = {k: parse_time_parameter(v) for k, v in item.items() if k != "type"}
         try:
             out.append(load_constraint(item["type"], **params))
@@ -185,14 +236,41 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     except FlatctlError as exc:
         raise reader.fail("system", "name", str(exc)) from exc
     init = reader.get(data, "", "initial", dict)
-    x0 = reader.get(init, "initial", "state", "vector", check=lambda v: None if v.size == system.n_states else f"needs {system.n_states} entries {system.states}, got {v.size}")
+    x0 = reader.get(
+        init,
+        "initial",
+        "state",
+        "vector",
+        check=lambda v: (
+            None
+            if v.size == system.n_states
+            else f"needs {system.n_states} entries {system.states}, got {v.size}"
+        ),
+    )
     sim = data.get("simulation", {})
-    t_final = reader.get(sim, "simulation", "t_final", float, check=lambda v: None if v > 0 else "must be > 0")
+    t_final = reader.get(
+        sim, "simulation", "t_final", float, check=lambda v: None if v > 0 else "must be > 0"
+    )
     simulation = {
-        "method": reader.get(sim, "simulation", "method", str, "cvodes", lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'"),
+        "method": reader.get(
+            sim,
+            "simulation",
+            "method",
+            str,
+            "cvodes",
+            lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'",
+        ),
         "dt": reader.get(sim, "simulation", "dt", float, None),
         "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
         "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+        "jit": reader.get(
+            sim,
+            "simulation",
+            "jit",
+            None,
+            False,
+            lambda v: None if isinstance(v, bool) else "must be true or false",
+        ),
     }
     ref_data = reader.get(data, "", "reference", dict)
     times = reader.get(ref_data, "reference", "times", "vector")
@@ -214,15 +292,32 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     try:
         poles = out_data.get("poles")
         coefficients = out_data.get("coefficients")
-        layers.append(OutputTVO(cost, out_cons, barrier=_barrier(reader, out_data, "output_layer", (5.0, 0.5)), poles=poles, coefficients=coefficients))
+        layers.append(
+            OutputTVO(
+                cost,
+                out_cons,
+                barrier=_barrier(reader, out_data, "output_layer", (5.0, 0.5)),
+                poles=poles,
+                coefficients=coefficients,
+            )
+        )
     except FlatctlError as exc:
         raise reader.fail("output_layer", "poles", str(exc)) from exc
     in_cons: list[Any] = []
     if in_data is not None:
         in_cons = _constraints(reader, in_data.get("constraints", []), "input_layer")
-        gain = reader.get(in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0")
+        gain = reader.get(
+            in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
+        )
         initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
-        layers.append(InputTVO(in_cons, barrier=_barrier(reader, in_data, "input_layer", (20.0, 0.5)), gain=gain, initial=initial))
+        layers.append(
+            InputTVO(
+                in_cons,
+                barrier=_barrier(reader, in_data, "input_layer", (20.0, 0.5)),
+                gain=gain,
+                initial=initial,
+            )
+        )
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
@@ -235,9 +330,18 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
                 raise reader.fail("input_layer", "constraints", str(exc)) from exc
     nmpc = dict(data.get("nmpc", {}))
     return Scenario(
-        name=str(data.get("name", Path(path).stem)), description=str(data.get("description", "")),
-        system=system, cascade=cascade, x0=x0, t_final=t_final, simulation=simulation, cost=cost,
-        output_constraints=out_cons, input_constraints=in_cons, nmpc=nmpc, path=path,
+        name=str(data.get("name", Path(path).stem)),
+        description=str(data.get("description", "")),
+        system=system,
+        cascade=cascade,
+        x0=x0,
+        t_final=t_final,
+        simulation=simulation,
+        cost=cost,
+        output_constraints=out_cons,
+        input_constraints=in_cons,
+        nmpc=nmpc,
+        path=path,
     )
 
 
@@ -251,7 +355,11 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def bundled_scenarios() -> list[str]:
     """Names of the scenarios shipped with flatctl."""
-    return sorted(f.name[:-5] for f in resources.files("flatctl.scenarios").iterdir() if f.name.endswith(".toml"))
+    return sorted(
+        f.name[:-5]
+        for f in resources.files("flatctl.scenarios").iterdir()
+        if f.name.endswith(".toml")
+    )
 
 
 def bundled_scenario(name: str) -> Path:

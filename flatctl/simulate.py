@@ -24,7 +24,13 @@ from .errors import (
 )
 from .result import Result
 
-__all__ = ["simulate", "Simulator"]
+__all__ = ["Simulator", "simulate"]
+
+_JIT_OPTIONS = {
+    "jit": True,
+    "compiler": "shell",
+    "jit_options": {"flags": ["-O1"], "verbose": False},
+}
 
 _CVODES_CAUSES = {
     "CV_TOO_MUCH_WORK": "too many internal steps: the closed loop is very stiff here; typically a "
@@ -61,7 +67,11 @@ class Simulator:
     max_num_steps : int
         CVODES step budget per output chunk.
     chunk : float
-        Length (s) of one integrator call; a failure keeps everything before its chunk.
+        After a failure the run is repeated in chunks of this length (s), so the partial result
+        keeps everything up to the chunk that fails.
+    jit : bool
+        Compile the closed-loop vector field to C (CasADi JIT with the system's C compiler) before
+        integrating: about 2x faster runs for a one-time build of ~0.5 s.
     """
 
     def __init__(
@@ -72,7 +82,8 @@ class Simulator:
         rtol: float = 1e-8,
         atol: float = 1e-10,
         max_num_steps: int = 20000,
-        chunk: float = 1.0,
+        chunk: float = 0.1,
+        jit: bool = False,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
@@ -82,8 +93,10 @@ class Simulator:
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.chunk_steps = max(1, int(round(chunk / self.dt)))
+        self.jit = bool(jit)
         self.loop: ClosedLoop = cascade.closed_loop
         self._steppers: dict[int, ca.Function] = {}
+        self._maps: dict[int, ca.Function] = {}
 
     # ------------------------------------------------------------ integrators
     def _stepper(self, n_steps: int) -> ca.Function:
@@ -96,8 +109,16 @@ class Simulator:
         if self.method == "cvodes":
             ode = ca.vertcat(rhs(X, t), 1)
             grid = [h * (i + 1) for i in range(n_steps)]
-            opts = {"abstol": self.atol, "reltol": self.rtol, "max_num_steps": self.max_num_steps}
-            F = ca.integrator("closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts)
+            opts: dict[str, Any] = {
+                "abstol": self.atol,
+                "reltol": self.rtol,
+                "max_num_steps": self.max_num_steps,
+            }
+            if self.jit:
+                opts.update(_JIT_OPTIONS)
+            F = ca.integrator(
+                "closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts
+            )
             X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
             out = F(x0=ca.vertcat(X0, t0))["xf"][:nX, :]
             stepper = ca.Function(f"cvodes_{n_steps}", [X0, t0], [out], ["X0", "t0"], ["X"])
@@ -106,7 +127,14 @@ class Simulator:
             k2 = rhs(X + h / 2 * k1, t + h / 2)
             k3 = rhs(X + h / 2 * k2, t + h / 2)
             k4 = rhs(X + h * k3, t + h)
-            step = ca.Function("rk4_step", [Xt], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)], ["Xt"], ["Xt_next"])
+            step = ca.Function(
+                "rk4_step",
+                [Xt],
+                [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
+                ["Xt"],
+                ["Xt_next"],
+                dict(_JIT_OPTIONS) if self.jit else {},
+            )
             roll = step.mapaccum("rk4_roll", n_steps)
             X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
             out = roll(ca.vertcat(X0, t0))[:nX, :]
@@ -120,14 +148,48 @@ class Simulator:
         cascade, loop = self.cascade, self.loop
         t0, t_final = float(t0), float(t_final)
         if not (np.isfinite(t_final) and t_final > t0):
-            raise ConfigurationError(f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}")
+            raise ConfigurationError(
+                f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}"
+            )
         x0 = cascade.system.check_state(x0, t0, "initial state")
         start = _time.perf_counter()
         X0 = cascade.initial_state(x0, t0)
+        init_s = _time.perf_counter() - start
         if not np.all(np.isfinite(X0)):
-            raise InfeasibleStartError(f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}")
+            raise InfeasibleStartError(
+                f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
+            )
         self._check_start(X0, t0)
         n_total = int(round((t_final - t0) / self.dt))
+        blocks, failure = self._integrate(X0, t0, n_total, progress)
+        states = np.hstack(blocks).T
+        times = t0 + self.dt * np.arange(states.shape[0])
+        integrate_s = _time.perf_counter() - start
+        result = self._result(times, states, integrate_s)
+        self._check_run(result)
+        result.meta["init_s"] = init_s
+        result.meta["total_s"] = _time.perf_counter() - start
+        if failure is not None:
+            tf, Xf, message = failure
+            raise IntegrationError(
+                _integration_message(self.method, tf, Xf, message, loop),
+                time=tf,
+                state=np.asarray(Xf),
+                partial=result,
+            )
+        return result
+
+    def _integrate(
+        self, X0: np.ndarray, t0: float, n_total: int, progress: Any
+    ) -> tuple[list, Any]:
+        """All samples in one integrator call; after a failure, again in chunks up to it."""
+        if progress is None:
+            try:
+                chunk = np.asarray(self._stepper(n_total)(X0, t0))
+                if np.all(np.isfinite(chunk)):
+                    return [np.asarray(X0)[:, None], chunk], None
+            except RuntimeError:
+                pass
         blocks = [np.asarray(X0)[:, None]]
         done, X, failure = 0, X0, None
         while done < n_total:
@@ -149,16 +211,30 @@ class Simulator:
             done += n
             if progress is not None:
                 progress(done / n_total)
-        states = np.hstack(blocks).T
-        times = t0 + self.dt * np.arange(states.shape[0])
-        integrate_s = _time.perf_counter() - start
-        result = self._result(times, states, integrate_s)
-        self._check_run(result)
-        if failure is not None:
-            tf, Xf, message = failure
-            raise IntegrationError(_integration_message(self.method, tf, Xf, message, loop),
-                                   time=tf, state=np.asarray(Xf), partial=result)
-        return result
+        return blocks, failure
+
+    def _signals_map(self, n: int) -> ca.Function:
+        """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
+        if n not in self._maps:
+            f = self.loop.signals
+            X, t = ca.SX.sym("X", self.loop.n_states), ca.SX.sym("t")
+            outs = f(X, t)
+            stacked = ca.Function(
+                "signals_stacked",
+                [X, t],
+                [ca.vertcat(*[ca.vec(o) for o in outs])],
+                dict(_JIT_OPTIONS) if self.jit else {},
+            )
+            self._maps[n] = stacked.map(n)
+            sizes = [f.numel_out(i) for i in range(f.n_out())]
+            self._offsets = dict(
+                zip(f.name_out(), zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
+            )
+        return self._maps[n]
+
+    def _evaluate_signals(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
+        stacked = np.asarray(self._signals_map(times.size)(states.T, times[None, :])).T
+        return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
 
     def _check_start(self, X0: np.ndarray, t0: float) -> None:
         sig = self.loop.signals.call({"X": X0, "t": t0})
@@ -174,8 +250,7 @@ class Simulator:
 
     def _result(self, times: np.ndarray, states: np.ndarray, integrate_s: float) -> Result:
         loop, cascade = self.loop, self.cascade
-        evaluate = loop.signals.map(times.size)
-        sig = {k: np.asarray(v).T for k, v in evaluate.call({"X": states.T, "t": times[None, :]}).items()}
+        sig = self._evaluate_signals(times, states)
         n, m = loop.n_plant, cascade.system.n_inputs
         outs = loop.info["output_layers"]
         ins = loop.info["input_layers"]
@@ -184,50 +259,121 @@ class Simulator:
         def pick(layers: list, key: str, width: int | None = None) -> np.ndarray:
             cols = [sig[f"{layer.name}.{key}"] for layer in layers if f"{layer.name}.{key}" in sig]
             if not cols:
-                return np.full((times.size, width), np.nan) if width is not None else np.zeros((times.size, 0))
+                return (
+                    np.full((times.size, width), np.nan)
+                    if width is not None
+                    else np.zeros((times.size, 0))
+                )
             return np.hstack(cols) if width is None else cols[0]
 
-        lower, upper = _box_bounds(ins, times, m)
+        lower, upper = self._box_bounds(ins, times, m)
         result = Result(
-            times=times, states=states[:, :n], controller_states=states[:, n:],
-            y=sig["y"], reference=pick(outs, "reference", m), u=sig["u"], u_nominal=sig["u_nominal"] if outs else nan_m,
-            output_constraints=pick(outs, "constraints"), input_constraints=pick(ins, "constraints"),
-            c_output=pick(outs, "c", 1).reshape(-1), c_input=pick(ins, "c", 1).reshape(-1),
+            times=times,
+            states=states[:, :n],
+            controller_states=states[:, n:],
+            y=sig["y"],
+            reference=pick(outs, "reference", m),
+            u=sig["u"],
+            u_nominal=sig["u_nominal"] if outs else nan_m,
+            output_constraints=pick(outs, "constraints"),
+            input_constraints=pick(ins, "constraints"),
+            c_output=pick(outs, "c", 1).reshape(-1),
+            c_input=pick(ins, "c", 1).reshape(-1),
             eta=pick(outs, "eta", cascade.system.order * m) if outs else np.zeros((times.size, 0)),
             sigma=pick(ins, "sigma", m) if ins else np.zeros((times.size, 0)),
-            input_lower=lower, input_upper=upper,
+            input_lower=lower,
+            input_upper=upper,
             output_labels=[lab for layer in outs for lab in layer.constraint_labels()],
             input_labels=[lab for layer in ins for lab in layer.constraint_labels()],
-            state_labels=list(loop.state_labels), input_names=list(cascade.system.inputs),
+            state_labels=list(loop.state_labels),
+            input_names=list(cascade.system.inputs),
             meta={
-                "system": type(cascade.system).__name__, "controller": "IC-TVO", "method": self.method,
-                "dt": self.dt, "rtol": self.rtol, "atol": self.atol, "wall_s": integrate_s,
-                "regular": sig["regular"].tolist() if sig["regular"].size and sig["regular"].min() <= 0 else None,
+                "system": type(cascade.system).__name__,
+                "controller": "IC-TVO",
+                "method": self.method,
+                "dt": self.dt,
+                "rtol": self.rtol,
+                "atol": self.atol,
+                "jit": self.jit,
+                "wall_s": integrate_s,
+                "regular": sig["regular"].tolist()
+                if sig["regular"].size and sig["regular"].min() <= 0
+                else None,
             },
-            constraint_field=_constraint_field(outs, sig["y"], times),
+            constraint_field=self._constraint_field(outs, sig["y"], times),
         )
         result.meta.pop("regular")
         result._regular = sig["regular"]  # type: ignore[attr-defined]
         result._guards = sig["guards"]  # type: ignore[attr-defined]
         return result
 
+    def _box_bounds(
+        self, input_layers: list, times: np.ndarray, m: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Box input bounds over time (NaN where none), shape (N, m) each."""
+        key = ("bounds", times.size)
+        if key not in self._maps:
+            f = _box_bounds_function(input_layers, m)
+            self._maps[key] = f.map(times.size) if f is not None else None
+        f = self._maps[key]
+        if f is None:
+            nan = np.full((times.size, m), np.nan)
+            return nan, nan.copy()
+        both = np.asarray(f(times[None, :])).T
+        return both[:, :m], both[:, m:]
+
+    def _constraint_field(
+        self,
+        output_layers: list,
+        y: np.ndarray,
+        times: np.ndarray,
+        grid: int = 61,
+        snapshots: int = 6,
+    ) -> dict[str, np.ndarray]:
+        """Output-constraint values on a plane grid at a few times (2-D flat outputs only)."""
+        if y.shape[1] != 2 or not y.size:
+            return {}
+        if "field" not in self._maps:
+            f = _field_function(output_layers)
+            self._maps["field"] = f.map(grid * grid * snapshots) if f is not None else None
+        f = self._maps["field"]
+        if f is None:
+            return {}
+        pad = 0.5 * float(np.ptp(y, axis=0).max()) + 0.5
+        xs = np.linspace(y[:, 0].min() - pad, y[:, 0].max() + pad, grid)
+        ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, grid)
+        gx, gy = np.meshgrid(xs, ys)
+        snap_times = np.linspace(times[0], times[-1], snapshots)
+        points = np.tile(np.vstack([gx.ravel(), gy.ravel()]), snapshots)
+        tt = np.repeat(snap_times, grid * grid)[None, :]
+        values = np.asarray(f(points, tt)).reshape(-1, snapshots, grid, grid).transpose(1, 0, 2, 3)
+        return {"xs": xs, "ys": ys, "times": snap_times, "values": values}
+
     def _check_run(self, result: Result) -> None:
         """Raise at the first sample where a strict guard or regularity is lost."""
         loop = self.loop
         guards, regular = result._guards, result._regular  # type: ignore[attr-defined]
         strict = np.array([not g.relaxed for g in loop.guards for _ in g.labels], dtype=bool)
-        bad_g = ~(guards[:, strict] < 0) if guards.size and strict.any() else np.zeros((guards.shape[0], 0), bool)
+        bad_g = (
+            ~(guards[:, strict] < 0)
+            if guards.size and strict.any()
+            else np.zeros((guards.shape[0], 0), bool)
+        )
         bad_r = ~(regular > 0) if regular.size else np.zeros((guards.shape[0], 0), bool)
         first_g = int(np.argmax(bad_g.any(axis=1))) if bad_g.size and bad_g.any() else None
         first_r = int(np.argmax(bad_r.any(axis=1))) if bad_r.size and bad_r.any() else None
         if first_r is not None and (first_g is None or first_r <= first_g):
             j = int(np.argmax(bad_r[first_r]))
             t = float(result.times[first_r])
-            raise SingularityError(
-                f"the trajectory reached a singular region at t = {t:.4f} s: "
-                f"{loop.regular_labels[j]} = {regular[first_r, j]:.4g} must be > 0 "
-                f"(state {np.round(result.states[first_r], 5).tolist()})"
-            ) if first_r == 0 else _singular(loop, result, first_r, j)
+            raise (
+                SingularityError(
+                    f"the trajectory reached a singular region at t = {t:.4f} s: "
+                    f"{loop.regular_labels[j]} = {regular[first_r, j]:.4g} must be > 0 "
+                    f"(state {np.round(result.states[first_r], 5).tolist()})"
+                )
+                if first_r == 0
+                else _singular(loop, result, first_r, j)
+            )
         if first_g is not None:
             columns = np.flatnonzero(strict)
             j = int(columns[np.argmax(bad_g[first_g])])
@@ -238,7 +384,10 @@ class Simulator:
                 f"strict feasibility lost at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
                 f"{value:.4g} (must stay < 0); the barrier law stays finite past a boundary, so the "
                 "run is stopped here. Partial result attached.",
-                time=t, constraint=label, value=value, partial=result.truncated(first_g + 1),
+                time=t,
+                constraint=label,
+                value=value,
+                partial=result.truncated(first_g + 1),
             )
 
 
@@ -253,45 +402,44 @@ def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityEr
     return err
 
 
-def _integration_message(method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop) -> str:
+def _integration_message(
+    method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop
+) -> str:
     flag = next((f for f in _CVODES_CAUSES if f in message), None)
     cause = _CVODES_CAUSES.get(flag, "") if flag else ""
     x = np.round(np.asarray(X, float)[: loop.n_plant], 6).tolist()
     head = f"{method} failed near t = {t:.4f} s"
-    detail = f" ({flag}): {cause}" if flag else f": {message.strip().splitlines()[-1] if message.strip() else message}"
+    detail = (
+        f" ({flag}): {cause}"
+        if flag
+        else f": {message.strip().splitlines()[-1] if message.strip() else message}"
+    )
     return f"{head}{detail}. Plant state {x}. Partial result attached."
 
 
-def _box_bounds(input_layers: list, times: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    lower = np.full((times.size, m), np.nan)
-    upper = np.full((times.size, m), np.nan)
+def _box_bounds_function(input_layers: list, m: int) -> ca.Function | None:
+    t = ca.SX.sym("t")
+    lower, upper = ca.DM.nan(m, 1), ca.DM.nan(m, 1)
+    los, his = [], []
     for layer in input_layers:
         for c in layer.constraints:
             if hasattr(c, "lower") and hasattr(c, "upper") and not c.uses_state:
-                t = ca.SX.sym("t")
-                f = ca.Function("bounds", [t], [c.lower(t), c.upper(t)]).map(times.size)
-                lo, hi = f(times[None, :])
-                lower, upper = np.fmax(lower, np.asarray(lo).T), np.fmin(upper, np.asarray(hi).T)
-    return lower, upper
+                los.append(c.lower(t))
+                his.append(c.upper(t))
+    if not los:
+        return None
+    lower, upper = los[0], his[0]
+    for lo, hi in zip(los[1:], his[1:], strict=True):
+        lower, upper = ca.fmax(lower, lo), ca.fmin(upper, hi)
+    return ca.Function("input_bounds", [t], [ca.vertcat(lower, upper)])
 
 
-def _constraint_field(output_layers: list, y: np.ndarray, times: np.ndarray) -> dict[str, np.ndarray]:
-    if not output_layers or y.shape[1] != 2 or not any(layer.constraints for layer in output_layers):
-        return {}
-    span = np.ptp(y, axis=0).max() if y.size else 1.0
-    pad = 0.5 * span + 0.5
-    xs = np.linspace(y[:, 0].min() - pad, y[:, 0].max() + pad, 81)
-    ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, 81)
-    gx, gy = np.meshgrid(xs, ys)
-    snap_times = np.linspace(times[0], times[-1], 6)
+def _field_function(output_layers: list) -> ca.Function | None:
+    if not output_layers or not any(layer.constraints for layer in output_layers):
+        return None
     ysym, tsym = ca.SX.sym("y", 2), ca.SX.sym("t")
     values = ca.vertcat(*[layer.constraint_values(ysym, tsym) for layer in output_layers])
-    f = ca.Function("field", [ysym, tsym], [values]).map(gx.size)
-    field = np.stack([
-        np.asarray(f(np.vstack([gx.ravel(), gy.ravel()]), np.full((1, gx.size), ts))).reshape(-1, *gx.shape)
-        for ts in snap_times
-    ])
-    return {"xs": xs, "ys": ys, "times": snap_times, "values": field}
+    return ca.Function("constraint_field", [ysym, tsym], [values])
 
 
 def simulate(
@@ -305,6 +453,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_num_steps: int = 20000,
+    jit: bool = False,
     progress: Any = None,
 ) -> Result:
     """Simulate a controller in closed loop with its plant.
@@ -327,7 +476,9 @@ def simulate(
     rtol, atol : float
         CVODES tolerances.
     max_num_steps : int
-        CVODES step budget per one-second chunk.
+        CVODES step budget per integrator call.
+    jit : bool
+        Compile the closed loop to C first (see :class:`Simulator`).
     progress : callable, optional
         Called with the completed fraction in [0, 1].
 
@@ -353,7 +504,7 @@ def simulate(
             return controller.simulate(x0, t_final, t0=t0, dt=dt, progress=progress)
         raise ConfigurationError(f"simulate: {controller!r} is neither a Cascade nor a baseline")
     cache = controller.__dict__.setdefault("_simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps)
+    key = (method, dt, rtol, atol, max_num_steps, jit)
     if key not in cache:
-        cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps)
+        cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
     return cache[key].run(x0, t_final, t0, progress)

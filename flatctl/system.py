@@ -231,7 +231,9 @@ class FlatSystem(ABC):
             )
         if not np.all(np.isfinite(array)):
             bad = [self.states[i] for i in np.flatnonzero(~np.isfinite(array))]
-            raise ConfigurationError(f"{what} at t = {t:g} s is not finite in {bad}: {array.tolist()}")
+            raise ConfigurationError(
+                f"{what} at t = {t:g} s is not finite in {bad}: {array.tolist()}"
+            )
         reg = np.asarray(self.functions["regular"](array), dtype=float).reshape(-1)
         if reg.size and np.any(reg <= 0):
             i = int(np.argmin(reg))
@@ -289,19 +291,37 @@ class FlatSystem(ABC):
             reg = np.asarray(f["regular"](x0)).reshape(-1)
             if reg.size and np.any(reg <= 1e-6):
                 continue
-            sample = f"sample {checked} (x = {np.round(x0, 6).tolist()}, u = {np.round(u0, 6).tolist()})"
+            sample = (
+                f"sample {checked} (x = {np.round(x0, 6).tolist()}, u = {np.round(u0, 6).tolist()})"
+            )
             zf = np.asarray(f["flat_state"](x0)).reshape(-1)
             vf = np.asarray(f["flat_input"](x0, u0)).reshape(-1)
-            self._expect("forward(reverse(z, v)) == (z, v)", np.r_[zf, vf], np.r_[z0, v0], sample, tol)
+            self._expect(
+                "forward(reverse(z, v)) == (z, v)", np.r_[zf, vf], np.r_[z0, v0], sample, tol
+            )
             xr = np.asarray(f["state_from_flat"](zf)).reshape(-1)
             ur = np.asarray(f["input_from_flat"](zf, vf)).reshape(-1)
-            self._expect("reverse(forward(x, u)) == (x, u)", np.r_[xr, ur], np.r_[x0, u0], sample, tol)
+            self._expect(
+                "reverse(forward(x, u)) == (x, u)", np.r_[xr, ur], np.r_[x0, u0], sample, tol
+            )
             zdot, g0 = (np.asarray(a) for a in chain(x0, u0))
             brunovsky = np.r_[z0[m:], v0]
-            self._expect("dz/dt along dynamics is the Brunovsky chain", zdot.reshape(-1), brunovsky, sample, 1e3 * tol)
+            self._expect(
+                "dz/dt along dynamics is the Brunovsky chain",
+                zdot.reshape(-1),
+                brunovsky,
+                sample,
+                1e3 * tol,
+            )
             u1 = u0 + rng.normal(size=m)
             g1 = np.asarray(chain(x0, u1)[1])
-            self._expect("dynamics is control-affine (dxdot/du independent of u)", g1.reshape(-1), g0.reshape(-1), sample, tol)
+            self._expect(
+                "dynamics is control-affine (dxdot/du independent of u)",
+                g1.reshape(-1),
+                g0.reshape(-1),
+                sample,
+                tol,
+            )
             checked += 1
 
     @staticmethod

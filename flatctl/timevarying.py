@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import ConfigurationError
 
-__all__ = ["TimeVarying", "as_time_function", "TimeLike"]
+__all__ = ["TimeLike", "TimeVarying", "as_time_function"]
 
 TimeLike = Union[float, int, np.ndarray, list, tuple, Callable[[Any], Any]]
 

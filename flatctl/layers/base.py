@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import AlgebraicLoopError
 
-__all__ = ["Layer", "BuildContext", "Guard"]
+__all__ = ["BuildContext", "Guard", "Layer"]
 
 
 @dataclass
@@ -150,7 +150,9 @@ class BuildContext:
     @property
     def state_rate(self) -> Any:
         """All state rates stacked, in the order of :attr:`state`."""
-        missing = [self.state_owners[i] for i in range(len(self.state_symbols)) if i not in self.rates]
+        missing = [
+            self.state_owners[i] for i in range(len(self.state_symbols)) if i not in self.rates
+        ]
         if missing:
             raise AlgebraicLoopError(f"no state rate was given for {missing}")
         return ca.vertcat(*[self.rates[i] for i in range(len(self.state_symbols))])
@@ -205,7 +207,11 @@ class Layer(ABC):
 def _snake(name: str) -> str:
     out = []
     for i, ch in enumerate(name):
-        if ch.isupper() and i and (not name[i - 1].isupper() or (i + 1 < len(name) and name[i + 1].islower())):
+        if (
+            ch.isupper()
+            and i
+            and (not name[i - 1].isupper() or (i + 1 < len(name) and name[i + 1].islower()))
+        ):
             out.append("_")
         out.append(ch.lower())
     return "".join(out)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["hurwitz_coefficients", "companion"]
+__all__ = ["companion", "hurwitz_coefficients"]
 
 
 def hurwitz_coefficients(order: int, poles: Any = None, coefficients: Any = None) -> np.ndarray:
@@ -33,15 +33,21 @@ def hurwitz_coefficients(order: int, poles: Any = None, coefficients: Any = None
     if poles is not None:
         poles = np.atleast_1d(np.asarray(poles, dtype=complex))
         if poles.size != order:
-            raise ConfigurationError(f"need {order} poles for flat order {order}, got {poles.size}: {poles.tolist()}")
+            raise ConfigurationError(
+                f"need {order} poles for flat order {order}, got {poles.size}: {poles.tolist()}"
+            )
         poly = np.poly(poles)
         if np.max(np.abs(poly.imag)) > 1e-9 * np.max(np.abs(poly)):
-            raise ConfigurationError(f"complex poles must come in conjugate pairs: {poles.tolist()}")
+            raise ConfigurationError(
+                f"complex poles must come in conjugate pairs: {poles.tolist()}"
+            )
         a = poly.real[1:][::-1]
     else:
         a = np.atleast_1d(np.asarray(coefficients, dtype=float))
         if a.size != order:
-            raise ConfigurationError(f"need {order} coefficients for flat order {order}, got {a.size}")
+            raise ConfigurationError(
+                f"need {order} coefficients for flat order {order}, got {a.size}"
+            )
     if not np.all(np.isfinite(a)):
         raise ConfigurationError(f"target-system coefficients must be finite, got {a.tolist()}")
     roots = np.roots(np.r_[1.0, a[::-1]])

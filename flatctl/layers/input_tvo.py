@@ -78,7 +78,9 @@ class InputTVO(Layer):
             raise ConfigurationError(f"InputTVO: gain b must be positive and finite, got {gain}")
         self.gain = gain
         if initial not in ("optimal", "projected"):
-            raise ConfigurationError(f"InputTVO: initial must be 'optimal' or 'projected', got {initial!r}")
+            raise ConfigurationError(
+                f"InputTVO: initial must be 'optimal' or 'projected', got {initial!r}"
+            )
         self.initial, self.margin = initial, float(margin)
         self._cost = cost
         self.weight: np.ndarray | None = None
@@ -91,7 +93,9 @@ class InputTVO(Layer):
         if w.ndim == 0:
             w = float(w) * np.eye(m)
         if w.shape != (m, m) or not np.allclose(w, w.T) or np.linalg.eigvalsh(w)[0] <= 0:
-            raise ConfigurationError(f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), got {w.tolist()}")
+            raise ConfigurationError(
+                f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), got {w.tolist()}"
+            )
         self.weight = w
         for c in self.constraints:
             c.check_dimension(m, f"the input of {type(system).__name__}")
@@ -112,7 +116,9 @@ class InputTVO(Layer):
     def surrogate(self, ub: Any, ur: Any, t: Any, x: Any) -> Any:
         """``L(ub, ur, t, x)`` (M2)."""
         e = ub - ur
-        return ca.bilin(ca.DM(self.weight), e, e) + self.barrier(self.constraint_values(ub, t, x), t)
+        return ca.bilin(ca.DM(self.weight), e, e) + self.barrier(
+            self.constraint_values(ub, t, x), t
+        )
 
     def declare(self, ctx: BuildContext) -> None:
         m = ctx.system.n_inputs
@@ -157,12 +163,20 @@ class InputTVO(Layer):
             values = self.constraint_values(ub, t, x)
             args, names = [ub, ur, t, x], ["ub", "ur", "t", "x"]
             self._init_functions = {
-                "newton": ca.Function("input_newton", args, [surrogate, sigma, lam], names, ["L", "sigma", "Lam"]),
+                "newton": ca.Function(
+                    "input_newton",
+                    args,
+                    [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
+                    names,
+                    ["L", "sigma", "Lam", "l_max"],
+                ),
                 "values": ca.Function("input_values", args, [values], names, ["l"]),
             }
         return self._init_functions
 
-    def _strictly_inside(self, system: Any, ur0: np.ndarray, t0: float, x0: np.ndarray) -> np.ndarray:
+    def _strictly_inside(
+        self, system: Any, ur0: np.ndarray, t0: float, x0: np.ndarray
+    ) -> np.ndarray:
         values = self._functions(system)["values"]
         if np.all(np.asarray(values(ur0, ur0, t0, x0)) < 0):
             return ur0
@@ -176,8 +190,17 @@ class InputTVO(Layer):
             return ub
         # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
         w = ca.SX.sym("w", system.n_inputs)
-        nlp = {"x": w, "f": ca.sumsqr(w - ur0), "g": self._functions(system)["values"](w, ur0, t0, x0)}
-        solver = ca.nlpsol("input_projection", "ipopt", nlp, {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"})
+        nlp = {
+            "x": w,
+            "f": ca.sumsqr(w - ur0),
+            "g": self._functions(system)["values"](w, ur0, t0, x0),
+        }
+        solver = ca.nlpsol(
+            "input_projection",
+            "ipopt",
+            nlp,
+            {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"},
+        )
         sol = solver(x0=ub, ubg=-self.margin)
         ub = np.asarray(sol["x"]).reshape(-1)
         if not np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
@@ -197,9 +220,9 @@ class InputTVO(Layer):
         ub = self._strictly_inside(system, ur0, t0, x0)
         if self.initial == "projected":
             return ub
-        newton, values = self._functions(system)["newton"], self._functions(system)["values"]
+        newton = self._functions(system)["newton"]
+        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0))
         for _ in range(100):
-            L, sigma, lam = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0))
             sigma = sigma.reshape(-1)
             if np.linalg.norm(sigma) < 1e-12:
                 break
@@ -208,13 +231,13 @@ class InputTVO(Layer):
             s = 1.0
             while s > 1e-12:
                 trial = ub + s * step
-                inside = np.all(np.asarray(values(trial, ur0, t0, x0)) < 0)
-                if inside and float(newton(trial, ur0, t0, x0)[0]) <= L.item() + s * decrease:
+                L1, sigma1, lam1, l_max = (np.asarray(a, float) for a in newton(trial, ur0, t0, x0))
+                if l_max.item() < 0 and L1.item() <= L.item() + s * decrease:
                     break
                 s *= 0.5
             else:
                 break
-            ub = trial
+            ub, L, sigma, lam = trial, L1, sigma1, lam1
         return ub
 
     def __repr__(self) -> str:

@@ -80,7 +80,9 @@ class OutputTVO(Layer):
             if not isinstance(c, Constraint):
                 raise ConfigurationError(f"OutputTVO: {c!r} is not a flatctl Constraint")
             if c.uses_state:
-                raise ConfigurationError(f"OutputTVO: {c!r} depends on the plant state; output constraints act on y and t only")
+                raise ConfigurationError(
+                    f"OutputTVO: {c!r} depends on the plant state; output constraints act on y and t only"
+                )
         self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
         self._poles, self._coefficients = poles, coefficients
         self.check_convexity = check_convexity
