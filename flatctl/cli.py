@@ -56,9 +56,13 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         progress=None if quiet else _progress(scenario.name),
         **scenario.simulation,
     )
-    start = time.perf_counter()
-    simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
-    wall = time.perf_counter() - start
+    first_run_s = time.perf_counter() - build_start - build_s
+    walls, totals = [], []
+    for _ in range(3):
+        start = time.perf_counter()
+        timed = simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+        totals.append(time.perf_counter() - start)
+        walls.append(timed.meta["wall_s"])
     out.mkdir(parents=True, exist_ok=True)
     figs = plot_result(result, out / scenario.name, title=f"{scenario.name}: IC-TVO")
     nominal_crosses = _nominal_crosses_bounds(result)
@@ -73,8 +77,10 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "max_input_constraint": float(result.input_constraints.max())
         if result.input_constraints.size
         else None,
-        "wall_s": wall,
+        "wall_s": float(np.median(walls)),
+        "total_s": float(np.median(totals)),
         "build_s": build_s,
+        "first_run_s": first_run_s,
         "closed_loop_states": loop.n_states,
         "nominal_input_crosses_bounds": nominal_crosses,
         "figures": [str(f.saved_path) for f in figs],
@@ -96,7 +102,12 @@ def _print_metrics(m: dict[str, Any]) -> None:
     print(f"RMSE            {m['rmse']:.4f} m")
     print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
     print(
-        f"wall time       {1e3 * m['wall_s']:.2f} ms for the whole run (build {1e3 * m['build_s']:.0f} ms, once)"
+        f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "
+        f"{1e3 * m['total_s']:.2f} ms whole simulate() call, medians of 3"
+    )
+    print(
+        f"build           {1e3 * m['build_s']:.0f} ms symbolic, {m['first_run_s']:.2f} s first run "
+        "(compiles the closed loop), both once"
     )
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
