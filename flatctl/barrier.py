@@ -45,10 +45,10 @@ class LogBarrier:
 
     def penalty(self, t: Any) -> Any:
         """Penalty ``c(t)`` (M3), a CasADi expression or number."""
-        c = self.c0 * ca.exp(self.rate * t)
-        if self.c_max is not None:
-            c = 1.0 / (1.0 / c + 1.0 / self.c_max)
-        return c
+        if self.c_max is None:
+            return self.c0 * ca.exp(self.rate * t)
+        # Written with exp(-rate t) so that neither the value nor its derivatives overflow.
+        return 1.0 / (ca.exp(-self.rate * t) / self.c0 + 1.0 / self.c_max)
 
     def slack_barrier(self, slack: Any) -> Any:
         """``-log(s)`` applied elementwise to slacks ``s = -f > 0``."""

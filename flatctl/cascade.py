@@ -329,6 +329,20 @@ class Cascade(Layer):
             X0[where] = layer.initial_state(self.system, ins, t0)
         return X0
 
+    # ------------------------------------------------------------ deployment
+    def controller(self, x0: Any, t0: float = 0.0, **options: Any) -> Any:
+        """A sampled-data controller: ``update(x_measured, t)`` and ``input(t)``
+        (see :class:`flatctl.deploy.SampledController`)."""
+        from .deploy import SampledController
+
+        return SampledController(self, x0, t0, **options)
+
+    def generate_c(self, path: Any) -> Any:
+        """Write C source of the closed loop and the controller (see :func:`flatctl.deploy.generate_c`)."""
+        from .deploy import generate_c
+
+        return generate_c(self, path)
+
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:
         """A table of every wire: source signal -> destination input."""

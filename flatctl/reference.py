@@ -118,6 +118,7 @@ class SplineReference(Reference):
                 for j in range(self.dim)
             ]
             self.ppoly = PPoly(np.stack([p.c for p in columns], axis=-1), columns[0].x)
+        self._numeric: ca.Function | None = None
         self._build_pieces()
 
     def _build_pieces(self) -> None:
@@ -141,6 +142,11 @@ class SplineReference(Reference):
 
     def __call__(self, t: Any) -> Any:
         """Symbolic (or numeric) value ``r(t)``, shape ``(m, 1)``; exact under AD in ``t``."""
+        if not isinstance(t, (ca.SX, ca.MX)):
+            if self._numeric is None:
+                tsym = ca.SX.sym("t")
+                self._numeric = ca.Function("reference", [tsym], [self(tsym)], ["t"], ["r"])
+            return self._numeric(float(t))
         knots = ca.DM(self._knots)
         tau = t - ca.pw_const(t, knots, ca.DM(self._origins))
         rows = []
@@ -148,6 +154,11 @@ class SplineReference(Reference):
             value = 0
             for c in self._coeffs[:, :, j]:
                 value = value * tau + ca.pw_const(t, knots, ca.DM(c))
+            # Outside the knots the value is held exactly (pw_const's summed steps leave ~1e-16
+            # in the zero coefficients, which tau^degree would amplify far from the end).
+            value = ca.if_else(
+                t < self.times[0], self.points[0, j], ca.if_else(t > self._knots[-1], self.points[-1, j], value)
+            )
             rows.append(value)
         return ca.vertcat(*rows)
 

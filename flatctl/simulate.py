@@ -7,6 +7,7 @@ the feasible set silently.
 
 from __future__ import annotations
 
+import tempfile
 import time as _time
 from dataclasses import dataclass
 from typing import Any

@@ -136,7 +136,6 @@ def test_bc_type_is_passed_to_scipy() -> None:
     assert float(f(1e-9)[1]) == pytest.approx(0.0, abs=1e-6)
 
 
-@pytest.mark.xfail(raises=RuntimeError, reason="casadi.pw_const is not defined for a numeric t")
 def test_call_at_numeric_time() -> None:
     ref = SplineReference([0.0, 1.0, 2.0, 3.0], [0.0, 1.0, 0.0, 1.0])
     assert float(ref(0.5)) == pytest.approx(1.0)

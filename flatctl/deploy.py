@@ -1,0 +1,149 @@
+"""Deployment: a sampled-data controller with a continuous-time input, and C code generation.
+
+Between samples the controller predicts the plant with its model: at each measurement the plant
+part of the closed-loop state is reset to the measured state and the layer states (the input
+layer's ``ub``, ...) are carried over, so the applied input is a continuous-time signal.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ConfigurationError, ConstraintViolation, IntegrationError
+
+if TYPE_CHECKING:
+    from .cascade import Cascade
+
+__all__ = ["SampledController", "generate_c"]
+
+
+class SampledController:
+    """A cascade run as a sampled-data controller.
+
+    Parameters
+    ----------
+    cascade : Cascade
+    x0 : array_like, shape (n,)
+        First measured plant state.
+    t0 : float
+        Its time (s).
+    rtol, atol : float
+        CVODES tolerances of the prediction between samples.
+
+    Examples
+    --------
+    >>> ctrl = cascade.controller(x0, t0=0.0)
+    >>> for k in range(1, 100):
+    ...     u = ctrl.input(0.01 * k)        # continuous-time input between samples
+    ...     ctrl.update(measure(), 0.01 * k)  # new measurement at the sample time
+    """
+
+    def __init__(
+        self, cascade: Cascade, x0: Any, t0: float = 0.0, rtol: float = 1e-8, atol: float = 1e-10
+    ) -> None:
+        self.cascade = cascade
+        loop = cascade.closed_loop
+        self._loop = loop
+        x0 = cascade.system.check_state(x0, t0, "measured state")
+        self._X = cascade.initial_state(x0, t0)
+        self._t = float(t0)
+        nX = loop.n_states
+        Xt, h = ca.SX.sym("Xt", nX + 1), ca.SX.sym("h")
+        ode = h * ca.vertcat(loop.rhs(Xt[:nX], Xt[nX]), 1)
+        opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 20000}
+        self._flow = ca.integrator("controller_prediction", "cvodes", {"x": Xt, "p": h, "ode": ode}, 0.0, 1.0, opts)
+        X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
+        sig = loop.signals(X, t)
+        names = loop.signals.name_out()
+        self._outputs = ca.Function(
+            "controller_outputs", [X, t], [sig[names.index("u")], sig[names.index("guards")]], ["X", "t"], ["u", "guards"]
+        )
+
+    @property
+    def time(self) -> float:
+        """Time of the last update (s)."""
+        return self._t
+
+    @property
+    def state(self) -> np.ndarray:
+        """Controller (layer) states at the last update, shape (q,)."""
+        return self._X[self._loop.n_plant :].copy()
+
+    def _predict(self, t: float) -> np.ndarray:
+        if t < self._t - 1e-12:
+            raise ConfigurationError(f"controller: time {t:g} s is before the last update at {self._t:g} s")
+        if t - self._t <= 0:
+            return self._X.copy()
+        try:
+            out = self._flow(x0=np.r_[self._X, self._t], p=t - self._t)["xf"]
+        except RuntimeError as exc:
+            raise IntegrationError(
+                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}", time=self._t, state=self._X
+            ) from exc
+        return np.asarray(out).reshape(-1)[:-1]
+
+    def input(self, t: float) -> np.ndarray:
+        """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,)."""
+        X = self._predict(float(t))
+        u, guards = (np.asarray(a).reshape(-1) for a in self._outputs(X, float(t)))
+        self._check(guards, float(t))
+        return u
+
+    def update(self, x_measured: Any, t: float) -> None:
+        """Integrate the controller state to ``t`` and take the new measurement."""
+        t = float(t)
+        X = self._predict(t)
+        x = self.cascade.system.check_state(x_measured, t, "measured state")
+        X[: self._loop.n_plant] = x
+        guards = np.asarray(self._outputs(X, t)[1]).reshape(-1)
+        self._check(guards, t)
+        self._X, self._t = X, t
+
+    def _check(self, guards: np.ndarray, t: float) -> None:
+        strict = [not g.relaxed for g in self._loop.guards for _ in g.labels]
+        for j, (value, is_strict) in enumerate(zip(guards, strict, strict=True)):
+            if is_strict and not value < 0:
+                kind, layer, label = self._loop.guard_labels()[j]
+                raise ConstraintViolation(
+                    f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = {value:.4g} (must stay < 0)",
+                    time=t, constraint=label, value=float(value),
+                )
+
+
+def generate_c(cascade: Cascade, path: str | Path) -> Path:
+    """Write C source of the closed-loop right-hand side and of the controller (no solver inside).
+
+    The file defines ``closed_loop(X, t) -> Xdot`` (plant and layer states), ``controller_rate(X, t)``
+    (the layer states' rates only), ``controller_input(X, t) -> u`` and ``constraint_values(X, t)``
+    (values that must stay strictly negative), in CasADi's self-contained C with a header.
+
+    Returns
+    -------
+    Path
+        The ``.c`` file written (a ``.h`` beside it).
+    """
+    path = Path(path)
+    if path.suffix != ".c":
+        path = path.with_suffix(".c")
+    loop = cascade.closed_loop
+    nX, n = loop.n_states, loop.n_plant
+    X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
+    sig = loop.signals(X, t)
+    names = loop.signals.name_out()
+    rhs = loop.rhs(X, t)
+    functions = [
+        ca.Function("closed_loop", [X, t], [rhs], ["X", "t"], ["Xdot"]),
+        ca.Function("controller_rate", [X, t], [rhs[n:]], ["X", "t"], ["rate"]),
+        ca.Function("controller_input", [X, t], [sig[names.index("u")]], ["X", "t"], ["u"]),
+        ca.Function("constraint_values", [X, t], [sig[names.index("guards")]], ["X", "t"], ["values"]),
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    gen = ca.CodeGenerator(path.name, {"with_header": True})
+    for f in functions:
+        gen.add(f)
+    gen.generate(str(path.parent) + "/")
+    return path
