@@ -183,11 +183,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _add_optional_commands(sub: Any) -> None:
-    try:
-        from . import cli_compare
-    except ImportError:
-        return
-    cli_compare.add_commands(sub)
+    """Subcommands that live in their own modules (compare and bench, campaign)."""
+    from importlib import import_module
+
+    for module in ("cli_compare", "cli_campaign"):
+        try:
+            commands = import_module(f"{__package__}.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.{module}":
+                raise
+            continue
+        commands.add_commands(sub)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -153,6 +153,7 @@ class Simulator:
                 f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}"
             )
         x0 = cascade.system.check_state(x0, t0, "initial state")
+        self._validate_constraints(t0, t_final)
         start = _time.perf_counter()
         X0 = cascade.initial_state(x0, t0)
         init_s = _time.perf_counter() - start
@@ -213,6 +214,15 @@ class Simulator:
             if progress is not None:
                 progress(done / n_total)
         return blocks, failure
+
+    def _validate_constraints(self, t0: float, t_final: float) -> None:
+        """Let constraints with time-varying parameters check themselves over the run (crossed
+        bounds, a radius that turns negative) before anything is integrated."""
+        layers = self.loop.info["output_layers"] + self.loop.info["input_layers"]
+        for layer in layers:
+            for c in layer.constraints:
+                if hasattr(c, "validate"):
+                    c.validate(t_final, t0=t0)
 
     def _signals_map(self, n: int) -> ca.Function:
         """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
