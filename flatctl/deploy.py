@@ -54,7 +54,7 @@ class SampledController:
         nX = loop.n_states
         Xt, h = ca.SX.sym("Xt", nX + 1), ca.SX.sym("h")
         ode = h * ca.vertcat(loop.rhs(Xt[:nX], Xt[nX]), 1)
-        opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 20000}
+        opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 20000, "disable_internal_warnings": True}
         self._flow = ca.integrator("controller_prediction", "cvodes", {"x": Xt, "p": h, "ode": ode}, 0.0, 1.0, opts)
         X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
         sig = loop.signals(X, t)
