@@ -154,6 +154,9 @@ class Simulator:
             )
         x0 = cascade.system.check_state(x0, t0, "initial state")
         self._validate_constraints(t0, t_final)
+        # Output constraints and regularity first: they depend on the plant state alone, and the
+        # input layer's initial state is undefined on an output boundary.
+        self._check_start(np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output",))
         start = _time.perf_counter()
         X0 = cascade.initial_state(x0, t0)
         init_s = _time.perf_counter() - start
@@ -247,12 +250,12 @@ class Simulator:
         stacked = np.asarray(self._signals_map(times.size)(states.T, times[None, :])).T
         return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
 
-    def _check_start(self, X0: np.ndarray, t0: float) -> None:
+    def _check_start(self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input")) -> None:
         sig = self.loop.signals.call({"X": X0, "t": t0})
         g = np.asarray(sig["guards"]).reshape(-1)
         labels = self.loop.guard_labels()
         for i, value in enumerate(g):
-            if not value < 0:
+            if labels[i][0] in kinds and not value < 0:
                 kind, layer, label = labels[i]
                 raise InfeasibleStartError(
                     f"the start is outside the {kind} constraint {label} of {layer} at t = {t0:g} s: "

@@ -19,7 +19,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import AlgebraicLoopError
+from ..errors import AlgebraicLoopError, ConfigurationError
 
 __all__ = ["BuildContext", "Guard", "Layer"]
 
@@ -84,6 +84,11 @@ class BuildContext:
 
     def add_state(self, owner: str, symbol: Any, labels: tuple[str, ...] | None = None) -> Any:
         """Register a state symbol (shape (q, 1)) owned by ``owner``; returns the symbol."""
+        if owner in self.state_owners:
+            raise ConfigurationError(
+                f"two stateful layers are named {owner!r}: layer names must be unique in one "
+                "closed loop, nested cascades included; pass name=... to one of them"
+            )
         self.state_owners.append(owner)
         self.state_symbols.append(symbol)
         labels = labels or tuple(f"{owner}[{i}]" for i in range(symbol.numel()))

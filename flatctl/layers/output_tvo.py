@@ -90,10 +90,7 @@ class OutputTVO(Layer):
 
     def setup(self, system: Any) -> None:
         k, m = system.order, system.n_inputs
-        poles = self._poles
-        if poles is None and self._coefficients is None:
-            poles = [-3.0] * k
-        self.a = hurwitz_coefficients(k, poles, self._coefficients)
+        self.a = self._target_coefficients(k)
         if self.cost.smoothness < k:
             raise ReferenceSmoothnessError(
                 f"{self.name}: the cost's reference is C^{self.cost.smoothness} in time, but flat "
@@ -116,6 +113,13 @@ class OutputTVO(Layer):
                 f"output of {type(system).__name__} has {m}"
             )
 
+    def _target_coefficients(self, order: int) -> np.ndarray:
+        """``(a_0, ..., a_{k-1})`` for flat order ``k`` (default poles: -3 repeated)."""
+        poles = self._poles
+        if poles is None and self._coefficients is None:
+            poles = [-3.0] * order
+        return hurwitz_coefficients(order, poles, self._coefficients)
+
     @property
     def target_matrix(self) -> np.ndarray:
         """Companion matrix ``Hhat``, shape (k, k) (M6)."""
@@ -134,11 +138,12 @@ class OutputTVO(Layer):
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD)."""
         k, m = system.order, system.n_inputs
+        a = self._target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
         surrogate = self.cost.f0(y, t) + self.barrier(self.constraint_values(y, t), t)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
-        direction = ca.vertcat(z[m:], ca.DM.zeros(m), 1)
+        direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
 
         def d0(e: Any) -> Any:
@@ -148,7 +153,7 @@ class OutputTVO(Layer):
         for _ in range(1, k):
             eta.append(d0(eta[-1]))
         hessian = ca.hessian(surrogate, y)[0]
-        correction = sum(float(self.a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
+        correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
         v = -ca.solve(hessian, correction)
         return ca.Function(
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
