@@ -69,9 +69,9 @@ class RelaxedLogBarrier(LogBarrier):
     """Relaxed log barrier: ``-log s`` for ``s > delta``, an even Taylor extension below (§4).
 
     Below ``delta`` the barrier is ``T_p(s) = -ln delta + sum_{j=1}^p (-1)^j w^j / j`` with
-    ``w = (s - delta)/delta``: the Taylor polynomial of degree ``p`` of ``-log`` at ``delta``, so the
-    barrier is ``C^p`` there and, ``p`` even, convex. It is finite everywhere, so a relaxed constraint may be slightly violated: ``max_violation()``
-    reports it.
+    ``w = (s - delta)/delta``: the Taylor polynomial of degree ``p`` of ``-log`` at ``delta``, so
+    the barrier is ``C^p`` there and, ``p`` even, convex. It is finite everywhere, so a relaxed
+    constraint may be slightly violated: ``max_violation()`` reports it.
 
     Parameters
     ----------

@@ -8,6 +8,7 @@ cascade is itself a :class:`~flatctl.layers.base.Layer`, so cascades nest.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -64,7 +65,8 @@ class CascadeBuilder:
             raise ConfigurationError(f"{layer!r} is not a flatctl Layer")
         if layer.name in self.layers or layer.name == PLANT:
             raise ConfigurationError(
-                f"a layer named {layer.name!r} is already in the cascade; pass name=... to make it unique"
+                f"a layer named {layer.name!r} is already in the cascade; "
+                "pass name=... to make it unique"
             )
         self.layers[layer.name] = layer
         return layer.name
@@ -213,7 +215,7 @@ class Cascade(Layer):
         builder = CascadeBuilder(system)
         for layer in layers:
             builder.add(layer)
-        for previous, layer in zip(layers, layers[1:], strict=False):
+        for previous, layer in itertools.pairwise(layers):
             if "u" in layer.input_ports:
                 builder.connect(f"{previous.name}.u", f"{layer.name}.u")
         builder.connect(f"{layers[-1].name}.u", "plant.u")
@@ -338,7 +340,8 @@ class Cascade(Layer):
         return SampledController(self, x0, t0, **options)
 
     def generate_c(self, path: Any) -> Any:
-        """Write C source of the closed loop and the controller (see :func:`flatctl.deploy.generate_c`)."""
+        """Write C source of the closed loop and the controller
+        (see :func:`flatctl.deploy.generate_c`)."""
         from .deploy import generate_c
 
         return generate_c(self, path)
@@ -378,4 +381,5 @@ class Cascade(Layer):
         return ax
 
     def __repr__(self) -> str:
-        return f"Cascade({type(self.system).__name__}, [{', '.join(layer.name for layer in self.layers)}])"
+        names = ", ".join(layer.name for layer in self.layers)
+        return f"Cascade({type(self.system).__name__}, [{names}])"

@@ -149,7 +149,8 @@ def cmd_list(args: argparse.Namespace) -> int:
             system.verify(n_samples=args.samples)
             status = "  verify: ok"
         print(
-            f"  {name:<18} order {system.order}  states {', '.join(system.states)}  inputs {', '.join(system.inputs)}{status}"
+            f"  {name:<18} order {system.order}  states {', '.join(system.states)}  "
+            f"inputs {', '.join(system.inputs)}{status}"
         )
     print("constraints (entry-point group flatctl.constraints):")
     for name in available_constraints():

@@ -60,7 +60,7 @@ class Constraint(ABC):
         return as_time_function(value, name)
 
     def check_dimension(self, dim: int, where: str = "") -> None:
-        """Raise :class:`ConfigurationError` when the constraint does not fit a signal of ``dim``."""
+        """Raise :class:`ConfigurationError` if the constraint does not fit a signal of ``dim``."""
         if self.dim is not None and self.dim != dim:
             raise ConfigurationError(
                 f"{self!r} applies to a signal of size {self.dim}, but {where or 'the signal'} "

@@ -30,7 +30,7 @@ class Cost(ABC):
 
     @abstractmethod
     def f0(self, y: Any, t: Any) -> Any:
-        """Cost value (scalar CasADi expression) at flat output ``y`` (shape (m, 1)) and time ``t``."""
+        """Cost value (scalar CasADi expression) at flat output ``y`` (shape (m, 1)), time ``t``."""
 
     def __call__(self, y: Any, t: Any) -> Any:
         return self.f0(y, t)
@@ -66,7 +66,8 @@ class Tracking(Cost):
             w = np.diag(w)
         if w.shape != (m, m) or not np.all(np.isfinite(w)):
             raise ConfigurationError(
-                f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; got shape {w.shape}"
+                f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; "
+                f"got shape {w.shape}"
             )
         if not np.allclose(w, w.T):
             raise ConfigurationError(f"Tracking: weight must be symmetric, got {w.tolist()}")

@@ -54,13 +54,24 @@ class SampledController:
         nX = loop.n_states
         Xt, h = ca.SX.sym("Xt", nX + 1), ca.SX.sym("h")
         ode = h * ca.vertcat(loop.rhs(Xt[:nX], Xt[nX]), 1)
-        opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 20000, "disable_internal_warnings": True}
-        self._flow = ca.integrator("controller_prediction", "cvodes", {"x": Xt, "p": h, "ode": ode}, 0.0, 1.0, opts)
+        opts = {
+            "abstol": atol,
+            "reltol": rtol,
+            "max_num_steps": 20000,
+            "disable_internal_warnings": True,
+        }
+        self._flow = ca.integrator(
+            "controller_prediction", "cvodes", {"x": Xt, "p": h, "ode": ode}, 0.0, 1.0, opts
+        )
         X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
         sig = loop.signals(X, t)
         names = loop.signals.name_out()
         self._outputs = ca.Function(
-            "controller_outputs", [X, t], [sig[names.index("u")], sig[names.index("guards")]], ["X", "t"], ["u", "guards"]
+            "controller_outputs",
+            [X, t],
+            [sig[names.index("u")], sig[names.index("guards")]],
+            ["X", "t"],
+            ["u", "guards"],
         )
 
     @property
@@ -75,14 +86,18 @@ class SampledController:
 
     def _predict(self, t: float) -> np.ndarray:
         if t < self._t - 1e-12:
-            raise ConfigurationError(f"controller: time {t:g} s is before the last update at {self._t:g} s")
+            raise ConfigurationError(
+                f"controller: time {t:g} s is before the last update at {self._t:g} s"
+            )
         if t - self._t <= 0:
             return self._X.copy()
         try:
             out = self._flow(x0=np.r_[self._X, self._t], p=t - self._t)["xf"]
         except RuntimeError as exc:
             raise IntegrationError(
-                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}", time=self._t, state=self._X
+                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
+                time=self._t,
+                state=self._X,
             ) from exc
         return np.asarray(out).reshape(-1)[:-1]
 
@@ -109,17 +124,21 @@ class SampledController:
             if is_strict and not value < 0:
                 kind, layer, label = self._loop.guard_labels()[j]
                 raise ConstraintViolation(
-                    f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = {value:.4g} (must stay < 0)",
-                    time=t, constraint=label, value=float(value),
+                    f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
+                    f"{value:.4g} (must stay < 0)",
+                    time=t,
+                    constraint=label,
+                    value=float(value),
                 )
 
 
 def generate_c(cascade: Cascade, path: str | Path) -> Path:
     """Write C source of the closed-loop right-hand side and of the controller (no solver inside).
 
-    The file defines ``closed_loop(X, t) -> Xdot`` (plant and layer states), ``controller_rate(X, t)``
-    (the layer states' rates only), ``controller_input(X, t) -> u`` and ``constraint_values(X, t)``
-    (values that must stay strictly negative), in CasADi's self-contained C with a header.
+    The file defines ``closed_loop(X, t) -> Xdot`` (plant and layer states),
+    ``controller_rate(X, t)`` (the layer states' rates only), ``controller_input(X, t) -> u``
+    and ``constraint_values(X, t)`` (values that must stay strictly negative), in CasADi's
+    self-contained C with a header.
 
     Returns
     -------
@@ -139,7 +158,9 @@ def generate_c(cascade: Cascade, path: str | Path) -> Path:
         ca.Function("closed_loop", [X, t], [rhs], ["X", "t"], ["Xdot"]),
         ca.Function("controller_rate", [X, t], [rhs[n:]], ["X", "t"], ["rate"]),
         ca.Function("controller_input", [X, t], [sig[names.index("u")]], ["X", "t"], ["u"]),
-        ca.Function("constraint_values", [X, t], [sig[names.index("guards")]], ["X", "t"], ["values"]),
+        ca.Function(
+            "constraint_values", [X, t], [sig[names.index("guards")]], ["X", "t"], ["values"]
+        ),
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
     gen = ca.CodeGenerator(path.name, {"with_header": True})

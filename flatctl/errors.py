@@ -96,7 +96,7 @@ class ConstraintViolation(_RunError):
 
 
 class IntegrationError(_RunError):
-    """The integrator failed (CVODES flag, non-finite state); carries the state and partial result."""
+    """The integrator failed (CVODES flag, non-finite state); carries state and partial result."""
 
     def __init__(
         self, message: str, *, time: float | None = None, state: Any = None, partial: Any = None

@@ -72,7 +72,8 @@ def time_expression(text: str) -> Callable[[Any], Any]:
             and node.id != "t"
         ):
             raise ConfigurationError(
-                f"time expression {text!r}: unknown name {node.id!r}; use t, pi and {sorted(_FUNCTIONS)}"
+                f"time expression {text!r}: unknown name {node.id!r}; "
+                f"use t, pi and {sorted(_FUNCTIONS)}"
             )
         if isinstance(node, ast.Call) and not (
             isinstance(node.func, ast.Name) and node.func.id in _FUNCTIONS

@@ -40,7 +40,7 @@ def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> A
         cf = first.constraint_field
         if cf:
             n_snap = len(cf["times"])
-            for s, ts in enumerate(cf["times"]):
+            for s, _ts in enumerate(cf["times"]):
                 alpha = 0.15 + 0.85 * (s + 1) / n_snap
                 for p in range(cf["values"].shape[1]):
                     ax.contour(
@@ -64,7 +64,9 @@ def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> A
                 [],
                 [],
                 color="tab:red",
-                label=f"constraint, t = {cf['times'][0]:.1f}..{cf['times'][-1]:.1f} s (darker later)",
+                label=(
+                    f"constraint, t = {cf['times'][0]:.1f}..{cf['times'][-1]:.1f} s (darker later)"
+                ),
             )
         ref = first.reference
         if ref.size and not np.all(np.isnan(ref)):

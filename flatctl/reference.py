@@ -91,7 +91,8 @@ class SplineReference(Reference):
             )
         if times.size < degree + 1:
             raise ConfigurationError(
-                f"SplineReference: degree {degree} needs at least {degree + 1} points, got {times.size}"
+                f"SplineReference: degree {degree} needs at least {degree + 1} points, "
+                f"got {times.size}"
             )
         if not (np.all(np.isfinite(times)) and np.all(np.isfinite(points))):
             raise ConfigurationError("SplineReference: times and points must be finite")
@@ -157,7 +158,9 @@ class SplineReference(Reference):
             # Outside the knots the value is held exactly (pw_const's summed steps leave ~1e-16
             # in the zero coefficients, which tau^degree would amplify far from the end).
             value = ca.if_else(
-                t < self.times[0], self.points[0, j], ca.if_else(t > self._knots[-1], self.points[-1, j], value)
+                t < self.times[0],
+                self.points[0, j],
+                ca.if_else(t > self._knots[-1], self.points[-1, j], value),
             )
             rows.append(value)
         return ca.vertcat(*rows)

@@ -7,7 +7,6 @@ the feasible set silently.
 
 from __future__ import annotations
 
-import tempfile
 import time as _time
 from dataclasses import dataclass
 from typing import Any
@@ -93,7 +92,7 @@ class Simulator:
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
-        self.chunk_steps = max(1, int(round(chunk / self.dt)))
+        self.chunk_steps = max(1, round(chunk / self.dt))
         self.jit = bool(jit)
         self.loop: ClosedLoop = cascade.closed_loop
         self._steppers: dict[int, ca.Function] = {}
@@ -165,7 +164,7 @@ class Simulator:
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
-        n_total = int(round((t_final - t0) / self.dt))
+        n_total = round((t_final - t0) / self.dt)
         blocks, failure = self._integrate(X0, t0, n_total, progress)
         states = np.hstack(blocks).T
         times = t0 + self.dt * np.arange(states.shape[0])
@@ -250,7 +249,9 @@ class Simulator:
         stacked = np.asarray(self._signals_map(times.size)(states.T, times[None, :])).T
         return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
 
-    def _check_start(self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input")) -> None:
+    def _check_start(
+        self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input")
+    ) -> None:
         sig = self.loop.signals.call({"X": X0, "t": t0})
         g = np.asarray(sig["guards"]).reshape(-1)
         labels = self.loop.guard_labels()
@@ -258,8 +259,9 @@ class Simulator:
             if labels[i][0] in kinds and not value < 0:
                 kind, layer, label = labels[i]
                 raise InfeasibleStartError(
-                    f"the start is outside the {kind} constraint {label} of {layer} at t = {t0:g} s: "
-                    f"value {value:.6g} must be < 0 (x0 = {np.round(X0[: self.loop.n_plant], 6).tolist()})"
+                    f"the start is outside the {kind} constraint {label} of {layer} at "
+                    f"t = {t0:g} s: value {value:.6g} must be < 0 "
+                    f"(x0 = {np.round(X0[: self.loop.n_plant], 6).tolist()})"
                 )
 
     def _result(self, times: np.ndarray, states: np.ndarray, integrate_s: float) -> Result:
@@ -396,8 +398,8 @@ class Simulator:
             value = float(guards[first_g, j])
             raise ConstraintViolation(
                 f"strict feasibility lost at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
-                f"{value:.4g} (must stay < 0); the barrier law stays finite past a boundary, so the "
-                "run is stopped here. Partial result attached.",
+                f"{value:.4g} (must stay < 0); the barrier law stays finite past a boundary, so "
+                "the run is stopped here. Partial result attached.",
                 time=t,
                 constraint=label,
                 value=value,
@@ -409,7 +411,8 @@ def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityEr
     t = float(result.times[i])
     err = SingularityError(
         f"the trajectory reached a singular region at t = {t:.4f} s: {loop.regular_labels[j]} = "
-        f"{result._regular[i, j]:.4g} must be > 0 (state {np.round(result.states[i], 5).tolist()}). "  # type: ignore[attr-defined]
+        f"{result._regular[i, j]:.4g} must be > 0 "  # type: ignore[attr-defined]
+        f"(state {np.round(result.states[i], 5).tolist()}). "
         "Partial result attached."
     )
     err.time, err.partial = t, result.truncated(i)  # type: ignore[attr-defined]

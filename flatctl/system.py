@@ -248,10 +248,10 @@ class FlatSystem(ABC):
 
         At each sample ``(z, v)`` from :meth:`sample_flat` (kept when ``regular`` holds) with
         ``(x, u) = reverse(z, v)``, checks, in order: the round trips
-        ``forward(reverse(z, v)) == (z, v)`` and ``reverse(forward(x, u)) == (x, u)``; that ``dz/dt``
-        along ``dynamics`` is the Brunovsky chain ``(z_1, ..., z_{k-1}, v)``; that ``dynamics`` is
-        affine in ``u``. That ``z`` does not depend on ``u`` is checked structurally (exactly) when
-        :attr:`functions` is first built, which every check uses.
+        ``forward(reverse(z, v)) == (z, v)`` and ``reverse(forward(x, u)) == (x, u)``; that
+        ``dz/dt`` along ``dynamics`` is the Brunovsky chain ``(z_1, ..., z_{k-1}, v)``; that
+        ``dynamics`` is affine in ``u``. That ``z`` does not depend on ``u`` is checked
+        structurally (exactly) when :attr:`functions` is first built, which every check uses.
 
         Parameters
         ----------
@@ -268,7 +268,7 @@ class FlatSystem(ABC):
             Naming the first failing check, the sample and the residual.
         """
         f = self.functions
-        n, m, k = self.n_states, self.n_inputs, self.order
+        n, m, _k = self.n_states, self.n_inputs, self.order
         x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
         xdot = f["dynamics"](x, u)
         zx = f["flat_state"](x)

@@ -7,7 +7,7 @@ so a plug-in can treat all three kinds alike: ``param(t)`` returns a CasADi colu
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Union
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -16,7 +16,7 @@ from .errors import ConfigurationError
 
 __all__ = ["TimeLike", "TimeVarying", "as_time_function"]
 
-TimeLike = Union[float, int, np.ndarray, list, tuple, Callable[[Any], Any]]
+TimeLike = float | int | np.ndarray | list | tuple | Callable[[Any], Any]
 
 
 def _to_column(value: Any, name: str) -> Any:
@@ -58,7 +58,7 @@ class TimeVarying:
                 raise ConfigurationError(f"{name} must be finite, got {array.tolist()}")
 
     def __call__(self, t: Any) -> Any:
-        """Evaluate at time ``t`` (a number or a CasADi symbol); returns a column, shape ``(n, 1)``."""
+        """Evaluate at time ``t`` (a number or a CasADi symbol): a column, shape ``(n, 1)``."""
         if self.is_constant:
             return _to_column(self._value, self.name)
         try:

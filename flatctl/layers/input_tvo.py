@@ -17,14 +17,14 @@ __all__ = ["InputTVO"]
 
 
 class InputTVO(Layer):
-    """Track a requested input ``ur`` with a state ``ub`` kept strictly inside ``l_i(ub, x, t) < 0``.
+    """Track a requested input ``ur`` with a state ``ub`` kept strictly inside ``l_i(ub, x, t)<0``.
 
     With ``L(ub, ur, t) = l0(ub, ur) - (1/c_u(t)) sum_i log(-l_i(ub, x, t))`` (M2),
     ``sigma = grad_ub L``, ``Lam_u = d2L/dub2``, ``Lam_r = d2L/(dub dur)``, the state follows
     ``ubdot = -Lam_u^-1 (dsigma/dt + Lam_r urdot + b sigma)`` (M9), so ``sigma(t) = exp(-b t)
-    sigma(0)``. ``dsigma/dt`` is the total derivative with ``ub`` and ``ur`` held (through ``t`` and,
-    for state-dependent limits, the plant state); ``urdot`` is the total derivative of the upstream
-    signal along the closed loop, plant driven by ``ub``; both by AD.
+    sigma(0)``. ``dsigma/dt`` is the total derivative with ``ub`` and ``ur`` held (through ``t``
+    and, for state-dependent limits, the plant state); ``urdot`` is the total derivative of the
+    upstream signal along the closed loop, plant driven by ``ub``; both by AD.
 
     Parameters
     ----------
@@ -94,7 +94,8 @@ class InputTVO(Layer):
             w = float(w) * np.eye(m)
         if w.shape != (m, m) or not np.allclose(w, w.T) or np.linalg.eigvalsh(w)[0] <= 0:
             raise ConfigurationError(
-                f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), got {w.tolist()}"
+                f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
+                f"got {w.tolist()}"
             )
         self.weight = w
         for c in self.constraints:
@@ -241,4 +242,7 @@ class InputTVO(Layer):
         return ub
 
     def __repr__(self) -> str:
-        return f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, barrier={self.barrier!r}, gain={self.gain:g})"
+        return (
+            f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
+            f"barrier={self.barrier!r}, gain={self.gain:g})"
+        )

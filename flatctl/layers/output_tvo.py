@@ -81,7 +81,8 @@ class OutputTVO(Layer):
                 raise ConfigurationError(f"OutputTVO: {c!r} is not a flatctl Constraint")
             if c.uses_state:
                 raise ConfigurationError(
-                    f"OutputTVO: {c!r} depends on the plant state; output constraints act on y and t only"
+                    f"OutputTVO: {c!r} depends on the plant state; "
+                    "output constraints act on y and t only"
                 )
         self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
         self._poles, self._coefficients = poles, coefficients
@@ -182,6 +183,6 @@ class OutputTVO(Layer):
 
     def __repr__(self) -> str:
         return (
-            f"OutputTVO(name={self.name!r}, cost={self.cost!r}, constraints={len(self.constraints)}, "
-            f"barrier={self.barrier!r})"
+            f"OutputTVO(name={self.name!r}, cost={self.cost!r}, "
+            f"constraints={len(self.constraints)}, barrier={self.barrier!r})"
         )
