@@ -7,6 +7,10 @@ the feasible set silently.
 
 from __future__ import annotations
 
+import os
+import re
+import sys
+import tempfile
 import time as _time
 from dataclasses import dataclass
 from typing import Any
@@ -29,7 +33,10 @@ __all__ = ["Simulator", "simulate"]
 _JIT_OPTIONS = {
     "jit": True,
     "compiler": "shell",
-    "jit_options": {"flags": ["-O1"], "verbose": False},
+    "jit_cleanup": True,
+    "jit_name": "flatctl_jit",
+    # The shell compiler writes its sources and objects into this folder, not the working one.
+    "jit_options": {"flags": ["-O1"], "verbose": False, "directory": tempfile.gettempdir() + "/"},
 }
 
 _CVODES_CAUSES = {
@@ -100,28 +107,29 @@ class Simulator:
 
     # ------------------------------------------------------------ integrators
     def _stepper(self, n_steps: int) -> ca.Function:
-        """Function ``(X0, t0) -> X at t0 + dt, ..., t0 + n dt``, shape (nX, n)."""
+        """Integrator ``x0 = (X0, t0) -> xf`` at ``t0 + dt, ..., t0 + n dt``, shape (nX + 1, n)."""
         if n_steps in self._steppers:
             return self._steppers[n_steps]
         rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
         Xt = ca.SX.sym("Xt", nX + 1)
         X, t = Xt[:nX], Xt[nX]
         if self.method == "cvodes":
+            if self.jit:
+                # The vector field and its Jacobian compiled to C; CVODES calls them through MX.
+                Xt = ca.MX.sym("Xt", nX + 1)
+                X, t = Xt[:nX], Xt[nX]
+                rhs = self._compiled_rhs()
             ode = ca.vertcat(rhs(X, t), 1)
             grid = [h * (i + 1) for i in range(n_steps)]
             opts: dict[str, Any] = {
                 "abstol": self.atol,
                 "reltol": self.rtol,
                 "max_num_steps": self.max_num_steps,
+                "disable_internal_warnings": True,
             }
-            if self.jit:
-                opts.update(_JIT_OPTIONS)
-            F = ca.integrator(
+            stepper = ca.integrator(
                 "closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts
             )
-            X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
-            out = F(x0=ca.vertcat(X0, t0))["xf"][:nX, :]
-            stepper = ca.Function(f"cvodes_{n_steps}", [X0, t0], [out], ["X0", "t0"], ["X"])
         else:
             k1 = rhs(X, t)
             k2 = rhs(X + h / 2 * k1, t + h / 2)
@@ -136,11 +144,43 @@ class Simulator:
                 dict(_JIT_OPTIONS) if self.jit else {},
             )
             roll = step.mapaccum("rk4_roll", n_steps)
-            X0, t0 = ca.MX.sym("X0", nX), ca.MX.sym("t0")
-            out = roll(ca.vertcat(X0, t0))[:nX, :]
-            stepper = ca.Function(f"rk4_{n_steps}", [X0, t0], [out], ["X0", "t0"], ["X"])
+            x0 = ca.MX.sym("x0", nX + 1)
+            # Same input and output names as the CVODES integrator, so the two swap.
+            stepper = ca.Function("closed_loop_rk4", [x0], [roll(x0)], ["x0"], ["xf"])
         self._steppers[n_steps] = stepper
         return stepper
+
+    def _compiled_rhs(self) -> ca.Function:
+        """The closed-loop vector field with its Jacobian, JIT-compiled once."""
+        if "rhs" not in self._maps:
+            loop = self.loop
+            X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+            self._maps["rhs"] = ca.Function(
+                "closed_loop_jit",
+                [X, t],
+                [loop.rhs(X, t)],
+                ["X", "t"],
+                ["Xdot"],
+                dict(_JIT_OPTIONS),
+            )
+        return self._maps["rhs"]
+
+    def _advance(self, X0: np.ndarray, t0: float, n_steps: int) -> np.ndarray:
+        """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
+
+        SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
+        RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
+        """
+        stepper = self._stepper(n_steps)
+        with _CapturedStderr() as captured:
+            try:
+                out = stepper(x0=np.r_[X0, t0])["xf"]
+            except RuntimeError as exc:
+                said = captured.text()
+                raise RuntimeError(
+                    f"{exc}\nCVODES: {_shift_times(said, t0)}" if said else str(exc)
+                ) from exc
+        return np.asarray(out)[: self.loop.n_states, :]
 
     # ------------------------------------------------------------ run
     def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
@@ -189,7 +229,7 @@ class Simulator:
         """All samples in one integrator call; after a failure, again in chunks up to it."""
         if progress is None:
             try:
-                chunk = np.asarray(self._stepper(n_total)(X0, t0))
+                chunk = self._advance(X0, t0, n_total)
                 if np.all(np.isfinite(chunk)):
                     return [np.asarray(X0)[:, None], chunk], None
             except RuntimeError:
@@ -200,9 +240,10 @@ class Simulator:
             n = min(self.chunk_steps, n_total - done)
             tc = t0 + done * self.dt
             try:
-                chunk = np.asarray(self._stepper(n)(X, tc))
+                chunk = self._advance(X, tc, n)
             except RuntimeError as exc:
-                failure = (tc, X, str(exc))
+                said = re.search(r"CVODES: at t = ([-+0-9.eE]+) s", str(exc))
+                failure = (float(said.group(1)) if said else tc, X, str(exc))
                 break
             finite = np.all(np.isfinite(chunk), axis=0)
             if not np.all(finite):
@@ -425,13 +466,46 @@ def _integration_message(
     flag = next((f for f in _CVODES_CAUSES if f in message), None)
     cause = _CVODES_CAUSES.get(flag, "") if flag else ""
     x = np.round(np.asarray(X, float)[: loop.n_plant], 6).tolist()
-    head = f"{method} failed near t = {t:.4f} s"
+    head = f"{method} failed at t = {t:.4f} s"
     detail = (
         f" ({flag}): {cause}"
         if flag
         else f": {message.strip().splitlines()[-1] if message.strip() else message}"
     )
-    return f"{head}{detail}. Plant state {x}. Partial result attached."
+    said = re.search(r"CVODES: (.*)", message)
+    solver = f" CVODES said: {said.group(1)}." if said else ""
+    return (
+        f"{head}{detail}.{solver} Plant state at the last good sample {x}. Partial result attached."
+    )
+
+
+class _CapturedStderr:
+    """Redirect the process's C-level stderr (fd 2) to a temporary file for one call."""
+
+    def __enter__(self) -> _CapturedStderr:
+        self._file = tempfile.TemporaryFile(mode="w+b")
+        sys.stderr.flush()
+        self._saved = os.dup(2)
+        os.dup2(self._file.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+
+    def text(self) -> str:
+        """What was written, stripped."""
+        self._file.seek(0)
+        return self._file.read().decode(errors="replace").strip()
+
+
+def _shift_times(text: str, t0: float) -> str:
+    """``At t = 0.08, ...`` on a chunk's clock -> the run's clock (first line only)."""
+    line = text.splitlines()[0] if text else ""
+    match = re.match(r"At t = ([-+0-9.eE]+)(.*)", line)
+    if match:
+        return f"at t = {t0 + float(match.group(1)):.6g} s{match.group(2)}"
+    return line
 
 
 def _box_bounds_function(input_layers: list, m: int) -> ca.Function | None:
