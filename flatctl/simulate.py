@@ -171,16 +171,19 @@ class Simulator:
         SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
         RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
         """
-        stepper = self._stepper(n_steps)
+        key = ("buffered", n_steps)
+        if key not in self._maps:
+            f = self._stepper(n_steps)
+            self._maps[key] = _Buffered(f, (f.index_in("x0"),), (f.index_out("xf"),))
         with _CapturedStderr() as captured:
             try:
-                out = stepper(x0=np.r_[X0, t0])["xf"]
+                (out,) = self._maps[key](np.r_[X0, t0])
             except RuntimeError as exc:
                 said = captured.text()
                 raise RuntimeError(
                     f"{exc}\nCVODES: {_shift_times(said, t0)}" if said else str(exc)
                 ) from exc
-        return np.asarray(out)[: self.loop.n_states, :]
+        return out[:, : self.loop.n_states].T
 
     # ------------------------------------------------------------ run
     def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
@@ -267,7 +270,7 @@ class Simulator:
                 if hasattr(c, "validate"):
                     c.validate(t_final, t0=t0)
 
-    def _signals_map(self, n: int) -> ca.Function:
+    def _signals_map(self, n: int) -> _Buffered:
         """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
         if n not in self._maps:
             f = self.loop.signals
@@ -279,7 +282,7 @@ class Simulator:
                 [ca.vertcat(*[ca.vec(o) for o in outs])],
                 dict(_JIT_OPTIONS) if self.jit else {},
             )
-            self._maps[n] = stacked.map(n)
+            self._maps[n] = _Buffered(stacked.map(n), (0, 1), (0,))
             sizes = [f.numel_out(i) for i in range(f.n_out())]
             self._offsets = dict(
                 zip(f.name_out(), zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
@@ -287,7 +290,7 @@ class Simulator:
         return self._maps[n]
 
     def _evaluate_signals(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
-        stacked = np.asarray(self._signals_map(times.size)(states.T, times[None, :])).T
+        (stacked,) = self._signals_map(times.size)(states, times)
         return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
 
     def _check_start(
@@ -392,7 +395,8 @@ class Simulator:
             return {}
         if "field" not in self._maps:
             f = _field_function(output_layers)
-            self._maps["field"] = f.map(grid * grid * snapshots) if f is not None else None
+            n = grid * grid * snapshots
+            self._maps["field"] = _Buffered(f.map(n), (0, 1), (0,)) if f is not None else None
         f = self._maps["field"]
         if f is None:
             return {}
@@ -401,9 +405,10 @@ class Simulator:
         ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, grid)
         gx, gy = np.meshgrid(xs, ys)
         snap_times = np.linspace(times[0], times[-1], snapshots)
-        points = np.tile(np.vstack([gx.ravel(), gy.ravel()]), snapshots)
-        tt = np.repeat(snap_times, grid * grid)[None, :]
-        values = np.asarray(f(points, tt)).reshape(-1, snapshots, grid, grid).transpose(1, 0, 2, 3)
+        points = np.tile(np.column_stack([gx.ravel(), gy.ravel()]), (snapshots, 1))
+        tt = np.repeat(snap_times, grid * grid)
+        (flat,) = f(points, tt)
+        values = flat.reshape(snapshots, grid, grid, -1).transpose(0, 3, 1, 2)
         return {"xs": xs, "ys": ys, "times": snap_times, "values": values}
 
     def _check_run(self, result: Result) -> None:
@@ -477,6 +482,30 @@ def _integration_message(
     return (
         f"{head}{detail}.{solver} Plant state at the last good sample {x}. Partial result attached."
     )
+
+
+class _Buffered:
+    """Evaluate a casadi.Function through its zero-copy buffer: numpy in, numpy out.
+
+    Inputs are given as arrays whose C order is CasADi's column-major order of the argument
+    (e.g. an ``(N, n)`` C array for an ``(n, N)`` argument); outputs come back likewise. Converting a
+    large DM result to numpy element by element costs more than evaluating it, hence this.
+    """
+
+    def __init__(self, f: ca.Function, inputs: tuple[int, ...], outputs: tuple[int, ...]) -> None:
+        self.f, self.inputs, self.outputs = f, inputs, outputs
+        self._buffer, self._eval = f.buffer()
+        self._shapes = [(f.size2_out(i), f.size1_out(i)) for i in outputs]
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in args]
+        for i, a in zip(self.inputs, keep, strict=True):
+            self._buffer.set_arg(i, memoryview(a))
+        results = [np.empty(shape) for shape in self._shapes]
+        for i, r in zip(self.outputs, results, strict=True):
+            self._buffer.set_res(i, memoryview(r.reshape(-1)))
+        self._eval()
+        return results
 
 
 class _CapturedStderr:

@@ -163,6 +163,23 @@ class InputTVO(Layer):
             sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
             values = self.constraint_values(ub, t, x)
             args, names = [ub, ur, t, x], ["ub", "ur", "t", "x"]
+            # The nearest point of a general input set, parametrised by (ur, t, x): built once.
+            nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
+            ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+            sqp = {
+                "print_time": False,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "qpsol": "qrqp",
+                "qpsol_options": {
+                    "print_iter": False,
+                    "print_header": False,
+                    "print_info": False,
+                    "error_on_fail": False,
+                },
+                "error_on_fail": False,
+            }
             self._init_functions = {
                 "newton": ca.Function(
                     "input_newton",
@@ -172,6 +189,8 @@ class InputTVO(Layer):
                     ["L", "sigma", "Lam", "l_max"],
                 ),
                 "values": ca.Function("input_values", args, [values], names, ["l"]),
+                "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
+                "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
             }
         return self._init_functions
 
@@ -190,20 +209,13 @@ class InputTVO(Layer):
         if np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
             return ub
         # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
-        w = ca.SX.sym("w", system.n_inputs)
-        nlp = {
-            "x": w,
-            "f": ca.sumsqr(w - ur0),
-            "g": self._functions(system)["values"](w, ur0, t0, x0),
-        }
-        solver = ca.nlpsol(
-            "input_projection",
-            "ipopt",
-            nlp,
-            {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"},
-        )
-        sol = solver(x0=ub, ubg=-self.margin)
-        ub = np.asarray(sol["x"]).reshape(-1)
+        # SQP with qrqp is fast for the usual (linear) limits; ipopt is the fallback.
+        for solver in ("projection", "projection_ipopt"):
+            sol = self._functions(system)[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
+            candidate = np.asarray(sol["x"]).reshape(-1)
+            if np.all(np.asarray(values(candidate, ur0, t0, x0)) < 0):
+                break
+        ub = candidate
         if not np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
             lv = np.asarray(values(ub, ur0, t0, x0)).reshape(-1)
             i = int(np.argmax(lv))
