@@ -1,0 +1,80 @@
+"""``flatctl compare`` and ``flatctl bench --quick`` write valid JSON with the promised keys."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+import flatctl as fc
+from flatctl.cli import main
+
+PAIR_KEYS = {"rmse", "max_violation", "wall_s"}
+NMPC_KEYS = PAIR_KEYS | {"per_step_ms", "failures"}
+CASE_KEYS = {"name", "ictvo_wall_s", "nmpc_wall_s", "ratio"}
+
+
+@pytest.fixture(scope="module")
+def short_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The paper's scenario cut to 0.6 s, without JIT compilation."""
+    text = fc.bundled_scenario("wmr_paper").read_text()
+    text, count = re.subn(r"(?m)^t_final\s*=.*$", "t_final = 0.6", text)
+    assert count == 1
+    text = re.sub(r"(?m)^jit\s*=.*$", "jit = false", text)
+    path = tmp_path_factory.mktemp("scenario") / "wmr_short.toml"
+    path.write_text(text)
+    return path
+
+
+def test_compare_writes_json_table_and_figures(short_scenario: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    out, target = tmp_path / "figs", tmp_path / "compare.json"
+    code = main(["compare", str(short_scenario), "--json", str(target), "--out", str(out),
+                 "--repeats", "1"])
+    assert code == 0
+    payload = json.loads(target.read_text())
+    assert set(payload) == {"scenario", "ictvo", "nmpc", "ratio_wall"}
+    assert payload["scenario"] == "wmr_paper"
+    assert set(payload["ictvo"]) == PAIR_KEYS
+    assert set(payload["nmpc"]) == NMPC_KEYS
+    assert isinstance(payload["nmpc"]["failures"], int) and payload["nmpc"]["failures"] == 0
+    for side in ("ictvo", "nmpc"):
+        assert payload[side]["wall_s"] > 0 and math.isfinite(payload[side]["rmse"])
+    assert payload["ratio_wall"] == pytest.approx(
+        payload["nmpc"]["wall_s"] / payload["ictvo"]["wall_s"]
+    )
+    assert sorted(p.name for p in out.iterdir()) == [
+        "wmr_paper_compare_inputs.png", "wmr_paper_compare_trajectory.png",
+    ]
+    table = capsys.readouterr().out
+    assert "RMSE (m)" in table and "wall-time ratio NMPC / IC-TVO" in table
+
+
+def test_compare_refuses_zero_repeats(short_scenario: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", str(short_scenario), "--repeats", "0"]) == 2
+    assert "--repeats must be >= 1" in capsys.readouterr().err
+
+
+def test_bench_quick_writes_every_case(tmp_path: Path) -> None:
+    target = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--json", str(target)]) == 0
+    payload = json.loads(target.read_text())
+    assert set(payload) == {"cases"}
+    names = [case["name"] for case in payload["cases"]]
+    assert names[:3] == ["wmr_paper", "double_integrator", "planar_quadrotor"]
+    assert {"wmr_constraints_1", "wmr_constraints_10", "wmr_batch_2"} <= set(names)
+    assert sum(name.startswith("wmr_horizon_") for name in names) == 2
+    for case in payload["cases"]:
+        assert set(case) >= CASE_KEYS, case
+        if "skipped" in case or "error" in case:
+            assert case["ictvo_wall_s"] is None and case["ratio"] is None
+            continue
+        assert case["ictvo_wall_s"] > 0
+        if case["nmpc_wall_s"] is not None:
+            assert case["ratio"] == pytest.approx(case["nmpc_wall_s"] / case["ictvo_wall_s"])
+    wmr = payload["cases"][0]
+    assert "error" not in wmr and wmr["nmpc_failures"] == 0
