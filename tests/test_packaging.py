@@ -1,8 +1,8 @@
 """The package as a user gets it: a wheel installed into a fresh virtual environment.
 
 Checks that ``flatctl.systems`` / ``flatctl.constraints`` / ``flatctl.scenarios`` install under
-``flatctl`` (not as top-level ``systems`` or ``constraints``) and that the bundled plug-ins are found
-through their entry points there, exactly as a third party's would be.
+``flatctl`` (not as top-level ``systems`` or ``constraints``) and that the bundled plug-ins are
+found through their entry points there, exactly as a third party's would be.
 """
 
 from __future__ import annotations
