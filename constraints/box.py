@@ -172,8 +172,11 @@ class Box(Constraint):
         """Bounds on a grid, each shape ``(m, len(grid))``; one CasADi map, not a Python loop."""
         tau = ca.SX.sym("t")
         f = ca.Function(
-            "box_bounds", [tau], [ca.SX(self.lower(tau)), ca.SX(self.upper(tau))],
-            ["t"], ["lower", "upper"],
+            "box_bounds",
+            [tau],
+            [ca.SX(self.lower(tau)), ca.SX(self.upper(tau))],
+            ["t"],
+            ["lower", "upper"],
         )
         lo, hi = f.map(grid.size)(grid.reshape(1, -1))
         return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)

@@ -164,8 +164,10 @@ class SpeedLimit(Constraint):
             None if s_min is None else _scalar(self.parameter(s_min, "SpeedLimit.s_min"), owner)
         )
         if (
-            self.s_min is not None and self.s_max is not None
-            and self.s_min.is_constant and self.s_max.is_constant
+            self.s_min is not None
+            and self.s_max is not None
+            and self.s_min.is_constant
+            and self.s_max.is_constant
             and not self.s_min.numeric(0.0)[0] < self.s_max.numeric(0.0)[0]
         ):
             raise ConfigurationError(
@@ -213,10 +215,53 @@ class SpeedLimit(Constraint):
             rows.append(-a + s_min_dot - self.gain * (s - s_min))
         return ca.vertcat(*rows)
 
+    def state_limits(self, x: Any, t: Any) -> Any:
+        """The speed limits themselves, ``[s - s_max(t); s_min(t) - s]`` (those given), in m/s.
+
+        The CBF keeps them only if they hold at the start.
+        """
+        s = _column(x)[self.speed_index]
+        rows = []
+        if self.s_max is not None:
+            rows.append(s - self.s_max(t))
+        if self.s_min is not None:
+            rows.append(self.s_min(t) - s)
+        return ca.vertcat(*rows)
+
+    def state_limit_labels(self) -> tuple[str, ...]:
+        """``speed s <= s_max`` and/or ``speed s >= s_min``."""
+        return tuple(
+            name
+            for name, p in (
+                ("SpeedLimit.max: speed s <= s_max", self.s_max),
+                ("SpeedLimit.min: speed s >= s_min", self.s_min),
+            )
+            if p is not None
+        )
+
+    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
+        """Check ``s_min(t) < s_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the time and both values where the limits cross.
+        """
+        if self.s_min is None or self.s_max is None:
+            return
+        for t in np.linspace(t0, t_final, n):
+            lo, hi = self.s_min.numeric(t)[0], self.s_max.numeric(t)[0]
+            if not lo < hi:
+                raise ConfigurationError(
+                    f"SpeedLimit: crossed limits: s_min = {lo:g} >= s_max = {hi:g} m/s at "
+                    f"t = {t:g} s"
+                )
+
     def labels(self) -> tuple[str, ...]:
         """``SpeedLimit.max`` and/or ``SpeedLimit.min``."""
         return tuple(
-            name for name, p in (("SpeedLimit.max", self.s_max), ("SpeedLimit.min", self.s_min))
+            name
+            for name, p in (("SpeedLimit.max", self.s_max), ("SpeedLimit.min", self.s_min))
             if p is not None
         )
 
@@ -310,7 +355,8 @@ class ThrustLimit(Constraint):
                 f"{self.T_min.numeric(0.0)[0]:g} N"
             )
         if (
-            self.T_min.is_constant and self.T_max.is_constant
+            self.T_min.is_constant
+            and self.T_max.is_constant
             and not self.T_min.numeric(0.0)[0] < self.T_max.numeric(0.0)[0]
         ):
             raise ConfigurationError(
@@ -359,6 +405,50 @@ class ThrustLimit(Constraint):
         lower = -tddot + lo_ddot - 2 * lam * (rate - lo_dot) - lam**2 * (thrust - lo)
         return ca.vertcat(upper, lower)
 
+    def state_limits(self, x: Any, t: Any) -> Any:
+        """The thrust limits and the CBF start conditions, each ``< 0`` (N and N/s).
+
+        ``[T - T_max; T_min - T; -(hdot+ + lam h+); -(hdot- + lam h-)]`` with ``h+ = T_max - T``,
+        ``h- = T - T_min``: the second-order CBF keeps ``h >= 0`` only if ``psi = hdot + lam h``
+        starts non-negative too (the thrust must not start towards a limit too fast).
+        """
+        state = _column(x)
+        thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
+        hi, hi_dot, _ = self._d_max(t)
+        lo, lo_dot, _ = self._d_min(t)
+        lam = self.gain
+        return ca.vertcat(
+            thrust - hi,
+            lo - thrust,
+            -((hi_dot - rate) + lam * (hi - thrust)),
+            -((rate - lo_dot) + lam * (thrust - lo)),
+        )
+
+    def state_limit_labels(self) -> tuple[str, ...]:
+        """Labels of :meth:`state_limits`."""
+        return (
+            "ThrustLimit.max: thrust T <= T_max",
+            "ThrustLimit.min: thrust T >= T_min",
+            "ThrustLimit.max: start condition Tdot <= T_max' + lam (T_max - T)",
+            "ThrustLimit.min: start condition Tdot >= T_min' - lam (T - T_min)",
+        )
+
+    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
+        """Check ``0 < T_min(t) < T_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the time and the values where the limits cross or ``T_min`` is not positive.
+        """
+        for t in np.linspace(t0, t_final, n):
+            lo, hi = self.T_min.numeric(t)[0], self.T_max.numeric(t)[0]
+            if not 0 < lo < hi:
+                raise ConfigurationError(
+                    f"ThrustLimit: need 0 < T_min < T_max, at t = {t:g} s T_min = {lo:g}, "
+                    f"T_max = {hi:g} N"
+                )
+
     def labels(self) -> tuple[str, ...]:
         """``("ThrustLimit.max", "ThrustLimit.min")``."""
         return ("ThrustLimit.max", "ThrustLimit.min")
@@ -368,6 +458,5 @@ class ThrustLimit(Constraint):
             return f"{p.numeric(0.0)[0]:g}" if p.is_constant else "callable"
 
         return (
-            f"ThrustLimit(T_min={kind(self.T_min)}, T_max={kind(self.T_max)}, "
-            f"gain={self.gain:g})"
+            f"ThrustLimit(T_min={kind(self.T_min)}, T_max={kind(self.T_max)}, gain={self.gain:g})"
         )

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from .errors import ConfigurationError
 
@@ -95,7 +96,7 @@ class RelaxedLogBarrier(LogBarrier):
         c_max: float | None = None,
     ) -> None:
         super().__init__(c0, rate, c_max)
-        if not float(delta) > 0:
+        if not (float(delta) > 0 and np.isfinite(float(delta))):
             raise ConfigurationError(f"RelaxedLogBarrier: delta must be > 0, got {delta}")
         if int(degree) < 2 or int(degree) % 2:
             raise ConfigurationError(

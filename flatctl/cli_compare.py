@@ -31,9 +31,13 @@ __all__ = ["add_commands", "compare_scenario", "run_bench"]
 
 _SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 _JIT_OPTIONS = {
-    "jit": True, "compiler": "shell",
-    "jit_options": {"flags": ["-O1"], "verbose": False,
-                    "directory": os.path.join(tempfile.gettempdir(), "")},
+    "jit": True,
+    "compiler": "shell",
+    "jit_options": {
+        "flags": ["-O1"],
+        "verbose": False,
+        "directory": os.path.join(tempfile.gettempdir(), ""),
+    },
 }
 
 
@@ -174,28 +178,43 @@ def compare_scenario(
     ic_wall, nm_wall = timing["ictvo"]["wall_s"], timing["nmpc"]["wall_s"]
     payload = {
         "scenario": scenario.name,
-        "ictvo": {"rmse": _finite(r_ic.rmse()), "max_violation": _finite(r_ic.max_violation()),
-                  "wall_s": ic_wall},
-        "nmpc": {"rmse": _finite(r_nm.rmse()), "max_violation": _finite(r_nm.max_violation()),
-                 "wall_s": nm_wall, "per_step_ms": stats["per_step_ms"],
-                 "failures": stats["failures"]},
+        "ictvo": {
+            "rmse": _finite(r_ic.rmse()),
+            "max_violation": _finite(r_ic.max_violation()),
+            "wall_s": ic_wall,
+        },
+        "nmpc": {
+            "rmse": _finite(r_nm.rmse()),
+            "max_violation": _finite(r_nm.max_violation()),
+            "wall_s": nm_wall,
+            "per_step_ms": stats["per_step_ms"],
+            "failures": stats["failures"],
+        },
         "ratio_wall": nm_wall / ic_wall,
     }
     figures: list[str] = []
     if out is not None:
         from .plotting import plot_comparison
 
-        figs = plot_comparison({"IC-TVO": r_ic, "NMPC": r_nm}, out / f"{scenario.name}_compare",
-                               title=f"{scenario.name}: IC-TVO vs NMPC ({r_nm.meta['solver']})")
+        figs = plot_comparison(
+            {"IC-TVO": r_ic, "NMPC": r_nm},
+            out / f"{scenario.name}_compare",
+            title=f"{scenario.name}: IC-TVO vs NMPC ({r_nm.meta['solver']})",
+        )
         figures = [str(getattr(f, "saved_path", "")) for f in figs]
         import matplotlib.pyplot as plt
 
         for f in figs:
             plt.close(f)
     details = {
-        "scenario": scenario, "results": {"ictvo": r_ic, "nmpc": r_nm}, "figures": figures,
-        "nmpc": stats, "first_s": {k: v["first_s"] for k, v in timing.items()},
-        "t_final": t_end, "repeats": repeats, "solver": r_nm.meta["solver"],
+        "scenario": scenario,
+        "results": {"ictvo": r_ic, "nmpc": r_nm},
+        "figures": figures,
+        "nmpc": stats,
+        "first_s": {k: v["first_s"] for k, v in timing.items()},
+        "t_final": t_end,
+        "repeats": repeats,
+        "solver": r_nm.meta["solver"],
     }
     return payload, details
 
@@ -208,20 +227,30 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
     sc, ic, nm = details["scenario"], payload["ictvo"], payload["nmpc"]
     r_nm = details["results"]["nmpc"]
     stats = details["nmpc"]
-    head = (f"{payload['scenario']} ({type(sc.system).__name__}), {details['t_final']:g} s; "
-            f"median of {details['repeats']} whole runs after a warm-up, one process")
-    nm_name = (f"NMPC ({details['solver']}, N={r_nm.meta['horizon']}, "
-               f"{1 / r_nm.meta['dt']:.0f} Hz, hold {r_nm.meta['hold_constraints']})")
+    head = (
+        f"{payload['scenario']} ({type(sc.system).__name__}), {details['t_final']:g} s; "
+        f"median of {details['repeats']} whole runs after a warm-up, one process"
+    )
+    nm_name = (
+        f"NMPC ({details['solver']}, N={r_nm.meta['horizon']}, "
+        f"{1 / r_nm.meta['dt']:.0f} Hz, hold {r_nm.meta['hold_constraints']})"
+    )
     rows = [
         ("RMSE (m)", _fmt(ic["rmse"], ".4f"), _fmt(nm["rmse"], ".4f")),
-        ("max violation, 1 kHz", _fmt(ic["max_violation"], ".3g"),
-         _fmt(nm["max_violation"], ".3g")),
+        (
+            "max violation, 1 kHz",
+            _fmt(ic["max_violation"], ".3g"),
+            _fmt(nm["max_violation"], ".3g"),
+        ),
         ("max violation, NMPC nodes", "-", _fmt(stats["max_node_violation"], ".3g")),
         ("whole-run wall (ms)", _fmt(1e3 * ic["wall_s"], ".2f"), _fmt(1e3 * nm["wall_s"], ".1f")),
         ("per-solve median (ms)", "-", f"{nm['per_step_ms']:.2f} ({stats['solves']} solves)"),
         ("failed solves", "-", f"{nm['failures']} of {stats['solves']}"),
-        ("warm-up incl. build (s)", _fmt(details["first_s"]["ictvo"], ".2f"),
-         _fmt(details["first_s"]["nmpc"], ".2f")),
+        (
+            "warm-up incl. build (s)",
+            _fmt(details["first_s"]["ictvo"], ".2f"),
+            _fmt(details["first_s"]["nmpc"], ".2f"),
+        ),
     ]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len("IC-TVO"), *(len(r[1]) for r in rows))
@@ -239,8 +268,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise ConfigurationError(f"compare: --repeats must be >= 1, got {args.repeats}")
     payload, details = compare_scenario(
-        args.scenario, repeats=args.repeats, solver=args.solver, t_final=args.t_final,
-        out=Path(args.out), jit=False if args.no_jit else None, hold=args.hold,
+        args.scenario,
+        repeats=args.repeats,
+        solver=args.solver,
+        t_final=args.t_final,
+        out=Path(args.out),
+        jit=False if args.no_jit else None,
+        hold=args.hold,
     )
     _print_compare(payload, details)
     if args.json:
@@ -278,12 +312,18 @@ class CircleReference(Reference):
 
     def __call__(self, t: Any) -> Any:
         a = self.rate * t + self.phase
-        return ca.vertcat(self.center[0] + self.radius * ca.cos(a),
-                          self.center[1] + self.radius * ca.sin(a))
+        return ca.vertcat(
+            self.center[0] + self.radius * ca.cos(a), self.center[1] + self.radius * ca.sin(a)
+        )
 
 
-def _layers_from_toml(data: dict[str, Any], cost: Any, output_constraints: list[Any],
-                      input_constraints: list[Any], input_c_max: float | None) -> list[Any]:
+def _layers_from_toml(
+    data: dict[str, Any],
+    cost: Any,
+    output_constraints: list[Any],
+    input_constraints: list[Any],
+    input_c_max: float | None,
+) -> list[Any]:
     """The scenario's output and input layer settings applied to new problem objects."""
     from .barrier import LogBarrier, RelaxedLogBarrier
     from .layers import InputTVO, OutputTVO
@@ -292,17 +332,30 @@ def _layers_from_toml(data: dict[str, Any], cost: Any, output_constraints: list[
         args = (float(section.get("c0", c0)), float(section.get("rate", rate)))
         cap = section.get("c_max", c_max)
         if section.get("barrier", "log") == "relaxed":
-            return RelaxedLogBarrier(*args, delta=section.get("delta", 1e-2),
-                                     degree=section.get("degree", 4), c_max=cap)
+            return RelaxedLogBarrier(
+                *args, delta=section.get("delta", 1e-2), degree=section.get("degree", 4), c_max=cap
+            )
         return LogBarrier(*args, c_max=cap)
 
     ol, il = data["output_layer"], data.get("input_layer", {})
-    layers = [OutputTVO(cost, output_constraints, barrier=barrier(ol, 5.0, 0.5, None),
-                        poles=ol.get("poles"), coefficients=ol.get("coefficients"))]
+    layers = [
+        OutputTVO(
+            cost,
+            output_constraints,
+            barrier=barrier(ol, 5.0, 0.5, None),
+            poles=ol.get("poles"),
+            coefficients=ol.get("coefficients"),
+        )
+    ]
     if "input_layer" in data:
-        layers.append(InputTVO(input_constraints, barrier=barrier(il, 20.0, 0.5, input_c_max),
-                               gain=float(il.get("gain", 20.0)),
-                               initial=il.get("initial", "optimal")))
+        layers.append(
+            InputTVO(
+                input_constraints,
+                barrier=barrier(il, 20.0, 0.5, input_c_max),
+                gain=float(il.get("gain", 20.0)),
+                initial=il.get("initial", "optimal"),
+            )
+        )
     return layers
 
 
@@ -314,14 +367,15 @@ def _extra_halfspaces(count: int, center: tuple[float, float], radius: float) ->
         nx, ny = math.cos(a), math.sin(a)
         offset = -(nx * center[0] + ny * center[1] + radius)
         blocks.append(
-            "\n[[output_layer.constraints]]\ntype = \"halfspace\"\n"
+            '\n[[output_layer.constraints]]\ntype = "halfspace"\n'
             f"normal = [{nx:.12g}, {ny:.12g}]\noffset = {offset:.12g}\n"
         )
     return "".join(blocks)
 
 
-def _case_record(name: str, timing: dict[str, dict[str, Any]], nmpc_results: list[Any],
-                 **extra: Any) -> dict[str, Any]:
+def _case_record(
+    name: str, timing: dict[str, dict[str, Any]], nmpc_results: list[Any], **extra: Any
+) -> dict[str, Any]:
     ic = timing.get("ictvo")
     nm = timing.get("nmpc")
     record: dict[str, Any] = {
@@ -333,8 +387,11 @@ def _case_record(name: str, timing: dict[str, dict[str, Any]], nmpc_results: lis
     if ic:
         r = ic["result"]
         record["ictvo_rmse"] = _finite(r.rmse()) if hasattr(r, "rmse") else _finite(r["rmse"])
-        record["ictvo_max_violation"] = (_finite(r.max_violation()) if hasattr(r, "max_violation")
-                                         else _finite(r["max_violation"]))
+        record["ictvo_max_violation"] = (
+            _finite(r.max_violation())
+            if hasattr(r, "max_violation")
+            else _finite(r["max_violation"])
+        )
         record["ictvo_first_s"] = ic["first_s"]
     if nm:
         r = nm["result"]
@@ -342,7 +399,7 @@ def _case_record(name: str, timing: dict[str, dict[str, Any]], nmpc_results: lis
         last = r if many else [r]
         record["nmpc_rmse"] = _finite(float(np.sqrt(np.mean([x.rmse() ** 2 for x in last]))))
         record["nmpc_max_violation"] = _finite(max(x.max_violation() for x in last))
-        timed = nmpc_results[len(last):] or nmpc_results
+        timed = nmpc_results[len(last) :] or nmpc_results
         record["nmpc_per_step_ms"] = statistics.median(x.meta["per_step_ms"] for x in timed)
         record["nmpc_failures"] = max(int(x.meta["failures"]) for x in timed)
         record["nmpc_first_s"] = nm["first_s"]
@@ -350,8 +407,16 @@ def _case_record(name: str, timing: dict[str, dict[str, Any]], nmpc_results: lis
     return record
 
 
-def _bench_scenario(name: str, scenario: Any, t_final: float, repeats: int, solver: str,
-                    jit: bool | None, with_nmpc: bool = True, **extra: Any) -> dict[str, Any]:
+def _bench_scenario(
+    name: str,
+    scenario: Any,
+    t_final: float,
+    repeats: int,
+    solver: str,
+    jit: bool | None,
+    with_nmpc: bool = True,
+    **extra: Any,
+) -> dict[str, Any]:
     from .baselines import NMPC
     from .simulate import simulate
 
@@ -377,8 +442,17 @@ def _bench_scenario(name: str, scenario: Any, t_final: float, repeats: int, solv
     return _case_record(name, timing, nmpc_results, t_final=t_final, **extra)
 
 
-def _batch_case(name: str, scenario: Any, robots: int, t_final: float, repeats: int, solver: str,
-                jit: bool | None, with_nmpc: bool, seed: int = 0) -> dict[str, Any]:
+def _batch_case(
+    name: str,
+    scenario: Any,
+    robots: int,
+    t_final: float,
+    repeats: int,
+    solver: str,
+    jit: bool | None,
+    with_nmpc: bool,
+    seed: int = 0,
+) -> dict[str, Any]:
     """``robots`` copies of the scenario's plant from perturbed starts, as one batch.
 
     IC-TVO: the closed loops stacked into one ODE (block-diagonal Jacobian) and integrated by one
@@ -404,17 +478,22 @@ def _batch_case(name: str, scenario: Any, robots: int, t_final: float, repeats: 
     times = h * np.arange(n_out + 1)
     X = ca.SX.sym("X", nX * robots)
     t = ca.SX.sym("t")
-    ode = ca.vertcat(*[loop.rhs(X[i * nX:(i + 1) * nX], t) for i in range(robots)])
-    opts: dict[str, Any] = {"abstol": sim.get("atol", 1e-10), "reltol": sim.get("rtol", 1e-8),
-                            "max_num_steps": 200000}
+    ode = ca.vertcat(*[loop.rhs(X[i * nX : (i + 1) * nX], t) for i in range(robots)])
+    opts: dict[str, Any] = {
+        "abstol": sim.get("atol", 1e-10),
+        "reltol": sim.get("rtol", 1e-8),
+        "max_num_steps": 200000,
+    }
     if sim.get("jit"):
         opts.update(_JIT_OPTIONS)
-    batch = ca.integrator("batch_cvodes", "cvodes", {"x": X, "t": t, "ode": ode}, 0.0,
-                          list(times[1:]), opts)
+    batch = ca.integrator(
+        "batch_cvodes", "cvodes", {"x": X, "t": t, "ode": ode}, 0.0, list(times[1:]), opts
+    )
     xs, ts = ca.SX.sym("x", nX), ca.SX.sym("t")
     sig = loop.signals.call({"X": xs, "t": ts})
     metrics = ca.Function("batch_metrics", [xs, ts], [sig["y"], sig["guards"]]).map(
-        robots * (n_out + 1))
+        robots * (n_out + 1)
+    )
     reference = scenario.cost.reference.numeric(times)
     t_all = np.tile(times, robots)[None, :]
 
@@ -425,8 +504,10 @@ def _batch_case(name: str, scenario: Any, robots: int, t_final: float, repeats: 
         per_robot = full.reshape(robots, nX, n_out + 1).transpose(1, 0, 2).reshape(nX, -1)
         y, guards = (np.asarray(v) for v in metrics(per_robot, t_all))
         err = y.T.reshape(robots, n_out + 1, -1) - reference[None, :, :]
-        return {"rmse": float(np.sqrt(np.mean(np.sum(err**2, axis=2)))),
-                "max_violation": float(guards.max()) if guards.size else -math.inf}
+        return {
+            "rmse": float(np.sqrt(np.mean(np.sum(err**2, axis=2)))),
+            "max_violation": float(guards.max()) if guards.size else -math.inf,
+        }
 
     def run_loop() -> None:
         for x in x0s:
@@ -445,18 +526,31 @@ def _batch_case(name: str, scenario: Any, robots: int, t_final: float, repeats: 
         nmpc_results.extend(results)
         return results
 
-    timing = _side_by_side({"ictvo": run_ictvo, "loop": run_loop,
-                            "nmpc": run_nmpc if with_nmpc else None}, repeats)
+    timing = _side_by_side(
+        {"ictvo": run_ictvo, "loop": run_loop, "nmpc": run_nmpc if with_nmpc else None}, repeats
+    )
     loop_timing = timing.pop("loop")
     note = "IC-TVO: one stacked CVODES call for the whole batch; NMPC: one run per robot"
     if not with_nmpc:
         note += "; NMPC not run at this size (one NLP per robot and sample)"
-    return _case_record(name, timing, nmpc_results, robots=robots, t_final=t_final,
-                        ictvo_loop_wall_s=loop_timing["wall_s"], note=note)
+    return _case_record(
+        name,
+        timing,
+        nmpc_results,
+        robots=robots,
+        t_final=t_final,
+        ictvo_loop_wall_s=loop_timing["wall_s"],
+        note=note,
+    )
 
 
-def run_bench(*, quick: bool = False, repeats: int | None = None, solver: str = "ipopt",
-              log: Callable[[str], Any] | None = None) -> dict[str, Any]:
+def run_bench(
+    *,
+    quick: bool = False,
+    repeats: int | None = None,
+    solver: str = "ipopt",
+    log: Callable[[str], Any] | None = None,
+) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
     Parameters
@@ -490,33 +584,56 @@ def run_bench(*, quick: bool = False, repeats: int | None = None, solver: str = 
         try:
             record(build())
         except FlatctlError as exc:
-            record({"name": name, "ictvo_wall_s": None, "nmpc_wall_s": None, "ratio": None,
-                    "error": f"{type(exc).__name__}: {exc}"})
+            record(
+                {
+                    "name": name,
+                    "ictvo_wall_s": None,
+                    "nmpc_wall_s": None,
+                    "ratio": None,
+                    "error": f"{type(exc).__name__}: {exc}",
+                }
+            )
 
     wmr_path = bundled_scenario("wmr_paper")
     for name in ("wmr_paper", "double_integrator", "planar_quadrotor"):
         try:
             path = bundled_scenario(name)
         except ConfigurationError:
-            record({"name": name, "ictvo_wall_s": None, "nmpc_wall_s": None, "ratio": None,
-                    "skipped": f"no scenario file {name}.toml"})
+            record(
+                {
+                    "name": name,
+                    "ictvo_wall_s": None,
+                    "nmpc_wall_s": None,
+                    "ratio": None,
+                    "skipped": f"no scenario file {name}.toml",
+                }
+            )
             continue
 
         def build(path: Path = path, name: str = name) -> dict[str, Any]:
             sc = load_scenario(path)
-            return _bench_scenario(name, sc, short or sc.t_final, reps, solver, jit,
-                                   scenario_name=sc.name)
+            return _bench_scenario(
+                name, sc, short or sc.t_final, reps, solver, jit, scenario_name=sc.name
+            )
 
         guarded(name, build)
 
     text = wmr_path.read_text()
     data = tomllib.loads(text)
     for count in (1, 10) if quick else (1, 10, 100):
+
         def build_c(count: int = count) -> dict[str, Any]:
             extra = _extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
             sc = parse_scenario(text + extra, f"{wmr_path} + {count - 1} half-spaces")
-            return _bench_scenario(f"wmr_constraints_{count}", sc, short or sc.t_final, reps,
-                                   solver, jit, output_constraints=count)
+            return _bench_scenario(
+                f"wmr_constraints_{count}",
+                sc,
+                short or sc.t_final,
+                reps,
+                solver,
+                jit,
+                output_constraints=count,
+            )
 
         guarded(f"wmr_constraints_{count}", build_c)
 
@@ -524,14 +641,17 @@ def run_bench(*, quick: bool = False, repeats: int | None = None, solver: str = 
     circle = CircleReference((0.0, 0.0), 2.0, 0.5, -np.pi / 2)
     cost = Tracking(circle, weight=data.get("cost", {}).get("weight", 1.0))
     for length in (0.5, 1.0) if quick else (5.0, 50.0, 500.0):
+
         def build_h(length: float = length) -> dict[str, Any]:
             from .cascade import Cascade
             from .simulate import simulate
 
-            wall = load_constraint("halfspace", normal=[1.0, 0.0],
-                                   offset=lambda t: -1.5 - 0.2 * ca.sin(0.3 * t))
-            cascade = Cascade(base.system, _layers_from_toml(data, cost, [wall],
-                                                             base.input_constraints, 1e3))
+            wall = load_constraint(
+                "halfspace", normal=[1.0, 0.0], offset=lambda t: -1.5 - 0.2 * ca.sin(0.3 * t)
+            )
+            cascade = Cascade(
+                base.system, _layers_from_toml(data, cost, [wall], base.input_constraints, 1e3)
+            )
             x0 = np.array([0.0, -2.0, 0.0, 1.0])
             sim = _simulation_settings(base, jit=jit)
             with_nmpc = length <= 50.0
@@ -541,29 +661,45 @@ def run_bench(*, quick: bool = False, repeats: int | None = None, solver: str = 
             def run_nmpc() -> Any:
                 if "nmpc" not in holder:
                     settings = dict(base.nmpc, solver=solver, jit=bool(sim.get("jit", False)))
-                    holder["nmpc"] = NMPC(base.system, cost, [wall], base.input_constraints,
-                                          **settings)
+                    holder["nmpc"] = NMPC(
+                        base.system, cost, [wall], base.input_constraints, **settings
+                    )
                 result = simulate(holder["nmpc"], x0, length)
                 nmpc_results.append(result)
                 return result
 
-            timing = _side_by_side({
-                "ictvo": lambda: simulate(cascade, x0, length, **sim),
-                "nmpc": run_nmpc if with_nmpc else None,
-            }, reps if length < 500.0 else min(reps, 1))
-            note = ("circle of radius 2 m at 1 m/s against a wall x <= 1.5 + 0.2 sin(0.3 t); "
-                    "input barrier capped at c_max = 1e3 when the scenario has no cap")
+            timing = _side_by_side(
+                {
+                    "ictvo": lambda: simulate(cascade, x0, length, **sim),
+                    "nmpc": run_nmpc if with_nmpc else None,
+                },
+                reps if length < 500.0 else min(reps, 1),
+            )
+            note = (
+                "circle of radius 2 m at 1 m/s against a wall x <= 1.5 + 0.2 sin(0.3 t); "
+                "input barrier capped at c_max = 1e3 when the scenario has no cap"
+            )
             if not with_nmpc:
                 note += "; NMPC not run (15 000 solves)"
-            return _case_record(f"wmr_horizon_{length:g}s", timing, nmpc_results,
-                                t_final=length, note=note)
+            return _case_record(
+                f"wmr_horizon_{length:g}s", timing, nmpc_results, t_final=length, note=note
+            )
 
         guarded(f"wmr_horizon_{length:g}s", build_h)
 
     for robots in (2,) if quick else (10, 100):
+
         def build_b(robots: int = robots) -> dict[str, Any]:
-            return _batch_case(f"wmr_batch_{robots}", base, robots, short or base.t_final, reps,
-                               solver, jit, with_nmpc=robots <= 10)
+            return _batch_case(
+                f"wmr_batch_{robots}",
+                base,
+                robots,
+                short or base.t_final,
+                reps,
+                solver,
+                jit,
+                with_nmpc=robots <= 10,
+            )
 
         guarded(f"wmr_batch_{robots}", build_b)
     return {"cases": cases}
@@ -591,8 +727,12 @@ def _case_line(entry: dict[str, Any]) -> str:
 def cmd_bench(args: argparse.Namespace) -> int:
     """``flatctl bench``: see :func:`run_bench`."""
     print("case                      times: median whole runs after a warm-up, one process")
-    payload = run_bench(quick=args.quick, repeats=args.repeats, solver=args.solver,
-                        log=lambda line: print(line, flush=True))
+    payload = run_bench(
+        quick=args.quick,
+        repeats=args.repeats,
+        solver=args.solver,
+        log=lambda line: print(line, flush=True),
+    )
     if args.json:
         _write_json(Path(args.json), payload)
         print(f"json    {args.json}")
@@ -603,7 +743,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def add_commands(subparsers: Any) -> None:
     """Add ``compare`` and ``bench`` to the ``flatctl`` argument parser's subcommands."""
     p = subparsers.add_parser(
-        "compare", help="IC-TVO and NMPC on one scenario, side by side: one table, Fig. 2 and 3",
+        "compare",
+        help="IC-TVO and NMPC on one scenario, side by side: one table, Fig. 2 and 3",
         description="Run IC-TVO and the NMPC baseline on the same scenario in one process; "
         "each is timed as the median of N whole runs after a warm-up. JSON: {scenario, ictvo: "
         "{rmse, max_violation, wall_s}, nmpc: {rmse, max_violation, wall_s, per_step_ms, "
@@ -611,21 +752,37 @@ def add_commands(subparsers: Any) -> None:
     )
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
-    p.add_argument("--out", default="flatctl-out",
-                   help="folder for the figures (default ./flatctl-out)")
+    p.add_argument(
+        "--out", default="flatctl-out", help="folder for the figures (default ./flatctl-out)"
+    )
     p.add_argument("--repeats", type=int, default=5, help="timed runs after a warm-up (default 5)")
-    p.add_argument("--solver", choices=_SOLVERS, default=None,
-                   help="NMPC solver (default: the scenario's)")
-    p.add_argument("--t-final", type=float, default=None, dest="t_final",
-                   help="run length in s (default: the scenario's)")
-    p.add_argument("--no-jit", action="store_true", dest="no_jit",
-                   help="no JIT compilation, whatever the scenario says")
-    p.add_argument("--hold", choices=("all", "bounds", "none"), default=None,
-                   help="where the NMPC's held input must meet the input constraints: both ends "
-                   "of each hold interval (all, default), bounds only, or the samples only")
+    p.add_argument(
+        "--solver", choices=_SOLVERS, default=None, help="NMPC solver (default: the scenario's)"
+    )
+    p.add_argument(
+        "--t-final",
+        type=float,
+        default=None,
+        dest="t_final",
+        help="run length in s (default: the scenario's)",
+    )
+    p.add_argument(
+        "--no-jit",
+        action="store_true",
+        dest="no_jit",
+        help="no JIT compilation, whatever the scenario says",
+    )
+    p.add_argument(
+        "--hold",
+        choices=("all", "bounds", "none"),
+        default=None,
+        help="where the NMPC's held input must meet the input constraints: both ends "
+        "of each hold interval (all, default), bounds only, or the samples only",
+    )
     p.set_defaults(func=cmd_compare)
     b = subparsers.add_parser(
-        "bench", help="benchmark suite: scenarios, constraint count, run length, batch size",
+        "bench",
+        help="benchmark suite: scenarios, constraint count, run length, batch size",
         description="Each case runs IC-TVO and NMPC side by side in one process (median of whole "
         "runs after a warm-up). JSON: {cases: [{name, ictvo_wall_s, nmpc_wall_s, ratio, ...}]}; "
         "null where a controller was not run.",
@@ -635,4 +792,3 @@ def add_commands(subparsers: Any) -> None:
     b.add_argument("--repeats", type=int, default=None, help="timed runs per case (default 3)")
     b.add_argument("--solver", choices=_SOLVERS, default="ipopt", help="NMPC solver")
     b.set_defaults(func=cmd_bench)
-

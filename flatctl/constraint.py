@@ -49,6 +49,19 @@ class Constraint(ABC):
             raise ConfigurationError(f"{self!r} depends on the plant state; pass x")
         return ca.vec(self.evaluate(signal, t, x))
 
+    def state_limits(self, x: Any, t: Any) -> Any | None:
+        """State inequalities ``h(x, t) < 0`` that this constraint keeps through the input.
+
+        A state-dependent input constraint in control-barrier-function form (a speed or thrust
+        limit) keeps a *state* limit only if that limit holds at the start; the input layer checks
+        these values at the start and along the run. Default: none.
+        """
+        return None
+
+    def state_limit_labels(self) -> tuple[str, ...]:
+        """Labels of :meth:`state_limits`."""
+        return ()
+
     def labels(self) -> tuple[str, ...]:
         """A name for each inequality, used in results and error messages."""
         base = type(self).__name__

@@ -60,6 +60,8 @@ class Tracking(Cost):
         self.smoothness = reference.smoothness
         w = np.asarray(weight, dtype=float)
         m = reference.dim
+        if not np.all(np.isfinite(w)):
+            raise ConfigurationError(f"Tracking: weight must be finite, got {w.tolist()}")
         if w.ndim == 0:
             w = w * np.eye(m)
         elif w.ndim == 1:

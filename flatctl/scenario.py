@@ -22,6 +22,7 @@ from .cost import Tracking
 from .errors import ConfigurationError, FlatctlError, ScenarioError
 from .expressions import parse_time_parameter
 from .layers import InputTVO, OutputTVO
+from .layers.hurwitz import hurwitz_coefficients
 from .reference import SplineReference
 from .registry import load_constraint, load_system
 
@@ -292,6 +293,12 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     try:
         poles = out_data.get("poles")
         coefficients = out_data.get("coefficients")
+        if poles is not None or coefficients is not None:
+            key = "poles" if poles is not None else "coefficients"
+            try:
+                hurwitz_coefficients(system.order, poles, coefficients)
+            except (FlatctlError, TypeError, ValueError) as exc:
+                raise reader.fail("output_layer", key, str(exc)) from exc
         layers.append(
             OutputTVO(
                 cost,

@@ -198,7 +198,9 @@ class Simulator:
         self._validate_constraints(t0, t_final)
         # Output constraints and regularity first: they depend on the plant state alone, and the
         # input layer's initial state is undefined on an output boundary.
-        self._check_start(np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output",))
+        self._check_start(
+            np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output", "state")
+        )
         start = _time.perf_counter()
         X0 = cascade.initial_state(x0, t0)
         init_s = _time.perf_counter() - start
@@ -252,7 +254,8 @@ class Simulator:
             if not np.all(finite):
                 bad = int(np.argmin(finite))
                 blocks.append(chunk[:, :bad])
-                failure = (tc + (bad + 1) * self.dt, chunk[:, bad], "the state became NaN or Inf")
+                last_good = chunk[:, bad - 1] if bad else X
+                failure = (tc + (bad + 1) * self.dt, last_good, "the state became NaN or Inf")
                 break
             blocks.append(chunk)
             X = chunk[:, -1]
@@ -294,7 +297,7 @@ class Simulator:
         return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
 
     def _check_start(
-        self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input")
+        self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input", "state")
     ) -> None:
         sig = self.loop.signals.call({"X": X0, "t": t0})
         g = np.asarray(sig["guards"]).reshape(-1)
@@ -470,17 +473,27 @@ def _integration_message(
 ) -> str:
     flag = next((f for f in _CVODES_CAUSES if f in message), None)
     cause = _CVODES_CAUSES.get(flag, "") if flag else ""
-    x = np.round(np.asarray(X, float)[: loop.n_plant], 6).tolist()
+    x = np.asarray(X, float)[: loop.n_plant]
+    regular = np.asarray(loop.signals.call({"X": X, "t": t})["regular"], float).reshape(-1)
+    if regular.size and np.all(np.isfinite(x)) and np.min(regular) < 1e-3:
+        j = int(np.argmin(regular))
+        cause = (
+            f"the state is next to a singularity of the flatness maps: "
+            f"{loop.regular_labels[j]} = {regular[j]:.3g} (the maps divide by it; e.g. a reference "
+            "that brings the robot to rest)"
+        )
     head = f"{method} failed at t = {t:.4f} s"
     detail = (
         f" ({flag}): {cause}"
         if flag
-        else f": {message.strip().splitlines()[-1] if message.strip() else message}"
+        else f": {cause or (message.strip().splitlines()[-1] if message.strip() else message)}"
     )
     said = re.search(r"CVODES: (.*)", message)
     solver = f" CVODES said: {said.group(1)}." if said else ""
+    state = ", ".join(f"{name} = {v:.6g}" for name, v in zip(loop.state_labels, x, strict=False))
     return (
-        f"{head}{detail}.{solver} Plant state at the last good sample {x}. Partial result attached."
+        f"{head}{detail}.{solver} Plant state at the last good sample: {state}. "
+        "Partial result attached."
     )
 
 
@@ -488,8 +501,8 @@ class _Buffered:
     """Evaluate a casadi.Function through its zero-copy buffer: numpy in, numpy out.
 
     Inputs are given as arrays whose C order is CasADi's column-major order of the argument
-    (e.g. an ``(N, n)`` C array for an ``(n, N)`` argument); outputs come back likewise. Converting a
-    large DM result to numpy element by element costs more than evaluating it, hence this.
+    (e.g. an ``(N, n)`` C array for an ``(n, N)`` argument); outputs come back likewise.
+    Converting a large DM result to numpy element by element costs more than evaluating it.
     """
 
     def __init__(self, f: ca.Function, inputs: tuple[int, ...], outputs: tuple[int, ...]) -> None:

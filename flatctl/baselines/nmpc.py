@@ -41,8 +41,12 @@ _SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 _OUTPUT_DT = 1e-3
 _MAX_PLANTS = 256
 _QP_QUIET: dict[str, dict[str, Any]] = {
-    "qrqp": {"print_iter": False, "print_header": False, "print_info": False,
-             "error_on_fail": False},
+    "qrqp": {
+        "print_iter": False,
+        "print_header": False,
+        "print_info": False,
+        "error_on_fail": False,
+    },
     "qpoases": {"printLevel": "none", "error_on_fail": False},
     "osqp": {"osqp": {"verbose": False}, "error_on_fail": False},
     "hpipm": {"error_on_fail": False},
@@ -50,9 +54,13 @@ _QP_QUIET: dict[str, dict[str, Any]] = {
 # Object and library files go to the temporary folder (CasADi still writes nlpsol's generated
 # source, jit_tmp*.c, into the working folder).
 _JIT_OPTIONS = {
-    "jit": True, "compiler": "shell",
-    "jit_options": {"flags": ["-O1"], "verbose": False,
-                    "directory": os.path.join(tempfile.gettempdir(), "")},
+    "jit": True,
+    "compiler": "shell",
+    "jit_options": {
+        "flags": ["-O1"],
+        "verbose": False,
+        "directory": os.path.join(tempfile.gettempdir(), ""),
+    },
 }
 
 
@@ -211,8 +219,12 @@ class NMPC:
             raise ConfigurationError(f"NMPC: solver must be one of {_SOLVERS}, got {solver!r}")
         if isinstance(horizon, bool) or int(horizon) != horizon or int(horizon) < 1:
             raise ConfigurationError(f"NMPC: horizon must be a positive integer, got {horizon!r}")
-        for name, value in (("dt", dt), ("output_dt", output_dt), ("plant_rtol", plant_rtol),
-                            ("plant_atol", plant_atol)):
+        for name, value in (
+            ("dt", dt),
+            ("output_dt", output_dt),
+            ("plant_rtol", plant_rtol),
+            ("plant_atol", plant_atol),
+        ):
             if not (np.isfinite(value) and value > 0):
                 raise ConfigurationError(f"NMPC: {name} must be positive and finite, got {value!r}")
         if int(integrator_steps) < 1 or int(max_iter) < 1:
@@ -248,7 +260,8 @@ class NMPC:
         default_w = getattr(cost, "weight", 1.0) if weight is None else weight
         self.weight = _weight_matrix(default_w, m, "weight", definite=False)
         self.terminal_weight = (
-            self.weight.copy() if terminal_weight is None
+            self.weight.copy()
+            if terminal_weight is None
             else _weight_matrix(terminal_weight, m, "terminal_weight", definite=False)
         )
         self.input_weight = _weight_matrix(input_weight, m, "input_weight", definite=False)
@@ -290,7 +303,8 @@ class NMPC:
         if sim.get("jit") is not None:
             settings.setdefault("jit", sim["jit"])
         problem = {
-            "system": scenario.system, "cost": scenario.cost,
+            "system": scenario.system,
+            "cost": scenario.cost,
             "output_constraints": scenario.output_constraints,
             "input_constraints": scenario.input_constraints,
         }
@@ -313,13 +327,15 @@ class NMPC:
         self._rollout = self._shoot.mapaccum("nmpc_rollout", self.horizon)
         y = self.system.flat_output(x)
         out = [ca.SX(c(y, t)) for c in self.output_constraints]
-        self._out = ca.Function("output_constraints", [x, t], [ca.vertcat(ca.SX(0, 1), *out)],
-                                ["x", "t"], ["f"])
+        self._out = ca.Function(
+            "output_constraints", [x, t], [ca.vertcat(ca.SX(0, 1), *out)], ["x", "t"], ["f"]
+        )
         reg = self.system.functions["regular"](x)
         self._reg = ca.Function("regular", [x], [reg], ["x"], ["r"])
         gin = [ca.SX(c(u, t, x if c.uses_state else None)) for c in self._general_inputs]
-        self._in = ca.Function("input_constraints", [u, t, x], [ca.vertcat(ca.SX(0, 1), *gin)],
-                               ["u", "t", "x"], ["f"])
+        self._in = ca.Function(
+            "input_constraints", [u, t, x], [ca.vertcat(ca.SX(0, 1), *gin)], ["u", "t", "x"], ["f"]
+        )
         lower, upper = ca.SX(-np.inf * np.ones(m)), ca.SX(np.inf * np.ones(m))
         for c in self._boxes:
             lower, upper = ca.fmax(lower, ca.SX(c.lower(t))), ca.fmin(upper, ca.SX(c.upper(t)))
@@ -351,13 +367,16 @@ class NMPC:
         self._stage = ca.Function(
             "stage_cost", [x, u, t], [output_cost(self.weight) + effort], ["x", "u", "t"], ["l"]
         )
-        self._terminal = ca.Function("terminal_cost", [x, t], [output_cost(self.terminal_weight)],
-                                     ["x", "t"], ["l"])
+        self._terminal = ca.Function(
+            "terminal_cost", [x, t], [output_cost(self.terminal_weight)], ["x", "t"], ["l"]
+        )
         all_in = [ca.SX(c(u, t, x if c.uses_state else None)) for c in self.input_constraints]
         self._signals = ca.Function(
-            "nmpc_signals", [x, u, t],
+            "nmpc_signals",
+            [x, u, t],
             [y, ref, ca.vertcat(ca.SX(0, 1), *out), ca.vertcat(ca.SX(0, 1), *all_in), lower, upper],
-            ["x", "u", "t"], ["y", "reference", "f_out", "f_in", "lower", "upper"],
+            ["x", "u", "t"],
+            ["y", "reference", "f_out", "f_in", "lower", "upper"],
         )
 
     def _build_nlp(self) -> None:
@@ -386,8 +405,9 @@ class NMPC:
         stages: list[dict[str, tuple[int, int]]] = []
         offset = 0
 
-        def add(stage: dict[str, tuple[int, int]], kind: str, expr: Any, lo: float,
-                hi: float) -> None:
+        def add(
+            stage: dict[str, tuple[int, int]], kind: str, expr: Any, lo: float, hi: float
+        ) -> None:
             nonlocal offset
             size = int(expr.numel())
             if size == 0:
@@ -437,7 +457,7 @@ class NMPC:
             for kind, (start, size) in stages[k].items():
                 nxt = stages[k + 1].get(kind)
                 if nxt is not None and nxt[1] == size:
-                    shift_g[start:start + size] = np.arange(nxt[0], nxt[0] + size)
+                    shift_g[start : start + size] = np.arange(nxt[0], nxt[0] + size)
         self._shift_w, self._shift_g = shift_w, shift_g
         self._u_columns = np.concatenate(self._iu)
 
@@ -447,20 +467,38 @@ class NMPC:
         if self.jit:
             common.update(_merge(_JIT_OPTIONS, None))
         if self.solver_name == "ipopt":
-            base = {**common, "ipopt": {
-                "print_level": 0, "sb": "yes", "max_iter": self.max_iter,
-                "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3, "mu_strategy": "adaptive",
-            }}
+            base = {
+                **common,
+                "ipopt": {
+                    "print_level": 0,
+                    "sb": "yes",
+                    "max_iter": self.max_iter,
+                    "warm_start_init_point": "yes",
+                    "warm_start_bound_push": 1e-6,
+                    "warm_start_mult_bound_push": 1e-6,
+                    "mu_init": 1e-3,
+                    "mu_strategy": "adaptive",
+                },
+            }
         elif self.solver_name == "fatrop":
-            base = {**common, "structure_detection": "auto", "equality": list(self._equality),
-                    "fatrop": {"print_level": 0, "max_iter": self.max_iter}}
+            base = {
+                **common,
+                "structure_detection": "auto",
+                "equality": list(self._equality),
+                "fatrop": {"print_level": 0, "max_iter": self.max_iter},
+            }
         else:
             qpsol = str((extra or {}).get("qpsol", "qrqp"))
-            base = {**common, "qpsol": qpsol, "max_iter": self.max_iter,
-                    "print_header": False, "print_iteration": False, "print_status": False,
-                    "convexify_strategy": "eigen-clip",
-                    "qpsol_options": dict(_QP_QUIET.get(qpsol, {}))}
+            base = {
+                **common,
+                "qpsol": qpsol,
+                "max_iter": self.max_iter,
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "convexify_strategy": "eigen-clip",
+                "qpsol_options": dict(_QP_QUIET.get(qpsol, {})),
+            }
         return _merge(base, extra)
 
     # ------------------------------------------------------------------ plant
@@ -564,8 +602,9 @@ class NMPC:
             ubx[self._u_columns] = ub.T.reshape(-1)
             w[self._ix[0]] = x
             tic = _time.perf_counter()
-            sol = self._solver(x0=w, p=np.r_[x, tk], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
-                               lam_x0=lam_x, lam_g0=lam_g)
+            sol = self._solver(
+                x0=w, p=np.r_[x, tk], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g
+            )
             solve_ms.append(1e3 * (_time.perf_counter() - tic))
             stats = self._solver.stats()
             iterations += int(stats.get("iter_count", 0) or 0)
@@ -605,7 +644,8 @@ class NMPC:
                     f"NMPC: the plant integration (CVODES) failed on [{tk:.4f}, {t_end:.4f}] s "
                     f"with the held input {np.round(u, 6).tolist()} from state "
                     f"{np.round(x, 6).tolist()}: {str(exc).strip().splitlines()[-1]}",
-                    time=tk, state=x.copy(),
+                    time=tk,
+                    state=x.copy(),
                 ) from exc
             states[j_next:j_hi] = xs[:, : j_hi - j_next].T
             x = xs[:, -1]
@@ -616,15 +656,26 @@ class NMPC:
         which = np.minimum(np.floor((times - t0) / self.dt + 1e-9).astype(int), n_samples - 1)
         u_out = inputs[which]
         meta = {
-            "system": type(self.system).__name__, "controller": "NMPC", "solver": self.solver_name,
-            "horizon": N, "dt": self.dt, "output_dt": h, "integrator_steps": self.integrator_steps,
+            "system": type(self.system).__name__,
+            "controller": "NMPC",
+            "solver": self.solver_name,
+            "horizon": N,
+            "dt": self.dt,
+            "output_dt": h,
+            "integrator_steps": self.integrator_steps,
             "hold_constraints": self.hold_constraints,
-            "solves": len(solve_ms), "failures": len(failure_times), "failure_times": failure_times,
-            "statuses": statuses, "iterations": iterations,
-            "per_step_ms": float(np.median(solve_ms)), "solve_s": float(np.sum(solve_ms)) / 1e3,
+            "solves": len(solve_ms),
+            "failures": len(failure_times),
+            "failure_times": failure_times,
+            "statuses": statuses,
+            "iterations": iterations,
+            "per_step_ms": float(np.median(solve_ms)),
+            "solve_s": float(np.sum(solve_ms)) / 1e3,
             "max_node_violation": float(node_violation),
-            "sample_times": np.asarray(sample_times), "sample_states": np.asarray(sample_states),
-            "sample_inputs": inputs, "output_names": list(self.system.outputs),
+            "sample_times": np.asarray(sample_times),
+            "sample_states": np.asarray(sample_states),
+            "sample_inputs": inputs,
+            "output_names": list(self.system.outputs),
         }
         result = self._result(times, states, u_out, meta)
         result.meta["wall_s"] = _time.perf_counter() - start
@@ -658,16 +709,27 @@ class NMPC:
         if not self._boxes:
             lower, upper = nan_m.copy(), nan_m.copy()
         return Result(
-            times=times, states=states, controller_states=np.zeros((size, 0)), y=y,
-            reference=ref, u=u, u_nominal=nan_m,
-            output_constraints=f_out.reshape(size, -1), input_constraints=f_in.reshape(size, -1),
-            c_output=np.full(size, np.nan), c_input=np.full(size, np.nan),
-            eta=np.zeros((size, 0)), sigma=np.zeros((size, 0)),
-            input_lower=lower, input_upper=upper,
+            times=times,
+            states=states,
+            controller_states=np.zeros((size, 0)),
+            y=y,
+            reference=ref,
+            u=u,
+            u_nominal=nan_m,
+            output_constraints=f_out.reshape(size, -1),
+            input_constraints=f_in.reshape(size, -1),
+            c_output=np.full(size, np.nan),
+            c_input=np.full(size, np.nan),
+            eta=np.zeros((size, 0)),
+            sigma=np.zeros((size, 0)),
+            input_lower=lower,
+            input_upper=upper,
             output_labels=[lab for c in self.output_constraints for lab in c.labels()],
             input_labels=[lab for c in self.input_constraints for lab in c.labels()],
-            state_labels=list(self.system.states), input_names=list(self.system.inputs),
-            meta=meta, constraint_field=self._constraint_field(y, times),
+            state_labels=list(self.system.states),
+            input_names=list(self.system.inputs),
+            meta=meta,
+            constraint_field=self._constraint_field(y, times),
         )
 
     def _constraint_field(self, y: np.ndarray, times: np.ndarray) -> dict[str, np.ndarray]:

@@ -136,6 +136,13 @@ class InputTVO(Layer):
             ctx.guards.append(
                 Guard(self.name, self.constraint_labels(), values, "input", self.barrier.relaxed)
             )
+        limits = [(c.state_limits(x, t), c.state_limit_labels()) for c in self.constraints]
+        limits = [(v, labels) for v, labels in limits if v is not None and v.numel()]
+        if limits:
+            labels = tuple(label for _, group in limits for label in group)
+            ctx.guards.append(
+                Guard(self.name, labels, ca.vertcat(*[v for v, _ in limits]), "state")
+            )
         ctx.info.setdefault("input_layers", []).append(self)
         return {"u": ub}
 

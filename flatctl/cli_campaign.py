@@ -1,0 +1,89 @@
+"""``flatctl campaign``: run generated scenarios and count silent violations and errors by class."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_commands", "cmd_campaign"]
+
+
+def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
+    """Write ``payload`` as JSON: a temporary file in the same folder, then a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(payload, handle, indent=2, default=_json_default)
+            handle.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "item"):
+        return value.item()
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return str(value)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """Run the campaign; print the table; exit 1 when a silent violation was found."""
+    from .campaign import format_report, run_campaign
+
+    if args.n < 0:
+        print("flatctl campaign: --n must be >= 0", file=sys.stderr)
+        return 2
+    progress = None
+    if args.verbose:
+
+        def progress(i: int, record: dict[str, Any]) -> None:
+            what = record.get("error") or (
+                "; ".join(record["problems"]) if record["status"] == "violation" else "ok"
+            )
+            print(
+                f"run {i:>6} {record['system']:<18} {record['wall_s'] * 1e3:7.0f} ms  {what}",
+                flush=True,
+            )
+
+    elif sys.stderr.isatty():
+
+        def progress(i: int, record: dict[str, Any]) -> None:
+            if (i + 1) % 10 == 0 or i + 1 == args.n:
+                print(f"\rcampaign: {i + 1}/{args.n}", end="", file=sys.stderr, flush=True)
+                if i + 1 == args.n:
+                    print(file=sys.stderr)
+
+    report = run_campaign(args.n, args.seed, progress=progress)
+    print(format_report(report))
+    if args.json:
+        _write_json_atomic(Path(args.json), report)
+        print(f"report          {args.json}")
+    return 0 if report["violations"] == 0 else 1
+
+
+def add_commands(subparsers: Any) -> None:
+    """Register ``flatctl campaign`` on the main parser's subcommands."""
+    p = subparsers.add_parser(
+        "campaign",
+        help="run N generated scenarios; report silent violations and errors by class",
+        description=(
+            "Run N hypothesis-style generated scenarios (random plug-in, constraints containing "
+            "the start, smooth reference, gains and barrier schedules, input limits) and check "
+            "every error-free run for constraint values >= 0 or a singular state: a silent "
+            "violation. Exit status 1 if there is any."
+        ),
+    )
+    p.add_argument("--n", type=int, default=100, help="number of runs (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the generator (default 0)")
+    p.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE")
+    p.add_argument("--verbose", action="store_true", help="one line per run")
+    p.set_defaults(func=cmd_campaign)

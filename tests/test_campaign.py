@@ -1,0 +1,307 @@
+"""The scenario campaign (issue 5, item 5): ``flatctl campaign --n N --seed S [--json FILE]``.
+
+The default suite runs a small sample through the command line and checks the report's schema and
+that no run ends with a silent violation; the generator is checked for feasible, regular starts and
+for reproducibility; the independent checker is shown to catch each kind of silent failure on a
+tampered result. The slow-marked test runs 10 000 scenarios (``pytest -m slow``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import flatctl as fc
+import flatctl.campaign as campaign
+from flatctl.campaign import check_result, generate_scenario, run_campaign, run_one
+from flatctl.cli import main
+from flatctl.constraints import Box, HalfSpace
+from flatctl.systems import DoubleIntegrator
+
+
+def _assert_schema(report: dict[str, Any], n: int) -> None:
+    assert isinstance(report["runs"], int) and report["runs"] == n
+    assert isinstance(report["violations"], int) and report["violations"] >= 0
+    assert isinstance(report["errors"], dict)
+    for name, count in report["errors"].items():
+        assert isinstance(name, str) and isinstance(count, int) and count > 0
+    assert report["ok"] + report["violations"] + sum(report["errors"].values()) == n
+    assert sum(entry["runs"] for entry in report["by_system"].values()) == n
+
+
+def test_cli_campaign_small_sample_has_no_silent_violation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "reports" / "campaign.json"
+    code = main(["campaign", "--n", "12", "--seed", "0", "--json", str(out)])
+    printed = capsys.readouterr().out
+    report = json.loads(out.read_text())
+    _assert_schema(report, 12)
+    assert report["violations"] == 0, report["violation_details"]
+    assert code == 0
+    # Every error is one of the library's own classes: anything else is a bug.
+    assert report["unexpected"] == []
+    assert set(report["errors"]) <= {
+        cls for cls in fc.__all__ if cls.endswith(("Error", "Violation"))
+    }
+    assert report["seed"] == 0 and report["wall_s"] > 0
+    assert "silent violations: 0" in printed and "system" in printed and "total" in printed
+    assert [p.name for p in out.parent.iterdir()] == ["campaign.json"]  # no temporary left over
+
+
+def test_run_campaign_python_api_other_seed() -> None:
+    report = run_campaign(6, seed=7)
+    _assert_schema(report, 6)
+    assert report["violations"] == 0, report["violation_details"]
+    assert report["unexpected"] == []
+
+
+def test_cli_exit_status_reports_silent_violations(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fake = {
+        "runs": 1,
+        "violations": 1,
+        "errors": {},
+        "seed": 0,
+        "wall_s": 0.1,
+        "ok": 0,
+        "relaxed_exceedances": 0,
+        "by_system": {"wmr": {"runs": 1, "ok": 0, "violations": 1, "errors": {}}},
+        "unexpected": [],
+        "violation_details": [{"index": 0, "system": "wmr", "problems": ["made up"]}],
+        "failures": [],
+    }
+    monkeypatch.setattr(campaign, "run_campaign", lambda n, seed, progress=None: fake)
+    assert main(["campaign", "--n", "1"]) == 1
+    assert "silent violations: 1" in capsys.readouterr().out
+
+
+def test_campaign_rejects_a_negative_count() -> None:
+    with pytest.raises(ValueError, match="n must be >= 0"):
+        run_campaign(-1, 0)
+    assert run_campaign(0, 0)["runs"] == 0
+
+
+# ----------------------------------------------------------------------------- the generator
+
+
+@pytest.fixture(scope="module")
+def drawn() -> list[campaign.CampaignScenario]:
+    return [generate_scenario(3, i) for i in range(45)]
+
+
+def test_generator_draws_every_registered_system(drawn: list[campaign.CampaignScenario]) -> None:
+    names = {sc.system_name for sc in drawn}
+    assert names == set(campaign.campaign_systems()) == set(fc.available_systems())
+
+
+def test_generator_is_reproducible() -> None:
+    a, b = generate_scenario(11, 5), generate_scenario(11, 5)
+    assert json.dumps(a.description, default=str) == json.dumps(b.description, default=str)
+    assert generate_scenario(11, 6).description != a.description
+    first, again = run_one(11, 5), run_one(11, 5)
+    for key in ("system", "status", "error", "max_violation"):
+        assert first.get(key) == again.get(key)
+
+
+def test_generated_starts_are_feasible_and_regular(drawn: list[campaign.CampaignScenario]) -> None:
+    for sc in drawn:
+        system, x0 = sc.system, sc.x0
+        assert 1.0 <= sc.t_final <= 3.0
+        y0 = np.asarray(system.flat_output(x0), float).reshape(-1)
+        for c in sc.output_constraints:
+            assert np.all(np.asarray(c(y0, 0.0), float) < 0), (sc.index, c)
+        regular = np.asarray(system.functions["regular"](x0), float).reshape(-1)
+        assert np.all(regular > 0), sc.index
+        for g, label in sc.state_limits:
+            assert np.all(g(x0[None, :], np.zeros(1)) < 0), (sc.index, label)
+        reference = sc.cascade.layers[0].cost.reference
+        assert reference.smoothness >= system.order, sc.index
+        assert reference.times[-1] >= sc.t_final
+        for layer in sc.cascade.layers:
+            if layer.barrier.relaxed:
+                assert layer.barrier.smoothness >= system.order + 2
+
+
+def test_generated_wmr_starts_along_the_reference(drawn: list[campaign.CampaignScenario]) -> None:
+    wmr = [sc for sc in drawn if sc.system_name == "wmr"]
+    assert wmr
+    for sc in wmr:
+        ref = sc.cascade.layers[0].cost.reference
+        tangent = ref.ppoly.derivative(1)(0.0)
+        assert sc.x0[3] > 0
+        assert abs(np.angle(np.exp(1j * (sc.x0[2] - np.arctan2(tangent[1], tangent[0]))))) < 0.5
+
+
+# ----------------------------------------------------------------------------- the checker
+
+
+@pytest.fixture(scope="module")
+def clean_run() -> tuple[campaign.CampaignScenario, fc.Result]:
+    """A hand-made campaign scenario: a planar point mass next to a wall, with input limits."""
+    system = DoubleIntegrator(dims=2)
+    ref = fc.SplineReference([0.0, 1.0, 2.0, 3.0], [[0.0, 0.0], [1.0, 0.0], [2.0, 0.5], [3.0, 1.0]])
+    wall = HalfSpace([0.0, 1.0], -0.6)  # y_1 <= 0.6; the reference crosses it
+    limits = Box([-4.0, -4.0], [4.0, 4.0])
+    cascade = fc.Cascade(
+        system,
+        [
+            fc.OutputTVO(fc.Tracking(ref), [wall], poles=[-3.0, -3.0]),
+            fc.InputTVO([limits], gain=30.0),
+        ],
+    )
+    sc = campaign.CampaignScenario(
+        index=0,
+        system_name="double_integrator",
+        system=system,
+        cascade=cascade,
+        x0=np.array([0.0, 0.0, 1.0, 0.0]),
+        t_final=2.0,
+        simulation={"method": "cvodes"},
+        output_constraints=[wall],
+        input_constraints=[limits],
+        output_relaxed=False,
+        input_relaxed=False,
+    )
+    result = fc.simulate(cascade, sc.x0, sc.t_final)
+    return sc, result
+
+
+def _copy(result: fc.Result) -> fc.Result:
+    return result.truncated(result.times.size)
+
+
+def test_checker_passes_a_clean_run(clean_run: tuple[Any, fc.Result]) -> None:
+    sc, result = clean_run
+    problems, relaxed_max = check_result(sc, result)
+    assert problems == []
+    assert relaxed_max == float("-inf")
+
+
+def test_checker_catches_an_output_violation(clean_run: tuple[Any, fc.Result]) -> None:
+    sc, result = clean_run
+    bad = _copy(result)
+    bad.states = bad.states.copy()
+    bad.states[1500, 1] = 0.61  # past the wall; the stored constraint values are left untouched
+    bad.y = bad.y.copy()
+    bad.y[1500, 1] = 0.61
+    problems, _ = check_result(sc, bad)
+    assert any("output constraint HalfSpace" in p and "t = 1.5000 s" in p for p in problems)
+
+
+def test_checker_catches_an_input_violation(clean_run: tuple[Any, fc.Result]) -> None:
+    sc, result = clean_run
+    bad = _copy(result)
+    bad.u = bad.u.copy()
+    bad.u[700, 0] = -4.0
+    problems, _ = check_result(sc, bad)
+    assert any("input constraint Box" in p and ">= 0" in p for p in problems)
+
+
+def test_checker_catches_inconsistent_outputs(clean_run: tuple[Any, fc.Result]) -> None:
+    sc, result = clean_run
+    bad = _copy(result)
+    bad.y = bad.y + 1e-3
+    problems, _ = check_result(sc, bad)
+    assert any("differs from the flat output" in p for p in problems)
+
+
+def test_checker_catches_a_short_or_non_finite_run(clean_run: tuple[Any, fc.Result]) -> None:
+    sc, result = clean_run
+    problems, _ = check_result(sc, result.truncated(1000))
+    assert any(p.startswith("incomplete run") for p in problems)
+    bad = _copy(result)
+    bad.u = bad.u.copy()
+    bad.u[10, 1] = np.nan
+    problems, _ = check_result(sc, bad)
+    assert "non-finite u" in problems
+
+
+def test_checker_catches_a_singular_state_and_a_state_limit(
+    clean_run: tuple[Any, fc.Result],
+) -> None:
+    sc, result = clean_run
+
+    def regular(x: Any) -> Any:  # pretend p_0 > -1 is the regular region
+        return x[0] + 1.0
+
+    system = DoubleIntegrator(dims=2)
+    system.regular = regular  # type: ignore[method-assign]
+    bad = _copy(result)
+    bad.states = bad.states.copy()
+    bad.states[900:, 0] = -2.0
+    bad.y = bad.y.copy()
+    bad.y[900:, 0] = -2.0
+    problems, _ = check_result(replace(sc, system=system), bad)
+    assert any("singular state at t = 0.9000 s" in p for p in problems)
+
+    top = float(np.max(result.states[:, 2]))
+
+    def speed_cap(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return (x[:, 2] - (top - 0.01))[:, None]  # v_0 <= a cap the run exceeds
+
+    problems, _ = check_result(replace(sc, state_limits=[(speed_cap, "speed limit")]), result)
+    assert any(p.startswith("speed limit exceeded by 0.01") for p in problems)
+    capped = replace(sc, state_limits=[(lambda x, t: (x[:, 2] - 10.0)[:, None], "speed limit")])
+    assert check_result(capped, result)[0] == []
+
+
+def test_checker_attributes_a_state_limit_breach_to_a_reported_relaxed_input(
+    clean_run: tuple[Any, fc.Result],
+) -> None:
+    """A CBF input constraint keeps the state limit: under an exact input barrier a breach is a
+    silent violation; under a relaxed one it is explained only if the input constraints went
+    positive (and ``max_violation()`` says so)."""
+    sc, result = clean_run
+    top = float(np.max(result.states[:, 2]))
+    limit = [(lambda x, t: (x[:, 2] - (top - 0.01))[:, None], "speed limit")]
+    strict = replace(sc, state_limits=limit)
+    assert any(p.startswith("speed limit exceeded") for p in check_result(strict, result)[0])
+    relaxed = replace(sc, state_limits=limit, input_relaxed=True)
+    # Relaxed, but the input constraints stayed negative: the breach is still unexplained.
+    assert any(p.startswith("speed limit exceeded") for p in check_result(relaxed, result)[0])
+    crossed = _copy(result)
+    crossed.u = crossed.u.copy()
+    crossed.u[700, 0] = 4.01  # Box.upper[0] exceeded by 0.01 ...
+    crossed.input_constraints = crossed.input_constraints.copy()
+    crossed.input_constraints[700, 2] = 0.01  # ... and reported
+    problems, relaxed_max = check_result(relaxed, crossed)
+    assert problems == [] and relaxed_max == pytest.approx(0.01)
+
+
+def test_checker_demands_honest_reporting_of_relaxed_constraints(
+    clean_run: tuple[Any, fc.Result],
+) -> None:
+    sc, result = clean_run
+    relaxed = replace(sc, output_relaxed=True)
+    bad = _copy(result)
+    bad.states, bad.y = bad.states.copy(), bad.y.copy()
+    bad.states[1200, 1] = bad.y[1200, 1] = 0.62  # a relaxed wall exceeded by 0.02 ...
+    problems, relaxed_max = check_result(relaxed, bad)
+    assert relaxed_max == pytest.approx(0.02)
+    # ... but the stored constraint values (what max_violation() reads) do not show it.
+    assert any("under-reports" in p for p in problems)
+    honest = _copy(bad)
+    honest.output_constraints = honest.output_constraints.copy()
+    honest.output_constraints[1200, 0] = 0.02
+    assert check_result(relaxed, honest)[0] == []
+
+
+# ----------------------------------------------------------------------------- the big one
+
+
+@pytest.mark.slow
+def test_campaign_of_ten_thousand_runs_has_no_silent_violation(tmp_path: Path) -> None:
+    out = tmp_path / "campaign_10000.json"
+    code = main(["campaign", "--n", "10000", "--seed", "0", "--json", str(out)])
+    report = json.loads(out.read_text())
+    _assert_schema(report, 10000)
+    assert report["violations"] == 0, report["violation_details"][:5]
+    assert report["unexpected"] == [], report["unexpected"][:5]
+    assert code == 0
