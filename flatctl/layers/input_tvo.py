@@ -252,7 +252,11 @@ class InputTVO(Layer):
             while s > 1e-12:
                 trial = ub + s * step
                 L1, sigma1, lam1, l_max = (np.asarray(a, float) for a in newton(trial, ur0, t0, x0))
-                if l_max.item() < 0 and L1.item() <= L.item() + s * decrease:
+                # Armijo on L, or (once L is flat to rounding) a decrease of |sigma|.
+                better = L1.item() <= L.item() + s * decrease or np.linalg.norm(sigma1) < (
+                    1.0 - 1e-4 * s
+                ) * np.linalg.norm(sigma)
+                if l_max.item() < 0 and better:
                     break
                 s *= 0.5
             else:

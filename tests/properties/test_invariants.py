@@ -1,0 +1,438 @@
+"""Property tests of the method's invariants (issue 3, MATH.md §2–§3), by hypothesis.
+
+(a) With the nominal input applied (a cascade with only the output layer),
+    ``eta(t) = expm((Hhat ⊗ I_m) t) eta(0)`` to 1e-6 relative to ``max |eta(0)|``, for k = 1…4:
+    every bundled plant (double integrator, WMR, planar quadrotor with a quintic reference) and
+    in-test integrator chains; random Hurwitz poles, feasible constraints and references.
+(b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
+    ``sigma(t) = exp(-b t) sigma(0)``.
+(c) Strict feasibility: on every generated run that raises no error, every output and input
+    constraint stays ``< 0``; a run that stops with ``ConstraintViolation`` was strictly feasible
+    before the reported sample.
+(d) Transparency: with bounds far away, ``|ub - ur|`` is small after a few ``1/b``.
+(e) As ``c_u`` grows, ``ub -> clip(ur)`` (box): ``|ub - clip(ur)| <= 1/sqrt(2 c_u) + |sigma|/2``.
+(f) RK4 and CVODES agree on smooth cases.
+
+Starting states are feasible and regular: for the WMR and the quadrotor they are built from the
+reference's flat flag at ``t = 0`` (``system.state_from_flat``) with a small position offset.
+Runs are short (1–2 s) and stay within the reference's last knot.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from hypothesis import event, given
+from hypothesis import strategies as st
+
+import flatctl as fc
+from flatctl.constraints import Ball, Box, HalfSpace
+from flatctl.errors import ConstraintViolation, IntegrationError, SingularityError
+from flatctl.layers import BuildContext, Layer
+from flatctl.system import FlatSystem
+from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
+
+# CVODES tolerances for the invariants. At rtol = 1e-10 the global error of eta reaches ~2e-6 of
+# eta(0) when a barrier is close (eta_{k-1} differentiates the state k-1 times through 1/s^j
+# terms); 1e-12 keeps it near 1e-8 and costs little (runs take ~50 ms).
+TOL = {"rtol": 1e-12, "atol": 1e-14}
+
+
+def chain(k: int, m: int) -> FlatSystem:
+    """Integrator chain of order ``k`` in ``m`` axes (``z = x``, ``v = u``)."""
+
+    class Chain(FlatSystem):
+        states = tuple(f"q{i}_{j}" for i in range(k) for j in range(m))
+        inputs = tuple(f"u{j}" for j in range(m))
+        order = k
+
+        def dynamics(self, x: Any, u: Any) -> Any:
+            return ca.vertcat(x[m:], u) if k > 1 else u
+
+        def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+            return x, u
+
+        def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+            return z, v
+
+    Chain.__name__ = f"Chain{k}x{m}"
+    return Chain()
+
+
+@cache
+def plant(name: str) -> FlatSystem:
+    """One instance per name (its compiled maps are built once)."""
+    return {
+        "chain1x2": lambda: chain(1, 2),
+        "double_integrator_1": lambda: DoubleIntegrator(1),
+        "double_integrator_2": lambda: DoubleIntegrator(2),
+        "wmr": WheeledMobileRobot,
+        "chain3x1": lambda: chain(3, 1),
+        "chain3x2": lambda: chain(3, 2),
+        "chain4x2": lambda: chain(4, 2),
+        "planar_quadrotor": PlanarQuadrotor,
+    }[name]()
+
+
+PLANTS = ["chain1x2", "double_integrator_1", "double_integrator_2", "wmr", "chain3x1",
+          "chain3x2", "chain4x2", "planar_quadrotor"]
+
+
+def flag(ref: fc.Reference, t: float, k: int) -> np.ndarray:
+    """``(r, r', ..., r^(k-1))`` at ``t`` by AD of the symbolic reference, shape (k m,)."""
+    tau = ca.SX.sym("t")
+    terms = [ref(tau)]
+    for _ in range(k - 1):
+        terms.append(ca.jacobian(terms[-1], tau))
+    return np.asarray(ca.Function("flag", [tau], [ca.vertcat(*terms)])(t), float).reshape(-1)
+
+
+def hurwitz_poles(k: int, lo: float = -3.0, hi: float = -1.0) -> st.SearchStrategy[list[Any]]:
+    @st.composite
+    def poles(draw: Any) -> list[Any]:
+        out: list[complex] = []
+        while len(out) < k:
+            re = draw(st.floats(lo, hi))
+            if k - len(out) >= 2 and draw(st.booleans()):
+                im = draw(st.floats(0.2, 1.5))
+                out += [complex(re, im), complex(re, -im)]
+            else:
+                out.append(complex(re, 0.0))
+        return [p.real for p in out] if all(p.imag == 0 for p in out) else out
+
+    return poles()
+
+
+class Scenario:
+    """A random tracking problem for ``system``: reference, feasible constraints, a start."""
+
+    def __init__(
+        self, data: Any, system: FlatSystem, t_final: float = 2.0, smoothness: int = 0
+    ) -> None:
+        draw = data.draw
+        k, m = system.order, system.n_inputs
+        self.system, self.t_final = system, t_final
+        n_knots = 9
+        # knots every 0.5 s at least; the run ends before the last knot. Way-points sample a
+        # smooth curve c + A sin(w t + phi), so the spline (not-a-knot) stays gentle at its ends.
+        times = np.linspace(0.0, max(4.0, 1.5 * t_final), n_knots)
+        amp = 0.3 if isinstance(system, PlanarQuadrotor) else 0.6
+
+        def axes(name: str, lo: float, hi: float) -> np.ndarray:
+            return np.array(draw(st.lists(st.floats(lo, hi), min_size=m, max_size=m), label=name))
+
+        c, a = axes("centre", -1.0, 1.0), amp * axes("amplitude", -1.0, 1.0)
+        w, phi = axes("frequency", 0.3, 1.5), axes("phase", -np.pi, np.pi)
+        points = c + a * np.sin(np.outer(times, w) + phi)
+        if isinstance(system, WheeledMobileRobot):  # keep moving: speed about 1 m/s
+            heading = draw(st.floats(-np.pi, np.pi), label="heading")
+            points = 0.3 * (points - c) + np.outer(times, [np.cos(heading), np.sin(heading)])
+        degrees = [d for d in ([3, 5] if k <= 2 else [5, 7]) if d - 1 >= smoothness]
+        degree = draw(st.sampled_from(degrees), label="degree")
+        self.ref = fc.SplineReference(times, points, degree=degree)
+        z0 = flag(self.ref, 0.0, k)
+        # a WMR far ahead of its reference would stop to wait for it: speed 0 is singular
+        reach = 0.1 if isinstance(system, WheeledMobileRobot) else 0.3
+        offset = np.array(draw(st.lists(st.floats(-reach, reach), min_size=m, max_size=m)))
+        offset[0] += 0.05 * np.sign(offset[0]) if offset[0] else 0.05  # eta(0) != 0
+        z0[:m] += offset
+        if not isinstance(system, (WheeledMobileRobot, PlanarQuadrotor)) and k > 1:
+            z0[m:] += 0.2 * np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=(k - 1) * m,
+                                                   max_size=(k - 1) * m)))
+        self.x0 = np.asarray(system.state_from_flat(z0), float).reshape(-1)
+        self.y0 = z0[:m]
+        # constraints at a margin from the start and from every sample of the reference
+        samples = np.vstack([self.ref.numeric(np.linspace(0.0, t_final, 41)), self.y0])
+        self.constraints: list[Any] = []
+        for _ in range(draw(st.integers(0, 2), label="half-spaces")):
+            normal = np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=m, max_size=m)))
+            if np.linalg.norm(normal) < 0.1:
+                continue
+            normal /= np.linalg.norm(normal)
+            margin = draw(st.floats(0.3, 1.5), label="margin")
+            speed = draw(st.floats(-0.1, 0.1), label="wall speed")  # |speed| t_final < margin
+            b0 = -np.max(samples @ normal) - margin
+            self.constraints.append(HalfSpace(normal, lambda t, b0=b0, s=speed: b0 + s * t))
+        if draw(st.booleans(), label="ball"):
+            center = samples.mean(axis=0)
+            radius = np.max(np.linalg.norm(samples - center, axis=1)) + draw(st.floats(0.3, 2.0))
+            self.constraints.append(Ball(center, radius))
+        self.poles = draw(hurwitz_poles(k), label="poles")
+        self.barrier = fc.LogBarrier(draw(st.floats(1.0, 10.0), label="c0"),
+                                     draw(st.floats(0.0, 0.5), label="rate"))
+
+    def output_layer(self) -> fc.OutputTVO:
+        return fc.OutputTVO(fc.Tracking(self.ref), self.constraints, barrier=self.barrier,
+                            poles=self.poles)
+
+
+def nominal_at_start(scenario: Scenario) -> np.ndarray:
+    cascade = fc.Cascade(scenario.system, [scenario.output_layer()])
+    sig = cascade.closed_loop.signals.call({"X": scenario.x0, "t": 0.0})
+    return np.asarray(sig["u_nominal"], float).reshape(-1)
+
+
+def nominal_peak(scenario: Scenario) -> np.ndarray:
+    """``max_t |ur(t)|`` per channel along the run with the nominal input applied."""
+    cascade = fc.Cascade(scenario.system, [scenario.output_layer()])
+    result = fc.simulate(cascade, scenario.x0, scenario.t_final)
+    return np.abs(result.u_nominal).max(axis=0)
+
+
+# ----------------------------------------------------------------------------- (a)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+@given(data=st.data())
+def test_a_eta_follows_the_target_system(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=2.0)
+    layer = scenario.output_layer()
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    # (Hhat ⊗ I_m) eta is Hhat E for E = eta as (k, m); step the exact flow from sample to sample
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert result.max_violation() < 0
+
+
+# ----------------------------------------------------------------------------- (b)
+
+
+def sigma_excess(result: fc.Result, b: float) -> float:
+    """Largest ``|sigma(t) - exp(-b t) sigma(0)|`` beyond what integration error allows.
+
+    Allowed: 1e-6 of ``sigma(0)``, plus 1e-8 of the sensitivity of ``sigma`` to the state:
+    ``d sigma / d ub = Lam = 2 + (1/c_u)(1/s-^2 + 1/s+^2)`` (box) is huge when ``ub`` saturates
+    (CVODES' global error of ``ub``, ~1e-9 relative at rtol 1e-12 on a saturated run, then
+    shows in ``sigma``), ``d sigma / d ur = -2``. Refining the step shrinks the error further.
+    """
+    m = result.u.shape[1]
+    s_minus, s_plus = -result.input_constraints[:, :m], -result.input_constraints[:, m:]
+    lam = 2.0 + (1.0 / result.c_input[:, None]) * (1.0 / s_minus**2 + 1.0 / s_plus**2)
+    allowed = (1e-6 * np.abs(result.sigma[0]).max()
+               + 1e-8 * (lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(result.u_nominal))))
+    err = np.abs(result.sigma - np.exp(-b * result.times)[:, None] * result.sigma[0])
+    return float(np.max(err - allowed))
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x2", "planar_quadrotor"])
+@given(data=st.data())
+def test_b_sigma_decays_exponentially(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.0)
+    scenario.constraints = []  # a clipped nominal could push y out; sigma's law is the same
+    ur0 = nominal_at_start(scenario)
+    m = system.n_inputs
+    scale = 1.0 + nominal_peak(scenario)  # wide enough that ub rarely saturates
+    below = np.array(data.draw(st.lists(st.floats(2.0, 5.0), min_size=m, max_size=m))) * scale
+    ratio = np.array(data.draw(st.lists(st.sampled_from([0.5, 0.7, 1.5, 2.0]), min_size=m,
+                                        max_size=m), label="asymmetry"))
+    # the barrier's bias ub* - ur ~ 1/(c_u width) must stay small for the plant (the quadrotor's
+    # torque acts on J = 0.01 kg m^2): a weak barrier on a narrow box would flip it
+    c_u0 = data.draw(st.floats(10.0, 100.0), label="c_u0")
+    b = data.draw(st.floats(5.0, 40.0), label="gain")
+    layer = fc.InputTVO([Box(ur0 - below, ur0 + ratio * below)], initial="projected", gain=b,
+                        barrier=fc.LogBarrier(c_u0, data.draw(st.floats(0.0, 1.0), label="rate")))
+    cascade = fc.Cascade(system, [scenario.output_layer(), layer])
+    result = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
+    sigma0 = result.sigma[0]
+    # ub(0) = ur(0) inside an asymmetric box: sigma(0) = beta(0) = -(1/c)(1/s- - 1/s+) != 0
+    assert np.allclose(result.u[0], ur0, rtol=1e-12, atol=1e-12)
+    beta0 = -(1.0 / c_u0) * (1.0 / below - 1.0 / (ratio * below))
+    assert np.allclose(sigma0, beta0, rtol=1e-9, atol=0.0)
+    assert sigma_excess(result, b) <= 0, (sigma_excess(result, b), sigma0)
+
+
+@given(data=st.data())
+def test_b_sigma_decays_from_a_saturated_start(data: Any) -> None:
+    """``ur(0)`` outside the box: ``ub(0)`` is projected to the margin, ``sigma(0)`` is large."""
+    system = plant("double_integrator_2")
+    scenario = Scenario(data, system, t_final=1.0)
+    scenario.constraints = []
+    ur0 = nominal_at_start(scenario)
+    gap = np.array(data.draw(st.lists(st.floats(0.1, 2.0), min_size=2, max_size=2)))
+    width = np.array(data.draw(st.lists(st.floats(1.0, 5.0), min_size=2, max_size=2)))
+    hi = ur0 - gap  # ur(0) above the box in both channels
+    b = data.draw(st.floats(5.0, 40.0), label="gain")
+    layer = fc.InputTVO([Box(hi - width, hi)], initial="projected", gain=b,
+                        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.3))
+    result = fc.simulate(fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0,
+                         scenario.t_final, **TOL)
+    sigma0 = result.sigma[0]
+    assert np.all(sigma0 > 0.1)  # ub(0) at the upper margin, below ur(0)
+    assert sigma_excess(result, b) <= 0, (sigma_excess(result, b), sigma0)
+    assert np.all(result.input_constraints < 0)
+
+
+# ----------------------------------------------------------------------------- (c)
+
+
+@given(data=st.data(), name=st.sampled_from(["double_integrator_2", "wmr"]),
+       method=st.sampled_from(["cvodes", "rk4"]))
+def test_c_runs_without_error_are_strictly_feasible(data: Any, name: str, method: str) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    # tighten: a wall through the start's neighbourhood, moving at random, and a random box
+    normal = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
+    normal = normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0.1 else np.array([1, 0.])
+    slack = data.draw(st.floats(0.02, 1.0), label="wall slack")
+    speed = data.draw(st.floats(-2.0, 2.0), label="wall speed")
+    b0 = -normal @ scenario.y0 - slack
+    wall = HalfSpace(normal, lambda t: b0 + speed * t)
+    out = fc.OutputTVO(fc.Tracking(scenario.ref), [*scenario.constraints, wall],
+                       barrier=scenario.barrier, poles=scenario.poles)
+    ur0 = nominal_at_start(scenario)
+    half = np.array(data.draw(st.lists(st.floats(0.2, 20.0), min_size=2, max_size=2)))
+    shift = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
+    center = ur0 + shift * half
+    inp = fc.InputTVO([Box(center - half, center + half)], gain=data.draw(st.floats(5.0, 40.0)),
+                      barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0)), 0.5))
+    try:
+        result = fc.simulate(fc.Cascade(system, [out, inp]), scenario.x0, scenario.t_final,
+                             method=method)
+    except ConstraintViolation as exc:
+        kind = "output" if exc.constraint in exc.partial.output_labels else "input"
+        event(f"ConstraintViolation ({kind})")
+        partial = exc.partial
+        assert exc.value >= 0 and exc.time == partial.times[-1]
+        assert np.all(partial.output_constraints[:-1] < 0)
+        assert np.all(partial.input_constraints[:-1] < 0)
+        return
+    except (IntegrationError, SingularityError) as exc:
+        event(type(exc).__name__)
+        partial = exc.partial
+        if partial is not None:
+            assert np.all(partial.output_constraints < 0) and np.all(partial.input_constraints < 0)
+        return
+    event("completed")
+    assert np.all(result.output_constraints < 0)
+    assert np.all(result.input_constraints < 0)
+    assert result.max_violation() < 0
+    assert result.output_constraints.shape[1] == len(scenario.constraints) + 1
+
+
+# ----------------------------------------------------------------------------- (d)
+
+
+class OffsetStart(fc.InputTVO):
+    """Starts ``ub`` at ``ur(0) + delta`` (a user's choice of initial state)."""
+
+    def __init__(self, delta: np.ndarray, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.delta = np.asarray(delta, float)
+
+    def initial_state(self, system: Any, inputs: dict[str, np.ndarray], t0: float) -> np.ndarray:
+        return np.asarray(inputs["u"], float) + self.delta
+
+
+@given(data=st.data(), name=st.sampled_from(["double_integrator_2", "wmr", "chain3x2"]))
+def test_d_far_bounds_are_transparent(data: Any, name: str) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.0)
+    m = system.n_inputs
+    delta = np.array(data.draw(st.lists(st.floats(-0.5, 0.5), min_size=m, max_size=m)))
+    delta[0] = 0.5 if abs(delta[0]) < 0.05 else delta[0]
+    b = data.draw(st.floats(10.0, 40.0), label="gain")
+    far = 1e3
+    layer = OffsetStart(delta, constraints=[Box([-far] * m, [far] * m)], gain=b,
+                        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.5))
+    result = fc.simulate(fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0,
+                         scenario.t_final, **TOL)
+    gap = np.abs(result.u - result.u_nominal).max(axis=1)
+    assert gap[0] == pytest.approx(np.abs(delta).max(), rel=1e-9)
+    late = result.times >= 5.0 / b
+    assert late.any()
+    # ub - ur = (sigma - beta) / 2 with |beta| <= 2 |ub| / (c far^2) tiny: exp(-5) |delta| at most
+    assert gap[late].max() <= np.exp(-5.0) * np.abs(delta).max() * 1.01 + 1e-5, gap[late].max()
+    assert np.all(np.diff(gap[late]) <= 1e-7)  # and it keeps shrinking
+
+
+# ----------------------------------------------------------------------------- (e)
+
+
+class TimeSignal(Layer):
+    """Requests ``ur(t) = bias + amp sin(freq t)``: it crosses the box back and forth."""
+
+    input_ports = ()
+    output_ports = ("u",)
+
+    def __init__(self, bias: float, amp: float, freq: float) -> None:
+        super().__init__("time_signal")
+        self.bias, self.amp, self.freq = bias, amp, freq
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        return {"u": self.bias + self.amp * ca.sin(self.freq * ctx.t)}
+
+
+@given(data=st.data(), closed_loop=st.booleans())
+def test_e_large_penalty_clips_the_request(data: Any, closed_loop: bool) -> None:
+    lo, width = data.draw(st.floats(-2.0, 0.0), label="lo"), data.draw(st.floats(0.5, 3.0))
+    hi = lo + width
+    c0 = 10 ** data.draw(st.floats(0.0, 3.0), label="log10 c_u0")
+    b = data.draw(st.floats(10.0, 40.0), label="gain")
+    if closed_loop:  # the output layer asks for more than the box allows
+        times = np.linspace(0.0, 3.0, 7)
+        pts = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7)))
+        upstream: Layer = fc.OutputTVO(fc.Tracking(fc.SplineReference(times, pts, degree=5)),
+                                       poles=[-4.0, -4.0])
+        system, x0 = plant("double_integrator_1"), np.array([pts[0] + 1.0, 0.0])
+    else:
+        upstream = TimeSignal((lo + hi) / 2, data.draw(st.floats(1.0, 3.0)) * width,
+                              data.draw(st.floats(1.0, 5.0), label="freq"))
+        system, x0 = plant("double_integrator_1"), np.zeros(2)
+    worst = []
+    for c in (c0, 100.0 * c0):
+        layer = fc.InputTVO([Box([lo], [hi])], barrier=fc.LogBarrier(c, 0.0), gain=b)
+        result = fc.simulate(fc.Cascade(system, [upstream, layer]), x0, 1.5, **TOL)
+        if closed_loop:
+            ur = result.u_nominal[:, 0]
+        else:
+            ur = upstream.bias + upstream.amp * np.sin(upstream.freq * result.times)
+        err = np.abs(result.u[:, 0] - np.clip(ur, lo, hi))
+        bound = 1.0 / np.sqrt(2.0 * c) + np.abs(result.sigma[:, 0]) / 2 + 1e-9
+        assert np.all(err <= bound), np.max(err - bound)
+        assert np.any(ur > hi) or np.any(ur < lo) or closed_loop
+        worst.append(err.max())
+    assert worst[1] <= worst[0] + 1e-9
+    assert worst[1] <= 1.0 / np.sqrt(200.0 * c0) + 1e-6
+
+
+# ----------------------------------------------------------------------------- (f)
+
+
+@given(data=st.data(), name=st.sampled_from(["double_integrator_2", "wmr", "chain3x2",
+                                              "planar_quadrotor"]))
+def test_f_rk4_and_cvodes_agree(data: Any, name: str) -> None:
+    """Smooth: the reference is C^(k+1), so the input layer's urdot (it contains r^(k+1)) is
+    continuous; with a cubic for k = 2, a fixed RK4 step ending on a knot is off by O(dt)."""
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.0, smoothness=system.order + 1)
+    ur0 = nominal_at_start(scenario)
+    m = system.n_inputs
+    half = 3.0 * (1.0 + nominal_peak(scenario))
+    inp = fc.InputTVO([Box(ur0 - half, ur0 + half)], gain=20.0, barrier=fc.LogBarrier(10.0, 0.3))
+    cascade = fc.Cascade(system, [scenario.output_layer(), inp])
+    a = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
+    b = fc.simulate(cascade, scenario.x0, scenario.t_final, method="rk4", dt=1e-3)
+    assert a.times.shape == b.times.shape and np.allclose(a.times, b.times, rtol=0, atol=1e-12)
+    for name_, x, y in (("states", a.states, b.states),
+                        ("controller_states", a.controller_states, b.controller_states),
+                        ("u", a.u, b.u)):
+        scale = 1.0 + np.abs(x).max(axis=0)
+        assert np.all(np.abs(x - y) <= 1e-6 * scale), (name_, np.max(np.abs(x - y) / scale))
+    assert a.u.shape == (a.times.size, m)

@@ -1,0 +1,316 @@
+"""Tests of the input layer :class:`flatctl.InputTVO` (MATH.md §3, M9–M10).
+
+The oracle is the box closed form M10, written out in numpy: with ``s- = ub - lo``,
+``s+ = hi - ub``, ``beta = -(1/c_u)(1/s- - 1/s+)``, ``sigma = 2 W (ub - ur) + beta``,
+``Lam = 2 W + (1/c_u) diag(1/s-^2 + 1/s+^2)``,
+``dsigma/dt = -alpha beta - (1/c_u)(lodot/s-^2 + hidot/s+^2)``,
+``ubdot = Lam^-1 (2 W urdot - dsigma/dt - b sigma)`` (``W = I`` is M10 as printed).
+
+The layer's AD rate is read from a built cascade's ``closed_loop.rhs`` on the ``ub`` entries. The
+requested input comes either from an in-test layer that outputs a known function of time (so
+``urdot`` is known exactly: agreement to 1e-12) or from an :class:`OutputTVO` (``urdot`` by central
+differences along the plant driven by ``ub``). For state-dependent limits (:class:`SpeedLimit`) the
+general law M9 is checked against central differences of ``sigma``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import flatctl as fc
+from flatctl.constraints import Ball, Box, HalfSpace, SpeedLimit
+from flatctl.errors import ConfigurationError, InfeasibleStartError
+from flatctl.layers import BuildContext, Layer
+from flatctl.systems import DoubleIntegrator, WheeledMobileRobot
+
+
+class TimeSignal(Layer):
+    """Requests ``ur(t) = bias + amp sin(freq t + phase)``: a known function of time only."""
+
+    input_ports = ()
+    output_ports = ("u",)
+
+    def __init__(self, bias: Any, amp: Any, freq: Any, phase: Any) -> None:
+        super().__init__("time_signal")
+        self.bias, self.amp = np.asarray(bias, float), np.asarray(amp, float)
+        self.freq, self.phase = np.asarray(freq, float), np.asarray(phase, float)
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        t = ctx.t
+        terms = [self.bias[j] + self.amp[j] * ca.sin(self.freq[j] * t + self.phase[j])
+                 for j in range(self.bias.size)]
+        return {"u": ca.vertcat(*terms)}
+
+    def value(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        arg = self.freq * t + self.phase
+        return self.bias + self.amp * np.sin(arg), self.amp * self.freq * np.cos(arg)
+
+
+class MovingBox:
+    """``lo(t) = lo0 + lo1 sin(w t)``, ``hi(t) = hi0 + hi1 cos(w t)``, never crossed."""
+
+    def __init__(self, data: Any, m: int) -> None:
+        draw = data.draw
+        self.lo0 = np.array(draw(st.lists(st.floats(-3.0, 1.0), min_size=m, max_size=m)))
+        width = np.array(draw(st.lists(st.floats(0.5, 4.0), min_size=m, max_size=m)))
+        self.lo1 = np.array(draw(st.lists(st.floats(-0.2, 0.2), min_size=m, max_size=m)))
+        self.hi1 = np.array(draw(st.lists(st.floats(-0.2, 0.2), min_size=m, max_size=m)))
+        self.hi0 = self.lo0 + width
+        self.w = draw(st.floats(0.0, 2.0), label="bound frequency")
+
+    def constraint(self) -> Box:
+        return Box(lower=lambda t: ca.DM(self.lo0) + ca.DM(self.lo1) * ca.sin(self.w * t),
+                   upper=lambda t: ca.DM(self.hi0) + ca.DM(self.hi1) * ca.cos(self.w * t))
+
+    def at(self, t: float) -> tuple[np.ndarray, ...]:
+        lo = self.lo0 + self.lo1 * np.sin(self.w * t)
+        hi = self.hi0 + self.hi1 * np.cos(self.w * t)
+        lodot = self.lo1 * self.w * np.cos(self.w * t)
+        hidot = -self.hi1 * self.w * np.sin(self.w * t)
+        return lo, hi, lodot, hidot
+
+
+def m10(ub: np.ndarray, ur: np.ndarray, urdot: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+        lodot: np.ndarray, hidot: np.ndarray, c: float, alpha: float, b: float,
+        W: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The box closed form (MATH.md M10): ``(ubdot, sigma)``."""
+    W = np.eye(ub.size) if W is None else W
+    sm, sp = ub - lo, hi - ub
+    beta = -(1.0 / c) * (1.0 / sm - 1.0 / sp)
+    sigma = 2.0 * W @ (ub - ur) + beta
+    lam = 2.0 * W + np.diag((1.0 / c) * (1.0 / sm**2 + 1.0 / sp**2))
+    dsigma = -alpha * beta - (1.0 / c) * (lodot / sm**2 + hidot / sp**2)
+    return np.linalg.solve(lam, 2.0 * W @ urdot - dsigma - b * sigma), sigma
+
+
+def spd(data: Any, m: int, diagonal: bool) -> np.ndarray:
+    d = np.array(data.draw(st.lists(st.floats(0.3, 3.0), min_size=m, max_size=m)))
+    if diagonal:
+        return np.diag(d)
+    off = data.draw(st.lists(st.floats(-1.0, 1.0), min_size=m * m, max_size=m * m))
+    L = np.tril(np.reshape(off, (m, m)), -1) + np.diag(np.sqrt(d))
+    return L @ L.T
+
+
+def inside(data: Any, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    frac = np.array(data.draw(st.lists(st.floats(0.01, 0.99), min_size=lo.size, max_size=lo.size)))
+    return lo + frac * (hi - lo)
+
+
+def rel_close(got: Any, want: Any, rtol: float) -> bool:
+    got, want = np.asarray(got, float).reshape(-1), np.asarray(want, float).reshape(-1)
+    return bool(np.all(np.abs(got - want) <= rtol * (1.0 + np.abs(want))))
+
+
+# ----------------------------------------------------------------------------- the rate M10
+
+
+@given(data=st.data(), m=st.integers(1, 3), diagonal=st.booleans())
+def test_box_rate_is_the_closed_form_with_a_known_request(
+    data: Any, m: int, diagonal: bool
+) -> None:
+    box = MovingBox(data, m)
+    vec = st.lists(st.floats(-3.0, 3.0), min_size=m, max_size=m)
+    signal = TimeSignal(data.draw(vec), data.draw(vec), np.abs(data.draw(vec)), data.draw(vec))
+    c0, alpha = data.draw(st.floats(0.5, 100.0), label="c0"), data.draw(st.floats(0.0, 1.5))
+    b = data.draw(st.floats(0.5, 50.0), label="gain")
+    W = spd(data, m, diagonal)
+    layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b, cost=W)
+    cascade = fc.Cascade(DoubleIntegrator(m), [signal, layer])
+    loop = cascade.closed_loop
+    assert loop.state_labels[2 * m:] == tuple(f"input_tvo.ub[a{j}]" for j in range(m))
+    t = data.draw(st.floats(0.0, 5.0), label="t")
+    lo, hi, lodot, hidot = box.at(t)
+    ub = inside(data, lo, hi)
+    x = np.array(data.draw(st.lists(st.floats(-5, 5), min_size=2 * m, max_size=2 * m)))
+    X = np.r_[x, ub]
+    ur, urdot = signal.value(t)
+    want, sigma = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b, W)
+    Xdot = np.asarray(loop.rhs(X, t)).reshape(-1)
+    assert rel_close(Xdot[2 * m:], want, 1e-12), (Xdot[2 * m:], want)
+    assert rel_close(Xdot[:2 * m], np.r_[x[m:], ub], 1e-15)  # the plant is driven by ub
+    sig = loop.signals.call({"X": X, "t": t})
+    assert rel_close(sig["input_tvo.sigma"], sigma, 1e-12)
+    assert rel_close(sig["u"], ub, 0.0)
+    assert rel_close(sig["input_tvo.requested"], ur, 1e-14)
+    assert np.all(np.asarray(sig["input_tvo.constraints"]) < 0)
+
+
+@given(data=st.data(), m=st.integers(1, 3))
+def test_without_bounds_the_rate_is_tracking_with_gain_b(data: Any, m: int) -> None:
+    vec = st.lists(st.floats(-3.0, 3.0), min_size=m, max_size=m)
+    signal = TimeSignal(data.draw(vec), data.draw(vec), np.abs(data.draw(vec)), data.draw(vec))
+    b = data.draw(st.floats(0.5, 50.0), label="gain")
+    cascade = fc.Cascade(DoubleIntegrator(m), [signal, fc.InputTVO([], gain=b)])
+    t, ub = data.draw(st.floats(0, 5)), np.array(data.draw(vec))
+    ur, urdot = signal.value(t)
+    Xdot = np.asarray(cascade.closed_loop.rhs(np.r_[np.zeros(2 * m), ub], t)).reshape(-1)
+    assert rel_close(Xdot[2 * m:], urdot - b * (ub - ur), 1e-13)
+
+
+@given(data=st.data(), plant_name=st.sampled_from(["double_integrator", "wmr"]))
+def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> None:
+    """``urdot`` is the total derivative of ``ur(x, t)`` along the plant driven by ``ub``."""
+    plant = DoubleIntegrator(2) if plant_name == "double_integrator" else WheeledMobileRobot()
+    times = np.linspace(0.0, 6.0, 7)
+    pts = np.array(data.draw(st.lists(st.lists(st.floats(-2, 2), min_size=2, max_size=2),
+                                      min_size=7, max_size=7)))
+    out = fc.OutputTVO(fc.Tracking(fc.SplineReference(times, pts, degree=5)),
+                       [Ball([0.0, 0.0], 10.0)], barrier=fc.LogBarrier(3.0, 0.4), poles=[-2, -3])
+    box = MovingBox(data, 2)
+    c0, alpha, b = data.draw(st.floats(1.0, 50.0)), data.draw(st.floats(0.0, 1.0)), 15.0
+    layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b)
+    cascade = fc.Cascade(plant, [out, layer])
+    loop = cascade.closed_loop
+    t = data.draw(st.floats(0.5, 5.0), label="t")
+    lo, hi, lodot, hidot = box.at(t)
+    ub = inside(data, lo, hi)
+    if plant_name == "wmr":
+        th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.3, 2.0))
+        x = np.r_[data.draw(st.floats(-2, 2)), data.draw(st.floats(-2, 2)), th, s]
+        xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
+    else:
+        x = np.array(data.draw(st.lists(st.floats(-2, 2), min_size=4, max_size=4)))
+        xdot = np.r_[x[2:], ub]
+
+    def ur_at(xx: np.ndarray, tt: float) -> np.ndarray:
+        return np.asarray(loop.signals.call({"X": np.r_[xx, ub], "t": tt})["u_nominal"]).reshape(-1)
+
+    h = 1e-6
+    ur = ur_at(x, t)
+    urdot = (ur_at(x + h * xdot, t + h) - ur_at(x - h * xdot, t - h)) / (2 * h)
+    want, _ = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b)
+    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[plant.n_states:]
+    scale = 1.0 + np.abs(want).max() + np.abs(urdot).max()
+    assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * scale), (got, want)
+
+
+@given(data=st.data())
+def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
+    """M9 with a speed limit (depends on the plant state) and a box, against central differences:
+    ``ubdot = -Lam^-1 (D sigma + b sigma)``, ``D sigma`` the derivative along ``(x, t)`` at fixed
+    ``ub`` (the request moves with ``t``), ``Lam = d sigma / d ub``."""
+    signal = TimeSignal([0.2, 0.1], [0.5, 0.4], [1.3, 0.7], [0.0, 1.0])
+    s_max = data.draw(st.floats(1.5, 3.0), label="s_max")
+    lam_cbf = data.draw(st.floats(0.5, 3.0), label="cbf gain")
+    limits = [SpeedLimit(s_min=0.2, s_max=lambda t: s_max + 0.2 * ca.sin(t), gain=lam_cbf),
+              Box([-3.0, -2.0], [3.0, 2.0])]
+    b = data.draw(st.floats(1.0, 30.0), label="gain")
+    layer = fc.InputTVO(limits, barrier=fc.LogBarrier(data.draw(st.floats(1.0, 30.0)), 0.5), gain=b)
+    loop = fc.Cascade(WheeledMobileRobot(), [signal, layer]).closed_loop
+    t = data.draw(st.floats(0.0, 4.0), label="t")
+    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.4))
+    x = np.r_[data.draw(st.floats(-2, 2)), data.draw(st.floats(-2, 2)), th, s]
+    # a strictly inside both CBF rows, -lam (s - s_min) < a - s_min' and
+    # a < s_max' + lam (s_max(t) - s) (s_min = 0.2 is constant), and inside the box |a| < 3
+    a_lo = max(-lam_cbf * (s - 0.2), -3.0)
+    a_hi = min(0.2 * np.cos(t) + lam_cbf * (s_max + 0.2 * np.sin(t) - s), 3.0)
+    frac = data.draw(st.floats(0.05, 0.95), label="a in its interval")
+    ub = np.r_[a_lo + frac * (a_hi - a_lo), data.draw(st.floats(-1.5, 1.5))]
+
+    def sigma(xx: np.ndarray, uu: np.ndarray, tt: float) -> np.ndarray:
+        sig = loop.signals.call({"X": np.r_[xx, uu], "t": tt})
+        assert np.all(np.asarray(sig["input_tvo.constraints"]) < 0)
+        return np.asarray(sig["input_tvo.sigma"]).reshape(-1)
+
+    h = 1e-6
+    xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
+    d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
+    lam = np.column_stack([(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h)
+                           for e in np.eye(2)])
+    want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
+    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
+    assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
+
+
+# ----------------------------------------------------------------------------- ub(0)
+
+
+@given(data=st.data(), m=st.integers(1, 3), initial=st.sampled_from(["optimal", "projected"]))
+def test_initial_ub_is_strictly_inside_the_box(data: Any, m: int, initial: str) -> None:
+    box = MovingBox(data, m)
+    vec = st.lists(st.floats(-8.0, 8.0), min_size=m, max_size=m)
+    signal = TimeSignal(data.draw(vec), np.zeros(m), np.ones(m), np.zeros(m))  # ur = bias
+    margin = data.draw(st.sampled_from([1e-3, 1e-2, 0.1]))
+    c0 = data.draw(st.floats(1.0, 1e4), label="c0")
+    layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, 0.5), gain=10.0,
+                        initial=initial, margin=margin)
+    cascade = fc.Cascade(DoubleIntegrator(m), [signal, layer])
+    t0 = data.draw(st.floats(0.0, 3.0), label="t0")
+    X0 = cascade.initial_state(np.zeros(2 * m), t0)
+    ub0 = X0[2 * m:]
+    lo, hi, _, _ = box.at(t0)
+    assert np.all(ub0 > lo) and np.all(ub0 < hi), (lo, ub0, hi)
+    ur0 = signal.bias
+    sig = cascade.closed_loop.signals.call({"X": X0, "t": t0})
+    sigma0 = np.asarray(sig["input_tvo.sigma"]).reshape(-1)
+    if initial == "projected":
+        pad = margin * (hi - lo)
+        strictly = np.all(ur0 > lo) and np.all(ur0 < hi)
+        want = ur0 if strictly else np.clip(ur0, lo + pad, hi - pad)
+        assert np.allclose(ub0, want, rtol=0, atol=1e-12), (ub0, want)
+    else:
+        # ub(0) is the barrier optimum to ~1e-8: the remaining Newton step Lam^-1 sigma is small
+        c = c0 * np.exp(0.5 * t0)
+        lam = 2.0 + (1.0 / c) * (1.0 / (ub0 - lo) ** 2 + 1.0 / (hi - ub0) ** 2)
+        assert np.max(np.abs(sigma0 / lam)) < 1e-8 and np.max(np.abs(sigma0)) < 1e-6, sigma0
+        # the barrier optimum of a box is within 1/sqrt(2 c) of clip(ur) in every channel
+        assert np.all(np.abs(ub0 - np.clip(ur0, lo, hi)) <= 1.0 / np.sqrt(2.0 * c) + 1e-12)
+
+
+@given(data=st.data(), initial=st.sampled_from(["optimal", "projected"]))
+def test_initial_ub_inside_a_general_set_and_optimal_sigma_is_zero(data: Any, initial: str) -> None:
+    """A ball and a half-space (no box): the projection is a small NLP, then Newton."""
+    ur0 = np.array(data.draw(st.lists(st.floats(-5.0, 5.0), min_size=2, max_size=2)))
+    center = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
+    radius = data.draw(st.floats(0.5, 2.0))
+    limits = [Ball(center, radius), HalfSpace([1.0, 1.0], -(center.sum()) - 0.25 * radius)]
+    layer = fc.InputTVO(limits, barrier=fc.LogBarrier(20.0, 0.0), gain=10.0, initial=initial)
+    cascade = fc.Cascade(DoubleIntegrator(2), [TimeSignal(ur0, [0, 0], [1, 1], [0, 0]), layer])
+    X0 = cascade.initial_state(np.zeros(4), 0.0)
+    sig = cascade.closed_loop.signals.call({"X": X0, "t": 0.0})
+    assert np.all(np.asarray(sig["input_tvo.constraints"]) < 0)
+    if initial == "optimal":
+        # Newton stops when its Armijo test on L reaches rounding, |sigma| ~ 1e-9 at worst
+        assert np.max(np.abs(np.asarray(sig["input_tvo.sigma"]))) < 1e-8 * (1 + np.abs(ur0).max())
+
+
+def test_optimal_initial_ub_reaches_the_newton_tolerance() -> None:
+    box = Box([0.0, 0.25], [0.5, 1.25])
+    layer = fc.InputTVO([box], barrier=fc.LogBarrier(1.0, 0.5), gain=10.0, initial="optimal")
+    cascade = fc.Cascade(DoubleIntegrator(2), [TimeSignal([0.0, 0.0], [0, 0], [1, 1], [0, 0]),
+                                               layer])
+    X0 = cascade.initial_state(np.zeros(4), 0.0)
+    sigma0 = np.asarray(cascade.closed_loop.signals.call({"X": X0, "t": 0.0})["input_tvo.sigma"])
+    assert np.max(np.abs(sigma0)) < 1e-10, sigma0
+
+
+def test_empty_input_set_is_an_infeasible_start() -> None:
+    limits = [HalfSpace([1.0], 1.0), HalfSpace([-1.0], 1.0)]  # u <= -1 and u >= 1
+    layer = fc.InputTVO(limits, gain=10.0, check_convexity=False)
+    cascade = fc.Cascade(DoubleIntegrator(1), [TimeSignal([0.0], [0.0], [1.0], [0.0]), layer])
+    with pytest.raises(InfeasibleStartError, match="no input strictly inside"):
+        cascade.initial_state(np.zeros(2), 0.0)
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ConfigurationError, match="gain b must be positive"):
+        fc.InputTVO([], gain=0.0)
+    with pytest.raises(ConfigurationError, match="gain b must be positive"):
+        fc.InputTVO([], gain=float("nan"))
+    with pytest.raises(ConfigurationError, match="initial must be 'optimal' or 'projected'"):
+        fc.InputTVO([], initial="clip")
+    with pytest.raises(ConfigurationError, match="not a flatctl Constraint"):
+        fc.InputTVO(["box"])  # type: ignore[list-item]
+    layer = fc.InputTVO([], cost=[[1.0, 2.0], [2.0, 1.0]])
+    with pytest.raises(ConfigurationError, match="symmetric positive definite"):
+        fc.Cascade(DoubleIntegrator(2), [TimeSignal([0, 0], [0, 0], [1, 1], [0, 0]), layer])
+    layer = fc.InputTVO([Box([-1.0] * 3, [1.0] * 3)])
+    with pytest.raises(ConfigurationError, match="size 3"):
+        fc.Cascade(DoubleIntegrator(2), [TimeSignal([0, 0], [0, 0], [1, 1], [0, 0]), layer])
