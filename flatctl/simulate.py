@@ -150,6 +150,10 @@ class Simulator:
         self._steppers[n_steps] = stepper
         return stepper
 
+    def _jit_options(self) -> dict[str, Any]:
+        """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
+        return dict(_JIT_OPTIONS) if self.jit else {}
+
     def _compiled_rhs(self) -> ca.Function:
         """The closed-loop vector field with its Jacobian, JIT-compiled once."""
         if "rhs" not in self._maps:
@@ -376,13 +380,13 @@ class Simulator:
         """Box input bounds over time (NaN where none), shape (N, m) each."""
         key = ("bounds", times.size)
         if key not in self._maps:
-            f = _box_bounds_function(input_layers, m)
-            self._maps[key] = f.map(times.size) if f is not None else None
+            f = _box_bounds_function(input_layers, m, self._jit_options())
+            self._maps[key] = _Buffered(f.map(times.size), (0,), (0,)) if f is not None else None
         f = self._maps[key]
         if f is None:
             nan = np.full((times.size, m), np.nan)
             return nan, nan.copy()
-        both = np.asarray(f(times[None, :])).T
+        (both,) = f(times)
         return both[:, :m], both[:, m:]
 
     def _constraint_field(
@@ -390,14 +394,14 @@ class Simulator:
         output_layers: list,
         y: np.ndarray,
         times: np.ndarray,
-        grid: int = 61,
+        grid: int = 41,
         snapshots: int = 6,
     ) -> dict[str, np.ndarray]:
         """Output-constraint values on a plane grid at a few times (2-D flat outputs only)."""
         if y.shape[1] != 2 or not y.size:
             return {}
         if "field" not in self._maps:
-            f = _field_function(output_layers)
+            f = _field_function(output_layers, self._jit_options())
             n = grid * grid * snapshots
             self._maps["field"] = _Buffered(f.map(n), (0, 1), (0,)) if f is not None else None
         f = self._maps["field"]
@@ -550,9 +554,8 @@ def _shift_times(text: str, t0: float) -> str:
     return line
 
 
-def _box_bounds_function(input_layers: list, m: int) -> ca.Function | None:
+def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function | None:
     t = ca.SX.sym("t")
-    lower, upper = ca.DM.nan(m, 1), ca.DM.nan(m, 1)
     los, his = [], []
     for layer in input_layers:
         for c in layer.constraints:
@@ -564,15 +567,15 @@ def _box_bounds_function(input_layers: list, m: int) -> ca.Function | None:
     lower, upper = los[0], his[0]
     for lo, hi in zip(los[1:], his[1:], strict=True):
         lower, upper = ca.fmax(lower, lo), ca.fmin(upper, hi)
-    return ca.Function("input_bounds", [t], [ca.vertcat(lower, upper)])
+    return ca.Function("input_bounds", [t], [ca.vertcat(lower, upper)], opts)
 
 
-def _field_function(output_layers: list) -> ca.Function | None:
+def _field_function(output_layers: list, opts: dict) -> ca.Function | None:
     if not output_layers or not any(layer.constraints for layer in output_layers):
         return None
     ysym, tsym = ca.SX.sym("y", 2), ca.SX.sym("t")
     values = ca.vertcat(*[layer.constraint_values(ysym, tsym) for layer in output_layers])
-    return ca.Function("constraint_field", [ysym, tsym], [values])
+    return ca.Function("constraint_field", [ysym, tsym], [values], opts)
 
 
 def simulate(

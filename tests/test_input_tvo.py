@@ -256,10 +256,11 @@ def test_initial_ub_is_strictly_inside_the_box(data: Any, m: int, initial: str) 
         want = ur0 if strictly else np.clip(ur0, lo + pad, hi - pad)
         assert np.allclose(ub0, want, rtol=0, atol=1e-12), (ub0, want)
     else:
-        # ub(0) is the barrier optimum to ~1e-8: the remaining Newton step Lam^-1 sigma is small
+        # sigma(0) = 0 up to rounding of sigma itself, which is Lam * eps * |ub| near a bound
         c = c0 * np.exp(0.5 * t0)
         lam = 2.0 + (1.0 / c) * (1.0 / (ub0 - lo) ** 2 + 1.0 / (hi - ub0) ** 2)
-        assert np.max(np.abs(sigma0 / lam)) < 1e-8 and np.max(np.abs(sigma0)) < 1e-6, sigma0
+        rounding = 1e-12 + 1e-13 * lam * (1.0 + np.abs(ub0) + np.abs(ur0))
+        assert np.all(np.abs(sigma0) <= rounding), (sigma0, rounding)
         # the barrier optimum of a box is within 1/sqrt(2 c) of clip(ur) in every channel
         assert np.all(np.abs(ub0 - np.clip(ur0, lo, hi)) <= 1.0 / np.sqrt(2.0 * c) + 1e-12)
 
