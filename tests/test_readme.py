@@ -16,7 +16,7 @@ def test_the_readme_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     block = re.search(r"## What a user writes\n\n```python\n(.*?)```", README, re.S).group(1)
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
-    exec(compile(block, "README.md", "exec"), namespace)  # noqa: S102
+    exec(compile(block, "README.md", "exec"), namespace)
     result = namespace["result"]
     assert result.max_violation() < 0
     assert 0 < result.rmse() < 0.5
