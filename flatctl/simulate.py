@@ -26,18 +26,11 @@ from .errors import (
     IntegrationError,
     SingularityError,
 )
+from .jit import JIT_OPTIONS as _JIT_OPTIONS
+from .jit import compiling as _compiling
 from .result import Result
 
 __all__ = ["Simulator", "simulate"]
-
-_JIT_OPTIONS = {
-    "jit": True,
-    "compiler": "shell",
-    "jit_cleanup": True,
-    "jit_name": "flatctl_jit",
-    # The shell compiler writes its sources and objects into this folder, not the working one.
-    "jit_options": {"flags": ["-O1"], "verbose": False, "directory": tempfile.gettempdir() + "/"},
-}
 
 _CVODES_CAUSES = {
     "CV_TOO_MUCH_WORK": "too many internal steps: the closed loop is very stiff here; typically a "
@@ -114,11 +107,6 @@ class Simulator:
         Xt = ca.SX.sym("Xt", nX + 1)
         X, t = Xt[:nX], Xt[nX]
         if self.method == "cvodes":
-            if self.jit:
-                # The vector field and its Jacobian compiled to C; CVODES calls them through MX.
-                Xt = ca.MX.sym("Xt", nX + 1)
-                X, t = Xt[:nX], Xt[nX]
-                rhs = self._compiled_rhs()
             ode = ca.vertcat(rhs(X, t), 1)
             grid = [h * (i + 1) for i in range(n_steps)]
             opts: dict[str, Any] = {
@@ -127,22 +115,26 @@ class Simulator:
                 "max_num_steps": self.max_num_steps,
                 "disable_internal_warnings": True,
             }
-            stepper = ca.integrator(
-                "closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts
-            )
+            if self.jit:  # the vector field and its Jacobian compiled to C
+                opts.update(_JIT_OPTIONS)
+            with _compiling(self.jit):
+                stepper = ca.integrator(
+                    "closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts
+                )
         else:
             k1 = rhs(X, t)
             k2 = rhs(X + h / 2 * k1, t + h / 2)
             k3 = rhs(X + h / 2 * k2, t + h / 2)
             k4 = rhs(X + h * k3, t + h)
-            step = ca.Function(
-                "rk4_step",
-                [Xt],
-                [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
-                ["Xt"],
-                ["Xt_next"],
-                dict(_JIT_OPTIONS) if self.jit else {},
-            )
+            with _compiling(self.jit):
+                step = ca.Function(
+                    "rk4_step",
+                    [Xt],
+                    [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
+                    ["Xt"],
+                    ["Xt_next"],
+                    self._jit_options(),
+                )
             roll = step.mapaccum("rk4_roll", n_steps)
             x0 = ca.MX.sym("x0", nX + 1)
             # Same input and output names as the CVODES integrator, so the two swap.
@@ -153,21 +145,6 @@ class Simulator:
     def _jit_options(self) -> dict[str, Any]:
         """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
         return dict(_JIT_OPTIONS) if self.jit else {}
-
-    def _compiled_rhs(self) -> ca.Function:
-        """The closed-loop vector field with its Jacobian, JIT-compiled once."""
-        if "rhs" not in self._maps:
-            loop = self.loop
-            X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
-            self._maps["rhs"] = ca.Function(
-                "closed_loop_jit",
-                [X, t],
-                [loop.rhs(X, t)],
-                ["X", "t"],
-                ["Xdot"],
-                dict(_JIT_OPTIONS),
-            )
-        return self._maps["rhs"]
 
     def _advance(self, X0: np.ndarray, t0: float, n_steps: int) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
@@ -283,12 +260,13 @@ class Simulator:
             f = self.loop.signals
             X, t = ca.SX.sym("X", self.loop.n_states), ca.SX.sym("t")
             outs = f(X, t)
-            stacked = ca.Function(
-                "signals_stacked",
-                [X, t],
-                [ca.vertcat(*[ca.vec(o) for o in outs])],
-                dict(_JIT_OPTIONS) if self.jit else {},
-            )
+            with _compiling(self.jit):
+                stacked = ca.Function(
+                    "signals_stacked",
+                    [X, t],
+                    [ca.vertcat(*[ca.vec(o) for o in outs])],
+                    self._jit_options(),
+                )
             self._maps[n] = _Buffered(stacked.map(n), (0, 1), (0,))
             sizes = [f.numel_out(i) for i in range(f.n_out())]
             self._offsets = dict(
@@ -380,7 +358,8 @@ class Simulator:
         """Box input bounds over time (NaN where none), shape (N, m) each."""
         key = ("bounds", times.size)
         if key not in self._maps:
-            f = _box_bounds_function(input_layers, m, self._jit_options())
+            with _compiling(self.jit):
+                f = _box_bounds_function(input_layers, m, self._jit_options())
             self._maps[key] = _Buffered(f.map(times.size), (0,), (0,)) if f is not None else None
         f = self._maps[key]
         if f is None:
@@ -401,7 +380,8 @@ class Simulator:
         if y.shape[1] != 2 or not y.size:
             return {}
         if "field" not in self._maps:
-            f = _field_function(output_layers, self._jit_options())
+            with _compiling(self.jit):
+                f = _field_function(output_layers, self._jit_options())
             n = grid * grid * snapshots
             self._maps["field"] = _Buffered(f.map(n), (0, 1), (0,)) if f is not None else None
         f = self._maps["field"]

@@ -19,8 +19,6 @@ the end of its interval) is the default ``hold_constraints="all"``; see :class:`
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time as _time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -31,6 +29,8 @@ import numpy as np
 from ..constraint import Constraint
 from ..cost import Cost
 from ..errors import ConfigurationError, IntegrationError
+from ..jit import JIT_OPTIONS as _JIT_OPTIONS
+from ..jit import compiling
 from ..result import Result
 from ..system import FlatSystem
 from ..timevarying import TimeVarying
@@ -50,17 +50,6 @@ _QP_QUIET: dict[str, dict[str, Any]] = {
     "qpoases": {"printLevel": "none", "error_on_fail": False},
     "osqp": {"osqp": {"verbose": False}, "error_on_fail": False},
     "hpipm": {"error_on_fail": False},
-}
-# Object and library files go to the temporary folder (CasADi still writes nlpsol's generated
-# source, jit_tmp*.c, into the working folder).
-_JIT_OPTIONS = {
-    "jit": True,
-    "compiler": "shell",
-    "jit_options": {
-        "flags": ["-O1"],
-        "verbose": False,
-        "directory": os.path.join(tempfile.gettempdir(), ""),
-    },
 }
 
 
@@ -269,7 +258,8 @@ class NMPC:
         self._general_inputs = [c for c in self.input_constraints if not _is_box(c, m)]
         self._build_functions()
         self._build_nlp()
-        self._solver = ca.nlpsol("nmpc", solver, self._nlp, self._options(solver_options))
+        with compiling(self.jit):
+            self._solver = ca.nlpsol("nmpc", solver, self._nlp, self._options(solver_options))
         self._plants: dict[tuple[float, ...], ca.Function] = {}
         self._maps: dict[int, ca.Function] = {}
 
@@ -513,7 +503,8 @@ class NMPC:
             x, u = ca.SX.sym("x", self._n), ca.SX.sym("u", self._m)
             dae = {"x": x, "p": u, "ode": self.system.functions["dynamics"](x, u)}
             opts = {"abstol": self.plant_atol, "reltol": self.plant_rtol, "max_num_steps": 20000}
-            plant = ca.integrator("nmpc_plant", "cvodes", dae, 0.0, list(grid), opts)
+            with compiling(self.jit):
+                plant = ca.integrator("nmpc_plant", "cvodes", dae, 0.0, list(grid), opts)
             if len(self._plants) < _MAX_PLANTS:
                 self._plants[grid] = plant
         return plant
