@@ -1,4 +1,5 @@
-"""JIT compilation of CasADi Functions with the system's C compiler, kept out of the work tree."""
+"""Fast numeric evaluation of CasADi Functions: JIT compilation kept out of the work tree, and
+zero-copy evaluation through buffers."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 
-__all__ = ["JIT_OPTIONS", "compiling"]
+import casadi as ca
+import numpy as np
+
+__all__ = ["JIT_OPTIONS", "Buffered", "compiling"]
 
 JIT_OPTIONS = {
     "jit": True,
@@ -34,3 +38,27 @@ def compiling(enabled: bool = True) -> Iterator[None]:
         atexit.register(shutil.rmtree, _FOLDER[0], True)
     with contextlib.chdir(_FOLDER[0]):
         yield
+
+
+class Buffered:
+    """Evaluate a casadi.Function through its zero-copy buffer: numpy in, numpy out.
+
+    Inputs are given as arrays whose C order is CasADi's column-major order of the argument
+    (e.g. an ``(N, n)`` C array for an ``(n, N)`` argument); outputs come back likewise.
+    Converting a large DM result to numpy element by element costs more than evaluating it.
+    """
+
+    def __init__(self, f: ca.Function, inputs: tuple[int, ...], outputs: tuple[int, ...]) -> None:
+        self.f, self.inputs, self.outputs = f, inputs, outputs
+        self._buffer, self._eval = f.buffer()
+        self._shapes = [(f.size2_out(i), f.size1_out(i)) for i in outputs]
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in args]
+        for i, a in zip(self.inputs, keep, strict=True):
+            self._buffer.set_arg(i, memoryview(a))
+        results = [np.empty(shape) for shape in self._shapes]
+        for i, r in zip(self.outputs, results, strict=True):
+            self._buffer.set_res(i, memoryview(r.reshape(-1)))
+        self._eval()
+        return results

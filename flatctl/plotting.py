@@ -37,7 +37,7 @@ def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> A
     m = first.y.shape[1]
     if m == 2:
         fig, ax = plt.subplots(figsize=(6, 5))
-        cf = first.constraint_field
+        cf = first.field()
         if cf:
             n_snap = len(cf["times"])
             for s, _ts in enumerate(cf["times"]):

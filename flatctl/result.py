@@ -114,6 +114,18 @@ class Result:
             return float("-inf")
         return float(max(np.max(a) for a in values))
 
+    def set_field_source(self, source: Any) -> None:
+        """Give a callable that computes :attr:`constraint_field` when first needed."""
+        self._field_source = source
+
+    def field(self) -> dict[str, np.ndarray]:
+        """:attr:`constraint_field`, computed on first use (plots, save) rather than per run."""
+        source = getattr(self, "_field_source", None)
+        if not self.constraint_field and source is not None:
+            self.constraint_field = source()
+            self._field_source = None
+        return self.constraint_field
+
     def truncated(self, n: int) -> Result:
         """The first ``n`` samples (for a partial result)."""
         kwargs = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -156,7 +168,7 @@ class Result:
             "meta": self.meta,
         }
         payload["_json"] = np.array(json.dumps(text, default=_json_default))
-        for key, value in self.constraint_field.items():
+        for key, value in self.field().items():
             payload[f"_field_{key}"] = np.asarray(value)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:

@@ -26,7 +26,9 @@ from .errors import (
     IntegrationError,
     SingularityError,
 )
+from .fields import ConstraintField
 from .jit import JIT_OPTIONS as _JIT_OPTIONS
+from .jit import Buffered
 from .jit import compiling as _compiling
 from .result import Result
 
@@ -155,7 +157,7 @@ class Simulator:
         key = ("buffered", n_steps)
         if key not in self._maps:
             f = self._stepper(n_steps)
-            self._maps[key] = _Buffered(f, (f.index_in("x0"),), (f.index_out("xf"),))
+            self._maps[key] = Buffered(f, (f.index_in("x0"),), (f.index_out("xf"),))
         with _CapturedStderr() as captured:
             try:
                 (out,) = self._maps[key](np.r_[X0, t0])
@@ -254,7 +256,7 @@ class Simulator:
                 if hasattr(c, "validate"):
                     c.validate(t_final, t0=t0)
 
-    def _signals_map(self, n: int) -> _Buffered:
+    def _signals_map(self, n: int) -> Buffered:
         """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
         if n not in self._maps:
             f = self.loop.signals
@@ -267,7 +269,7 @@ class Simulator:
                     [ca.vertcat(*[ca.vec(o) for o in outs])],
                     self._jit_options(),
                 )
-            self._maps[n] = _Buffered(stacked.map(n), (0, 1), (0,))
+            self._maps[n] = Buffered(stacked.map(n), (0, 1), (0,))
             sizes = [f.numel_out(i) for i in range(f.n_out())]
             self._offsets = dict(
                 zip(f.name_out(), zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
@@ -345,9 +347,11 @@ class Simulator:
                 if sig["regular"].size and sig["regular"].min() <= 0
                 else None,
             },
-            constraint_field=self._constraint_field(outs, sig["y"], times),
         )
         result.meta.pop("regular")
+        sampler = self._constraint_field(outs)
+        if sampler is not None:
+            result.set_field_source(lambda: sampler(result.y, result.times))
         result._regular = sig["regular"]  # type: ignore[attr-defined]
         result._guards = sig["guards"]  # type: ignore[attr-defined]
         return result
@@ -360,7 +364,7 @@ class Simulator:
         if key not in self._maps:
             with _compiling(self.jit):
                 f = _box_bounds_function(input_layers, m, self._jit_options())
-            self._maps[key] = _Buffered(f.map(times.size), (0,), (0,)) if f is not None else None
+            self._maps[key] = Buffered(f.map(times.size), (0,), (0,)) if f is not None else None
         f = self._maps[key]
         if f is None:
             nan = np.full((times.size, m), np.nan)
@@ -368,35 +372,15 @@ class Simulator:
         (both,) = f(times)
         return both[:, :m], both[:, m:]
 
-    def _constraint_field(
-        self,
-        output_layers: list,
-        y: np.ndarray,
-        times: np.ndarray,
-        grid: int = 41,
-        snapshots: int = 6,
-    ) -> dict[str, np.ndarray]:
-        """Output-constraint values on a plane grid at a few times (2-D flat outputs only)."""
-        if y.shape[1] != 2 or not y.size:
-            return {}
+    def _constraint_field(self, output_layers: list) -> ConstraintField | None:
+        """The sampler of the output constraints on a plane, for figures (built once)."""
         if "field" not in self._maps:
-            with _compiling(self.jit):
-                f = _field_function(output_layers, self._jit_options())
-            n = grid * grid * snapshots
-            self._maps["field"] = _Buffered(f.map(n), (0, 1), (0,)) if f is not None else None
-        f = self._maps["field"]
-        if f is None:
-            return {}
-        pad = 0.5 * float(np.ptp(y, axis=0).max()) + 0.5
-        xs = np.linspace(y[:, 0].min() - pad, y[:, 0].max() + pad, grid)
-        ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, grid)
-        gx, gy = np.meshgrid(xs, ys)
-        snap_times = np.linspace(times[0], times[-1], snapshots)
-        points = np.tile(np.column_stack([gx.ravel(), gy.ravel()]), (snapshots, 1))
-        tt = np.repeat(snap_times, grid * grid)
-        (flat,) = f(points, tt)
-        values = flat.reshape(snapshots, grid, grid, -1).transpose(0, 3, 1, 2)
-        return {"xs": xs, "ys": ys, "times": snap_times, "values": values}
+            constraints = [c for layer in output_layers for c in layer.constraints]
+            m = self.cascade.system.n_inputs
+            self._maps["field"] = (
+                ConstraintField(constraints, jit=self.jit) if constraints and m == 2 else None
+            )
+        return self._maps["field"]
 
     def _check_run(self, result: Result) -> None:
         """Raise at the first sample where a strict guard or regularity is lost."""
@@ -481,30 +465,6 @@ def _integration_message(
     )
 
 
-class _Buffered:
-    """Evaluate a casadi.Function through its zero-copy buffer: numpy in, numpy out.
-
-    Inputs are given as arrays whose C order is CasADi's column-major order of the argument
-    (e.g. an ``(N, n)`` C array for an ``(n, N)`` argument); outputs come back likewise.
-    Converting a large DM result to numpy element by element costs more than evaluating it.
-    """
-
-    def __init__(self, f: ca.Function, inputs: tuple[int, ...], outputs: tuple[int, ...]) -> None:
-        self.f, self.inputs, self.outputs = f, inputs, outputs
-        self._buffer, self._eval = f.buffer()
-        self._shapes = [(f.size2_out(i), f.size1_out(i)) for i in outputs]
-
-    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in args]
-        for i, a in zip(self.inputs, keep, strict=True):
-            self._buffer.set_arg(i, memoryview(a))
-        results = [np.empty(shape) for shape in self._shapes]
-        for i, r in zip(self.outputs, results, strict=True):
-            self._buffer.set_res(i, memoryview(r.reshape(-1)))
-        self._eval()
-        return results
-
-
 class _CapturedStderr:
     """Redirect the process's C-level stderr (fd 2) to a temporary file for one call."""
 
@@ -548,14 +508,6 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     for lo, hi in zip(los[1:], his[1:], strict=True):
         lower, upper = ca.fmax(lower, lo), ca.fmin(upper, hi)
     return ca.Function("input_bounds", [t], [ca.vertcat(lower, upper)], opts)
-
-
-def _field_function(output_layers: list, opts: dict) -> ca.Function | None:
-    if not output_layers or not any(layer.constraints for layer in output_layers):
-        return None
-    ysym, tsym = ca.SX.sym("y", 2), ca.SX.sym("t")
-    values = ca.vertcat(*[layer.constraint_values(ysym, tsym) for layer in output_layers])
-    return ca.Function("constraint_field", [ysym, tsym], [values], opts)
 
 
 def simulate(

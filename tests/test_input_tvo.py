@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import flatctl as fc
@@ -243,15 +243,16 @@ def test_initial_ub_is_strictly_inside_the_box(data: Any, m: int, initial: str) 
                         initial=initial, margin=margin)
     cascade = fc.Cascade(DoubleIntegrator(m), [signal, layer])
     t0 = data.draw(st.floats(0.0, 3.0), label="t0")
+    lo, hi, _, _ = box.at(t0)
+    ur0, pad = signal.bias, margin * (hi - lo)
+    # a request inside but within the margin of a bound: see the *_hugging_a_bound tests
+    assume(not np.any(((ur0 > lo) & (ur0 < lo + pad)) | ((ur0 < hi) & (ur0 > hi - pad))))
     X0 = cascade.initial_state(np.zeros(2 * m), t0)
     ub0 = X0[2 * m:]
-    lo, hi, _, _ = box.at(t0)
     assert np.all(ub0 > lo) and np.all(ub0 < hi), (lo, ub0, hi)
-    ur0 = signal.bias
     sig = cascade.closed_loop.signals.call({"X": X0, "t": t0})
     sigma0 = np.asarray(sig["input_tvo.sigma"]).reshape(-1)
     if initial == "projected":
-        pad = margin * (hi - lo)
         strictly = np.all(ur0 > lo) and np.all(ur0 < hi)
         want = ur0 if strictly else np.clip(ur0, lo + pad, hi - pad)
         assert np.allclose(ub0, want, rtol=0, atol=1e-12), (ub0, want)
@@ -290,6 +291,36 @@ def test_optimal_initial_ub_reaches_the_newton_tolerance() -> None:
     X0 = cascade.initial_state(np.zeros(4), 0.0)
     sigma0 = np.asarray(cascade.closed_loop.signals.call({"X": X0, "t": 0.0})["input_tvo.sigma"])
     assert np.max(np.abs(sigma0)) < 1e-10, sigma0
+
+
+def hugging(ur0: float, initial: str, margin: float = 1e-3) -> tuple[fc.Cascade, float, float]:
+    """A request ``ur0`` strictly inside the box [0, 1] but closer to a bound than the margin."""
+    layer = fc.InputTVO([Box([0.0], [1.0])], barrier=fc.LogBarrier(1.0, 0.0), gain=10.0,
+                        initial=initial, margin=margin)
+    cascade = fc.Cascade(DoubleIntegrator(1), [TimeSignal([ur0], [0.0], [1.0], [0.0]), layer])
+    ub0 = cascade.initial_state(np.zeros(2), 0.0)[2]
+    sig = cascade.closed_loop.signals.call({"X": [0.0, 0.0, ub0], "t": 0.0})
+    return cascade, float(ub0), float(sig["input_tvo.sigma"])
+
+
+@pytest.mark.parametrize("ur0", [1e-30, 1e-12, 1e-6, 1.0 - 1e-15])
+def test_projected_request_hugging_a_bound_starts_a_margin_inside(ur0: float) -> None:
+    cascade, ub0, _ = hugging(ur0, "projected")
+    assert 1e-3 - 1e-15 <= ub0 <= 1.0 - 1e-3 + 1e-15, ub0
+    result = fc.simulate(cascade, np.zeros(2), 0.5)
+    assert np.all(result.input_constraints < 0)
+
+
+@pytest.mark.parametrize(
+    "ur0",
+    [1e-30, 1e-12, 1e-6, 1.0 - 1e-15],
+)
+def test_optimal_request_hugging_a_bound_reaches_sigma_zero(ur0: float) -> None:
+    cascade, ub0, sigma0 = hugging(ur0, "optimal")
+    assert abs(sigma0) < 1e-9, sigma0
+    assert 0.0 < ub0 < 1.0
+    result = fc.simulate(cascade, np.zeros(2), 0.5)
+    assert np.all(result.input_constraints < 0)
 
 
 def test_empty_input_set_is_an_infeasible_start() -> None:

@@ -142,7 +142,7 @@ def test_a_simulated_run_round_trips_exactly(tmp_path: Path, plant: str) -> None
         ])
         x0 = [0.0, 0.0, 0.0, 0.0]
     result = fc.simulate(cascade, x0, 0.3)
-    assert result.constraint_field  # 2-D flat output with a constraint: the field is saved too
+    assert result.field()  # 2-D flat output with a constraint: the field is saved too
     path = result.save(tmp_path / "run.npz")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz"]
     loaded = fc.Result.load(path)

@@ -29,6 +29,7 @@ import numpy as np
 from ..constraint import Constraint
 from ..cost import Cost
 from ..errors import ConfigurationError, IntegrationError
+from ..fields import ConstraintField
 from ..jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..jit import compiling
 from ..result import Result
@@ -699,7 +700,7 @@ class NMPC:
         nan_m = np.full((size, m), np.nan)
         if not self._boxes:
             lower, upper = nan_m.copy(), nan_m.copy()
-        return Result(
+        result = Result(
             times=times,
             states=states,
             controller_states=np.zeros((size, 0)),
@@ -720,27 +721,11 @@ class NMPC:
             state_labels=list(self.system.states),
             input_names=list(self.system.inputs),
             meta=meta,
-            constraint_field=self._constraint_field(y, times),
         )
-
-    def _constraint_field(self, y: np.ndarray, times: np.ndarray) -> dict[str, np.ndarray]:
-        """Output-constraint values on a plane grid at six times, for drawing moving sets."""
-        if y.shape[1] != 2 or not self.output_constraints:
-            return {}
-        pad = 0.5 * float(np.ptp(y, axis=0).max()) + 0.5
-        xs = np.linspace(y[:, 0].min() - pad, y[:, 0].max() + pad, 81)
-        ys = np.linspace(y[:, 1].min() - pad, y[:, 1].max() + pad, 81)
-        gx, gy = np.meshgrid(xs, ys)
-        snaps = np.linspace(times[0], times[-1], 6)
-        ysym, tsym = ca.SX.sym("y", 2), ca.SX.sym("t")
-        values = ca.vertcat(*[ca.SX(c(ysym, tsym)) for c in self.output_constraints])
-        field = ca.Function("field", [ysym, tsym], [values]).map(gx.size)
-        grid = np.vstack([gx.ravel(), gy.ravel()])
-        stack = [
-            np.asarray(field(grid, np.full((1, gx.size), ts))).reshape(-1, *gx.shape)
-            for ts in snaps
-        ]
-        return {"xs": xs, "ys": ys, "times": snaps, "values": np.stack(stack)}
+        if self.output_constraints and self.system.n_inputs == 2:
+            sampler = ConstraintField(self.output_constraints)
+            result.set_field_source(lambda: sampler(result.y, result.times))
+        return result
 
     def __repr__(self) -> str:
         return (

@@ -205,8 +205,8 @@ class InputTVO(Layer):
         self, system: Any, ur0: np.ndarray, t0: float, x0: np.ndarray
     ) -> np.ndarray:
         values = self._functions(system)["values"]
-        if np.all(np.asarray(values(ur0, ur0, t0, x0)) < 0):
-            return ur0
+        # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
+        # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
         ub = ur0.copy()
         boxes = [c for c in self.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
         for box in boxes:
