@@ -311,6 +311,11 @@ def test_input_layer_differentiates_through_a_user_low_pass(data: Any, plant_nam
     assert np.allclose(Xdot[n + 2:], want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
 
 
+def w_of(result: fc.Result) -> np.ndarray:
+    """The low-pass state: what the input layer is asked to track."""
+    return result.controller_states[:, :2]
+
+
 @given(data=st.data())
 def test_sigma_decays_exactly_through_a_user_low_pass(data: Any) -> None:
     tau = data.draw(st.floats(0.1, 1.0), label="tau")
@@ -318,14 +323,18 @@ def test_sigma_decays_exactly_through_a_user_low_pass(data: Any) -> None:
     cascade = fc.Cascade(DoubleIntegrator(2),
                          [output_layer(), LowPass(tau), input_layer(gain=b, initial="projected")])
     x0 = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)))
-    # sigma = 2 (ub - ur) + beta cancels when ub saturates: CVODES needs 1e-12 for 1e-6 here
     result = fc.simulate(cascade, x0, 1.0, rtol=1e-12, atol=1e-14)
     sigma0 = result.sigma[0]
-    scale = np.abs(sigma0).max()
-    assert scale > 0
+    assert np.abs(sigma0).max() > 0
     want = np.exp(-b * result.times)[:, None] * sigma0
-    assert np.max(np.abs(result.sigma - want)) <= 1e-6 * scale + 1e-12
+    # 1e-6 of sigma(0), plus integration error: sigma = 2 (ub - ur) + beta is sensitive to ub by
+    # Lam = 2 + (1/c_u)(1/s-^2 + 1/s+^2), huge when ub saturates (see the invariants' test (b))
+    s_minus, s_plus = -result.input_constraints[:, :2], -result.input_constraints[:, 2:]
+    lam = 2.0 + (1.0 / result.c_input[:, None]) * (1.0 / s_minus**2 + 1.0 / s_plus**2)
+    allowed = 1e-6 * np.abs(sigma0).max() + 1e-8 * (
+        lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(w_of(result))))
+    excess = np.max(np.abs(result.sigma - want) - allowed)
+    assert excess <= 0, excess
     # the low-pass output is what the input layer tracks: w(0) = ur(0), then it lags
-    w = result.controller_states[:, :2]
-    assert np.allclose(w[0], result.u_nominal[0], rtol=1e-12, atol=1e-12)
+    assert np.allclose(w_of(result)[0], result.u_nominal[0], rtol=1e-12, atol=1e-12)
     assert np.all(result.input_constraints < 0)

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import given
 from hypothesis import strategies as st
 
 import flatctl as fc
@@ -245,16 +245,13 @@ def test_initial_ub_is_strictly_inside_the_box(data: Any, m: int, initial: str) 
     t0 = data.draw(st.floats(0.0, 3.0), label="t0")
     lo, hi, _, _ = box.at(t0)
     ur0, pad = signal.bias, margin * (hi - lo)
-    # a request inside but within the margin of a bound: see the *_hugging_a_bound tests
-    assume(not np.any(((ur0 > lo) & (ur0 < lo + pad)) | ((ur0 < hi) & (ur0 > hi - pad))))
     X0 = cascade.initial_state(np.zeros(2 * m), t0)
     ub0 = X0[2 * m:]
     assert np.all(ub0 > lo) and np.all(ub0 < hi), (lo, ub0, hi)
     sig = cascade.closed_loop.signals.call({"X": X0, "t": t0})
     sigma0 = np.asarray(sig["input_tvo.sigma"]).reshape(-1)
-    if initial == "projected":
-        strictly = np.all(ur0 > lo) and np.all(ur0 < hi)
-        want = ur0 if strictly else np.clip(ur0, lo + pad, hi - pad)
+    if initial == "projected":  # ur(0) clipped into the band a margin inside the box
+        want = np.clip(ur0, lo + pad, hi - pad)
         assert np.allclose(ub0, want, rtol=0, atol=1e-12), (ub0, want)
     else:
         # sigma(0) = 0 up to rounding of sigma itself, which is Lam * eps * |ub| near a bound
