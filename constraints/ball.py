@@ -14,13 +14,6 @@ from flatctl.timevarying import TimeLike, TimeVarying
 __all__ = ["Ball"]
 
 
-def _column(signal: Any) -> Any:
-    """The signal as a CasADi column (symbols pass through, numbers become a DM)."""
-    if isinstance(signal, (ca.SX, ca.MX, ca.DM)):
-        return ca.vec(signal)
-    return ca.DM(np.asarray(signal, dtype=float).reshape(-1))
-
-
 class Ball(Constraint):
     """Stay inside a (possibly moving, growing or shrinking) ball.
 
@@ -86,7 +79,7 @@ class Ball(Constraint):
         x : ignored
             The constraint does not depend on the plant state.
         """
-        s = _column(signal)
+        s = Constraint.column(signal)
         self.check_dimension(s.numel(), "the signal")
         return ca.sumsqr(s - self.center(t)) - self.radius(t) ** 2
 

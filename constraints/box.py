@@ -15,13 +15,6 @@ from flatctl.timevarying import TimeLike, TimeVarying
 __all__ = ["Box"]
 
 
-def _column(signal: Any) -> Any:
-    """The signal as a CasADi column (symbols pass through, numbers become a DM)."""
-    if isinstance(signal, (ca.SX, ca.MX, ca.DM)):
-        return ca.vec(signal)
-    return ca.DM(np.asarray(signal, dtype=float).reshape(-1))
-
-
 def _broadcast(param: TimeVarying, size: int) -> TimeVarying:
     """A size-1 parameter repeated to ``size`` entries (constant stays constant)."""
     if param.size == size:
@@ -102,7 +95,7 @@ class Box(Constraint):
         x : ignored
             The constraint does not depend on the plant state.
         """
-        s = _column(signal)
+        s = Constraint.column(signal)
         self.check_dimension(s.numel(), "the signal")
         return ca.vertcat(self.lower(t) - s, s - self.upper(t))
 

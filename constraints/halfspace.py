@@ -14,13 +14,6 @@ from flatctl.timevarying import TimeLike, TimeVarying
 __all__ = ["HalfSpace"]
 
 
-def _column(signal: Any) -> Any:
-    """The signal as a CasADi column (symbols pass through, numbers become a DM)."""
-    if isinstance(signal, (ca.SX, ca.MX, ca.DM)):
-        return ca.vec(signal)
-    return ca.DM(np.asarray(signal, dtype=float).reshape(-1))
-
-
 class HalfSpace(Constraint):
     """One linear inequality ``normal . s + offset(t) <= 0``.
 
@@ -91,7 +84,7 @@ class HalfSpace(Constraint):
         x : ignored
             The constraint does not depend on the plant state.
         """
-        s = _column(signal)
+        s = Constraint.column(signal)
         self.check_dimension(s.numel(), "the signal")
         return ca.mtimes(ca.DM(self.normal).T, s) + self.offset(t)
 

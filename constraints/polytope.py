@@ -14,13 +14,6 @@ from flatctl.timevarying import TimeLike, TimeVarying
 __all__ = ["Polytope"]
 
 
-def _column(signal: Any) -> Any:
-    """The signal as a CasADi column (symbols pass through, numbers become a DM)."""
-    if isinstance(signal, (ca.SX, ca.MX, ca.DM)):
-        return ca.vec(signal)
-    return ca.DM(np.asarray(signal, dtype=float).reshape(-1))
-
-
 class Polytope(Constraint):
     """``p`` linear inequalities ``A s <= b(t)`` with a constant matrix and moving faces.
 
@@ -94,7 +87,7 @@ class Polytope(Constraint):
         x : ignored
             The constraint does not depend on the plant state.
         """
-        s = _column(signal)
+        s = Constraint.column(signal)
         self.check_dimension(s.numel(), "the signal")
         b = self.b(t)
         if self.b.size != self.size:

@@ -26,13 +26,6 @@ from flatctl.timevarying import TimeLike, TimeVarying
 __all__ = ["SpeedLimit", "ThrustLimit"]
 
 
-def _column(value: Any) -> Any:
-    """A signal or state as a CasADi column (symbols pass through, numbers become a DM)."""
-    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
-        return ca.vec(value)
-    return ca.DM(np.asarray(value, dtype=float).reshape(-1))
-
-
 def _index(value: Any, name: str, owner: str) -> int:
     try:
         index = operator.index(value)
@@ -194,7 +187,7 @@ class SpeedLimit(Constraint):
         x : CasADi column or array_like
             The plant state, with the speed ``s`` (m/s) at :attr:`speed_index`.
         """
-        u, state = _column(signal), _column(x)
+        u, state = Constraint.column(signal), Constraint.column(x)
         if u.numel() <= self.accel_index:
             raise ConfigurationError(
                 f"SpeedLimit: accel_index {self.accel_index} is out of range of an input of size "
@@ -220,7 +213,7 @@ class SpeedLimit(Constraint):
 
         The CBF keeps them only if they hold at the start.
         """
-        s = _column(x)[self.speed_index]
+        s = Constraint.column(x)[self.speed_index]
         rows = []
         if self.s_max is not None:
             rows.append(s - self.s_max(t))
@@ -384,7 +377,7 @@ class ThrustLimit(Constraint):
             The plant state, with ``T`` (N) and ``Tdot`` (N/s) at :attr:`thrust_index` and
             :attr:`thrust_rate_index`.
         """
-        u, state = _column(signal), _column(x)
+        u, state = Constraint.column(signal), Constraint.column(x)
         if u.numel() <= self.input_index:
             raise ConfigurationError(
                 f"ThrustLimit: input_index {self.input_index} is out of range of an input of size "
@@ -412,7 +405,7 @@ class ThrustLimit(Constraint):
         ``h- = T - T_min``: the second-order CBF keeps ``h >= 0`` only if ``psi = hdot + lam h``
         starts non-negative too (the thrust must not start towards a limit too fast).
         """
-        state = _column(x)
+        state = Constraint.column(x)
         thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
         hi, hi_dot, _ = self._d_max(t)
         lo, lo_dot, _ = self._d_min(t)

@@ -68,6 +68,13 @@ class Constraint(ABC):
         return tuple(f"{base}[{i}]" for i in range(self.size))
 
     @staticmethod
+    def column(value: Any) -> Any:
+        """A signal or state as a CasADi column (symbols pass through, numbers become a DM)."""
+        if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+            return ca.vec(value)
+        return ca.DM(np.asarray(value, dtype=float).reshape(-1))
+
+    @staticmethod
     def parameter(value: TimeLike | TimeVarying, name: str) -> TimeVarying:
         """Wrap a time-varying parameter (number, array or callable of the time symbol)."""
         return as_time_function(value, name)
