@@ -6,7 +6,7 @@ input layer that keeps the applied input strictly inside time-varying actuator l
 are ODEs built symbolically with CasADi; no solver runs at deployment.
 """
 
-from .barrier import LogBarrier, RelaxedLogBarrier
+from .barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .cascade import Cascade, CascadeBuilder
 from .constraint import Constraint
 from .cost import Cost, Tracking
@@ -59,6 +59,7 @@ __all__ = [
     "Reference",
     "ReferenceSmoothnessError",
     "RelaxedLogBarrier",
+    "ScheduledLogBarrier",
     "Result",
     "Scenario",
     "ScenarioError",

@@ -8,8 +8,9 @@ import casadi as ca
 import numpy as np
 
 from .errors import ConfigurationError
+from .timevarying import TimeLike, TimeVarying, as_time_function
 
-__all__ = ["LogBarrier", "RelaxedLogBarrier"]
+__all__ = ["LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
 
 
 class LogBarrier:
@@ -64,6 +65,68 @@ class LogBarrier:
     def __repr__(self) -> str:
         cap = "" if self.c_max is None else f", c_max={self.c_max:g}"
         return f"{type(self).__name__}(c0={self.c0:g}, rate={self.rate:g}{cap})"
+
+
+class ScheduledLogBarrier(LogBarrier):
+    """Log barrier with a penalty schedule ``c(t)`` of the user's instead of ``c0 e^{rate t}``.
+
+    For a scenario whose difficulty is known in time: e.g. a moderate ``c`` while the plant meets
+    a constraint with an input saturated (a sharp barrier there is felt too late), raised once it
+    runs along it (the barrier's offset from the boundary is ``~1/c``). The optimality-gap bound
+    ``n_f / c(t)`` and every law of the layers hold for any smooth positive ``c(t)``.
+
+    Parameters
+    ----------
+    schedule : float or callable
+        ``c(t)`` (dimensionless): a callable of the CasADi time symbol, smooth (the output layer
+        differentiates it ``k`` times along the closed loop) and positive over the run.
+    label : str, optional
+        Text shown in ``repr`` (e.g. the scenario's expression).
+
+    Raises
+    ------
+    ConfigurationError
+        If the schedule is not scalar; from :meth:`validate`, if it is not positive and finite
+        over the run.
+    """
+
+    def __init__(self, schedule: TimeLike | TimeVarying, label: str | None = None) -> None:
+        self.schedule = as_time_function(schedule, "barrier schedule c(t)")
+        if self.schedule.size != 1:
+            raise ConfigurationError(
+                f"ScheduledLogBarrier: c(t) must be a scalar, got {self.schedule.size} values"
+            )
+        self.label = label or repr(schedule)
+        c0 = float(self.schedule.numeric(0.0)[0])
+        super().__init__(c0 if c0 > 0 and np.isfinite(c0) else 1.0, 0.0)
+        self.c0 = c0
+
+    def penalty(self, t: Any) -> Any:
+        """Penalty ``c(t)``, a CasADi expression or number."""
+        return self.schedule(t)
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+        """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the first time and value where it is not.
+        """
+        tsym = ca.SX.sym("t")
+        f = ca.Function("c_schedule", [tsym], [self.penalty(tsym)]).map(samples)
+        times = np.linspace(t0, t_final, samples)
+        values = np.asarray(f(times)).reshape(-1)
+        bad = ~(np.isfinite(values) & (values > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ConfigurationError(
+                f"ScheduledLogBarrier {self.label}: c(t) must stay positive and finite, got "
+                f"{values[i]:.6g} at t = {times[i]:.4g} s"
+            )
+
+    def __repr__(self) -> str:
+        return f"ScheduledLogBarrier(c(t) = {self.label})"
 
 
 class RelaxedLogBarrier(LogBarrier):

@@ -19,6 +19,7 @@ import networkx as nx
 import numpy as np
 
 from .errors import AlgebraicLoopError, ConfigurationError
+from .jit import NumericFunction
 from .layers.base import BuildContext, Guard, Layer
 from .system import FlatSystem
 
@@ -172,7 +173,7 @@ class ClosedLoop:
     regular_labels: tuple[str, ...]
     state_labels: tuple[str, ...]
     n_plant: int
-    initializers: list[tuple[Layer, ca.Function, slice]]
+    initializers: list[tuple[Layer, NumericFunction, slice]]
     info: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -295,7 +296,8 @@ class Cascade(Layer):
             f = ca.Function(
                 f"init_{layer.name}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in
             )
-            initializers.append((layer, f, slice(int(offsets[index]), int(offsets[index + 1]))))
+            where = slice(int(offsets[index]), int(offsets[index + 1]))
+            initializers.append((layer, NumericFunction(f), where))
         labels = tuple(label for group in ctx.state_labels for label in group)
         return ClosedLoop(
             rhs=rhs,
@@ -325,9 +327,7 @@ class Cascade(Layer):
         X0 = np.zeros(loop.n_states)
         X0[: loop.n_plant] = np.asarray(x0, dtype=float).reshape(-1)
         for layer, f, where in loop.initializers:
-            ins = {
-                k: np.asarray(v, float).reshape(-1) for k, v in f.call({"X": X0, "t": t0}).items()
-            }
+            ins = {k: v.reshape(-1) for k, v in zip(f.f.name_out(), f(X0, t0), strict=True)}
             X0[where] = layer.initial_state(self.system, ins, t0)
         return X0
 

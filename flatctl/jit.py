@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import casadi as ca
 import numpy as np
 
-__all__ = ["JIT_OPTIONS", "Buffered", "compiling"]
+__all__ = ["JIT_OPTIONS", "Buffered", "NumericFunction", "compiling"]
 
 JIT_OPTIONS = {
     "jit": True,
@@ -49,6 +49,11 @@ class Buffered:
     """
 
     def __init__(self, f: ca.Function, inputs: tuple[int, ...], outputs: tuple[int, ...]) -> None:
+        if not all(f.sparsity_out(i).is_dense() for i in outputs):
+            # The buffer holds the nonzeros only: densify, or structural zeros stay garbage.
+            args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+            results = [ca.densify(r) for r in f.call(args)]
+            f = ca.Function(f"{f.name()}_dense", args, results, f.name_in(), f.name_out())
         self.f, self.inputs, self.outputs = f, inputs, outputs
         self._buffer, self._eval = f.buffer()
         self._shapes = [(f.size2_out(i), f.size1_out(i)) for i in outputs]
@@ -62,3 +67,26 @@ class Buffered:
             self._buffer.set_res(i, memoryview(r.reshape(-1)))
         self._eval()
         return results
+
+
+class NumericFunction:
+    """Call a casadi.Function on numbers from Python without DM conversions.
+
+    For the small Functions evaluated a few times per run (initialisation), where building and
+    converting DMs costs more than the evaluation itself.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Every input dense.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        if not all(f.sparsity_in(i).is_dense() for i in range(f.n_in())):
+            raise ValueError(f"NumericFunction: every input of {f.name()} must be dense")
+        self._buffered = Buffered(f, tuple(range(f.n_in())), tuple(range(f.n_out())))
+
+    def __call__(self, *args: float | np.ndarray) -> list[np.ndarray]:
+        """Outputs of ``f(*args)`` as arrays of shape ``(size1, size2)`` of each output."""
+        return [r.T for r in self._buffered(*args)]

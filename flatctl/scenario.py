@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from .barrier import LogBarrier, RelaxedLogBarrier
+from .barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .cascade import Cascade
 from .cost import Tracking
 from .errors import ConfigurationError, FlatctlError, ScenarioError
-from .expressions import parse_time_parameter
+from .expressions import parse_time_parameter, time_expression
 from .layers import InputTVO, OutputTVO
 from .layers.hurwitz import hurwitz_coefficients
 from .reference import SplineReference
@@ -37,6 +37,7 @@ _SECTIONS = {
     "reference": {"times", "points", "degree"},
     "cost": {"weight"},
     "output_layer": {
+        "c",
         "c0",
         "rate",
         "c_max",
@@ -48,6 +49,7 @@ _SECTIONS = {
         "degree",
     },
     "input_layer": {
+        "c",
         "c0",
         "rate",
         "c_max",
@@ -167,6 +169,15 @@ class _Reader:
 def _barrier(
     reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
 ) -> LogBarrier:
+    if "c" in data:  # a schedule c(t) of the user's, e.g. "20 + 380 / (1 + exp(-6 (t - 4.5)))"
+        clash = [key for key in ("c0", "rate", "c_max", "barrier") if key in data]
+        if clash:
+            raise reader.fail(section, "c", f"give either c or {', '.join(clash)}, not both")
+        text = reader.get(data, section, "c", str)
+        try:
+            return ScheduledLogBarrier(time_expression(text), label=repr(text))
+        except FlatctlError as exc:
+            raise reader.fail(section, "c", str(exc)) from exc
     c0 = reader.get(
         data, section, "c0", float, defaults[0], lambda v: None if v > 0 else "must be > 0"
     )
@@ -329,6 +340,12 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
         raise ScenarioError(f"{path}: the cascade could not be built: {exc}") from exc
+    for layer, section in zip(layers, ("output_layer", "input_layer"), strict=False):
+        if isinstance(layer.barrier, ScheduledLogBarrier):
+            try:
+                layer.barrier.validate(t_final)
+            except FlatctlError as exc:
+                raise reader.fail(section, "c", str(exc)) from exc
     for c in in_cons:
         if hasattr(c, "validate"):
             try:

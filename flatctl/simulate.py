@@ -99,6 +99,7 @@ class Simulator:
         self.loop: ClosedLoop = cascade.closed_loop
         self._steppers: dict[int, ca.Function] = {}
         self._maps: dict[int, ca.Function] = {}
+        self._validated: set[tuple[float, float]] = set()
 
     # ------------------------------------------------------------ integrators
     def _stepper(self, n_steps: int) -> ca.Function:
@@ -250,11 +251,14 @@ class Simulator:
     def _validate_constraints(self, t0: float, t_final: float) -> None:
         """Let constraints with time-varying parameters check themselves over the run (crossed
         bounds, a radius that turns negative) before anything is integrated."""
+        if (t0, t_final) in self._validated:  # constraints are immutable: once per interval
+            return
         layers = self.loop.info["output_layers"] + self.loop.info["input_layers"]
         for layer in layers:
-            for c in layer.constraints:
+            for c in [*layer.constraints, getattr(layer, "barrier", None)]:
                 if hasattr(c, "validate"):
                     c.validate(t_final, t0=t0)
+        self._validated.add((t0, t_final))
 
     def _signals_map(self, n: int) -> Buffered:
         """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
@@ -364,12 +368,14 @@ class Simulator:
         if key not in self._maps:
             with _compiling(self.jit):
                 f = _box_bounds_function(input_layers, m, self._jit_options())
-            self._maps[key] = Buffered(f.map(times.size), (0,), (0,)) if f is not None else None
+            self._maps[key] = (
+                Buffered(f.map(times.size), (0,), (0,)) if isinstance(f, ca.Function) else f
+            )
         f = self._maps[key]
         if f is None:
             nan = np.full((times.size, m), np.nan)
             return nan, nan.copy()
-        (both,) = f(times)
+        (both,) = f(times) if isinstance(f, Buffered) else (np.tile(f, (times.size, 1)),)
         return both[:, :m], both[:, m:]
 
     def _constraint_field(self, output_layers: list) -> ConstraintField | None:
@@ -494,7 +500,11 @@ def _shift_times(text: str, t0: float) -> str:
     return line
 
 
-def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function | None:
+def _box_bounds_function(
+    input_layers: list, m: int, opts: dict
+) -> ca.Function | np.ndarray | None:
+    """Lower and upper box input bounds stacked, a Function of time, or their values (shape
+    (2 m,)) when they do not depend on time; ``None`` without a box."""
     t = ca.SX.sym("t")
     los, his = [], []
     for layer in input_layers:
@@ -507,7 +517,10 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     lower, upper = los[0], his[0]
     for lo, hi in zip(los[1:], his[1:], strict=True):
         lower, upper = ca.fmax(lower, lo), ca.fmin(upper, hi)
-    return ca.Function("input_bounds", [t], [ca.vertcat(lower, upper)], opts)
+    both = ca.vertcat(lower, upper)
+    if not ca.depends_on(both, t):  # constant bounds: evaluated once, repeated over the grid
+        return np.asarray(ca.evalf(both), dtype=float).reshape(-1)
+    return ca.Function("input_bounds", [t], [both], opts)
 
 
 def simulate(

@@ -56,6 +56,7 @@ class TimeVarying:
             array = np.asarray(value, dtype=float).reshape(-1)
             if not np.all(np.isfinite(array)):
                 raise ConfigurationError(f"{name} must be finite, got {array.tolist()}")
+            self._constant = array
 
     def __call__(self, t: Any) -> Any:
         """Evaluate at time ``t`` (a number or a CasADi symbol): a column, shape ``(n, 1)``."""
@@ -70,6 +71,8 @@ class TimeVarying:
 
     def numeric(self, t: float) -> np.ndarray:
         """Evaluate at a numeric time; returns shape ``(n,)``."""
+        if self.is_constant:
+            return self._constant.copy()
         value = self(float(t))
         if isinstance(value, (ca.SX, ca.MX)):
             tsym = ca.SX.sym("t")

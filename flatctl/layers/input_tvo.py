@@ -11,6 +11,7 @@ import numpy as np
 from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
+from ..jit import NumericFunction
 from .base import BuildContext, Guard, Layer
 
 __all__ = ["InputTVO"]
@@ -85,7 +86,7 @@ class InputTVO(Layer):
         self._cost = cost
         self.weight: np.ndarray | None = None
         self.check_convexity = check_convexity
-        self._init_functions: dict[str, ca.Function] | None = None
+        self._init_functions: dict[str, Any] | None = None
 
     def setup(self, system: Any) -> None:
         m, n = system.n_inputs, system.n_states
@@ -162,7 +163,7 @@ class InputTVO(Layer):
         ctx.set_rate(ub, rate)
 
     # ------------------------------------------------------------ initial state
-    def _functions(self, system: Any) -> dict[str, ca.Function]:
+    def _functions(self, system: Any) -> dict[str, Any]:
         if self._init_functions is None:
             m, n = system.n_inputs, system.n_states
             ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
@@ -188,14 +189,18 @@ class InputTVO(Layer):
                 "error_on_fail": False,
             }
             self._init_functions = {
-                "newton": ca.Function(
-                    "input_newton",
-                    args,
-                    [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
-                    names,
-                    ["L", "sigma", "Lam", "l_max"],
+                "newton": NumericFunction(
+                    ca.Function(
+                        "input_newton",
+                        args,
+                        [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
+                        names,
+                        ["L", "sigma", "Lam", "l_max"],
+                    )
                 ),
-                "values": ca.Function("input_values", args, [values], names, ["l"]),
+                "values": NumericFunction(
+                    ca.Function("input_values", args, [values], names, ["l"])
+                ),
                 "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
                 "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
             }
