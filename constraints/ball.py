@@ -47,18 +47,19 @@ class Ball(Constraint):
     """
 
     def __init__(self, center: TimeLike | TimeVarying, radius: TimeLike | TimeVarying) -> None:
-        self.center = self.parameter(center, "Ball.center")
+        name = type(self).__name__
+        self.center = self.parameter(center, f"{name}.center")
         if self.center.size == 0:
-            raise ConfigurationError("Ball: center must not be empty")
-        self.radius = self.parameter(radius, "Ball.radius")
+            raise ConfigurationError(f"{name}: center must not be empty")
+        self.radius = self.parameter(radius, f"{name}.radius")
         if self.radius.size != 1:
             raise ConfigurationError(
-                f"Ball: radius must be a scalar (or a callable returning one), got size "
+                f"{name}: radius must be a scalar (or a callable returning one), got size "
                 f"{self.radius.size}"
             )
         if self.radius.is_constant and not self.radius.numeric(0.0)[0] > 0:
             raise ConfigurationError(
-                f"Ball: radius must be positive, got {self.radius.numeric(0.0)[0]:g}"
+                f"{name}: radius must be positive, got {self.radius.numeric(0.0)[0]:g}"
             )
         self.dim = self.center.size
 
@@ -91,9 +92,10 @@ class Ball(Constraint):
         ConfigurationError
             Naming the first grid time (s) where the radius is not positive or a value not finite.
         """
+        name = type(self).__name__
         if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0) or int(n) < 2:
             raise ConfigurationError(
-                f"Ball.validate: need finite t0 <= t_final and n >= 2, got t0 = {t0}, "
+                f"{name}.validate: need finite t0 <= t_final and n >= 2, got t0 = {t0}, "
                 f"t_final = {t_final}, n = {n}"
             )
         grid = np.linspace(t0, t_final, int(n))
@@ -106,16 +108,16 @@ class Ball(Constraint):
         if np.any(bad):
             j = int(np.argmax(bad))
             raise ConfigurationError(
-                f"Ball: radius must be positive and the centre finite; at t = {grid[j]:.6g} s "
+                f"{name}: radius must be positive and the centre finite; at t = {grid[j]:.6g} s "
                 f"radius = {r[0, j]:.6g}, center = {c[:, j].tolist()}"
             )
 
     def labels(self) -> tuple[str, ...]:
-        """``("Ball",)``."""
-        return ("Ball",)
+        """The class name: ``("Ball",)``."""
+        return (type(self).__name__,)
 
     def __repr__(self) -> str:
         def kind(p: TimeVarying) -> str:
             return str(p.numeric(0.0).tolist()) if p.is_constant else "callable"
 
-        return f"Ball(center={kind(self.center)}, radius={kind(self.radius)})"
+        return f"{type(self).__name__}(center={kind(self.center)}, radius={kind(self.radius)})"

@@ -1,7 +1,12 @@
-"""Robustness of the WMR scenario's output-layer tuning: perturb c0, rate and the poles by +-10 %.
+"""Robustness of the WMR scenario's output-layer tuning: 27 perturbed runs.
 
-Usage: ``python docs/wmr_tuning.py C0 RATE C_MAX POLE`` (defaults: the bundled scenario's values).
-Prints how many of the 27 perturbed runs fail and the spread of their RMSE.
+The bundled schedule is ``c(t) = 1/(e^-t/10 + 1/C_MAX) + 1/(e^(-6 (t - T_RAMP))/C_MAX + 1/C_LATE)``:
+a smooth rise from 6.4 to about ``C_MAX`` by t = 2.5 s, then, once the robot runs along the wall, a
+second rise centred on ``T_RAMP`` towards ``C_MAX + C_LATE``. Each run scales the whole ``c(t)`` by
+0.9, 1 or 1.1, the poles by 0.93, 1 or 1.07 and shifts ``T_RAMP`` by -0.1, 0 or +0.1 s.
+
+Usage: ``python docs/wmr_tuning.py [C_MAX T_RAMP C_LATE POLE]`` (defaults: the bundled scenario;
+``C_LATE = 0`` drops the second rise). Prints how many of the 27 runs fail and their RMSE spread.
 """
 
 import itertools
@@ -13,22 +18,38 @@ import numpy as np
 import flatctl as fc
 from flatctl.scenario import parse_scenario
 
+TEMPLATE = "{f} * (1 / (exp(-t) / 10 + 1 / {c_max}){late})"
+LATE = " + 1 / (exp(-6 * (t - {t_ramp})) / {c_max} + 1 / {c_late})"
+
+
+def schedule(f: float, c_max: float, t_ramp: float, c_late: float) -> str:
+    late = LATE.format(t_ramp=t_ramp, c_max=c_max, c_late=c_late) if c_late > 0 else ""
+    return TEMPLATE.format(f=f, c_max=c_max, late=late)
+
+
 text = fc.bundled_scenario("wmr_paper").read_text().replace("jit = true", "jit = false")
-block = re.search(r"\[output_layer\]\nc0 = .*\nrate = .*\nc_max = .*\npoles = .*\n", text).group(0)
-c0, rate, c_max, pole = (float(a) for a in (sys.argv[1:5] or (10.0, 1.0, 18.0, 6.0)))
+block = re.search(r"\[output_layer\]\nc = .*\npoles = .*\n", text).group(0)
+c_max, t_ramp, c_late, pole = (float(a) for a in (sys.argv[1:5] or (18.0, 4.5, 400.0, 6.0)))
 rmse = []
-for f0, fr, fp in itertools.product([0.9, 1.0, 1.1], repeat=3):
-    p = pole * (1 + (fp - 1) * 0.7)
-    new = (f"[output_layer]\nc0 = {c0 * f0}\nrate = {rate * fr}\nc_max = {c_max}\n"
-           f"poles = [{-p}, {-p}]\n")
+for f, fp, dt in itertools.product([0.9, 1.0, 1.1], [0.93, 1.0, 1.07], [-0.1, 0.0, 0.1]):
+    c = schedule(f, c_max, round(t_ramp + dt, 6), c_late)
+    new = f'[output_layer]\nc = "{c}"\npoles = [{-pole * fp}, {-pole * fp}]\n'
     scenario = parse_scenario(text.replace(block, new))
     try:
         run = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
         rmse.append(run.rmse())
     except fc.FlatctlError as exc:
         rmse.append(np.nan)
-        print(f"c0 {c0 * f0:.3g} rate {rate * fr:.3g} pole {-p:.3g}: {type(exc).__name__}")
+        when = getattr(exc, "time", float("nan"))
+        print(f"c x{f} poles x{fp} ramp {dt:+.1f} s: {type(exc).__name__} at t = {when:.3f} s")
 rmse = np.array(rmse)
-print(f"c0={c0:g} rate={rate:g} c_max={c_max:g} poles={-pole:g}: {np.isnan(rmse).sum()} of "
-      f"{rmse.size} perturbed runs fail; RMSE min {np.nanmin(rmse):.4f}, median "
-      f"{np.nanmedian(rmse):.4f}, max {np.nanmax(rmse):.4f} m; nominal {rmse[13]:.4f} m")
+ok = rmse[~np.isnan(rmse)]
+spread = (
+    f"RMSE min {ok.min():.4f}, median {np.median(ok):.4f}, max {ok.max():.4f} m"
+    if ok.size
+    else "no run completes"
+)
+print(
+    f"c_max={c_max:g} t_ramp={t_ramp:g} c_late={c_late:g} poles={-pole:g}: "
+    f"{rmse.size - ok.size} of {rmse.size} perturbed runs fail; {spread}; nominal {rmse[13]:.4f} m"
+)

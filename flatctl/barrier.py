@@ -146,6 +146,10 @@ class RelaxedLogBarrier(LogBarrier):
     degree : int
         Even degree ``p`` of the extension; the output law needs ``p >= k + 2`` (checked by the
         layer).
+    tolerance : float, optional
+        Largest constraint value a run may reach (units of the constraint) before it raises
+        :class:`~flatctl.errors.ConstraintViolation`; default ``10 delta``. ``math.inf`` accepts
+        any violation (then read :meth:`~flatctl.result.Result.max_violation`).
     """
 
     relaxed = True
@@ -157,6 +161,7 @@ class RelaxedLogBarrier(LogBarrier):
         delta: float = 1e-2,
         degree: int = 4,
         c_max: float | None = None,
+        tolerance: float | None = None,
     ) -> None:
         super().__init__(c0, rate, c_max)
         if not (float(delta) > 0 and np.isfinite(float(delta))):
@@ -166,6 +171,9 @@ class RelaxedLogBarrier(LogBarrier):
                 f"RelaxedLogBarrier: degree must be even and >= 2 (convexity), got {degree}"
             )
         self.delta, self.degree = float(delta), int(degree)
+        self.tolerance = 10.0 * self.delta if tolerance is None else float(tolerance)
+        if not self.tolerance >= 0:
+            raise ConfigurationError(f"RelaxedLogBarrier: tolerance must be >= 0, got {tolerance}")
 
     @property
     def smoothness(self) -> int:
@@ -182,5 +190,5 @@ class RelaxedLogBarrier(LogBarrier):
     def __repr__(self) -> str:
         return (
             f"RelaxedLogBarrier(c0={self.c0:g}, rate={self.rate:g}, delta={self.delta:g}, "
-            f"degree={self.degree})"
+            f"degree={self.degree}, tolerance={self.tolerance:g})"
         )

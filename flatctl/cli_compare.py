@@ -24,6 +24,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .barrier import LogBarrier
 from .errors import ConfigurationError, FlatctlError
 from .reference import Reference
 
@@ -323,17 +324,26 @@ def _layers_from_toml(
     output_constraints: list[Any],
     input_constraints: list[Any],
     input_c_max: float | None,
+    output_barrier: Any = None,
 ) -> list[Any]:
-    """The scenario's output and input layer settings applied to new problem objects."""
-    from .barrier import LogBarrier, RelaxedLogBarrier
+    """The scenario's output and input layer settings applied to new problem objects
+    (``output_barrier`` replaces the output layer's)."""
+    from .barrier import RelaxedLogBarrier, ScheduledLogBarrier
+    from .expressions import time_expression
     from .layers import InputTVO, OutputTVO
 
     def barrier(section: dict[str, Any], c0: float, rate: float, c_max: float | None) -> Any:
+        if "c" in section:
+            return ScheduledLogBarrier(time_expression(section["c"]), label=repr(section["c"]))
         args = (float(section.get("c0", c0)), float(section.get("rate", rate)))
         cap = section.get("c_max", c_max)
         if section.get("barrier", "log") == "relaxed":
             return RelaxedLogBarrier(
-                *args, delta=section.get("delta", 1e-2), degree=section.get("degree", 4), c_max=cap
+                *args,
+                delta=section.get("delta", 1e-2),
+                degree=section.get("degree", 4),
+                c_max=cap,
+                tolerance=section.get("tolerance"),
             )
         return LogBarrier(*args, c_max=cap)
 
@@ -342,7 +352,7 @@ def _layers_from_toml(
         OutputTVO(
             cost,
             output_constraints,
-            barrier=barrier(ol, 5.0, 0.5, None),
+            barrier=output_barrier or barrier(ol, 5.0, 0.5, None),
             poles=ol.get("poles"),
             coefficients=ol.get("coefficients"),
         )
@@ -649,9 +659,12 @@ def run_bench(
             wall = load_constraint(
                 "halfspace", normal=[1.0, 0.0], offset=lambda t: -1.5 - 0.2 * ca.sin(0.3 * t)
             )
-            cascade = Cascade(
-                base.system, _layers_from_toml(data, cost, [wall], base.input_constraints, 1e3)
+            # The paper scenario's schedule without its second rise, which is timed for the
+            # paper's wall at t = 4.5 s: c rises to 18 and stays.
+            layers = _layers_from_toml(
+                data, cost, [wall], base.input_constraints, 1e3, LogBarrier(10.0, 1.0, c_max=18.0)
             )
+            cascade = Cascade(base.system, layers)
             x0 = np.array([0.0, -2.0, 0.0, 1.0])
             sim = _simulation_settings(base, jit=jit)
             with_nmpc = length <= 50.0
@@ -677,6 +690,7 @@ def run_bench(
             )
             note = (
                 "circle of radius 2 m at 1 m/s against a wall x <= 1.5 + 0.2 sin(0.3 t); "
+                "output barrier c0 = 10, rate = 1, c_max = 18; "
                 "input barrier capped at c_max = 1e3 when the scenario has no cap"
             )
             if not with_nmpc:

@@ -11,7 +11,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Result"]
+from .errors import ConfigurationError
+
+__all__ = ["Result", "grid_steps"]
 
 _ARRAYS = (
     "times",
@@ -196,3 +198,22 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     return str(value)
+
+
+def grid_steps(t0: float, t_final: float, dt: float, who: str = "simulate") -> int:
+    """Number of output steps ``n`` with ``t0 + n dt = t_final`` (s); a run ends exactly there.
+
+    Raises
+    ------
+    ConfigurationError
+        If ``t_final`` is not on the grid ``t0 + k dt`` (to 1e-9 relative): the run would end
+        early or late without notice.
+    """
+    n = round((t_final - t0) / dt)
+    if n < 1 or abs(t0 + n * dt - t_final) > 1e-9 * max(1.0, abs(t_final)):
+        raise ConfigurationError(
+            f"{who}: t_final = {t_final:.12g} s is not on the output grid t0 + k dt "
+            f"(t0 = {t0:g} s, dt = {dt:g} s): the run would end at {t0 + max(n, 0) * dt:.12g} s "
+            "instead; choose t_final on the grid or another dt"
+        )
+    return n

@@ -47,6 +47,7 @@ _SECTIONS = {
         "barrier",
         "delta",
         "degree",
+        "tolerance",
     },
     "input_layer": {
         "c",
@@ -58,6 +59,7 @@ _SECTIONS = {
         "barrier",
         "delta",
         "degree",
+        "tolerance",
         "initial",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
@@ -170,7 +172,11 @@ def _barrier(
     reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
 ) -> LogBarrier:
     if "c" in data:  # a schedule c(t) of the user's, e.g. "20 + 380 / (1 + exp(-6 (t - 4.5)))"
-        clash = [key for key in ("c0", "rate", "c_max", "barrier") if key in data]
+        clash = [
+            k
+            for k in ("c0", "rate", "c_max", "barrier", "delta", "degree", "tolerance")
+            if k in data
+        ]
         if clash:
             raise reader.fail(section, "c", f"give either c or {', '.join(clash)}, not both")
         text = reader.get(data, section, "c", str)
@@ -196,7 +202,12 @@ def _barrier(
     if kind == "relaxed":
         delta = reader.get(data, section, "delta", float, 1e-2)
         degree = reader.get(data, section, "degree", int, 4)
-        return RelaxedLogBarrier(c0, rate, delta=delta, degree=degree, c_max=c_max)
+        tolerance = reader.get(
+            data, section, "tolerance", float, None, lambda v: None if v >= 0 else "must be >= 0"
+        )
+        return RelaxedLogBarrier(
+            c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
+        )
     return LogBarrier(c0, rate, c_max=c_max)
 
 

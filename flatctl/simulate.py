@@ -30,7 +30,7 @@ from .fields import ConstraintField
 from .jit import JIT_OPTIONS as _JIT_OPTIONS
 from .jit import Buffered
 from .jit import compiling as _compiling
-from .result import Result
+from .result import Result, grid_steps
 
 __all__ = ["Simulator", "simulate"]
 
@@ -178,6 +178,7 @@ class Simulator:
             raise ConfigurationError(
                 f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}"
             )
+        n_total = grid_steps(t0, t_final, self.dt, "simulate")
         x0 = cascade.system.check_state(x0, t0, "initial state")
         self._validate_constraints(t0, t_final)
         # Output constraints and regularity first: they depend on the plant state alone, and the
@@ -193,7 +194,6 @@ class Simulator:
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
-        n_total = round((t_final - t0) / self.dt)
         blocks, failure = self._integrate(X0, t0, n_total, progress)
         states = np.hstack(blocks).T
         times = t0 + self.dt * np.arange(states.shape[0])
@@ -393,11 +393,11 @@ class Simulator:
         loop = self.loop
         guards, regular = result._guards, result._regular  # type: ignore[attr-defined]
         strict = np.array([not g.relaxed for g in loop.guards for _ in g.labels], dtype=bool)
-        bad_g = (
-            ~(guards[:, strict] < 0)
-            if guards.size and strict.any()
-            else np.zeros((guards.shape[0], 0), bool)
+        # Strict guards must stay < 0; relaxed ones within their barrier's tolerance.
+        limit = np.array(
+            [0.0 if not g.relaxed else g.tolerance for g in loop.guards for _ in g.labels]
         )
+        bad_g = ~(guards < limit) if guards.size else np.zeros((guards.shape[0], 0), bool)
         bad_r = ~(regular > 0) if regular.size else np.zeros((guards.shape[0], 0), bool)
         first_g = int(np.argmax(bad_g.any(axis=1))) if bad_g.size and bad_g.any() else None
         first_r = int(np.argmax(bad_r.any(axis=1))) if bad_r.size and bad_r.any() else None
@@ -414,15 +414,21 @@ class Simulator:
                 else _singular(loop, result, first_r, j)
             )
         if first_g is not None:
-            columns = np.flatnonzero(strict)
-            j = int(columns[np.argmax(bad_g[first_g])])
+            j = int(np.argmax(bad_g[first_g]))
             kind, layer, label = loop.guard_labels()[j]
             t = float(result.times[first_g])
             value = float(guards[first_g, j])
-            raise ConstraintViolation(
+            message = (
                 f"strict feasibility lost at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
                 f"{value:.4g} (must stay < 0); the barrier law stays finite past a boundary, so "
-                "the run is stopped here. Partial result attached.",
+                "the run is stopped here. Partial result attached."
+                if strict[j]
+                else f"relaxed {kind} constraint {label} of {layer} = {value:.4g} at t = {t:.4f} s "
+                f"is past the relaxed barrier's tolerance {limit[j]:.4g}: not a slight violation "
+                "any more, so the run is stopped here. Partial result attached."
+            )
+            raise ConstraintViolation(
+                message,
                 time=t,
                 constraint=label,
                 value=value,
@@ -500,9 +506,7 @@ def _shift_times(text: str, t0: float) -> str:
     return line
 
 
-def _box_bounds_function(
-    input_layers: list, m: int, opts: dict
-) -> ca.Function | np.ndarray | None:
+def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function | np.ndarray | None:
     """Lower and upper box input bounds stacked, a Function of time, or their values (shape
     (2 m,)) when they do not depend on time; ``None`` without a box."""
     t = ca.SX.sym("t")

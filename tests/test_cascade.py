@@ -81,8 +81,13 @@ class Forgetful(LowPass):
 def output_layer(**kwargs: Any) -> fc.OutputTVO:
     times = np.linspace(0.0, 4.0, 9)
     ref = fc.SplineReference(times, np.c_[np.sin(times), 0.5 * np.cos(times)], degree=5)
-    return fc.OutputTVO(fc.Tracking(ref), [HalfSpace([0.0, 1.0], -2.0)],
-                        barrier=fc.LogBarrier(3.0, 0.3), poles=[-2.0, -3.0], **kwargs)
+    return fc.OutputTVO(
+        fc.Tracking(ref),
+        [HalfSpace([0.0, 1.0], -2.0)],
+        barrier=fc.LogBarrier(3.0, 0.3),
+        poles=[-2.0, -3.0],
+        **kwargs,
+    )
 
 
 def input_layer(**kwargs: Any) -> fc.InputTVO:
@@ -113,7 +118,7 @@ def test_a_cycle_is_refused_with_its_path(n: int, data: Any) -> None:
     assert path, str(info.value)
     nodes = path.group(1).split(" -> ")
     assert nodes[0] == nodes[-1]
-    assert set(nodes) == set(names[i:j + 1])
+    assert set(nodes) == set(names[i : j + 1])
     for a, b in pairwise(nodes):  # every step is a wire of the cycle
         ia, ib = int(a[1:]), int(b[1:])
         assert ib == ia + 1 or (ia == j and ib == i)
@@ -180,12 +185,16 @@ def test_algebraic_loop_through_a_layer_state_is_refused() -> None:
 
 def test_connection_table_lists_every_wire() -> None:
     cascade = fc.Cascade(DoubleIntegrator(2), [output_layer(), LowPass(0.2), input_layer()])
-    rows = [tuple(part.strip() for part in line.split("->")) for line in
-            cascade.connection_table().splitlines()]
+    rows = [
+        tuple(part.strip() for part in line.split("->"))
+        for line in cascade.connection_table().splitlines()
+    ]
     assert rows[0] == ("from", "to")
     assert set(rows[1:]) == {
-        ("plant.x", "output_tvo.x"), ("plant.x", "input_tvo.x"),
-        ("output_tvo.u", "low_pass.u"), ("low_pass.u", "input_tvo.u"),
+        ("plant.x", "output_tvo.x"),
+        ("plant.x", "input_tvo.x"),
+        ("output_tvo.u", "low_pass.u"),
+        ("low_pass.u", "input_tvo.u"),
         ("input_tvo.u", "plant.u"),
     }
     assert len(rows) == 6
@@ -209,10 +218,12 @@ def test_draw_returns_an_axes() -> None:
 def test_a_nested_cascade_gives_the_same_closed_loop(data: Any) -> None:
     plant = DoubleIntegrator(2)
     flat = fc.Cascade(plant, [output_layer(), LowPass(0.3), input_layer()])
-    whole = fc.Cascade(plant, [fc.Cascade(plant, [output_layer(), LowPass(0.3), input_layer()],
-                                          name="inner")])
-    head = fc.Cascade(plant, [fc.Cascade(plant, [output_layer(), LowPass(0.3)], name="head"),
-                              input_layer()])
+    whole = fc.Cascade(
+        plant, [fc.Cascade(plant, [output_layer(), LowPass(0.3), input_layer()], name="inner")]
+    )
+    head = fc.Cascade(
+        plant, [fc.Cascade(plant, [output_layer(), LowPass(0.3)], name="head"), input_layer()]
+    )
     X = np.array(data.draw(st.lists(st.floats(-1.5, 1.5), min_size=8, max_size=8)))
     t = data.draw(st.floats(0.0, 3.0))
     want = np.asarray(flat.closed_loop.rhs(X, t)).reshape(-1)
@@ -241,8 +252,9 @@ def test_a_nested_cascade_simulates_like_the_flat_one() -> None:
 def test_duplicate_layer_names_across_nesting_are_refused_clearly() -> None:
     plant = DoubleIntegrator(2)
     try:
-        outer = fc.Cascade(plant, [fc.Cascade(plant, [output_layer(), input_layer()]),
-                                   input_layer()])
+        outer = fc.Cascade(
+            plant, [fc.Cascade(plant, [output_layer(), input_layer()]), input_layer()]
+        )
         loop = outer.closed_loop
     except ConfigurationError as exc:
         assert re.search(r"input_tvo.*(already|unique)", str(exc)), str(exc)
@@ -276,8 +288,16 @@ def test_a_layer_reused_in_two_cascades_keeps_each_law() -> None:
 # ----------------------------------------------------------------------------- a user layer
 
 
-def m10(ub: np.ndarray, ur: np.ndarray, urdot: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-        c: float, alpha: float, b: float) -> np.ndarray:
+def m10(
+    ub: np.ndarray,
+    ur: np.ndarray,
+    urdot: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    c: float,
+    alpha: float,
+    b: float,
+) -> np.ndarray:
     """Box closed form M10 with constant bounds."""
     sm, sp = ub - lo, hi - ub
     beta = -(1 / c) * (1 / sm - 1 / sp)
@@ -295,7 +315,7 @@ def test_input_layer_differentiates_through_a_user_low_pass(data: Any, plant_nam
     cascade = fc.Cascade(plant, [output_layer(), LowPass(tau), input_layer(gain=b)])
     loop = cascade.closed_loop
     n = plant.n_states
-    assert loop.state_labels[n:n + 2] == ("low_pass[0]", "low_pass[1]")
+    assert loop.state_labels[n : n + 2] == ("low_pass[0]", "low_pass[1]")
     x = np.array(data.draw(st.lists(st.floats(-1.5, 1.5), min_size=n, max_size=n)))
     if plant_name == "wmr":
         x[3] = abs(x[3]) + 0.2
@@ -305,10 +325,18 @@ def test_input_layer_differentiates_through_a_user_low_pass(data: Any, plant_nam
     X = np.r_[x, w, ub]
     ur_out = np.asarray(loop.signals.call({"X": X, "t": t})["u_nominal"]).reshape(-1)
     Xdot = np.asarray(loop.rhs(X, t)).reshape(-1)
-    assert np.allclose(Xdot[n:n + 2], (ur_out - w) / tau, rtol=1e-13, atol=1e-13)
-    want = m10(ub, w, (ur_out - w) / tau, np.array([-6.0, -5.0]), np.array([6.0, 5.0]),
-               10.0 * np.exp(0.3 * t), 0.3, b)
-    assert np.allclose(Xdot[n + 2:], want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
+    assert np.allclose(Xdot[n : n + 2], (ur_out - w) / tau, rtol=1e-13, atol=1e-13)
+    want = m10(
+        ub,
+        w,
+        (ur_out - w) / tau,
+        np.array([-6.0, -5.0]),
+        np.array([6.0, 5.0]),
+        10.0 * np.exp(0.3 * t),
+        0.3,
+        b,
+    )
+    assert np.allclose(Xdot[n + 2 :], want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
 
 
 def w_of(result: fc.Result) -> np.ndarray:
@@ -320,8 +348,10 @@ def w_of(result: fc.Result) -> np.ndarray:
 def test_sigma_decays_exactly_through_a_user_low_pass(data: Any) -> None:
     tau = data.draw(st.floats(0.1, 1.0), label="tau")
     b = data.draw(st.floats(5.0, 30.0), label="gain")
-    cascade = fc.Cascade(DoubleIntegrator(2),
-                         [output_layer(), LowPass(tau), input_layer(gain=b, initial="projected")])
+    cascade = fc.Cascade(
+        DoubleIntegrator(2),
+        [output_layer(), LowPass(tau), input_layer(gain=b, initial="projected")],
+    )
     x0 = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)))
     result = fc.simulate(cascade, x0, 1.0, rtol=1e-12, atol=1e-14)
     sigma0 = result.sigma[0]
@@ -332,7 +362,8 @@ def test_sigma_decays_exactly_through_a_user_low_pass(data: Any) -> None:
     s_minus, s_plus = -result.input_constraints[:, :2], -result.input_constraints[:, 2:]
     lam = 2.0 + (1.0 / result.c_input[:, None]) * (1.0 / s_minus**2 + 1.0 / s_plus**2)
     allowed = 1e-6 * np.abs(sigma0).max() + 1e-8 * (
-        lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(w_of(result))))
+        lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(w_of(result)))
+    )
     excess = np.max(np.abs(result.sigma - want) - allowed)
     assert excess <= 0, excess
     # the low-pass output is what the input layer tracks: w(0) = ur(0), then it lags

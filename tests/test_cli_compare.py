@@ -29,11 +29,13 @@ def short_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_compare_writes_json_table_and_figures(short_scenario: Path, tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_compare_writes_json_table_and_figures(
+    short_scenario: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out, target = tmp_path / "figs", tmp_path / "compare.json"
-    code = main(["compare", str(short_scenario), "--json", str(target), "--out", str(out),
-                 "--repeats", "1"])
+    code = main(
+        ["compare", str(short_scenario), "--json", str(target), "--out", str(out), "--repeats", "1"]
+    )
     assert code == 0
     payload = json.loads(target.read_text())
     assert set(payload) == {"scenario", "ictvo", "nmpc", "ratio_wall"}
@@ -47,14 +49,16 @@ def test_compare_writes_json_table_and_figures(short_scenario: Path, tmp_path: P
         payload["nmpc"]["wall_s"] / payload["ictvo"]["wall_s"]
     )
     assert sorted(p.name for p in out.iterdir()) == [
-        "wmr_paper_compare_inputs.png", "wmr_paper_compare_trajectory.png",
+        "wmr_paper_compare_inputs.png",
+        "wmr_paper_compare_trajectory.png",
     ]
     table = capsys.readouterr().out
     assert "RMSE (m)" in table and "wall-time ratio NMPC / IC-TVO" in table
 
 
-def test_compare_refuses_zero_repeats(short_scenario: Path,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_compare_refuses_zero_repeats(
+    short_scenario: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["compare", str(short_scenario), "--repeats", "0"]) == 2
     assert "--repeats must be >= 1" in capsys.readouterr().err
 

@@ -43,8 +43,10 @@ class TimeSignal(Layer):
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         t = ctx.t
-        terms = [self.bias[j] + self.amp[j] * ca.sin(self.freq[j] * t + self.phase[j])
-                 for j in range(self.bias.size)]
+        terms = [
+            self.bias[j] + self.amp[j] * ca.sin(self.freq[j] * t + self.phase[j])
+            for j in range(self.bias.size)
+        ]
         return {"u": ca.vertcat(*terms)}
 
     def value(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -65,8 +67,10 @@ class MovingBox:
         self.w = draw(st.floats(0.0, 2.0), label="bound frequency")
 
     def constraint(self) -> Box:
-        return Box(lower=lambda t: ca.DM(self.lo0) + ca.DM(self.lo1) * ca.sin(self.w * t),
-                   upper=lambda t: ca.DM(self.hi0) + ca.DM(self.hi1) * ca.cos(self.w * t))
+        return Box(
+            lower=lambda t: ca.DM(self.lo0) + ca.DM(self.lo1) * ca.sin(self.w * t),
+            upper=lambda t: ca.DM(self.hi0) + ca.DM(self.hi1) * ca.cos(self.w * t),
+        )
 
     def at(self, t: float) -> tuple[np.ndarray, ...]:
         lo = self.lo0 + self.lo1 * np.sin(self.w * t)
@@ -76,9 +80,19 @@ class MovingBox:
         return lo, hi, lodot, hidot
 
 
-def m10(ub: np.ndarray, ur: np.ndarray, urdot: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-        lodot: np.ndarray, hidot: np.ndarray, c: float, alpha: float, b: float,
-        W: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def m10(
+    ub: np.ndarray,
+    ur: np.ndarray,
+    urdot: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    lodot: np.ndarray,
+    hidot: np.ndarray,
+    c: float,
+    alpha: float,
+    b: float,
+    W: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The box closed form (MATH.md M10): ``(ubdot, sigma)``."""
     W = np.eye(ub.size) if W is None else W
     sm, sp = ub - lo, hi - ub
@@ -124,7 +138,7 @@ def test_box_rate_is_the_closed_form_with_a_known_request(
     layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b, cost=W)
     cascade = fc.Cascade(DoubleIntegrator(m), [signal, layer])
     loop = cascade.closed_loop
-    assert loop.state_labels[2 * m:] == tuple(f"input_tvo.ub[a{j}]" for j in range(m))
+    assert loop.state_labels[2 * m :] == tuple(f"input_tvo.ub[a{j}]" for j in range(m))
     t = data.draw(st.floats(0.0, 5.0), label="t")
     lo, hi, lodot, hidot = box.at(t)
     ub = inside(data, lo, hi)
@@ -133,8 +147,8 @@ def test_box_rate_is_the_closed_form_with_a_known_request(
     ur, urdot = signal.value(t)
     want, sigma = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b, W)
     Xdot = np.asarray(loop.rhs(X, t)).reshape(-1)
-    assert rel_close(Xdot[2 * m:], want, 1e-12), (Xdot[2 * m:], want)
-    assert rel_close(Xdot[:2 * m], np.r_[x[m:], ub], 1e-15)  # the plant is driven by ub
+    assert rel_close(Xdot[2 * m :], want, 1e-12), (Xdot[2 * m :], want)
+    assert rel_close(Xdot[: 2 * m], np.r_[x[m:], ub], 1e-15)  # the plant is driven by ub
     sig = loop.signals.call({"X": X, "t": t})
     assert rel_close(sig["input_tvo.sigma"], sigma, 1e-12)
     assert rel_close(sig["u"], ub, 0.0)
@@ -151,7 +165,7 @@ def test_without_bounds_the_rate_is_tracking_with_gain_b(data: Any, m: int) -> N
     t, ub = data.draw(st.floats(0, 5)), np.array(data.draw(vec))
     ur, urdot = signal.value(t)
     Xdot = np.asarray(cascade.closed_loop.rhs(np.r_[np.zeros(2 * m), ub], t)).reshape(-1)
-    assert rel_close(Xdot[2 * m:], urdot - b * (ub - ur), 1e-13)
+    assert rel_close(Xdot[2 * m :], urdot - b * (ub - ur), 1e-13)
 
 
 @given(data=st.data(), plant_name=st.sampled_from(["double_integrator", "wmr"]))
@@ -159,10 +173,17 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     """``urdot`` is the total derivative of ``ur(x, t)`` along the plant driven by ``ub``."""
     plant = DoubleIntegrator(2) if plant_name == "double_integrator" else WheeledMobileRobot()
     times = np.linspace(0.0, 6.0, 7)
-    pts = np.array(data.draw(st.lists(st.lists(st.floats(-2, 2), min_size=2, max_size=2),
-                                      min_size=7, max_size=7)))
-    out = fc.OutputTVO(fc.Tracking(fc.SplineReference(times, pts, degree=5)),
-                       [Ball([0.0, 0.0], 10.0)], barrier=fc.LogBarrier(3.0, 0.4), poles=[-2, -3])
+    pts = np.array(
+        data.draw(
+            st.lists(st.lists(st.floats(-2, 2), min_size=2, max_size=2), min_size=7, max_size=7)
+        )
+    )
+    out = fc.OutputTVO(
+        fc.Tracking(fc.SplineReference(times, pts, degree=5)),
+        [Ball([0.0, 0.0], 10.0)],
+        barrier=fc.LogBarrier(3.0, 0.4),
+        poles=[-2, -3],
+    )
     box = MovingBox(data, 2)
     c0, alpha, b = data.draw(st.floats(1.0, 50.0)), data.draw(st.floats(0.0, 1.0)), 15.0
     layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b)
@@ -186,7 +207,7 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     ur = ur_at(x, t)
     urdot = (ur_at(x + h * xdot, t + h) - ur_at(x - h * xdot, t - h)) / (2 * h)
     want, _ = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b)
-    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[plant.n_states:]
+    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[plant.n_states :]
     scale = 1.0 + np.abs(want).max() + np.abs(urdot).max()
     assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * scale), (got, want)
 
@@ -199,8 +220,10 @@ def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
     signal = TimeSignal([0.2, 0.1], [0.5, 0.4], [1.3, 0.7], [0.0, 1.0])
     s_max = data.draw(st.floats(1.5, 3.0), label="s_max")
     lam_cbf = data.draw(st.floats(0.5, 3.0), label="cbf gain")
-    limits = [SpeedLimit(s_min=0.2, s_max=lambda t: s_max + 0.2 * ca.sin(t), gain=lam_cbf),
-              Box([-3.0, -2.0], [3.0, 2.0])]
+    limits = [
+        SpeedLimit(s_min=0.2, s_max=lambda t: s_max + 0.2 * ca.sin(t), gain=lam_cbf),
+        Box([-3.0, -2.0], [3.0, 2.0]),
+    ]
     b = data.draw(st.floats(1.0, 30.0), label="gain")
     layer = fc.InputTVO(limits, barrier=fc.LogBarrier(data.draw(st.floats(1.0, 30.0)), 0.5), gain=b)
     loop = fc.Cascade(WheeledMobileRobot(), [signal, layer]).closed_loop
@@ -222,8 +245,9 @@ def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
     h = 1e-6
     xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
     d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
-    lam = np.column_stack([(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h)
-                           for e in np.eye(2)])
+    lam = np.column_stack(
+        [(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h) for e in np.eye(2)]
+    )
     want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
     got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
     assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
@@ -239,14 +263,19 @@ def test_initial_ub_is_strictly_inside_the_box(data: Any, m: int, initial: str) 
     signal = TimeSignal(data.draw(vec), np.zeros(m), np.ones(m), np.zeros(m))  # ur = bias
     margin = data.draw(st.sampled_from([1e-3, 1e-2, 0.1]))
     c0 = data.draw(st.floats(1.0, 1e4), label="c0")
-    layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, 0.5), gain=10.0,
-                        initial=initial, margin=margin)
+    layer = fc.InputTVO(
+        [box.constraint()],
+        barrier=fc.LogBarrier(c0, 0.5),
+        gain=10.0,
+        initial=initial,
+        margin=margin,
+    )
     cascade = fc.Cascade(DoubleIntegrator(m), [signal, layer])
     t0 = data.draw(st.floats(0.0, 3.0), label="t0")
     lo, hi, _, _ = box.at(t0)
     ur0, pad = signal.bias, margin * (hi - lo)
     X0 = cascade.initial_state(np.zeros(2 * m), t0)
-    ub0 = X0[2 * m:]
+    ub0 = X0[2 * m :]
     assert np.all(ub0 > lo) and np.all(ub0 < hi), (lo, ub0, hi)
     sig = cascade.closed_loop.signals.call({"X": X0, "t": t0})
     sigma0 = np.asarray(sig["input_tvo.sigma"]).reshape(-1)
@@ -283,8 +312,9 @@ def test_initial_ub_inside_a_general_set_and_optimal_sigma_is_zero(data: Any, in
 def test_optimal_initial_ub_reaches_the_newton_tolerance() -> None:
     box = Box([0.0, 0.25], [0.5, 1.25])
     layer = fc.InputTVO([box], barrier=fc.LogBarrier(1.0, 0.5), gain=10.0, initial="optimal")
-    cascade = fc.Cascade(DoubleIntegrator(2), [TimeSignal([0.0, 0.0], [0, 0], [1, 1], [0, 0]),
-                                               layer])
+    cascade = fc.Cascade(
+        DoubleIntegrator(2), [TimeSignal([0.0, 0.0], [0, 0], [1, 1], [0, 0]), layer]
+    )
     X0 = cascade.initial_state(np.zeros(4), 0.0)
     sigma0 = np.asarray(cascade.closed_loop.signals.call({"X": X0, "t": 0.0})["input_tvo.sigma"])
     assert np.max(np.abs(sigma0)) < 1e-10, sigma0
@@ -292,8 +322,13 @@ def test_optimal_initial_ub_reaches_the_newton_tolerance() -> None:
 
 def hugging(ur0: float, initial: str, margin: float = 1e-3) -> tuple[fc.Cascade, float, float]:
     """A request ``ur0`` strictly inside the box [0, 1] but closer to a bound than the margin."""
-    layer = fc.InputTVO([Box([0.0], [1.0])], barrier=fc.LogBarrier(1.0, 0.0), gain=10.0,
-                        initial=initial, margin=margin)
+    layer = fc.InputTVO(
+        [Box([0.0], [1.0])],
+        barrier=fc.LogBarrier(1.0, 0.0),
+        gain=10.0,
+        initial=initial,
+        margin=margin,
+    )
     cascade = fc.Cascade(DoubleIntegrator(1), [TimeSignal([ur0], [0.0], [1.0], [0.0]), layer])
     ub0 = cascade.initial_state(np.zeros(2), 0.0)[2]
     sig = cascade.closed_loop.signals.call({"X": [0.0, 0.0, ub0], "t": 0.0})

@@ -37,10 +37,16 @@ def double_integrator() -> dict:
     system = fc.load_system("double_integrator", dims=2)
     reference = fc.SplineReference([0.0, 0.5, 1.0, 1.5], [[0, 0], [0.6, 0.5], [1.2, 0.4], [1.6, 0]])
     wall = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=lambda t: -0.3 + 0.05 * t)
-    limits = fc.load_constraint("box", lower=lambda t: [-3.0 + t, -3.0 + t],
-                                upper=lambda t: [3.0 - t, 3.0 - t])
-    return {"system": system, "cost": fc.Tracking(reference), "out": [wall], "in": [limits],
-            "x0": np.array([0.0, 0.0, 1.0, 0.0])}
+    limits = fc.load_constraint(
+        "box", lower=lambda t: [-3.0 + t, -3.0 + t], upper=lambda t: [3.0 - t, 3.0 - t]
+    )
+    return {
+        "system": system,
+        "cost": fc.Tracking(reference),
+        "out": [wall],
+        "in": [limits],
+        "x0": np.array([0.0, 0.0, 1.0, 0.0]),
+    }
 
 
 def _values(constraint: fc.Constraint, signal: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:
@@ -112,8 +118,9 @@ def test_double_integrator_nodes_and_moving_limits(double_integrator: dict) -> N
 def test_node_only_form_lets_the_held_input_cross_moving_bounds(double_integrator: dict) -> None:
     d = double_integrator
     args = (d["system"], d["cost"], d["out"], d["in"])
-    nodes_only = fc.simulate(NMPC(*args, horizon=15, dt=0.05, weight=10.0,
-                                  hold_constraints="none"), d["x0"], 0.5)
+    nodes_only = fc.simulate(
+        NMPC(*args, horizon=15, dt=0.05, weight=10.0, hold_constraints="none"), d["x0"], 0.5
+    )
     assert nodes_only.meta["max_node_violation"] <= TOL
     # the bounds shrink at 1 m/s^3 while the input is held at them: crossed between samples
     assert 0.0 < nodes_only.input_constraints.max() <= 0.05 + TOL

@@ -69,8 +69,10 @@ class SineReference(fc.Reference):
 
     def __call__(self, t: Any) -> Any:
         return ca.vertcat(
-            *[self.bias[j] + self.amp[j] * ca.sin(self.freq[j] * t + self.phase[j])
-              for j in range(self.dim)]
+            *[
+                self.bias[j] + self.amp[j] * ca.sin(self.freq[j] * t + self.phase[j])
+                for j in range(self.dim)
+            ]
         )
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,12 +114,15 @@ class Problem:
         self.y = draw(vec, label="y")
         self.ydot = draw(vec, label="ydot")
         self.ref = SineReference(
-            draw(vec), draw(vec), draw(st.lists(st.floats(0.2, 3.0), min_size=m, max_size=m)
-                                       .map(np.array)), draw(vec),
+            draw(vec),
+            draw(vec),
+            draw(st.lists(st.floats(0.2, 3.0), min_size=m, max_size=m).map(np.array)),
+            draw(vec),
         )
         lower = draw(st.lists(st.floats(-0.5, 0.5), min_size=m * m, max_size=m * m))
-        L = np.tril(np.reshape(lower, (m, m)), -1) + np.diag(draw(
-            st.lists(st.floats(0.5, 2.0), min_size=m, max_size=m)))
+        L = np.tril(np.reshape(lower, (m, m)), -1) + np.diag(
+            draw(st.lists(st.floats(0.5, 2.0), min_size=m, max_size=m))
+        )
         self.W = L @ L.T
         self.c0 = draw(st.floats(0.5, 20.0), label="c0")
         self.alpha = draw(st.floats(0.0, 1.0), label="rate")
@@ -143,8 +148,10 @@ class Problem:
 
     def layer(self, **kwargs: Any) -> fc.OutputTVO:
         return fc.OutputTVO(
-            fc.Tracking(self.ref, weight=self.W), self.constraints(),
-            barrier=fc.LogBarrier(c0=self.c0, rate=self.alpha), **kwargs,
+            fc.Tracking(self.ref, weight=self.W),
+            self.constraints(),
+            barrier=fc.LogBarrier(c0=self.c0, rate=self.alpha),
+            **kwargs,
         )
 
     def ingredients(self) -> dict[str, Any]:
@@ -165,8 +172,9 @@ class Problem:
             H += q * aa / s**2
             gt += q1 * a / s - q * a * st_ / s**2
             Ht += q1 * aa / s**2 - 2 * q * aa * st_ / s**3
-            gtt += (q2 * a / s - 2 * q1 * a * st_ / s**2
-                    + q * (-a * stt / s**2 + 2 * a * st_**2 / s**3))
+            gtt += (
+                q2 * a / s - 2 * q1 * a * st_ / s**2 + q * (-a * stt / s**2 + 2 * a * st_**2 / s**3)
+            )
             D3 += 2 * q * a * (a @ u) ** 2 / s**3
         for center, radius in self.balls:
             d = y - center
@@ -178,8 +186,9 @@ class Problem:
             gt += q1 * 2 * d / s
             gtt += q2 * 2 * d / s
             Ht += q1 * hess
-            D3 += q * (8 * u * (d @ u) / s**2 + 4 * d * (u @ u) / s**2
-                       + 16 * d * (d @ u) ** 2 / s**3)
+            D3 += q * (
+                8 * u * (d @ u) / s**2 + 4 * d * (u @ u) / s**2 + 16 * d * (d @ u) ** 2 / s**3
+            )
         return {"F": F, "g": g, "H": H, "gt": gt, "Ht": Ht, "gtt": gtt, "D3": D3}
 
 
@@ -230,8 +239,10 @@ def test_k1_law_is_the_prediction_correction_newton_flow(data: Any, m: int) -> N
     assert close(v, want), (v, want)
 
 
-@given(data=st.data(), plant_name=st.sampled_from(["double_integrator_1", "double_integrator_2",
-                                                   "wmr", "chain_2"]))
+@given(
+    data=st.data(),
+    plant_name=st.sampled_from(["double_integrator_1", "double_integrator_2", "wmr", "chain_2"]),
+)
 def test_k2_law_matches_the_closed_form(data: Any, plant_name: str) -> None:
     plant = {
         "double_integrator_1": lambda: DoubleIntegrator(1),
@@ -317,8 +328,12 @@ def test_law_on_chains_reproduces_the_target_system_in_one_step(k: int, data: An
     poles = data.draw(hurwitz_poles(k), label="poles")
     plant = chain(k, m)
     ref = SineReference(np.zeros(m), np.array([0.5, -0.3]), np.array([1.0, 0.7]), np.zeros(m))
-    layer = fc.OutputTVO(fc.Tracking(ref), [Ball([0.0, 0.0], 3.0)],
-                         barrier=fc.LogBarrier(2.0, 0.3), poles=as_poles(poles))
+    layer = fc.OutputTVO(
+        fc.Tracking(ref),
+        [Ball([0.0, 0.0], 3.0)],
+        barrier=fc.LogBarrier(2.0, 0.3),
+        poles=as_poles(poles),
+    )
     fc.Cascade(plant, [layer])
     law = layer.flat_law(plant)
     z = np.asarray(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=k * m, max_size=k * m)))
@@ -394,8 +409,13 @@ def test_reference_less_smooth_than_the_order_is_refused(
 
 @pytest.mark.parametrize(
     ("plant", "degree"),
-    [(DoubleIntegrator(2), 3), (WheeledMobileRobot(), 3), (chain(3, 2), 5),
-     (PlanarQuadrotor(), 5), (chain(4, 2), 7)],
+    [
+        (DoubleIntegrator(2), 3),
+        (WheeledMobileRobot(), 3),
+        (chain(3, 2), 5),
+        (PlanarQuadrotor(), 5),
+        (chain(4, 2), 7),
+    ],
     ids=["di-cubic", "wmr-cubic", "triple-quintic", "quadrotor-quintic", "quadruple-septic"],
 )
 def test_smooth_enough_reference_is_accepted(plant: Any, degree: int) -> None:
@@ -412,28 +432,40 @@ def test_non_convex_constraint_is_refused(data: Any) -> None:
     with pytest.raises(NonConvexConstraintError, match="not convex"):
         fc.Cascade(DoubleIntegrator(2), [layer])
     # the spot check can be turned off, and a convex keep-in ball passes
-    fc.Cascade(DoubleIntegrator(2), [fc.OutputTVO(fc.Tracking(np.zeros(2)),
-                                                   [KeepOut(center, radius)],
-                                                   check_convexity=False)])
-    fc.Cascade(DoubleIntegrator(2), [fc.OutputTVO(fc.Tracking(np.zeros(2)),
-                                                   [Ball(center, radius)])])
+    fc.Cascade(
+        DoubleIntegrator(2),
+        [fc.OutputTVO(fc.Tracking(np.zeros(2)), [KeepOut(center, radius)], check_convexity=False)],
+    )
+    fc.Cascade(
+        DoubleIntegrator(2), [fc.OutputTVO(fc.Tracking(np.zeros(2)), [Ball(center, radius)])]
+    )
 
 
 @pytest.mark.parametrize(
     ("plant", "degree", "ok"),
-    [(DoubleIntegrator(2), 2, False), (DoubleIntegrator(2), 4, True), (chain(1, 2), 2, False),
-     (chain(1, 2), 4, True),
-     (PlanarQuadrotor(), 4, False), (PlanarQuadrotor(), 6, True), (chain(3, 1), 4, False)],
+    [
+        (DoubleIntegrator(2), 2, False),
+        (DoubleIntegrator(2), 4, True),
+        (chain(1, 2), 2, False),
+        (chain(1, 2), 4, True),
+        (PlanarQuadrotor(), 4, False),
+        (PlanarQuadrotor(), 6, True),
+        (chain(3, 1), 4, False),
+    ],
 )
 def test_relaxed_barrier_of_too_low_degree_is_refused(plant: Any, degree: int, ok: bool) -> None:
     ref = _spline(7, plant.n_inputs)
-    layer = fc.OutputTVO(fc.Tracking(ref), [HalfSpace([1.0] * plant.n_inputs, -10.0)],
-                         barrier=fc.RelaxedLogBarrier(c0=5.0, delta=0.1, degree=degree))
+    layer = fc.OutputTVO(
+        fc.Tracking(ref),
+        [HalfSpace([1.0] * plant.n_inputs, -10.0)],
+        barrier=fc.RelaxedLogBarrier(c0=5.0, delta=0.1, degree=degree),
+    )
     if ok:
         fc.Cascade(plant, [layer])
     else:
-        with pytest.raises(ConfigurationError,
-                           match=rf"degree={degree}.*needs degree >= {plant.order + 2}"):
+        with pytest.raises(
+            ConfigurationError, match=rf"degree={degree}.*needs degree >= {plant.order + 2}"
+        ):
             fc.Cascade(plant, [layer])
 
 

@@ -148,7 +148,8 @@ def relaxed_rk4() -> fc.Result:
 @pytest.mark.parametrize("dt", [0.02, 0.03, 0.05])
 def test_exact_barrier_loses_feasibility_under_coarse_rk4(dt: float) -> None:
     with pytest.raises((ConstraintViolation, IntegrationError)) as info:
-        fc.simulate(paper_cascade(relaxed=False), X0, T_FINAL, method="rk4", dt=dt)
+        t_final = dt * round(T_FINAL / dt)  # on the step grid (5.01 s for 30 ms)
+        fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=dt)
     err = info.value
     assert err.time is not None and 3.0 < err.time < T_FINAL
     assert isinstance(err.partial, fc.Result) and err.partial.times[-1] <= err.time + 1e-12
@@ -193,3 +194,40 @@ def test_relaxed_rk4_run_agrees_with_a_fine_step(relaxed_rk4: fc.Result) -> None
     assert np.max(np.linalg.norm(coarse_y - fine_y, axis=1)) < 1e-3
     assert relaxed_rk4.rmse() == pytest.approx(fine.rmse(), abs=2e-3)
     assert fine.max_violation() == pytest.approx(relaxed_rk4.max_violation(), abs=2e-3)
+
+
+# ----------------------------------------------------------------------------- tolerance
+
+
+def _far_request(tolerance: float | None) -> fc.Cascade:
+    """The output layer asks for ~80 against a box of +-1; a weak relaxed barrier lets it pass."""
+    barrier = fc.RelaxedLogBarrier(1e4, 0.0, delta=0.1, degree=4, tolerance=tolerance)
+    return fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(fc.Tracking(np.array([5.0])), poles=[-4.0, -4.0]),
+            fc.InputTVO([Box([-1.0], [1.0])], barrier=barrier, gain=20.0),
+        ],
+    )
+
+
+def test_relaxed_barrier_raises_past_its_tolerance() -> None:
+    assert fc.RelaxedLogBarrier(1.0, delta=0.1).tolerance == pytest.approx(1.0)  # 10 delta
+    with pytest.raises(
+        ConstraintViolation,
+        match=r"relaxed input constraint Box.upper\[0\] of input_tvo = 1\.\d+ at t = 0\.\d+ s is "
+        r"past the relaxed barrier's tolerance 1: not a slight violation",
+    ) as caught:
+        fc.simulate(_far_request(None), np.zeros(2), 2.0, rtol=1e-8, atol=1e-10)
+    partial = caught.value.partial
+    assert partial.input_constraints[-1, 1] >= 1.0 > partial.input_constraints[-2, 1]
+
+
+def test_relaxed_barrier_with_infinite_tolerance_reports_instead() -> None:
+    result = fc.simulate(_far_request(float("inf")), np.zeros(2), 2.0, rtol=1e-8, atol=1e-10)
+    assert result.max_violation() > 1.0  # far outside, returned, and reported
+
+
+def test_relaxed_barrier_refuses_negative_tolerance() -> None:
+    with pytest.raises(ConfigurationError, match=r"tolerance must be >= 0, got -1"):
+        fc.RelaxedLogBarrier(1.0, delta=0.1, tolerance=-1.0)

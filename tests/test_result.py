@@ -33,27 +33,59 @@ def results(draw: Any, n_max: int = 40) -> fc.Result:
         elements = finite | st.just(np.nan) if nan else finite
         return draw(hnp.arrays(np.float64, shape, elements=elements))
 
-    times = np.cumsum(np.r_[0.0, draw(hnp.arrays(np.float64, n - 1,
-                                                 elements=st.floats(1e-3, 1.0)))])
+    times = np.cumsum(
+        np.r_[0.0, draw(hnp.arrays(np.float64, n - 1, elements=st.floats(1e-3, 1.0)))]
+    )
     return fc.Result(
-        times=times, states=arr(n, 2 * m), controller_states=arr(n, m), y=arr(n, m),
-        reference=arr(n, m), u=arr(n, m), u_nominal=arr(n, m, nan=True),
-        output_constraints=arr(n, p), input_constraints=arr(n, q), c_output=arr(n),
-        c_input=arr(n, nan=True), eta=arr(n, 2 * m), sigma=arr(n, m),
-        input_lower=arr(n, m, nan=True), input_upper=arr(n, m, nan=True),
-        output_labels=[f"out{i}" for i in range(p)], input_labels=[f"in{i}" for i in range(q)],
+        times=times,
+        states=arr(n, 2 * m),
+        controller_states=arr(n, m),
+        y=arr(n, m),
+        reference=arr(n, m),
+        u=arr(n, m),
+        u_nominal=arr(n, m, nan=True),
+        output_constraints=arr(n, p),
+        input_constraints=arr(n, q),
+        c_output=arr(n),
+        c_input=arr(n, nan=True),
+        eta=arr(n, 2 * m),
+        sigma=arr(n, m),
+        input_lower=arr(n, m, nan=True),
+        input_upper=arr(n, m, nan=True),
+        output_labels=[f"out{i}" for i in range(p)],
+        input_labels=[f"in{i}" for i in range(q)],
         state_labels=[f"x{i}" for i in range(2 * m)] + [f"ub{i}" for i in range(m)],
         input_names=[f"u{i}" for i in range(m)],
-        meta=draw(st.fixed_dictionaries({
-            "system": st.text(max_size=10), "method": st.sampled_from(["cvodes", "rk4"]),
-            "dt": st.floats(1e-4, 1e-1), "wall_s": st.floats(0, 100), "jit": st.booleans(),
-            "note": st.one_of(st.none(), st.integers(-10, 10), st.lists(finite, max_size=3)),
-        })),
-        constraint_field=draw(st.one_of(st.just({}), st.builds(
-            lambda xs, ys, ts: {"xs": xs, "ys": ys, "times": ts,
-                                "values": np.zeros((ts.size, 1, ys.size, xs.size))},
-            hnp.arrays(np.float64, 4, elements=finite), hnp.arrays(np.float64, 3, elements=finite),
-            hnp.arrays(np.float64, 2, elements=finite)))),
+        meta=draw(
+            st.fixed_dictionaries(
+                {
+                    "system": st.text(max_size=10),
+                    "method": st.sampled_from(["cvodes", "rk4"]),
+                    "dt": st.floats(1e-4, 1e-1),
+                    "wall_s": st.floats(0, 100),
+                    "jit": st.booleans(),
+                    "note": st.one_of(
+                        st.none(), st.integers(-10, 10), st.lists(finite, max_size=3)
+                    ),
+                }
+            )
+        ),
+        constraint_field=draw(
+            st.one_of(
+                st.just({}),
+                st.builds(
+                    lambda xs, ys, ts: {
+                        "xs": xs,
+                        "ys": ys,
+                        "times": ts,
+                        "values": np.zeros((ts.size, 1, ys.size, xs.size)),
+                    },
+                    hnp.arrays(np.float64, 4, elements=finite),
+                    hnp.arrays(np.float64, 3, elements=finite),
+                    hnp.arrays(np.float64, 2, elements=finite),
+                ),
+            )
+        ),
     )
 
 
@@ -89,8 +121,9 @@ def test_max_violation_is_the_largest_constraint_value(result: fc.Result) -> Non
 
 
 def test_metrics_without_reference_or_constraints() -> None:
-    result = fc.simulate(fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]),
-                         [0.0, 0.0], 0.2)
+    result = fc.simulate(
+        fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]), [0.0, 0.0], 0.2
+    )
     assert result.max_violation() == -np.inf
     assert result.rmse() == pytest.approx(np.sqrt(np.mean((result.y[:, 0] - 0.5) ** 2)), rel=1e-12)
     result.reference = np.full_like(result.reference, np.nan)
@@ -120,8 +153,9 @@ def test_save_load_round_trips_exactly(tmp_path_factory: Any, result: fc.Result)
 
 
 def test_save_adds_the_suffix_and_creates_folders(tmp_path: Path) -> None:
-    result = fc.simulate(fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]),
-                         [0.0, 0.0], 0.1)
+    result = fc.simulate(
+        fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]), [0.0, 0.0], 0.1
+    )
     path = result.save(tmp_path / "deep" / "er" / "run")
     assert path == tmp_path / "deep" / "er" / "run.npz" and path.exists()
     assert_same(fc.Result.load(path), result)
@@ -130,16 +164,24 @@ def test_save_adds_the_suffix_and_creates_folders(tmp_path: Path) -> None:
 @pytest.mark.parametrize("plant", ["double_integrator", "wmr"])
 def test_a_simulated_run_round_trips_exactly(tmp_path: Path, plant: str) -> None:
     if plant == "wmr":
-        cascade = fc.Cascade(WheeledMobileRobot(), [
-            fc.OutputTVO(fc.Tracking([2.0, 1.0]), [HalfSpace([1.0, 2.0], lambda t: 0.2 * t - 5.0)]),
-            fc.InputTVO([Box([-3.0, -3.0], [3.0, 3.0])], gain=20.0),
-        ])
+        cascade = fc.Cascade(
+            WheeledMobileRobot(),
+            [
+                fc.OutputTVO(
+                    fc.Tracking([2.0, 1.0]), [HalfSpace([1.0, 2.0], lambda t: 0.2 * t - 5.0)]
+                ),
+                fc.InputTVO([Box([-3.0, -3.0], [3.0, 3.0])], gain=20.0),
+            ],
+        )
         x0 = [0.0, 0.0, 0.3, 1.0]
     else:
-        cascade = fc.Cascade(DoubleIntegrator(2), [
-            fc.OutputTVO(fc.Tracking([1.0, -1.0]), [HalfSpace([0.0, 1.0], -1.0)]),
-            fc.InputTVO([Box([-5.0, -5.0], [5.0, 5.0])], gain=20.0),
-        ])
+        cascade = fc.Cascade(
+            DoubleIntegrator(2),
+            [
+                fc.OutputTVO(fc.Tracking([1.0, -1.0]), [HalfSpace([0.0, 1.0], -1.0)]),
+                fc.InputTVO([Box([-5.0, -5.0], [5.0, 5.0])], gain=20.0),
+            ],
+        )
         x0 = [0.0, 0.0, 0.0, 0.0]
     result = fc.simulate(cascade, x0, 0.3)
     assert result.field()  # 2-D flat output with a constraint: the field is saved too
@@ -152,8 +194,9 @@ def test_a_simulated_run_round_trips_exactly(tmp_path: Path, plant: str) -> None
 
 def test_save_is_atomic_when_writing_fails(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A failed write leaves the previous file intact and no temporary file behind."""
-    result = fc.simulate(fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]),
-                         [0.0, 0.0], 0.1)
+    result = fc.simulate(
+        fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]), [0.0, 0.0], 0.1
+    )
     path = result.save(tmp_path / "run.npz")
     before = path.read_bytes()
 
@@ -172,8 +215,9 @@ def test_save_is_atomic_when_writing_fails(tmp_path: Path, monkeypatch: pytest.M
 
 
 def test_overwrite_replaces_the_file(tmp_path: Path) -> None:
-    result = fc.simulate(fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]),
-                         [0.0, 0.0], 0.1)
+    result = fc.simulate(
+        fc.Cascade(DoubleIntegrator(1), [fc.OutputTVO(fc.Tracking([0.5]))]), [0.0, 0.0], 0.1
+    )
     path = result.save(tmp_path / "run.npz")
     result.truncated(5).save(path)
     loaded = fc.Result.load(path)

@@ -33,11 +33,18 @@ from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobo
 
 def di_cascade(wall: float = 5.0, a_max: float = 10.0, target: float = 0.0) -> fc.Cascade:
     """One-axis double integrator below a wall ``p < wall`` with ``|a| < a_max``."""
-    return fc.Cascade(DoubleIntegrator(1), [
-        fc.OutputTVO(fc.Tracking([target]), [HalfSpace([1.0], -wall)], poles=[-2.0, -2.0],
-                     barrier=fc.LogBarrier(5.0, 0.3)),
-        fc.InputTVO([Box([-a_max], [a_max])], barrier=fc.LogBarrier(20.0, 0.3), gain=20.0),
-    ])
+    return fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(
+                fc.Tracking([target]),
+                [HalfSpace([1.0], -wall)],
+                poles=[-2.0, -2.0],
+                barrier=fc.LogBarrier(5.0, 0.3),
+            ),
+            fc.InputTVO([Box([-a_max], [a_max])], barrier=fc.LogBarrier(20.0, 0.3), gain=20.0),
+        ],
+    )
 
 
 # ----------------------------------------------------------------------------- before integrating
@@ -86,8 +93,9 @@ def test_non_finite_initial_state_is_refused(i: int, bad: float) -> None:
     x0[i] = bad
     names = ("p0", "p1", "v0", "v1")
     with pytest.raises(ConfigurationError, match=rf"not finite in \['{names[i]}'\]"):
-        fc.simulate(fc.Cascade(DoubleIntegrator(2), [fc.OutputTVO(fc.Tracking([0.0, 0.0]))]),
-                    x0, 0.5)
+        fc.simulate(
+            fc.Cascade(DoubleIntegrator(2), [fc.OutputTVO(fc.Tracking([0.0, 0.0]))]), x0, 0.5
+        )
 
 
 @given(n=st.integers(0, 9).filter(lambda n: n != 4))
@@ -124,6 +132,21 @@ def test_bad_options_are_refused() -> None:
         fc.simulate(cascade, [0.0, 0.0], float("nan"))
     with pytest.raises(ConfigurationError, match="neither a Cascade nor a baseline"):
         fc.simulate(object(), [0.0, 0.0], 1.0)
+
+
+@pytest.mark.parametrize("method", ["cvodes", "rk4"])
+def test_t_final_off_the_output_grid_is_refused_not_rounded(method: str) -> None:
+    cascade = di_cascade()
+    with pytest.raises(
+        ConfigurationError,
+        match=r"simulate: t_final = 1.0004 s is not on the output grid t0 \+ k dt \(t0 = 0 s, "
+        r"dt = 0.001 s\): the run would end at 1 s instead",
+    ):
+        fc.simulate(cascade, [0.0, 0.0], 1.0004, method=method, dt=1e-3)
+    with pytest.raises(ConfigurationError, match=r"t_final = 0.0004 s is not on the output grid"):
+        fc.simulate(cascade, [0.0, 0.0], 0.0004, method=method, dt=1e-3)
+    result = fc.simulate(cascade, [0.0, 0.0], 0.3, t0=0.1, method=method, dt=1e-3)
+    assert result.times[0] == 0.1 and result.times[-1] == pytest.approx(0.3, abs=1e-12)
 
 
 # ----------------------------------------------------------------------------- during a run
@@ -179,10 +202,13 @@ def test_a_wall_faster_than_the_robot_is_a_constraint_violation(data: Any, metho
     speed = data.draw(st.floats(1.0, 3.0), label="wall speed")
     gap = data.draw(st.floats(0.2, 1.0), label="gap")
     wall = HalfSpace([0.0, -1.0], lambda t: -gap + speed * t)  # y1 > -gap + speed t
-    cascade = fc.Cascade(DoubleIntegrator(2), [
-        fc.OutputTVO(fc.Tracking([0.0, 0.0]), [wall], poles=[-2.0, -2.0]),
-        fc.InputTVO([Box([-0.5, -0.5], [0.5, 0.5])], gain=20.0),
-    ])
+    cascade = fc.Cascade(
+        DoubleIntegrator(2),
+        [
+            fc.OutputTVO(fc.Tracking([0.0, 0.0]), [wall], poles=[-2.0, -2.0]),
+            fc.InputTVO([Box([-0.5, -0.5], [0.5, 0.5])], gain=20.0),
+        ],
+    )
     with pytest.raises(ConstraintViolation) as info:
         fc.simulate(cascade, [0.0, 0.0, 0.0, 0.0], 4.0, method=method)
     exc = info.value
@@ -283,5 +309,8 @@ def test_a_cascade_without_an_output_layer_runs_with_nan_nominal() -> None:
     result = fc.simulate(cascade, [0.0, 0.0], 0.5, rtol=1e-10, atol=1e-12)
     assert np.all(np.isnan(result.u_nominal)) and result.eta.shape == (result.times.size, 0)
     # the plant integrates ub; ub -> 1 (the request) from ub(0) = barrier optimum
-    assert np.allclose(result.states[:, 1], np.r_[0.0, np.cumsum(
-        0.5 * (result.u[1:, 0] + result.u[:-1, 0]) * np.diff(result.times))], atol=1e-6)
+    assert np.allclose(
+        result.states[:, 1],
+        np.r_[0.0, np.cumsum(0.5 * (result.u[1:, 0] + result.u[:-1, 0]) * np.diff(result.times))],
+        atol=1e-6,
+    )

@@ -32,7 +32,7 @@ from ..errors import ConfigurationError, IntegrationError
 from ..fields import ConstraintField
 from ..jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..jit import compiling
-from ..result import Result
+from ..result import Result, grid_steps
 from ..system import FlatSystem
 from ..timevarying import TimeVarying
 
@@ -569,7 +569,7 @@ class NMPC:
         if not (np.isfinite(h) and h > 0):
             raise ConfigurationError(f"NMPC.simulate: dt must be positive, got {dt}")
         x = self.system.check_state(x0, t0, "initial state")
-        n_out = round((t_final - t0) / h)
+        n_out = grid_steps(t0, t_final, h, "NMPC.simulate")
         times = t0 + h * np.arange(n_out + 1)
         n_samples = int(np.ceil((times[-1] - t0) / self.dt - 1e-9))
         states = np.empty((n_out + 1, n))

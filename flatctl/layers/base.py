@@ -40,6 +40,9 @@ class Guard:
         What a violation means: a constraint lost, or a singular region reached.
     relaxed : bool
         True for a relaxed barrier: a slight violation is reported, not raised.
+    tolerance : float
+        For a relaxed guard, the largest value accepted (units of ``expr``; ``inf`` for no
+        limit); past it the run raises. A strict guard ignores it (its limit is 0, exclusive).
     """
 
     name: str
@@ -47,6 +50,7 @@ class Guard:
     expr: Any
     kind: str = "output"
     relaxed: bool = False
+    tolerance: float = 0.0
 
 
 @dataclass

@@ -135,7 +135,14 @@ class InputTVO(Layer):
         ctx.monitors[f"{self.name}.requested"] = inputs["u"]
         if values.numel():
             ctx.guards.append(
-                Guard(self.name, self.constraint_labels(), values, "input", self.barrier.relaxed)
+                Guard(
+                    self.name,
+                    self.constraint_labels(),
+                    values,
+                    "input",
+                    self.barrier.relaxed,
+                    getattr(self.barrier, "tolerance", 0.0),
+                )
             )
         limits = [(c.state_limits(x, t), c.state_limit_labels()) for c in self.constraints]
         limits = [(v, labels) for v, labels in limits if v is not None and v.numel()]

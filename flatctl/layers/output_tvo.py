@@ -175,7 +175,14 @@ class OutputTVO(Layer):
             ctx.monitors[f"{self.name}.reference"] = self.cost.reference(t)
         if values.numel():
             ctx.guards.append(
-                Guard(self.name, self.constraint_labels(), values, "output", self.barrier.relaxed)
+                Guard(
+                    self.name,
+                    self.constraint_labels(),
+                    values,
+                    "output",
+                    self.barrier.relaxed,
+                    getattr(self.barrier, "tolerance", 0.0),
+                )
             )
         ctx.info.setdefault("output_layers", []).append(self)
         ctx.info.setdefault("nominal", u)

@@ -46,9 +46,7 @@ def _speed(a: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:
     lam, a0, s = 5.0, a[0], x[3]
     s_max, s_max_dot = 1.2 + 0.1 * np.sin(t), 0.1 * np.cos(t)
     s_min, s_min_dot = 0.2 + 0.05 * t, 0.05
-    return np.array(
-        [a0 - s_max_dot - lam * (s_max - s), -a0 + s_min_dot - lam * (s - s_min)]
-    )
+    return np.array([a0 - s_max_dot - lam * (s_max - s), -a0 + s_min_dot - lam * (s - s_min)])
 
 
 def _thrust(u: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:
@@ -137,9 +135,7 @@ CASES = [
     Case(
         "norm_bound_time_varying",
         lambda: NormBound(lambda t: 1.0 + 0.1 * t, center=[0.5, -0.5]),
-        lambda s, t, x: np.array(
-            [np.sum((s - np.array([0.5, -0.5])) ** 2) - (1.0 + 0.1 * t) ** 2]
-        ),
+        lambda s, t, x: np.array([np.sum((s - np.array([0.5, -0.5])) ** 2) - (1.0 + 0.1 * t) ** 2]),
         2,
     ),
     Case(
@@ -187,8 +183,11 @@ def _symbolic(constraint: Constraint, case: Case, sym: Any = ca.SX) -> ca.Functi
     s, t, x = sym.sym("s", case.dim), sym.sym("t"), sym.sym("x", case.n_states)
     values = constraint(s, t, x)
     return ca.Function(
-        "f", [s, t, x], [values, ca.jacobian(values, s), ca.jacobian(values, t)],
-        ["s", "t", "x"], ["f", "df_ds", "df_dt"],
+        "f",
+        [s, t, x],
+        [values, ca.jacobian(values, s), ca.jacobian(values, t)],
+        ["s", "t", "x"],
+        ["f", "df_ds", "df_dt"],
     )
 
 
@@ -312,7 +311,10 @@ def test_keep_out_ball_subclass_is_refused() -> None:
 
 def test_box_labels() -> None:
     assert Box([-1, -2], [1, 2]).labels() == (
-        "Box.lower[0]", "Box.lower[1]", "Box.upper[0]", "Box.upper[1]",
+        "Box.lower[0]",
+        "Box.lower[1]",
+        "Box.upper[0]",
+        "Box.upper[1]",
     )
 
 
@@ -335,9 +337,7 @@ def test_box_crossed_constant_bounds() -> None:
 def test_box_crossed_time_varying_bounds() -> None:
     box = Box(lambda t: [-1.0, -1.0 + (2.0 / 3.01) * t], [1.0, 1.0])
     box.validate(3.0)
-    with pytest.raises(
-        ConfigurationError, match=r"crossed bounds in component 1 at t = 3.025 s"
-    ):
+    with pytest.raises(ConfigurationError, match=r"crossed bounds in component 1 at t = 3.025 s"):
         box.validate(5.0, n=201)
     with pytest.raises(ConfigurationError, match="crossed bounds in component 1 at t = 4 s"):
         box.check_bounds([0.0, 1.0, 4.0, 5.0])
@@ -443,7 +443,10 @@ def test_validate_radius_of_callable() -> None:
     Ball([0.0, 0.0], lambda t: 2.0 - t).validate(1.5)
     with pytest.raises(ConfigurationError, match=r"radius must be positive.*t = 2 s"):
         Ball([0.0, 0.0], lambda t: 2.0 - t).validate(4.0, n=5)
-    with pytest.raises(ConfigurationError, match=r"radius must be positive; at t = 2 s"):
+    with pytest.raises(
+        ConfigurationError,
+        match=r"NormBound: radius must be positive and the centre finite; at t = 2 s",
+    ):
         NormBound(lambda t: 2.0 - t).validate(4.0, n=5)
 
 

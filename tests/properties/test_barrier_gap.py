@@ -15,7 +15,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flatctl.barrier import LogBarrier
+from flatctl.barrier import LogBarrier, ScheduledLogBarrier
 from flatctl.constraint import Constraint
 from flatctl.constraints import Ball, HalfSpace
 from flatctl.cost import Tracking
@@ -23,7 +23,10 @@ from flatctl.cost import Tracking
 # bound_relax_factor 0: ipopt otherwise relaxes `g <= 0` to `g <= 1e-8`, which on a small ball
 # lowers f0(y*) by more than the bound's slack
 IPOPT = {
-    "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12,
+    "ipopt.print_level": 0,
+    "print_time": False,
+    "ipopt.sb": "yes",
+    "ipopt.tol": 1e-12,
     "ipopt.bound_relax_factor": 0.0,
 }
 TOL = 1e-6  # solver accuracy on f0
@@ -57,7 +60,15 @@ def problems(draw: st.DrawFn) -> Problem:
         center = feasible + 0.5 * draw(vector)
         radius = float(np.linalg.norm(feasible - center)) + draw(margins)
         constraints.append(Ball(center, radius))
-    barrier = LogBarrier(c0=draw(st.floats(0.5, 1000.0)), rate=draw(st.floats(0.0, 1.0)))
+    if draw(st.booleans()):
+        barrier = LogBarrier(c0=draw(st.floats(0.5, 1000.0)), rate=draw(st.floats(0.0, 1.0)))
+    else:  # any positive schedule c(t): the bound is n_f / c(t) at the current time
+        low, swing, freq = (
+            draw(st.floats(0.5, 100.0)),
+            draw(st.floats(0.0, 500.0)),
+            draw(st.floats(0.1, 5.0)),
+        )
+        barrier = ScheduledLogBarrier(lambda t: low + swing * (1 + ca.sin(freq * t)))
     return Problem(
         cost=Tracking(target, weight=weight),
         constraints=constraints,
@@ -84,19 +95,22 @@ def _solve(problem: Problem) -> tuple[float, float, np.ndarray, float]:
     slack = ca.SX.sym("s", n_f)
     surrogate = f0 + problem.barrier(-slack, t)
     barrier = ca.nlpsol(
-        "barrier", "ipopt",
+        "barrier",
+        "ipopt",
         {"x": ca.vertcat(y, slack), "f": surrogate, "g": values + slack},
         IPOPT,
     )
     g_start = np.asarray(ca.Function("g", [y], [values])(problem.feasible)).reshape(-1)
     hat = barrier(
-        x0=np.r_[problem.feasible, -g_start], lbx=np.r_[np.full(problem.dim, -np.inf),
-        np.zeros(n_f)], lbg=0, ubg=0,
+        x0=np.r_[problem.feasible, -g_start],
+        lbx=np.r_[np.full(problem.dim, -np.inf), np.zeros(n_f)],
+        lbg=0,
+        ubg=0,
     )
     assert barrier.stats()["success"], barrier.stats()["return_status"]
     y_hat = hat["x"][: problem.dim]
     g_hat = np.asarray(ca.Function("g", [y], [values])(y_hat), dtype=float).reshape(-1)
-    c = float(problem.barrier.penalty(t))
+    c = float(ca.DM(problem.barrier.penalty(t)))
     return float(f0_fn(y_hat)), float(f0_fn(star["x"])), g_hat, c
 
 

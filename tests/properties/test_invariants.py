@@ -79,8 +79,16 @@ def plant(name: str) -> FlatSystem:
     }[name]()
 
 
-PLANTS = ["chain1x2", "double_integrator_1", "double_integrator_2", "wmr", "chain3x1",
-          "chain3x2", "chain4x2", "planar_quadrotor"]
+PLANTS = [
+    "chain1x2",
+    "double_integrator_1",
+    "double_integrator_2",
+    "wmr",
+    "chain3x1",
+    "chain3x2",
+    "chain4x2",
+    "planar_quadrotor",
+]
 
 
 def flag(ref: fc.Reference, t: float, k: int) -> np.ndarray:
@@ -142,8 +150,9 @@ class Scenario:
         offset[0] += 0.05 * np.sign(offset[0]) if offset[0] else 0.05  # eta(0) != 0
         z0[:m] += offset
         if not isinstance(system, (WheeledMobileRobot, PlanarQuadrotor)) and k > 1:
-            z0[m:] += 0.2 * np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=(k - 1) * m,
-                                                   max_size=(k - 1) * m)))
+            z0[m:] += 0.2 * np.array(
+                draw(st.lists(st.floats(-1.0, 1.0), min_size=(k - 1) * m, max_size=(k - 1) * m))
+            )
         self.x0 = np.asarray(system.state_from_flat(z0), float).reshape(-1)
         self.y0 = z0[:m]
         # constraints at a margin from the start and from every sample of the reference
@@ -163,12 +172,14 @@ class Scenario:
             radius = np.max(np.linalg.norm(samples - center, axis=1)) + draw(st.floats(0.3, 2.0))
             self.constraints.append(Ball(center, radius))
         self.poles = draw(hurwitz_poles(k), label="poles")
-        self.barrier = fc.LogBarrier(draw(st.floats(1.0, 10.0), label="c0"),
-                                     draw(st.floats(0.0, 0.5), label="rate"))
+        self.barrier = fc.LogBarrier(
+            draw(st.floats(1.0, 10.0), label="c0"), draw(st.floats(0.0, 0.5), label="rate")
+        )
 
     def output_layer(self) -> fc.OutputTVO:
-        return fc.OutputTVO(fc.Tracking(self.ref), self.constraints, barrier=self.barrier,
-                            poles=self.poles)
+        return fc.OutputTVO(
+            fc.Tracking(self.ref), self.constraints, barrier=self.barrier, poles=self.poles
+        )
 
 
 def nominal_at_start(scenario: Scenario) -> np.ndarray:
@@ -224,8 +235,9 @@ def sigma_excess(result: fc.Result, b: float) -> float:
     m = result.u.shape[1]
     s_minus, s_plus = -result.input_constraints[:, :m], -result.input_constraints[:, m:]
     lam = 2.0 + (1.0 / result.c_input[:, None]) * (1.0 / s_minus**2 + 1.0 / s_plus**2)
-    allowed = (1e-6 * np.abs(result.sigma[0]).max()
-               + 1e-8 * (lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(result.u_nominal))))
+    allowed = 1e-6 * np.abs(result.sigma[0]).max() + 1e-8 * (
+        lam * (1.0 + np.abs(result.u)) + 2.0 * (1.0 + np.abs(result.u_nominal))
+    )
     err = np.abs(result.sigma - np.exp(-b * result.times)[:, None] * result.sigma[0])
     return float(np.max(err - allowed))
 
@@ -240,14 +252,22 @@ def test_b_sigma_decays_exponentially(name: str, data: Any) -> None:
     m = system.n_inputs
     scale = 1.0 + nominal_peak(scenario)  # wide enough that ub rarely saturates
     below = np.array(data.draw(st.lists(st.floats(2.0, 5.0), min_size=m, max_size=m))) * scale
-    ratio = np.array(data.draw(st.lists(st.sampled_from([0.5, 0.7, 1.5, 2.0]), min_size=m,
-                                        max_size=m), label="asymmetry"))
+    ratio = np.array(
+        data.draw(
+            st.lists(st.sampled_from([0.5, 0.7, 1.5, 2.0]), min_size=m, max_size=m),
+            label="asymmetry",
+        )
+    )
     # the barrier's bias ub* - ur ~ 1/(c_u width) must stay small for the plant (the quadrotor's
     # torque acts on J = 0.01 kg m^2): a weak barrier on a narrow box would flip it
     c_u0 = data.draw(st.floats(10.0, 100.0), label="c_u0")
     b = data.draw(st.floats(5.0, 40.0), label="gain")
-    layer = fc.InputTVO([Box(ur0 - below, ur0 + ratio * below)], initial="projected", gain=b,
-                        barrier=fc.LogBarrier(c_u0, data.draw(st.floats(0.0, 1.0), label="rate")))
+    layer = fc.InputTVO(
+        [Box(ur0 - below, ur0 + ratio * below)],
+        initial="projected",
+        gain=b,
+        barrier=fc.LogBarrier(c_u0, data.draw(st.floats(0.0, 1.0), label="rate")),
+    )
     cascade = fc.Cascade(system, [scenario.output_layer(), layer])
     result = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
     sigma0 = result.sigma[0]
@@ -269,10 +289,15 @@ def test_b_sigma_decays_from_a_saturated_start(data: Any) -> None:
     width = np.array(data.draw(st.lists(st.floats(1.0, 5.0), min_size=2, max_size=2)))
     hi = ur0 - gap  # ur(0) above the box in both channels
     b = data.draw(st.floats(5.0, 40.0), label="gain")
-    layer = fc.InputTVO([Box(hi - width, hi)], initial="projected", gain=b,
-                        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.3))
-    result = fc.simulate(fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0,
-                         scenario.t_final, **TOL)
+    layer = fc.InputTVO(
+        [Box(hi - width, hi)],
+        initial="projected",
+        gain=b,
+        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.3),
+    )
+    result = fc.simulate(
+        fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0, scenario.t_final, **TOL
+    )
     sigma0 = result.sigma[0]
     assert np.all(sigma0 > 0.1)  # ub(0) at the upper margin, below ur(0)
     assert sigma_excess(result, b) <= 0, (sigma_excess(result, b), sigma0)
@@ -282,29 +307,40 @@ def test_b_sigma_decays_from_a_saturated_start(data: Any) -> None:
 # ----------------------------------------------------------------------------- (c)
 
 
-@given(data=st.data(), name=st.sampled_from(["double_integrator_2", "wmr"]),
-       method=st.sampled_from(["cvodes", "rk4"]))
+@given(
+    data=st.data(),
+    name=st.sampled_from(["double_integrator_2", "wmr"]),
+    method=st.sampled_from(["cvodes", "rk4"]),
+)
 def test_c_runs_without_error_are_strictly_feasible(data: Any, name: str, method: str) -> None:
     system = plant(name)
     scenario = Scenario(data, system, t_final=1.5)
     # tighten: a wall through the start's neighbourhood, moving at random, and a random box
     normal = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
-    normal = normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0.1 else np.array([1, 0.])
+    normal = normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0.1 else np.array([1, 0.0])
     slack = data.draw(st.floats(0.02, 1.0), label="wall slack")
     speed = data.draw(st.floats(-2.0, 2.0), label="wall speed")
     b0 = -normal @ scenario.y0 - slack
     wall = HalfSpace(normal, lambda t: b0 + speed * t)
-    out = fc.OutputTVO(fc.Tracking(scenario.ref), [*scenario.constraints, wall],
-                       barrier=scenario.barrier, poles=scenario.poles)
+    out = fc.OutputTVO(
+        fc.Tracking(scenario.ref),
+        [*scenario.constraints, wall],
+        barrier=scenario.barrier,
+        poles=scenario.poles,
+    )
     ur0 = nominal_at_start(scenario)
     half = np.array(data.draw(st.lists(st.floats(0.2, 20.0), min_size=2, max_size=2)))
     shift = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
     center = ur0 + shift * half
-    inp = fc.InputTVO([Box(center - half, center + half)], gain=data.draw(st.floats(5.0, 40.0)),
-                      barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0)), 0.5))
+    inp = fc.InputTVO(
+        [Box(center - half, center + half)],
+        gain=data.draw(st.floats(5.0, 40.0)),
+        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0)), 0.5),
+    )
     try:
-        result = fc.simulate(fc.Cascade(system, [out, inp]), scenario.x0, scenario.t_final,
-                             method=method)
+        result = fc.simulate(
+            fc.Cascade(system, [out, inp]), scenario.x0, scenario.t_final, method=method
+        )
     except ConstraintViolation as exc:
         kind = "output" if exc.constraint in exc.partial.output_labels else "input"
         event(f"ConstraintViolation ({kind})")
@@ -349,10 +385,15 @@ def test_d_far_bounds_are_transparent(data: Any, name: str) -> None:
     delta[0] = 0.5 if abs(delta[0]) < 0.05 else delta[0]
     b = data.draw(st.floats(10.0, 40.0), label="gain")
     far = 1e3
-    layer = OffsetStart(delta, constraints=[Box([-far] * m, [far] * m)], gain=b,
-                        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.5))
-    result = fc.simulate(fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0,
-                         scenario.t_final, **TOL)
+    layer = OffsetStart(
+        delta,
+        constraints=[Box([-far] * m, [far] * m)],
+        gain=b,
+        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.5),
+    )
+    result = fc.simulate(
+        fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0, scenario.t_final, **TOL
+    )
     gap = np.abs(result.u - result.u_nominal).max(axis=1)
     assert gap[0] == pytest.approx(np.abs(delta).max(), rel=1e-9)
     late = result.times >= 5.0 / b
@@ -388,12 +429,16 @@ def test_e_large_penalty_clips_the_request(data: Any, closed_loop: bool) -> None
     if closed_loop:  # the output layer asks for more than the box allows
         times = np.linspace(0.0, 3.0, 7)
         pts = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7)))
-        upstream: Layer = fc.OutputTVO(fc.Tracking(fc.SplineReference(times, pts, degree=5)),
-                                       poles=[-4.0, -4.0])
+        upstream: Layer = fc.OutputTVO(
+            fc.Tracking(fc.SplineReference(times, pts, degree=5)), poles=[-4.0, -4.0]
+        )
         system, x0 = plant("double_integrator_1"), np.array([pts[0] + 1.0, 0.0])
     else:
-        upstream = TimeSignal((lo + hi) / 2, data.draw(st.floats(1.0, 3.0)) * width,
-                              data.draw(st.floats(1.0, 5.0), label="freq"))
+        upstream = TimeSignal(
+            (lo + hi) / 2,
+            data.draw(st.floats(1.0, 3.0)) * width,
+            data.draw(st.floats(1.0, 5.0), label="freq"),
+        )
         system, x0 = plant("double_integrator_1"), np.zeros(2)
     worst = []
     for c in (c0, 100.0 * c0):
@@ -417,8 +462,10 @@ def test_e_large_penalty_clips_the_request(data: Any, closed_loop: bool) -> None
 # ----------------------------------------------------------------------------- (f)
 
 
-@given(data=st.data(), name=st.sampled_from(["double_integrator_2", "wmr", "chain3x2",
-                                              "planar_quadrotor"]))
+@given(
+    data=st.data(),
+    name=st.sampled_from(["double_integrator_2", "wmr", "chain3x2", "planar_quadrotor"]),
+)
 def test_f_rk4_and_cvodes_agree(data: Any, name: str) -> None:
     """Smooth: the reference is C^(k+1), so the input layer's urdot (it contains r^(k+1)) is
     continuous; with a cubic for k = 2, a fixed RK4 step ending on a knot is off by O(dt)."""
@@ -432,9 +479,11 @@ def test_f_rk4_and_cvodes_agree(data: Any, name: str) -> None:
     a = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
     b = fc.simulate(cascade, scenario.x0, scenario.t_final, method="rk4", dt=1e-3)
     assert a.times.shape == b.times.shape and np.allclose(a.times, b.times, rtol=0, atol=1e-12)
-    for name_, x, y in (("states", a.states, b.states),
-                        ("controller_states", a.controller_states, b.controller_states),
-                        ("u", a.u, b.u)):
+    for name_, x, y in (
+        ("states", a.states, b.states),
+        ("controller_states", a.controller_states, b.controller_states),
+        ("u", a.u, b.u),
+    ):
         scale = 1.0 + np.abs(x).max(axis=0)
         assert np.all(np.abs(x - y) <= 1e-6 * scale), (name_, np.max(np.abs(x - y) / scale))
     assert a.u.shape == (a.times.size, m)

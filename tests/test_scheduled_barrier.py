@@ -1,0 +1,110 @@
+"""A penalty schedule ``c(t)`` of the user's (:class:`flatctl.ScheduledLogBarrier`).
+
+It must be the same law as :class:`flatctl.LogBarrier` when given the same schedule, refuse a
+schedule that is not positive and finite over the run (naming the time and value, before anything
+is integrated), and be reachable from a scenario file as ``c = "..."``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import flatctl as fc
+from flatctl.constraints import Box, HalfSpace
+from flatctl.errors import ConfigurationError, ScenarioError
+from flatctl.scenario import parse_scenario
+from flatctl.systems import DoubleIntegrator
+
+SCENARIO = fc.bundled_scenario("double_integrator").read_text()
+C0 = "c0 = 2.0\nrate = 0.5\n"
+
+TOL = {"rtol": 1e-10, "atol": 1e-12}
+
+
+def _cascade(barrier: fc.LogBarrier) -> fc.Cascade:
+    wall = HalfSpace(normal=[1.0], offset=lambda t: -1.0 - 0.2 * t)  # y <= 1 + 0.2 t
+    return fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(fc.Tracking(np.array([3.0])), [wall], barrier=barrier, poles=[-4, -4]),
+            fc.InputTVO([Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+        ],
+    )
+
+
+@settings(deadline=None, max_examples=5)
+@given(c0=st.floats(0.5, 20.0), rate=st.floats(0.0, 1.5))
+def test_schedule_of_the_exponential_is_the_log_barrier(c0: float, rate: float) -> None:
+    x0 = np.array([0.0, 0.0])
+    plain = fc.simulate(_cascade(fc.LogBarrier(c0, rate)), x0, 2.0, **TOL)
+    scheduled = fc.simulate(
+        _cascade(fc.ScheduledLogBarrier(lambda t: c0 * ca.exp(rate * t))), x0, 2.0, **TOL
+    )
+    np.testing.assert_allclose(scheduled.c_output, plain.c_output, rtol=1e-12)
+    np.testing.assert_allclose(scheduled.states, plain.states, atol=1e-8)
+    np.testing.assert_allclose(scheduled.eta, plain.eta, atol=1e-7)
+
+
+def test_a_rising_schedule_brings_the_output_closer_to_the_wall() -> None:
+    """The barrier's offset from an active wall is ~1/c: raising c late closes it."""
+    x0 = np.array([0.0, 0.0])
+    flat = fc.simulate(_cascade(fc.LogBarrier(5.0)), x0, 4.0, **TOL)
+    rising = fc.simulate(
+        _cascade(fc.ScheduledLogBarrier(lambda t: 5.0 + 195.0 / (1 + ca.exp(-4 * (t - 2.0))))),
+        x0,
+        4.0,
+        **TOL,
+    )
+    early, late = flat.times < 1.0, flat.times > 3.5
+    np.testing.assert_allclose(rising.y[early], flat.y[early], atol=0.05)
+    gap_flat = -flat.output_constraints[late, 0]
+    gap_rising = -rising.output_constraints[late, 0]
+    assert np.all(gap_rising > 0) and np.all(gap_rising < gap_flat / 10)
+
+
+def test_a_schedule_that_turns_negative_is_refused_with_its_time() -> None:
+    barrier = fc.ScheduledLogBarrier(lambda t: 20.0 - 10.0 * t, label="20 - 10 t")
+    with pytest.raises(
+        ConfigurationError,
+        match=r"ScheduledLogBarrier 20 - 10 t: c\(t\) must stay positive and finite, got "
+        r"-0.01 at t = 2.001 s",
+    ):
+        fc.simulate(_cascade(barrier), np.zeros(2), 3.0)
+    fc.simulate(_cascade(barrier), np.zeros(2), 1.9)  # positive on [0, 1.9]: runs
+
+
+def test_a_vector_schedule_is_refused() -> None:
+    with pytest.raises(ConfigurationError, match=r"c\(t\) must be a scalar, got 2 values"):
+        fc.ScheduledLogBarrier(lambda t: ca.vertcat(t, t))
+
+
+def test_scenario_key_c_builds_a_schedule() -> None:
+    assert C0 in SCENARIO
+    text = SCENARIO.replace(C0, 'c = "2 + 30 / (1 + exp(-8 * (t - 0.8)))"\n')
+    scenario = parse_scenario(text, "tiny.toml")
+    barrier = scenario.cascade.closed_loop.info["output_layers"][0].barrier
+    assert isinstance(barrier, fc.ScheduledLogBarrier)
+    assert float(ca.DM(barrier.penalty(0.8))) == pytest.approx(17.0)
+    result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final)
+    np.testing.assert_allclose(
+        result.c_output, 2 + 30 / (1 + np.exp(-8 * (result.times - 0.8))), rtol=1e-12
+    )
+
+
+def test_scenario_refuses_c_with_c0_and_a_negative_schedule() -> None:
+    both = SCENARIO.replace(C0, C0 + 'c = "2 + t"\n')
+    with pytest.raises(
+        ScenarioError, match=r"tiny.toml:\d+: field 'output_layer.c': give either c or c0, rate"
+    ):
+        parse_scenario(both, "tiny.toml")
+    negative = SCENARIO.replace(C0, 'c = "1 - 2 * t"\n')
+    with pytest.raises(
+        ScenarioError,
+        match=r"field 'output_layer.c': ScheduledLogBarrier '1 - 2 \* t': c\(t\) must stay "
+        r"positive and finite, got -0.002 at t = 0.501 s",
+    ):
+        parse_scenario(negative, "tiny.toml")
