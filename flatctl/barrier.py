@@ -25,16 +25,32 @@ class LogBarrier:
     c_max : float, optional
         Cap on the penalty. The cap is smooth, ``c = (1/(c0 e^{alpha t}) + 1/c_max)^-1``, so every
         time derivative the layers take of ``c`` stays continuous; it bounds the stiffness.
+    reach : float, optional
+        Range ``l > 0`` of the barrier (units of the constraint values). With it the barrier is
+        ``B(s) = -log(l (1 - e^{-s/l}))`` of the slack ``s = -f``: ``-log s`` near the boundary
+        (``s << l``), but its pull ``|B'(s)| = 1 / (l (e^{s/l} - 1))`` fades exponentially
+        beyond ``l`` instead of as ``1/s``, so a far constraint no longer drags the optimum. ``B``
+        is convex and decreasing, and the optimality gap stays within ``n_f / c`` (M4: each
+        constraint contributes ``s |B'(s)| / c <= 1 / c``). Default: the plain ``-log s``.
 
     Raises
     ------
     ConfigurationError
-        For a non-positive ``c0`` or ``c_max``, a negative or non-finite ``rate``.
+        For a non-positive ``c0``, ``c_max`` or ``reach``, a negative or non-finite ``rate``.
     """
 
     relaxed = False
 
-    def __init__(self, c0: float, rate: float = 0.0, c_max: float | None = None) -> None:
+    def __init__(
+        self,
+        c0: float,
+        rate: float = 0.0,
+        c_max: float | None = None,
+        reach: float | None = None,
+    ) -> None:
+        if reach is not None and not (0 < float(reach) < float("inf")):
+            raise ConfigurationError(f"LogBarrier: reach must be positive and finite, got {reach}")
+        self.reach = None if reach is None else float(reach)
         c0, rate = float(c0), float(rate)
         if not (c0 > 0 and c0 < float("inf")):
             raise ConfigurationError(f"LogBarrier: c0 must be positive and finite, got {c0}")
@@ -53,8 +69,11 @@ class LogBarrier:
         return 1.0 / (ca.exp(-self.rate * t) / self.c0 + 1.0 / self.c_max)
 
     def slack_barrier(self, slack: Any) -> Any:
-        """``-log(s)`` applied elementwise to slacks ``s = -f > 0``."""
-        return -ca.log(slack)
+        """``-log(s)``, or ``-log(l (1 - e^{-s/l}))`` with a reach ``l``, elementwise on slacks
+        ``s = -f > 0``."""
+        if self.reach is None:
+            return -ca.log(slack)
+        return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
 
     def __call__(self, values: Any, t: Any) -> Any:
         """Barrier term ``(1/c(t)) sum_i B(-f_i)`` for constraint values ``f`` (shape (p, 1))."""
@@ -64,7 +83,8 @@ class LogBarrier:
 
     def __repr__(self) -> str:
         cap = "" if self.c_max is None else f", c_max={self.c_max:g}"
-        return f"{type(self).__name__}(c0={self.c0:g}, rate={self.rate:g}{cap})"
+        reach = "" if self.reach is None else f", reach={self.reach:g}"
+        return f"{type(self).__name__}(c0={self.c0:g}, rate={self.rate:g}{cap}{reach})"
 
 
 class ScheduledLogBarrier(LogBarrier):
@@ -82,6 +102,8 @@ class ScheduledLogBarrier(LogBarrier):
         differentiates it ``k`` times along the closed loop) and positive over the run.
     label : str, optional
         Text shown in ``repr`` (e.g. the scenario's expression).
+    reach : float, optional
+        As :class:`LogBarrier`.
 
     Raises
     ------
@@ -90,7 +112,12 @@ class ScheduledLogBarrier(LogBarrier):
         over the run.
     """
 
-    def __init__(self, schedule: TimeLike | TimeVarying, label: str | None = None) -> None:
+    def __init__(
+        self,
+        schedule: TimeLike | TimeVarying,
+        label: str | None = None,
+        reach: float | None = None,
+    ) -> None:
         self.schedule = as_time_function(schedule, "barrier schedule c(t)")
         if self.schedule.size != 1:
             raise ConfigurationError(
@@ -98,7 +125,7 @@ class ScheduledLogBarrier(LogBarrier):
             )
         self.label = label or repr(schedule)
         c0 = float(self.schedule.numeric(0.0)[0])
-        super().__init__(c0 if c0 > 0 and np.isfinite(c0) else 1.0, 0.0)
+        super().__init__(c0 if c0 > 0 and np.isfinite(c0) else 1.0, 0.0, reach=reach)
         self.c0 = c0
 
     def penalty(self, t: Any) -> Any:
@@ -126,7 +153,8 @@ class ScheduledLogBarrier(LogBarrier):
             )
 
     def __repr__(self) -> str:
-        return f"ScheduledLogBarrier(c(t) = {self.label})"
+        reach = "" if self.reach is None else f", reach={self.reach:g}"
+        return f"ScheduledLogBarrier(c(t) = {self.label}{reach})"
 
 
 class RelaxedLogBarrier(LogBarrier):

@@ -334,7 +334,9 @@ def _layers_from_toml(
 
     def barrier(section: dict[str, Any], c0: float, rate: float, c_max: float | None) -> Any:
         if "c" in section:
-            return ScheduledLogBarrier(time_expression(section["c"]), label=repr(section["c"]))
+            return ScheduledLogBarrier(
+                time_expression(section["c"]), label=repr(section["c"]), reach=section.get("reach")
+            )
         args = (float(section.get("c0", c0)), float(section.get("rate", rate)))
         cap = section.get("c_max", c_max)
         if section.get("barrier", "log") == "relaxed":
@@ -345,7 +347,7 @@ def _layers_from_toml(
                 c_max=cap,
                 tolerance=section.get("tolerance"),
             )
-        return LogBarrier(*args, c_max=cap)
+        return LogBarrier(*args, c_max=cap, reach=section.get("reach"))
 
     ol, il = data["output_layer"], data.get("input_layer", {})
     layers = [

@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import ConfigurationError
 
-__all__ = ["Result", "grid_steps"]
+__all__ = ["Deferred", "Result", "grid_steps"]
 
 _ARRAYS = (
     "times",
@@ -32,6 +32,26 @@ _ARRAYS = (
     "input_lower",
     "input_upper",
 )
+
+
+class Deferred:
+    """A Result field computed when first read (then stored): for the costly diagnostics.
+
+    Parameters
+    ----------
+    compute : callable
+        ``() -> ndarray``, the field's value.
+    name : str
+        The field, for ``repr``.
+    """
+
+    __slots__ = ("compute", "name")
+
+    def __init__(self, compute: Any, name: str) -> None:
+        self.compute, self.name = compute, name
+
+    def __repr__(self) -> str:
+        return f"Deferred({self.name})"
 
 
 @dataclass
@@ -69,11 +89,17 @@ class Result:
     meta : dict
         Run information: system, controller, method, tolerances; ``wall_s`` is the controller's
         cost of the run (s): initialisation and closed-loop integration for IC-TVO, solves and
-        plant integration for a baseline; ``total_s`` adds building this Result (evaluating every
-        signal on the output grid and checking feasibility).
+        plant integration for a baseline; ``total_s`` adds building this Result (evaluating the
+        signals on the output grid and checking feasibility).
     constraint_field : dict
         For 2-D flat outputs: output-constraint values on a plane grid at a few times
         (``xs``, ``ys``, ``times``, ``values`` of shape (T, P, G, G)), for drawing moving sets.
+
+    Notes
+    -----
+    ``u_nominal``, ``eta`` and ``sigma`` of a simulated cascade cost as much to evaluate as all
+    the other signals together; they are computed when first read (a :class:`Deferred` until
+    then) and kept. Reading, saving or comparing a Result always gives arrays.
     """
 
     times: np.ndarray
@@ -97,6 +123,13 @@ class Result:
     input_names: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
     constraint_field: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __getattribute__(self, name: str) -> Any:
+        value = object.__getattribute__(self, name)
+        if type(value) is Deferred:  # a diagnostic not read yet: evaluate it once, keep it
+            value = value.compute()
+            object.__setattr__(self, name, value)
+        return value
 
     # ---------------------------------------------------------------- metrics
     def rmse(self) -> float:

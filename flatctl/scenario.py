@@ -48,6 +48,7 @@ _SECTIONS = {
         "delta",
         "degree",
         "tolerance",
+        "reach",
     },
     "input_layer": {
         "c",
@@ -60,6 +61,7 @@ _SECTIONS = {
         "delta",
         "degree",
         "tolerance",
+        "reach",
         "initial",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
@@ -171,6 +173,9 @@ class _Reader:
 def _barrier(
     reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
 ) -> LogBarrier:
+    reach = reader.get(
+        data, section, "reach", float, None, lambda v: None if v > 0 else "must be > 0"
+    )
     if "c" in data:  # a schedule c(t) of the user's, e.g. "20 + 380 / (1 + exp(-6 (t - 4.5)))"
         clash = [
             k
@@ -181,7 +186,7 @@ def _barrier(
             raise reader.fail(section, "c", f"give either c or {', '.join(clash)}, not both")
         text = reader.get(data, section, "c", str)
         try:
-            return ScheduledLogBarrier(time_expression(text), label=repr(text))
+            return ScheduledLogBarrier(time_expression(text), label=repr(text), reach=reach)
         except FlatctlError as exc:
             raise reader.fail(section, "c", str(exc)) from exc
     c0 = reader.get(
@@ -200,6 +205,8 @@ def _barrier(
         lambda v: None if v in ("log", "relaxed") else "must be 'log' or 'relaxed'",
     )
     if kind == "relaxed":
+        if reach is not None:
+            raise reader.fail(section, "reach", "is for the log barrier, not the relaxed one")
         delta = reader.get(data, section, "delta", float, 1e-2)
         degree = reader.get(data, section, "degree", int, 4)
         tolerance = reader.get(
@@ -208,7 +215,7 @@ def _barrier(
         return RelaxedLogBarrier(
             c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
         )
-    return LogBarrier(c0, rate, c_max=c_max)
+    return LogBarrier(c0, rate, c_max=c_max, reach=reach)
 
 
 def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:

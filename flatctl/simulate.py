@@ -30,7 +30,7 @@ from .fields import ConstraintField
 from .jit import JIT_OPTIONS as _JIT_OPTIONS
 from .jit import Buffered
 from .jit import compiling as _compiling
-from .result import Result, grid_steps
+from .result import Deferred, Result, grid_steps
 
 __all__ = ["Simulator", "simulate"]
 
@@ -260,29 +260,45 @@ class Simulator:
                     c.validate(t_final, t0=t0)
         self._validated.add((t0, t_final))
 
-    def _signals_map(self, n: int) -> Buffered:
-        """All signals stacked in one output and mapped over ``n`` samples (cached per ``n``)."""
-        if n not in self._maps:
+    def _signals_map(self, n: int, group: str) -> tuple[Buffered, dict[str, tuple[int, int]]]:
+        """One ``group`` of signals stacked in one output and mapped over ``n`` samples (cached
+        per ``n``), with each signal's (offset, size) in the stack.
+
+        ``"checks"``: what the feasibility checks and the tracking metrics need, evaluated for
+        every run. ``"diagnostics"``: the nominal input and the layers' gradient stacks, evaluated
+        when a Result first reads them (they cost as much again).
+        """
+        key = ("signals", group, n)
+        if key not in self._maps:
             f = self.loop.signals
             X, t = ca.SX.sym("X", self.loop.n_states), ca.SX.sym("t")
-            outs = f(X, t)
+            outs = dict(zip(f.name_out(), f(X, t), strict=True))
+            names = [
+                name
+                for name in outs
+                if not name.endswith(".requested")  # the upstream u: not part of a Result
+                and (group == "diagnostics") == _is_diagnostic(name)
+            ]
             with _compiling(self.jit):
                 stacked = ca.Function(
-                    "signals_stacked",
+                    f"signals_{group}",
                     [X, t],
-                    [ca.vertcat(*[ca.vec(o) for o in outs])],
+                    [ca.cse(ca.vertcat(*[ca.vec(outs[name]) for name in names]))],
                     self._jit_options(),
                 )
-            self._maps[n] = Buffered(stacked.map(n), (0, 1), (0,))
-            sizes = [f.numel_out(i) for i in range(f.n_out())]
-            self._offsets = dict(
-                zip(f.name_out(), zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
+            sizes = [outs[name].numel() for name in names]
+            offsets = dict(
+                zip(names, zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
             )
-        return self._maps[n]
+            self._maps[key] = (Buffered(stacked.map(n), (0, 1), (0,)), offsets)
+        return self._maps[key]
 
-    def _evaluate_signals(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
-        (stacked,) = self._signals_map(times.size)(states, times)
-        return {name: stacked[:, a : a + size] for name, (a, size) in self._offsets.items()}
+    def _evaluate_signals(
+        self, times: np.ndarray, states: np.ndarray, group: str = "checks"
+    ) -> dict[str, np.ndarray]:
+        f, offsets = self._signals_map(times.size, group)
+        (stacked,) = f(states, times)
+        return {name: stacked[:, a : a + size] for name, (a, size) in offsets.items()}
 
     def _check_start(
         self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input", "state")
@@ -306,8 +322,19 @@ class Simulator:
         outs = loop.info["output_layers"]
         ins = loop.info["input_layers"]
         nan_m = np.full((times.size, m), np.nan)
+        diagnostics: dict[str, np.ndarray] = {}
 
-        def pick(layers: list, key: str, width: int | None = None) -> np.ndarray:
+        def later(name: str, compute: Any) -> Deferred:
+            """The diagnostics group evaluated once, when the Result first reads ``name``."""
+
+            def value() -> np.ndarray:
+                if not diagnostics:
+                    diagnostics.update(self._evaluate_signals(times, states, "diagnostics"))
+                return compute(diagnostics)
+
+            return Deferred(value, name)
+
+        def pick(layers: list, key: str, width: int | None = None, sig: dict = sig) -> np.ndarray:
             cols = [sig[f"{layer.name}.{key}"] for layer in layers if f"{layer.name}.{key}" in sig]
             if not cols:
                 return (
@@ -325,13 +352,17 @@ class Simulator:
             y=sig["y"],
             reference=pick(outs, "reference", m),
             u=sig["u"],
-            u_nominal=sig["u_nominal"] if outs else nan_m,
+            u_nominal=later("u_nominal", lambda d: d["u_nominal"]) if outs else nan_m,
             output_constraints=pick(outs, "constraints"),
             input_constraints=pick(ins, "constraints"),
             c_output=pick(outs, "c", 1).reshape(-1),
             c_input=pick(ins, "c", 1).reshape(-1),
-            eta=pick(outs, "eta", cascade.system.order * m) if outs else np.zeros((times.size, 0)),
-            sigma=pick(ins, "sigma", m) if ins else np.zeros((times.size, 0)),
+            eta=later("eta", lambda d: pick(outs, "eta", cascade.system.order * m, d))
+            if outs
+            else np.zeros((times.size, 0)),
+            sigma=later("sigma", lambda d: pick(ins, "sigma", m, d))
+            if ins
+            else np.zeros((times.size, 0)),
             input_lower=lower,
             input_upper=upper,
             output_labels=[lab for layer in outs for lab in layer.constraint_labels()],
@@ -593,3 +624,8 @@ def simulate(
     if key not in cache:
         cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
     return cache[key].run(x0, t_final, t0, progress)
+
+
+def _is_diagnostic(name: str) -> bool:
+    """Signals a Result evaluates only when read: the nominal input and the gradient stacks."""
+    return name == "u_nominal" or name.endswith((".eta", ".sigma"))

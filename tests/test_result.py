@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given
@@ -223,3 +224,22 @@ def test_overwrite_replaces_the_file(tmp_path: Path) -> None:
     loaded = fc.Result.load(path)
     assert loaded.times.size == 5 and loaded.meta["partial"] is True
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz"]
+
+
+def test_diagnostics_are_evaluated_when_first_read_and_kept() -> None:
+    scenario = fc.load_scenario(fc.bundled_scenario("double_integrator"))
+    result = fc.simulate(scenario.cascade, scenario.x0, 1.0)
+    raw = object.__getattribute__
+    assert all(type(raw(result, name)).__name__ == "Deferred" for name in ("eta", "sigma"))
+    eta = result.eta  # evaluated now, from the same closed loop as the checks
+    assert isinstance(raw(result, "eta"), np.ndarray) and result.eta is eta
+    assert eta.shape == (result.times.size, 2 * scenario.system.n_inputs)
+    assert np.all(np.isfinite(eta)) and np.all(np.isfinite(result.u_nominal))
+    # eta_0 = grad_y F (M6), rebuilt here from the scenario's own cost, constraints and barrier
+    layer = scenario.cascade.closed_loop.info["output_layers"][0]
+    y, t = ca.SX.sym("y", scenario.system.n_inputs), ca.SX.sym("t")
+    values = ca.vertcat(*[c(y, t) for c in layer.constraints])
+    grad = ca.Function("g", [y, t], [ca.gradient(layer.cost(y, t) + layer.barrier(values, t), y)])
+    for i in (0, 500, 1000):
+        expected = np.asarray(grad(result.y[i], result.times[i])).reshape(-1)
+        np.testing.assert_allclose(eta[i, : y.numel()], expected, rtol=1e-9, atol=1e-9)

@@ -108,3 +108,42 @@ def test_scenario_refuses_c_with_c0_and_a_negative_schedule() -> None:
         r"positive and finite, got -0.002 at t = 0.501 s",
     ):
         parse_scenario(negative, "tiny.toml")
+
+
+# ----------------------------------------------------------------------------- reach
+
+
+@settings(deadline=None)
+@given(reach=st.floats(0.01, 10.0), c0=st.floats(0.1, 100.0))
+def test_barrier_with_reach_is_log_near_the_boundary_and_fades_beyond(
+    reach: float, c0: float
+) -> None:
+    s = ca.SX.sym("s")
+    barrier = fc.LogBarrier(c0, reach=reach)
+    b = barrier.slack_barrier(s)
+    f = ca.Function("b", [s], [b, ca.gradient(b, s), ca.hessian(b, s)[0]])
+    grid = reach * np.logspace(-6, 1.3, 200)
+    value, slope, curvature = (np.asarray(v).reshape(-1) for v in f(grid.reshape(1, -1)))
+    assert np.all(slope < 0) and np.all(curvature > 0)  # decreasing and convex: a barrier
+    near = grid < 1e-4 * reach
+    np.testing.assert_allclose(value[near], -np.log(grid[near]), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(slope, -1.0 / (reach * np.expm1(grid / reach)), rtol=1e-9)
+    assert np.all(grid * np.abs(slope) <= 1.0 + 1e-12)  # each constraint's gap share <= 1/c
+    far = grid > 5 * reach
+    assert np.all(grid[far] * np.abs(slope[far]) < 0.04)  # > 25 times weaker than log's 1/s
+
+
+def test_reach_is_validated_and_read_from_a_scenario() -> None:
+    with pytest.raises(ConfigurationError, match=r"reach must be positive and finite, got 0"):
+        fc.LogBarrier(1.0, reach=0.0)
+    text = SCENARIO.replace(C0, C0 + "reach = 0.5\n")
+    barrier = parse_scenario(text).cascade.closed_loop.info["output_layers"][0].barrier
+    assert barrier.reach == 0.5 and "reach=0.5" in repr(barrier)
+    scheduled = SCENARIO.replace(C0, 'c = "2 + t"\nreach = 0.25\n')
+    barrier = parse_scenario(scheduled).cascade.closed_loop.info["output_layers"][0].barrier
+    assert isinstance(barrier, fc.ScheduledLogBarrier) and barrier.reach == 0.25
+    relaxed = SCENARIO.replace(C0, C0 + 'barrier = "relaxed"\nreach = 0.5\n')
+    with pytest.raises(ScenarioError, match=r"'output_layer.reach': is for the log barrier"):
+        parse_scenario(relaxed)
+    with pytest.raises(ScenarioError, match=r"'output_layer.reach': must be > 0"):
+        parse_scenario(SCENARIO.replace(C0, C0 + "reach = -1.0\n"))

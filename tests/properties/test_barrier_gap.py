@@ -60,15 +60,19 @@ def problems(draw: st.DrawFn) -> Problem:
         center = feasible + 0.5 * draw(vector)
         radius = float(np.linalg.norm(feasible - center)) + draw(margins)
         constraints.append(Ball(center, radius))
+    # with a reach l the barrier fades beyond l, and each constraint adds s |B'(s)| / c <= 1 / c
+    reach = draw(st.one_of(st.none(), st.floats(0.05, 5.0)))
     if draw(st.booleans()):
-        barrier = LogBarrier(c0=draw(st.floats(0.5, 1000.0)), rate=draw(st.floats(0.0, 1.0)))
+        barrier = LogBarrier(
+            c0=draw(st.floats(0.5, 1000.0)), rate=draw(st.floats(0.0, 1.0)), reach=reach
+        )
     else:  # any positive schedule c(t): the bound is n_f / c(t) at the current time
         low, swing, freq = (
             draw(st.floats(0.5, 100.0)),
             draw(st.floats(0.0, 500.0)),
             draw(st.floats(0.1, 5.0)),
         )
-        barrier = ScheduledLogBarrier(lambda t: low + swing * (1 + ca.sin(freq * t)))
+        barrier = ScheduledLogBarrier(lambda t: low + swing * (1 + ca.sin(freq * t)), reach=reach)
     return Problem(
         cost=Tracking(target, weight=weight),
         constraints=constraints,
