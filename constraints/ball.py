@@ -69,19 +69,8 @@ class Ball(Constraint):
         return 1
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``||s - c(t)||^2 - r(t)^2``, shape ``(1, 1)``.
-
-        Parameters
-        ----------
-        signal : CasADi column or array_like, shape (m,)
-            The constrained signal ``s``.
-        t : float or CasADi scalar
-            Time (s).
-        x : ignored
-            The constraint does not depend on the plant state.
-        """
-        s = Constraint.column(signal)
-        self.check_dimension(s.numel(), "the signal")
+        """``||s - c(t)||^2 - r(t)^2``, shape ``(1, 1)``; see :meth:`Constraint.evaluate`."""
+        s = signal
         return ca.sumsqr(s - self.center(t)) - self.radius(t) ** 2
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:

@@ -84,19 +84,8 @@ class Box(Constraint):
         return 2 * int(self.dim or 0)
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``[lower(t) - s; s - upper(t)]``, shape ``(2 m, 1)``.
-
-        Parameters
-        ----------
-        signal : CasADi column or array_like, shape (m,)
-            The bounded signal ``s``.
-        t : float or CasADi scalar
-            Time (s).
-        x : ignored
-            The constraint does not depend on the plant state.
-        """
-        s = Constraint.column(signal)
-        self.check_dimension(s.numel(), "the signal")
+        """``[lower(t) - s; s - upper(t)]``, shape ``(2 m, 1)``; see :meth:`Constraint.evaluate`."""
+        s = signal
         return ca.vertcat(self.lower(t) - s, s - self.upper(t))
 
     def check_bounds(self, times: Iterable[float]) -> None:

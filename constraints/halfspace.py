@@ -73,19 +73,8 @@ class HalfSpace(Constraint):
         return 1
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``normal . s + offset(t)``, shape ``(1, 1)``.
-
-        Parameters
-        ----------
-        signal : CasADi column or array_like, shape (m,)
-            The constrained signal ``s``.
-        t : float or CasADi scalar
-            Time (s).
-        x : ignored
-            The constraint does not depend on the plant state.
-        """
-        s = Constraint.column(signal)
-        self.check_dimension(s.numel(), "the signal")
+        """``normal . s + offset(t)``, shape ``(1, 1)``; see :meth:`Constraint.evaluate`."""
+        s = signal
         return ca.mtimes(ca.DM(self.normal).T, s) + self.offset(t)
 
     def labels(self) -> tuple[str, ...]:

@@ -76,19 +76,8 @@ class Polytope(Constraint):
         return int(self.A.shape[0])
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``A s - b(t)``, shape ``(p, 1)``.
-
-        Parameters
-        ----------
-        signal : CasADi column or array_like, shape (m,)
-            The constrained signal ``s``.
-        t : float or CasADi scalar
-            Time (s).
-        x : ignored
-            The constraint does not depend on the plant state.
-        """
-        s = Constraint.column(signal)
-        self.check_dimension(s.numel(), "the signal")
+        """``A s - b(t)``, shape ``(p, 1)``; see :meth:`Constraint.evaluate`."""
+        s = signal
         b = self.b(t)
         if self.b.size != self.size:
             b = ca.repmat(b, self.size, 1)

@@ -41,13 +41,26 @@ class Constraint(ABC):
 
     @abstractmethod
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """Constraint values, shape ``(size, 1)``; the set is where every entry is ``<= 0``."""
+        """Constraint values, shape ``(size, 1)``; the set is where every entry is ``<= 0``.
+
+        Parameters
+        ----------
+        signal : CasADi column, shape (m, 1)
+            The constrained signal (flat output or input); :meth:`__call__` has converted it and
+            checked its size against :attr:`dim`.
+        t : float or CasADi scalar
+            Time (s).
+        x : CasADi column or array_like, optional
+            The plant state, for constraints with :attr:`uses_state`.
+        """
 
     def __call__(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """Evaluate ``f(signal, t[, x])``; see :meth:`evaluate`."""
+        """Evaluate ``f(signal, t[, x])`` (numbers or CasADi symbols); see :meth:`evaluate`."""
         if self.uses_state and x is None:
             raise ConfigurationError(f"{self!r} depends on the plant state; pass x")
-        return ca.vec(self.evaluate(signal, t, x))
+        s = Constraint.column(signal)
+        self.check_dimension(s.numel(), "the signal")
+        return ca.vec(self.evaluate(s, t, x))
 
     def state_limits(self, x: Any, t: Any) -> Any | None:
         """State inequalities ``h(x, t) < 0`` that this constraint keeps through the input.
