@@ -25,25 +25,26 @@ C0 = "c0 = 2.0\nrate = 0.5\n"
 TOL = {"rtol": 1e-10, "atol": 1e-12}
 
 
-def _cascade(barrier: fc.LogBarrier) -> fc.Cascade:
+def _cascade(barrier: fc.LogBarrier, limits: bool = True) -> fc.Cascade:
     wall = HalfSpace(normal=[1.0], offset=lambda t: -1.0 - 0.2 * t)  # y <= 1 + 0.2 t
-    return fc.Cascade(
-        DoubleIntegrator(1),
-        [
-            fc.OutputTVO(fc.Tracking(np.array([3.0])), [wall], barrier=barrier, poles=[-4, -4]),
-            fc.InputTVO([Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
-        ],
-    )
+    layers: list = [
+        fc.OutputTVO(fc.Tracking(np.array([3.0])), [wall], barrier=barrier, poles=[-4, -4])
+    ]
+    if limits:
+        layers.append(
+            fc.InputTVO([Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0)
+        )
+    return fc.Cascade(DoubleIntegrator(1), layers)
 
 
 @settings(deadline=None, max_examples=5)
 @given(c0=st.floats(0.5, 20.0), rate=st.floats(0.0, 1.5))
 def test_schedule_of_the_exponential_is_the_log_barrier(c0: float, rate: float) -> None:
+    # without input limits the nominal input is applied: the wall holds for any schedule
     x0 = np.array([0.0, 0.0])
-    plain = fc.simulate(_cascade(fc.LogBarrier(c0, rate)), x0, 2.0, **TOL)
-    scheduled = fc.simulate(
-        _cascade(fc.ScheduledLogBarrier(lambda t: c0 * ca.exp(rate * t))), x0, 2.0, **TOL
-    )
+    plain = fc.simulate(_cascade(fc.LogBarrier(c0, rate), limits=False), x0, 2.0, **TOL)
+    exp_schedule = fc.ScheduledLogBarrier(lambda t: c0 * ca.exp(rate * t))
+    scheduled = fc.simulate(_cascade(exp_schedule, limits=False), x0, 2.0, **TOL)
     np.testing.assert_allclose(scheduled.c_output, plain.c_output, rtol=1e-12)
     np.testing.assert_allclose(scheduled.states, plain.states, atol=1e-8)
     np.testing.assert_allclose(scheduled.eta, plain.eta, atol=1e-7)
