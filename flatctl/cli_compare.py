@@ -260,6 +260,10 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
     for name, a, b in rows:
         print(f"{name:<{w0}}  {a:>{w1}}  {b}")
     print(f"wall-time ratio NMPC / IC-TVO: {payload['ratio_wall']:.1f}x")
+    rmse_ic, rmse_nm = payload["ictvo"]["rmse"], payload["nmpc"]["rmse"]
+    if rmse_ic is not None and rmse_nm:
+        ratio = rmse_ic / rmse_nm
+        print(f"RMSE ratio IC-TVO / NMPC: {ratio:.3f} ({100 * (ratio - 1):+.1f} %)")
     for f in details["figures"]:
         print(f"figure  {f}")
 

@@ -54,6 +54,8 @@ def test_compare_writes_json_table_and_figures(
     ]
     table = capsys.readouterr().out
     assert "RMSE (m)" in table and "wall-time ratio NMPC / IC-TVO" in table
+    ratio = payload["ictvo"]["rmse"] / payload["nmpc"]["rmse"]
+    assert f"RMSE ratio IC-TVO / NMPC: {ratio:.3f} ({100 * (ratio - 1):+.1f} %)" in table
 
 
 def test_compare_refuses_zero_repeats(
