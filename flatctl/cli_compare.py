@@ -64,6 +64,31 @@ def _timed(run: Callable[[], Any]) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
+class _NMPCRuns:
+    """Runs of one NMPC, built on the first run (so the build is paid in the warm-up) and every
+    result kept for the per-solve statistics.
+
+    Parameters
+    ----------
+    build : callable
+        ``() -> NMPC``.
+    """
+
+    def __init__(self, build: Callable[[], Any]) -> None:
+        self._build, self._nmpc = build, None
+        self.results: list[Any] = []
+
+    def run(self, x0: Any, t_final: float) -> Any:
+        """One closed-loop run from ``x0`` to ``t_final`` (s)."""
+        from .simulate import simulate
+
+        if self._nmpc is None:
+            self._nmpc = self._build()
+        result = simulate(self._nmpc, x0, t_final)
+        self.results.append(result)
+        return result
+
+
 def _side_by_side(
     runs: dict[str, Callable[[], Any] | None], repeats: int
 ) -> dict[str, dict[str, Any]]:
@@ -158,21 +183,15 @@ def compare_scenario(
         overrides["jit"] = jit
     if hold is not None:
         overrides["hold_constraints"] = hold
-    nmpc_results: list[Any] = []
+    nmpc = _NMPCRuns(lambda: NMPC.from_scenario(scenario, **overrides))
 
     def run_ictvo() -> Any:
         return simulate(scenario.cascade, scenario.x0, t_end, **sim)
 
-    holder: dict[str, Any] = {}
-
-    def run_nmpc() -> Any:
-        if "nmpc" not in holder:
-            holder["nmpc"] = NMPC.from_scenario(scenario, **overrides)
-        result = simulate(holder["nmpc"], scenario.x0, t_end)
-        nmpc_results.append(result)
-        return result
-
-    timing = _side_by_side({"ictvo": run_ictvo, "nmpc": run_nmpc}, repeats)
+    timing = _side_by_side(
+        {"ictvo": run_ictvo, "nmpc": lambda: nmpc.run(scenario.x0, t_end)}, repeats
+    )
+    nmpc_results = nmpc.results
     r_ic, r_nm = timing["ictvo"]["result"], timing["nmpc"]["result"]
     timed = nmpc_results[1:] or nmpc_results
     stats = _nmpc_stats(timed)
@@ -440,22 +459,17 @@ def _bench_scenario(
     overrides: dict[str, Any] = {"solver": solver}
     if jit is not None:
         overrides["jit"] = jit
-    nmpc_results: list[Any] = []
-    holder: dict[str, Any] = {}
+    nmpc = _NMPCRuns(lambda: NMPC.from_scenario(scenario, **overrides))
 
     def run_nmpc() -> Any:
-        if "nmpc" not in holder:
-            holder["nmpc"] = NMPC.from_scenario(scenario, **overrides)
-        result = simulate(holder["nmpc"], scenario.x0, t_final)
-        nmpc_results.append(result)
-        return result
+        return nmpc.run(scenario.x0, t_final)
 
     runs = {
         "ictvo": lambda: simulate(scenario.cascade, scenario.x0, t_final, **sim),
         "nmpc": run_nmpc if with_nmpc else None,
     }
     timing = _side_by_side(runs, repeats)
-    return _case_record(name, timing, nmpc_results, t_final=t_final, **extra)
+    return _case_record(name, timing, nmpc.results, t_final=t_final, **extra)
 
 
 def _batch_case(
@@ -529,18 +543,14 @@ def _batch_case(
         for x in x0s:
             simulate(cascade, x, t_final, **sim)
 
-    nmpc_results: list[Any] = []
-    holder: dict[str, Any] = {}
+    overrides: dict[str, Any] = {"solver": solver}
+    if jit is not None:
+        overrides["jit"] = jit
+    nmpc = _NMPCRuns(lambda: NMPC.from_scenario(scenario, **overrides))
+    nmpc_results = nmpc.results
 
     def run_nmpc() -> list[Any]:
-        if "nmpc" not in holder:
-            overrides: dict[str, Any] = {"solver": solver}
-            if jit is not None:
-                overrides["jit"] = jit
-            holder["nmpc"] = NMPC.from_scenario(scenario, **overrides)
-        results = [simulate(holder["nmpc"], x, t_final) for x in x0s]
-        nmpc_results.extend(results)
-        return results
+        return [nmpc.run(x, t_final) for x in x0s]
 
     timing = _side_by_side(
         {"ictvo": run_ictvo, "loop": run_loop, "nmpc": run_nmpc if with_nmpc else None}, repeats
@@ -674,18 +684,13 @@ def run_bench(
             x0 = np.array([0.0, -2.0, 0.0, 1.0])
             sim = _simulation_settings(base, jit=jit)
             with_nmpc = length <= 50.0
-            nmpc_results: list[Any] = []
-            holder: dict[str, Any] = {}
+            settings = dict(base.nmpc, solver=solver, jit=bool(sim.get("jit", False)))
+            nmpc = _NMPCRuns(
+                lambda: NMPC(base.system, cost, [wall], base.input_constraints, **settings)
+            )
 
             def run_nmpc() -> Any:
-                if "nmpc" not in holder:
-                    settings = dict(base.nmpc, solver=solver, jit=bool(sim.get("jit", False)))
-                    holder["nmpc"] = NMPC(
-                        base.system, cost, [wall], base.input_constraints, **settings
-                    )
-                result = simulate(holder["nmpc"], x0, length)
-                nmpc_results.append(result)
-                return result
+                return nmpc.run(x0, length)
 
             timing = _side_by_side(
                 {
@@ -702,7 +707,7 @@ def run_bench(
             if not with_nmpc:
                 note += "; NMPC not run (15 000 solves)"
             return _case_record(
-                f"wmr_horizon_{length:g}s", timing, nmpc_results, t_final=length, note=note
+                f"wmr_horizon_{length:g}s", timing, nmpc.results, t_final=length, note=note
             )
 
         guarded(f"wmr_horizon_{length:g}s", build_h)
