@@ -185,6 +185,21 @@ class ClosedLoop:
         """``(kind, layer, label)`` for each entry of the stacked guard vector."""
         return [(g.kind, g.name, label) for g in self.guards for label in g.labels]
 
+    def validate_time_varying(self, t0: float, t_final: float) -> None:
+        """Let every constraint with time-varying parameters (crossed bounds, a radius that turns
+        negative) and every barrier schedule (``c(t) > 0``) check itself over ``[t0, t_final]``.
+
+        Raises
+        ------
+        ConfigurationError
+            From the first constraint or schedule that fails, naming the time and the value.
+        """
+        layers = self.info.get("output_layers", []) + self.info.get("input_layers", [])
+        for layer in layers:
+            for item in [*layer.constraints, getattr(layer, "barrier", None)]:
+                if hasattr(item, "validate"):
+                    item.validate(t_final, t0=t0)
+
 
 class Cascade(Layer):
     """A built chain or graph of layers driving a flat system; itself a :class:`Layer`.

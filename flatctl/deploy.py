@@ -33,6 +33,13 @@ class SampledController:
         Its time (s).
     rtol, atol : float
         CVODES tolerances of the prediction between samples.
+    window : float
+        Time-varying constraint parameters and barrier schedules are checked ahead over windows
+        of this length (s, default 1): on creation over ``[t0, t0 + window]``, then whenever a
+        prediction or update reaches past the checked horizon, over the next window. A failure
+        raises :class:`~flatctl.errors.ConfigurationError` naming the time and value, up to one
+        window before the controller would reach that time (each check costs a few ms, so it is
+        not repeated at every sample).
 
     Examples
     --------
@@ -43,11 +50,22 @@ class SampledController:
     """
 
     def __init__(
-        self, cascade: Cascade, x0: Any, t0: float = 0.0, rtol: float = 1e-8, atol: float = 1e-10
+        self,
+        cascade: Cascade,
+        x0: Any,
+        t0: float = 0.0,
+        rtol: float = 1e-8,
+        atol: float = 1e-10,
+        window: float = 1.0,
     ) -> None:
+        if not (window > 0 and np.isfinite(window)):
+            raise ConfigurationError(f"controller: window must be positive, got {window!r}")
         self.cascade = cascade
         loop = cascade.closed_loop
         self._loop = loop
+        self._window = float(window)
+        self._checked_until = float(t0)
+        self._check_ahead(float(t0) + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
         self._X = cascade.initial_state(x0, t0)
         self._t = float(t0)
@@ -84,11 +102,20 @@ class SampledController:
         """Controller (layer) states at the last update, shape (q,)."""
         return self._X[self._loop.n_plant :].copy()
 
+    def _check_ahead(self, t: float) -> None:
+        """Validate the time-varying parameters from the checked horizon to past ``t``."""
+        if t <= self._checked_until:
+            return
+        end = max(t, self._checked_until + self._window)
+        self._loop.validate_time_varying(self._checked_until, end)
+        self._checked_until = end
+
     def _predict(self, t: float) -> np.ndarray:
         if t < self._t - 1e-12:
             raise ConfigurationError(
                 f"controller: time {t:g} s is before the last update at {self._t:g} s"
             )
+        self._check_ahead(t)
         if t - self._t <= 0:
             return self._X.copy()
         try:

@@ -253,11 +253,7 @@ class Simulator:
         bounds, a radius that turns negative) before anything is integrated."""
         if (t0, t_final) in self._validated:  # constraints are immutable: once per interval
             return
-        layers = self.loop.info["output_layers"] + self.loop.info["input_layers"]
-        for layer in layers:
-            for c in [*layer.constraints, getattr(layer, "barrier", None)]:
-                if hasattr(c, "validate"):
-                    c.validate(t_final, t0=t0)
+        self.loop.validate_time_varying(t0, t_final)
         self._validated.add((t0, t_final))
 
     def _signals_map(self, n: int, group: str) -> tuple[Buffered, dict[str, tuple[int, int]]]:
