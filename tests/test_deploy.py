@@ -50,11 +50,11 @@ def test_exact_measurements_reproduce_the_simulated_closed_loop(
     x0 = np.array([p0, v0])
     run = fc.simulate(cascade, x0, 2.0, **TOL)
     ctrl = cascade.controller(x0, t0=0.0, **TOL)
-    for k in range(1, int(round(2.0 / period)) + 1):
+    for k in range(1, round(2.0 / period) + 1):
         t = k * period
-        i = int(round(t / 1e-3))
+        i = round(t / 1e-3)
         mid = t - period / 2  # between samples: the continuous-time input
-        np.testing.assert_allclose(ctrl.input(mid), run.u[int(round(mid / 1e-3))], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(ctrl.input(mid), run.u[round(mid / 1e-3)], rtol=1e-5, atol=1e-6)
         ctrl.update(run.states[i], t)
         assert ctrl.time == t
         np.testing.assert_allclose(ctrl.state, run.controller_states[i], rtol=1e-5, atol=1e-6)
