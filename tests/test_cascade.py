@@ -13,11 +13,11 @@ import re
 from itertools import pairwise
 from typing import Any
 
-import casadi as ca
 import matplotlib.axes
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from closed_forms import chain, m10
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -25,7 +25,6 @@ import flatctl as fc
 from flatctl.constraints import Box, HalfSpace
 from flatctl.errors import AlgebraicLoopError, ConfigurationError
 from flatctl.layers import BuildContext, Layer
-from flatctl.system import FlatSystem
 from flatctl.systems import DoubleIntegrator, WheeledMobileRobot
 
 
@@ -263,47 +262,15 @@ def test_duplicate_layer_names_across_nesting_are_refused_clearly() -> None:
 
 
 def test_a_layer_reused_in_two_cascades_keeps_each_law() -> None:
-    class Triple(FlatSystem):
-        states = tuple(f"q{i}" for i in range(6))
-        inputs = ("u0", "u1")
-        order = 3
-
-        def dynamics(self, x: Any, u: Any) -> Any:
-            return ca.vertcat(x[2:], u)
-
-        def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-            return x, u
-
-        def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-            return z, v
-
     layer = fc.OutputTVO(fc.Tracking(np.zeros(2)))  # default poles: -3 repeated k times
     first = fc.Cascade(DoubleIntegrator(2), [layer])
-    fc.Cascade(Triple(), [layer])
+    fc.Cascade(chain(3, 2), [layer])
     xdot = np.asarray(first.closed_loop.rhs(np.array([1.0, 1.0, 0.0, 0.0]), 0.0)).reshape(-1)
     # (s + 3)^2: yddot = -a_0 (y - r) with a_0 = 9 when H = 2 I and ydot = 0
     assert np.allclose(xdot[2:], [-9.0, -9.0])
 
 
 # ----------------------------------------------------------------------------- a user layer
-
-
-def m10(
-    ub: np.ndarray,
-    ur: np.ndarray,
-    urdot: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    c: float,
-    alpha: float,
-    b: float,
-) -> np.ndarray:
-    """Box closed form M10 with constant bounds."""
-    sm, sp = ub - lo, hi - ub
-    beta = -(1 / c) * (1 / sm - 1 / sp)
-    sigma = 2 * (ub - ur) + beta
-    lam = 2 + (1 / c) * (1 / sm**2 + 1 / sp**2)
-    return (2 * urdot + alpha * beta - b * sigma) / lam
 
 
 @given(data=st.data(), plant_name=st.sampled_from(["double_integrator", "wmr"]))
@@ -326,7 +293,7 @@ def test_input_layer_differentiates_through_a_user_low_pass(data: Any, plant_nam
     ur_out = np.asarray(loop.signals.call({"X": X, "t": t})["u_nominal"]).reshape(-1)
     Xdot = np.asarray(loop.rhs(X, t)).reshape(-1)
     assert np.allclose(Xdot[n : n + 2], (ur_out - w) / tau, rtol=1e-13, atol=1e-13)
-    want = m10(
+    want, _ = m10(
         ub,
         w,
         (ur_out - w) / tau,

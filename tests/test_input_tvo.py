@@ -20,6 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
+from closed_forms import m10
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -80,29 +81,6 @@ class MovingBox:
         return lo, hi, lodot, hidot
 
 
-def m10(
-    ub: np.ndarray,
-    ur: np.ndarray,
-    urdot: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    lodot: np.ndarray,
-    hidot: np.ndarray,
-    c: float,
-    alpha: float,
-    b: float,
-    W: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The box closed form (MATH.md M10): ``(ubdot, sigma)``."""
-    W = np.eye(ub.size) if W is None else W
-    sm, sp = ub - lo, hi - ub
-    beta = -(1.0 / c) * (1.0 / sm - 1.0 / sp)
-    sigma = 2.0 * W @ (ub - ur) + beta
-    lam = 2.0 * W + np.diag((1.0 / c) * (1.0 / sm**2 + 1.0 / sp**2))
-    dsigma = -alpha * beta - (1.0 / c) * (lodot / sm**2 + hidot / sp**2)
-    return np.linalg.solve(lam, 2.0 * W @ urdot - dsigma - b * sigma), sigma
-
-
 def spd(data: Any, m: int, diagonal: bool) -> np.ndarray:
     d = np.array(data.draw(st.lists(st.floats(0.3, 3.0), min_size=m, max_size=m)))
     if diagonal:
@@ -145,7 +123,7 @@ def test_box_rate_is_the_closed_form_with_a_known_request(
     x = np.array(data.draw(st.lists(st.floats(-5, 5), min_size=2 * m, max_size=2 * m)))
     X = np.r_[x, ub]
     ur, urdot = signal.value(t)
-    want, sigma = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b, W)
+    want, sigma = m10(ub, ur, urdot, lo, hi, c0 * np.exp(alpha * t), alpha, b, lodot, hidot, W)
     Xdot = np.asarray(loop.rhs(X, t)).reshape(-1)
     assert rel_close(Xdot[2 * m :], want, 1e-12), (Xdot[2 * m :], want)
     assert rel_close(Xdot[: 2 * m], np.r_[x[m:], ub], 1e-15)  # the plant is driven by ub
@@ -206,7 +184,7 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     h = 1e-6
     ur = ur_at(x, t)
     urdot = (ur_at(x + h * xdot, t + h) - ur_at(x - h * xdot, t - h)) / (2 * h)
-    want, _ = m10(ub, ur, urdot, lo, hi, lodot, hidot, c0 * np.exp(alpha * t), alpha, b)
+    want, _ = m10(ub, ur, urdot, lo, hi, c0 * np.exp(alpha * t), alpha, b, lodot, hidot)
     got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[plant.n_states :]
     scale = 1.0 + np.abs(want).max() + np.abs(urdot).max()
     assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * scale), (got, want)

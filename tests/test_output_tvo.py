@@ -19,6 +19,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
+from closed_forms import chain
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -30,32 +31,9 @@ from flatctl.errors import (
     NonConvexConstraintError,
     ReferenceSmoothnessError,
 )
-from flatctl.system import FlatSystem
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
 
 # ----------------------------------------------------------------------------- in-test plants
-
-
-def chain(k: int, m: int) -> FlatSystem:
-    """The integrator chain of order ``k`` in ``m`` axes: ``z = x``, ``v = u`` (k = 1: xdot = u)."""
-
-    class Chain(FlatSystem):
-        states = tuple(f"q{i}_{j}" for i in range(k) for j in range(m))
-        inputs = tuple(f"u{j}" for j in range(m))
-        order = k
-
-        def dynamics(self, x: Any, u: Any) -> Any:
-            # x[m:] of a 1x1 symbol is 1x0 in CasADi, so k = 1 is spelled out
-            return ca.vertcat(x[m:], u) if k > 1 else u
-
-        def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-            return x, u
-
-        def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-            return z, v
-
-    Chain.__name__ = f"Chain{k}x{m}"
-    return Chain()
 
 
 class SineReference(fc.Reference):

@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from closed_forms import chain
 from hypothesis import event, given
 from hypothesis import strategies as st
 
@@ -41,27 +42,6 @@ from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobo
 # eta(0) when a barrier is close (eta_{k-1} differentiates the state k-1 times through 1/s^j
 # terms); 1e-12 keeps it near 1e-8 and costs little (runs take ~50 ms).
 TOL = {"rtol": 1e-12, "atol": 1e-14}
-
-
-def chain(k: int, m: int) -> FlatSystem:
-    """Integrator chain of order ``k`` in ``m`` axes (``z = x``, ``v = u``)."""
-
-    class Chain(FlatSystem):
-        states = tuple(f"q{i}_{j}" for i in range(k) for j in range(m))
-        inputs = tuple(f"u{j}" for j in range(m))
-        order = k
-
-        def dynamics(self, x: Any, u: Any) -> Any:
-            return ca.vertcat(x[m:], u) if k > 1 else u
-
-        def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-            return x, u
-
-        def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-            return z, v
-
-    Chain.__name__ = f"Chain{k}x{m}"
-    return Chain()
 
 
 @cache
