@@ -328,15 +328,12 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
                 hurwitz_coefficients(system.order, poles, coefficients)
             except (FlatctlError, TypeError, ValueError) as exc:
                 raise reader.fail("output_layer", key, str(exc)) from exc
+        barrier = _barrier(reader, out_data, "output_layer", (5.0, 0.5))  # names its own field
         layers.append(
-            OutputTVO(
-                cost,
-                out_cons,
-                barrier=_barrier(reader, out_data, "output_layer", (5.0, 0.5)),
-                poles=poles,
-                coefficients=coefficients,
-            )
+            OutputTVO(cost, out_cons, barrier=barrier, poles=poles, coefficients=coefficients)
         )
+    except ScenarioError:
+        raise
     except FlatctlError as exc:
         raise reader.fail("output_layer", "poles", str(exc)) from exc
     in_cons: list[Any] = []

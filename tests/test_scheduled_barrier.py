@@ -109,6 +109,11 @@ def test_scenario_refuses_c_with_c0_and_a_negative_schedule() -> None:
         r"positive and finite, got -0.002 at t = 0.501 s",
     ):
         parse_scenario(negative, "tiny.toml")
+    malformed = SCENARIO.replace(C0, 'c = "2 ^ t"\n')
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(malformed, "tiny.toml")
+    message = str(err.value)  # one field named, once: the schedule's, not the poles'
+    assert message.count("field ") == 1 and "'output_layer.c'" in message, message
 
 
 # ----------------------------------------------------------------------------- reach
