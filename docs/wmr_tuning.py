@@ -1,64 +1,120 @@
-"""Robustness of the WMR scenario's output-layer tuning: 81 perturbed runs.
+"""Robustness of a scenario's output-layer tuning: 81 perturbed runs (docs/tuning.md).
 
-The bundled schedule is ``c(t) = 1/(e^-t/10 + 1/C_MAX) + 1/(e^(-6 (t - T_RAMP))/C_MAX + 1/C_LATE)``
-with a barrier reach ``REACH``: a smooth rise from 6.4 towards ``C_MAX``, then, once the robot runs
-along the wall, a second rise centred on ``T_RAMP`` towards ``C_MAX + C_LATE``. Each run scales the
-whole ``c(t)`` by 0.9, 1 or 1.1, the poles by 0.93, 1 or 1.07 and the reach by 0.9, 1 or 1.1, and
-shifts ``T_RAMP`` by -0.1, 0 or +0.1 s.
+Each run scales the whole penalty schedule ``c(t)`` by 0.9, 1 or 1.1, the output layer's poles by
+0.93, 1 or 1.07 and the barrier reach by 0.9, 1 or 1.1, and shifts ``c(t)`` in time by -0.1, 0 or
++0.1 s (``c(t) -> c(t - dt)``; a time-varying reach moves with it). A tuning passes when every
+perturbed run completes strictly feasible: a schedule timed to a knife edge fails some of them.
 
-Usage: ``python docs/wmr_tuning.py [C_MAX T_RAMP C_LATE POLE REACH]`` (defaults: the bundled
-scenario; ``C_LATE = 0`` drops the second rise, ``REACH = 0`` the reach). Prints how many of the
-runs fail and their RMSE spread.
+Usage: ``python docs/wmr_tuning.py [SCENARIO.toml] [--corners]`` (default: the bundled
+``wmr_paper``; ``--corners`` runs only the 16 corners of the box, as ``tests/test_wmr_tuning.py``
+does). Prints the failing runs, then how many fail and the RMSE spread of the others.
+
+The scenario's ``[output_layer]`` must give ``c = "..."`` (an expression of ``t``), ``reach`` (a
+number or an expression of ``t``) and ``poles``, each on one line.
 """
+
+from __future__ import annotations
 
 import itertools
 import re
 import sys
+from pathlib import Path
 
 import numpy as np
 
 import flatctl as fc
 from flatctl.scenario import parse_scenario
 
-TEMPLATE = "{f} * (1 / (exp(-t) / 10 + 1 / {c_max}){late})"
-LATE = " + 1 / (exp(-6 * (t - {t_ramp})) / {c_max} + 1 / {c_late})"
+C_SCALES = (0.9, 1.0, 1.1)
+POLE_SCALES = (0.93, 1.0, 1.07)
+REACH_SCALES = (0.9, 1.0, 1.1)
+SHIFTS = (-0.1, 0.0, 0.1)  # s
+_LINE = {
+    "c": re.compile(r'^c = "(?P<value>[^"\n]+)"$', re.M),
+    "reach": re.compile(r'^reach = (?P<value>"[^"\n]+"|[-+\d.eE]+)$', re.M),
+    "poles": re.compile(r"^poles = \[(?P<value>[^\]\n]+)\]$", re.M),
+}
 
 
-def schedule(f: float, c_max: float, t_ramp: float, c_late: float) -> str:
-    late = LATE.format(t_ramp=t_ramp, c_max=c_max, c_late=c_late) if c_late > 0 else ""
-    return TEMPLATE.format(f=f, c_max=c_max, late=late)
+def perturbations(corners: bool = False) -> list[tuple[float, float, float, float]]:
+    """``(c scale, pole scale, reach scale, shift in s)`` of every perturbed run (81, or the 16
+    corners); with ``corners=False`` the nominal run is number 40."""
+    if corners:
+        axes = (C_SCALES, POLE_SCALES, REACH_SCALES, SHIFTS)
+        return list(itertools.product(*[(axis[0], axis[-1]) for axis in axes]))
+    return list(itertools.product(C_SCALES, POLE_SCALES, REACH_SCALES, SHIFTS))
 
 
-text = fc.bundled_scenario("wmr_paper").read_text().replace("jit = true", "jit = false")
-block = re.search(r"\[output_layer\]\nc = .*\nreach = .*\npoles = .*\n", text).group(0)
-args = sys.argv[1:6] or (13.0, 4.5, 400.0, 6.0, 0.25)
-c_max, t_ramp, c_late, pole, reach = (float(a) for a in args)
-rmse = []
-for f, fp, fr, dt in itertools.product(
-    [0.9, 1.0, 1.1], [0.93, 1.0, 1.07], [0.9, 1.0, 1.1], [-0.1, 0.0, 0.1]
-):
-    c = schedule(f, c_max, round(t_ramp + dt, 6), c_late)
-    reach_line = f"reach = {reach * fr}\n" if reach > 0 else ""
-    new = f'[output_layer]\nc = "{c}"\n{reach_line}poles = [{-pole * fp}, {-pole * fp}]\n'
-    scenario = parse_scenario(text.replace(block, new))
-    try:
-        run = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
-        rmse.append(run.rmse())
-    except fc.FlatctlError as exc:
-        rmse.append(np.nan)
-        when = getattr(exc, "time", float("nan"))
-        print(
-            f"c x{f} poles x{fp} reach x{fr} ramp {dt:+.1f} s: {type(exc).__name__} "
-            f"at t = {when:.3f} s"
-        )
-rmse = np.array(rmse)
-ok = rmse[~np.isnan(rmse)]
-spread = (
-    f"RMSE min {ok.min():.4f}, median {np.median(ok):.4f}, max {ok.max():.4f} m"
-    if ok.size
-    else "no run completes"
-)
-print(
-    f"c_max={c_max:g} t_ramp={t_ramp:g} c_late={c_late:g} poles={-pole:g} reach={reach:g}: "
-    f"{rmse.size - ok.size} of {rmse.size} perturbed runs fail; {spread}; nominal {rmse[40]:.4f} m"
-)
+def _shifted(expression: str, dt: float) -> str:
+    """``expression`` with ``t`` replaced by ``t - dt``."""
+    if dt == 0:
+        return expression
+    return re.sub(r"\bt\b", f"(t - {dt})" if dt > 0 else f"(t + {-dt})", expression)
+
+
+def _output_section(text: str) -> tuple[int, int]:
+    start = text.index("[output_layer]\n")
+    following = re.search(r"^\[", text[start + 1 :], re.M)
+    return start, start + 1 + following.start() if following else len(text)
+
+
+def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
+    """The scenario ``text`` with its output-layer tuning perturbed as described above."""
+    start, end = _output_section(text)
+    section = text[start:end]
+    found = {key: pattern.search(section) for key, pattern in _LINE.items()}
+    missing = [key for key, match in found.items() if match is None]
+    if missing:
+        raise SystemExit(f"[output_layer] lacks a one-line {', '.join(missing)} to perturb")
+    c = f'c = "{f} * ({_shifted(found["c"]["value"], dt)})"'
+    reach_value = found["reach"]["value"]
+    if reach_value.startswith('"'):
+        reach = f'reach = "{fr} * ({_shifted(reach_value.strip(chr(34)), dt)})"'
+    else:
+        reach = f"reach = {fr * float(reach_value)}"
+    poles = [fp * float(p) for p in found["poles"]["value"].split(",")]
+    replacements = {"c": c, "reach": reach, "poles": f"poles = {poles}"}
+    for key, match in sorted(found.items(), key=lambda kv: -kv[1].start()):
+        section = section[: match.start()] + replacements[key] + section[match.end() :]
+    return text[:start] + section + text[end:]
+
+
+def run(text: str) -> fc.Result:
+    """Simulate a scenario text without JIT (raises on a lost constraint)."""
+    scenario = parse_scenario(text.replace("jit = true", "jit = false"))
+    return fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+
+
+def main(argv: list[str]) -> int:
+    corners = "--corners" in argv
+    paths = [a for a in argv if a != "--corners"]
+    path = Path(paths[0]) if paths else fc.bundled_scenario("wmr_paper")
+    text = path.read_text()
+    nominal = run(text).rmse()
+    rmse = []
+    for f, fp, fr, dt in perturbations(corners):
+        try:
+            rmse.append(run(perturbed(text, f, fp, fr, dt)).rmse())
+        except fc.FlatctlError as exc:
+            rmse.append(np.nan)
+            when = getattr(exc, "time", float("nan"))
+            print(
+                f"c x{f} poles x{fp} reach x{fr} shift {dt:+.1f} s: {type(exc).__name__} "
+                f"at t = {when:.3f} s"
+            )
+    values = np.array(rmse)
+    ok = values[~np.isnan(values)]
+    spread = (
+        f"RMSE min {ok.min():.4f}, median {np.median(ok):.4f}, max {ok.max():.4f} m"
+        if ok.size
+        else "no run completes"
+    )
+    print(
+        f"{path.name}: {values.size - ok.size} of {values.size} perturbed runs fail; {spread}; "
+        f"nominal {nominal:.4f} m"
+    )
+    return 0 if ok.size == values.size else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
