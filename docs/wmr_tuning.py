@@ -5,9 +5,17 @@ Each run scales the whole penalty schedule ``c(t)`` by 0.9, 1 or 1.1, the output
 +0.1 s (``c(t) -> c(t - dt)``; a time-varying reach moves with it). A tuning passes when every
 perturbed run completes strictly feasible: a schedule timed to a knife edge fails some of them.
 
-Usage: ``python docs/wmr_tuning.py [SCENARIO.toml] [--corners]`` (default: the bundled
-``wmr_paper``; ``--corners`` runs only the 16 corners of the box, as ``tests/test_wmr_tuning.py``
-does). Prints the failing runs, then how many fail and the RMSE spread of the others.
+Usage: ``python docs/wmr_tuning.py [SCENARIO.toml] [--corners] [--starts N]
+[--set SECTION.KEY=VALUE ...]`` (default: the bundled ``wmr_paper``; ``--corners`` runs only the 16
+corners of the box, as ``tests/test_wmr_tuning.py`` does; ``--starts N`` also runs the nominal
+tuning from N starts moved by up to 0.1 m, the draw of ``flatctl bench``'s batch cases; each
+``--set`` replaces one existing line ``KEY = ...`` of a section by ``KEY = VALUE``, VALUE in TOML,
+to try another tuning without editing the file). Prints the failing runs, then how many fail and
+the RMSE spread of the others; exits 1 if any fails.
+
+Example (the bundled schedule with the previous poles and a slower input layer)::
+
+    python docs/wmr_tuning.py --set 'output_layer.poles=[-6.0, -6.0]' --set input_layer.gain=45.0
 
 The scenario's ``[output_layer]`` must give ``c = "..."`` (an expression of ``t``), ``reach`` (a
 number or an expression of ``t``) and ``poles``, each on one line.
@@ -15,6 +23,7 @@ number or an expression of ``t``) and ``poles``, each on one line.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import re
 import sys
@@ -52,15 +61,31 @@ def _shifted(expression: str, dt: float) -> str:
     return re.sub(r"\bt\b", f"(t - {dt})" if dt > 0 else f"(t + {-dt})", expression)
 
 
-def _output_section(text: str) -> tuple[int, int]:
-    start = text.index("[output_layer]\n")
+def _section(text: str, name: str = "output_layer") -> tuple[int, int]:
+    """Start and end of the table ``[name]`` in ``text`` (up to the next table header)."""
+    start = text.index(f"[{name}]\n")
     following = re.search(r"^\[", text[start + 1 :], re.M)
     return start, start + 1 + following.start() if following else len(text)
 
 
+def with_setting(text: str, setting: str) -> str:
+    """Apply one ``SECTION.KEY=VALUE``: the line ``KEY = ...`` of ``[SECTION]`` becomes
+    ``KEY = VALUE``."""
+    target, _, value = setting.partition("=")
+    section_name, _, key = target.rpartition(".")
+    if not (section_name and key and value):
+        raise SystemExit(f"--set wants SECTION.KEY=VALUE, got {setting!r}")
+    start, end = _section(text, section_name)
+    line = re.compile(rf"^{re.escape(key)} = .*$", re.M)
+    section, count = line.subn(lambda _: f"{key} = {value}", text[start:end], count=1)
+    if not count:
+        raise SystemExit(f"[{section_name}] has no line '{key} = ...' to replace")
+    return text[:start] + section + text[end:]
+
+
 def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
     """The scenario ``text`` with its output-layer tuning perturbed as described above."""
-    start, end = _output_section(text)
+    start, end = _section(text)
     section = text[start:end]
     found = {key: pattern.search(section) for key, pattern in _LINE.items()}
     missing = [key for key, match in found.items() if match is None]
@@ -79,6 +104,30 @@ def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
     return text[:start] + section + text[end:]
 
 
+def starts(x0: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` starts with the position moved by up to 0.1 m per axis, the draw of the batch
+    cases of ``flatctl bench`` (seed 0), shape ``(count, n)``."""
+    rng = np.random.default_rng(seed)
+    scale = np.zeros(x0.size)
+    scale[: min(x0.size, 2)] = 0.1
+    return x0 + rng.uniform(-1.0, 1.0, (count, x0.size)) * scale
+
+
+def run_starts(text: str, count: int) -> list[str]:
+    """Run the scenario from :func:`starts`; a line for each start that raises."""
+    scenario = parse_scenario(text.replace("jit = true", "jit = false"))
+    failures = []
+    for i, x0 in enumerate(starts(scenario.x0, count)):
+        try:
+            fc.simulate(scenario.cascade, x0, scenario.t_final, **scenario.simulation)
+        except fc.FlatctlError as exc:
+            when = getattr(exc, "time", float("nan"))
+            failures.append(
+                f"start {i} {np.round(x0, 4).tolist()}: {type(exc).__name__} at {when:.3f} s"
+            )
+    return failures
+
+
 def run(text: str) -> fc.Result:
     """Simulate a scenario text without JIT (raises on a lost constraint)."""
     scenario = parse_scenario(text.replace("jit = true", "jit = false"))
@@ -86,10 +135,19 @@ def run(text: str) -> fc.Result:
 
 
 def main(argv: list[str]) -> int:
-    corners = "--corners" in argv
-    paths = [a for a in argv if a != "--corners"]
-    path = Path(paths[0]) if paths else fc.bundled_scenario("wmr_paper")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenario", nargs="?", type=Path, default=None)
+    parser.add_argument("--corners", action="store_true", help="the 16 corners only")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    parser.add_argument(
+        "--starts", type=int, default=0, metavar="N", help="also run N perturbed starts"
+    )
+    args = parser.parse_args(argv)
+    path = args.scenario or fc.bundled_scenario("wmr_paper")
+    corners = args.corners
     text = path.read_text()
+    for setting in args.set:
+        text = with_setting(text, setting)
     nominal = run(text).rmse()
     rmse = []
     for f, fp, fr, dt in perturbations(corners):
@@ -113,7 +171,12 @@ def main(argv: list[str]) -> int:
         f"{path.name}: {values.size - ok.size} of {values.size} perturbed runs fail; {spread}; "
         f"nominal {nominal:.4f} m"
     )
-    return 0 if ok.size == values.size else 1
+    failed_starts = run_starts(text, args.starts) if args.starts else []
+    for line in failed_starts:
+        print(line)
+    if args.starts:
+        print(f"{len(failed_starts)} of {args.starts} perturbed starts fail")
+    return 0 if ok.size == values.size and not failed_starts else 1
 
 
 if __name__ == "__main__":

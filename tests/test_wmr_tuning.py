@@ -42,6 +42,13 @@ def test_bundled_tuning_survives_perturbed_gains() -> None:
         assert abs(result.rmse() - nominal) < 0.03 * nominal, (f, fp, fr, dt, result.rmse())
 
 
+def test_bundled_tuning_completes_from_the_bench_starts() -> None:
+    """The 100 starts of ``flatctl bench``'s batch cases (position moved by up to 0.1 m)."""
+    tuning = _script()
+    text = fc.bundled_scenario("wmr_paper").read_text()
+    assert tuning.run_starts(text, 100) == []
+
+
 def test_the_perturbation_changes_what_it_says() -> None:
     tuning = _script()
     text = fc.bundled_scenario("wmr_paper").read_text()
