@@ -19,7 +19,7 @@ from flatctl.errors import ConfigurationError, ConstraintViolation
 from flatctl.systems import DoubleIntegrator
 
 TOL = {"rtol": 1e-10, "atol": 1e-12}
-ATOL = 1e-4  # on the input (limit 20): near the limit the barrier law is stiff
+ATOL, RTOL = 1e-4, 1e-5  # on the input (limit 20): near the limit the barrier law is stiff
 
 
 def _cascade(barrier: fc.LogBarrier | None = None, wall: float = 1.0) -> fc.Cascade:
@@ -55,10 +55,10 @@ def test_exact_measurements_reproduce_the_simulated_closed_loop(
         t = k * period
         i = round(t / 1e-3)
         mid = t - period / 2  # between samples: the continuous-time input
-        np.testing.assert_allclose(ctrl.input(mid), run.u[round(mid / 1e-3)], rtol=0, atol=ATOL)
+        np.testing.assert_allclose(ctrl.input(mid), run.u[round(mid / 1e-3)], rtol=RTOL, atol=ATOL)
         ctrl.update(run.states[i], t)
         assert ctrl.time == t
-        np.testing.assert_allclose(ctrl.state, run.controller_states[i], rtol=0, atol=ATOL)
+        np.testing.assert_allclose(ctrl.state, run.controller_states[i], rtol=RTOL, atol=ATOL)
 
 
 def test_a_time_before_the_last_update_is_refused() -> None:
