@@ -110,7 +110,6 @@ class Simulator:
         Xt = ca.SX.sym("Xt", nX + 1)
         X, t = Xt[:nX], Xt[nX]
         if self.method == "cvodes":
-            ode = ca.vertcat(rhs(X, t), 1)
             grid = [h * (i + 1) for i in range(n_steps)]
             opts: dict[str, Any] = {
                 "abstol": self.atol,
@@ -120,10 +119,20 @@ class Simulator:
             }
             if self.jit:  # the vector field and its Jacobian compiled to C
                 opts.update(_JIT_OPTIONS)
+            # Time enters as CVODES' own time (shifted by the chunk's start t0, a parameter), not
+            # as an extra state with tdot = 1: with time as a state, the BDF corrector on this
+            # stiff, explicitly time-varying barrier law accepted steps that crossed a barrier
+            # (measured: an input constraint at +1.4 where the same tolerances keep -2.8e-3).
+            Xs, tau, start = ca.SX.sym("X", nX), ca.SX.sym("tau"), ca.SX.sym("t0")
+            dae = {"x": Xs, "t": tau, "p": start, "ode": rhs(Xs, tau + start)}
             with _compiling(self.jit):
-                stepper = ca.integrator(
-                    "closed_loop_cvodes", "cvodes", {"x": Xt, "ode": ode}, 0.0, grid, opts
-                )
+                flow = ca.integrator("closed_loop_cvodes", "cvodes", dae, 0.0, grid, opts)
+            x0 = ca.MX.sym("x0", nX + 1)
+            xf = flow(x0=x0[:nX], p=x0[nX])["xf"]
+            times = x0[nX] + ca.DM(grid).T
+            stepper = ca.Function(
+                "closed_loop_cvodes_run", [x0], [ca.vertcat(xf, times)], ["x0"], ["xf"]
+            )
         else:
             k1 = rhs(X, t)
             k2 = rhs(X + h / 2 * k1, t + h / 2)

@@ -803,11 +803,12 @@ def test_cvodes_too_much_work_reports_time_state_cause_and_partial() -> None:
 def test_cvodes_too_much_work_later_in_the_run_keeps_the_samples_before() -> None:
     wall = HalfSpace([1.0, 2.0], lambda t: 0.2 * t - 0.1)
     cascade = wmr_cascade(output=[wall], inputs=[Box([-3.0, -2.0], [3.0, 2.0])])
-    # 50 steps per 1 ms sample suffice until the robot meets the wall (t ~ 4.2 s) at this tolerance.
+    # 100 steps per 1 ms sample suffice until the robot meets the wall (t ~ 4.2 s) at this
+    # tolerance (60 do not: the run then stops at t = 2.4 s).
     with pytest.raises(
         IntegrationError, match=r"cvodes failed (?:near|at) t = 4\.\d{4} s \(CV_TOO_MUCH_WORK\)"
     ) as info:
-        fc.simulate(cascade, WMR_X0, 5.0, rtol=1e-12, atol=1e-14, max_num_steps=50)
+        fc.simulate(cascade, WMR_X0, 5.0, rtol=1e-12, atol=1e-14, max_num_steps=100)
     err = info.value
     assert 4.0 < err.time < 5.0
     assert err.partial.times[-1] == pytest.approx(err.time)
