@@ -70,8 +70,12 @@ class SampledController:
         self._X = cascade.initial_state(x0, t0)
         self._t = float(t0)
         nX = loop.n_states
-        Xt, h = ca.SX.sym("Xt", nX + 1), ca.SX.sym("h")
-        ode = h * ca.vertcat(loop.rhs(Xt[:nX], Xt[nX]), 1)
+        # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
+        # start and length are parameters (time is not a state: see Simulator._stepper).
+        Xs, tau, start, h = (
+            ca.SX.sym(name, size) for name, size in (("X", nX), ("tau", 1), ("t0", 1), ("h", 1))
+        )
+        ode = h * loop.rhs(Xs, start + h * tau)
         opts = {
             "abstol": atol,
             "reltol": rtol,
@@ -79,7 +83,12 @@ class SampledController:
             "disable_internal_warnings": True,
         }
         self._flow = ca.integrator(
-            "controller_prediction", "cvodes", {"x": Xt, "p": h, "ode": ode}, 0.0, 1.0, opts
+            "controller_prediction",
+            "cvodes",
+            {"x": Xs, "t": tau, "p": ca.vertcat(start, h), "ode": ode},
+            0.0,
+            1.0,
+            opts,
         )
         X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
         sig = loop.signals(X, t)
@@ -119,14 +128,14 @@ class SampledController:
         if t - self._t <= 0:
             return self._X.copy()
         try:
-            out = self._flow(x0=np.r_[self._X, self._t], p=t - self._t)["xf"]
+            out = self._flow(x0=self._X, p=[self._t, t - self._t])["xf"]
         except RuntimeError as exc:
             raise IntegrationError(
                 f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
                 time=self._t,
                 state=self._X,
             ) from exc
-        return np.asarray(out).reshape(-1)[:-1]
+        return np.asarray(out).reshape(-1)
 
     def input(self, t: float) -> np.ndarray:
         """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,)."""
