@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import flatctl as fc
+from flatctl.cli_compare import perturbed_starts
 from flatctl.scenario import parse_scenario
 
 C_SCALES = (0.9, 1.0, 1.1)
@@ -104,20 +105,11 @@ def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
     return text[:start] + section + text[end:]
 
 
-def starts(x0: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
-    """``count`` starts with the position moved by up to 0.1 m per axis, the draw of the batch
-    cases of ``flatctl bench`` (seed 0), shape ``(count, n)``."""
-    rng = np.random.default_rng(seed)
-    scale = np.zeros(x0.size)
-    scale[: min(x0.size, 2)] = 0.1
-    return x0 + rng.uniform(-1.0, 1.0, (count, x0.size)) * scale
-
-
 def run_starts(text: str, count: int) -> list[str]:
-    """Run the scenario from :func:`starts`; a line for each start that raises."""
+    """Run the scenario from the bench's perturbed starts; a line for each start that raises."""
     scenario = parse_scenario(text.replace("jit = true", "jit = false"))
     failures = []
-    for i, x0 in enumerate(starts(scenario.x0, count)):
+    for i, x0 in enumerate(perturbed_starts(scenario.x0, count)):
         try:
             fc.simulate(scenario.cascade, x0, scenario.t_final, **scenario.simulation)
         except fc.FlatctlError as exc:

@@ -28,7 +28,7 @@ from .barrier import LogBarrier
 from .errors import ConfigurationError, FlatctlError
 from .reference import Reference
 
-__all__ = ["add_commands", "compare_scenario", "run_bench"]
+__all__ = ["add_commands", "compare_scenario", "perturbed_starts", "run_bench"]
 
 _SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 _JIT_OPTIONS = {
@@ -472,6 +472,16 @@ def _bench_scenario(
     return _case_record(name, timing, nmpc.results, t_final=t_final, **extra)
 
 
+def perturbed_starts(x0: Any, count: int, seed: int = 0) -> np.ndarray:
+    """The batch cases' starts: ``x0`` with its first two entries (a position, m) moved by up to
+    0.1 each, uniformly, from ``numpy.random.default_rng(seed)``; shape ``(count, n)``."""
+    x0 = np.asarray(x0, dtype=float)
+    rng = np.random.default_rng(seed)
+    scale = np.zeros(x0.size)
+    scale[: min(x0.size, 2)] = 0.1
+    return x0 + rng.uniform(-1.0, 1.0, (count, x0.size)) * scale
+
+
 def _batch_case(
     name: str,
     scenario: Any,
@@ -495,11 +505,7 @@ def _batch_case(
     from .simulate import simulate
 
     sim = _simulation_settings(scenario, jit=jit)
-    rng = np.random.default_rng(seed)
-    n = scenario.system.n_states
-    scale = np.zeros(n)
-    scale[: min(n, 2)] = 0.1
-    x0s = scenario.x0 + rng.uniform(-1.0, 1.0, (robots, n)) * scale
+    x0s = perturbed_starts(scenario.x0, robots, seed)
     cascade = scenario.cascade
     loop = cascade.closed_loop
     nX = loop.n_states

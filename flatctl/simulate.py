@@ -107,8 +107,6 @@ class Simulator:
         if n_steps in self._steppers:
             return self._steppers[n_steps]
         rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
-        Xt = ca.SX.sym("Xt", nX + 1)
-        X, t = Xt[:nX], Xt[nX]
         if self.method == "cvodes":
             grid = [h * (i + 1) for i in range(n_steps)]
             opts: dict[str, Any] = {
@@ -134,6 +132,8 @@ class Simulator:
                 "closed_loop_cvodes_run", [x0], [ca.vertcat(xf, times)], ["x0"], ["xf"]
             )
         else:
+            Xt = ca.SX.sym("Xt", nX + 1)
+            X, t = Xt[:nX], Xt[nX]
             k1 = rhs(X, t)
             k2 = rhs(X + h / 2 * k1, t + h / 2)
             k3 = rhs(X + h / 2 * k2, t + h / 2)
