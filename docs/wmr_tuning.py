@@ -18,7 +18,9 @@ Example (the bundled schedule with the previous poles and a slower input layer):
     python docs/wmr_tuning.py --set 'output_layer.poles=[-6.0, -6.0]' --set input_layer.gain=45.0
 
 The scenario's ``[output_layer]`` must give ``c = "..."`` (an expression of ``t``), ``reach`` (a
-number or an expression of ``t``) and ``poles``, each on one line.
+number or an expression of ``t``) and ``poles`` or ``coefficients`` (the target system's
+characteristic coefficients ``a_0, ..., a_{k-1}``, e.g. for complex poles; scaling the poles by
+``f`` scales ``a_j`` by ``f^(k-j)``), each on one line.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ SHIFTS = (-0.1, 0.0, 0.1)  # s
 _LINE = {
     "c": re.compile(r'^c = "(?P<value>[^"\n]+)"$', re.M),
     "reach": re.compile(r'^reach = (?P<value>"[^"\n]+"|[-+\d.eE]+)$', re.M),
-    "poles": re.compile(r"^poles = \[(?P<value>[^\]\n]+)\]$", re.M),
+    "poles": re.compile(r"^(?P<key>poles|coefficients) = \[(?P<value>[^\]\n]+)\]$", re.M),
 }
 
 
@@ -98,8 +100,13 @@ def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
         reach = f'reach = "{fr} * ({_shifted(reach_value.strip(chr(34)), dt)})"'
     else:
         reach = f"reach = {fr * float(reach_value)}"
-    poles = [fp * float(p) for p in found["poles"]["value"].split(",")]
-    replacements = {"c": c, "reach": reach, "poles": f"poles = {poles}"}
+    values = [float(v) for v in found["poles"]["value"].split(",")]
+    if found["poles"]["key"] == "poles":
+        poles = f"poles = {[fp * p for p in values]}"
+    else:  # a_j of s^k + a_{k-1} s^(k-1) + ... + a_0: poles scaled by fp scale a_j by fp^(k-j)
+        order = len(values)
+        poles = f"coefficients = {[a * fp ** (order - j) for j, a in enumerate(values)]}"
+    replacements = {"c": c, "reach": reach, "poles": poles}
     for key, match in sorted(found.items(), key=lambda kv: -kv[1].start()):
         section = section[: match.start()] + replacements[key] + section[match.end() :]
     return text[:start] + section + text[end:]

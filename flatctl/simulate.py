@@ -97,15 +97,18 @@ class Simulator:
         self.chunk_steps = max(1, round(chunk / self.dt))
         self.jit = bool(jit)
         self.loop: ClosedLoop = cascade.closed_loop
-        self._steppers: dict[int, ca.Function] = {}
+        self._steppers: dict[tuple[int, bool], ca.Function] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()
 
     # ------------------------------------------------------------ integrators
-    def _stepper(self, n_steps: int) -> ca.Function:
-        """Integrator ``x0 = (X0, t0) -> xf`` at ``t0 + dt, ..., t0 + n dt``, shape (nX + 1, n)."""
-        if n_steps in self._steppers:
-            return self._steppers[n_steps]
+    def _stepper(self, n_steps: int, guarded: bool = True) -> ca.Function:
+        """Integrator ``x0 = (X0, t0) -> xf`` at ``t0 + dt, ..., t0 + n dt``, shape (nX + 1, n).
+
+        CVODES integrates the guarded vector field (:meth:`_guarded_rhs`) unless ``guarded`` is
+        False (used only to name the constraint a failed run would cross)."""
+        if (n_steps, guarded) in self._steppers:
+            return self._steppers[(n_steps, guarded)]
         rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
         if self.method == "cvodes":
             grid = [h * (i + 1) for i in range(n_steps)]
@@ -122,7 +125,8 @@ class Simulator:
             # stiff, explicitly time-varying barrier law accepted steps that crossed a barrier
             # (measured: an input constraint at +1.4 where the same tolerances keep -2.8e-3).
             Xs, tau, start = ca.SX.sym("X", nX), ca.SX.sym("tau"), ca.SX.sym("t0")
-            dae = {"x": Xs, "t": tau, "p": start, "ode": rhs(Xs, tau + start)}
+            ode = self._guarded_rhs(Xs, tau + start) if guarded else rhs(Xs, tau + start)
+            dae = {"x": Xs, "t": tau, "p": start, "ode": ode}
             with _compiling(self.jit):
                 flow = ca.integrator("closed_loop_cvodes", "cvodes", dae, 0.0, grid, opts)
             x0 = ca.MX.sym("x0", nX + 1)
@@ -151,22 +155,45 @@ class Simulator:
             x0 = ca.MX.sym("x0", nX + 1)
             # Same input and output names as the CVODES integrator, so the two swap.
             stepper = ca.Function("closed_loop_rk4", [x0], [roll(x0)], ["x0"], ["xf"])
-        self._steppers[n_steps] = stepper
+        self._steppers[(n_steps, guarded)] = stepper
         return stepper
+
+    def _guarded_rhs(self, X: ca.SX, t: ca.SX) -> ca.SX:
+        """The closed-loop vector field, NaN wherever a strict guard is not strictly negative.
+
+        The barrier laws are defined only strictly inside their sets, but their formulas stay
+        finite past a boundary (``1/s`` terms), so an error-controlled step can land across a thin
+        margin and be accepted (measured: an input constraint at +0.096 where the law keeps
+        -2.6e-3). A non-finite right-hand side is a recoverable error for CVODES: it retries a
+        shorter step, so every accepted step stays inside. If no step can (the law has lost
+        authority, e.g. under input saturation), CVODES stops there; one step of the plain
+        vector field then shows which constraint is crossed, and the run raises
+        :class:`ConstraintViolation` at that sample.
+        """
+        loop = self.loop
+        rhs = loop.rhs(X, t)
+        strict = [i for i, (g, _) in enumerate(_guard_entries(loop)) if not g.relaxed]
+        if not strict:
+            return rhs
+        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
+        inside = ca.mmax(guards[strict]) < 0
+        return ca.cse(rhs + ca.if_else(inside, 0.0, float("nan")))
 
     def _jit_options(self) -> dict[str, Any]:
         """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
         return dict(_JIT_OPTIONS) if self.jit else {}
 
-    def _advance(self, X0: np.ndarray, t0: float, n_steps: int) -> np.ndarray:
+    def _advance(
+        self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True
+    ) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
 
         SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
         RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
         """
-        key = ("buffered", n_steps)
+        key = ("buffered", n_steps, guarded)
         if key not in self._maps:
-            f = self._stepper(n_steps)
+            f = self._stepper(n_steps, guarded)
             self._maps[key] = Buffered(f, (f.index_in("x0"),), (f.index_out("xf"),))
         with _CapturedStderr() as captured:
             try:
@@ -240,6 +267,14 @@ class Simulator:
             try:
                 chunk = self._advance(X, tc, n)
             except RuntimeError as exc:
+                # Keep every sample up to the failing one; if one step of the unguarded vector
+                # field from there crosses a strict guard, no step could stay inside (the law has
+                # lost authority): that sample is kept, and the run's check names the constraint.
+                good, X, tc = self._sample_by_sample(X, tc, n)
+                blocks.extend(good)
+                crossing = self._unguarded_step(X, tc) if self.method == "cvodes" else None
+                if crossing is not None:
+                    blocks.append(crossing)
                 said = re.search(r"CVODES: at t = ([-+0-9.eE]+) s", str(exc))
                 failure = (float(said.group(1)) if said else tc, X, str(exc))
                 break
@@ -256,6 +291,34 @@ class Simulator:
             if progress is not None:
                 progress(done / n_total)
         return blocks, failure
+
+    def _unguarded_step(self, X: np.ndarray, t: float) -> np.ndarray | None:
+        """The state one sample after ``(X, t)`` under the plain (unguarded) vector field, shape
+        (nX, 1), if that step succeeds and leaves a strict guard; else None."""
+        try:
+            after = self._advance(X, t, 1, guarded=False)
+        except RuntimeError:
+            return None
+        guards = np.asarray(
+            self.loop.signals.call({"X": after[:, -1], "t": t + self.dt})["guards"], float
+        ).reshape(-1)
+        strict = [i for i, (g, _) in enumerate(_guard_entries(self.loop)) if not g.relaxed]
+        return after if strict and not np.all(guards[strict] < 0) else None
+
+    def _sample_by_sample(
+        self, X: np.ndarray, tc: float, n: int
+    ) -> tuple[list[np.ndarray], np.ndarray, float]:
+        """Advance one sample at a time from ``(X, tc)`` until a step fails (at most ``n``): the
+        samples that succeeded, the last good state and its time."""
+        good = []
+        for _ in range(n):
+            try:
+                step = self._advance(X, tc, 1)
+            except RuntimeError:
+                break
+            good.append(step)
+            X, tc = step[:, -1], tc + self.dt
+        return good, X, tc
 
     def _validate_constraints(self, t0: float, t_final: float) -> None:
         """Let constraints with time-varying parameters check themselves over the run (crossed
@@ -470,6 +533,11 @@ class Simulator:
                 value=value,
                 partial=result.truncated(first_g + 1),
             )
+
+
+def _guard_entries(loop: ClosedLoop) -> list[tuple[Any, str]]:
+    """``(guard, label)`` for each entry of the stacked guard vector."""
+    return [(g, label) for g in loop.guards for label in g.labels]
 
 
 def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityError:
