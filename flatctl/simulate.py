@@ -183,9 +183,7 @@ class Simulator:
         """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
         return dict(_JIT_OPTIONS) if self.jit else {}
 
-    def _advance(
-        self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True
-    ) -> np.ndarray:
+    def _advance(self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
 
         SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
