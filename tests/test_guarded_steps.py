@@ -1,0 +1,38 @@
+"""CVODES never accepts a step across a barrier the law keeps (simulate's NaN guard).
+
+Where the WMR speed limit's CBF takes over from the acceleration box (t = 56 ms with CBF gain 90,
+from full acceleration), the applied input sits about 2.6e-3 m/s^2 inside both. Without the guard
+an error-controlled step at rtol 1e-6 landed across that margin (+0.096) and the run stopped with
+a ConstraintViolation the law does not make; RK4 at 10 us confirms the law keeps the margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import flatctl as fc
+from flatctl.scenario import parse_scenario
+
+A0, A1 = 61.0 * 1.07**2, 12.0 * 1.07  # s^2 + a1 s + a0: a tuning with faster poles
+
+
+def _scenario() -> fc.Scenario:
+    text = fc.bundled_scenario("wmr_paper").read_text()
+    text = text.replace("poles = [-8.5, -6.9]", f"coefficients = [{A0}, {A1}]")
+    text = text.replace("s_max = 1.2\ngain = 20.0", "s_max = 1.2\ngain = 90.0")
+    text = text.replace("jit = true", "jit = false")
+    assert f"coefficients = [{A0}, {A1}]" in text and "gain = 90.0" in text
+    return parse_scenario(text)
+
+
+def test_cvodes_keeps_the_margin_the_law_keeps_at_the_box_to_cbf_hand_over() -> None:
+    scenario = _scenario()
+    settings = dict(scenario.simulation, rtol=1e-6, atol=1e-8)
+    cvodes = fc.simulate(scenario.cascade, scenario.x0, 0.2, **settings)
+    fine = fc.simulate(scenario.cascade, scenario.x0, 0.2, method="rk4", dt=1e-5)
+    margin = fine.input_constraints.max(axis=0)
+    assert np.all(margin < 0)
+    np.testing.assert_allclose(cvodes.input_constraints.max(axis=0), margin, rtol=1e-2, atol=1e-5)
+    # the hand-over happens inside the window: the CBF is the active bound at the end
+    speed_limit = cvodes.input_labels.index("SpeedLimit.max")
+    assert cvodes.input_constraints[-1, speed_limit] > -1e-2
