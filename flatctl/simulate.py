@@ -172,7 +172,7 @@ class Simulator:
         """
         loop = self.loop
         rhs = loop.rhs(X, t)
-        strict = [i for i, (g, _) in enumerate(_guard_entries(loop)) if not g.relaxed]
+        strict = _strict_guards(loop)
         if not strict:
             return rhs
         guards = loop.signals(X, t)[loop.signals.index_out("guards")]
@@ -300,7 +300,7 @@ class Simulator:
         guards = np.asarray(
             self.loop.signals.call({"X": after[:, -1], "t": t + self.dt})["guards"], float
         ).reshape(-1)
-        strict = [i for i, (g, _) in enumerate(_guard_entries(self.loop)) if not g.relaxed]
+        strict = _strict_guards(self.loop)
         return after if strict and not np.all(guards[strict] < 0) else None
 
     def _sample_by_sample(
@@ -533,9 +533,9 @@ class Simulator:
             )
 
 
-def _guard_entries(loop: ClosedLoop) -> list[tuple[Any, str]]:
-    """``(guard, label)`` for each entry of the stacked guard vector."""
-    return [(g, label) for g in loop.guards for label in g.labels]
+def _strict_guards(loop: ClosedLoop) -> list[int]:
+    """Indices, in the stacked guard vector, of the strict (not relaxed) guards."""
+    return [i for i, g in enumerate(g for g in loop.guards for _ in g.labels) if not g.relaxed]
 
 
 def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityError:
