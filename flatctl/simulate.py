@@ -489,11 +489,10 @@ class Simulator:
         """Raise at the first sample where a strict guard or regularity is lost."""
         loop = self.loop
         guards, regular = result._guards, result._regular  # type: ignore[attr-defined]
-        strict = np.array([not g.relaxed for g in loop.guards for _ in g.labels], dtype=bool)
+        entries = _entry_guards(loop)
+        strict = np.array([not g.relaxed for g in entries], dtype=bool)
         # Strict guards must stay < 0; relaxed ones within their barrier's tolerance.
-        limit = np.array(
-            [0.0 if not g.relaxed else g.tolerance for g in loop.guards for _ in g.labels]
-        )
+        limit = np.array([g.tolerance if g.relaxed else 0.0 for g in entries])
         bad_g = ~(guards < limit) if guards.size else np.zeros((guards.shape[0], 0), bool)
         bad_r = ~(regular > 0) if regular.size else np.zeros((guards.shape[0], 0), bool)
         first_g = int(np.argmax(bad_g.any(axis=1))) if bad_g.size and bad_g.any() else None
@@ -533,9 +532,14 @@ class Simulator:
             )
 
 
+def _entry_guards(loop: ClosedLoop) -> list[Any]:
+    """The :class:`Guard` of each entry of the stacked guard vector."""
+    return [g for g in loop.guards for _ in g.labels]
+
+
 def _strict_guards(loop: ClosedLoop) -> list[int]:
     """Indices, in the stacked guard vector, of the strict (not relaxed) guards."""
-    return [i for i, g in enumerate(g for g in loop.guards for _ in g.labels) if not g.relaxed]
+    return [i for i, g in enumerate(_entry_guards(loop)) if not g.relaxed]
 
 
 def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityError:
