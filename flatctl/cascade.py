@@ -185,6 +185,45 @@ class ClosedLoop:
         """``(kind, layer, label)`` for each entry of the stacked guard vector."""
         return [(g.kind, g.name, label) for g in self.guards for label in g.labels]
 
+    def entry_guards(self) -> list[Guard]:
+        """The :class:`Guard` of each entry of the stacked guard vector."""
+        return [g for g in self.guards for _ in g.labels]
+
+    def strict_indices(self) -> list[int]:
+        """Indices, in the stacked guard vector, of the strict (not relaxed) guards."""
+        return [i for i, g in enumerate(self.entry_guards()) if not g.relaxed]
+
+    def guarded_rhs(self, X: Any, t: Any) -> Any:
+        """The closed-loop vector field, NaN wherever a strict guard is not strictly negative.
+
+        Every adaptive integrator of the closed loop (``simulate``'s CVODES, the sampled-data
+        controller's prediction, ``flatctl bench``'s batch) integrates this field. The barrier
+        laws are defined only strictly inside their sets, but their formulas stay finite past a
+        boundary (``1/s`` terms), so an error-controlled step can land across a thin margin and be
+        accepted (measured: an input constraint at +0.096 where the law keeps -2.6e-3). A
+        non-finite right-hand side is a recoverable error for CVODES: it retries a shorter step,
+        so every accepted step stays inside. If no step can (the law has lost authority, e.g.
+        under input saturation), CVODES stops; the caller then names the crossed constraint with
+        one step of the plain field :attr:`rhs`. Fixed-step RK4 cannot retry a step, so it
+        integrates the plain field and the check at every sample names a crossing.
+
+        Parameters
+        ----------
+        X : casadi.SX or casadi.MX, shape (n_states, 1)
+        t : casadi.SX or casadi.MX, scalar (s)
+
+        Returns
+        -------
+        casadi.SX or casadi.MX, shape (n_states, 1)
+        """
+        rhs = self.rhs(X, t)
+        strict = self.strict_indices()
+        if not strict:
+            return rhs
+        guards = self.signals(X, t)[self.signals.index_out("guards")]
+        inside = ca.mmax(guards[strict]) < 0
+        return ca.cse(rhs + ca.if_else(inside, 0.0, float("nan")))
+
     def validate_time_varying(self, t0: float, t_final: float) -> None:
         """Let every constraint with time-varying parameters (crossed bounds, a radius that turns
         negative) and every barrier schedule (``c(t) > 0``) check itself over ``[t0, t_final]``.

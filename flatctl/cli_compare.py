@@ -514,11 +514,15 @@ def _batch_case(
     times = h * np.arange(n_out + 1)
     X = ca.SX.sym("X", nX * robots)
     t = ca.SX.sym("t")
-    ode = ca.vertcat(*[loop.rhs(X[i * nX : (i + 1) * nX], t) for i in range(robots)])
+    # The guarded field simulate integrates (ClosedLoop.guarded_rhs): no accepted step of the
+    # batch crosses a strict constraint of any robot.
+    ode = ca.vertcat(*[loop.guarded_rhs(X[i * nX : (i + 1) * nX], t) for i in range(robots)])
     opts: dict[str, Any] = {
         "abstol": sim.get("atol", 1e-10),
         "reltol": sim.get("rtol", 1e-8),
         "max_num_steps": 200000,
+        "disable_internal_warnings": True,
+        "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
     }
     if sim.get("jit"):
         opts.update(_JIT_OPTIONS)

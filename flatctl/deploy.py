@@ -71,24 +71,29 @@ class SampledController:
         self._t = float(t0)
         nX = loop.n_states
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
-        # start and length are parameters (time is not a state: see Simulator._stepper).
+        # start and length are parameters (time is not a state: see Simulator._stepper). It
+        # integrates the guarded vector field (ClosedLoop.guarded_rhs), so no accepted step
+        # crosses a strict constraint; the plain one only names the crossing after a failure.
         Xs, tau, start, h = (
             ca.SX.sym(name, size) for name, size in (("X", nX), ("tau", 1), ("t0", 1), ("h", 1))
         )
-        ode = h * loop.rhs(Xs, start + h * tau)
         opts = {
             "abstol": atol,
             "reltol": rtol,
             "max_num_steps": 20000,
             "disable_internal_warnings": True,
+            "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
         }
-        self._flow = ca.integrator(
-            "controller_prediction",
-            "cvodes",
-            {"x": Xs, "t": tau, "p": ca.vertcat(start, h), "ode": ode},
-            0.0,
-            1.0,
-            opts,
+        self._flow, self._plain_flow = (
+            ca.integrator(
+                f"controller_prediction{suffix}",
+                "cvodes",
+                {"x": Xs, "t": tau, "p": ca.vertcat(start, h), "ode": h * ode(Xs, start + h * tau)},
+                0.0,
+                1.0,
+                opts,
+            )
+            for suffix, ode in (("", loop.guarded_rhs), ("_plain", loop.rhs))
         )
         X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
         sig = loop.signals(X, t)
@@ -130,12 +135,25 @@ class SampledController:
         try:
             out = self._flow(x0=self._X, p=[self._t, t - self._t])["xf"]
         except RuntimeError as exc:
+            # No step could stay inside: if the plain vector field crosses a strict constraint
+            # over the same interval, that is the failure to report, at t.
+            self._check_crossing(t)
             raise IntegrationError(
                 f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
                 time=self._t,
                 state=self._X,
             ) from exc
         return np.asarray(out).reshape(-1)
+
+    def _check_crossing(self, t: float) -> None:
+        """Raise :class:`ConstraintViolation` if the unguarded prediction to ``t`` succeeds and
+        leaves a strict constraint there."""
+        try:
+            out = self._plain_flow(x0=self._X, p=[self._t, t - self._t])["xf"]
+        except RuntimeError:
+            return
+        guards = np.asarray(self._outputs(out, t)[1]).reshape(-1)
+        self._check(guards, t)
 
     def input(self, t: float) -> np.ndarray:
         """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,)."""
@@ -155,9 +173,9 @@ class SampledController:
         self._X, self._t = X, t
 
     def _check(self, guards: np.ndarray, t: float) -> None:
-        strict = [not g.relaxed for g in self._loop.guards for _ in g.labels]
-        for j, (value, is_strict) in enumerate(zip(guards, strict, strict=True)):
-            if is_strict and not value < 0:
+        for j in self._loop.strict_indices():
+            value = guards[j]
+            if not value < 0:
                 kind, layer, label = self._loop.guard_labels()[j]
                 raise ConstraintViolation(
                     f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = "

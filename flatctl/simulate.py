@@ -105,8 +105,8 @@ class Simulator:
     def _stepper(self, n_steps: int, guarded: bool = True) -> ca.Function:
         """Integrator ``x0 = (X0, t0) -> xf`` at ``t0 + dt, ..., t0 + n dt``, shape (nX + 1, n).
 
-        CVODES integrates the guarded vector field (:meth:`_guarded_rhs`) unless ``guarded`` is
-        False (used only to name the constraint a failed run would cross)."""
+        CVODES integrates the guarded vector field (:meth:`ClosedLoop.guarded_rhs`) unless
+        ``guarded`` is False (used only to name the constraint a failed run would cross)."""
         if (n_steps, guarded) in self._steppers:
             return self._steppers[(n_steps, guarded)]
         rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
@@ -117,6 +117,7 @@ class Simulator:
                 "reltol": self.rtol,
                 "max_num_steps": self.max_num_steps,
                 "disable_internal_warnings": True,
+                "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
             }
             if self.jit:  # the vector field and its Jacobian compiled to C
                 opts.update(_JIT_OPTIONS)
@@ -125,7 +126,7 @@ class Simulator:
             # stiff, explicitly time-varying barrier law accepted steps that crossed a barrier
             # (measured: an input constraint at +1.4 where the same tolerances keep -2.8e-3).
             Xs, tau, start = ca.SX.sym("X", nX), ca.SX.sym("tau"), ca.SX.sym("t0")
-            ode = self._guarded_rhs(Xs, tau + start) if guarded else rhs(Xs, tau + start)
+            ode = self.loop.guarded_rhs(Xs, tau + start) if guarded else rhs(Xs, tau + start)
             dae = {"x": Xs, "t": tau, "p": start, "ode": ode}
             with _compiling(self.jit):
                 flow = ca.integrator("closed_loop_cvodes", "cvodes", dae, 0.0, grid, opts)
@@ -157,27 +158,6 @@ class Simulator:
             stepper = ca.Function("closed_loop_rk4", [x0], [roll(x0)], ["x0"], ["xf"])
         self._steppers[(n_steps, guarded)] = stepper
         return stepper
-
-    def _guarded_rhs(self, X: ca.SX, t: ca.SX) -> ca.SX:
-        """The closed-loop vector field, NaN wherever a strict guard is not strictly negative.
-
-        The barrier laws are defined only strictly inside their sets, but their formulas stay
-        finite past a boundary (``1/s`` terms), so an error-controlled step can land across a thin
-        margin and be accepted (measured: an input constraint at +0.096 where the law keeps
-        -2.6e-3). A non-finite right-hand side is a recoverable error for CVODES: it retries a
-        shorter step, so every accepted step stays inside. If no step can (the law has lost
-        authority, e.g. under input saturation), CVODES stops there; one step of the plain
-        vector field then shows which constraint is crossed, and the run raises
-        :class:`ConstraintViolation` at that sample.
-        """
-        loop = self.loop
-        rhs = loop.rhs(X, t)
-        strict = _strict_guards(loop)
-        if not strict:
-            return rhs
-        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
-        inside = ca.mmax(guards[strict]) < 0
-        return ca.cse(rhs + ca.if_else(inside, 0.0, float("nan")))
 
     def _jit_options(self) -> dict[str, Any]:
         """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
@@ -300,7 +280,7 @@ class Simulator:
         guards = np.asarray(
             self.loop.signals.call({"X": after[:, -1], "t": t + self.dt})["guards"], float
         ).reshape(-1)
-        strict = _strict_guards(self.loop)
+        strict = self.loop.strict_indices()
         return after if strict and not np.all(guards[strict] < 0) else None
 
     def _sample_by_sample(
@@ -489,7 +469,7 @@ class Simulator:
         """Raise at the first sample where a strict guard or regularity is lost."""
         loop = self.loop
         guards, regular = result._guards, result._regular  # type: ignore[attr-defined]
-        entries = _entry_guards(loop)
+        entries = loop.entry_guards()
         strict = np.array([not g.relaxed for g in entries], dtype=bool)
         # Strict guards must stay < 0; relaxed ones within their barrier's tolerance.
         limit = np.array([g.tolerance if g.relaxed else 0.0 for g in entries])
@@ -530,16 +510,6 @@ class Simulator:
                 value=value,
                 partial=result.truncated(first_g + 1),
             )
-
-
-def _entry_guards(loop: ClosedLoop) -> list[Any]:
-    """The :class:`Guard` of each entry of the stacked guard vector."""
-    return [g for g in loop.guards for _ in g.labels]
-
-
-def _strict_guards(loop: ClosedLoop) -> list[int]:
-    """Indices, in the stacked guard vector, of the strict (not relaxed) guards."""
-    return [i for i, g in enumerate(_entry_guards(loop)) if not g.relaxed]
 
 
 def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityError:

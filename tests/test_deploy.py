@@ -76,6 +76,31 @@ def test_a_measured_state_past_a_constraint_raises_with_its_value() -> None:
     assert err.value.value == pytest.approx(0.2)
 
 
+def test_a_law_that_cannot_stop_before_the_wall_raises_at_the_crossing() -> None:
+    # From 0.5 m before the wall at 3 m/s with |a| <= 1 the robot needs 4.5 m to stop. The guarded
+    # prediction cannot step past the wall; the controller names the crossed constraint (not a
+    # bare integrator failure).
+    cascade = fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(
+                fc.Tracking(np.array([3.0])),
+                [HalfSpace(normal=[1.0], offset=-1.0)],
+                barrier=fc.LogBarrier(5.0, 0.5),
+                poles=[-4, -4],
+            ),
+            fc.InputTVO([Box([-1.0], [1.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+        ],
+    )
+    ctrl = cascade.controller([0.5, 3.0])
+    with pytest.raises(
+        ConstraintViolation, match=r"t = 0.2000 s: output constraint HalfSpace"
+    ) as err:
+        for k in range(1, 21):
+            ctrl.input(0.1 * k)
+    assert err.value.time == pytest.approx(0.2) and err.value.value > 0
+
+
 def test_a_schedule_that_turns_negative_is_refused_one_window_ahead() -> None:
     barrier = fc.ScheduledLogBarrier(lambda t: 20.0 - 10.0 * t, label="20 - 10 t")
     ctrl = _cascade(barrier).controller([0.0, 0.0], window=0.5)  # checked on [0, 0.5]

@@ -36,3 +36,17 @@ def test_cvodes_keeps_the_margin_the_law_keeps_at_the_box_to_cbf_hand_over() -> 
     # the hand-over happens inside the window: the CBF is the active bound at the end
     speed_limit = cvodes.input_labels.index("SpeedLimit.max")
     assert cvodes.input_constraints[-1, speed_limit] > -1e-2
+
+
+def test_the_sampled_data_controller_keeps_the_same_margin() -> None:
+    # Its prediction between samples is CVODES on the same guarded vector field. Sampled every
+    # 0.1 s and asked for the input every 10 ms across the hand-over, it keeps the margin the
+    # fine RK4 run keeps; unguarded, the same tolerances reported a crossing at t = 60 ms.
+    scenario = _scenario()
+    fine = fc.simulate(scenario.cascade, scenario.x0, 0.2, method="rk4", dt=1e-5)
+    ctrl = scenario.cascade.controller(scenario.x0, t0=0.0, rtol=1e-5, atol=1e-7)
+    inputs = []
+    for sample in (1, 2):
+        inputs += [ctrl.input(0.1 * (sample - 1) + 0.01 * j) for j in range(1, 11)]
+        ctrl.update(fine.states[10000 * sample], 0.1 * sample)
+    np.testing.assert_allclose(inputs, fine.u[1000::1000], rtol=1e-2, atol=1e-3)
