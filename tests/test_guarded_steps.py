@@ -8,20 +8,27 @@ a ConstraintViolation the law does not make; RK4 at 10 us confirms the law keeps
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 import flatctl as fc
 from flatctl.scenario import parse_scenario
 
 A0, A1 = 61.0 * 1.07**2, 12.0 * 1.07  # s^2 + a1 s + a0: a tuning with faster poles
+OUTPUT_LAYER = f"""[output_layer]
+c = "1 / (exp(-3 * t) / 3.2 + 1 / 13) + 1 / (exp(-20 * (t - 4.38)) / 13 + 1 / 700)"
+reach = 0.25
+coefficients = [{A0}, {A1}]
+"""
 
 
 def _scenario() -> fc.Scenario:
     text = fc.bundled_scenario("wmr_paper").read_text()
-    text = text.replace("poles = [-8.5, -6.9]", f"coefficients = [{A0}, {A1}]")
+    text = re.sub(r"\[output_layer\]\n(?:[a-z]+ = .*\n)+", OUTPUT_LAYER, text, count=1)
     text = text.replace("s_max = 1.2\ngain = 20.0", "s_max = 1.2\ngain = 90.0")
     text = text.replace("jit = true", "jit = false")
-    assert f"coefficients = [{A0}, {A1}]" in text and "gain = 90.0" in text
+    assert OUTPUT_LAYER in text and "gain = 90.0" in text
     return parse_scenario(text)
 
 
