@@ -217,9 +217,9 @@ class Simulator:
         result.meta["init_s"] = init_s
         result.meta["total_s"] = _time.perf_counter() - start
         if failure is not None:
-            tf, Xf, message = failure
+            tf, Xf, message, t_good = failure
             raise IntegrationError(
-                _integration_message(self.method, tf, Xf, message, loop),
+                _integration_message(self.method, tf, Xf, message, loop, t_good),
                 time=tf,
                 state=np.asarray(Xf),
                 partial=result,
@@ -254,14 +254,19 @@ class Simulator:
                 if crossing is not None:
                     blocks.append(crossing)
                 said = re.search(r"CVODES: at t = ([-+0-9.eE]+) s", str(exc))
-                failure = (float(said.group(1)) if said else tc, X, str(exc))
+                failure = (float(said.group(1)) if said else tc, X, str(exc), tc)
                 break
             finite = np.all(np.isfinite(chunk), axis=0)
             if not np.all(finite):
                 bad = int(np.argmin(finite))
                 blocks.append(chunk[:, :bad])
                 last_good = chunk[:, bad - 1] if bad else X
-                failure = (tc + (bad + 1) * self.dt, last_good, "the state became NaN or Inf")
+                failure = (
+                    tc + (bad + 1) * self.dt,
+                    last_good,
+                    "the state became NaN or Inf",
+                    tc + bad * self.dt,
+                )
                 break
             blocks.append(chunk)
             X = chunk[:, -1]
@@ -524,13 +529,30 @@ def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityEr
     return err
 
 
+_PRESSED = 1e-6  # a strict constraint value above -_PRESSED at a failure: pressed against it
+
+
 def _integration_message(
-    method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop
+    method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop, t_good: float
 ) -> str:
+    """The IntegrationError text: CVODES' flag and its likely cause, a flatness singularity or a
+    strict constraint the last good sample (``X`` at ``t_good``) is pressed against, the state."""
     flag = next((f for f in _CVODES_CAUSES if f in message), None)
     cause = _CVODES_CAUSES.get(flag, "") if flag else ""
     x = np.asarray(X, float)[: loop.n_plant]
-    regular = np.asarray(loop.signals.call({"X": X, "t": t})["regular"], float).reshape(-1)
+    signals = loop.signals.call({"X": X, "t": t_good})
+    guards = np.asarray(signals["guards"], float).reshape(-1)
+    strict = loop.strict_indices()
+    nearest = max(strict, key=lambda j: guards[j]) if strict else None
+    if nearest is not None and -_PRESSED < guards[nearest] < 0:
+        kind, layer, label = loop.guard_labels()[nearest]
+        cause = (
+            f"the last good sample (t = {t_good:.4f} s) is pressed against {kind} constraint "
+            f"{label} of {layer} (value {guards[nearest]:.3g}): the law is losing its hold on it, "
+            "typically because an input limit binds while a sharp barrier holds the plant at the "
+            "boundary; soften the barrier there (a lower c) or relax the input limit"
+        )
+    regular = np.asarray(signals["regular"], float).reshape(-1)
     if regular.size and np.all(np.isfinite(x)) and np.min(regular) < 1e-3:
         j = int(np.argmin(regular))
         cause = (

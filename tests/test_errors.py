@@ -9,6 +9,7 @@ failures (to be unmarked) the moment the bug is fixed.
 from __future__ import annotations
 
 import inspect
+import re
 from typing import Any
 
 import casadi as ca
@@ -817,6 +818,30 @@ def test_cvodes_too_much_work_later_in_the_run_keeps_the_samples_before() -> Non
     np.testing.assert_allclose(
         err.state, np.r_[err.partial.states[-1], err.partial.controller_states[-1]]
     )
+
+
+def test_cvodes_failure_pressed_against_a_wall_names_the_constraint() -> None:
+    # A WMR tuning with a very sharp end barrier (c towards 2181) from a start moved by 5 cm: at
+    # the speed limit the law loses its hold on the moving wall, the plant is pressed against it
+    # (f ~ -1e-9) and CVODES runs out of steps at t = 4.99 s. The message names that constraint.
+    text = fc.bundled_scenario("wmr_paper").read_text()
+    text = re.sub(
+        r"\[output_layer\]\n(?:[a-z]+ = .*\n)+",
+        "[output_layer]\n"
+        'c = "1 / (exp(-3.105 * t) / 3.218 + 1 / 15.09) + '
+        '1 / (exp(-20.76 * (t - 4.4023)) / 12.35 + 1 / 2181)"\n'
+        "reach = 0.2318\ncoefficients = [64.12, 11.23]\n",
+        text.replace("jit = true", "jit = false"),
+        count=1,
+    )
+    scenario = parse_scenario(text)
+    with pytest.raises(
+        IntegrationError,
+        match=r"\(CV_TOO_MUCH_WORK\): the last good sample \(t = 4\.9\d{3} s\) is pressed "
+        r"against output constraint HalfSpace of output_tvo \(value -\d\.\de-0[6-9]\)",
+    ) as info:
+        fc.simulate(scenario.cascade, [0.0274, -3.046, 1.1526, 1.0], 5.0, **scenario.simulation)
+    assert -1e-6 < info.value.partial.output_constraints[-1, 0] < 0
 
 
 def test_rk4_blow_up_reports_non_finite_state() -> None:
