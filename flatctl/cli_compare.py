@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from .barrier import LogBarrier
-from .errors import ConfigurationError, FlatctlError
+from .errors import ConfigurationError, ConstraintViolation, FlatctlError, IntegrationError
 from .reference import Reference
 
 __all__ = ["add_commands", "compare_scenario", "perturbed_starts", "run_bench"]
@@ -539,10 +539,16 @@ def _batch_case(
 
     def run_ictvo() -> dict[str, float]:
         X0 = np.concatenate([cascade.initial_state(x, 0.0) for x in x0s])
-        out = np.asarray(batch(x0=X0)["xf"])
+        try:
+            out = np.asarray(batch(x0=X0)["xf"])
+        except RuntimeError as exc:  # e.g. no step of some robot can stay inside (the guard)
+            raise IntegrationError(
+                f"batch of {robots} robots: CVODES failed: {exc}", time=None, state=X0
+            ) from exc
         full = np.hstack([X0[:, None], out])
         per_robot = full.reshape(robots, nX, n_out + 1).transpose(1, 0, 2).reshape(nX, -1)
         y, guards = (np.asarray(v) for v in metrics(per_robot, t_all))
+        _check_batch(loop, guards.reshape(guards.shape[0], robots, n_out + 1), times)
         err = y.T.reshape(robots, n_out + 1, -1) - reference[None, :, :]
         return {
             "rmse": float(np.sqrt(np.mean(np.sum(err**2, axis=2)))),
@@ -577,6 +583,28 @@ def _batch_case(
         t_final=t_final,
         ictvo_loop_wall_s=loop_timing["wall_s"],
         note=note,
+    )
+
+
+def _check_batch(loop: Any, guards: np.ndarray, times: np.ndarray) -> None:
+    """Raise :class:`ConstraintViolation` at the first sample where a robot of a batch lost a
+    strict constraint (``guards`` shape (n_guards, robots, samples)), as ``simulate`` would."""
+    strict = loop.strict_indices()
+    if not strict:
+        return
+    lost = ~(guards[strict] < 0)
+    if not lost.any():
+        return
+    i = int(np.argmax(lost.any(axis=(0, 1))))  # the first sample where any robot lost one
+    j, robot = (int(k) for k in np.argwhere(lost[:, :, i])[0])
+    kind, layer, label = loop.guard_labels()[strict[j]]
+    value = float(guards[strict[j], robot, i])
+    raise ConstraintViolation(
+        f"batch robot {robot} at t = {times[i]:.4f} s: {kind} constraint {label} of {layer} = "
+        f"{value:.4g} (must stay < 0)",
+        time=float(times[i]),
+        constraint=label,
+        value=value,
     )
 
 

@@ -11,8 +11,11 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 
 import flatctl as fc
+from flatctl.cli_compare import _batch_case, _check_batch
+from flatctl.errors import ConstraintViolation
 from flatctl.scenario import parse_scenario
 
 A0, A1 = 61.0 * 1.07**2, 12.0 * 1.07  # s^2 + a1 s + a0: a tuning with faster poles
@@ -57,3 +60,34 @@ def test_the_sampled_data_controller_keeps_the_same_margin() -> None:
         inputs += [ctrl.input(0.1 * (sample - 1) + 0.01 * j) for j in range(1, 11)]
         ctrl.update(fine.states[10000 * sample], 0.1 * sample)
     np.testing.assert_allclose(inputs, fine.u[1000::1000], rtol=1e-2, atol=1e-3)
+
+
+def test_the_bench_batch_keeps_the_same_margin() -> None:
+    # flatctl bench's batch stacks the robots into one CVODES call on the guarded vector field.
+    # Unguarded, two robots at rtol 1e-6 came back with a speed-limit constraint at +38.9 (one
+    # step size for both, landing across the hand-over); now every robot keeps the margin.
+    scenario = _scenario()
+    scenario.simulation.update(rtol=1e-6, atol=1e-8)
+    case = _batch_case("guarded_batch", scenario, 2, 0.2, 1, "ipopt", False, with_nmpc=False)
+    assert -1e-3 < case["ictvo_max_violation"] < 0
+
+
+def test_a_batch_robot_that_crosses_raises_like_simulate() -> None:
+    # The batch's check names the first sample where any robot lost a strict constraint, with
+    # robot, constraint, time and value (guards of 2 robots over 3 samples; robot 1 crosses the
+    # wall at the last sample, robot 0 an input bound there too, but the wall comes first).
+    loop = _scenario().cascade.closed_loop
+    labels = loop.guard_labels()
+    wall = next(j for j, (kind, _, _) in enumerate(labels) if kind == "output")
+    guards = -np.ones((len(labels), 2, 3))
+    guards[wall, 1, 2] = 0.1
+    guards[wall + 1, 0, 2] = 0.2
+    times = np.array([0.0, 0.001, 0.002])
+    with pytest.raises(
+        ConstraintViolation, match=r"batch robot 1 at t = 0\.0020 s: output constraint HalfSpace"
+    ) as info:
+        _check_batch(loop, guards, times)
+    assert info.value.time == 0.002 and info.value.value == 0.1
+    guards[wall, 1, 2] = -0.1
+    guards[wall + 1, 0, 2] = -0.2
+    _check_batch(loop, guards, times)  # all strictly inside: no error
