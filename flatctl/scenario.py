@@ -63,6 +63,7 @@ _SECTIONS = {
         "tolerance",
         "reach",
         "initial",
+        "output_weight",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
 }
@@ -343,12 +344,21 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
             in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
         )
         initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
+        output_weight = reader.get(
+            in_data,
+            "input_layer",
+            "output_weight",
+            float,
+            0.0,
+            lambda v: None if v >= 0 else "must be >= 0",
+        )
         layers.append(
             InputTVO(
                 in_cons,
                 barrier=_barrier(reader, in_data, "input_layer", (20.0, 0.5)),
                 gain=gain,
                 initial=initial,
+                output_weight=output_weight,
             )
         )
     try:

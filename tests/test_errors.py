@@ -685,6 +685,18 @@ def test_scenario_with_an_ill_typed_field_gives_the_line() -> None:
         parse_scenario(text, "tiny.toml")
 
 
+def test_scenario_with_a_negative_output_weight_gives_the_line() -> None:
+    text = SCENARIO.replace("gain = 40.0", "gain = 40.0\noutput_weight = -0.1")
+    line = _line(text, "output_weight")
+    with pytest.raises(
+        ScenarioError,
+        match=rf"tiny.toml:{line}: field 'input_layer.output_weight': must be >= 0",
+    ):
+        parse_scenario(text, "tiny.toml")
+    layer = list(parse_scenario(text.replace("-0.1", "0.2"), "tiny.toml").cascade.layers)[-1]
+    assert getattr(layer, "output_weight", None) == 0.2
+
+
 def test_scenario_with_an_unknown_field_gives_the_line() -> None:
     text = SCENARIO.replace("t_final = 1.0", "t_final = 1.0\nt_finale = 2.0")
     line = _line(text, "t_finale")

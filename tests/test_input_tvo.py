@@ -231,6 +231,96 @@ def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
     assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
 
 
+# ----------------------------------------------------------------------------- output_weight
+
+
+def _wall_cascade(beta: float, reach: float | None) -> tuple[fc.Cascade, fc.InputTVO]:
+    """WMR: tracking a constant point beyond the wall ``(1, 2) . p - 1 <= 0``; a box; ``beta``."""
+    out = fc.OutputTVO(
+        fc.Tracking(fc.ConstantReference([2.0, 1.0])),
+        [HalfSpace([1.0, 2.0], -1.0)],
+        barrier=fc.LogBarrier(4.0, 0.3, reach=reach),
+        poles=[-3, -4],
+    )
+    layer = fc.InputTVO(
+        [Box([-3.0, -2.0], [3.0, 2.0])], barrier=fc.LogBarrier(20.0, 0.5), output_weight=beta
+    )
+    return fc.Cascade(WheeledMobileRobot(), [out, layer]), layer
+
+
+@given(
+    beta=st.floats(0.01, 1.0),
+    px=st.floats(-2.0, 0.9),
+    frac=st.floats(0.01, 0.99),
+    th=st.floats(-3.0, 3.0),
+    s=st.floats(0.3, 2.0),
+    t=st.floats(0.0, 3.0),
+    reach=st.sampled_from([None, 0.3]),
+)
+def test_output_weight_is_the_barrier_curvature_seen_through_the_flatness_map(
+    beta: float, px: float, frac: float, th: float, s: float, t: float, reach: float | None
+) -> None:
+    # Closed form for one half-space a . y + b <= 0 with slack d = -(a . y + b):
+    # Bhat = a a^T B''(d) / c(t), B'' = 1/d^2 (log) or e^(-d/l) / (l (1 - e^(-d/l)))^2 (reach l);
+    # the WMR's v = a e_th + s w e_perp, so J = [e_th, s e_perp].
+    cascade, layer = _wall_cascade(beta, reach)
+    assert cascade.closed_loop.n_states == 6  # built: the layer has found its output layer
+    py = frac * (1.0 - px) / 2.0 + (1.0 - frac) * (-3.0)  # inside: px + 2 py < 1
+    x = np.array([px, py, th, s])
+    a = np.array([1.0, 2.0])
+    d = -(a @ x[:2] - 1.0)
+    assert d > 0
+    c = 4.0 * np.exp(0.3 * t)
+    if reach is None:
+        b2 = 1.0 / d**2
+    else:
+        b2 = np.exp(-d / reach) / (reach * (1.0 - np.exp(-d / reach))) ** 2
+    jac = np.column_stack([[np.cos(th), np.sin(th)], [-s * np.sin(th), s * np.cos(th)]])
+    want = np.eye(2) + beta * jac.T @ np.outer(a, a) @ jac * b2 / c
+    got = np.asarray(ca.DM(layer.deviation_weight(ca.DM([0.3, -0.2]), t, ca.DM(x))))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+@given(data=st.data())
+def test_output_weight_keeps_the_general_law(data: Any) -> None:
+    """M9 with the state-dependent deviation weight, against central differences: ``sigma`` at
+    fixed ``ub`` along ``(x, t)`` (the request ``ur(x, t)`` moving with the plant driven by
+    ``ub``) gives ``d sigma / dt``, and ``ubdot = -Lam^-1 (d sigma / dt + b sigma)``."""
+    beta = data.draw(st.floats(0.01, 1.0), label="beta")
+    cascade, _ = _wall_cascade(beta, data.draw(st.sampled_from([None, 0.3]), label="reach"))
+    loop = cascade.closed_loop
+    b = 20.0
+    t = data.draw(st.floats(0.0, 3.0), label="t")
+    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.5))
+    px = data.draw(st.floats(-1.0, 0.5))
+    py = (1.0 - px) / 2.0 - data.draw(st.floats(0.05, 0.5), label="slack")  # near the wall
+    x = np.r_[px, py, th, s]
+    ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
+
+    def sigma(xx: np.ndarray, uu: np.ndarray, tt: float) -> np.ndarray:
+        sig = loop.signals.call({"X": np.r_[xx, uu], "t": tt})
+        return np.asarray(sig["input_tvo.sigma"]).reshape(-1)
+
+    h = 1e-6
+    xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
+    d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
+    lam = np.column_stack(
+        [(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h) for e in np.eye(2)]
+    )
+    want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
+    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
+    assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
+
+
+def test_output_weight_needs_an_output_layer_and_a_non_negative_value() -> None:
+    with pytest.raises(ConfigurationError, match="output_weight must be >= 0"):
+        fc.InputTVO([Box([-1.0], [1.0])], output_weight=-0.1)
+    signal = TimeSignal([0.2, 0.1], [0.5, 0.4], [1.3, 0.7], [0.0, 1.0])
+    layer = fc.InputTVO([Box([-3.0, -2.0], [3.0, 2.0])], output_weight=0.1)
+    with pytest.raises(ConfigurationError, match="needs an output layer upstream"):
+        fc.Cascade(WheeledMobileRobot(), [signal, layer]).closed_loop  # noqa: B018
+
+
 # ----------------------------------------------------------------------------- ub(0)
 
 

@@ -38,6 +38,15 @@ class InputTVO(Layer):
         layer's poles (small-gain, MATH.md §3).
     cost : array_like, shape (m, m), optional
         Weight ``W`` of ``l0 = (ub - ur)^T W (ub - ur)``; default the identity.
+    output_weight : float
+        ``beta >= 0`` (default 0): also measure the deviation by its effect on the upstream output
+        layer's barrier, ``l0 = e^T (W + beta J^T Bhat J) e`` with ``e = ub - ur``,
+        ``J = dv/du`` (the flat input's Jacobian in the input, from the flatness map, at ``ur``)
+        and ``Bhat`` the Hessian in ``y`` of that layer's barrier term
+        ``(1/c(t)) sum_i B(-f_i(y, t))`` (positive semi-definite for convex constraints, so ``l0``
+        stays strongly convex). Far from every output constraint ``Bhat ~ 0`` and the layer is
+        the plain one; near one, an input limit that binds is made up where it keeps the plant off
+        that constraint (a saturated turn rate heading into a wall: less acceleration into it).
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -67,6 +76,7 @@ class InputTVO(Layer):
         margin: float = 1e-3,
         name: str | None = None,
         check_convexity: bool = True,
+        output_weight: float = 0.0,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = list(constraints)
@@ -83,6 +93,14 @@ class InputTVO(Layer):
                 f"InputTVO: initial must be 'optimal' or 'projected', got {initial!r}"
             )
         self.initial, self.margin = initial, float(margin)
+        output_weight = float(output_weight)
+        if not (output_weight >= 0 and np.isfinite(output_weight)):
+            raise ConfigurationError(
+                f"InputTVO: output_weight must be >= 0 and finite, got {output_weight}"
+            )
+        self.output_weight = output_weight
+        self._output_layer: Any = None  # the upstream output layer (set when the loop is built)
+        self._system: Any = None
         self._cost = cost
         self.weight: np.ndarray | None = None
         self.check_convexity = check_convexity
@@ -99,6 +117,7 @@ class InputTVO(Layer):
                 f"got {w.tolist()}"
             )
         self.weight = w
+        self._system = system
         for c in self.constraints:
             c.check_dimension(m, f"the input of {type(system).__name__}")
             if self.check_convexity:
@@ -118,9 +137,23 @@ class InputTVO(Layer):
     def surrogate(self, ub: Any, ur: Any, t: Any, x: Any) -> Any:
         """``L(ub, ur, t, x)`` (M2)."""
         e = ub - ur
-        return ca.bilin(ca.DM(self.weight), e, e) + self.barrier(
+        return ca.bilin(self.deviation_weight(ur, t, x), e, e) + self.barrier(
             self.constraint_values(ub, t, x), t
         )
+
+    def deviation_weight(self, ur: Any, t: Any, x: Any) -> Any:
+        """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``."""
+        weight = ca.DM(self.weight)
+        if not self.output_weight or self._output_layer is None:
+            return weight
+        system, out = self._system, self._output_layer
+        m = system.n_inputs
+        y_sym, u_sym = ca.SX.sym("y", m), ca.SX.sym("u", m)
+        curvature = ca.hessian(out.barrier(out.constraint_values(y_sym, t), t), y_sym)[0]
+        curvature = ca.substitute(curvature, y_sym, system.flat_output(x))
+        _, v = system.forward(x, u_sym)
+        jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
+        return weight + self.output_weight * ca.mtimes([jac.T, curvature, jac])
 
     def declare(self, ctx: BuildContext) -> None:
         m = ctx.system.n_inputs
@@ -129,6 +162,15 @@ class InputTVO(Layer):
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         ub, t, x = ctx.state_of(self.name), ctx.t, inputs["x"]
+        if self.output_weight:
+            upstream = ctx.info.get("output_layers", [])
+            if not upstream:
+                raise ConfigurationError(
+                    f"{self.name}: output_weight = {self.output_weight:g} needs an output layer "
+                    "upstream (its barrier weighs the input deviation); none is in the cascade"
+                )
+            if upstream[-1] is not self._output_layer:
+                self._output_layer, self._init_functions = upstream[-1], None
         values = self.constraint_values(ub, t, x)
         ctx.monitors[f"{self.name}.constraints"] = values
         ctx.monitors[f"{self.name}.c"] = self.barrier.penalty(t)
@@ -279,5 +321,6 @@ class InputTVO(Layer):
     def __repr__(self) -> str:
         return (
             f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
-            f"barrier={self.barrier!r}, gain={self.gain:g})"
+            f"barrier={self.barrier!r}, gain={self.gain:g}"
+            + (f", output_weight={self.output_weight:g})" if self.output_weight else ")")
         )
