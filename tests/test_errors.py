@@ -836,7 +836,10 @@ def test_cvodes_failure_pressed_against_a_wall_names_the_constraint() -> None:
     # A WMR tuning with a very sharp end barrier (c towards 2181) from a start moved by 5 cm: at
     # the speed limit the law loses its hold on the moving wall, the plant is pressed against it
     # (f ~ -1e-9) and CVODES runs out of steps at t = 4.99 s. The message names that constraint.
-    text = fc.bundled_scenario("wmr_paper").read_text()
+    # (The input layer's output_weight, which the bundled scenario uses, prevents it: removed.)
+    text = re.sub(
+        r"^output_weight = .*\n", "", fc.bundled_scenario("wmr_paper").read_text(), flags=re.M
+    )
     text = re.sub(
         r"\[output_layer\]\n(?:[a-z]+ = .*\n)+",
         "[output_layer]\n"
