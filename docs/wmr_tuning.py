@@ -147,7 +147,11 @@ def main(argv: list[str]) -> int:
     text = path.read_text()
     for setting in args.set:
         text = with_setting(text, setting)
-    nominal = run(text).rmse()
+    try:
+        nominal = run(text).rmse()
+    except fc.FlatctlError as exc:
+        print(f"{path.name}: the nominal run fails: {type(exc).__name__}: {exc}")
+        return 1
     rmse = []
     for f, fp, fr, dt in perturbations(corners):
         try:
