@@ -167,3 +167,17 @@ def test_bad_settings_are_refused(double_integrator: dict, kwargs: dict, match: 
     d = double_integrator
     with pytest.raises(fc.ConfigurationError, match=match):
         NMPC(d["system"], d["cost"], d["out"], d["in"], **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("name", "t_final"), [("wmr_paper", 4.5), ("double_integrator", 2.0), ("planar_quadrotor", 2.0)]
+)
+def test_bundled_scenarios_keep_every_constraint_at_the_nodes(name: str, t_final: float) -> None:
+    # The three bundled scenarios as `flatctl compare` runs them (the WMR one through its meeting
+    # with the moving wall, t = 3.6-4.4 s): every output and input constraint at every node.
+    scenario = fc.load_scenario(fc.bundled_scenario(name))
+    result = fc.simulate(NMPC.from_scenario(scenario, jit=False), scenario.x0, t_final)
+    _assert_nodes_feasible(
+        result, scenario.output_constraints, scenario.input_constraints, scenario.system
+    )
+    assert result.meta["solves"] == round(t_final / scenario.nmpc["dt"])
