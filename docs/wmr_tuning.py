@@ -13,11 +13,10 @@ tuning from N starts moved by up to 0.1 m, the draw of ``flatctl bench``'s batch
 to try another tuning without editing the file). Prints the failing runs, then how many fail and
 the RMSE spread of the others; exits 1 if any fails.
 
-Example (the bundled schedule with the previous release's target poles and a plain input layer;
-docs/tuning.md has one such command per row of its table)::
+Example (the bundled tuning with a larger output weight and a longer reach; docs/tuning.md has one
+such command per row of its table)::
 
-    python docs/wmr_tuning.py --set 'output_layer.coefficients=[64.4, 13.1]' \
-        --set input_layer.output_weight=0.0
+    python docs/wmr_tuning.py --set input_layer.output_weight=0.055 --set output_layer.reach=0.25
 
 The scenario's ``[output_layer]`` must give ``c = "..."`` (an expression of ``t``), ``reach`` (a
 number or an expression of ``t``) and ``poles`` or ``coefficients`` (the target system's
