@@ -63,6 +63,7 @@ class SampledController:
         self.cascade = cascade
         loop = cascade.closed_loop
         self._loop = loop
+        self._strict = loop.strict_indices()  # guard entries that must stay < 0
         self._window = float(window)
         self._checked_until = float(t0)
         self._check_ahead(float(t0) + self._window)
@@ -173,7 +174,7 @@ class SampledController:
         self._X, self._t = X, t
 
     def _check(self, guards: np.ndarray, t: float) -> None:
-        for j in self._loop.strict_indices():
+        for j in self._strict:
             value = guards[j]
             if not value < 0:
                 kind, layer, label = self._loop.guard_labels()[j]

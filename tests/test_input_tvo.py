@@ -190,6 +190,31 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * scale), (got, want)
 
 
+def _assert_rate_is_the_general_law(
+    loop: Any, x: np.ndarray, ub: np.ndarray, t: float, b: float
+) -> None:
+    """The WMR input layer's AD rate against M9 by central differences: ``d sigma / dt`` along
+    ``(x, t)`` at fixed ``ub`` (plant driven by ``ub``; the request moves with ``x`` and ``t``),
+    ``Lam = d sigma / d ub``, ``ubdot = -Lam^-1 (d sigma / dt + b sigma)``; every input
+    constraint strictly inside at every evaluation."""
+
+    def sigma(xx: np.ndarray, uu: np.ndarray, tt: float) -> np.ndarray:
+        sig = loop.signals.call({"X": np.r_[xx, uu], "t": tt})
+        assert np.all(np.asarray(sig["input_tvo.constraints"]) < 0)
+        return np.asarray(sig["input_tvo.sigma"]).reshape(-1)
+
+    h = 1e-6
+    th, s = x[2], x[3]
+    xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
+    d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
+    lam = np.column_stack(
+        [(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h) for e in np.eye(2)]
+    )
+    want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
+    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
+    assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
+
+
 @given(data=st.data())
 def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
     """M9 with a speed limit (depends on the plant state) and a box, against central differences:
@@ -215,20 +240,7 @@ def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
     frac = data.draw(st.floats(0.05, 0.95), label="a in its interval")
     ub = np.r_[a_lo + frac * (a_hi - a_lo), data.draw(st.floats(-1.5, 1.5))]
 
-    def sigma(xx: np.ndarray, uu: np.ndarray, tt: float) -> np.ndarray:
-        sig = loop.signals.call({"X": np.r_[xx, uu], "t": tt})
-        assert np.all(np.asarray(sig["input_tvo.constraints"]) < 0)
-        return np.asarray(sig["input_tvo.sigma"]).reshape(-1)
-
-    h = 1e-6
-    xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
-    d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
-    lam = np.column_stack(
-        [(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h) for e in np.eye(2)]
-    )
-    want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
-    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
-    assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
+    _assert_rate_is_the_general_law(loop, x, ub, t, b)
 
 
 # ----------------------------------------------------------------------------- output_weight
@@ -297,19 +309,7 @@ def test_output_weight_keeps_the_general_law(data: Any) -> None:
     x = np.r_[px, py, th, s]
     ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
 
-    def sigma(xx: np.ndarray, uu: np.ndarray, tt: float) -> np.ndarray:
-        sig = loop.signals.call({"X": np.r_[xx, uu], "t": tt})
-        return np.asarray(sig["input_tvo.sigma"]).reshape(-1)
-
-    h = 1e-6
-    xdot = np.array([s * np.cos(th), s * np.sin(th), ub[1], ub[0]])
-    d_sigma = (sigma(x + h * xdot, ub, t + h) - sigma(x - h * xdot, ub, t - h)) / (2 * h)
-    lam = np.column_stack(
-        [(sigma(x, ub + h * e, t) - sigma(x, ub - h * e, t)) / (2 * h) for e in np.eye(2)]
-    )
-    want = -np.linalg.solve(lam, d_sigma + b * sigma(x, ub, t))
-    got = np.asarray(loop.rhs(np.r_[x, ub], t)).reshape(-1)[4:]
-    assert np.allclose(got, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(want).max())), (got, want)
+    _assert_rate_is_the_general_law(loop, x, ub, t, b)
 
 
 def test_output_weight_needs_an_output_layer_and_a_non_negative_value() -> None:
