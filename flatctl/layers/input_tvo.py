@@ -144,12 +144,17 @@ class InputTVO(Layer):
     def deviation_weight(self, ur: Any, t: Any, x: Any) -> Any:
         """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``."""
         weight = ca.DM(self.weight)
-        if not self.output_weight or self._output_layer is None:
+        if not self.output_weight:
             return weight
+        if self._output_layer is None:
+            raise ConfigurationError(
+                f"{self.name}: output_weight needs the cascade built first (it finds the "
+                "upstream output layer then)"
+            )
         system, out = self._system, self._output_layer
         m = system.n_inputs
         y_sym, u_sym = ca.SX.sym("y", m), ca.SX.sym("u", m)
-        curvature = ca.hessian(out.barrier(out.constraint_values(y_sym, t), t), y_sym)[0]
+        curvature = ca.hessian(out.barrier_term(y_sym, t), y_sym)[0]
         curvature = ca.substitute(curvature, y_sym, system.flat_output(x))
         _, v = system.forward(x, u_sym)
         jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)

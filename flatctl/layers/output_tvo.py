@@ -136,13 +136,17 @@ class OutputTVO(Layer):
         """Labels of :meth:`constraint_values`."""
         return tuple(label for c in self.constraints for label in c.labels())
 
+    def barrier_term(self, y: Any, t: Any) -> Any:
+        """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M3)."""
+        return self.barrier(self.constraint_values(y, t), t)
+
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD)."""
         k, m = system.order, system.n_inputs
         a = self._target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
-        surrogate = self.cost.f0(y, t) + self.barrier(self.constraint_values(y, t), t)
+        surrogate = self.cost.f0(y, t) + self.barrier_term(y, t)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
         direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
