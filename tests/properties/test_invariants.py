@@ -142,6 +142,10 @@ class Scenario:
             normal = np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=m, max_size=m)))
             if np.linalg.norm(normal) < 0.1:
                 continue
+            # Components of ~1e-150 (squares below the normal double range) make CVODES itself
+            # fail (TOO_MUCH_WORK, NaN trial states) on a plain 2-state linear ODE with such a
+            # coupling; numerically they are 0. The run would raise IntegrationError, honestly.
+            normal[np.abs(normal) < 1e-9] = 0.0
             normal /= np.linalg.norm(normal)
             margin = draw(st.floats(0.3, 1.5), label="margin")
             speed = draw(st.floats(-0.1, 0.1), label="wall speed")  # |speed| t_final < margin
