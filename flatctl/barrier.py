@@ -7,13 +7,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
 __all__ = ["LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
 
 
-class LogBarrier:
+class LogBarrier(Configurable):
     """Log barrier ``-(1/c(t)) sum_i log(-f_i)`` with ``c(t) = c0 exp(rate t)`` (M1–M3).
 
     Parameters

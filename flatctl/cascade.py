@@ -1,23 +1,29 @@
 """Cascades of layers over a networkx graph, and the closed-loop vector field they define.
 
 A :class:`CascadeBuilder` adds layers, connects named ports (``"layer.port"``; the plant state is
-``"plant.x"``) and builds a :class:`Cascade`, checking the whole graph once: missing inputs and
-cycles are refused with the path. The evaluation order is stored once (topological sort). A built
-cascade is itself a :class:`~flatctl.layers.base.Layer`, so cascades nest.
+``"plant.x"``, a nested cascade's own inputs are ``"input.<port>"``) and builds a
+:class:`Cascade`, checking the whole graph once: missing inputs and cycles are refused with the
+path. The evaluation order is stored once (topological sort). A built cascade is itself a
+:class:`~flatctl.layers.base.Layer`, so cascades nest.
+
+Every signal a layer needs reaches it through a wired port (the input layer's ``output_weight``
+reads the output layer's ``barrier_curvature`` port); nothing travels beside the wiring. The
+symbolic closed loop (:class:`ClosedLoop`) is built from a cascade on first use and belongs to
+the cascade, not to its layers; when any parameter of the plant, a layer, a constraint or a
+barrier is reassigned, the next run rebuilds it (:mod:`flatctl.configurable`).
 """
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any
 
 import casadi as ca
 import networkx as nx
 import numpy as np
 
+from .configurable import constructing, stamp
 from .errors import AlgebraicLoopError, ConfigurationError
 from .jit import NumericFunction
 from .layers.base import BuildContext, Guard, Layer
@@ -26,6 +32,7 @@ from .system import FlatSystem
 __all__ = ["Cascade", "CascadeBuilder", "ClosedLoop"]
 
 PLANT = "plant"
+EXTERNAL = "input"  # a nested cascade's own input ports, "input.<port>"
 
 
 def _split(signal: str) -> tuple[str, str]:
@@ -41,16 +48,27 @@ class CascadeBuilder:
     Parameters
     ----------
     system : FlatSystem
-        The plant; its state is the signal ``"plant.x"``.
+        The plant; its state is the signal ``"plant.x"``. A cascade meant to be nested reads its
+        own inputs from ``"input.<port>"`` (each becomes an input port of the built cascade).
 
     Examples
     --------
-    >>> b = CascadeBuilder(robot)
-    >>> out = b.add(OutputTVO(cost, [wall]))
-    >>> inp = b.add(InputTVO([limits]))
-    >>> b.connect("output_tvo.u", "input_tvo.u")
-    >>> b.connect("input_tvo.u", "plant.u")
-    >>> cascade = b.build()
+    >>> import flatctl as fc
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> from flatctl.constraints import Box
+    >>> robot = DoubleIntegrator(axes=1)
+    >>> b = fc.CascadeBuilder(robot)
+    >>> b.add(fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0]))
+    'output_tvo'
+    >>> b.add(fc.InputTVO([Box(lower=[-1.0], upper=[1.0])]))
+    'input_tvo'
+    >>> cascade = b.connect("output_tvo.u", "input_tvo.u").connect("input_tvo.u", "plant.u").build()
+    >>> print(cascade.connection_table())
+    from          ->  to
+    input_tvo.u   ->  plant.u
+    output_tvo.u  ->  input_tvo.u
+    plant.x       ->  input_tvo.x
+    plant.x       ->  output_tvo.x
     """
 
     def __init__(self, system: FlatSystem) -> None:
@@ -61,10 +79,16 @@ class CascadeBuilder:
         self.wires: dict[tuple[str, str], tuple[str, str]] = {}
 
     def add(self, layer: Layer) -> str:
-        """Add a layer; returns its (unique) name."""
+        """Add a layer; returns its (unique) name.
+
+        Parameters
+        ----------
+        layer : Layer
+            Any layer, a built :class:`Cascade` included.
+        """
         if not isinstance(layer, Layer):
             raise ConfigurationError(f"{layer!r} is not a flatctl Layer")
-        if layer.name in self.layers or layer.name == PLANT:
+        if layer.name in self.layers or layer.name in (PLANT, EXTERNAL):
             raise ConfigurationError(
                 f"a layer named {layer.name!r} is already in the cascade; "
                 "pass name=... to make it unique"
@@ -73,8 +97,16 @@ class CascadeBuilder:
         return layer.name
 
     def connect(self, source: str, destination: str) -> CascadeBuilder:
-        """Feed output ``source`` (``"layer.port"`` or ``"plant.x"``) into input ``destination``
-        (``"layer.port"``, or ``"plant.u"`` for the applied input)."""
+        """Feed output ``source`` into input ``destination``; returns the builder.
+
+        Parameters
+        ----------
+        source : str
+            ``"layer.port"``, ``"plant.x"``, or ``"input.<port>"`` (an input of the cascade
+            itself, for a cascade meant to be nested).
+        destination : str
+            ``"layer.port"``, or ``"plant.u"`` for the applied input.
+        """
         src, dst = _split(source), _split(destination)
         if dst in self.wires:
             raise ConfigurationError(
@@ -83,8 +115,17 @@ class CascadeBuilder:
         self.wires[dst] = src
         return self
 
-    def build(self) -> Cascade:
+    def build(self, name: str = "cascade") -> Cascade:
         """Check the graph and return the built :class:`Cascade`.
+
+        Parameters
+        ----------
+        name : str
+            The cascade's name when nested in another one.
+
+        Returns
+        -------
+        Cascade
 
         Raises
         ------
@@ -98,6 +139,8 @@ class CascadeBuilder:
                 wires[(name, "x")] = (PLANT, "x")
         graph = nx.DiGraph()
         graph.add_node(PLANT)
+        if any(src == EXTERNAL for src, _ in wires.values()):
+            graph.add_node(EXTERNAL)
         graph.add_nodes_from(self.layers)
         for (dst, dport), (src, sport) in wires.items():
             self._check_port(src, sport, output=True)
@@ -129,9 +172,15 @@ class CascadeBuilder:
                 "plant state ('plant.x'); break the cycle or put a stateful layer's output there"
             )
         order = [n for n in nx.topological_sort(layer_graph)]
-        return Cascade._from_graph(self.system, [self.layers[n] for n in order], wires, graph)
+        return Cascade._from_graph(self.system, [self.layers[n] for n in order], wires, graph, name)
 
     def _check_port(self, node: str, port: str, output: bool) -> None:
+        if node == EXTERNAL:
+            if not output:
+                raise AlgebraicLoopError(
+                    f"'{EXTERNAL}.{port}' is a cascade input: it can only feed a layer"
+                )
+            return
         if node == PLANT:
             allowed = ("x",) if output else ("u",)
         elif node in self.layers:
@@ -153,18 +202,33 @@ class CascadeBuilder:
 
 @dataclass
 class ClosedLoop:
-    """The compiled closed loop of a cascade and its plant (built once).
+    """The compiled closed loop of a cascade and its plant (built once per set of parameters).
 
     Attributes
     ----------
     rhs : casadi.Function
         ``(X, t) -> Xdot``: the closed-loop vector field, ``X`` = plant state then layer states.
     signals : casadi.Function
-        ``(X, t) -> named signals`` (``y``, ``u``, ``u_nominal``, guards, monitors).
+        ``(X, t) -> named signals``: ``y``, ``u``, ``u_nominal``, ``guards``, ``regular`` and
+        every layer's monitors as ``"layer.name"``.
     guards : list of Guard
         Inequalities that must stay strictly negative.
+    regular_labels : tuple of str
+        Labels of the plant's regularity conditions (``regular(x) > 0``).
     state_labels : tuple of str
         Label of each entry of ``X``.
+    n_plant : int
+        Size of the plant state (the first entries of ``X``).
+    initializers : list
+        ``(layer name, input function, slice of X, initializer)`` per stateful layer, in order.
+    layers : tuple of Layer
+        Every layer of the loop, nested cascades flattened, in evaluation order.
+    validators : list
+        Time-varying parameters and schedules checked over a run's interval.
+    monitor_names : tuple of str
+        The ``"layer.name"`` signals, in the order of :attr:`signals`' outputs.
+    cache : dict
+        Integrators and mapped functions made from this loop (dropped with it on a rebuild).
     """
 
     rhs: ca.Function
@@ -173,13 +237,27 @@ class ClosedLoop:
     regular_labels: tuple[str, ...]
     state_labels: tuple[str, ...]
     n_plant: int
-    initializers: list[tuple[Layer, NumericFunction, slice]]
-    info: dict[str, Any] = field(default_factory=dict)
+    initializers: list[tuple[str, NumericFunction, slice, Any]]
+    layers: tuple[Layer, ...] = ()
+    validators: list[Any] = field(default_factory=list)
+    monitor_names: tuple[str, ...] = ()
+    has_nominal: bool = False
+    cache: dict[Any, Any] = field(default_factory=dict)
 
     @property
     def n_states(self) -> int:
         """Size of the closed-loop state ``X``."""
         return len(self.state_labels)
+
+    def layers_of(self, kind: type) -> list[Layer]:
+        """The loop's layers that are instances of ``kind``, in evaluation order.
+
+        Parameters
+        ----------
+        kind : type
+            A :class:`~flatctl.layers.base.Layer` subclass.
+        """
+        return [layer for layer in self.layers if isinstance(layer, kind)]
 
     def guard_labels(self) -> list[tuple[str, str, str]]:
         """``(kind, layer, label)`` for each entry of the stacked guard vector."""
@@ -210,7 +288,9 @@ class ClosedLoop:
         Parameters
         ----------
         X : casadi.SX or casadi.MX, shape (n_states, 1)
-        t : casadi.SX or casadi.MX, scalar (s)
+            Closed-loop state.
+        t : casadi.SX or casadi.MX, scalar
+            Time (s).
 
         Returns
         -------
@@ -228,16 +308,18 @@ class ClosedLoop:
         """Let every constraint with time-varying parameters (crossed bounds, a radius that turns
         negative) and every barrier schedule (``c(t) > 0``) check itself over ``[t0, t_final]``.
 
+        Parameters
+        ----------
+        t0, t_final : float
+            The run's interval (s).
+
         Raises
         ------
         ConfigurationError
             From the first constraint or schedule that fails, naming the time and the value.
         """
-        layers = self.info.get("output_layers", []) + self.info.get("input_layers", [])
-        for layer in layers:
-            for item in [*layer.constraints, getattr(layer, "barrier", None)]:
-                if hasattr(item, "validate"):
-                    item.validate(t_final, t0=t0)
+        for item in self.validators:
+            item.validate(t_final, t0=t0)
 
 
 class Cascade(Layer):
@@ -249,7 +331,11 @@ class Cascade(Layer):
         The plant.
     layers : sequence of Layer
         A chain: each layer's input ``u`` is the previous layer's output ``u``; every ``x`` input is
-        the plant state; the last layer's ``u`` is applied to the plant. Use
+        the plant state; any other input port is fed by the nearest layer upstream with an output
+        port of that name (the input layer's ``barrier_curvature`` from the output layer); the
+        last layer's ``u`` is applied to the plant. Inputs of the first layer that nothing
+        upstream provides (other than ``x``) become the cascade's own input ports, so a chain
+        such as ``[filter, input_layer]`` nests after an output layer. Use
         :class:`CascadeBuilder` for a general graph.
     name : str
         Name when nested in another cascade.
@@ -258,10 +344,20 @@ class Cascade(Layer):
     ------
     ConfigurationError
         Empty chain, or a layer that fails its setup against the plant.
-    """
+    AlgebraicLoopError
+        A layer input that nothing in the chain provides.
 
-    input_ports = ("x",)
-    output_ports = ("u",)
+    Notes
+    -----
+    As a layer, a cascade's input ports are ``x`` and its ``"input.<port>"`` signals; its output
+    ports are every output port of its layers (for a name several layers produce, the last one
+    in evaluation order), with ``u`` the signal applied to the plant. ``u_nominal`` of a result
+    is the ``u`` of the first layer that produces a ``u`` without reading one (the output layer
+    of the bundled chain).
+
+    The closed loop is built on first use (:attr:`closed_loop`) and rebuilt after any parameter
+    of the plant, a layer, a cost, a constraint or a barrier is reassigned.
+    """
 
     def __init__(self, system: FlatSystem, layers: Sequence[Layer], name: str = "cascade") -> None:
         layers = list(layers)
@@ -270,33 +366,88 @@ class Cascade(Layer):
         builder = CascadeBuilder(system)
         for layer in layers:
             builder.add(layer)
-        for previous, layer in itertools.pairwise(layers):
-            if "u" in layer.input_ports:
-                builder.connect(f"{previous.name}.u", f"{layer.name}.u")
+        for i, layer in enumerate(layers):
+            for port in layer.input_ports:
+                if port == "x":
+                    continue
+                source = next(
+                    (p.name for p in reversed(layers[:i]) if port in p.output_ports), None
+                )
+                if source is not None:
+                    builder.connect(f"{source}.{port}", f"{layer.name}.{port}")
+                elif i == 0:
+                    builder.connect(f"{EXTERNAL}.{port}", f"{layer.name}.{port}")
+                else:
+                    offered = sorted({p for q in layers[:i] for p in q.output_ports})
+                    raise AlgebraicLoopError(
+                        f"layer {layer.name} reads {port!r}, which no layer before it in the "
+                        f"chain outputs (they output {offered}); put a layer that provides "
+                        f"{port!r} upstream, or wire the graph with CascadeBuilder"
+                    )
         builder.connect(f"{layers[-1].name}.u", "plant.u")
-        built = builder.build()
+        built = builder.build(name)
         self.__dict__.update(built.__dict__)
-        self.name = name
 
     @classmethod
     def _from_graph(
-        cls, system: FlatSystem, layers: list[Layer], wires: dict, graph: nx.DiGraph
+        cls, system: FlatSystem, layers: list[Layer], wires: dict, graph: nx.DiGraph, name: str
     ) -> Cascade:
         self = cls.__new__(cls)
-        Layer.__init__(self, "cascade")
-        self.system, self.layers, self.wires, self.graph = system, layers, wires, graph
+        with constructing(self):
+            Layer.__init__(self, name)
+            self.system, self.layers, self.wires = system, tuple(layers), wires
+        self._graph = graph
         for layer in layers:
             layer.setup(system)
+        self._setup_stamp = stamp(self.system, self.layers)
         return self
 
+    @property
+    def graph(self) -> nx.DiGraph:
+        """The wiring as a networkx graph (nodes: ``plant``, ``input`` and the layers)."""
+        return self._graph
+
     # ------------------------------------------------------------ as a Layer
+    @property
+    def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
+        """``x`` and the cascade's own inputs (``"input.<port>"`` wires)."""
+        external = sorted({port for src, port in self.wires.values() if src == EXTERNAL})
+        return ("x", *[p for p in external if p != "x"])
+
+    @property
+    def output_ports(self) -> tuple[str, ...]:  # type: ignore[override]
+        """Every output port of its layers (the last producer of a name wins), ``u`` first."""
+        ports = {port for layer in self.layers for port in layer.output_ports}
+        return ("u", *sorted(ports - {"u"}))
+
+    def setup(self, system: Any) -> None:
+        """Set up every layer against ``system`` (a nested cascade must share the plant).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        if system is not self.system:
+            raise ConfigurationError(
+                f"the nested cascade {self.name!r} was built for {self.system!r}, not {system!r}"
+            )
+        for layer in self.layers:
+            layer.setup(system)
+
     def declare(self, ctx: BuildContext) -> None:
+        """Declare every layer's state, in evaluation order."""
         for layer in self.layers:
             layer.declare(ctx)
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        """Every layer's outputs, in evaluation order, from the plant state and the cascade's
+        own inputs; returns the cascade's output ports."""
         signals: dict[tuple[str, str], Any] = {(PLANT, "x"): inputs["x"]}
+        for port, expr in inputs.items():
+            signals[(EXTERNAL, port)] = expr
         layer_inputs: dict[str, dict[str, Any]] = {}
+        produced: dict[str, Any] = {}
         for layer in self.layers:
             ins = {port: signals[self.wires[(layer.name, port)]] for port in layer.input_ports}
             layer_inputs[layer.name] = ins
@@ -308,11 +459,18 @@ class Cascade(Layer):
                 )
             for port, expr in outs.items():
                 signals[(layer.name, port)] = expr
-        ctx.info.setdefault("cascades", {})[id(self)] = layer_inputs
-        return {"u": signals[self.wires[(PLANT, "u")]]}
+                produced[port] = expr
+            if not isinstance(layer, Cascade):
+                ctx.layers.append(layer)
+            if ctx.nominal is None and "u" in outs and "u" not in layer.input_ports:
+                ctx.nominal = outs["u"]
+        ctx.layer_inputs[id(self)] = layer_inputs
+        produced["u"] = signals[self.wires[(PLANT, "u")]]
+        return produced
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
-        layer_inputs = ctx.info["cascades"][id(self)]
+        """Every layer's state rate, in evaluation order."""
+        layer_inputs = ctx.layer_inputs[id(self)]
         for layer in self.layers:
             ins = layer_inputs[layer.name]
             before = len(ctx.rates)
@@ -321,13 +479,37 @@ class Cascade(Layer):
             if owned and not all(i in ctx.rates for i in owned) and len(ctx.rates) == before:
                 raise AlgebraicLoopError(f"layer {layer.name} declared a state but set no rate")
             if owned and not isinstance(layer, Cascade):
-                ctx.stateful.append((layer, ins, owned[0]))
+                ctx.initializers[layer.name] = (layer.initializer(ctx, ins), ins)
 
     # ------------------------------------------------------------ the closed loop
-    @cached_property
+    @property
     def closed_loop(self) -> ClosedLoop:
-        """Build the closed loop with the plant once (cached): vector field, signals, guards."""
+        """The closed loop with the plant: vector field, signals, guards.
+
+        Built on first use and kept; rebuilt when a parameter of the plant, a layer, a cost, a
+        constraint or a barrier has been reassigned since (so a change takes effect on the next
+        run, never silently ignored).
+        """
+        current = stamp(self.system, self.layers)
+        built = self.__dict__.get("_loop")
+        if built is not None and built[0] == current:
+            return built[1]
+        if current != self._setup_stamp:
+            for layer in self.layers:
+                layer.setup(self.system)
+            self._setup_stamp = current
+        loop = self._build()
+        self._loop = (current, loop)
+        return loop
+
+    def _build(self) -> ClosedLoop:
         system = self.system
+        external = [p for p in self.input_ports if p != "x"]
+        if external:
+            raise AlgebraicLoopError(
+                f"the cascade {self.name!r} reads inputs {external} of its own "
+                f"('{EXTERNAL}.<port>'): it can only run nested in another cascade that feeds them"
+            )
         ctx = BuildContext(system)
         self.declare(ctx)
         u = self.outputs(ctx, {"x": ctx.x})["u"]
@@ -337,8 +519,8 @@ class Cascade(Layer):
         regular = system.functions["regular"](ctx.x)
         guards = ctx.guards
         guard_expr = ca.vertcat(*[g.expr for g in guards]) if guards else ca.SX(0, 1)
-        # The nominal input is the first output layer's u (MATH.md M8).
-        nominal = ctx.info.get("nominal", ca.SX.nan(system.n_inputs, 1))
+        has_nominal = ctx.nominal is not None
+        nominal = ctx.nominal if has_nominal else ca.SX.nan(system.n_inputs, 1)
         names = ["y", "u", "u_nominal", "guards", "regular", *ctx.monitors]
         exprs = [system.flat_output(ctx.x), u, nominal, guard_expr, regular, *ctx.monitors.values()]
         # Common subexpressions merged once: a third fewer operations in every evaluation.
@@ -346,13 +528,15 @@ class Cascade(Layer):
         rhs = ca.Function("closed_loop", [X, t], [ca.cse(ctx.state_rate)], ["X", "t"], ["Xdot"])
         offsets = np.cumsum([0] + [s.numel() for s in ctx.state_symbols])
         initializers = []
-        for layer, ins, index in ctx.stateful:
+        for owner, (initial, ins) in ctx.initializers.items():
+            index = ctx.state_owners.index(owner)
             names_in = list(ins)
             f = ca.Function(
-                f"init_{layer.name}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in
+                f"init_{owner}", [X, t], [ins[n] for n in names_in], ["X", "t"], names_in
             )
             where = slice(int(offsets[index]), int(offsets[index + 1]))
-            initializers.append((layer, NumericFunction(f), where))
+            initializers.append((owner, NumericFunction(f), where, initial))
+        initializers.sort(key=lambda item: item[2].start)
         labels = tuple(label for group in ctx.state_labels for label in group)
         return ClosedLoop(
             rhs=rhs,
@@ -362,10 +546,10 @@ class Cascade(Layer):
             state_labels=labels,
             n_plant=system.n_states,
             initializers=initializers,
-            info={
-                "output_layers": ctx.info.get("output_layers", []),
-                "input_layers": ctx.info.get("input_layers", []),
-            },
+            layers=tuple(ctx.layers),
+            validators=ctx.validators,
+            monitor_names=tuple(ctx.monitors),
+            has_nominal=has_nominal,
         )
 
     def initial_state(self, x0: Any, t0: float = 0.0) -> np.ndarray:  # type: ignore[override]
@@ -377,13 +561,17 @@ class Cascade(Layer):
             Plant state.
         t0 : float
             Initial time (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_states,)
         """
         loop = self.closed_loop
         X0 = np.zeros(loop.n_states)
         X0[: loop.n_plant] = np.asarray(x0, dtype=float).reshape(-1)
-        for layer, f, where in loop.initializers:
+        for _, f, where, initial in loop.initializers:
             ins = {k: v.reshape(-1) for k, v in zip(f.f.name_out(), f(X0, t0), strict=True)}
-            X0[where] = layer.initial_state(self.system, ins, t0)
+            X0[where] = initial(ins, t0)
         return X0
 
     # ------------------------------------------------------------ deployment
@@ -403,7 +591,13 @@ class Cascade(Layer):
 
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:
-        """A table of every wire: source signal -> destination input."""
+        """A table of every wire: source signal -> destination input.
+
+        Returns
+        -------
+        str
+            One line per wire, ``from -> to``, sorted by source.
+        """
         rows = [("from", "to")]
         for (dst, dport), (src, sport) in sorted(self.wires.items(), key=lambda kv: (kv[1], kv[0])):
             rows.append((f"{src}.{sport}", f"{dst}.{dport}"))
@@ -411,12 +605,22 @@ class Cascade(Layer):
         return "\n".join(f"{a:<{width}}  ->  {b}" for a, b in rows)
 
     def draw(self, ax: Any = None) -> Any:
-        """Draw the block diagram with matplotlib; returns the Axes."""
+        """Draw the block diagram with matplotlib; returns the Axes.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (default: a new figure).
+        """
         import matplotlib.pyplot as plt
 
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 3))
-        order = [PLANT] + [layer.name for layer in self.layers]
+        order = (
+            [n for n in (EXTERNAL,) if n in self.graph]
+            + [PLANT]
+            + [layer.name for layer in self.layers]
+        )
         pos = {name: (i, 0.0) for i, name in enumerate(order)}
         nx.draw_networkx_nodes(
             self.graph, pos, ax=ax, node_shape="s", node_size=2500, node_color="#dde6f5"

@@ -12,13 +12,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError, NonConvexConstraintError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
 __all__ = ["Constraint"]
 
 
-class Constraint(ABC):
+class Constraint(Configurable, ABC):
     """A vector of inequalities ``f(signal, t[, x]) <= 0``, each convex in ``signal``.
 
     Subclasses implement :meth:`evaluate` with CasADi operations, and :attr:`size`.

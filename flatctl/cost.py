@@ -8,13 +8,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError
 from .reference import ConstantReference, Reference
 
 __all__ = ["Cost", "Tracking"]
 
 
-class Cost(ABC):
+class Cost(Configurable, ABC):
     """A time-varying cost ``f0(y, t)``, strongly convex in ``y``.
 
     Attributes

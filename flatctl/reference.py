@@ -8,12 +8,13 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
+from .configurable import Configurable
 from .errors import ConfigurationError
 
 __all__ = ["ConstantReference", "Reference", "SplineReference"]
 
 
-class Reference:
+class Reference(Configurable):
     """A reference signal ``r(t)``, shape ``(m, 1)``, with a known smoothness in time.
 
     Attributes

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,7 @@ import numpy as np
 
 from .errors import ConfigurationError
 
-__all__ = ["Deferred", "Result", "grid_steps"]
+__all__ = ["Deferred", "Result", "Signals", "grid_steps"]
 
 _ARRAYS = (
     "times",
@@ -54,7 +55,61 @@ class Deferred:
         return f"Deferred({self.name})"
 
 
-@dataclass
+class Signals(Mapping):
+    """``"layer.monitor" -> array`` (one row per sample) for every monitor of every layer.
+
+    Values that are costly to evaluate (the gradient stacks) are computed when first read and
+    kept, like the :class:`Result` fields.
+
+    Parameters
+    ----------
+    values : mapping of str to numpy.ndarray or Deferred
+        The signals.
+    """
+
+    def __init__(self, values: Mapping[str, Any] | None = None) -> None:
+        self._values: dict[str, Any] = dict(values or {})
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        value = self._values[name]
+        if type(value) is Deferred:
+            value = self._values[name] = value.compute()
+        return value
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Mapping) or set(self) != set(other):
+            return False
+        return all(_same(self[k], other[k]) for k in self)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"Signals({sorted(self._values)})"
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality for Result fields: arrays by value (NaN equal to NaN), the rest by ``==``."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape:
+            return False
+        if a.dtype.kind in "fc" or b.dtype.kind in "fc":
+            return bool(np.array_equal(a, b, equal_nan=True))
+        return bool(np.array_equal(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+@dataclass(eq=False)
 class Result:
     """One closed-loop run, sampled on an output grid.
 
@@ -94,12 +149,17 @@ class Result:
     constraint_field : dict
         For 2-D flat outputs: output-constraint values on a plane grid at a few times
         (``xs``, ``ys``, ``times``, ``values`` of shape (T, P, G, G)), for drawing moving sets.
+    signals : Signals
+        ``"layer.monitor" -> array`` of shape (N, size) for every monitor of every layer (user
+        layers included), e.g. ``"output_tvo.eta"``, ``"input_tvo.sigma"``; empty for a
+        baseline.
 
     Notes
     -----
     ``u_nominal``, ``eta`` and ``sigma`` of a simulated cascade cost as much to evaluate as all
     the other signals together; they are computed when first read (a :class:`Deferred` until
-    then) and kept. Reading, saving or comparing a Result always gives arrays.
+    then) and kept. Reading, saving or comparing a Result always gives arrays; ``==`` compares
+    every array by value (NaN equal to NaN), the labels and ``meta``.
     """
 
     times: np.ndarray
@@ -123,6 +183,22 @@ class Result:
     input_names: list[str] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
     constraint_field: dict[str, np.ndarray] = field(default_factory=dict)
+    signals: Signals = field(default_factory=Signals)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.signals, Signals):
+            self.signals = Signals(self.signals)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Result):
+            return NotImplemented
+        return all(
+            _same(getattr(self, f.name), getattr(other, f.name))
+            for f in fields(self)
+            if f.name != "constraint_field"
+        ) and _same(self.field(), other.field())
+
+    __hash__ = None  # type: ignore[assignment]
 
     def __getattribute__(self, name: str) -> Any:
         value = object.__getattribute__(self, name)
@@ -167,6 +243,7 @@ class Result:
         for name in _ARRAYS:
             kwargs[name] = kwargs[name][:n]
         kwargs["meta"] = dict(self.meta, partial=True)
+        kwargs["signals"] = Signals({k: v[:n] for k, v in self.signals.items()})
         return Result(**kwargs)
 
     def summary(self) -> dict[str, Any]:
@@ -205,6 +282,8 @@ class Result:
         payload["_json"] = np.array(json.dumps(text, default=_json_default))
         for key, value in self.field().items():
             payload[f"_field_{key}"] = np.asarray(value)
+        for key, value in self.signals.items():
+            payload[f"_signal_{key}"] = np.asarray(value)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as handle:
@@ -222,7 +301,10 @@ class Result:
             arrays = {name: data[name] for name in _ARRAYS}
             text = json.loads(str(data["_json"]))
             cfield = {k[len("_field_") :]: data[k] for k in data.files if k.startswith("_field_")}
-        return cls(**arrays, **text, constraint_field=cfield)
+            signals = {
+                k[len("_signal_") :]: data[k] for k in data.files if k.startswith("_signal_")
+            }
+        return cls(**arrays, **text, constraint_field=cfield, signals=Signals(signals))
 
 
 def _json_default(value: Any) -> Any:

@@ -30,6 +30,7 @@ from .fields import ConstraintField
 from .jit import JIT_OPTIONS as _JIT_OPTIONS
 from .jit import Buffered
 from .jit import compiling as _compiling
+from .layers import InputTVO, OutputTVO
 from .result import Deferred, Result, grid_steps
 
 __all__ = ["Simulator", "simulate"]
@@ -324,12 +325,7 @@ class Simulator:
             f = self.loop.signals
             X, t = ca.SX.sym("X", self.loop.n_states), ca.SX.sym("t")
             outs = dict(zip(f.name_out(), f(X, t), strict=True))
-            names = [
-                name
-                for name in outs
-                if not name.endswith(".requested")  # the upstream u: not part of a Result
-                and (group == "diagnostics") == _is_diagnostic(name)
-            ]
+            names = [name for name in outs if (group == "diagnostics") == _is_diagnostic(name)]
             with _compiling(self.jit):
                 stacked = ca.Function(
                     f"signals_{group}",
@@ -370,54 +366,63 @@ class Simulator:
         loop, cascade = self.loop, self.cascade
         sig = self._evaluate_signals(times, states)
         n, m = loop.n_plant, cascade.system.n_inputs
-        outs = loop.info["output_layers"]
-        ins = loop.info["input_layers"]
-        nan_m = np.full((times.size, m), np.nan)
+        outs, ins = loop.layers_of(OutputTVO), loop.layers_of(InputTVO)
         diagnostics: dict[str, np.ndarray] = {}
 
-        def later(name: str, compute: Any) -> Deferred:
+        def later(name: str) -> Deferred:
             """The diagnostics group evaluated once, when the Result first reads ``name``."""
 
             def value() -> np.ndarray:
                 if not diagnostics:
                     diagnostics.update(self._evaluate_signals(times, states, "diagnostics"))
-                return compute(diagnostics)
+                return diagnostics[name]
 
             return Deferred(value, name)
 
-        def pick(layers: list, key: str, width: int | None = None, sig: dict = sig) -> np.ndarray:
-            cols = [sig[f"{layer.name}.{key}"] for layer in layers if f"{layer.name}.{key}" in sig]
-            if not cols:
-                return (
-                    np.full((times.size, width), np.nan)
-                    if width is not None
-                    else np.zeros((times.size, 0))
-                )
-            return np.hstack(cols) if width is None else cols[0]
+        signals = {
+            name: later(name) if _is_diagnostic(name) else sig[name] for name in loop.monitor_names
+        }
 
+        def first(layers: list, key: str, width: int) -> Any:
+            """``key`` of the first of ``layers`` that reports it, else NaN of ``width``."""
+            for layer in layers:
+                if f"{layer.name}.{key}" in signals:
+                    return signals[f"{layer.name}.{key}"]
+            return np.full((times.size, width), np.nan) if width else np.zeros((times.size, 0))
+
+        def guard_values(kind: str) -> tuple[np.ndarray, list[str]]:
+            """Values and labels of every layer's guards of ``kind`` (user layers included)."""
+            rows, labels, offset = [], [], 0
+            for g in loop.guards:
+                size = len(g.labels)
+                if g.kind == kind:
+                    rows.append(sig["guards"][:, offset : offset + size])
+                    labels.extend(g.labels)
+                offset += size
+            values = np.hstack(rows) if rows else np.zeros((times.size, 0))
+            return values, labels
+
+        output_values, output_labels = guard_values("output")
+        input_values, input_labels = guard_values("input")
         lower, upper = self._box_bounds(ins, times, m)
         result = Result(
             times=times,
             states=states[:, :n],
             controller_states=states[:, n:],
             y=sig["y"],
-            reference=pick(outs, "reference", m),
+            reference=first(outs, "reference", m),
             u=sig["u"],
-            u_nominal=later("u_nominal", lambda d: d["u_nominal"]) if outs else nan_m,
-            output_constraints=pick(outs, "constraints"),
-            input_constraints=pick(ins, "constraints"),
-            c_output=pick(outs, "c", 1).reshape(-1),
-            c_input=pick(ins, "c", 1).reshape(-1),
-            eta=later("eta", lambda d: pick(outs, "eta", cascade.system.order * m, d))
-            if outs
-            else np.zeros((times.size, 0)),
-            sigma=later("sigma", lambda d: pick(ins, "sigma", m, d))
-            if ins
-            else np.zeros((times.size, 0)),
+            u_nominal=later("u_nominal") if loop.has_nominal else np.full((times.size, m), np.nan),
+            output_constraints=output_values,
+            input_constraints=input_values,
+            c_output=np.asarray(first(outs, "c", 1)).reshape(-1),
+            c_input=np.asarray(first(ins, "c", 1)).reshape(-1),
+            eta=first(outs, "eta", 0),
+            sigma=first(ins, "sigma", 0),
             input_lower=lower,
             input_upper=upper,
-            output_labels=[lab for layer in outs for lab in layer.constraint_labels()],
-            input_labels=[lab for layer in ins for lab in layer.constraint_labels()],
+            output_labels=output_labels,
+            input_labels=input_labels,
             state_labels=list(loop.state_labels),
             input_names=list(cascade.system.inputs),
             meta={
@@ -429,12 +434,9 @@ class Simulator:
                 "atol": self.atol,
                 "jit": self.jit,
                 "wall_s": integrate_s,
-                "regular": sig["regular"].tolist()
-                if sig["regular"].size and sig["regular"].min() <= 0
-                else None,
             },
+            signals=signals,
         )
-        result.meta.pop("regular")
         sampler = self._constraint_field(outs)
         if sampler is not None:
             result.set_field_source(lambda: sampler(result.y, result.times))
@@ -683,10 +685,29 @@ def simulate(
         The integrator failed (``.time``, ``.state``, ``.partial``).
     """
     if not isinstance(controller, Cascade):
-        if hasattr(controller, "simulate"):
-            return controller.simulate(x0, t_final, t0=t0, dt=dt, progress=progress)
-        raise ConfigurationError(f"simulate: {controller!r} is neither a Cascade nor a baseline")
-    cache = controller.__dict__.setdefault("_simulators", {})
+        if not hasattr(controller, "simulate"):
+            raise ConfigurationError(
+                f"simulate: {controller!r} is neither a Cascade nor a baseline"
+            )
+        ignored = {
+            name: value
+            for name, value, default in (
+                ("method", method, "cvodes"),
+                ("rtol", rtol, 1e-8),
+                ("atol", atol, 1e-10),
+                ("max_num_steps", max_num_steps, 20000),
+                ("jit", jit, False),
+            )
+            if value != default
+        }
+        if ignored:
+            raise ConfigurationError(
+                f"simulate: {type(controller).__name__} integrates with its own settings and "
+                f"would ignore {ignored}; set them on the baseline itself (its constructor)"
+            )
+        return controller.simulate(x0, t_final, t0=t0, dt=dt, progress=progress)
+    loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
+    cache = loop.cache.setdefault("simulators", {})
     key = (method, dt, rtol, atol, max_num_steps, jit)
     if key not in cache:
         cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
@@ -694,5 +715,6 @@ def simulate(
 
 
 def _is_diagnostic(name: str) -> bool:
-    """Signals a Result evaluates only when read: the nominal input and the gradient stacks."""
-    return name == "u_nominal" or name.endswith((".eta", ".sigma"))
+    """Signals a Result evaluates only when read: the nominal input, the gradient stacks and
+    the requested input of an input layer (the upstream signal, not needed by any check)."""
+    return name == "u_nominal" or name.endswith((".eta", ".sigma", ".requested"))

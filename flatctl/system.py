@@ -10,18 +10,18 @@ Everything else (compiled functions, the Brunovsky check) is derived by CasADi A
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from functools import cached_property
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError, FlatnessError, SingularityError
 
 __all__ = ["FlatSystem"]
 
 
-class FlatSystem(ABC):
+class FlatSystem(Configurable, ABC):
     """A control-affine, 0-flat plant.
 
     Subclasses set the class attributes and implement :meth:`dynamics`, :meth:`forward` and
@@ -156,10 +156,19 @@ class FlatSystem(ABC):
         """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8)."""
         return self.functions["input_from_flat"](z, v)
 
-    @cached_property
+    @property
     def functions(self) -> dict[str, ca.Function]:
         """Compiled maps, built once: ``dynamics``, ``flat_state``, ``flat_input``,
-        ``state_from_flat``, ``input_from_flat``, ``regular`` (named inputs and outputs)."""
+        ``state_from_flat``, ``input_from_flat``, ``regular`` (named inputs and outputs).
+
+        Rebuilt after a parameter of the system is reassigned (:mod:`flatctl.configurable`).
+        """
+        cached = self.__dict__.get("_functions")
+        if cached is None or cached[0] != self.version:
+            self._functions = (self.version, self._build_functions())
+        return self._functions[1]
+
+    def _build_functions(self) -> dict[str, ca.Function]:
         n, m, k = self.n_states, self.n_inputs, self.order
         x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
         z, v = ca.SX.sym("z", k * m), ca.SX.sym("v", m)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import numbers
-from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -144,9 +143,16 @@ class PlanarQuadrotor(FlatSystem):
         """
         return self._flag(_as_casadi(x), _as_casadi(u))
 
-    @cached_property
+    @property
     def _flag(self) -> ca.Function:
-        """``(x, u) -> (z, v)``: repeated Lie derivatives of ``y`` along the dynamics, by AD."""
+        """``(x, u) -> (z, v)``: repeated Lie derivatives of ``y`` along the dynamics, by AD
+        (rebuilt when a parameter such as the mass is reassigned)."""
+        cached = self.__dict__.get("_flag_cache")
+        if cached is None or cached[0] != self.version:
+            self._flag_cache = (self.version, self._build_flag())
+        return self._flag_cache[1]
+
+    def _build_flag(self) -> ca.Function:
         x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
         xdot = self.dynamics(x, u)
         derivatives = [x[:2]]

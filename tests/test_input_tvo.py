@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.constraints import Ball, Box, HalfSpace, SpeedLimit
-from flatctl.errors import ConfigurationError, InfeasibleStartError
+from flatctl.errors import AlgebraicLoopError, ConfigurationError, InfeasibleStartError
 from flatctl.layers import BuildContext, Layer
 from flatctl.systems import DoubleIntegrator, WheeledMobileRobot
 
@@ -276,7 +276,9 @@ def test_output_weight_is_the_barrier_curvature_seen_through_the_flatness_map(
     # Bhat = a a^T B''(d) / c(t), B'' = 1/d^2 (log) or e^(-d/l) / (l (1 - e^(-d/l)))^2 (reach l);
     # the WMR's v = a e_th + s w e_perp, so J = [e_th, s e_perp].
     cascade, layer = _wall_cascade(beta, reach)
-    assert cascade.closed_loop.n_states == 6  # built: the layer has found its output layer
+    # the curvature reaches the input layer through a wired port, nothing beside the wiring
+    assert cascade.wires[("input_tvo", "barrier_curvature")] == ("output_tvo", "barrier_curvature")
+    out = cascade.layers[0]
     py = frac * (1.0 - px) / 2.0 + (1.0 - frac) * (-3.0)  # inside: px + 2 py < 1
     x = np.array([px, py, th, s])
     a = np.array([1.0, 2.0])
@@ -289,7 +291,12 @@ def test_output_weight_is_the_barrier_curvature_seen_through_the_flatness_map(
         b2 = np.exp(-d / reach) / (reach * (1.0 - np.exp(-d / reach))) ** 2
     jac = np.column_stack([[np.cos(th), np.sin(th)], [-s * np.sin(th), s * np.cos(th)]])
     want = np.eye(2) + beta * jac.T @ np.outer(a, a) @ jac * b2 / c
-    got = np.asarray(ca.DM(layer.deviation_weight(ca.DM([0.3, -0.2]), t, ca.DM(x))))
+    y_sym, t_sym = ca.SX.sym("y", 2), ca.SX.sym("t")
+    curvature = ca.Function(
+        "bhat", [y_sym, t_sym], [ca.hessian(out.barrier_term(y_sym, t_sym), y_sym)[0]]
+    )(x[:2], t)
+    weight = layer.deviation_weight(cascade.system, ca.DM([0.3, -0.2]), ca.DM(x), curvature)
+    got = np.asarray(ca.DM(weight))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
@@ -317,8 +324,8 @@ def test_output_weight_needs_an_output_layer_and_a_non_negative_value() -> None:
         fc.InputTVO([Box([-1.0], [1.0])], output_weight=-0.1)
     signal = TimeSignal([0.2, 0.1], [0.5, 0.4], [1.3, 0.7], [0.0, 1.0])
     layer = fc.InputTVO([Box([-3.0, -2.0], [3.0, 2.0])], output_weight=0.1)
-    with pytest.raises(ConfigurationError, match="needs an output layer upstream"):
-        fc.Cascade(WheeledMobileRobot(), [signal, layer]).closed_loop  # noqa: B018
+    with pytest.raises(AlgebraicLoopError, match="reads 'barrier_curvature', which no layer"):
+        fc.Cascade(WheeledMobileRobot(), [signal, layer])
 
 
 # ----------------------------------------------------------------------------- ub(0)

@@ -233,7 +233,7 @@ def test_k2_law_matches_the_closed_form(data: Any, plant_name: str) -> None:
     poles = data.draw(hurwitz_poles(2), label="poles")
     layer = problem.layer(poles=as_poles(poles))
     fc.Cascade(plant, [layer])
-    a0, a1 = layer.a
+    a0, a1 = layer.target_coefficients(plant.order)
     assert np.allclose(np.poly(poles).real[1:], [a1, a0])  # s^2 + a1 s + a0
     z = np.r_[problem.y, problem.ydot]
     v, eta, _ = (np.asarray(a).reshape(-1) for a in layer.flat_law(plant)(z, problem.t))
@@ -278,7 +278,7 @@ def test_target_matrix_is_the_companion_of_the_poles(k: int, m: int, data: Any) 
     poles = data.draw(hurwitz_poles(k), label="poles")
     layer = fc.OutputTVO(fc.Tracking(np.zeros(m)), poles=as_poles(poles))
     fc.Cascade(chain(k, m), [layer])
-    hhat = layer.target_matrix
+    hhat = layer.target_matrix(k)
     assert hhat.shape == (k, k)
     assert np.array_equal(hhat[:-1, 1:], np.eye(k - 1)) and not np.any(np.tril(hhat[:-1], 0))
     # characteristic polynomial det(sI - Hhat) = prod (s - p_i): last row is -(a_0, ..., a_{k-1})
@@ -290,10 +290,10 @@ def test_target_matrix_is_the_companion_of_the_poles(k: int, m: int, data: Any) 
 def test_default_poles_are_minus_three_and_double_pole_coefficients() -> None:
     layer = fc.OutputTVO(fc.Tracking(np.zeros(2)))
     fc.Cascade(DoubleIntegrator(2), [layer])
-    assert np.allclose(layer.a, [9.0, 6.0])  # (s + 3)^2: a_0 = p^2, a_1 = 2 p
+    assert np.allclose(layer.target_coefficients(2), [9.0, 6.0])  # (s + 3)^2: a_0 = p^2, a_1 = 2 p
     layer = fc.OutputTVO(fc.Tracking(np.zeros(2)), coefficients=[4.0, 4.0])
     fc.Cascade(DoubleIntegrator(2), [layer])
-    assert np.allclose(layer.target_matrix, [[0.0, 1.0], [-4.0, -4.0]])
+    assert np.allclose(layer.target_matrix(2), [[0.0, 1.0], [-4.0, -4.0]])
 
 
 @given(k=st.integers(1, 4), data=st.data())
@@ -322,7 +322,7 @@ def test_law_on_chains_reproduces_the_target_system_in_one_step(k: int, data: An
     eta_p = np.asarray(law(z + h * zdot, t + h)[1]).reshape(-1)
     eta_m = np.asarray(law(z - h * zdot, t - h)[1]).reshape(-1)
     rate = (eta_p - eta_m) / (2 * h)
-    want = np.kron(layer.target_matrix, np.eye(m)) @ eta
+    want = np.kron(layer.target_matrix(k), np.eye(m)) @ eta
     # eta_i rates are exact for i < k-1 only through the chain (zdot_i = z_{i+1}); all by FD.
     assert np.allclose(rate, want, rtol=1e-5, atol=1e-5 * (1 + np.abs(eta).max())), (rate, want)
 
@@ -399,7 +399,7 @@ def test_reference_less_smooth_than_the_order_is_refused(
 def test_smooth_enough_reference_is_accepted(plant: Any, degree: int) -> None:
     layer = fc.OutputTVO(fc.Tracking(_spline(degree)))
     fc.Cascade(plant, [layer])
-    assert layer.target_matrix.shape == (plant.order, plant.order)
+    assert layer.target_matrix(plant.order).shape == (plant.order, plant.order)
 
 
 @given(data=st.data())
@@ -458,5 +458,5 @@ def test_size_mismatches_and_bad_arguments_are_refused() -> None:
         fc.OutputTVO(np.zeros(2))  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="not a flatctl Constraint"):
         fc.OutputTVO(fc.Tracking(np.zeros(2)), ["wall"])  # type: ignore[list-item]
-    with pytest.raises(ConfigurationError, match="has not been set up"):
-        _ = fc.OutputTVO(fc.Tracking(np.zeros(2))).target_matrix
+    with pytest.raises(ConfigurationError, match="Hurwitz"):
+        fc.OutputTVO(fc.Tracking(np.zeros(2)), poles=[1.0, -1.0]).target_matrix(2)

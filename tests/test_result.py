@@ -236,7 +236,7 @@ def test_diagnostics_are_evaluated_when_first_read_and_kept() -> None:
     assert eta.shape == (result.times.size, 2 * scenario.system.n_inputs)
     assert np.all(np.isfinite(eta)) and np.all(np.isfinite(result.u_nominal))
     # eta_0 = grad_y F (M6), rebuilt here from the scenario's own cost, constraints and barrier
-    layer = scenario.cascade.closed_loop.info["output_layers"][0]
+    layer = scenario.cascade.closed_loop.layers_of(fc.OutputTVO)[0]
     y, t = ca.SX.sym("y", scenario.system.n_inputs), ca.SX.sym("t")
     values = ca.vertcat(*[c(y, t) for c in layer.constraints])
     grad = ca.Function("g", [y, t], [ca.gradient(layer.cost(y, t) + layer.barrier(values, t), y)])

@@ -87,7 +87,7 @@ def test_scenario_key_c_builds_a_schedule() -> None:
     assert C0 in SCENARIO
     text = SCENARIO.replace(C0, 'c = "2 + 30 / (1 + exp(-8 * (t - 0.8)))"\n')
     scenario = parse_scenario(text, "tiny.toml")
-    barrier = scenario.cascade.closed_loop.info["output_layers"][0].barrier
+    barrier = scenario.cascade.closed_loop.layers_of(fc.OutputTVO)[0].barrier
     assert isinstance(barrier, fc.ScheduledLogBarrier)
     assert float(ca.DM(barrier.penalty(0.8))) == pytest.approx(17.0)
     result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final)
@@ -143,10 +143,10 @@ def test_reach_is_validated_and_read_from_a_scenario() -> None:
     with pytest.raises(ConfigurationError, match=r"reach must be positive and finite, got 0"):
         fc.LogBarrier(1.0, reach=0.0)
     text = SCENARIO.replace(C0, C0 + "reach = 0.5\n")
-    barrier = parse_scenario(text).cascade.closed_loop.info["output_layers"][0].barrier
+    barrier = parse_scenario(text).cascade.closed_loop.layers_of(fc.OutputTVO)[0].barrier
     assert barrier.reach == 0.5 and "reach=0.5" in repr(barrier)
     scheduled = SCENARIO.replace(C0, 'c = "2 + t"\nreach = 0.25\n')
-    barrier = parse_scenario(scheduled).cascade.closed_loop.info["output_layers"][0].barrier
+    barrier = parse_scenario(scheduled).cascade.closed_loop.layers_of(fc.OutputTVO)[0].barrier
     assert isinstance(barrier, fc.ScheduledLogBarrier) and barrier.reach == 0.25
     relaxed = SCENARIO.replace(C0, C0 + 'barrier = "relaxed"\nreach = 0.5\n')
     with pytest.raises(ScenarioError, match=r"'output_layer.reach': is for the log barrier"):

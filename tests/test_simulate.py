@@ -290,7 +290,7 @@ def test_repeated_runs_reuse_one_simulator_and_agree() -> None:
     cascade = di_cascade()
     a = fc.simulate(cascade, [0.2, 0.0], 0.5)
     b = fc.simulate(cascade, [0.2, 0.0], 0.5)
-    assert len(cascade.__dict__["_simulators"]) == 1
+    assert len(cascade.closed_loop.cache["simulators"]) == 1
     assert np.array_equal(a.states, b.states)
 
 
@@ -304,10 +304,12 @@ class Hold(Layer):
         return {"u": ctx.t * 0 + 1.0}
 
 
-def test_a_cascade_without_an_output_layer_runs_with_nan_nominal() -> None:
+def test_a_cascade_without_an_output_layer_runs_with_the_user_layer_as_nominal() -> None:
     cascade = fc.Cascade(DoubleIntegrator(1), [Hold(), fc.InputTVO([Box([-2.0], [2.0])])])
     result = fc.simulate(cascade, [0.0, 0.0], 0.5, rtol=1e-10, atol=1e-12)
-    assert np.all(np.isnan(result.u_nominal)) and result.eta.shape == (result.times.size, 0)
+    # the nominal input is the u of the first layer that makes one without reading one
+    assert np.all(result.u_nominal == 1.0) and result.eta.shape == (result.times.size, 0)
+    assert np.isnan(result.c_output).all() and result.output_constraints.shape[1] == 0
     # the plant integrates ub; ub -> 1 (the request) from ub(0) = barrier optimum
     assert np.allclose(
         result.states[:, 1],

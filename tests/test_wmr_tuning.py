@@ -62,5 +62,6 @@ def test_the_perturbation_changes_what_it_says() -> None:
     assert layer.barrier.reach == pytest.approx(0.9 * base.barrier.reach)
     base.setup(moved.system)
     layer.setup(moved.system)
-    a0, a1 = base.a  # s^2 + a1 s + a0: the poles scaled by 0.93 scale a0 by 0.93^2, a1 by 0.93
-    np.testing.assert_allclose(layer.a, [0.93**2 * a0, 0.93 * a1], rtol=1e-12)
+    # s^2 + a1 s + a0: the poles scaled by 0.93 scale a0 by 0.93^2, a1 by 0.93
+    a0, a1 = base.target_coefficients(2)
+    np.testing.assert_allclose(layer.target_coefficients(2), [0.93**2 * a0, 0.93 * a1], rtol=1e-12)

@@ -2,26 +2,32 @@
 
 A layer is a block with named input and output ports and an optional state. It builds its
 symbolic expressions once, in two phases, so that a layer may ask for the time derivative of an
-input signal along the closed loop (MATH.md M9) without an algebraic loop:
+input signal along the closed loop (theory page, eq. M9) without an algebraic loop:
 
 1. :meth:`Layer.outputs`: output expressions from its inputs and its own state (no derivatives);
 2. :meth:`Layer.state_rate`: the derivative of its state; may call :meth:`BuildContext.ddt`.
 
-Numeric state lives outside the layer objects, so one layer can serve many simulations.
+Everything a build produces lives in the :class:`BuildContext` and the closed loop made from it,
+never on the layer objects: one layer instance can serve several cascades and plants, and a
+parameter changed after a build takes effect on the next run (:mod:`flatctl.configurable`).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from ..configurable import Configurable
 from ..errors import AlgebraicLoopError, ConfigurationError
 
 __all__ = ["BuildContext", "Guard", "Layer"]
+
+Initializer = Callable[[dict[str, np.ndarray], float], np.ndarray]
 
 
 @dataclass
@@ -31,13 +37,14 @@ class Guard:
     Attributes
     ----------
     name : str
-        Group name (e.g. ``"output"``, ``"input"``).
+        The layer that owns them.
     labels : tuple of str
         One label per entry of ``expr``.
     expr : casadi.SX, shape (p, 1)
         Values that must stay strictly negative.
-    kind : {"output", "input", "regular"}
-        What a violation means: a constraint lost, or a singular region reached.
+    kind : {"output", "input", "state", "regular"}
+        What a violation means: an output or input constraint lost, a state limit kept through
+        the input lost, or a singular region reached.
     relaxed : bool
         True for a relaxed barrier: a slight violation is reported, not raised.
     tolerance : float
@@ -65,6 +72,18 @@ class BuildContext:
         Time symbol (s).
     x : casadi.SX, shape (n, 1)
         Plant state symbol.
+    monitors : dict of str to casadi.SX
+        ``"layer.name" -> expression``: every signal a layer reports (:meth:`monitor`); each
+        becomes ``Result.signals["layer.name"]``.
+    guards : list of Guard
+        Strict inequalities checked along a run (:meth:`constrain`).
+    validators : list
+        Objects with a ``validate(t_final, t0=...)`` method (time-varying constraint parameters,
+        penalty schedules), checked over a run's interval before it is integrated.
+    initializers : dict of str to callable
+        ``layer -> initializer(inputs, t0)`` for every stateful layer (:meth:`Layer.initializer`).
+    nominal : casadi.SX or None
+        The nominal input: the ``u`` of the first layer that produces one without reading one.
     """
 
     system: Any
@@ -76,8 +95,11 @@ class BuildContext:
     rates: dict[int, Any] = field(default_factory=dict)
     monitors: dict[str, Any] = field(default_factory=dict)
     guards: list[Guard] = field(default_factory=list)
-    info: dict[str, Any] = field(default_factory=dict)
-    stateful: list[tuple[Any, dict[str, Any], int]] = field(default_factory=list)
+    validators: list[Any] = field(default_factory=list)
+    initializers: dict[str, tuple[Initializer, dict[str, Any]]] = field(default_factory=dict)
+    layer_inputs: dict[int, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    layers: list[Any] = field(default_factory=list)
+    nominal: Any = None
 
     def __post_init__(self) -> None:
         if self.t is None:
@@ -86,6 +108,7 @@ class BuildContext:
             self.x = ca.SX.sym("x", self.system.n_states)
             self.add_state("plant", self.x, tuple(self.system.states))
 
+    # ------------------------------------------------------------ states
     def add_state(self, owner: str, symbol: Any, labels: tuple[str, ...] | None = None) -> Any:
         """Register a state symbol (shape (q, 1)) owned by ``owner``; returns the symbol."""
         if owner in self.state_owners:
@@ -125,6 +148,19 @@ class BuildContext:
 
         Uses every state whose rate is already known (the plant and the layers upstream); the
         states in ``hold`` are held fixed (a partial derivative in them is not taken).
+
+        Parameters
+        ----------
+        expr : casadi.SX
+            Any expression of the closed-loop states and ``t``.
+        what : str
+            What ``expr`` is, for the error message.
+        hold : tuple of casadi.SX
+            State symbols held fixed.
+
+        Returns
+        -------
+        casadi.SX, the shape of ``expr``
 
         Raises
         ------
@@ -166,13 +202,114 @@ class BuildContext:
             raise AlgebraicLoopError(f"no state rate was given for {missing}")
         return ca.vertcat(*[self.rates[i] for i in range(len(self.state_symbols))])
 
+    # ------------------------------------------------------------ signals and guards
+    def monitor(self, owner: str, name: str, expr: Any) -> None:
+        """Report ``expr`` as the signal ``"owner.name"`` (``Result.signals``; one row per sample).
 
-class Layer(ABC):
+        Parameters
+        ----------
+        owner : str
+            The reporting layer's name.
+        name : str
+            The signal's name within the layer.
+        expr : casadi.SX
+            Any expression of the closed-loop states and ``t``; stored flattened (column-major).
+        """
+        key = f"{owner}.{name}"
+        if key in self.monitors:
+            raise ConfigurationError(f"the signal {key!r} is reported twice")
+        self.monitors[key] = ca.vec(ca.SX(expr))
+
+    def constrain(
+        self,
+        owner: str,
+        constraints: Sequence[Any],
+        signal: Any,
+        *,
+        kind: str,
+        barrier: Any = None,
+        x: Any = None,
+        check_convexity: bool = True,
+        where: str = "the signal",
+    ) -> Any:
+        """Validate ``constraints`` against ``signal`` and guard them along every run.
+
+        Every constraint is checked for its size and (spot check) its convexity in ``signal``,
+        its time-varying parameters and the ``barrier``'s schedule are checked over each run's
+        interval before integrating, and its values become a strict :class:`Guard` (relaxed, with
+        the barrier's tolerance, for a relaxed barrier).
+
+        Parameters
+        ----------
+        owner : str
+            The layer's name (labels and errors).
+        constraints : sequence of Constraint
+            ``f_i(signal, t[, x]) <= 0``.
+        signal : casadi.SX, shape (p, 1)
+            The constrained signal.
+        kind : {"output", "input"}
+            What the constraints act on (``Result.output_constraints`` / ``input_constraints``).
+        barrier : LogBarrier, optional
+            The barrier the layer puts on them (its schedule is validated too).
+        x : casadi.SX, optional
+            The plant state, for state-dependent constraints.
+        check_convexity : bool
+            Run the convexity spot check (default True).
+        where : str
+            What ``signal`` is, for error messages.
+
+        Returns
+        -------
+        casadi.SX, shape (sum of sizes, 1)
+            The stacked constraint values.
+        """
+        constraints = list(constraints)
+        dim = int(signal.numel())
+        n_states = self.system.n_states
+        for c in constraints:
+            c.check_dimension(dim, where)
+            if c.uses_state and x is None:
+                raise ConfigurationError(
+                    f"{owner}: {c!r} depends on the plant state, but {where} is constrained on "
+                    "its own (no plant state here)"
+                )
+            if check_convexity:
+                c.check_convex(dim, n_states=n_states if c.uses_state else None)
+        self.validators.extend(c for c in constraints if hasattr(c, "validate"))
+        if barrier is not None and hasattr(barrier, "validate"):
+            self.validators.append(barrier)
+        if not constraints:
+            return ca.SX(0, 1)
+        values = ca.vertcat(*[c(signal, self.t, x if c.uses_state else None) for c in constraints])
+        labels = tuple(label for c in constraints for label in c.labels())
+        relaxed = bool(getattr(barrier, "relaxed", False))
+        self.guards.append(
+            Guard(owner, labels, values, kind, relaxed, getattr(barrier, "tolerance", 0.0))
+        )
+        limits = [(c.state_limits(x, self.t), c.state_limit_labels()) for c in constraints]
+        limits = [(v, lab) for v, lab in limits if v is not None and v.numel()]
+        if limits:
+            state_labels = tuple(label for _, group in limits for label in group)
+            self.guards.append(
+                Guard(owner, state_labels, ca.vertcat(*[v for v, _ in limits]), "state")
+            )
+        return values
+
+
+class Layer(Configurable, ABC):
     """A block of a cascade: named input and output ports, an optional state.
 
-    Subclasses set :attr:`input_ports` and :attr:`output_ports` and implement :meth:`outputs`;
-    a layer with a state overrides :meth:`declare`, :meth:`state_rate` and
-    :meth:`initial_state`.
+    Subclasses set :attr:`input_ports` and :attr:`output_ports` (class attributes, or properties
+    when they depend on the layer's parameters) and implement :meth:`outputs`; a layer with a
+    state overrides :meth:`declare`, :meth:`state_rate` and :meth:`initial_state` (or
+    :meth:`initializer`). Signals a layer reports with :meth:`BuildContext.monitor` appear in
+    ``Result.signals``; constraints it puts on a signal with :meth:`BuildContext.constrain` are
+    validated and guarded like the bundled layers' ones.
+
+    Parameters
+    ----------
+    name : str, optional
+        Unique name in a cascade (default: the class name in snake case).
 
     Attributes
     ----------
@@ -181,7 +318,7 @@ class Layer(ABC):
     output_ports : tuple of str
         Names of the signals it writes; ``"u"`` is the input it commands.
     name : str
-        Unique name in a cascade (default: the class name in snake case).
+        Unique name in a cascade.
     """
 
     input_ports: tuple[str, ...] = ("x",)
@@ -190,23 +327,94 @@ class Layer(ABC):
     def __init__(self, name: str | None = None) -> None:
         self.name = name or _snake(type(self).__name__)
 
-    def setup(self, system: Any) -> None:  # noqa: B027 - optional hook
-        """Validate the layer against the plant (sizes, smoothness, convexity) before a build."""
+    def setup(self, system: Any) -> None:
+        """Validate the layer against the plant (sizes, smoothness) before a build.
 
-    def declare(self, ctx: BuildContext) -> None:  # noqa: B027 - optional hook
-        """Create the layer's state with :meth:`BuildContext.new_state` (default: none)."""
+        It must not store anything on the layer: a build's results live in the closed loop.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+
+    def declare(self, ctx: BuildContext) -> None:
+        """Create the layer's state with :meth:`BuildContext.new_state` (default: none).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        """
 
     @abstractmethod
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
-        """Output expressions, one per output port, from the input signals and the own state."""
+        """Output expressions, one per output port, from the input signals and the own state.
 
-    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:  # noqa: B027
-        """Set the rate of the layer's state with :meth:`BuildContext.set_rate` (default: none)."""
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict of str to casadi.SX
+            One expression per input port.
+
+        Returns
+        -------
+        dict of str to casadi.SX
+            One expression per output port.
+        """
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        """Set the rate of the layer's state with :meth:`BuildContext.set_rate` (default: none).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict of str to casadi.SX
+            One expression per input port (as given to :meth:`outputs`).
+        """
+
+    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Initializer:
+        """The function that gives the layer's numeric initial state, made once per build.
+
+        The default calls :meth:`initial_state`; a layer that needs compiled functions for its
+        initial state (a projection, a Newton iteration) builds them here, so they belong to
+        the build and not to the layer object.
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict of str to casadi.SX
+            The layer's input signals.
+
+        Returns
+        -------
+        callable
+            ``(numeric inputs, t0) -> initial state``, shape (q,).
+        """
+        system = ctx.system
+        return lambda values, t0: self.initial_state(system, values, t0)
 
     def initial_state(
         self, system: Any, inputs: dict[str, np.ndarray], t0: float
     ) -> np.ndarray | None:
-        """Numeric initial state from numeric input signals at ``t0`` (default: no state)."""
+        """Numeric initial state from numeric input signals at ``t0`` (default: no state).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        inputs : dict of str to numpy.ndarray
+            The layer's input signals at ``t0``, flattened.
+        t0 : float
+            Initial time (s).
+
+        Returns
+        -------
+        numpy.ndarray of shape (q,), or None for a layer without state
+        """
         return None
 
     def __repr__(self) -> str:

@@ -12,7 +12,7 @@ from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
-from .base import BuildContext, Guard, Layer
+from .base import BuildContext, Layer
 
 __all__ = ["InputTVO"]
 
@@ -63,7 +63,6 @@ class InputTVO(Layer):
     ``ub``). Monitors: ``sigma``, ``c`` and the input constraint values.
     """
 
-    input_ports = ("x", "u")
     output_ports = ("u",)
 
     def __init__(
@@ -79,7 +78,7 @@ class InputTVO(Layer):
         output_weight: float = 0.0,
     ) -> None:
         super().__init__(name or "input_tvo")
-        self.constraints = list(constraints)
+        self.constraints = tuple(constraints)
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise ConfigurationError(f"InputTVO: {c!r} is not a flatctl Constraint")
@@ -99,16 +98,29 @@ class InputTVO(Layer):
                 f"InputTVO: output_weight must be >= 0 and finite, got {output_weight}"
             )
         self.output_weight = output_weight
-        self._output_layer: Any = None  # the upstream output layer (set when the loop is built)
-        self._system: Any = None
-        self._cost = cost
-        self.weight: np.ndarray | None = None
+        self.cost = None if cost is None else np.asarray(cost, dtype=float)
         self.check_convexity = check_convexity
-        self._init_functions: dict[str, Any] | None = None
 
-    def setup(self, system: Any) -> None:
-        m, n = system.n_inputs, system.n_states
-        w = np.eye(m) if self._cost is None else np.asarray(self._cost, dtype=float)
+    @property
+    def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
+        """``x``, ``u`` and, with an ``output_weight``, ``barrier_curvature``."""
+        return ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+
+    def weight(self, system: Any) -> np.ndarray:
+        """The base weight ``W`` of ``l0``, shape (m, m) (the identity by default).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its input size ``m``).
+
+        Raises
+        ------
+        ConfigurationError
+            ``W`` not symmetric positive definite of the input's size.
+        """
+        m = system.n_inputs
+        w = np.eye(m) if self.cost is None else np.asarray(self.cost, dtype=float)
         if w.ndim == 0:
             w = float(w) * np.eye(m)
         if w.shape != (m, m) or not np.allclose(w, w.T) or np.linalg.eigvalsh(w)[0] <= 0:
@@ -116,16 +128,35 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-        self.weight = w
-        self._system = system
+        return w
+
+    def setup(self, system: Any) -> None:
+        """Check the cost weight and the input constraints against the plant's input.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        m, n = system.n_inputs, system.n_states
+        self.weight(system)
         for c in self.constraints:
             c.check_dimension(m, f"the input of {type(system).__name__}")
             if self.check_convexity:
                 c.check_convex(m, n_states=n if c.uses_state else None)
-        self._init_functions = None
 
     def constraint_values(self, ub: Any, t: Any, x: Any) -> Any:
-        """All input constraint values stacked, shape (p, 1)."""
+        """All input constraint values stacked, shape (p, 1).
+
+        Parameters
+        ----------
+        ub : casadi.SX or array_like, shape (m,)
+            Applied input.
+        t : float or casadi.SX
+            Time (s).
+        x : casadi.SX or array_like, shape (n,)
+            Plant state (for state-dependent limits).
+        """
         if not self.constraints:
             return ca.SX(0, 1)
         return ca.vertcat(*[c(ub, t, x if c.uses_state else None) for c in self.constraints])
@@ -134,136 +165,161 @@ class InputTVO(Layer):
         """Labels of :meth:`constraint_values`."""
         return tuple(label for c in self.constraints for label in c.labels())
 
-    def surrogate(self, ub: Any, ur: Any, t: Any, x: Any) -> Any:
-        """``L(ub, ur, t, x)`` (M2)."""
-        e = ub - ur
-        return ca.bilin(self.deviation_weight(ur, t, x), e, e) + self.barrier(
-            self.constraint_values(ub, t, x), t
-        )
+    def surrogate(
+        self, system: Any, ub: Any, ur: Any, t: Any, x: Any, curvature: Any = None
+    ) -> Any:
+        """``L(ub, ur, t, x) = l0 - (1/c_u) sum_i log(-l_i)`` (M2).
 
-    def deviation_weight(self, ur: Any, t: Any, x: Any) -> Any:
-        """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``."""
-        weight = ca.DM(self.weight)
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        ub, ur : casadi.SX, shape (m, 1)
+            Applied and requested input.
+        t : casadi.SX
+            Time (s).
+        x : casadi.SX, shape (n, 1)
+            Plant state.
+        curvature : casadi.SX, shape (m, m), optional
+            The upstream output layer's barrier curvature (needed with an ``output_weight``).
+        """
+        e = ub - ur
+        weight = self.deviation_weight(system, ur, x, curvature)
+        return ca.bilin(weight, e, e) + self.barrier(self.constraint_values(ub, t, x), t)
+
+    def deviation_weight(self, system: Any, ur: Any, x: Any, curvature: Any = None) -> Any:
+        """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        ur : casadi.SX, shape (m, 1)
+            Requested input (``J = dv/du`` is taken there).
+        x : casadi.SX, shape (n, 1)
+            Plant state.
+        curvature : casadi.SX, shape (m, m), optional
+            ``Bhat``, the upstream output layer's barrier curvature (its ``barrier_curvature``
+            port, wired to this layer's input port of the same name).
+        """
+        weight = ca.DM(self.weight(system))
         if not self.output_weight:
             return weight
-        if self._output_layer is None:
+        if curvature is None:
             raise ConfigurationError(
-                f"{self.name}: output_weight needs the cascade built first (it finds the "
-                "upstream output layer then)"
+                f"{self.name}: output_weight = {self.output_weight:g} needs the upstream output "
+                "layer's barrier curvature on its input port 'barrier_curvature'"
             )
-        system, out = self._system, self._output_layer
         m = system.n_inputs
-        y_sym, u_sym = ca.SX.sym("y", m), ca.SX.sym("u", m)
-        curvature = ca.hessian(out.barrier_term(y_sym, t), y_sym)[0]
-        curvature = ca.substitute(curvature, y_sym, system.flat_output(x))
+        u_sym = ca.SX.sym("u", m)
         _, v = system.forward(x, u_sym)
         jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
         return weight + self.output_weight * ca.mtimes([jac.T, curvature, jac])
 
     def declare(self, ctx: BuildContext) -> None:
+        """The state ``ub``, one entry per plant input."""
         m = ctx.system.n_inputs
         labels = tuple(f"{self.name}.ub[{u}]" for u in ctx.system.inputs)
         ctx.new_state(self.name, m, labels)
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        """The applied input ``ub`` (the layer's state), guarded strictly inside the limits."""
         ub, t, x = ctx.state_of(self.name), ctx.t, inputs["x"]
-        if self.output_weight:
-            upstream = ctx.info.get("output_layers", [])
-            if not upstream:
-                raise ConfigurationError(
-                    f"{self.name}: output_weight = {self.output_weight:g} needs an output layer "
-                    "upstream (its barrier weighs the input deviation); none is in the cascade"
-                )
-            if upstream[-1] is not self._output_layer:
-                self._output_layer, self._init_functions = upstream[-1], None
-        values = self.constraint_values(ub, t, x)
-        ctx.monitors[f"{self.name}.constraints"] = values
-        ctx.monitors[f"{self.name}.c"] = self.barrier.penalty(t)
-        ctx.monitors[f"{self.name}.requested"] = inputs["u"]
-        if values.numel():
-            ctx.guards.append(
-                Guard(
-                    self.name,
-                    self.constraint_labels(),
-                    values,
-                    "input",
-                    self.barrier.relaxed,
-                    getattr(self.barrier, "tolerance", 0.0),
-                )
-            )
-        limits = [(c.state_limits(x, t), c.state_limit_labels()) for c in self.constraints]
-        limits = [(v, labels) for v, labels in limits if v is not None and v.numel()]
-        if limits:
-            labels = tuple(label for _, group in limits for label in group)
-            ctx.guards.append(
-                Guard(self.name, labels, ca.vertcat(*[v for v, _ in limits]), "state")
-            )
-        ctx.info.setdefault("input_layers", []).append(self)
+        # Input constraints are checked for size and convexity at setup.
+        values = ctx.constrain(
+            self.name,
+            self.constraints,
+            ub,
+            kind="input",
+            barrier=self.barrier,
+            x=x,
+            check_convexity=False,
+            where=f"the input of {type(ctx.system).__name__}",
+        )
+        ctx.monitor(self.name, "constraints", values)
+        ctx.monitor(self.name, "c", self.barrier.penalty(t))
+        ctx.monitor(self.name, "requested", inputs["u"])
         return {"u": ub}
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        """``ubdot = -Lam_u^-1 (dsigma/dt + Lam_r urdot + b sigma)`` by AD (M9)."""
         ub, t, x, ur = ctx.state_of(self.name), ctx.t, inputs["x"], inputs["u"]
         m = ctx.system.n_inputs
         ur_sym = ca.SX.sym("ur", m)
-        surrogate = self.surrogate(ub, ur_sym, t, x)
+        surrogate = self.surrogate(ctx.system, ub, ur_sym, t, x, inputs.get("barrier_curvature"))
         sigma, lam_u = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
         lam_r = ca.jacobian(sigma, ur_sym)
-        # dsigma/dt with ub and ur held: through t and the plant state only.
+        # dsigma/dt with ub and ur held: through t, the plant state and upstream states (the
+        # output weight's curvature) only.
         dsigma_dt = ctx.ddt(sigma, f"sigma of {self.name}", hold=(ub,))
         ur_dot = ctx.ddt(ur, f"the requested input of {self.name}")
         rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + self.gain * sigma)
         rate = ca.substitute(rate, ur_sym, ur)
-        ctx.monitors[f"{self.name}.sigma"] = ca.substitute(sigma, ur_sym, ur)
+        ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur))
         ctx.set_rate(ub, rate)
 
     # ------------------------------------------------------------ initial state
+    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
+        """``ub(0)`` from ``ur(0)``: the projection and Newton functions built once per build
+        (a subclass that overrides :meth:`initial_state` gets that instead)."""
+        if type(self).initial_state is not InputTVO.initial_state:
+            return super().initializer(ctx, inputs)
+        system = ctx.system
+        built: dict[str, Any] = {}
+
+        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+            if not built:  # on the first run: a build that is never run compiles nothing
+                built.update(self._functions(system))
+            return self._initial(system, built, values, t0)
+
+        return initial
+
     def _functions(self, system: Any) -> dict[str, Any]:
-        if self._init_functions is None:
-            m, n = system.n_inputs, system.n_states
-            ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
-            surrogate = self.surrogate(ub, ur, t, x)
-            sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
-            values = self.constraint_values(ub, t, x)
-            args, names = [ub, ur, t, x], ["ub", "ur", "t", "x"]
-            # The nearest point of a general input set, parametrised by (ur, t, x): built once.
-            nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
-            ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
-            sqp = {
-                "print_time": False,
+        m, n = system.n_inputs, system.n_states
+        ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
+        curvature = ca.SX.sym("curvature", m, m) if self.output_weight else None
+        surrogate = self.surrogate(system, ub, ur, t, x, curvature)
+        sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
+        values = self.constraint_values(ub, t, x)
+        extra = [ca.vec(curvature)] if curvature is not None else [ca.SX(0, 1)]
+        args, names = [ub, ur, t, x, *extra], ["ub", "ur", "t", "x", "curvature"]
+        # The nearest point of a general input set, parametrised by (ur, t, x): built once.
+        nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
+        ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+        sqp = {
+            "print_time": False,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "qpsol": "qrqp",
+            "qpsol_options": {
+                "print_iter": False,
                 "print_header": False,
-                "print_iteration": False,
-                "print_status": False,
-                "qpsol": "qrqp",
-                "qpsol_options": {
-                    "print_iter": False,
-                    "print_header": False,
-                    "print_info": False,
-                    "error_on_fail": False,
-                },
+                "print_info": False,
                 "error_on_fail": False,
-            }
-            self._init_functions = {
-                "newton": NumericFunction(
-                    ca.Function(
-                        "input_newton",
-                        args,
-                        [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
-                        names,
-                        ["L", "sigma", "Lam", "l_max"],
-                    )
-                ),
-                "values": NumericFunction(
-                    ca.Function("input_values", args, [values], names, ["l"])
-                ),
-                "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
-                "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
-            }
-        return self._init_functions
+            },
+            "error_on_fail": False,
+        }
+        newton_f = ca.Function(
+            "input_newton",
+            args,
+            [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
+            names,
+            ["L", "sigma", "Lam", "l_max"],
+        )
+        return {
+            "newton": NumericFunction(newton_f),
+            "values": NumericFunction(
+                ca.Function("input_values", [ub, ur, t, x], [values], names[:4], ["l"])
+            ),
+            "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
+            "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
+        }
 
     def _strictly_inside(
-        self, system: Any, ur0: np.ndarray, t0: float, x0: np.ndarray
+        self, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
     ) -> np.ndarray:
-        values = self._functions(system)["values"]
+        values = functions["values"]
         # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
         # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
         ub = ur0.copy()
@@ -277,7 +333,7 @@ class InputTVO(Layer):
         # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
         # SQP with qrqp is fast for the usual (linear) limits; ipopt is the fallback.
         for solver in ("projection", "projection_ipopt"):
-            sol = self._functions(system)[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
+            sol = functions[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
             candidate = np.asarray(sol["x"]).reshape(-1)
             if np.all(np.asarray(values(candidate, ur0, t0, x0)) < 0):
                 break
@@ -294,13 +350,37 @@ class InputTVO(Layer):
 
     def initial_state(self, system: Any, inputs: dict[str, np.ndarray], t0: float) -> np.ndarray:
         """``ub(0)``: ``ur(0)`` moved strictly inside, then (``initial="optimal"``) damped Newton
-        on ``sigma = 0`` with a feasibility-keeping line search."""
+        on ``sigma = 0`` with a feasibility-keeping line search.
+
+        Builds its functions on every call; a closed loop uses :meth:`initializer`, which builds
+        them once per build.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        inputs : dict of str to numpy.ndarray
+            ``x`` (plant state), ``u`` (requested input) and, with an ``output_weight``,
+            ``barrier_curvature`` (flattened), at ``t0``.
+        t0 : float
+            Initial time (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+        """
+        return self._initial(system, self._functions(system), inputs, t0)
+
+    def _initial(
+        self, system: Any, functions: dict[str, Any], inputs: dict[str, np.ndarray], t0: float
+    ) -> np.ndarray:
         x0, ur0 = np.asarray(inputs["x"], float), np.asarray(inputs["u"], float)
-        ub = self._strictly_inside(system, ur0, t0, x0)
+        curvature = np.asarray(inputs.get("barrier_curvature", np.zeros(0)), float).reshape(-1)
+        ub = self._strictly_inside(functions, ur0, t0, x0)
         if self.initial == "projected":
             return ub
-        newton = self._functions(system)["newton"]
-        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0))
+        newton = functions["newton"]
+        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0, curvature))
         for _ in range(100):
             sigma = sigma.reshape(-1)
             if np.linalg.norm(sigma) < 1e-12:
@@ -310,7 +390,9 @@ class InputTVO(Layer):
             s = 1.0
             while s > 1e-12:
                 trial = ub + s * step
-                L1, sigma1, lam1, l_max = (np.asarray(a, float) for a in newton(trial, ur0, t0, x0))
+                L1, sigma1, lam1, l_max = (
+                    np.asarray(a, float) for a in newton(trial, ur0, t0, x0, curvature)
+                )
                 # Armijo on L, or (once L is flat to rounding) a decrease of |sigma|.
                 better = L1.item() <= L.item() + s * decrease or np.linalg.norm(sigma1) < (
                     1.0 - 1e-4 * s

@@ -12,7 +12,7 @@ from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..cost import Cost
 from ..errors import ConfigurationError, ReferenceSmoothnessError
-from .base import BuildContext, Guard, Layer
+from .base import BuildContext, Layer
 from .hurwitz import companion, hurwitz_coefficients
 
 __all__ = ["OutputTVO"]
@@ -47,8 +47,10 @@ class OutputTVO(Layer):
     Notes
     -----
     Ports: input ``x`` (plant state); outputs ``u`` (nominal input ``ur``, shape (m,)), ``v``
-    (flat input), ``y`` (flat output). Monitors: ``eta`` (k m), ``c`` and the output constraint
-    values.
+    (flat input), ``y`` (flat output) and ``barrier_curvature`` (``Bhat``, shape (m, m): the
+    Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
+    ``output_weight`` reads). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
+    (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
 
     Raises
     ------
@@ -59,7 +61,7 @@ class OutputTVO(Layer):
     """
 
     input_ports = ("x",)
-    output_ports = ("u", "v", "y")
+    output_ports = ("u", "v", "y", "barrier_curvature")
 
     def __init__(
         self,
@@ -75,7 +77,7 @@ class OutputTVO(Layer):
         if not isinstance(cost, Cost):
             raise ConfigurationError(f"OutputTVO: cost must be a flatctl Cost, got {cost!r}")
         self.cost = cost
-        self.constraints = list(constraints)
+        self.constraints = tuple(constraints)
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise ConfigurationError(f"OutputTVO: {c!r} is not a flatctl Constraint")
@@ -85,13 +87,20 @@ class OutputTVO(Layer):
                     "output constraints act on y and t only"
                 )
         self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
-        self._poles, self._coefficients = poles, coefficients
+        self.poles, self.coefficients = poles, coefficients
         self.check_convexity = check_convexity
-        self.a: np.ndarray | None = None
 
     def setup(self, system: Any) -> None:
+        """Check the target system, the reference's smoothness and the constraints against the
+        plant's flat order and output size.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
         k, m = system.order, system.n_inputs
-        self.a = self._target_coefficients(k)
+        self.target_coefficients(k)
         if self.cost.smoothness < k:
             raise ReferenceSmoothnessError(
                 f"{self.name}: the cost's reference is C^{self.cost.smoothness} in time, but flat "
@@ -114,22 +123,44 @@ class OutputTVO(Layer):
                 f"output of {type(system).__name__} has {m}"
             )
 
-    def _target_coefficients(self, order: int) -> np.ndarray:
-        """``(a_0, ..., a_{k-1})`` for flat order ``k`` (default poles: -3 repeated)."""
-        poles = self._poles
-        if poles is None and self._coefficients is None:
-            poles = [-3.0] * order
-        return hurwitz_coefficients(order, poles, self._coefficients)
+    def target_coefficients(self, order: int) -> np.ndarray:
+        """``(a_0, ..., a_{k-1})`` of the target system for flat order ``k`` (M6).
 
-    @property
-    def target_matrix(self) -> np.ndarray:
-        """Companion matrix ``Hhat``, shape (k, k) (M6)."""
-        if self.a is None:
-            raise ConfigurationError(f"{self.name} has not been set up with a system yet")
-        return companion(self.a)
+        Parameters
+        ----------
+        order : int
+            The flat order ``k``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (k,)
+            Default poles: -3 repeated.
+        """
+        poles = self.poles
+        if poles is None and self.coefficients is None:
+            poles = [-3.0] * order
+        return hurwitz_coefficients(order, poles, self.coefficients)
+
+    def target_matrix(self, order: int) -> np.ndarray:
+        """Companion matrix ``Hhat`` of the target system, shape (k, k) (M6).
+
+        Parameters
+        ----------
+        order : int
+            The flat order ``k``.
+        """
+        return companion(self.target_coefficients(order))
 
     def constraint_values(self, y: Any, t: Any) -> Any:
-        """All output constraint values stacked, shape (p, 1)."""
+        """All output constraint values stacked, shape (p, 1).
+
+        Parameters
+        ----------
+        y : casadi.SX or array_like, shape (m,)
+            Flat output.
+        t : float or casadi.SX
+            Time (s).
+        """
         return ca.vertcat(*[c(y, t) for c in self.constraints]) if self.constraints else ca.SX(0, 1)
 
     def constraint_labels(self) -> tuple[str, ...]:
@@ -137,13 +168,27 @@ class OutputTVO(Layer):
         return tuple(label for c in self.constraints for label in c.labels())
 
     def barrier_term(self, y: Any, t: Any) -> Any:
-        """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M3)."""
+        """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M1).
+
+        Parameters
+        ----------
+        y : casadi.SX, shape (m, 1)
+            Flat output.
+        t : casadi.SX
+            Time (s).
+        """
         return self.barrier(self.constraint_values(y, t), t)
 
     def flat_law(self, system: Any) -> ca.Function:
-        """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD)."""
+        """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its flat order ``k`` and output size ``m``).
+        """
         k, m = system.order, system.n_inputs
-        a = self._target_coefficients(k)
+        a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
         surrogate = self.cost.f0(y, t) + self.barrier_term(y, t)
@@ -165,32 +210,41 @@ class OutputTVO(Layer):
         )
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        """``u``, ``v``, ``y`` and ``barrier_curvature`` from the plant state (M7, M8).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            ``{"x": plant state}``.
+        """
         system, t = ctx.system, ctx.t
         x = inputs["x"]
         z = system.flat_state(x)
         v, eta, _ = self.flat_law(system)(z, t)
         u = system.input_from_flat(z, v)
-        y = z[: system.n_inputs]
-        values = self.constraint_values(y, t)
-        ctx.monitors[f"{self.name}.eta"] = eta
-        ctx.monitors[f"{self.name}.c"] = self.barrier.penalty(t)
-        ctx.monitors[f"{self.name}.constraints"] = values
+        m = system.n_inputs
+        y = z[:m]
+        # Output constraints are checked for size and convexity at setup.
+        values = ctx.constrain(
+            self.name,
+            self.constraints,
+            y,
+            kind="output",
+            barrier=self.barrier,
+            check_convexity=False,
+            where=f"the flat output of {type(system).__name__}",
+        )
+        y_sym = ca.SX.sym("y", m)
+        curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
+        curvature = ca.substitute(curvature, y_sym, y)
+        ctx.monitor(self.name, "eta", eta)
+        ctx.monitor(self.name, "c", self.barrier.penalty(t))
+        ctx.monitor(self.name, "constraints", values)
         if self.cost.reference is not None:
-            ctx.monitors[f"{self.name}.reference"] = self.cost.reference(t)
-        if values.numel():
-            ctx.guards.append(
-                Guard(
-                    self.name,
-                    self.constraint_labels(),
-                    values,
-                    "output",
-                    self.barrier.relaxed,
-                    getattr(self.barrier, "tolerance", 0.0),
-                )
-            )
-        ctx.info.setdefault("output_layers", []).append(self)
-        ctx.info.setdefault("nominal", u)
-        return {"u": u, "v": v, "y": y}
+            ctx.monitor(self.name, "reference", self.cost.reference(t))
+        return {"u": u, "v": v, "y": y, "barrier_curvature": curvature}
 
     def __repr__(self) -> str:
         return (

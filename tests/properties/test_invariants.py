@@ -190,7 +190,7 @@ def test_a_eta_follows_the_target_system(name: str, data: Any) -> None:
     layer = scenario.output_layer()
     result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
     k, m = system.order, system.n_inputs
-    hhat = layer.target_matrix
+    hhat = layer.target_matrix(system.order)
     E0 = result.eta[0].reshape(k, m)
     scale = np.abs(E0).max()
     assert scale > 1e-3
