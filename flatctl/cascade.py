@@ -115,12 +115,12 @@ class CascadeBuilder:
         self.wires[dst] = src
         return self
 
-    def build(self, name: str = "cascade") -> Cascade:
+    def build(self, cascade_name: str = "cascade") -> Cascade:
         """Check the graph and return the built :class:`Cascade`.
 
         Parameters
         ----------
-        name : str
+        cascade_name : str
             The cascade's name when nested in another one.
 
         Returns
@@ -172,7 +172,9 @@ class CascadeBuilder:
                 "plant state ('plant.x'); break the cycle or put a stateful layer's output there"
             )
         order = [n for n in nx.topological_sort(layer_graph)]
-        return Cascade._from_graph(self.system, [self.layers[n] for n in order], wires, graph, name)
+        return Cascade._from_graph(
+            self.system, [self.layers[n] for n in order], wires, graph, cascade_name
+        )
 
     def _check_port(self, node: str, port: str, output: bool) -> None:
         if node == EXTERNAL:

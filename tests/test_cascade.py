@@ -250,15 +250,9 @@ def test_a_nested_cascade_simulates_like_the_flat_one() -> None:
 
 def test_duplicate_layer_names_across_nesting_are_refused_clearly() -> None:
     plant = DoubleIntegrator(2)
-    try:
-        outer = fc.Cascade(
-            plant, [fc.Cascade(plant, [output_layer(), input_layer()]), input_layer()]
-        )
-        loop = outer.closed_loop
-    except ConfigurationError as exc:
-        assert re.search(r"input_tvo.*(already|unique)", str(exc)), str(exc)
-    else:  # or scoped names: two independent input-layer states
-        assert loop.n_states == 4 + 2 + 2
+    outer = fc.Cascade(plant, [fc.Cascade(plant, [output_layer(), input_layer()]), input_layer()])
+    with pytest.raises(ConfigurationError, match=r"two stateful layers are named 'input_tvo'"):
+        _ = outer.closed_loop
 
 
 def test_a_layer_reused_in_two_cascades_keeps_each_law() -> None:

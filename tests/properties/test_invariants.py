@@ -20,6 +20,7 @@ Runs are short (1–2 s) and stay within the reference's last knot.
 
 from __future__ import annotations
 
+from collections import Counter
 from functools import cache
 from typing import Any
 
@@ -291,59 +292,77 @@ def test_b_sigma_decays_from_a_saturated_start(data: Any) -> None:
 # ----------------------------------------------------------------------------- (c)
 
 
-@given(
-    data=st.data(),
-    name=st.sampled_from(["double_integrator_2", "wmr"]),
-    method=st.sampled_from(["cvodes", "rk4"]),
-)
-def test_c_runs_without_error_are_strictly_feasible(data: Any, name: str, method: str) -> None:
-    system = plant(name)
-    scenario = Scenario(data, system, t_final=1.5)
-    # tighten: a wall through the start's neighbourhood, moving at random, and a random box
-    normal = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
-    normal = normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0.1 else np.array([1, 0.0])
-    slack = data.draw(st.floats(0.02, 1.0), label="wall slack")
-    speed = data.draw(st.floats(-2.0, 2.0), label="wall speed")
-    b0 = -normal @ scenario.y0 - slack
-    wall = HalfSpace(normal, lambda t: b0 + speed * t)
-    out = fc.OutputTVO(
-        fc.Tracking(scenario.ref),
-        [*scenario.constraints, wall],
-        barrier=scenario.barrier,
-        poles=scenario.poles,
+def test_c_runs_are_strictly_feasible_or_fail_by_name() -> None:
+    """Tight, moving limits: every run that completes is strictly feasible at every sample; a
+    run that cannot keep its constraints raises a named error whose partial result is strictly
+    feasible up to the failure. A quarter of the runs must complete, so that the property is not
+    met by runs that all fail."""
+    outcomes: Counter[str] = Counter()
+
+    @given(
+        data=st.data(),
+        name=st.sampled_from(["double_integrator_2", "wmr"]),
+        method=st.sampled_from(["cvodes", "rk4"]),
     )
-    ur0 = nominal_at_start(scenario)
-    half = np.array(data.draw(st.lists(st.floats(0.2, 20.0), min_size=2, max_size=2)))
-    shift = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
-    center = ur0 + shift * half
-    inp = fc.InputTVO(
-        [Box(center - half, center + half)],
-        gain=data.draw(st.floats(5.0, 40.0)),
-        barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0)), 0.5),
-    )
-    try:
-        result = fc.simulate(
-            fc.Cascade(system, [out, inp]), scenario.x0, scenario.t_final, method=method
+    def run(data: Any, name: str, method: str) -> None:
+        system = plant(name)
+        scenario = Scenario(data, system, t_final=1.5)
+        # tighten: a wall through the start's neighbourhood, moving at random, and a random box
+        normal = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
+        normal = (
+            normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0.1 else np.array([1, 0.0])
         )
-    except ConstraintViolation as exc:
-        kind = "output" if exc.constraint in exc.partial.output_labels else "input"
-        event(f"ConstraintViolation ({kind})")
-        partial = exc.partial
-        assert exc.value >= 0 and exc.time == partial.times[-1]
-        assert np.all(partial.output_constraints[:-1] < 0)
-        assert np.all(partial.input_constraints[:-1] < 0)
-        return
-    except (IntegrationError, SingularityError) as exc:
-        event(type(exc).__name__)
-        partial = exc.partial
-        if partial is not None:
-            assert np.all(partial.output_constraints < 0) and np.all(partial.input_constraints < 0)
-        return
-    event("completed")
-    assert np.all(result.output_constraints < 0)
-    assert np.all(result.input_constraints < 0)
-    assert result.max_violation() < 0
-    assert result.output_constraints.shape[1] == len(scenario.constraints) + 1
+        slack = data.draw(st.floats(0.02, 1.0), label="wall slack")
+        speed = data.draw(st.floats(-2.0, 2.0), label="wall speed")
+        b0 = -normal @ scenario.y0 - slack
+        wall = HalfSpace(normal, lambda t: b0 + speed * t)
+        out = fc.OutputTVO(
+            fc.Tracking(scenario.ref),
+            [*scenario.constraints, wall],
+            barrier=scenario.barrier,
+            poles=scenario.poles,
+        )
+        ur0 = nominal_at_start(scenario)
+        half = np.array(data.draw(st.lists(st.floats(0.2, 20.0), min_size=2, max_size=2)))
+        shift = np.array(data.draw(st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2)))
+        center = ur0 + shift * half
+        inp = fc.InputTVO(
+            [Box(center - half, center + half)],
+            gain=data.draw(st.floats(5.0, 40.0)),
+            barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0)), 0.5),
+        )
+        try:
+            result = fc.simulate(
+                fc.Cascade(system, [out, inp]), scenario.x0, scenario.t_final, method=method
+            )
+        except ConstraintViolation as exc:
+            kind = "output" if exc.constraint in exc.partial.output_labels else "input"
+            event(f"ConstraintViolation ({kind})")
+            outcomes["violation"] += 1
+            partial = exc.partial
+            assert exc.value >= 0 and exc.time == partial.times[-1]
+            assert np.all(partial.output_constraints[:-1] < 0)
+            assert np.all(partial.input_constraints[:-1] < 0)
+            return
+        except (IntegrationError, SingularityError) as exc:
+            event(type(exc).__name__)
+            outcomes["error"] += 1
+            assert exc.time is not None and np.isfinite(exc.time), "the error names its time"
+            partial = exc.partial
+            assert partial is not None, "a failed run keeps what it integrated"
+            assert np.all(partial.output_constraints < 0)
+            assert np.all(partial.input_constraints < 0)
+            return
+        event("completed")
+        outcomes["completed"] += 1
+        assert np.all(result.output_constraints < 0)
+        assert np.all(result.input_constraints < 0)
+        assert result.max_violation() < 0
+        assert result.output_constraints.shape[1] == len(scenario.constraints) + 1
+
+    run()
+    total = sum(outcomes.values())
+    assert outcomes["completed"] >= total / 4, dict(outcomes)
 
 
 # ----------------------------------------------------------------------------- (d)
