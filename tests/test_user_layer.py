@@ -152,7 +152,7 @@ def test_a_parameter_changed_after_a_run_takes_effect_on_the_next_run(change: An
     path, value = change
 
     def build() -> tuple[Any, dict[str, Any]]:
-        robot, out, inp, x0 = _problem()
+        robot, out, inp, _ = _problem()
         filt = FirstOrderFilter(0.05)
         return fc.Cascade(robot, [out, filt, inp]), {
             "filter": filt,
