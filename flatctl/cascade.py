@@ -576,6 +576,33 @@ class Cascade(Layer):
             X0[where] = initial(ins, t0)
         return X0
 
+    def check(self, x0: Any, t_final: float, t0: float = 0.0, dt: float = 1e-3) -> list[Any]:
+        """The reference findings over a run: where the input that exact tracking needs leaves
+        the input limits, where the reference leaves an output constraint or passes a singular
+        point of the flatness maps, and a run past the reference's last knot.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Initial plant state (checked for size and finiteness).
+        t_final : float
+            Final time (s).
+        t0 : float
+            Initial time (s).
+        dt : float
+            Grid spacing of the check (s).
+
+        Returns
+        -------
+        list of Finding
+            :class:`flatctl.checks.Finding` records; :func:`flatctl.simulate` warns with the same
+            (:class:`flatctl.checks.ReferenceWarning`).
+        """
+        from .checks import check_cascade
+
+        self.system.check_state(x0, t0, "initial state")
+        return check_cascade(self, float(t0), float(t_final), dt)
+
     # ------------------------------------------------------------ deployment
     def controller(self, x0: Any, t0: float = 0.0, **options: Any) -> Any:
         """A sampled-data controller: ``update(x_measured, t)`` and ``input(t)``

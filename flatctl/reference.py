@@ -22,11 +22,13 @@ class Reference(Configurable):
     dim : int
         Size ``m``.
     smoothness : int or float
-        ``r`` is ``C^smoothness`` in time (``inf`` for a constant).
+        ``r`` is ``C^smoothness`` in time (``inf`` for a constant). A subclass must declare it:
+        an output layer of flat order ``k`` needs ``C^k`` and refuses a reference that does not
+        say (:class:`~flatctl.errors.ReferenceSmoothnessError`).
     """
 
     dim: int = 0
-    smoothness: float = float("inf")
+    smoothness: float | None = None
 
     def __call__(self, t: Any) -> Any:  # pragma: no cover - interface
         raise NotImplementedError
@@ -39,7 +41,15 @@ class Reference(Configurable):
 
 
 class ConstantReference(Reference):
-    """A constant set point, shape ``(m,)``; infinitely smooth."""
+    """A constant set point, shape ``(m,)``; infinitely smooth.
+
+    Parameters
+    ----------
+    value : array_like, shape (m,)
+        The set point (units of the flat output).
+    """
+
+    smoothness = float("inf")
 
     def __init__(self, value: Any) -> None:
         self.value = np.asarray(value, dtype=float).reshape(-1)

@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from .cascade import Cascade, ClosedLoop
+from .checks import check_cascade, warn_findings
 from .errors import (
     ConfigurationError,
     ConstraintViolation,
@@ -34,6 +35,8 @@ from .layers import InputTVO, OutputTVO
 from .result import Deferred, Result, grid_steps
 
 __all__ = ["Simulator", "simulate"]
+
+_VERIFIED: set[type] = set()  # plant classes whose flatness maps were verified in this process
 
 _CVODES_CAUSES = {
     "CV_TOO_MUCH_WORK": "too many internal steps: the closed loop is very stiff here; typically a "
@@ -640,6 +643,8 @@ def simulate(
     max_num_steps: int = 20000,
     jit: bool = False,
     progress: Any = None,
+    check: bool = True,
+    verify: bool = True,
 ) -> Result:
     """Simulate a controller in closed loop with its plant.
 
@@ -666,6 +671,14 @@ def simulate(
         Compile the closed loop to C first (see :class:`Simulator`).
     progress : callable, optional
         Called with the completed fraction in [0, 1].
+    check : bool
+        Before the first run of an interval, compare the reference with the limits
+        (:meth:`Cascade.check`) and warn with each finding
+        (:class:`~flatctl.checks.ReferenceWarning`); default True.
+    verify : bool
+        Check the plant's flatness maps numerically (:meth:`FlatSystem.verify`) once per plant
+        class in a process, before its first run, so that a wrong ``reverse()`` fails at once
+        with the map named; default True.
 
     Returns
     -------
@@ -706,7 +719,15 @@ def simulate(
                 f"would ignore {ignored}; set them on the baseline itself (its constructor)"
             )
         return controller.simulate(x0, t_final, t0=t0, dt=dt, progress=progress)
+    if verify and type(controller.system) not in _VERIFIED:
+        controller.system.verify()
+        _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
+    if check:
+        checked = loop.cache.setdefault("checked", set())
+        if (t0, t_final) not in checked:
+            checked.add((t0, t_final))
+            warn_findings(check_cascade(controller, float(t0), float(t_final)))
     cache = loop.cache.setdefault("simulators", {})
     key = (method, dt, rtol, atol, max_num_steps, jit)
     if key not in cache:

@@ -37,6 +37,9 @@ class FlatSystem(Configurable, ABC):
         Labels of the flat output ``y`` (default ``y0 ... y{m-1}``).
     order : int
         Flat order ``k``: the flat input is ``v = y^(k)``.
+    regular_margin : tuple of float or None
+        Optional: how far each :meth:`regular` quantity is kept from 0 by the input layer's
+        regularity guard (its units; ``None``: no guard by default).
 
     Notes
     -----
@@ -48,6 +51,7 @@ class FlatSystem(Configurable, ABC):
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
     order: int = 0
+    regular_margin: tuple[float, ...] | None = None
 
     def __init__(self) -> None:
         cls = type(self)

@@ -93,6 +93,11 @@ class PlanarQuadrotor(FlatSystem):
         self.gravity = _positive("gravity", gravity)
         super().__init__()
 
+    @property
+    def regular_margin(self) -> tuple[float, ...]:
+        """The input layer's regularity guard keeps the thrust above ``0.05 m g`` (N)."""
+        return (0.05 * self.mass * self.gravity,)
+
     def dynamics(self, x: Any, u: Any) -> Any:
         """Plant vector field: rigid body in the plane, thrust extended twice.
 

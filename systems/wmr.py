@@ -60,6 +60,8 @@ class WheeledMobileRobot(FlatSystem):
     inputs = ("a", "w")
     outputs = ("px", "py")
     order = 2
+    #: The input layer's regularity guard keeps the speed at least this far from 0 (m/s).
+    regular_margin = (0.02,)
 
     def dynamics(self, x: Any, u: Any) -> Any:
         """Plant vector field ``(s cos th, s sin th, w, a)``.

@@ -12,6 +12,7 @@ from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
+from ..regularity import RegularityGuard
 from .base import BuildContext, Layer
 
 __all__ = ["InputTVO"]
@@ -47,6 +48,16 @@ class InputTVO(Layer):
         stays strongly convex). Far from every output constraint ``Bhat ~ 0`` and the layer is
         the plain one; near one, an input limit that binds is made up where it keeps the plant off
         that constraint (a saturated turn rate heading into a wall: less acceleration into it).
+    regular_margin : "auto", None or array_like, shape (r,)
+        The regularity guard (:class:`~flatctl.regularity.RegularityGuard`): keep each of the
+        plant's ``regular(x)`` quantities at least this far from the singular value 0 (their
+        units: m/s for the WMR's speed, N for the quadrotor's thrust) by an exponential CBF on
+        the input, so that a robot pressed against a constraint slows to a crawl and turns
+        instead of reaching a singular flatness map. ``"auto"`` (default) uses the plug-in's
+        ``regular_margin`` attribute (none: no guard); ``None`` turns it off. A start below the
+        margin is refused (:class:`~flatctl.errors.InfeasibleStartError`).
+    regular_gain : float
+        CBF gain of the regularity guard (1/s, default 5).
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -76,6 +87,8 @@ class InputTVO(Layer):
         name: str | None = None,
         check_convexity: bool = True,
         output_weight: float = 0.0,
+        regular_margin: Any = "auto",
+        regular_gain: float = 5.0,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -100,6 +113,45 @@ class InputTVO(Layer):
         self.output_weight = output_weight
         self.cost = None if cost is None else np.asarray(cost, dtype=float)
         self.check_convexity = check_convexity
+        if not (regular_margin is None or isinstance(regular_margin, str)):
+            regular_margin = np.asarray(regular_margin, dtype=float)
+        elif isinstance(regular_margin, str) and regular_margin != "auto":
+            raise ConfigurationError(
+                f"InputTVO: regular_margin must be 'auto', None or numbers, got {regular_margin!r}"
+            )
+        self.regular_margin = regular_margin
+        self.regular_gain = float(regular_gain)
+
+    def guards(self, system: Any) -> tuple[Constraint, ...]:
+        """The constraints the layer adds on its own: the regularity guard (default on where the
+        plant declares a ``regular_margin``), keeping ``regular(x) >= epsilon``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+
+        Returns
+        -------
+        tuple of Constraint
+            Empty, or one :class:`~flatctl.regularity.RegularityGuard`.
+        """
+        margin = self.regular_margin
+        if isinstance(margin, str):  # "auto": the plug-in's own margin, if it declares one
+            margin = getattr(system, "regular_margin", None)
+        if margin is None or not system.regular_labels():
+            return ()
+        return (RegularityGuard(system, margin, self.regular_gain),)
+
+    def all_constraints(self, system: Any) -> tuple[Constraint, ...]:
+        """The user's input constraints, then :meth:`guards`.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        return self.constraints + self.guards(system)
 
     @property
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -145,7 +197,7 @@ class InputTVO(Layer):
             if self.check_convexity:
                 c.check_convex(m, n_states=n if c.uses_state else None)
 
-    def constraint_values(self, ub: Any, t: Any, x: Any) -> Any:
+    def constraint_values(self, ub: Any, t: Any, x: Any, system: Any = None) -> Any:
         """All input constraint values stacked, shape (p, 1).
 
         Parameters
@@ -156,14 +208,24 @@ class InputTVO(Layer):
             Time (s).
         x : casadi.SX or array_like, shape (n,)
             Plant state (for state-dependent limits).
+        system : FlatSystem, optional
+            The plant: with it, the layer's own :meth:`guards` are included.
         """
-        if not self.constraints:
+        constraints = self.constraints if system is None else self.all_constraints(system)
+        if not constraints:
             return ca.SX(0, 1)
-        return ca.vertcat(*[c(ub, t, x if c.uses_state else None) for c in self.constraints])
+        return ca.vertcat(*[c(ub, t, x if c.uses_state else None) for c in constraints])
 
-    def constraint_labels(self) -> tuple[str, ...]:
-        """Labels of :meth:`constraint_values`."""
-        return tuple(label for c in self.constraints for label in c.labels())
+    def constraint_labels(self, system: Any = None) -> tuple[str, ...]:
+        """Labels of :meth:`constraint_values`.
+
+        Parameters
+        ----------
+        system : FlatSystem, optional
+            The plant: with it, the labels of the layer's own :meth:`guards` are included.
+        """
+        constraints = self.constraints if system is None else self.all_constraints(system)
+        return tuple(label for c in constraints for label in c.labels())
 
     def surrogate(
         self, system: Any, ub: Any, ur: Any, t: Any, x: Any, curvature: Any = None
@@ -185,7 +247,8 @@ class InputTVO(Layer):
         """
         e = ub - ur
         weight = self.deviation_weight(system, ur, x, curvature)
-        return ca.bilin(weight, e, e) + self.barrier(self.constraint_values(ub, t, x), t)
+        values = self.constraint_values(ub, t, x, system)
+        return ca.bilin(weight, e, e) + self.barrier(values, t)
 
     def deviation_weight(self, system: Any, ur: Any, x: Any, curvature: Any = None) -> Any:
         """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
@@ -228,7 +291,7 @@ class InputTVO(Layer):
         # Input constraints are checked for size and convexity at setup.
         values = ctx.constrain(
             self.name,
-            self.constraints,
+            self.all_constraints(ctx.system),
             ub,
             kind="input",
             barrier=self.barrier,
@@ -280,7 +343,7 @@ class InputTVO(Layer):
         curvature = ca.SX.sym("curvature", m, m) if self.output_weight else None
         surrogate = self.surrogate(system, ub, ur, t, x, curvature)
         sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
-        values = self.constraint_values(ub, t, x)
+        values = self.constraint_values(ub, t, x, system)
         extra = [ca.vec(curvature)] if curvature is not None else [ca.SX(0, 1)]
         args, names = [ub, ur, t, x, *extra], ["ub", "ur", "t", "x", "curvature"]
         # The nearest point of a general input set, parametrised by (ur, t, x): built once.
@@ -317,7 +380,7 @@ class InputTVO(Layer):
         }
 
     def _strictly_inside(
-        self, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
+        self, system: Any, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
     ) -> np.ndarray:
         values = functions["values"]
         # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
@@ -343,7 +406,7 @@ class InputTVO(Layer):
             i = int(np.argmax(lv))
             raise InfeasibleStartError(
                 f"{self.name}: no input strictly inside the input constraints at t = {t0:g} s: "
-                f"{self.constraint_labels()[i]} = {lv[i]:.3g} at the nearest point "
+                f"{self.constraint_labels(system)[i]} = {lv[i]:.3g} at the nearest point "
                 f"{np.round(ub, 6).tolist()} (requested {np.round(ur0, 6).tolist()})"
             )
         return ub
@@ -376,7 +439,7 @@ class InputTVO(Layer):
     ) -> np.ndarray:
         x0, ur0 = np.asarray(inputs["x"], float), np.asarray(inputs["u"], float)
         curvature = np.asarray(inputs.get("barrier_curvature", np.zeros(0)), float).reshape(-1)
-        ub = self._strictly_inside(functions, ur0, t0, x0)
+        ub = self._strictly_inside(system, functions, ur0, t0, x0)
         if self.initial == "projected":
             return ub
         newton = functions["newton"]

@@ -101,6 +101,12 @@ class OutputTVO(Layer):
         """
         k, m = system.order, system.n_inputs
         self.target_coefficients(k)
+        if self.cost.smoothness is None:
+            raise ReferenceSmoothnessError(
+                f"{self.name}: the cost's reference {self.cost.reference!r} does not declare its "
+                f"smoothness in time; set the class attribute `smoothness` (flat order {k} of "
+                f"{type(system).__name__} needs C^{k})"
+            )
         if self.cost.smoothness < k:
             raise ReferenceSmoothnessError(
                 f"{self.name}: the cost's reference is C^{self.cost.smoothness} in time, but flat "

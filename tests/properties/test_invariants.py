@@ -252,6 +252,7 @@ def test_b_sigma_decays_exponentially(name: str, data: Any) -> None:
         initial="projected",
         gain=b,
         barrier=fc.LogBarrier(c_u0, data.draw(st.floats(0.0, 1.0), label="rate")),
+        regular_margin=None,  # the closed form of sigma(0) below is the box's alone
     )
     cascade = fc.Cascade(system, [scenario.output_layer(), layer])
     result = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
