@@ -579,14 +579,49 @@ class Cascade(Layer):
     # ------------------------------------------------------------ deployment
     def controller(self, x0: Any, t0: float = 0.0, **options: Any) -> Any:
         """A sampled-data controller: ``update(x_measured, t)`` and ``input(t)``
-        (see :class:`flatctl.deploy.SampledController`)."""
+        (see :class:`flatctl.deploy.SampledController`).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            First measured plant state.
+        t0 : float
+            Its time (s).
+        **options
+            ``rtol``, ``atol`` (CVODES tolerances of the prediction between samples) and
+            ``window`` (s), passed on to :class:`~flatctl.deploy.SampledController`.
+
+        Returns
+        -------
+        flatctl.deploy.SampledController
+
+        Raises
+        ------
+        ConfigurationError
+            A non-positive ``window``, a measured state of the wrong size or not finite, or a
+            time-varying parameter that fails its check over ``[t0, t0 + window]``.
+        SingularityError
+            ``x0`` lies where the flatness maps are undefined.
+        """
         from .deploy import SampledController
 
         return SampledController(self, x0, t0, **options)
 
     def generate_c(self, path: Any) -> Any:
         """Write C source of the closed loop and the controller
-        (see :func:`flatctl.deploy.generate_c`)."""
+        (see :func:`flatctl.deploy.generate_c`).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The C file to write (its suffix is replaced by ``.c``; a ``.h`` header is written
+            beside it; missing parent directories are created).
+
+        Returns
+        -------
+        pathlib.Path
+            The ``.c`` file written.
+        """
         from .deploy import generate_c
 
         return generate_c(self, path)

@@ -69,6 +69,19 @@ class Constraint(Configurable, ABC):
         A state-dependent input constraint in control-barrier-function form (a speed or thrust
         limit) keeps a *state* limit only if that limit holds at the start; the input layer checks
         these values at the start and along the run. Default: none.
+
+        Parameters
+        ----------
+        x : CasADi column or array_like, shape (n, 1)
+            The plant state.
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi column or None
+            The state inequalities, one per label of :meth:`state_limit_labels`; ``None`` (the
+            default) when the constraint keeps no state limit.
         """
         return None
 
@@ -83,18 +96,60 @@ class Constraint(Configurable, ABC):
 
     @staticmethod
     def column(value: Any) -> Any:
-        """A signal or state as a CasADi column (symbols pass through, numbers become a DM)."""
+        """A signal or state as a CasADi column (symbols pass through, numbers become a DM).
+
+        Parameters
+        ----------
+        value : array_like or casadi.SX, casadi.MX or casadi.DM
+            A number or array (flattened), or a CasADi matrix (stacked column by column).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (k, 1)
+        """
         if isinstance(value, (ca.SX, ca.MX, ca.DM)):
             return ca.vec(value)
         return ca.DM(np.asarray(value, dtype=float).reshape(-1))
 
     @staticmethod
     def parameter(value: TimeLike | TimeVarying, name: str) -> TimeVarying:
-        """Wrap a time-varying parameter (number, array or callable of the time symbol)."""
+        """Wrap a time-varying parameter (number, array or callable of the time symbol).
+
+        Parameters
+        ----------
+        value : float, array_like, callable or TimeVarying
+            A constant, or a callable ``value(t)`` of the time (s); a
+            :class:`~flatctl.timevarying.TimeVarying` is returned as it is.
+        name : str
+            Name used in error messages (e.g. ``"HalfSpace.offset"``).
+
+        Returns
+        -------
+        TimeVarying
+
+        Raises
+        ------
+        ConfigurationError
+            A constant that is not finite, or a callable that fails on a symbolic time.
+        """
         return as_time_function(value, name)
 
     def check_dimension(self, dim: int, where: str = "") -> None:
-        """Raise :class:`ConfigurationError` if the constraint does not fit a signal of ``dim``."""
+        """Raise :class:`ConfigurationError` if the constraint does not fit a signal of ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+            Size of the signal the constraint is applied to.
+        where : str
+            What the signal is, for the message (e.g. ``"the flat output"``; default
+            ``"the signal"``).
+
+        Raises
+        ------
+        ConfigurationError
+            :attr:`dim` is set and differs from ``dim``.
+        """
         if self.dim is not None and self.dim != dim:
             raise ConfigurationError(
                 f"{self!r} applies to a signal of size {self.dim}, but {where or 'the signal'} "

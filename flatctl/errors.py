@@ -79,7 +79,22 @@ class _RunError(FlatctlError):
 
 
 class ConstraintViolation(_RunError):
-    """A constraint reached or crossed zero during a run (strict feasibility lost)."""
+    """A constraint reached or crossed zero during a run (strict feasibility lost).
+
+    Parameters
+    ----------
+    message : str
+        What failed, naming the constraint, its layer, the time and the value.
+    time : float, optional
+        Time of the first sample where the constraint was lost (s); also kept as ``time``.
+    constraint : str, optional
+        Label of the inequality (e.g. ``"Box.upper[1]"``); also kept as ``constraint``.
+    value : float, optional
+        Its value there (``>= 0``, or past a relaxed barrier's tolerance); also kept as
+        ``value``.
+    partial : Result, optional
+        The run up to and including that sample; also kept as ``partial``.
+    """
 
     def __init__(
         self,
@@ -96,7 +111,20 @@ class ConstraintViolation(_RunError):
 
 
 class IntegrationError(_RunError):
-    """The integrator failed (CVODES flag, non-finite state); carries state and partial result."""
+    """The integrator failed (CVODES flag, non-finite state); carries state and partial result.
+
+    Parameters
+    ----------
+    message : str
+        What failed, naming the method, the time and the integrator's message.
+    time : float, optional
+        Time at which the integration failed (s); also kept as ``time``.
+    state : numpy.ndarray, optional
+        The state there (the closed-loop state, plant then layer states, for a cascade; the
+        plant state for a baseline); also kept as ``state``.
+    partial : Result, optional
+        The run up to the last sample integrated; also kept as ``partial``.
+    """
 
     def __init__(
         self, message: str, *, time: float | None = None, state: Any = None, partial: Any = None

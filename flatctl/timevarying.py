@@ -70,7 +70,22 @@ class TimeVarying:
             ) from exc
 
     def numeric(self, t: float) -> np.ndarray:
-        """Evaluate at a numeric time; returns shape ``(n,)``."""
+        """Evaluate at a numeric time.
+
+        Parameters
+        ----------
+        t : float
+            Time (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,)
+
+        Raises
+        ------
+        ConfigurationError
+            The callable fails at ``t``.
+        """
         if self.is_constant:
             return self._constant.copy()
         value = self(float(t))
@@ -85,7 +100,25 @@ class TimeVarying:
 
 
 def as_time_function(value: TimeLike | TimeVarying, name: str = "parameter") -> TimeVarying:
-    """Wrap a number, an array or a callable of time as a :class:`TimeVarying` (idempotent)."""
+    """Wrap a number, an array or a callable of time as a :class:`TimeVarying` (idempotent).
+
+    Parameters
+    ----------
+    value : float, array_like, callable or TimeVarying
+        A constant (shape ``(n,)``) or a callable ``value(t)`` of the CasADi time symbol (time in
+        s); a :class:`TimeVarying` is returned unchanged.
+    name : str
+        Name used in error messages.
+
+    Returns
+    -------
+    TimeVarying
+
+    Raises
+    ------
+    ConfigurationError
+        If a constant is not finite, or a callable fails on a symbolic time.
+    """
     if isinstance(value, TimeVarying):
         return value
     return TimeVarying(value, name)
