@@ -31,7 +31,20 @@ class Cost(Configurable, ABC):
 
     @abstractmethod
     def f0(self, y: Any, t: Any) -> Any:
-        """Cost value (scalar CasADi expression) at flat output ``y`` (shape (m, 1)), time ``t``."""
+        """Cost value (scalar CasADi expression) at flat output ``y`` (shape (m, 1)), time ``t``.
+
+        Parameters
+        ----------
+        y : CasADi column, shape (m, 1)
+            Flat output (symbolic: the layers differentiate the cost by AD).
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+            ``f0(y, t)``.
+        """
 
     def __call__(self, y: Any, t: Any) -> Any:
         return self.f0(y, t)
@@ -83,6 +96,19 @@ class Tracking(Cost):
         self.weight = w
 
     def f0(self, y: Any, t: Any) -> Any:
+        """Tracking cost ``(y - r(t))^T W (y - r(t))``.
+
+        Parameters
+        ----------
+        y : CasADi column, shape (m, 1)
+            Flat output.
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+        """
         e = y - self.reference(t)
         return ca.bilin(ca.DM(self.weight), e, e)
 

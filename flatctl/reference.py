@@ -32,14 +32,36 @@ class Reference(Configurable):
         raise NotImplementedError
 
     def numeric(self, times: np.ndarray) -> np.ndarray:
-        """Values at numeric times, shape ``(len(times), m)``."""
+        """Values at numeric times.
+
+        Parameters
+        ----------
+        times : array_like, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, m)
+            ``r(times[k])`` in row ``k``.
+        """
         t = ca.SX.sym("t")
         f = ca.Function("reference", [t], [self(t)])
         return np.asarray(f.map(len(times))(np.asarray(times, float).reshape(1, -1))).T
 
 
 class ConstantReference(Reference):
-    """A constant set point, shape ``(m,)``; infinitely smooth."""
+    """A constant set point, shape ``(m,)``; infinitely smooth.
+
+    Parameters
+    ----------
+    value : float or array_like, shape (m,)
+        The set point (units of the flat output); flattened, so a scalar gives ``m = 1``.
+
+    Raises
+    ------
+    ConfigurationError
+        If an entry is not finite.
+    """
 
     def __init__(self, value: Any) -> None:
         self.value = np.asarray(value, dtype=float).reshape(-1)
