@@ -99,6 +99,13 @@ class FlatSystem(Configurable, ABC):
     def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
         """Flat flag of a state and input: ``(z, v)``.
 
+        Parameters
+        ----------
+        x : casadi.SX, shape (n, 1)
+            State.
+        u : casadi.SX, shape (m, 1)
+            Input.
+
         Returns
         -------
         z : casadi expression, shape (k m, 1)
@@ -111,6 +118,13 @@ class FlatSystem(Configurable, ABC):
     def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
         """State and input from the flat flag: ``(x, u) = (phi^-1(z), psi^-1(z, v))``.
 
+        Parameters
+        ----------
+        z : casadi.SX, shape (k m, 1)
+            Flat state ``col(y, ydot, ..., y^(k-1))``.
+        v : casadi.SX, shape (m, 1)
+            Flat input ``y^(k)``.
+
         Returns
         -------
         x : casadi expression, shape (n, 1)
@@ -122,6 +136,16 @@ class FlatSystem(Configurable, ABC):
 
         Returns ``None`` (the default) when the maps are defined everywhere; otherwise a CasADi
         column, shape ``(n_r, 1)``, each entry of which must be strictly positive.
+
+        Parameters
+        ----------
+        x : casadi.SX, shape (n, 1)
+            State.
+
+        Returns
+        -------
+        casadi expression, shape (n_r, 1), or None
+            A list or tuple of scalar expressions is stacked into a column.
         """
         return None
 
@@ -132,6 +156,14 @@ class FlatSystem(Configurable, ABC):
     def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw a flat flag ``(z, v)`` for :meth:`verify`; override to stay in a regular region.
 
+        The default draws every entry from a standard normal distribution; :meth:`verify`
+        skips draws that are not regular.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The sampler (seeded by :meth:`verify`).
+
         Returns
         -------
         z : ndarray, shape (k m,)
@@ -141,19 +173,62 @@ class FlatSystem(Configurable, ABC):
 
     # --------------------------------------------------------- given maps
     def flat_output(self, x: Any) -> Any:
-        """Flat output ``y = h(x)``, shape ``(m, 1)``: the first block of :meth:`flat_state`."""
+        """Flat output ``y = h(x)``, shape ``(m, 1)``: the first block of :meth:`flat_state`.
+
+        Parameters
+        ----------
+        x : array_like or CasADi column, shape (n,)
+            State (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (m, 1)
+        """
         return self.flat_state(x)[: self.n_inputs]
 
     def flat_state(self, x: Any) -> Any:
-        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0)."""
+        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0).
+
+        Parameters
+        ----------
+        x : array_like or CasADi column, shape (n,)
+            State (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (k m, 1)
+            ``col(y, ydot, ..., y^(k-1))``.
+        """
         return self.functions["flat_state"](x)
 
     def state_from_flat(self, z: Any) -> Any:
-        """Inverse flat state map ``x = phi^-1(z)``, shape ``(n, 1)``."""
+        """Inverse flat state map ``x = phi^-1(z)``, shape ``(n, 1)``.
+
+        Parameters
+        ----------
+        z : array_like or CasADi column, shape (k m,)
+            Flat state ``col(y, ydot, ..., y^(k-1))`` (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (n, 1)
+        """
         return self.functions["state_from_flat"](z)
 
     def input_from_flat(self, z: Any, v: Any) -> Any:
-        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8)."""
+        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8).
+
+        Parameters
+        ----------
+        z : array_like or CasADi column, shape (k m,)
+            Flat state (numeric or symbolic).
+        v : array_like or CasADi column, shape (m,)
+            Flat input ``y^(k)``.
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (m, 1)
+        """
         return self.functions["input_from_flat"](z, v)
 
     @property
