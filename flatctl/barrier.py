@@ -63,7 +63,19 @@ class LogBarrier(Configurable):
         self.c_max = None if c_max is None else float(c_max)
 
     def penalty(self, t: Any) -> Any:
-        """Penalty ``c(t)`` (M3), a CasADi expression or number."""
+        """Penalty ``c(t)`` (M3), a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        float or CasADi scalar
+            ``c0 e^{rate t}``, or its smooth cap with ``c_max`` (dimensionless); a float for a
+            numeric ``t``.
+        """
         if self.c_max is None:
             return self.c0 * ca.exp(self.rate * t)
         # Written with exp(-rate t) so that neither the value nor its derivatives overflow.
@@ -71,7 +83,18 @@ class LogBarrier(Configurable):
 
     def slack_barrier(self, slack: Any) -> Any:
         """``-log(s)``, or ``-log(l (1 - e^{-s/l}))`` with a reach ``l``, elementwise on slacks
-        ``s = -f > 0``."""
+        ``s = -f > 0``.
+
+        Parameters
+        ----------
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` of the constraint values (units of the constraint), ``> 0``.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B(s)`` of each slack (not yet divided by ``c(t)``).
+        """
         if self.reach is None:
             return -ca.log(slack)
         return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
@@ -130,11 +153,31 @@ class ScheduledLogBarrier(LogBarrier):
         self.c0 = c0
 
     def penalty(self, t: Any) -> Any:
-        """Penalty ``c(t)``, a CasADi expression or number."""
+        """Penalty ``c(t)``, a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+            The schedule's value ``c(t)`` (dimensionless; a ``casadi.DM`` for a numeric ``t``).
+        """
         return self.schedule(t)
 
     def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
         """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        t0 : float
+            Its start (s, default 0).
+        samples : int
+            Number of equally spaced times checked, both ends included (default 2001).
 
         Raises
         ------
@@ -210,7 +253,19 @@ class RelaxedLogBarrier(LogBarrier):
         return self.degree
 
     def slack_barrier(self, slack: Any) -> Any:
-        """Relaxed ``B_delta(s)`` elementwise (MATH.md §4)."""
+        """Relaxed ``B_delta(s)`` elementwise (MATH.md §4).
+
+        Parameters
+        ----------
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` (units of the constraint); any real value: below ``delta``
+            (including ``s <= 0``, a violated constraint) the polynomial extension applies.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B_delta(s)`` of each slack (finite everywhere).
+        """
         delta = self.delta
         w = (slack - delta) / delta
         poly = -ca.log(delta) + sum((-1) ** j * w**j / j for j in range(1, self.degree + 1))

@@ -56,6 +56,9 @@ class InputTVO(Layer):
         Relative margin for the projection (fraction of the box width, default 1e-3).
     name : str, optional
         Layer name (default ``"input_tvo"``).
+    check_convexity : bool
+        Spot-check every input constraint's convexity in the input at setup (default True;
+        :class:`~flatctl.errors.NonConvexConstraintError` names the inequality and the point).
 
     Notes
     -----
