@@ -226,7 +226,15 @@ class Result:
         return float(max(np.max(a) for a in values))
 
     def set_field_source(self, source: Any) -> None:
-        """Give a callable that computes :attr:`constraint_field` when first needed."""
+        """Give a callable that computes :attr:`constraint_field` when first needed.
+
+        Parameters
+        ----------
+        source : callable
+            ``() -> dict`` of str to numpy.ndarray, the field (``xs``, ``ys``, ``times``,
+            ``values``); called once, by :meth:`field`, and only if :attr:`constraint_field` is
+            still empty then.
+        """
         self._field_source = source
 
     def field(self) -> dict[str, np.ndarray]:
@@ -238,7 +246,19 @@ class Result:
         return self.constraint_field
 
     def truncated(self, n: int) -> Result:
-        """The first ``n`` samples (for a partial result)."""
+        """The first ``n`` samples (for a partial result).
+
+        Parameters
+        ----------
+        n : int
+            Number of samples kept (a slice ``[:n]`` of every per-sample array and signal).
+
+        Returns
+        -------
+        Result
+            A new Result with ``meta["partial"] = True``; labels and the constraint field are
+            shared with this one.
+        """
         kwargs = {f.name: getattr(self, f.name) for f in fields(self)}
         for name in _ARRAYS:
             kwargs[name] = kwargs[name][:n]
@@ -259,14 +279,43 @@ class Result:
     def plot(self, path: str | os.PathLike | None = None, *, title: str | None = None) -> list[Any]:
         """The paper's figures: trajectory with reference and moving constraint (Fig. 2), inputs
         with their bounds (Fig. 3). Writes ``<path>_trajectory.png`` and ``<path>_inputs.png``
-        when ``path`` is given; returns the matplotlib figures."""
+        when ``path`` is given; returns the matplotlib figures.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            Prefix of the two PNG files (missing parent directories are created); default: draw
+            only, write nothing.
+        title : str, optional
+            Title of both figures (default ``"Flat output trajectory"`` and ``"Inputs"``).
+
+        Returns
+        -------
+        list of matplotlib.figure.Figure
+            The trajectory figure and the inputs figure.
+        """
         from . import plotting
 
         return plotting.plot_result(self, path, title=title)
 
     # ---------------------------------------------------------------- files
     def save(self, path: str | os.PathLike) -> Path:
-        """Write an ``.npz`` file atomically (temporary file in the same folder, then rename)."""
+        """Write an ``.npz`` file atomically (temporary file in the same folder, then rename).
+
+        Every array, the labels, ``meta`` (as JSON), the constraint field (computed now if it is
+        deferred) and every signal are written.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file (its suffix is replaced by ``.npz``; missing parent directories are
+            created).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
@@ -296,7 +345,18 @@ class Result:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Result:
-        """Read a file written by :meth:`save`."""
+        """Read a file written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The ``.npz`` file.
+
+        Returns
+        -------
+        Result
+            Equal (``==``) to the Result that was saved.
+        """
         with np.load(Path(path), allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             text = json.loads(str(data["_json"]))
