@@ -355,7 +355,8 @@ class Result:
         Returns
         -------
         Result
-            Equal (``==``) to the Result that was saved.
+            The saved arrays, labels, ``meta`` (as read back from JSON), constraint field and
+            signals.
         """
         with np.load(Path(path), allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS}
