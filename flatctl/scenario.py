@@ -76,6 +76,9 @@ class Scenario:
     Attributes
     ----------
     name : str
+        The file's ``name`` field (default: the file name without its suffix).
+    description : str
+        The file's ``description`` field (default empty).
     system : FlatSystem
     cascade : Cascade
     x0 : ndarray, shape (n,)
@@ -89,6 +92,7 @@ class Scenario:
     nmpc : dict
         Settings of the NMPC baseline.
     path : str
+        Where the scenario was read from (``"<scenario>"`` for text parsed directly).
     """
 
     name: str
@@ -395,7 +399,24 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and build a scenario file (see :func:`parse_scenario`)."""
+    """Read and build a scenario file (see :func:`parse_scenario`).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A TOML scenario file (e.g. :func:`bundled_scenario`'s).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigurationError
+        No file at ``path``.
+    ScenarioError
+        A malformed file (as :func:`parse_scenario`), naming the file, line and field.
+    """
     p = Path(path)
     if not p.is_file():
         raise ConfigurationError(f"no scenario file at {p}")
@@ -412,7 +433,22 @@ def bundled_scenarios() -> list[str]:
 
 
 def bundled_scenario(name: str) -> Path:
-    """Path of a bundled scenario (``"wmr_paper"``, ...)."""
+    """Path of a bundled scenario (``"wmr_paper"``, ...).
+
+    Parameters
+    ----------
+    name : str
+        The scenario's file name without ``.toml`` (one of :func:`bundled_scenarios`).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    ConfigurationError
+        No bundled scenario of that name (the message lists the known ones).
+    """
     target = resources.files("flatctl.scenarios") / f"{name}.toml"
     if not target.is_file():
         raise ConfigurationError(f"no bundled scenario {name!r}; known: {bundled_scenarios()}")
