@@ -42,6 +42,18 @@ def available_constraints() -> list[str]:
 def plugin_class(group: str, name: str) -> type:
     """The class registered under ``name`` in entry-point ``group``.
 
+    Parameters
+    ----------
+    group : str
+        The entry-point group (``"flatctl.systems"`` or ``"flatctl.constraints"``).
+    name : str
+        The entry point's name (e.g. ``"wmr"``).
+
+    Returns
+    -------
+    type
+        The loaded class.
+
     Raises
     ------
     UnknownPluginError
@@ -57,6 +69,24 @@ def plugin_class(group: str, name: str) -> type:
 def load_system(name: str, **params: Any) -> Any:
     """Make the flat system registered as ``name`` with keyword ``params``.
 
+    Parameters
+    ----------
+    name : str
+        A name of :func:`available_systems` (e.g. ``"wmr"``).
+    **params
+        Keyword arguments of the system's constructor.
+
+    Returns
+    -------
+    FlatSystem
+
+    Raises
+    ------
+    UnknownPluginError
+        ``name`` is not registered (the message lists the known names).
+    ConfigurationError
+        The constructor refuses ``params`` (an unknown or missing keyword, or a bad value).
+
     Examples
     --------
     >>> import flatctl as fc
@@ -70,7 +100,26 @@ def load_system(name: str, **params: Any) -> Any:
 
 
 def load_constraint(name: str, **params: Any) -> Any:
-    """Make the constraint registered as ``name`` with keyword ``params``."""
+    """Make the constraint registered as ``name`` with keyword ``params``.
+
+    Parameters
+    ----------
+    name : str
+        A name of :func:`available_constraints` (e.g. ``"halfspace"``).
+    **params
+        Keyword arguments of the constraint's constructor.
+
+    Returns
+    -------
+    Constraint
+
+    Raises
+    ------
+    UnknownPluginError
+        ``name`` is not registered (the message lists the known names).
+    ConfigurationError
+        The constructor refuses ``params`` (an unknown or missing keyword, or a bad value).
+    """
     cls = plugin_class(CONSTRAINTS_GROUP, name)
     try:
         return cls(**params)
