@@ -76,10 +76,20 @@ class Ball(Constraint):
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``r(t) > 0`` and a finite centre on a grid of ``n`` times in ``[t0, t_final]`` (s).
 
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of equally spaced grid times, both ends included (``>= 2``, default 201).
+        t0 : float
+            Start of the checked interval (s, default 0).
+
         Raises
         ------
         ConfigurationError
-            Naming the first grid time (s) where the radius is not positive or a value not finite.
+            Naming the first grid time (s) where the radius is not positive or a value not finite;
+            also for a non-finite or reversed interval or ``n < 2``.
         """
         name = type(self).__name__
         if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0) or int(n) < 2:

@@ -84,7 +84,20 @@ class Polytope(Constraint):
         return ca.mtimes(ca.DM(self.A), s) - b
 
     def contains(self, point: Any, t: float) -> bool:
-        """Whether ``point`` (shape (m,)) is strictly inside the polytope at time ``t`` (s)."""
+        """Whether ``point`` (shape (m,)) is strictly inside the polytope at time ``t`` (s).
+
+        Parameters
+        ----------
+        point : array_like, shape (m,)
+            The point (units of the signal; flattened).
+        t : float
+            Time (s).
+
+        Returns
+        -------
+        bool
+            True when every inequality is strictly negative, ``A point < b(t)``.
+        """
         tau = ca.SX.sym("t")
         f = ca.Function("polytope", [tau], [ca.SX(self.evaluate(ca.DM(np.ravel(point)), tau))])
         return bool(np.all(np.asarray(f(float(t)), dtype=float) < 0))

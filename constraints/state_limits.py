@@ -212,6 +212,17 @@ class SpeedLimit(Constraint):
         """The speed limits themselves, ``[s - s_max(t); s_min(t) - s]`` (those given), in m/s.
 
         The CBF keeps them only if they hold at the start.
+
+        Parameters
+        ----------
+        x : CasADi column or array_like
+            The plant state, with the speed ``s`` (m/s) at :attr:`speed_index`.
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi column, shape (size, 1)
         """
         s = Constraint.column(x)[self.speed_index]
         rows = []
@@ -234,6 +245,15 @@ class SpeedLimit(Constraint):
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``s_min(t) < s_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of equally spaced grid times, both ends included (default 201).
+        t0 : float
+            Start of the checked interval (s, default 0).
 
         Raises
         ------
@@ -404,6 +424,18 @@ class ThrustLimit(Constraint):
         ``[T - T_max; T_min - T; -(hdot+ + lam h+); -(hdot- + lam h-)]`` with ``h+ = T_max - T``,
         ``h- = T - T_min``: the second-order CBF keeps ``h >= 0`` only if ``psi = hdot + lam h``
         starts non-negative too (the thrust must not start towards a limit too fast).
+
+        Parameters
+        ----------
+        x : CasADi column or array_like
+            The plant state, with ``T`` (N) and ``Tdot`` (N/s) at :attr:`thrust_index` and
+            :attr:`thrust_rate_index`.
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi column, shape (4, 1)
         """
         state = Constraint.column(x)
         thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
@@ -428,6 +460,15 @@ class ThrustLimit(Constraint):
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``0 < T_min(t) < T_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of equally spaced grid times, both ends included (default 201).
+        t0 : float
+            Start of the checked interval (s, default 0).
 
         Raises
         ------
