@@ -72,6 +72,16 @@ class BuildContext:
         Time symbol (s).
     x : casadi.SX, shape (n, 1)
         Plant state symbol.
+    state_owners : list of str
+        Owner of each registered state, in registration order: ``"plant"`` first, then each
+        stateful layer's name (:meth:`add_state`).
+    state_symbols : list of casadi.SX
+        The state symbols, in the same order; each of shape (q_i, 1).
+    state_labels : list of tuple of str
+        A label per entry of each state symbol, in the same order.
+    rates : dict of int to casadi.SX
+        ``index -> d state_symbols[index] / dt``, shape (q_i, 1), for every state whose rate is
+        known so far (:meth:`set_rate`); :meth:`ddt` differentiates along these.
     monitors : dict of str to casadi.SX
         ``"layer.name" -> expression``: every signal a layer reports (:meth:`monitor`); each
         becomes ``Result.signals["layer.name"]``.
@@ -82,6 +92,12 @@ class BuildContext:
         penalty schedules), checked over a run's interval before it is integrated.
     initializers : dict of str to callable
         ``layer -> initializer(inputs, t0)`` for every stateful layer (:meth:`Layer.initializer`).
+    layer_inputs : dict of int to dict
+        ``id(cascade) -> {layer name -> {port -> expression}}``: the input expressions each layer
+        of a cascade received in the outputs phase, passed again to its :meth:`Layer.state_rate`.
+    layers : list of Layer
+        Every layer that is not a cascade, nested cascades' layers included, in evaluation
+        order.
     nominal : casadi.SX or None
         The nominal input: the ``u`` of the first layer that produces one without reading one.
     """
@@ -110,7 +126,27 @@ class BuildContext:
 
     # ------------------------------------------------------------ states
     def add_state(self, owner: str, symbol: Any, labels: tuple[str, ...] | None = None) -> Any:
-        """Register a state symbol (shape (q, 1)) owned by ``owner``; returns the symbol."""
+        """Register a state symbol (shape (q, 1)) owned by ``owner``; returns the symbol.
+
+        Parameters
+        ----------
+        owner : str
+            The owning layer's name (one state per owner in a closed loop).
+        symbol : casadi.SX, shape (q, 1)
+            The state symbol.
+        labels : tuple of str, optional
+            One label per entry (default ``"owner[i]"``).
+
+        Returns
+        -------
+        casadi.SX
+            ``symbol``.
+
+        Raises
+        ------
+        ConfigurationError
+            ``owner`` already registered a state (two stateful layers with one name).
+        """
         if owner in self.state_owners:
             raise ConfigurationError(
                 f"two stateful layers are named {owner!r}: layer names must be unique in one "
@@ -123,15 +159,58 @@ class BuildContext:
         return symbol
 
     def new_state(self, owner: str, size: int, labels: tuple[str, ...] | None = None) -> Any:
-        """Create and register a state of ``size`` entries for layer ``owner``."""
+        """Create and register a state of ``size`` entries for layer ``owner``.
+
+        Parameters
+        ----------
+        owner : str
+            The owning layer's name.
+        size : int
+            Number of entries ``q``.
+        labels : tuple of str, optional
+            One label per entry (default ``"owner[i]"``).
+
+        Returns
+        -------
+        casadi.SX, shape (q, 1)
+            The new symbol (see :meth:`add_state`).
+        """
         return self.add_state(owner, ca.SX.sym(owner.replace(".", "_"), size), labels)
 
     def state_of(self, owner: str) -> Any:
-        """The state symbol registered by layer ``owner``."""
+        """The state symbol registered by layer ``owner``.
+
+        Parameters
+        ----------
+        owner : str
+            A layer name (or ``"plant"``).
+
+        Returns
+        -------
+        casadi.SX, shape (q, 1)
+
+        Raises
+        ------
+        ValueError
+            ``owner`` registered no state.
+        """
         return self.state_symbols[self.state_owners.index(owner)]
 
     def set_rate(self, symbol: Any, rate: Any) -> None:
-        """Record ``d symbol / dt = rate`` (shapes must agree)."""
+        """Record ``d symbol / dt = rate`` (shapes must agree).
+
+        Parameters
+        ----------
+        symbol : casadi.SX, shape (q, 1)
+            A registered state symbol (the same object :meth:`add_state` returned).
+        rate : casadi.SX
+            Its time derivative, ``q`` entries (stored flattened); units of the state per second.
+
+        Raises
+        ------
+        AlgebraicLoopError
+            ``symbol`` is not a registered state, or ``rate`` has a different number of entries.
+        """
         for i, s in enumerate(self.state_symbols):
             if s is symbol:
                 if rate.numel() != s.numel():
