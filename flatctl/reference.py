@@ -34,7 +34,18 @@ class Reference(Configurable):
         raise NotImplementedError
 
     def numeric(self, times: np.ndarray) -> np.ndarray:
-        """Values at numeric times, shape ``(len(times), m)``."""
+        """Values at numeric times.
+
+        Parameters
+        ----------
+        times : array_like, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, m)
+            ``r(times[k])`` in row ``k``.
+        """
         t = ca.SX.sym("t")
         f = ca.Function("reference", [t], [self(t)])
         return np.asarray(f.map(len(times))(np.asarray(times, float).reshape(1, -1))).T
@@ -45,8 +56,13 @@ class ConstantReference(Reference):
 
     Parameters
     ----------
-    value : array_like, shape (m,)
-        The set point (units of the flat output).
+    value : float or array_like, shape (m,)
+        The set point (units of the flat output); flattened, so a scalar gives ``m = 1``.
+
+    Raises
+    ------
+    ConfigurationError
+        If an entry is not finite.
     """
 
     smoothness = float("inf")
