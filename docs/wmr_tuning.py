@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import flatctl as fc
-from flatctl.cli_compare import perturbed_starts
+from flatctl.batch import perturbed_starts
 from flatctl.scenario import parse_scenario
 
 C_SCALES = (0.9, 1.0, 1.1)

@@ -26,8 +26,15 @@ from .errors import (
     UnknownPluginError,
 )
 from .layers import InputTVO, Layer, OutputTVO
-from .reference import ConstantReference, Reference, SplineReference
-from .registry import available_constraints, available_systems, load_constraint, load_system
+from .reference import CircleReference, ConstantReference, Reference, SplineReference
+from .registry import (
+    available_constraints,
+    available_systems,
+    load_constraint,
+    load_system,
+    register_constraint,
+    register_system,
+)
 from .result import Result
 from .scenario import Scenario, bundled_scenario, load_scenario
 from .simulate import simulate
@@ -40,6 +47,7 @@ __all__ = [
     "AlgebraicLoopError",
     "Cascade",
     "CascadeBuilder",
+    "CircleReference",
     "ConfigurationError",
     "ConstantReference",
     "Constraint",
@@ -75,5 +83,7 @@ __all__ = [
     "load_constraint",
     "load_scenario",
     "load_system",
+    "register_constraint",
+    "register_system",
     "simulate",
 ]

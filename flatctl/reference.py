@@ -10,7 +10,7 @@ from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
 from .errors import ConfigurationError
 
-__all__ = ["ConstantReference", "Reference", "SplineReference"]
+__all__ = ["CircleReference", "ConstantReference", "Reference", "SplineReference"]
 
 
 class Reference:
@@ -48,6 +48,58 @@ class ConstantReference(Reference):
 
     def __call__(self, t: Any) -> Any:
         return ca.DM(self.value)
+
+
+class CircleReference(Reference):
+    """``r(t) = c + R (cos(w t + phi), sin(w t + phi))``: exact in ``t`` at any run length.
+
+    A spline through way-points over a long run needs many knots, and its symbolic form grows
+    with them (``pw_const`` is linear in the knot count); a circle stays one expression, so a run
+    of 500 s costs per second what a run of 5 s does.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Centre ``c`` (units of the flat output, e.g. m).
+    radius : float
+        Radius ``R`` (units of the flat output), > 0.
+    rate : float
+        Angular rate ``w`` (rad/s); the speed along the circle is ``R |w|``.
+    phase : float
+        Angle ``phi`` at ``t = 0`` (rad).
+
+    Raises
+    ------
+    ConfigurationError
+        A non-finite parameter or a radius that is not positive.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> ref = fc.CircleReference((0.0, 0.0), 2.0, 0.5, 0.0)
+    >>> ref.numeric([0.0]).round(6).tolist()
+    [[2.0, 0.0]]
+    """
+
+    smoothness = float("inf")
+
+    def __init__(self, center: Any, radius: float, rate: float, phase: float = 0.0) -> None:
+        self.center = np.asarray(center, dtype=float).reshape(-1)
+        self.radius, self.rate, self.phase = float(radius), float(rate), float(phase)
+        values = [*self.center, self.radius, self.rate, self.phase]
+        if self.center.size != 2 or not np.all(np.isfinite(values)) or not self.radius > 0:
+            raise ConfigurationError(
+                "CircleReference: needs a centre of 2 finite entries, a finite radius > 0 and a "
+                f"finite rate and phase; got center={self.center.tolist()}, radius={radius}, "
+                f"rate={rate}, phase={phase}"
+            )
+        self.dim = 2
+
+    def __call__(self, t: Any) -> Any:
+        a = self.rate * t + self.phase
+        return ca.vertcat(
+            self.center[0] + self.radius * ca.cos(a), self.center[1] + self.radius * ca.sin(a)
+        )
 
 
 class SplineReference(Reference):

@@ -7,6 +7,7 @@ with their constraints (registered constraint plug-ins; time-varying values as e
 
 from __future__ import annotations
 
+import copy
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -23,10 +24,17 @@ from .errors import ConfigurationError, FlatctlError, ScenarioError
 from .expressions import parse_time_parameter, time_expression
 from .layers import InputTVO, OutputTVO
 from .layers.hurwitz import hurwitz_coefficients
-from .reference import SplineReference
+from .reference import CircleReference, SplineReference
 from .registry import load_constraint, load_system
 
-__all__ = ["Scenario", "bundled_scenario", "bundled_scenarios", "load_scenario"]
+__all__ = [
+    "Scenario",
+    "build_scenario",
+    "bundled_scenario",
+    "bundled_scenarios",
+    "load_scenario",
+    "parse_scenario",
+]
 
 _SECTIONS = {
     "name": None,
@@ -34,7 +42,7 @@ _SECTIONS = {
     "system": {"name", "params"},
     "initial": {"state"},
     "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit"},
-    "reference": {"times", "points", "degree"},
+    "reference": {"type", "times", "points", "degree", "center", "radius", "rate", "phase"},
     "cost": {"weight"},
     "output_layer": {
         "c",
@@ -66,6 +74,14 @@ _SECTIONS = {
         "output_weight",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
+    "family": {
+        "waypoint_jitter",
+        "normal_rotation",
+        "offset_shift",
+        "speed_scale",
+        "input_scale",
+        "start_jitter",
+    },
 }
 
 
@@ -89,6 +105,9 @@ class Scenario:
     nmpc : dict
         Settings of the NMPC baseline.
     path : str
+    data : dict
+        The scenario's tables as parsed (what :func:`build_scenario` built the objects from);
+        a copy changed and built again gives a variant (a family draw, a bench case).
     """
 
     name: str
@@ -103,6 +122,7 @@ class Scenario:
     input_constraints: list[Any]
     nmpc: dict[str, Any] = field(default_factory=dict)
     path: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
 
 
 def _line_of(text: str, section: str | None, key: str) -> int | None:
@@ -125,7 +145,7 @@ class _Reader:
         self.text, self.path = text, path
 
     def fail(self, section: str | None, key: str, message: str) -> ScenarioError:
-        line = _line_of(self.text, section, key)
+        line = _line_of(self.text, section, key) if self.text else None
         where = f"{self.path}:{line}" if line else self.path
         field_name = f"{section}.{key}" if section else key
         return ScenarioError(f"{where}: field {field_name!r}: {message}")
@@ -239,7 +259,7 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
 
 
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
-    """Build a :class:`Scenario` from TOML text.
+    """Build a :class:`Scenario` from TOML text (see :func:`build_scenario`).
 
     Raises
     ------
@@ -251,6 +271,66 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: malformed TOML: {exc}") from exc
+    return build_scenario(data, path, text=text)
+
+
+def _reference(reader: _Reader, ref_data: dict, system: Any) -> Any:
+    kind = reader.get(
+        ref_data,
+        "reference",
+        "type",
+        str,
+        "spline",
+        lambda v: None if v in ("spline", "circle") else "must be 'spline' or 'circle'",
+    )
+    spline_keys, circle_keys = {"times", "points", "degree"}, {"center", "radius", "rate", "phase"}
+    foreign = sorted((circle_keys if kind == "spline" else spline_keys) & set(ref_data))
+    if foreign:
+        raise reader.fail("reference", foreign[0], f"is not a field of a {kind} reference")
+    if kind == "circle":
+        center = reader.get(ref_data, "reference", "center", "vector")
+        radius = reader.get(ref_data, "reference", "radius", float)
+        rate = reader.get(ref_data, "reference", "rate", float)
+        phase = reader.get(ref_data, "reference", "phase", float, 0.0)
+        try:
+            return CircleReference(center, radius, rate, phase)
+        except FlatctlError as exc:
+            raise reader.fail("reference", "center", str(exc)) from exc
+    times = reader.get(ref_data, "reference", "times", "vector")
+    points = ref_data.get("points")
+    degree = reader.get(ref_data, "reference", "degree", int, 3 if system.order <= 2 else 5)
+    try:
+        return SplineReference(times, np.asarray(points, dtype=float), degree=degree)
+    except (FlatctlError, TypeError, ValueError) as exc:
+        raise reader.fail("reference", "points", str(exc)) from exc
+
+
+def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str = "") -> Scenario:
+    """Build a :class:`Scenario` from the parsed tables of a scenario file.
+
+    The one scenario-to-objects builder: ``flatctl run``, ``compare``, ``bench`` and the
+    scenario families all build through it, so a field of a scenario file means the same
+    everywhere.
+
+    Parameters
+    ----------
+    data : dict
+        The tables, as ``tomllib`` gives them (see ``scenarios/*.toml``).
+    path : str
+        Where the data came from, for messages.
+    text : str, optional
+        The TOML text, to name lines in messages.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        An unknown section or field, a missing or ill-typed field, or objects that refuse their
+        parameters.
+    """
     reader = _Reader(text, path)
     for key, value in data.items():
         if key not in _SECTIONS:
@@ -304,13 +384,7 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
         ),
     }
     ref_data = reader.get(data, "", "reference", dict)
-    times = reader.get(ref_data, "reference", "times", "vector")
-    points = ref_data.get("points")
-    degree = reader.get(ref_data, "reference", "degree", int, 3 if system.order <= 2 else 5)
-    try:
-        reference = SplineReference(times, np.asarray(points, dtype=float), degree=degree)
-    except (FlatctlError, TypeError, ValueError) as exc:
-        raise reader.fail("reference", "points", str(exc)) from exc
+    reference = _reference(reader, ref_data, system)
     weight = data.get("cost", {}).get("weight", 1.0)
     try:
         cost = Tracking(reference, weight=weight)
@@ -391,6 +465,7 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
         input_constraints=in_cons,
         nmpc=nmpc,
         path=path,
+        data=copy.deepcopy(data),
     )
 
 

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import flatctl as fc
-from flatctl.cli_compare import _batch_case, _check_batch
+from flatctl.batch import check_batch
+from flatctl.bench import batch_case
 from flatctl.errors import ConstraintViolation
 from flatctl.scenario import parse_scenario
 
@@ -69,7 +70,7 @@ def test_the_bench_batch_keeps_the_same_margin() -> None:
     # step size for both, landing across the hand-over); now every robot keeps the margin.
     scenario = _scenario()
     scenario.simulation.update(rtol=1e-6, atol=1e-8)
-    case = _batch_case("guarded_batch", scenario, 2, 0.2, 1, "ipopt", False, with_nmpc=False)
+    case = batch_case("guarded_batch", scenario, 2, 0.2, 1, "ipopt", False, with_nmpc=False)
     assert -1e-3 < case["ictvo_max_violation"] < 0
 
 
@@ -87,8 +88,8 @@ def test_a_batch_robot_that_crosses_raises_like_simulate() -> None:
     with pytest.raises(
         ConstraintViolation, match=r"batch robot 1 at t = 0\.0020 s: output constraint HalfSpace"
     ) as info:
-        _check_batch(loop, guards, times)
+        check_batch(loop, guards, times)
     assert info.value.time == 0.002 and info.value.value == 0.1
     guards[wall, 1, 2] = -0.1
     guards[wall + 1, 0, 2] = -0.2
-    _check_batch(loop, guards, times)  # all strictly inside: no error
+    check_batch(loop, guards, times)  # all strictly inside: no error
