@@ -25,7 +25,13 @@ from .compare import NMPCRuns, finite, side_by_side, simulation_settings
 from .errors import ConfigurationError, FlatctlError
 from .scenario import Scenario, build_scenario, bundled_scenario, load_scenario
 
-__all__ = ["batch_case", "horizon_scenario", "run_bench"]
+__all__ = [
+    "batch_case",
+    "constraints_scenario",
+    "horizon_scenario",
+    "run_bench",
+    "scenario_case",
+]
 
 HORIZON_NOTE = (
     "circle of radius 2 m at 1 m/s against a wall x <= 1.5 + 0.2 sin(0.3 t); "
@@ -118,6 +124,15 @@ def extra_halfspaces(count: int, center: tuple[float, float], radius: float) -> 
         offset = -(nx * center[0] + ny * center[1] + radius)
         tables.append({"type": "halfspace", "normal": [nx, ny], "offset": offset})
     return tables
+
+
+def constraints_scenario(base: dict[str, Any], count: int, path: str = "<bench>") -> Scenario:
+    """The constraint-count case: the scenario's tables with ``count - 1`` inactive half-spaces
+    added to its output constraints (tangent to a circle of radius 6 m around ``(2, -2.5)``)."""
+    data = copy.deepcopy(base)
+    data["output_layer"]["constraints"] = list(data["output_layer"].get("constraints", []))
+    data["output_layer"]["constraints"] += extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
+    return build_scenario(data, path)
 
 
 def horizon_scenario(base: dict[str, Any], length: float) -> Scenario:
@@ -286,9 +301,7 @@ def run_bench(
     for count in (1, 10) if quick else (1, 10, 100):
 
         def build_c(count: int = count) -> dict[str, Any]:
-            tables = copy.deepcopy(data)
-            tables["output_layer"]["constraints"] += extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
-            sc = build_scenario(tables, f"{wmr_path} + {count - 1} half-spaces")
+            sc = constraints_scenario(data, count, f"{wmr_path} + {count - 1} half-spaces")
             return scenario_case(
                 f"wmr_constraints_{count}",
                 sc,

@@ -76,11 +76,27 @@ def test_bench_quick_writes_every_case(tmp_path: Path) -> None:
     assert sum(name.startswith("wmr_horizon_") for name in names) == 2
     for case in payload["cases"]:
         assert set(case) >= CASE_KEYS, case
-        if "skipped" in case or "error" in case:
-            assert case["ictvo_wall_s"] is None and case["ratio"] is None
-            continue
-        assert case["ictvo_wall_s"] > 0
+        # every case must run: an errored or skipped case fails the test, with its message
+        assert "error" not in case and "skipped" not in case, case
+        assert case["ictvo_wall_s"] > 0 and math.isfinite(case["ictvo_rmse"]), case
+        assert case["ictvo_max_violation"] < 0, case
         if case["nmpc_wall_s"] is not None:
             assert case["ratio"] == pytest.approx(case["nmpc_wall_s"] / case["ictvo_wall_s"])
     wmr = payload["cases"][0]
-    assert "error" not in wmr and wmr["nmpc_failures"] == 0
+    assert wmr["nmpc_failures"] == 0
+
+
+def test_bench_records_an_errored_case_instead_of_hiding_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # a case that raises is recorded with its error and null times (and the test above fails)
+    from flatctl import bench
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise fc.IntegrationError("CVODES gave up", time=0.1, state=None)
+
+    monkeypatch.setattr(bench, "batch_case", broken)
+    cases = bench.run_bench(quick=True)["cases"]
+    (batch,) = [c for c in cases if c["name"] == "wmr_batch_2"]
+    assert batch["error"].startswith("IntegrationError: CVODES gave up")
+    assert batch["ictvo_wall_s"] is None and batch["ratio"] is None

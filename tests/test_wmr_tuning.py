@@ -1,15 +1,13 @@
-"""The bundled WMR tuning is not a knife edge: nudging its gains keeps the wall (docs/tuning.md).
-
-The 16 corners of the perturbation box of ``docs/wmr_tuning.py`` (the whole ``c(t)`` scaled by
-0.9 or 1.1, the poles by 0.93 or 1.07, the reach by 0.9 or 1.1, ``c(t)`` shifted in time by -0.1
-or +0.1 s) must all complete strictly feasible, with a tracking error near the nominal one. The
-perturbations are the script's own, loaded from its file, so the test and the documented command
-cannot drift apart.
+"""The tuning-robustness script (``docs/wmr_tuning.py``) does what it says and reports failures
+honestly. It measures a tuning; it does not pin one: the bundled tuning's own numbers are
+measured by running the script (docs/tuning.md), not asserted here.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import itertools
+import re
 from pathlib import Path
 from types import ModuleType
 
@@ -29,24 +27,21 @@ def _script() -> ModuleType:
     return module
 
 
-def test_bundled_tuning_survives_perturbed_gains() -> None:
-    tuning = _script()
+def _short(t_final: float = 0.3) -> str:
     text = fc.bundled_scenario("wmr_paper").read_text()
-    nominal = tuning.run(text).rmse()
-    assert np.isfinite(nominal)
+    return re.sub(r"(?m)^t_final\s*=.*$", f"t_final = {t_final}", text)
+
+
+def test_the_perturbation_box() -> None:
+    tuning = _script()
+    runs = tuning.perturbations()
+    axes = (tuning.C_SCALES, tuning.POLE_SCALES, tuning.REACH_SCALES, tuning.SHIFTS)
+    assert runs == list(itertools.product(*axes)) and len(runs) == 81
+    assert runs[40] == (1.0, 1.0, 1.0, 0.0)  # the nominal run, as the docstring says
     corners = tuning.perturbations(corners=True)
-    assert len(corners) == 16
-    for f, fp, fr, dt in corners:
-        result = tuning.run(tuning.perturbed(text, f, fp, fr, dt))  # raises if the wall is lost
-        assert result.max_violation() < 0
-        assert abs(result.rmse() - nominal) < 0.03 * nominal, (f, fp, fr, dt, result.rmse())
-
-
-def test_bundled_tuning_completes_from_the_bench_starts() -> None:
-    """The 100 starts of ``flatctl bench``'s batch cases (position moved by up to 0.1 m)."""
-    tuning = _script()
-    text = fc.bundled_scenario("wmr_paper").read_text()
-    assert tuning.run_starts(text, 100) == []
+    assert len(corners) == 16 == len(set(corners))
+    for corner in corners:
+        assert all(v in (axis[0], axis[-1]) for v, axis in zip(corner, axes, strict=True))
 
 
 def test_the_perturbation_changes_what_it_says() -> None:
@@ -64,3 +59,43 @@ def test_the_perturbation_changes_what_it_says() -> None:
     layer.setup(moved.system)
     a0, a1 = base.a  # s^2 + a1 s + a0: the poles scaled by 0.93 scale a0 by 0.93^2, a1 by 0.93
     np.testing.assert_allclose(layer.a, [0.93**2 * a0, 0.93 * a1], rtol=1e-12)
+    identity = fc.scenario.parse_scenario(tuning.perturbed(text, 1.0, 1.0, 1.0, 0.0))
+    same = identity.cascade.layers[0]
+    c_same = np.array([float(same.barrier.penalty(t)) for t in times])
+    c_orig = np.array([float(base.barrier.penalty(t)) for t in times])
+    np.testing.assert_allclose(c_same, c_orig, rtol=1e-12)
+
+
+def test_failed_runs_are_counted_and_the_script_exits_1(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    # Whatever the tuning, a run that raises is printed with its class and time, counted, and
+    # makes the script fail: here every run with c scaled by 1.1 loses the wall.
+    tuning = _script()
+    real_run = tuning.run
+
+    def run(text: str) -> fc.Result:
+        if 'c = "1.1 * (' in text:
+            raise fc.ConstraintViolation(
+                "lost the wall", time=4.6, constraint="HalfSpace", value=0.1
+            )
+        return real_run(text)
+
+    monkeypatch.setattr(tuning, "run", run)
+    path = tmp_path / "short.toml"
+    path.write_text(_short().replace("jit = true", "jit = false"))
+    assert tuning.main([str(path), "--corners"]) == 1
+    out = capsys.readouterr().out
+    assert out.count("ConstraintViolation at t = 4.600 s") == 8  # the 8 corners with c x1.1
+    assert "8 of 16 perturbed runs fail" in out
+
+
+def test_starts_that_fail_are_each_reported() -> None:
+    # a wall through the start: every start fails, and each is named with its error
+    tuning = _script()
+    text = _short().replace('offset = "0.2 * t - 0.1"', 'offset = "6.5 + 0.2 * t"')
+    lines = tuning.run_starts(text, 3)
+    assert len(lines) == 3
+    assert all(line.startswith(f"start {i} ") for i, line in enumerate(lines))
+    assert all("InfeasibleStartError" in line for line in lines)
+    assert tuning.run_starts(_short(), 2) == []

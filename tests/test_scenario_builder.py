@@ -1,0 +1,119 @@
+"""One scenario-to-objects builder: every field of a layer table reaches the built layer, and the
+bench's derived cases run the layers their scenario says (a second builder once dropped
+``output_weight`` there)."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from typing import Any
+
+import numpy as np
+import pytest
+
+import flatctl as fc
+from flatctl.bench import constraints_scenario, horizon_scenario
+from flatctl.scenario import build_scenario
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return tuple(_plain(v) for v in np.asarray(value, dtype=object).reshape(-1))
+    return type(value).__name__
+
+
+def describe(layer: Any) -> dict[str, Any]:
+    """Every setting of a layer and its barrier, as plain values (callables by their label)."""
+    out = {
+        k: _plain(v)
+        for k, v in vars(layer).items()
+        if k not in ("cost", "constraints", "barrier") and not k.startswith("__")
+    }
+    barrier = layer.barrier
+    settings = sorted((k, _plain(v)) for k, v in vars(barrier).items() if k != "schedule")
+    out["barrier"] = (type(barrier).__name__, *settings)
+    return out
+
+
+@pytest.fixture(scope="module")
+def wmr_data() -> dict[str, Any]:
+    data = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    data["simulation"]["jit"] = False
+    return data
+
+
+def _layers(data: dict[str, Any]) -> list[dict[str, Any]]:
+    return [describe(layer) for layer in build_scenario(data).cascade.layers]
+
+
+# (section, changes): each change alone must alter what the builder makes of that section
+CHANGES = [
+    ("input_layer", {"c0": 25.0}),
+    ("input_layer", {"rate": 0.7}),
+    ("input_layer", {"c_max": 500.0}),
+    ("input_layer", {"gain": 45.0}),
+    ("input_layer", {"output_weight": 0.02}),
+    ("input_layer", {"initial": "projected"}),
+    ("input_layer", {"reach": 0.5}),
+    ("input_layer", {"barrier": "relaxed"}),
+    ("input_layer", {"barrier": "relaxed", "delta": 0.02}),
+    ("input_layer", {"barrier": "relaxed", "degree": 6}),
+    ("input_layer", {"barrier": "relaxed", "tolerance": 0.5}),
+    ("output_layer", {"reach": 0.3}),
+    ("output_layer", {"coefficients": [60.0, 12.0]}),
+    ("output_layer", {"c": "10 + t"}),
+]
+
+
+@pytest.mark.parametrize(("section", "change"), CHANGES)
+def test_every_layer_field_reaches_the_built_layer(
+    wmr_data: dict[str, Any], section: str, change: dict[str, Any]
+) -> None:
+    base = _layers(wmr_data)
+    data = copy.deepcopy(wmr_data)
+    data[section].update(change)
+    index = 0 if section == "output_layer" else 1
+    assert _layers(data)[index] != base[index], change
+
+
+def test_plain_output_barrier_fields_reach_the_built_layer(wmr_data: dict[str, Any]) -> None:
+    data = copy.deepcopy(wmr_data)
+    for key in ("c", "reach"):
+        data["output_layer"].pop(key)
+    base = _layers(data)[0]
+    for change in ({"c0": 7.0}, {"rate": 0.9}, {"c_max": 30.0}, {"poles": [-4.0, -5.0]}):
+        moved = copy.deepcopy(data)
+        moved["output_layer"].update(change)
+        if "poles" in change:
+            moved["output_layer"].pop("coefficients")
+        assert _layers(moved)[0] != base, change
+
+
+def test_the_bench_cases_run_the_scenarios_input_layer(wmr_data: dict[str, Any]) -> None:
+    scenario_layers = _layers(wmr_data)
+    assert scenario_layers[1]["output_weight"] == 0.044  # what the bundled scenario says
+    horizon = [describe(layer) for layer in horizon_scenario(wmr_data, 5.0).cascade.layers]
+    # the run-length case changes only the input barrier's cap (the scenario has none)
+    expected = dict(scenario_layers[1])
+    assert horizon[1]["barrier"] != expected.pop("barrier")
+    assert {k: v for k, v in horizon[1].items() if k != "barrier"} == expected
+    assert ("c_max", 1000.0) in horizon[1]["barrier"]
+    assert horizon[0]["a"] == scenario_layers[0]["a"]  # the target system's coefficients
+    walls = constraints_scenario(wmr_data, 10)
+    assert [describe(layer) for layer in walls.cascade.layers] == scenario_layers
+    assert len(walls.output_constraints) == 10
+
+
+def test_a_circle_reference_in_a_scenario_file(wmr_data: dict[str, Any]) -> None:
+    data = copy.deepcopy(wmr_data)
+    data["reference"] = {"type": "circle", "center": [0.0, 0.0], "radius": 2.0, "rate": 0.5}
+    reference = build_scenario(data).cost.reference
+    assert isinstance(reference, fc.CircleReference)
+    np.testing.assert_allclose(
+        reference.numeric([0.0, 2 * np.pi]), [[2.0, 0.0], [-2.0, 0.0]], atol=1e-12
+    )
+    data["reference"]["times"] = [0.0, 1.0]
+    with pytest.raises(fc.ScenarioError, match="not a field of a circle reference"):
+        build_scenario(data)
