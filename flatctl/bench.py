@@ -58,6 +58,8 @@ def _case_record(
             r.max_violation() if callable(r.max_violation) else r.max_violation
         )
         record["ictvo_first_s"] = ic["first_s"]
+        if hasattr(r, "rmse_units"):
+            record["rmse_units"] = r.rmse_units()
     if nm:
         r = nm["result"]
         last = r if isinstance(r, list) else [r]
@@ -74,8 +76,12 @@ def _case_record(
 class _Metrics:
     """What a case record reads of a batch run: RMSE and largest constraint value."""
 
-    def __init__(self, rmse: float, max_violation: float) -> None:
-        self.rmse, self.max_violation = rmse, max_violation
+    def __init__(self, rmse: float, max_violation: float, units: str) -> None:
+        self.rmse, self.max_violation, self.units = rmse, max_violation, units
+
+    def rmse_units(self) -> str:
+        """Units of :attr:`rmse`."""
+        return self.units
 
 
 def _nmpc_overrides(solver: str, jit: bool | None) -> dict[str, Any]:
@@ -204,9 +210,11 @@ def batch_case(
         reference=scenario.cost.reference,
     )
 
+    units = ", ".join(dict.fromkeys(u for u in scenario.system.output_units if u))
+
     def run_ictvo() -> _Metrics:
         run = fleet.run(x0s)
-        return _Metrics(run.rmse, run.max_violation)
+        return _Metrics(run.rmse, run.max_violation, units)
 
     def run_loop() -> None:
         for x in x0s:

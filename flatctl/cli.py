@@ -70,6 +70,7 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "scenario": scenario.name,
         "system": type(scenario.system).__name__,
         "rmse": result.rmse(),
+        "rmse_units": result.rmse_units(),
         "max_violation": result.max_violation(),
         "max_output_constraint": float(result.output_constraints.max())
         if result.output_constraints.size
@@ -99,7 +100,7 @@ def _nominal_crosses_bounds(result: Any) -> bool:
 
 def _print_metrics(m: dict[str, Any]) -> None:
     print(f"scenario        {m['scenario']} ({m['system']})")
-    print(f"RMSE            {m['rmse']:.4f} m")
+    print(f"RMSE            {m['rmse']:.4f} {m['rmse_units']}".rstrip())
     print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
     print(
         f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "

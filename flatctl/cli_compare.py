@@ -33,6 +33,7 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
     sc, ic, nm = details["scenario"], payload["ictvo"], payload["nmpc"]
     r_nm = details["results"]["nmpc"]
     stats = details["nmpc"]
+    units = details["results"]["ictvo"].rmse_units()
     head = (
         f"{payload['scenario']} ({type(sc.system).__name__}), {details['t_final']:g} s; "
         f"median of {details['repeats']} whole runs after a warm-up, one process"
@@ -42,7 +43,11 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
         f"{1 / r_nm.meta['dt']:.0f} Hz, hold {r_nm.meta['hold_constraints']})"
     )
     rows = [
-        ("RMSE (m)", _fmt(ic["rmse"], ".4f"), _fmt(nm["rmse"], ".4f")),
+        (
+            f"RMSE ({units})" if units else "RMSE",
+            _fmt(ic["rmse"], ".4f"),
+            _fmt(nm["rmse"], ".4f"),
+        ),
         (
             "max violation, 1 kHz",
             _fmt(ic["max_violation"], ".3g"),
@@ -105,7 +110,8 @@ def _case_line(entry: dict[str, Any]) -> str:
     parts.append(f"NMPC {1e3 * nm:9.1f} ms" if nm is not None else f"NMPC {'-':>9}   ")
     parts.append(f"ratio {ratio:7.1f}x" if ratio is not None else f"ratio {'-':>7} ")
     rm_ic, rm_nm = entry.get("ictvo_rmse"), entry.get("nmpc_rmse")
-    parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} m")
+    unit = entry.get("rmse_units", "")
+    parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} {unit}".rstrip())
     if entry.get("nmpc_failures"):
         parts.append(f"NMPC failures {entry['nmpc_failures']}")
     if "ictvo_loop_wall_s" in entry:

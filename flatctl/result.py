@@ -31,6 +31,8 @@ _ARRAYS = (
     "sigma",
     "input_lower",
     "input_upper",
+    "output_lower",
+    "output_upper",
 )
 
 
@@ -84,8 +86,18 @@ class Result:
         Input-layer gradient ``sigma`` (M9).
     input_lower, input_upper : ndarray, shape (N, m)
         Box input bounds over time, for plots (NaN where there is none).
-    output_labels, input_labels, state_labels, input_names : list of str
-        Column names.
+    output_lower, output_upper : ndarray, shape (N, m) or (0, 0)
+        Box bounds on the flat output over time, for plots (NaN where there is none; empty when
+        the controller gives none).
+    output_labels, input_labels, state_labels : list of str
+        Column names of the constraint values and of the states.
+    output_names, input_names : list of str
+        Names of the flat output's and the input's entries (the plug-in's ``outputs``,
+        ``inputs``).
+    output_units, input_units : list of str
+        Their units (the plug-in's; ``""`` where unknown).
+    planar_position : bool
+        The flat output is a position in a plane (the plug-in's flag): figures draw the path.
     meta : dict
         Run information: system, controller, method, tolerances; ``wall_s`` is the controller's
         cost of the run (s): initialisation and closed-loop integration for IC-TVO, solves and
@@ -117,10 +129,16 @@ class Result:
     sigma: np.ndarray
     input_lower: np.ndarray
     input_upper: np.ndarray
+    output_lower: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    output_upper: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     output_labels: list[str] = field(default_factory=list)
     input_labels: list[str] = field(default_factory=list)
     state_labels: list[str] = field(default_factory=list)
     input_names: list[str] = field(default_factory=list)
+    output_names: list[str] = field(default_factory=list)
+    output_units: list[str] = field(default_factory=list)
+    input_units: list[str] = field(default_factory=list)
+    planar_position: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
     constraint_field: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -169,10 +187,18 @@ class Result:
         kwargs["meta"] = dict(self.meta, partial=True)
         return Result(**kwargs)
 
+    def rmse_units(self) -> str:
+        """Units of :meth:`rmse`: the flat output's unit when its entries share one, the units
+        joined by ``", "`` when they differ, ``""`` when unknown."""
+        units = list(dict.fromkeys(u for u in self.output_units if u))
+        return ", ".join(units)
+
     def summary(self) -> dict[str, Any]:
-        """Metrics as a JSON-ready dict: rmse (m), max_violation, wall_s, samples."""
+        """Metrics as a JSON-ready dict: rmse (in ``rmse_units``, the flat output's units),
+        max_violation, wall_s, samples."""
         return {
             "rmse": self.rmse(),
+            "rmse_units": self.rmse_units(),
             "max_violation": self.max_violation(),
             "wall_s": self.meta.get("wall_s"),
             "samples": int(self.times.size),
@@ -180,9 +206,12 @@ class Result:
 
     # ---------------------------------------------------------------- figures
     def plot(self, path: str | os.PathLike | None = None, *, title: str | None = None) -> list[Any]:
-        """The paper's figures: trajectory with reference and moving constraint (Fig. 2), inputs
-        with their bounds (Fig. 3). Writes ``<path>_trajectory.png`` and ``<path>_inputs.png``
-        when ``path`` is given; returns the matplotlib figures."""
+        """Figures of the run (see :func:`flatctl.plotting.plot_result`): each output against time
+        with its reference and constraints (``<path>_outputs.png``), the inputs with their bounds
+        (``<path>_inputs.png``, the paper's Fig. 3) and, where the plug-in says its outputs are a
+        planar position, the path in the plane with the moving constraint
+        (``<path>_trajectory.png``, Fig. 2). Written when ``path`` is given; returns the
+        matplotlib figures."""
         from . import plotting
 
         return plotting.plot_result(self, path, title=title)
@@ -200,6 +229,10 @@ class Result:
             "input_labels": self.input_labels,
             "state_labels": self.state_labels,
             "input_names": self.input_names,
+            "output_names": self.output_names,
+            "output_units": self.output_units,
+            "input_units": self.input_units,
+            "planar_position": self.planar_position,
             "meta": self.meta,
         }
         payload["_json"] = np.array(json.dumps(text, default=_json_default))
@@ -219,7 +252,7 @@ class Result:
     def load(cls, path: str | os.PathLike) -> Result:
         """Read a file written by :meth:`save`."""
         with np.load(Path(path), allow_pickle=False) as data:
-            arrays = {name: data[name] for name in _ARRAYS}
+            arrays = {name: data[name] for name in _ARRAYS if name in data.files}
             text = json.loads(str(data["_json"]))
             cfield = {k[len("_field_") :]: data[k] for k in data.files if k.startswith("_field_")}
         return cls(**arrays, **text, constraint_field=cfield)

@@ -396,6 +396,7 @@ class Simulator:
             return np.hstack(cols) if width is None else cols[0]
 
         lower, upper = self._box_bounds(ins, times, m)
+        out_lower, out_upper = self._box_bounds(outs, times, m, "output_bounds")
         result = Result(
             times=times,
             states=states[:, :n],
@@ -416,10 +417,12 @@ class Simulator:
             else np.zeros((times.size, 0)),
             input_lower=lower,
             input_upper=upper,
+            output_lower=out_lower,
+            output_upper=out_upper,
             output_labels=[lab for layer in outs for lab in layer.constraint_labels()],
             input_labels=[lab for layer in ins for lab in layer.constraint_labels()],
             state_labels=list(loop.state_labels),
-            input_names=list(cascade.system.inputs),
+            **cascade.system.signal_labels(),
             meta={
                 "system": type(cascade.system).__name__,
                 "controller": "IC-TVO",
@@ -443,13 +446,13 @@ class Simulator:
         return result
 
     def _box_bounds(
-        self, input_layers: list, times: np.ndarray, m: int
+        self, layers: list, times: np.ndarray, m: int, group: str = "bounds"
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Box input bounds over time (NaN where none), shape (N, m) each."""
-        key = ("bounds", times.size)
+        """Box bounds of the layers' constraints over time (NaN where none), shape (N, m) each."""
+        key = (group, times.size)
         if key not in self._maps:
             with _compiling(self.jit):
-                f = _box_bounds_function(input_layers, m, self._jit_options())
+                f = _box_bounds_function(layers, m, self._jit_options())
             self._maps[key] = (
                 Buffered(f.map(times.size), (0,), (0,)) if isinstance(f, ca.Function) else f
             )

@@ -34,7 +34,16 @@ class FlatSystem(ABC):
     inputs : tuple of str
         Labels of the input ``u``, shape ``(m,)``; there are ``m`` flat outputs.
     outputs : tuple of str
-        Labels of the flat output ``y`` (default ``y0 ... y{m-1}``).
+        Labels of the flat output ``y`` (default ``y0 ... y{m-1}``), as python-control's
+        ``outputs``.
+    output_units, input_units : tuple of str
+        Units of each flat output and each input, e.g. ``("m", "m")``, ``("m/s^2", "rad/s")``,
+        ``("rad",)``, ``("N m",)``; figures and summaries print them. Default ``""`` each
+        (unknown: printed without a unit).
+    planar_position : bool
+        True when the flat output is a position in a plane, ``m = 2`` (a wheeled robot's
+        ``(px, py)``, a planar quadrotor's ``(x, z)``): then figures also draw the path in that
+        plane. Default False (e.g. joint angles: only time series).
     order : int
         Flat order ``k``: the flat input is ``v = y^(k)``.
 
@@ -47,6 +56,9 @@ class FlatSystem(ABC):
     states: tuple[str, ...] = ()
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
+    output_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
+    planar_position: bool = False
     order: int = 0
 
     def __init__(self) -> None:
@@ -63,8 +75,25 @@ class FlatSystem(ABC):
                 f"order * m = {self.order} * {len(self.inputs)}; add a dynamic extension "
                 "(MATH.md §0)"
             )
+        m = len(self.inputs)
         if not self.outputs:
-            self.outputs = tuple(f"y{i}" for i in range(len(self.inputs)))
+            self.outputs = tuple(f"y{i}" for i in range(m))
+        if not self.output_units:
+            self.output_units = ("",) * m
+        if not self.input_units:
+            self.input_units = ("",) * m
+        for what in ("outputs", "output_units", "input_units"):
+            value = getattr(self, what)
+            if len(value) != m or not all(isinstance(v, str) for v in value):
+                raise ConfigurationError(
+                    f"{cls.__name__}.{what} must be {m} strings (one per input and flat output), "
+                    f"got {value!r}"
+                )
+        if self.planar_position and m != 2:
+            raise ConfigurationError(
+                f"{cls.__name__}.planar_position is True but the flat output has {m} entries "
+                f"{self.outputs}; a planar position has 2"
+            )
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -76,6 +105,18 @@ class FlatSystem(ABC):
     def n_inputs(self) -> int:
         """Number of inputs and of flat outputs ``m``."""
         return len(self.inputs)
+
+    def signal_labels(self) -> dict[str, Any]:
+        """Names and units of the flat output and the input, as a :class:`~flatctl.result.Result`
+        carries them: ``output_names``, ``output_units``, ``input_names``, ``input_units`` (lists
+        of str, one per entry) and ``planar_position`` (bool)."""
+        return {
+            "output_names": list(self.outputs),
+            "output_units": list(self.output_units),
+            "input_names": list(self.inputs),
+            "input_units": list(self.input_units),
+            "planar_position": bool(self.planar_position),
+        }
 
     # ------------------------------------------------------------- abstract
     @abstractmethod

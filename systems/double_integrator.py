@@ -69,6 +69,9 @@ class DoubleIntegrator(FlatSystem):
         )
         self.inputs = tuple(f"a{i}" for i in range(self.dims))
         self.outputs = tuple(f"p{i}" for i in range(self.dims))
+        self.output_units = ("m",) * self.dims
+        self.input_units = ("m/s^2",) * self.dims
+        self.planar_position = self.dims == 2  # a point in the plane; otherwise time series
         super().__init__()
 
     def dynamics(self, x: Any, u: Any) -> Any:

@@ -86,6 +86,9 @@ class PlanarQuadrotor(FlatSystem):
     states = ("x", "z", "th", "xdot", "zdot", "thdot", "T", "Tdot")
     inputs = ("Tddot", "tau")
     outputs = ("x", "z")
+    output_units = ("m", "m")
+    input_units = ("N/s^2", "N m")
+    planar_position = True
     order = 4
 
     def __init__(self, mass: float = 1.0, inertia: float = 0.01, gravity: float = 9.81) -> None:

@@ -59,6 +59,9 @@ class WheeledMobileRobot(FlatSystem):
     states = ("px", "py", "th", "s")
     inputs = ("a", "w")
     outputs = ("px", "py")
+    output_units = ("m", "m")
+    input_units = ("m/s^2", "rad/s")
+    planar_position = True
     order = 2
 
     def dynamics(self, x: Any, u: Any) -> Any:

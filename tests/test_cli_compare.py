@@ -50,6 +50,7 @@ def test_compare_writes_json_table_and_figures(
     )
     assert sorted(p.name for p in out.iterdir()) == [
         "wmr_paper_compare_inputs.png",
+        "wmr_paper_compare_outputs.png",
         "wmr_paper_compare_trajectory.png",
     ]
     table = capsys.readouterr().out

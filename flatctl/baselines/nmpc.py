@@ -719,7 +719,7 @@ class NMPC:
             output_labels=[lab for c in self.output_constraints for lab in c.labels()],
             input_labels=[lab for c in self.input_constraints for lab in c.labels()],
             state_labels=list(self.system.states),
-            input_names=list(self.system.inputs),
+            **self.system.signal_labels(),
             meta=meta,
         )
         if self.output_constraints and self.system.n_inputs == 2:

@@ -1,0 +1,138 @@
+"""Figures fit any robot: names and units come from the plug-in, every run gets time series, the
+planar path only where the plug-in says its outputs are a planar position, and a spike of the
+nominal input does not squash the bounds band."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+import flatctl as fc
+from flatctl.constraints import Box
+from flatctl.plotting import inputs_figure
+
+
+class TwoJointArm(fc.FlatSystem):
+    """Two joints driven by torques through inertias (an arm without coupling), in rad."""
+
+    states = ("q1", "q2", "q1d", "q2d")
+    inputs = ("tau1", "tau2")
+    outputs = ("q1", "q2")
+    output_units = ("rad", "rad")
+    input_units = ("N m", "N m")
+    order = 2
+    inertia = (0.5, 0.2)
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        return ca.vertcat(x[2], x[3], u[0] / self.inertia[0], u[1] / self.inertia[1])
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        return ca.vertcat(x[0], x[1], x[2], x[3]), ca.vertcat(
+            u[0] / self.inertia[0], u[1] / self.inertia[1]
+        )
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        return z, ca.vertcat(self.inertia[0] * v[0], self.inertia[1] * v[1])
+
+
+@pytest.fixture(scope="module")
+def arm_result() -> fc.Result:
+    arm = TwoJointArm()
+    ref = fc.SplineReference(
+        [0.0, 0.5, 1.0, 1.5], [(0.0, 0.0), (0.6, -0.4), (1.0, -0.6), (1.1, -0.5)]
+    )
+    joint_limits = Box(lower=[-1.0, -0.55], upper=[0.9, 1.0])  # rad; the reference leaves both
+    torque = Box(lower=[-2.0, -1.0], upper=[2.0, 1.0])  # N m
+    cascade = fc.Cascade(
+        arm,
+        [
+            fc.OutputTVO(
+                fc.Tracking(ref), [joint_limits], barrier=fc.LogBarrier(5.0, 1.0), poles=[-5, -5]
+            ),
+            fc.InputTVO([torque], barrier=fc.LogBarrier(20.0, 0.5), gain=40.0),
+        ],
+    )
+    return fc.simulate(cascade, [0.0, 0.0, 0.0, 0.0], 1.5)
+
+
+def _labels(fig: Any) -> tuple[list[str], list[str]]:
+    axes = fig.axes
+    return [ax.get_ylabel() for ax in axes], [ax.get_xlabel() for ax in axes]
+
+
+def test_an_arms_figures_are_in_rad_against_time(arm_result: fc.Result, tmp_path: Path) -> None:
+    figs = arm_result.plot(tmp_path / "arm", title="arm")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm_inputs.png", "arm_outputs.png"]
+    outputs, inputs = figs  # no planar-path figure: joint angles are not a position
+    ylabels, xlabels = _labels(outputs)
+    assert ylabels[:2] == ["q1 (rad)", "q2 (rad)"]
+    assert "output constraint" in ylabels[2]  # the joint limits' values over time
+    assert xlabels[-1] == "t (s)"
+    ylabels, xlabels = _labels(inputs)
+    assert ylabels == ["tau1 (N m)", "tau2 (N m)"] and xlabels[-1] == "t (s)"
+    # the joint limits are drawn as per-axis bounds on the output panels
+    for ax, (lo, hi) in zip(outputs.axes[:2], [(-1.0, 0.9), (-0.55, 1.0)], strict=True):
+        flat = [np.unique(line.get_ydata()) for line in ax.get_lines()]
+        constant = {float(v[0]) for v in flat if v.size == 1}
+        assert {lo, hi} <= constant
+    for fig in figs:
+        plt.close(fig)
+    assert arm_result.summary()["rmse_units"] == "rad"
+
+
+def test_labels_and_units_survive_save_and_load(arm_result: fc.Result, tmp_path: Path) -> None:
+    loaded = fc.Result.load(arm_result.save(tmp_path / "arm.npz"))
+    for name in ("output_names", "output_units", "input_names", "input_units", "planar_position"):
+        assert getattr(loaded, name) == getattr(arm_result, name), name
+    assert loaded.output_units == ["rad", "rad"] and loaded.planar_position is False
+    np.testing.assert_array_equal(loaded.output_upper, arm_result.output_upper)
+
+
+def test_planar_plugins_get_the_path_figure_too() -> None:
+    from flatctl.systems import DoubleIntegrator
+
+    assert DoubleIntegrator(dims=2).planar_position and not DoubleIntegrator(dims=3).planar_position
+    plant = DoubleIntegrator(dims=2)
+    cascade = fc.Cascade(plant, [fc.OutputTVO(fc.Tracking(fc.ConstantReference([0.3, 0.1])))])
+    figs = fc.simulate(cascade, [0.0, 0.0, 0.0, 0.0], 0.2).plot()
+    assert len(figs) == 3 and figs[0].axes[0].get_xlabel() == "p0 (m)"
+    for fig in figs:
+        plt.close(fig)
+
+
+def test_a_nominal_spike_does_not_squash_the_bounds_band(arm_result: fc.Result) -> None:
+    n = arm_result.times.size
+    spiky = arm_result.truncated(n)
+    nominal = np.array(arm_result.u_nominal, copy=True)
+    nominal[n // 2, 0] = 400.0  # a spike 200x the torque bound
+    spiky.u_nominal = nominal
+    fig = inputs_figure({"IC-TVO": spiky})
+    low, high = fig.axes[0].get_ylim()
+    assert -2.5 < low < -2.0 and 2.0 < high < 2.5  # the bounds +- a margin, not the spike
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert "400" in texts  # the clipped peak is marked with its value
+    plt.close(fig)
+
+
+def test_plugin_units_are_checked() -> None:
+    class Bad(TwoJointArm):
+        output_units = ("rad",)
+
+    with pytest.raises(fc.ConfigurationError, match="output_units must be 2 strings"):
+        Bad()
+
+    class NotPlanar(TwoJointArm):
+        planar_position = True
+        inputs = ("tau1",)
+        states = ("q1", "q1d")
+        outputs = ("q1",)
+        output_units = ("rad",)
+        input_units = ("N m",)
+
+    with pytest.raises(fc.ConfigurationError, match="planar_position"):
+        NotPlanar()
