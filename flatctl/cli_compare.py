@@ -78,8 +78,72 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
         print(f"figure  {f}")
 
 
+def _side(entry: dict[str, Any]) -> str:
+    if not entry.get("completed"):
+        error = entry.get("error", "not run")
+        when = entry.get("error_time")
+        return error.split(":")[0] + (f" at {when:.2f} s" if when is not None else "")
+    return f"RMSE {_fmt(entry.get('rmse'), '.4f')}, max {_fmt(entry.get('max_violation'), '.2g')}"
+
+
+def _print_family(payload: dict[str, Any], scenario: str, seed: int) -> None:
+    print(f"{scenario}: {payload['draws']} family draws, seed {seed} (IC-TVO | NMPC)")
+    for r in payload["per_draw"]:
+        if "error" in r:
+            print(f"  draw {r['index']:3d}: {r['error']}")
+            continue
+        ratio = r["rmse_ratio"]
+        flag = (
+            "  IC-TVO failed where the NMPC kept every constraint"
+            if r["ictvo_failed_where_nmpc_feasible"]
+            else ""
+        )
+        print(
+            f"  draw {r['index']:3d}: {_side(r['ictvo']):<36} | {_side(r['nmpc']):<36} "
+            f"ratio {_fmt(ratio, '.3f')}{flag}"
+        )
+    print(f"IC-TVO failures: {payload['ictvo_failures']} of {payload['draws']}")
+    print(f"NMPC failures:   {payload['nmpc_failures']} of {payload['draws']}")
+    print(
+        "IC-TVO failures where the NMPC completed within 1e-3 of every constraint: "
+        f"{payload['ictvo_failures_where_nmpc_feasible']}"
+    )
+    print(
+        f"RMSE ratio IC-TVO / NMPC (draws both complete): median "
+        f"{_fmt(payload['rmse_ratio_median'], '.3f')}, 90th percentile "
+        f"{_fmt(payload['rmse_ratio_p90'], '.3f')}"
+    )
+    print(f"wall-time ratio NMPC / IC-TVO (summed): {_fmt(payload['ratio_wall'], '.1f')}x")
+
+
+def _cmd_family(args: argparse.Namespace) -> int:
+    from .family import run_family
+
+    path = Path(args.scenario)
+    if not path.is_file():
+        raise ConfigurationError(f"no scenario file at {path}")
+    payload = run_family(
+        path.read_text(),
+        args.family,
+        args.seed,
+        path=str(path),
+        t_final=args.t_final,
+        jit=False if args.no_jit else None,
+    )
+    _print_family(payload, path.stem, args.seed)
+    if args.json:
+        _write_json(Path(args.json), payload)
+        print(f"json    {args.json}")
+    return 0
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
-    """``flatctl compare``: see :func:`flatctl.compare.compare_scenario`."""
+    """``flatctl compare``: see :func:`flatctl.compare.compare_scenario` and, with
+    ``--family``, :func:`flatctl.family.run_family`."""
+    if args.family is not None:
+        if args.family < 1:
+            raise ConfigurationError(f"compare: --family must be >= 1, got {args.family}")
+        return _cmd_family(args)
     if args.repeats < 1:
         raise ConfigurationError(f"compare: --repeats must be >= 1, got {args.repeats}")
     from .compare import compare_scenario
@@ -149,6 +213,17 @@ def add_commands(subparsers: Any) -> None:
         "failures}, ratio_wall}.",
     )
     p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument(
+        "--family",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run N draws of the scenario's [family] instead (one run of each controller per "
+        "draw); JSON: {draws, ictvo_failures, nmpc_failures, "
+        "ictvo_failures_where_nmpc_feasible, rmse_ratio_median, rmse_ratio_p90, ratio_wall, "
+        "per_draw}",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the family draws (default 0)")
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument(
         "--out", default="flatctl-out", help="folder for the figures (default ./flatctl-out)"

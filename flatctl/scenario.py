@@ -36,6 +36,14 @@ __all__ = [
     "parse_scenario",
 ]
 
+FAMILY_KEYS = (
+    "waypoint_jitter",
+    "normal_rotation",
+    "offset_shift",
+    "speed_scale",
+    "input_scale",
+    "start_jitter",
+)
 _SECTIONS = {
     "name": None,
     "description": None,
@@ -74,14 +82,7 @@ _SECTIONS = {
         "output_weight",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
-    "family": {
-        "waypoint_jitter",
-        "normal_rotation",
-        "offset_shift",
-        "speed_scale",
-        "input_scale",
-        "start_jitter",
-    },
+    "family": set(FAMILY_KEYS),  # read by flatctl.family
 }
 
 
