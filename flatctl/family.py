@@ -318,12 +318,19 @@ def _finite(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _run(controller: Any, scenario: Scenario, t_final: float, sim: dict) -> dict[str, Any]:
+def _run(
+    controller: Any, scenario: Scenario, t_final: float, sim: dict, warm_up: bool = False
+) -> dict[str, Any]:
+    """One run as a record; with ``warm_up``, a first run pays for building (and compiling) the
+    closed loop and the record is of a second, identical run."""
     from .simulate import simulate
 
     start = time.perf_counter()
     try:
         result = simulate(controller, scenario.x0, t_final, **sim)
+        if warm_up:
+            start = time.perf_counter()
+            result = simulate(controller, scenario.x0, t_final, **sim)
     except FlatctlError as exc:
         return {
             "completed": False,
@@ -386,7 +393,9 @@ class DrawTask:
         sim = dict(scenario.simulation)
         if self.jit is not None:
             sim["jit"] = self.jit
-        record["ictvo"] = _run(scenario.cascade, scenario, t_final, sim)
+        # IC-TVO builds (and compiles) its closed loop in its first run, the NMPC in its
+        # constructor: the IC-TVO run is timed after a warm-up, so neither time has a build.
+        record["ictvo"] = _run(scenario.cascade, scenario, t_final, sim, warm_up=True)
         overrides = {} if self.jit is None else {"jit": self.jit}
         try:
             nmpc = NMPC.from_scenario(scenario, **overrides)
@@ -456,7 +465,8 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         or the draw itself could not be made); ``ictvo_failures_where_nmpc_feasible`` (IC-TVO
         raised where the NMPC completed within 1e-3 of every constraint); ``rmse_ratio_median``
         and ``rmse_ratio_p90`` (IC-TVO / NMPC on draws both complete); ``ratio_wall`` (NMPC /
-        IC-TVO, summed controller wall times over the draws both complete); ``per_draw``.
+        IC-TVO, the controllers' wall times ``Result.meta["wall_s"]`` summed over the draws
+        both complete; IC-TVO's timed after a warm-up run); ``per_draw``.
     """
     ic_fail = sum(1 for r in records if not r.get("ictvo", {}).get("completed", False))
     nm_fail = sum(1 for r in records if not r.get("nmpc", {}).get("completed", False))
