@@ -132,6 +132,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _with_units(names: Any, units: Any) -> str:
+    return ", ".join(f"{n} ({u})" if u else n for n, u in zip(names, units, strict=True))
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from .registry import (
         CONSTRAINTS_GROUP,
@@ -151,7 +155,8 @@ def cmd_list(args: argparse.Namespace) -> int:
             status = "  verify: ok"
         print(
             f"  {name:<18} order {system.order}  states {', '.join(system.states)}  "
-            f"inputs {', '.join(system.inputs)}{status}"
+            f"inputs {_with_units(system.inputs, system.input_units)}  "
+            f"outputs {_with_units(system.outputs, system.output_units)}{status}"
         )
     print("constraints (entry-point group flatctl.constraints):")
     for name in available_constraints():

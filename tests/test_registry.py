@@ -104,7 +104,7 @@ def test_flatctl_list_shows_a_registered_system(capsys: pytest.CaptureFixture[st
     fc.register_constraint("notebook_ceiling", Ceiling)
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    assert re.search(r"notebook_cart\s+order 2\s+states q, qd\s+inputs F", out)
+    assert re.search(r"notebook_cart\s+order 2\s+states q, qd\s+inputs F\s+outputs q", out)
     assert re.search(r"notebook_ceiling\s+Ceiling", out)
 
 
