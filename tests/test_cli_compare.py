@@ -96,6 +96,10 @@ def test_bench_records_an_errored_case_instead_of_hiding_it(
     def broken(*args: object, **kwargs: object) -> None:
         raise fc.IntegrationError("CVODES gave up", time=0.1, state=None)
 
+    def quick_case(name: str, *args: object, **kwargs: object) -> dict:
+        return {"name": name, "ictvo_wall_s": 1e-3, "nmpc_wall_s": None, "ratio": None}
+
+    monkeypatch.setattr(bench, "scenario_case", quick_case)  # the other cases: no runs
     monkeypatch.setattr(bench, "batch_case", broken)
     cases = bench.run_bench(quick=True)["cases"]
     (batch,) = [c for c in cases if c["name"] == "wmr_batch_2"]

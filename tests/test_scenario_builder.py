@@ -94,13 +94,17 @@ def test_plain_output_barrier_fields_reach_the_built_layer(wmr_data: dict[str, A
 def test_the_bench_cases_run_the_scenarios_input_layer(wmr_data: dict[str, Any]) -> None:
     scenario_layers = _layers(wmr_data)
     assert scenario_layers[1]["output_weight"] == 0.044  # what the bundled scenario says
-    horizon = [describe(layer) for layer in horizon_scenario(wmr_data, 5.0).cascade.layers]
+    horizon_layers = horizon_scenario(wmr_data, 5.0).cascade.layers
+    horizon = [describe(layer) for layer in horizon_layers]
     # the run-length case changes only the input barrier's cap (the scenario has none)
     expected = dict(scenario_layers[1])
     assert horizon[1]["barrier"] != expected.pop("barrier")
     assert {k: v for k, v in horizon[1].items() if k != "barrier"} == expected
     assert ("c_max", 1000.0) in horizon[1]["barrier"]
-    assert horizon[0]["a"] == scenario_layers[0]["a"]  # the target system's coefficients
+    base_output = build_scenario(wmr_data).cascade.layers[0]
+    np.testing.assert_array_equal(  # the target system's coefficients
+        horizon_layers[0].target_coefficients(2), base_output.target_coefficients(2)
+    )
     walls = constraints_scenario(wmr_data, 10)
     assert [describe(layer) for layer in walls.cascade.layers] == scenario_layers
     assert len(walls.output_constraints) == 10
