@@ -70,6 +70,7 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "scenario": scenario.name,
         "system": type(scenario.system).__name__,
         "rmse": result.rmse(),
+        "rmse_units": result.rmse_units(),
         "max_violation": result.max_violation(),
         "max_output_constraint": float(result.output_constraints.max())
         if result.output_constraints.size
@@ -99,7 +100,7 @@ def _nominal_crosses_bounds(result: Any) -> bool:
 
 def _print_metrics(m: dict[str, Any]) -> None:
     print(f"scenario        {m['scenario']} ({m['system']})")
-    print(f"RMSE            {m['rmse']:.4f} m")
+    print(f"RMSE            {m['rmse']:.4f} {m['rmse_units']}".rstrip())
     print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
     print(
         f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "
@@ -131,6 +132,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _with_units(names: Any, units: Any) -> str:
+    return ", ".join(f"{n} ({u})" if u else n for n, u in zip(names, units, strict=True))
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from .registry import (
         CONSTRAINTS_GROUP,
@@ -150,7 +155,8 @@ def cmd_list(args: argparse.Namespace) -> int:
             status = "  verify: ok"
         print(
             f"  {name:<18} order {system.order}  states {', '.join(system.states)}  "
-            f"inputs {', '.join(system.inputs)}{status}"
+            f"inputs {_with_units(system.inputs, system.input_units)}  "
+            f"outputs {_with_units(system.outputs, system.output_units)}{status}"
         )
     print("constraints (entry-point group flatctl.constraints):")
     for name in available_constraints():
