@@ -76,7 +76,8 @@ def test_a_user_layer_composes_mid_cascade_and_its_monitors_reach_the_result(tmp
     assert lag[0] == pytest.approx([0.0, 0.0], abs=1e-12)  # w(0) = u_in(0)
     # its constraints are guarded like the bundled layers' ones
     assert "filter.constraints" in result.signals
-    assert result.input_constraints.shape[1] == 4 + 4  # the filter's box and the input box
+    # the filter's box, the input box and the regularity guard (speed >= 0.02 m/s)
+    assert result.input_constraints.shape[1] == 4 + 4 + 1
     # every layer's monitors are there, and they round-trip through a file
     for name in ("output_tvo.eta", "output_tvo.c", "input_tvo.sigma", "input_tvo.requested"):
         assert name in result.signals
