@@ -1,4 +1,4 @@
-"""State-dependent input constraints in control-barrier-function form (WMR.md, "Speed limits").
+"""State-dependent input constraints in control-barrier-function form.
 
 A limit on a *state* (the WMR's speed, the quadrotor's thrust) is not an input set, but it becomes
 one through a control barrier function (CBF): with ``h(x, t) >= 0`` the state limit, an input
@@ -7,23 +7,39 @@ inequality that enforces ``hdot >= -lam h`` (relative degree 1) or ``hddot + 2 l
 the closed loop. Each inequality is affine in the input, so convex, and depends on the plant state
 ``x``: the input layer takes its total time derivative along the closed loop by AD (M9).
 
+The constrained entries are chosen by label (``SpeedLimit(state="s", input="a")``), resolved
+against the plant's ``states`` and ``inputs`` by :meth:`SpeedLimit.bind`; each bundled plug-in
+offers a factory that returns the bound constraint (``WheeledMobileRobot.speed_limit``,
+``PlanarQuadrotor.thrust_limit``).
+
 Time derivatives of the limits are taken by CasADi AD of the time-varying parameter; at a numeric
 time they come from a :class:`casadi.Function` of a time symbol.
 """
 
 from __future__ import annotations
 
+import copy
 import operator
-from typing import Any
+import warnings
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
 
 from flatctl.constraint import Constraint
-from flatctl.errors import ConfigurationError
+from flatctl.errors import ConfigurationError, FlatctlWarning
 from flatctl.timevarying import TimeLike, TimeVarying
 
 __all__ = ["SpeedLimit", "ThrustLimit"]
+
+
+def _reference(value: Any, name: str, owner: str) -> str | int:
+    """A state or input selected by its label (a non-empty string) or by its index (>= 0)."""
+    if isinstance(value, str):
+        if not value:
+            raise ConfigurationError(f"{owner}: {name} must be a label or an index, got ''")
+        return value
+    return _index(value, name, owner)
 
 
 def _index(value: Any, name: str, owner: str) -> int:
@@ -83,7 +99,95 @@ class _Derivatives:
         return list(self._function.call([t]))
 
 
-class SpeedLimit(Constraint):
+class _SelectsEntries(Constraint):
+    """A state-dependent constraint that finds its entries of the state and input by label.
+
+    Each *role* (the speed, the thrust, ...) names an entry of the plant state or of the input,
+    either by its label (``"s"``, matched against ``system.states`` / ``system.inputs``) or by an
+    explicit index. :meth:`bind` resolves the labels against a system and returns a bound copy;
+    the input layer (and each plug-in's own factory, e.g. ``WheeledMobileRobot.speed_limit``)
+    binds the constraint to its plant.
+    """
+
+    #: role -> (``"state"`` or ``"input"``, keyword, index an unbound label falls back to).
+    _ROLES: ClassVar[dict[str, tuple[str, str, int]]] = {}
+
+    def _select(self, owner: str, **refs: Any) -> None:
+        self._owner = owner
+        self._refs = {
+            role: _reference(refs[role], self._ROLES[role][1], owner) for role in self._ROLES
+        }
+        self._bound: dict[str, int] | None = None
+        self._bound_to: str | None = None
+
+    def bind(self, system: Any) -> Any:
+        """A copy of this constraint with its labels resolved against ``system``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant: its ``states`` and ``inputs`` labels.
+
+        Returns
+        -------
+        Constraint
+            The bound copy (this object is left unchanged).
+
+        Raises
+        ------
+        ConfigurationError
+            A label the system does not have (its labels are listed), or an index out of range.
+        """
+        labels = {"state": tuple(system.states), "input": tuple(system.inputs)}
+        resolved: dict[str, int] = {}
+        for role, ref in self._refs.items():
+            where, keyword, _ = self._ROLES[role]
+            known = labels[where]
+            if isinstance(ref, int):
+                if ref >= len(known):
+                    raise ConfigurationError(
+                        f"{self._owner}: {keyword} = {ref} is out of range of the {where} of "
+                        f"{system!r} ({len(known)} entries: {', '.join(known)})"
+                    )
+                resolved[role] = ref
+            elif ref not in known:
+                raise ConfigurationError(
+                    f"{self._owner}: {system!r} has no {where} labelled {ref!r} (its {where}s: "
+                    f"{', '.join(known)}); pass {keyword}=<label> for its {role}"
+                )
+            else:
+                resolved[role] = known.index(ref)
+        bound = copy.copy(self)
+        bound._bound, bound._bound_to = resolved, repr(system)
+        return bound
+
+    @property
+    def bound(self) -> bool:
+        """Whether every label is resolved (by :meth:`bind`, or given as an index)."""
+        return self._bound is not None or all(isinstance(r, int) for r in self._refs.values())
+
+    def index_of(self, role: str) -> int:
+        """Index of ``role``'s entry in the state or input.
+
+        An unbound label falls back to that entry's place in the bundled plug-in that defines it,
+        with a :class:`~flatctl.errors.FlatctlWarning`: bind the constraint to its plant.
+        """
+        if self._bound is not None:
+            return self._bound[role]
+        ref = self._refs[role]
+        if isinstance(ref, int):
+            return ref
+        where, keyword, fallback = self._ROLES[role]
+        warnings.warn(
+            f"{self._owner}({keyword}={ref!r}) is not bound to a system: its {where} entry is "
+            f"taken at index {fallback}; call .bind(system) to resolve the label",
+            FlatctlWarning,
+            stacklevel=3,
+        )
+        return fallback
+
+
+class SpeedLimit(_SelectsEntries):
     """Speed limits ``s_min(t) <= s <= s_max(t)`` of the WMR as CBF input constraints.
 
     For the wheeled mobile robot (state ``(px, py, th, s)``, input ``(a, w)``, ``sdot = a``) the
@@ -99,21 +203,26 @@ class SpeedLimit(Constraint):
     gain : float
         CBF gain ``lam > 0`` (1/s): how fast the speed may approach a limit (``h`` decays at most
         like ``exp(-lam t)``).
-    speed_index : int
-        Index of the speed ``s`` in the plant state ``x`` (default 3).
-    accel_index : int
-        Index of the acceleration ``a`` in the input signal (default 0).
+    state : str or int
+        The speed in the plant state: its label in ``system.states`` (default ``"s"``) or its
+        index; a label is resolved by :meth:`bind`.
+    input : str or int
+        The input that drives it (``sdot = input``): its label in ``system.inputs`` (default
+        ``"a"``) or its index.
+    speed_index, accel_index : int, optional
+        Explicit indices, the same as ``state=`` / ``input=`` given as integers.
 
     Raises
     ------
     ConfigurationError
         If neither limit is given, a limit is not a scalar or not finite, constant limits have
         ``s_min >= s_max``, the gain is not positive and finite, or an index is negative (or, at
-        evaluation, out of range of the signal or state).
+        evaluation, out of range of the signal or state); from :meth:`bind`, a label the system
+        does not have.
 
     Notes
     -----
-    With ``h+ = s_max(t) - s`` and ``hdot+ >= -lam h+`` (WMR.md):
+    With ``h+ = s_max(t) - s`` and ``hdot+ >= -lam h+``:
 
     ``f_max(a, x, t) = a - s_max'(t) - lam (s_max(t) - s) <= 0``
 
@@ -129,27 +238,40 @@ class SpeedLimit(Constraint):
 
     Examples
     --------
-    >>> limit = SpeedLimit(s_max=1.2, gain=5.0)
+    >>> import flatctl as fc
+    >>> limit = SpeedLimit(s_max=1.2, gain=5.0, state="s", input="a").bind(fc.load_system("wmr"))
     >>> round(float(limit([0.5, 0.0], 0.0, [0.0, 0.0, 0.0, 1.0])), 12)
     -0.5
     """
 
     uses_state = True
+    _ROLES: ClassVar[dict[str, tuple[str, str, int]]] = {
+        "speed": ("state", "state", 3),
+        "acceleration": ("input", "input", 0),
+    }
 
     def __init__(
         self,
         s_min: TimeLike | TimeVarying | None = None,
         s_max: TimeLike | TimeVarying | None = None,
         gain: float = 1.0,
-        speed_index: int = 3,
-        accel_index: int = 0,
+        state: str | int = "s",
+        input: str | int = "a",
+        *,
+        speed_index: int | None = None,
+        accel_index: int | None = None,
     ) -> None:
         owner = "SpeedLimit"
         if s_min is None and s_max is None:
             raise ConfigurationError("SpeedLimit: give s_max, s_min or both")
         self.gain = _gain(gain, owner)
-        self.speed_index = _index(speed_index, "speed_index", owner)
-        self.accel_index = _index(accel_index, "accel_index", owner)
+        self._select(
+            owner,
+            speed=state if speed_index is None else _index(speed_index, "speed_index", owner),
+            acceleration=input
+            if accel_index is None
+            else _index(accel_index, "accel_index", owner),
+        )
         self.s_max = (
             None if s_max is None else _scalar(self.parameter(s_max, "SpeedLimit.s_max"), owner)
         )
@@ -171,6 +293,16 @@ class SpeedLimit(Constraint):
         self._d_min = None if self.s_min is None else _Derivatives(self.s_min, 1)
 
     @property
+    def speed_index(self) -> int:
+        """Index of the speed in the plant state (resolved label or given index)."""
+        return self.index_of("speed")
+
+    @property
+    def accel_index(self) -> int:
+        """Index of the acceleration in the input (resolved label or given index)."""
+        return self.index_of("acceleration")
+
+    @property
     def size(self) -> int:
         """One inequality per given limit: the upper one first."""
         return int(self.s_max is not None) + int(self.s_min is not None)
@@ -188,17 +320,17 @@ class SpeedLimit(Constraint):
             The plant state, with the speed ``s`` (m/s) at :attr:`speed_index`.
         """
         u, state = Constraint.column(signal), Constraint.column(x)
-        if u.numel() <= self.accel_index:
+        i_a, i_s = self.accel_index, self.speed_index
+        if u.numel() <= i_a:
             raise ConfigurationError(
-                f"SpeedLimit: accel_index {self.accel_index} is out of range of an input of size "
-                f"{u.numel()}"
+                f"SpeedLimit: accel_index {i_a} is out of range of an input of size {u.numel()}"
             )
-        if state.numel() <= self.speed_index:
+        if state.numel() <= i_s:
             raise ConfigurationError(
-                f"SpeedLimit: speed_index {self.speed_index} is out of range of a state of size "
+                f"SpeedLimit: speed_index {i_s} is out of range of a state of size "
                 f"{state.numel()}"
             )
-        a, s = u[self.accel_index], state[self.speed_index]
+        a, s = u[i_a], state[i_s]
         rows = []
         if self._d_max is not None:
             s_max, s_max_dot = self._d_max(t)
@@ -267,11 +399,11 @@ class SpeedLimit(Constraint):
         return f"SpeedLimit(s_min={kind(self.s_min)}, s_max={kind(self.s_max)}, gain={self.gain:g})"
 
 
-class ThrustLimit(Constraint):
+class ThrustLimit(_SelectsEntries):
     """Thrust limits ``T_min(t) <= T <= T_max(t)`` of the planar quadrotor (second-order CBF).
 
     For the planar quadrotor with dynamic extension (state
-    ``(x, z, th, xdot, zdot, thdot, T, Tdot)``, input ``(Tddot, tau)``, MATH.md §5) the thrust has
+    ``(x, z, th, xdot, zdot, thdot, T, Tdot)``, input ``(Tddot, tau)``) the thrust has
     relative degree 2 with respect to ``Tddot``.
 
     Parameters
@@ -283,12 +415,15 @@ class ThrustLimit(Constraint):
         Upper thrust limit ``T_max(t)`` (N).
     gain : float
         CBF gain ``lam > 0`` (1/s): both poles of the barrier dynamics sit at ``-lam``.
-    thrust_index : int
-        Index of ``T`` in the plant state (default 6).
-    thrust_rate_index : int
-        Index of ``Tdot`` in the plant state (default 7).
-    input_index : int
-        Index of ``Tddot`` in the input signal (default 0).
+    state : str or int
+        The thrust in the plant state: its label in ``system.states`` (default ``"T"``) or its
+        index; a label is resolved by :meth:`bind`.
+    rate : str or int
+        The thrust rate ``Tdot`` in the plant state (default label ``"Tdot"``).
+    input : str or int
+        The input that drives it (``d Tdot / dt = input``; default label ``"Tddot"``).
+    thrust_index, thrust_rate_index, input_index : int, optional
+        Explicit indices, the same as ``state=``, ``rate=``, ``input=`` given as integers.
 
     Raises
     ------
@@ -320,26 +455,38 @@ class ThrustLimit(Constraint):
     """
 
     uses_state = True
+    _ROLES: ClassVar[dict[str, tuple[str, str, int]]] = {
+        "thrust": ("state", "state", 6),
+        "rate": ("state", "rate", 7),
+        "input": ("input", "input", 0),
+    }
 
     def __init__(
         self,
         T_min: TimeLike | TimeVarying,
         T_max: TimeLike | TimeVarying,
         gain: float,
-        thrust_index: int = 6,
-        thrust_rate_index: int = 7,
-        input_index: int = 0,
+        state: str | int = "T",
+        rate: str | int = "Tdot",
+        input: str | int = "Tddot",
+        *,
+        thrust_index: int | None = None,
+        thrust_rate_index: int | None = None,
+        input_index: int | None = None,
     ) -> None:
         owner = "ThrustLimit"
         self.gain = _gain(gain, owner)
-        self.thrust_index = _index(thrust_index, "thrust_index", owner)
-        self.thrust_rate_index = _index(thrust_rate_index, "thrust_rate_index", owner)
-        self.input_index = _index(input_index, "input_index", owner)
-        if self.thrust_index == self.thrust_rate_index:
-            raise ConfigurationError(
-                f"ThrustLimit: thrust_index and thrust_rate_index must differ, both are "
-                f"{self.thrust_index}"
-            )
+
+        def pick(ref: Any, index: int | None, name: str) -> Any:
+            return ref if index is None else _index(index, name, owner)
+
+        self._select(
+            owner,
+            thrust=pick(state, thrust_index, "thrust_index"),
+            rate=pick(rate, thrust_rate_index, "thrust_rate_index"),
+            input=pick(input, input_index, "input_index"),
+        )
+        self._check_distinct()
         self.T_min = _scalar(self.parameter(T_min, "ThrustLimit.T_min"), owner)
         self.T_max = _scalar(self.parameter(T_max, "ThrustLimit.T_max"), owner)
         if self.T_min.is_constant and not self.T_min.numeric(0.0)[0] > 0:
@@ -358,6 +505,47 @@ class ThrustLimit(Constraint):
             )
         self._d_max = _Derivatives(self.T_max, 2)
         self._d_min = _Derivatives(self.T_min, 2)
+
+    def _check_distinct(self) -> None:
+        """The thrust and its rate are different entries of the state (as resolved so far)."""
+        refs = self._refs
+        if self._bound is not None:
+            same = self._bound["thrust"] == self._bound["rate"]
+        elif isinstance(refs["thrust"], int) != isinstance(refs["rate"], int):
+            # Only one is an index; the other, unbound, would be read at its fallback index.
+            thrust, rate = (
+                ref if isinstance(ref, int) else self._ROLES[role][2]
+                for role, ref in (("thrust", refs["thrust"]), ("rate", refs["rate"]))
+            )
+            same = thrust == rate
+        else:
+            same = refs["thrust"] == refs["rate"]
+        if same:
+            raise ConfigurationError(
+                f"ThrustLimit: the thrust and its rate must be different states, both are "
+                f"{refs['thrust']!r} (thrust_index and thrust_rate_index must differ)"
+            )
+
+    def bind(self, system: Any) -> Any:
+        """A copy with the labels resolved against ``system`` (see ``SpeedLimit.bind``)."""
+        bound = super().bind(system)
+        bound._check_distinct()
+        return bound
+
+    @property
+    def thrust_index(self) -> int:
+        """Index of the thrust ``T`` in the plant state."""
+        return self.index_of("thrust")
+
+    @property
+    def thrust_rate_index(self) -> int:
+        """Index of the thrust rate ``Tdot`` in the plant state."""
+        return self.index_of("rate")
+
+    @property
+    def input_index(self) -> int:
+        """Index of ``Tddot`` in the input."""
+        return self.index_of("input")
 
     @property
     def size(self) -> int:
@@ -378,19 +566,19 @@ class ThrustLimit(Constraint):
             :attr:`thrust_rate_index`.
         """
         u, state = Constraint.column(signal), Constraint.column(x)
-        if u.numel() <= self.input_index:
+        i_u, i_t, i_r = self.input_index, self.thrust_index, self.thrust_rate_index
+        if u.numel() <= i_u:
             raise ConfigurationError(
-                f"ThrustLimit: input_index {self.input_index} is out of range of an input of size "
-                f"{u.numel()}"
+                f"ThrustLimit: input_index {i_u} is out of range of an input of size {u.numel()}"
             )
-        needed = max(self.thrust_index, self.thrust_rate_index)
+        needed = max(i_t, i_r)
         if state.numel() <= needed:
             raise ConfigurationError(
                 f"ThrustLimit: state index {needed} is out of range of a state of size "
                 f"{state.numel()}"
             )
-        tddot = u[self.input_index]
-        thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
+        tddot = u[i_u]
+        thrust, rate = state[i_t], state[i_r]
         lam = self.gain
         hi, hi_dot, hi_ddot = self._d_max(t)
         lo, lo_dot, lo_ddot = self._d_min(t)

@@ -36,16 +36,15 @@ import numpy as np
 from .barrier import LogBarrier, RelaxedLogBarrier
 from .cascade import Cascade
 from .cost import Tracking
-from .errors import FlatctlError
+from .draws import CampaignDraw, log_uniform, unit
+from .errors import ConfigurationError, FlatctlError
 from .layers import InputTVO, OutputTVO
 from .reference import SplineReference
-from .registry import available_systems, load_constraint, load_system
+from .registry import SYSTEMS_GROUP, available_systems, load_constraint, plugin_class
 from .result import Result
 from .simulate import simulate
 
 __all__ = ["CampaignScenario", "generate_scenario", "run_campaign", "run_one"]
-
-_G = 9.81
 
 
 @dataclass
@@ -94,16 +93,7 @@ class CampaignScenario:
     description: dict[str, Any] = field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- drawing helpers
-
-
-def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
-    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-
-
-def _unit(rng: np.random.Generator, m: int) -> np.ndarray:
-    d = rng.normal(size=m)
-    return d / np.linalg.norm(d)
+# ----------------------------------------------------------------------------- drawing
 
 
 def _poles(rng: np.random.Generator, k: int) -> list[complex] | list[float]:
@@ -122,76 +112,19 @@ def _poles(rng: np.random.Generator, k: int) -> list[complex] | list[float]:
 def _barrier(
     rng: np.random.Generator, c0_range: tuple[float, float], k: int, p_relaxed: float
 ) -> tuple[LogBarrier, dict[str, Any]]:
-    c0 = _log_uniform(rng, *c0_range)
+    c0 = log_uniform(rng, *c0_range)
     rate = float(rng.uniform(0.0, 1.0)) if rng.random() < 0.7 else 0.0
     c_max = (
-        _log_uniform(rng, 20.0 * c0_range[0], 500.0 * c0_range[0]) if rng.random() < 0.3 else None
+        log_uniform(rng, 20.0 * c0_range[0], 500.0 * c0_range[0]) if rng.random() < 0.3 else None
     )
     desc: dict[str, Any] = {"c0": c0, "rate": rate, "c_max": c_max}
     if rng.random() < p_relaxed:
-        delta = _log_uniform(rng, 0.01, 0.1)
+        delta = log_uniform(rng, 0.01, 0.1)
         degree = k + 2 + 2 * int(rng.integers(0, 2))
         desc.update(kind="relaxed", delta=delta, degree=degree)
         return RelaxedLogBarrier(c0, rate, delta=delta, degree=degree, c_max=c_max), desc
     desc["kind"] = "log"
     return LogBarrier(c0, rate, c_max=c_max), desc
-
-
-def _spline_path(
-    rng: np.random.Generator,
-    m: int,
-    y0: np.ndarray,
-    degree: int,
-    t_final: float,
-    speed: tuple[float, float],
-    turn: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Knot times over ``[0, >= t_final]`` and way-points of a forward-moving path from ``y0``."""
-    n_knots = degree + 1 + int(rng.integers(0, 3))
-    times = np.linspace(0.0, t_final * rng.uniform(1.0, 1.3), n_knots)
-    direction = _unit(rng, m)
-    points = [np.asarray(y0, float)]
-    for dt in np.diff(times):
-        direction = direction + turn * rng.normal(size=m)
-        direction /= np.linalg.norm(direction)
-        points.append(points[-1] + rng.uniform(*speed) * dt * direction)
-    return times, np.array(points)
-
-
-def _reference(
-    rng: np.random.Generator,
-    m: int,
-    y0: np.ndarray,
-    degree: int,
-    t_final: float,
-    speed: tuple[float, float],
-    accept: Callable[[SplineReference], bool],
-) -> SplineReference:
-    """A spline reference passing ``accept``; the path is made gentler after each rejection."""
-    turn = 0.6
-    for _ in range(30):
-        times, points = _spline_path(rng, m, y0, degree, t_final, speed, turn)
-        ref = SplineReference(times, points, degree=degree)
-        if accept(ref):
-            return ref
-        turn *= 0.7
-    times = np.linspace(0.0, t_final, degree + 1)
-    direction = _unit(rng, m)
-    points = y0 + np.outer(times, np.mean(speed) * direction)
-    return SplineReference(times, points, degree=degree)
-
-
-def _derivatives(ref: SplineReference, orders: int, t: np.ndarray) -> list[np.ndarray]:
-    """``[r(t), r'(t), ..., r^(orders)(t)]`` from scipy's piecewise polynomial, each (N, m)."""
-    return [ref.ppoly.derivative(j)(t) if j else ref.ppoly(t) for j in range(orders + 1)]
-
-
-def _flat_flag(ref: SplineReference, k: int, t: float = 0.0) -> np.ndarray:
-    """``z = (r, r', ..., r^(k-1))`` at ``t``, shape (k m,)."""
-    return np.concatenate([d.reshape(-1) for d in _derivatives(ref, k - 1, np.array([t]))])
-
-
-# ----------------------------------------------------------------------------- constraints
 
 
 def _output_constraints(
@@ -206,16 +139,16 @@ def _output_constraints(
             target = ref.ppoly(rng.uniform(0.3, 1.0) * t_final)
             direction = target - y0
             if np.linalg.norm(direction) < 1e-3:
-                direction = _unit(rng, m)
-            unit = direction / np.linalg.norm(direction) + 0.5 * rng.normal(size=m)
-            unit /= np.linalg.norm(unit)
-            ahead = float(unit @ (target - y0))
+                direction = unit(rng, m)
+            normal_dir = direction / np.linalg.norm(direction) + 0.5 * rng.normal(size=m)
+            normal_dir /= np.linalg.norm(normal_dir)
+            ahead = float(normal_dir @ (target - y0))
             if ahead > 0.25 and rng.random() < 0.7:
                 d = float(rng.uniform(0.2, 0.8) * ahead)  # the reference crosses the wall
             else:
                 d = float(rng.uniform(0.1, 1.5))
             d = max(d, 0.05)
-            normal = unit * rng.uniform(0.5, 2.0)
+            normal = normal_dir * rng.uniform(0.5, 2.0)
             scale = float(np.linalg.norm(normal))
             b0 = float(-normal @ y0 - d * scale)
             bdot = float(rng.uniform(-0.2, 0.2) * scale) if rng.random() < 0.4 else 0.0
@@ -226,7 +159,7 @@ def _output_constraints(
             )
         else:
             radius = float(rng.uniform(0.6, 3.0))
-            c0 = y0 + _unit(rng, m) * rng.uniform(0.0, 0.7) * radius
+            c0 = y0 + unit(rng, m) * rng.uniform(0.0, 0.7) * radius
             vc = rng.normal(scale=0.15, size=m) if rng.random() < 0.4 else np.zeros(m)
             rdot = float(rng.uniform(-0.15, 0.15)) if rng.random() < 0.3 else 0.0
             rdot = max(rdot, -0.5 * radius / t_final)
@@ -249,172 +182,39 @@ def _output_constraints(
     return constraints, desc
 
 
-def _box(rng: np.random.Generator, scales: list[tuple[float, float]]) -> tuple[Any, dict[str, Any]]:
-    """A box ``lower(t) < 0 < upper(t)`` with channel scales drawn log-uniformly in ``scales``."""
-    mags = np.array([_log_uniform(rng, lo, hi) for lo, hi in scales])
-    lower = -mags * rng.uniform(0.6, 1.4, size=mags.size)
-    upper = mags * rng.uniform(0.6, 1.4, size=mags.size)
-    desc: dict[str, Any] = {"type": "box", "lower": lower.tolist(), "upper": upper.tolist()}
-    if rng.random() < 0.3:
-        amp = rng.uniform(0.0, 0.5, size=(2, mags.size))
-        omega = rng.uniform(0.5, 3.0, size=(2, mags.size))
-        phase = rng.uniform(0.0, 2 * np.pi, size=(2, mags.size))
+def _state_limit_checks(
+    system: Any, constraints: list[Any]
+) -> list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]]:
+    """Numeric ``g(x (N, n), t (N,)) -> (N, rows)`` of every constraint's ``state_limits``.
 
-        def varying(base: np.ndarray, row: int) -> Callable[[Any], Any]:
-            return lambda t: [
-                base[i] * (1.0 + amp[row, i] * ca.sin(omega[row, i] * t + phase[row, i]))
-                for i in range(base.size)
-            ]
+    Read from the constraint objects themselves (a plug-in's speed or thrust limit says which
+    state limits its CBF keeps), so the checker knows no plug-in's state layout.
+    """
+    checks = []
+    x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
+    for c in constraints:
+        values = c.state_limits(x, t)
+        if values is None or not values.numel():
+            continue
+        f = ca.Function("state_limits", [x, t], [values])
 
-        desc.update(amplitude=amp.tolist(), omega=omega.tolist(), phase=phase.tolist())
-        return load_constraint("box", lower=varying(lower, 0), upper=varying(upper, 1)), desc
-    return load_constraint("box", lower=lower, upper=upper), desc
+        def check(xs: np.ndarray, ts: np.ndarray, f: ca.Function = f) -> np.ndarray:
+            mapped = f.map(xs.shape[0])
+            return np.asarray(mapped(xs.T, np.asarray(ts, float)[None, :]), float).T
 
-
-# ----------------------------------------------------------------------------- per system
-
-
-@dataclass
-class _Drawn:
-    system: Any
-    x0: np.ndarray
-    ref: SplineReference
-    input_constraints: list[Any]
-    state_limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]]
-    description: dict[str, Any]
+        label = " / ".join(c.state_limit_labels()) or repr(c)
+        checks.append((check, label))
+    return checks
 
 
-def _draw_double_integrator(rng: np.random.Generator, t_final: float) -> _Drawn:
-    dims = int(rng.integers(1, 4))
-    system = load_system("double_integrator", dims=dims)
-    start = rng.normal(size=dims)
-    degree = 3 if rng.random() < 0.8 else 5
-    ref = _reference(rng, dims, start, degree, t_final, (0.2, 1.5), lambda r: True)
-    r0, r1 = (d[0] for d in _derivatives(ref, 1, np.array([0.0])))
-    p0 = r0 + (rng.normal(scale=0.1, size=dims) if rng.random() < 0.5 else 0.0)
-    v0 = r1 + (rng.normal(scale=0.2, size=dims) if rng.random() < 0.5 else 0.0)
-    inputs, desc = [], {"dims": dims, "degree": degree}
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(0.5, 8.0)] * dims)
-        inputs.append(box)
-    return _Drawn(system, np.r_[p0, v0], ref, inputs, [], desc)
-
-
-def _draw_wmr(rng: np.random.Generator, t_final: float) -> _Drawn:
-    system = load_system("wmr")
-    start = rng.normal(size=2)
-
-    def moving(ref: SplineReference) -> bool:
-        grid = np.linspace(0.0, t_final, 200)
-        return bool(np.min(np.linalg.norm(ref.ppoly.derivative(1)(grid), axis=1)) > 0.25)
-
-    ref = _reference(rng, 2, start, 3, t_final, (0.4, 2.0), moving)
-    r0, r1 = (d[0] for d in _derivatives(ref, 1, np.array([0.0])))
-    p0 = r0 + (rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else 0.0)
-    th0 = float(np.arctan2(r1[1], r1[0]) + (rng.normal(scale=0.1) if rng.random() < 0.5 else 0.0))
-    s0 = float(np.linalg.norm(r1) * (rng.uniform(0.8, 1.2) if rng.random() < 0.5 else 1.0))
-    x0 = np.array([p0[0], p0[1], th0, s0])
-    inputs: list[Any] = []
-    limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]] = []
-    desc: dict[str, Any] = {}
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(0.5, 5.0), (0.5, 4.0)])
-        inputs.append(box)
-    if rng.random() < 0.4:
-        gain = float(rng.uniform(1.0, 10.0))
-        s_max0 = s0 * rng.uniform(1.1, 2.0)
-        amp = 0.4 * (s_max0 - s0) if rng.random() < 0.3 else 0.0
-        omega = float(rng.uniform(0.5, 2.0))
-        s_min = s0 * rng.uniform(0.1, 0.6) if rng.random() < 0.5 else None
-        s_max: Any = s_max0 if amp == 0.0 else (lambda t: s_max0 + amp * ca.sin(omega * t))
-        inputs.append(load_constraint("speed_limit", s_min=s_min, s_max=s_max, gain=gain))
-        desc["speed_limit"] = {
-            "s_min": s_min,
-            "s_max": s_max0,
-            "s_max_amplitude": amp,
-            "omega": omega,
-            "gain": gain,
-        }
-
-        def speed(x: np.ndarray, t: np.ndarray) -> np.ndarray:
-            rows = [x[:, 3] - (s_max0 + amp * np.sin(omega * t))]
-            if s_min is not None:
-                rows.append(s_min - x[:, 3])
-            return np.stack(rows, axis=1)
-
-        limits.append((speed, "speed limit"))
-    desc["start"] = {"heading": th0, "speed": s0}
-    return _Drawn(system, x0, ref, inputs, limits, desc)
-
-
-def _draw_planar_quadrotor(rng: np.random.Generator, t_final: float) -> _Drawn:
-    mass = float(rng.uniform(0.5, 2.0))
-    inertia = float(rng.uniform(0.005, 0.05))
-    system = load_system("planar_quadrotor", mass=mass, inertia=inertia)
-    start = rng.normal(size=2)
-
-    def gentle(ref: SplineReference) -> bool:
-        grid = np.linspace(0.0, t_final, 200)
-        acc = np.abs(ref.ppoly.derivative(2)(grid)).max()
-        jerk = np.abs(ref.ppoly.derivative(3)(grid)).max()
-        return bool(acc < 0.4 * _G and jerk < 3.0 * _G)
-
-    ref = _reference(rng, 2, start, 5, t_final, (0.0, 1.5), gentle)
-    offset = rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else np.zeros(2)
-    if rng.random() < 0.5:
-        start_kind = "hover"
-        r0 = ref.ppoly(0.0)
-        x0 = np.array([*(r0 + offset), 0.0, 0.0, 0.0, 0.0, mass * _G, 0.0])
-    else:
-        start_kind = "flat"
-        z = _flat_flag(ref, 4)
-        z[:2] += offset
-        x0 = np.asarray(system.state_from_flat(z), float).reshape(-1)
-    inputs: list[Any] = []
-    limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]] = []
-    desc: dict[str, Any] = {"mass": mass, "inertia": inertia, "start": start_kind}
-    box_bounds = None
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(5.0 * mass, 80.0 * mass), (inertia, 50.0 * inertia)])
-        inputs.append(box)
-        box_bounds = (box.lower.numeric(0.0)[0], box.upper.numeric(0.0)[0])
-    if rng.random() < 0.4:
-        thrust, rate = float(x0[6]), float(x0[7])
-        for _ in range(10):
-            gain = float(rng.uniform(2.0, 8.0))
-            t_min = thrust * rng.uniform(0.2, 0.7)
-            t_max = thrust * rng.uniform(1.5, 3.0)
-            # Start conditions of the second-order CBF: psi = hdot + lam h > 0 for both limits,
-            # and Tddot admissible for both rows inside the box.
-            lo = -2 * gain * rate - gain**2 * (thrust - t_min)
-            hi = -2 * gain * rate + gain**2 * (t_max - thrust)
-            if box_bounds is not None:
-                lo, hi = max(lo, box_bounds[0]), min(hi, box_bounds[1])
-            psi_ok = rate + gain * (thrust - t_min) > 0 and -rate + gain * (t_max - thrust) > 0
-            if psi_ok and hi - lo > 0.1 * abs(hi) + 1e-6:
-                inputs.append(load_constraint("thrust_limit", T_min=t_min, T_max=t_max, gain=gain))
-                desc["thrust_limit"] = {"T_min": t_min, "T_max": t_max, "gain": gain}
-
-                def thrust_rows(
-                    x: np.ndarray, t: np.ndarray, lo_t: float = t_min, hi_t: float = t_max
-                ) -> np.ndarray:
-                    return np.stack([x[:, 6] - hi_t, lo_t - x[:, 6]], axis=1)
-
-                limits.append((thrust_rows, "thrust limit"))
-                break
-    return _Drawn(system, x0, ref, inputs, limits, desc)
-
-
-_GENERATORS: dict[str, Callable[[np.random.Generator, float], _Drawn]] = {
-    "double_integrator": _draw_double_integrator,
-    "wmr": _draw_wmr,
-    "planar_quadrotor": _draw_planar_quadrotor,
-}
+def _hook(name: str) -> Callable[[np.random.Generator, float], CampaignDraw] | None:
+    """The ``campaign_draw`` class method of the system registered as ``name``, if it has one."""
+    return getattr(plugin_class(SYSTEMS_GROUP, name), "campaign_draw", None)
 
 
 def campaign_systems() -> list[str]:
-    """Registered systems the campaign knows how to draw scenarios for."""
-    return [name for name in available_systems() if name in _GENERATORS]
+    """Registered systems that draw their own campaign scenarios (a ``campaign_draw`` hook)."""
+    return [name for name in available_systems() if _hook(name) is not None]
 
 
 def generate_scenario(seed: int, index: int) -> CampaignScenario:
@@ -430,16 +230,24 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
     name = names[int(rng.integers(len(names)))]
     # On the 1 ms output grid, so that the last sample is exactly t_final.
     t_final = round(float(rng.uniform(1.0, 3.0)), 2)
-    drawn = _GENERATORS[name](rng, t_final)
+    hook = _hook(name)
+    assert hook is not None
+    drawn = hook(rng, t_final)
+    if not isinstance(drawn, CampaignDraw):
+        raise ConfigurationError(
+            f"{name}.campaign_draw must return a flatctl.draws.CampaignDraw, got {drawn!r}"
+        )
     system = drawn.system
     k = system.order
     y0 = np.asarray(system.flat_output(drawn.x0), float).reshape(-1)
-    out_cons, out_desc = _output_constraints(rng, y0, drawn.ref, t_final)
+    out_cons, out_desc = _output_constraints(rng, y0, drawn.reference, t_final)
     poles = _poles(rng, k)
     out_barrier, out_bdesc = _barrier(rng, (0.5, 10.0), k, p_relaxed=0.1)
-    weight = _log_uniform(rng, 0.3, 3.0)
+    weight = log_uniform(rng, 0.3, 3.0)
     layers: list[Any] = [
-        OutputTVO(Tracking(drawn.ref, weight=weight), out_cons, barrier=out_barrier, poles=poles)
+        OutputTVO(
+            Tracking(drawn.reference, weight=weight), out_cons, barrier=out_barrier, poles=poles
+        )
     ]
     in_cons = drawn.input_constraints
     use_input = bool(in_cons) or rng.random() < 0.5
@@ -470,9 +278,9 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         "t_final": t_final,
         "x0": drawn.x0.tolist(),
         "reference": {
-            "degree": drawn.ref.degree,
-            "times": drawn.ref.times.tolist(),
-            "points": drawn.ref.points.tolist(),
+            "degree": drawn.reference.degree,
+            "times": drawn.reference.times.tolist(),
+            "points": drawn.reference.points.tolist(),
         },
         "tracking_weight": weight,
         "poles": [str(p) for p in poles],
@@ -494,7 +302,7 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         input_constraints=in_cons,
         output_relaxed=bool(out_barrier.relaxed),
         input_relaxed=bool(use_input and layers[-1].barrier.relaxed),
-        state_limits=drawn.state_limits,
+        state_limits=_state_limit_checks(system, in_cons),
         description=description,
     )
 

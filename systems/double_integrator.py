@@ -144,5 +144,39 @@ class DoubleIntegrator(FlatSystem):
         """
         return rng.normal(size=2 * self.dims), rng.normal(size=self.dims)
 
+    @classmethod
+    def campaign_draw(cls, rng: np.random.Generator, t_final: float) -> Any:
+        """This plug-in's part of a generated campaign scenario (``flatctl campaign``).
+
+        ``1..3`` axes, a cubic (80 %) or quintic reference, a start on the reference or near it,
+        and (85 %) an input box of 0.5 to 8 m/s² per axis.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The run's generator (``default_rng([seed, index])``).
+        t_final : float
+            Run length (s).
+
+        Returns
+        -------
+        flatctl.draws.CampaignDraw
+        """
+        from flatctl.draws import CampaignDraw, derivatives, draw_box, draw_reference
+
+        dims = int(rng.integers(1, 4))
+        system = cls(dims=dims)
+        start = rng.normal(size=dims)
+        degree = 3 if rng.random() < 0.8 else 5
+        ref = draw_reference(rng, dims, start, degree, t_final, (0.2, 1.5))
+        r0, r1 = (d[0] for d in derivatives(ref, 1, np.array([0.0])))
+        p0 = r0 + (rng.normal(scale=0.1, size=dims) if rng.random() < 0.5 else 0.0)
+        v0 = r1 + (rng.normal(scale=0.2, size=dims) if rng.random() < 0.5 else 0.0)
+        inputs, desc = [], {"dims": dims, "degree": degree}
+        if rng.random() < 0.85:
+            box, desc["box"] = draw_box(rng, [(0.5, 8.0)] * dims)
+            inputs.append(box)
+        return CampaignDraw(system, np.r_[p0, v0], ref, inputs, desc)
+
     def __repr__(self) -> str:
         return f"DoubleIntegrator(dims={self.dims})"

@@ -235,6 +235,96 @@ class PlanarQuadrotor(FlatSystem):
         jerk = 2.0 * rng.normal(size=2)
         return np.r_[position, velocity, acceleration, jerk], 2.0 * rng.normal(size=2)
 
+    def thrust_limit(self, T_min: Any, T_max: Any, gain: float) -> Any:
+        """Thrust limits ``T_min(t) <= T <= T_max(t)`` as a second-order CBF, bound to this plant.
+
+        Parameters
+        ----------
+        T_min, T_max : float or callable of t
+            Thrust limits (N), ``0 < T_min < T_max``.
+        gain : float
+            CBF gain (1/s).
+
+        Returns
+        -------
+        ThrustLimit
+            The registered ``thrust_limit`` constraint on ``T``, ``Tdot`` and the input ``Tddot``.
+        """
+        from flatctl.registry import load_constraint
+
+        limit = load_constraint("thrust_limit", T_min=T_min, T_max=T_max, gain=gain)
+        return limit.bind(self)
+
+    @classmethod
+    def campaign_draw(cls, rng: np.random.Generator, t_final: float) -> Any:
+        """This plug-in's part of a generated campaign scenario (``flatctl campaign``).
+
+        Mass 0.5 to 2 kg, inertia 0.005 to 0.05 kg m², a gentle quintic reference (acceleration
+        below 0.4 g, jerk below 3 g/s), a hover start or one on the reference's flat flag, an
+        input box (85 %) and a thrust limit (40 %) whose CBF start conditions hold.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The run's generator (``default_rng([seed, index])``).
+        t_final : float
+            Run length (s).
+
+        Returns
+        -------
+        flatctl.draws.CampaignDraw
+        """
+        from flatctl.draws import CampaignDraw, draw_box, draw_reference, flat_flag
+
+        mass = float(rng.uniform(0.5, 2.0))
+        inertia = float(rng.uniform(0.005, 0.05))
+        system = cls(mass=mass, inertia=inertia)
+        g = system.gravity
+        start = rng.normal(size=2)
+
+        def gentle(ref: Any) -> bool:
+            grid = np.linspace(0.0, t_final, 200)
+            acc = np.abs(ref.ppoly.derivative(2)(grid)).max()
+            jerk = np.abs(ref.ppoly.derivative(3)(grid)).max()
+            return bool(acc < 0.4 * g and jerk < 3.0 * g)
+
+        ref = draw_reference(rng, 2, start, 5, t_final, (0.0, 1.5), gentle)
+        offset = rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else np.zeros(2)
+        if rng.random() < 0.5:
+            start_kind = "hover"
+            r0 = ref.ppoly(0.0)
+            x0 = np.array([*(r0 + offset), 0.0, 0.0, 0.0, 0.0, mass * g, 0.0])
+        else:
+            start_kind = "flat"
+            z = flat_flag(ref, 4)
+            z[:2] += offset
+            x0 = np.asarray(system.state_from_flat(z), float).reshape(-1)
+        inputs: list[Any] = []
+        desc: dict[str, Any] = {"mass": mass, "inertia": inertia, "start": start_kind}
+        box_bounds = None
+        if rng.random() < 0.85:
+            box, desc["box"] = draw_box(rng, [(5.0 * mass, 80.0 * mass), (inertia, 50.0 * inertia)])
+            inputs.append(box)
+            box_bounds = (box.lower.numeric(0.0)[0], box.upper.numeric(0.0)[0])
+        if rng.random() < 0.4:
+            thrust, rate = float(x0[cls.states.index("T")]), float(x0[cls.states.index("Tdot")])
+            for _ in range(10):
+                gain = float(rng.uniform(2.0, 8.0))
+                t_min = thrust * rng.uniform(0.2, 0.7)
+                t_max = thrust * rng.uniform(1.5, 3.0)
+                # Start conditions of the second-order CBF: psi = hdot + lam h > 0 for both
+                # limits, and Tddot admissible for both rows inside the box.
+                lo = -2 * gain * rate - gain**2 * (thrust - t_min)
+                hi = -2 * gain * rate + gain**2 * (t_max - thrust)
+                if box_bounds is not None:
+                    lo, hi = max(lo, box_bounds[0]), min(hi, box_bounds[1])
+                psi_ok = rate + gain * (thrust - t_min) > 0 and -rate + gain * (t_max - thrust) > 0
+                if psi_ok and hi - lo > 0.1 * abs(hi) + 1e-6:
+                    inputs.append(system.thrust_limit(T_min=t_min, T_max=t_max, gain=gain))
+                    desc["thrust_limit"] = {"T_min": t_min, "T_max": t_max, "gain": gain}
+                    break
+        return CampaignDraw(system, x0, ref, inputs, desc)
+
     def __repr__(self) -> str:
         return (
             f"PlanarQuadrotor(mass={self.mass:g}, inertia={self.inertia:g}, "

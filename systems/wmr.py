@@ -157,6 +157,86 @@ class WheeledMobileRobot(FlatSystem):
         """``("speed s",)``: the name of :meth:`regular`'s entry in error messages."""
         return ("speed s",)
 
+    def speed_limit(
+        self, s_min: Any = None, s_max: Any = None, gain: float = 1.0
+    ) -> Any:
+        """Speed limits ``s_min(t) <= s <= s_max(t)`` as a CBF input constraint, bound to this robot.
+
+        Parameters
+        ----------
+        s_min, s_max : float or callable of t, optional
+            Speed limits (m/s); at least one.
+        gain : float
+            CBF gain (1/s).
+
+        Returns
+        -------
+        SpeedLimit
+            The registered ``speed_limit`` constraint on the state ``s`` and the input ``a``.
+        """
+        from flatctl.registry import load_constraint
+
+        limit = load_constraint("speed_limit", s_min=s_min, s_max=s_max, gain=gain)
+        return limit.bind(self)
+
+    @classmethod
+    def campaign_draw(cls, rng: np.random.Generator, t_final: float) -> Any:
+        """This plug-in's part of a generated campaign scenario (``flatctl campaign``).
+
+        A cubic reference that keeps moving (speed > 0.25 m/s), a start on or near it heading
+        along it, an input box (85 %) and a speed limit (40 %, sometimes time-varying, sometimes
+        with a lower limit that also keeps the robot regular).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The run's generator (``default_rng([seed, index])``).
+        t_final : float
+            Run length (s).
+
+        Returns
+        -------
+        flatctl.draws.CampaignDraw
+        """
+        from flatctl.draws import CampaignDraw, derivatives, draw_box, draw_reference
+
+        system = cls()
+        start = rng.normal(size=2)
+
+        def moving(ref: Any) -> bool:
+            grid = np.linspace(0.0, t_final, 200)
+            return bool(np.min(np.linalg.norm(ref.ppoly.derivative(1)(grid), axis=1)) > 0.25)
+
+        ref = draw_reference(rng, 2, start, 3, t_final, (0.4, 2.0), moving)
+        r0, r1 = (d[0] for d in derivatives(ref, 1, np.array([0.0])))
+        p0 = r0 + (rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else 0.0)
+        heading = float(np.arctan2(r1[1], r1[0]))
+        th0 = heading + (float(rng.normal(scale=0.1)) if rng.random() < 0.5 else 0.0)
+        s0 = float(np.linalg.norm(r1) * (rng.uniform(0.8, 1.2) if rng.random() < 0.5 else 1.0))
+        x0 = np.array([p0[0], p0[1], th0, s0])
+        inputs: list[Any] = []
+        desc: dict[str, Any] = {}
+        if rng.random() < 0.85:
+            box, desc["box"] = draw_box(rng, [(0.5, 5.0), (0.5, 4.0)])
+            inputs.append(box)
+        if rng.random() < 0.4:
+            gain = float(rng.uniform(1.0, 10.0))
+            s_max0 = s0 * rng.uniform(1.1, 2.0)
+            amp = 0.4 * (s_max0 - s0) if rng.random() < 0.3 else 0.0
+            omega = float(rng.uniform(0.5, 2.0))
+            s_min = s0 * rng.uniform(0.1, 0.6) if rng.random() < 0.5 else None
+            s_max: Any = s_max0 if amp == 0.0 else (lambda t: s_max0 + amp * ca.sin(omega * t))
+            inputs.append(system.speed_limit(s_min=s_min, s_max=s_max, gain=gain))
+            desc["speed_limit"] = {
+                "s_min": s_min,
+                "s_max": s_max0,
+                "s_max_amplitude": amp,
+                "omega": omega,
+                "gain": gain,
+            }
+        desc["start"] = {"heading": th0, "speed": s0}
+        return CampaignDraw(system, x0, ref, inputs, desc)
+
     def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw a regular flat flag for :meth:`verify`, speed bounded away from zero.
 
