@@ -31,6 +31,7 @@ from .registry import available_constraints, available_systems, load_constraint,
 from .result import Result
 from .scenario import Scenario, bundled_scenario, load_scenario
 from .simulate import simulate
+from .sweep import sweep
 from .system import FlatSystem
 from .timevarying import TimeVarying, as_time_function
 
@@ -76,4 +77,5 @@ __all__ = [
     "load_scenario",
     "load_system",
     "simulate",
+    "sweep",
 ]

@@ -2,24 +2,30 @@
 
 A campaign draws ``n`` scenarios "hypothesis-style" from a NumPy generator seeded by ``seed`` (run
 ``i`` uses ``numpy.random.default_rng([seed, i])``, so any single run can be reproduced on its own
-with :func:`generate_scenario`): a random registered plug-in, random feasible output constraints
-(half-spaces and keep-in balls that contain the start strictly, some of them moving), a random
-smooth reference (cubic for flat order ``k <= 2``, quintic for ``k = 4``), random poles, gains and
-barrier schedules, input box limits (sometimes tight, sometimes time-varying), and for the WMR and
-the quadrotor sometimes their state-dependent limits (:class:`SpeedLimit`, :class:`ThrustLimit`).
-Starts are feasible and regular by construction.
+with :func:`generate_scenario`). The core only orchestrates: draw ``(seed, index)`` -> scenario ->
+run -> check -> record. It picks a registered plug-in that draws its own part of a scenario (the
+class method ``campaign_draw(rng, t_final)`` of the system, returning a
+:class:`flatctl.draws.CampaignDraw`: the system with drawn parameters, a feasible and regular
+start, a smooth reference, its input limits and state limits bound to its own state labels), and
+draws the rest the same way for every plug-in: feasible output constraints (half-spaces and
+keep-in balls that contain the start strictly, some of them moving), random poles, gains, barrier
+schedules and integrator settings.
 
 Each run calls :func:`flatctl.simulate` and catches the library's errors by class. Every run that
 raises *no* error is then checked independently of the simulator's own guards: every output and
 input constraint, re-evaluated from the constraint objects on the returned samples, must be
 strictly negative over the whole run (a relaxed barrier's constraints may be slightly positive, but
 :meth:`Result.max_violation` must report it), the flatness maps must stay regular, the state limits
-behind the CBF input constraints must hold, every array must be finite and the run must reach
-``t_final``. A run that fails any of these without an error is a *silent violation*; there must be
-none.
+that the input constraints keep (their ``state_limits``) must hold, every array must be finite and
+the run must reach ``t_final``. A run that fails any of these without an error is a *silent
+violation*; there must be none.
 
-Plug-ins are loaded through the registry (entry points), exactly like a user's, and nothing is
-reused between runs: each run builds its own system, constraints, cascade and integrator.
+Runs are independent tasks of :func:`flatctl.sweep.sweep` (in process, on a local Dask cluster or
+on a running scheduler), each built from its ``(seed, index)`` on the worker, so the records are
+the same on any number of workers. Plug-ins are loaded through the registry (entry points),
+exactly like a user's, and nothing is reused between runs. With ``against_nmpc`` each run is also
+given to the NMPC baseline, and each IC-TVO failure is classified as a failure on a feasible
+problem or a likely infeasible one (:mod:`flatctl.feasibility`).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import time as _time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -43,8 +50,21 @@ from .reference import SplineReference
 from .registry import SYSTEMS_GROUP, available_systems, load_constraint, plugin_class
 from .result import Result
 from .simulate import simulate
+from .sweep import message_of
 
-__all__ = ["CampaignScenario", "generate_scenario", "run_campaign", "run_one"]
+__all__ = [
+    "NMPC_MODES",
+    "CampaignScenario",
+    "campaign_systems",
+    "campaign_task",
+    "campaign_tasks",
+    "check_result",
+    "format_report",
+    "generate_scenario",
+    "run_campaign",
+    "run_one",
+    "summarize",
+]
 
 
 @dataclass
@@ -400,17 +420,16 @@ def check_result(scenario: CampaignScenario, result: Result) -> tuple[list[str],
 
 # ----------------------------------------------------------------------------- running
 
+#: ``against_nmpc`` modes: run the NMPC on every run (RMSE ratios) or on IC-TVO's failures only.
+NMPC_MODES = ("all", "failures")
 
-def run_one(seed: int, index: int) -> dict[str, Any]:
-    """Generate, simulate and check run ``index``; returns a JSON-ready record.
 
-    The record has ``index``, ``system``, ``status`` (``"ok"``, ``"error"`` or ``"violation"``),
-    ``error`` (class name) and ``message`` for an error, ``problems`` for a violation,
-    ``max_violation`` and ``wall_s``.
-    """
+def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario | None, Any]:
+    """Generate, simulate and check run ``index``: its record, scenario and result (or None)."""
     start = _time.perf_counter()
     record: dict[str, Any] = {"index": int(index), "system": None, "status": "ok"}
     stage = "build"
+    scenario, result = None, None
     try:
         scenario = generate_scenario(seed, index)
         record["system"] = scenario.system_name
@@ -422,11 +441,12 @@ def run_one(seed: int, index: int) -> dict[str, Any]:
             error=type(exc).__name__,
             flatctl=isinstance(exc, FlatctlError),
             stage=stage,
-            message=str(exc).strip().splitlines()[0][:300] if str(exc).strip() else "",
+            message=message_of(exc),
             time=getattr(exc, "time", None),
         )
         if record["system"] is None:
             record["system"] = _system_of(seed, index)
+        result = None
     else:
         problems, relaxed_max = check_result(scenario, result)
         record["max_violation"] = result.max_violation()
@@ -436,6 +456,56 @@ def run_one(seed: int, index: int) -> dict[str, Any]:
             record.update(status="violation", problems=problems)
             record["scenario"] = scenario.description
     record["wall_s"] = _time.perf_counter() - start
+    return record, scenario, result
+
+
+def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str, Any]:
+    """Generate, simulate and check run ``index``; returns a JSON-ready record.
+
+    Parameters
+    ----------
+    seed, index : int
+        The run (drawn from ``default_rng([seed, index])``).
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline on the same problem: on every run, or only where IC-TVO raised.
+
+    Returns
+    -------
+    dict
+        ``index``, ``system``, ``status`` (``"ok"``, ``"error"`` or ``"violation"``), ``error``
+        (class name), ``flatctl``, ``stage``, ``time`` and ``message`` for an error, ``problems``
+        and ``scenario`` for a violation, ``max_violation`` and ``wall_s``. With ``against_nmpc``
+        also ``rmse`` (a completed IC-TVO run), ``nmpc`` (see
+        :func:`flatctl.feasibility.run_nmpc`), ``certificate`` (a proof of infeasibility, or
+        ``None``) and ``class`` (of an IC-TVO failure: ``"feasible"``, ``"infeasible"`` or
+        ``"unclassified"``, see :func:`flatctl.feasibility.classify`).
+    """
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
+    record, scenario, result = _run_ictvo(seed, index)
+    if against_nmpc is None:
+        return record
+    from .feasibility import certificate, classify, run_nmpc
+
+    if result is not None:
+        record["rmse"] = result.rmse()
+    failed = record["status"] == "error"
+    nmpc, proof = None, None
+    if scenario is None and failed:
+        # The scenario could not even be built: regenerate it for the NMPC if the draw itself
+        # worked (it raised while building the cascade).
+        try:
+            scenario = generate_scenario(seed, index)
+        except Exception:  # noqa: BLE001 - no problem objects, nothing to compare
+            scenario = None
+    if scenario is not None and (failed or against_nmpc == "all"):
+        nmpc, _ = run_nmpc(scenario)
+        proof = certificate(scenario) if failed else None
+    record["nmpc"] = nmpc
+    record["certificate"] = proof
+    record["class"] = classify(record, nmpc, proof)
     return record
 
 
@@ -445,19 +515,67 @@ def _system_of(seed: int, index: int) -> str:
     return names[int(rng.integers(len(names)))]
 
 
+def campaign_task(task: dict[str, Any]) -> dict[str, Any]:
+    """A sweep task's run: ``{"seed", "index"[, "nmpc"]}`` -> :func:`run_one`'s record.
+
+    Module-level so that Dask workers import it; the task is two integers (and the NMPC mode),
+    the scenario is drawn on the worker.
+    """
+    return run_one(int(task["seed"]), int(task["index"]), task.get("nmpc"))
+
+
+def campaign_tasks(n: int, seed: int, against_nmpc: str | None = None) -> list[dict[str, Any]]:
+    """The ``n`` tasks of the campaign seeded by ``seed`` (the NMPC mode is part of each task)."""
+    base: dict[str, Any] = {"seed": int(seed)}
+    if against_nmpc is not None:
+        base["nmpc"] = against_nmpc
+    return [{**base, "index": i} for i in range(int(n))]
+
+
 def run_campaign(
-    n: int, seed: int = 0, *, progress: Callable[[int, dict[str, Any]], None] | None = None
+    n: int,
+    seed: int = 0,
+    *,
+    progress: Callable[[int, dict[str, Any]], None] | None = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
+    client: Any = None,
+    records: str | Path | None = None,
+    resume: bool = False,
+    against_nmpc: str | None = None,
+    show_progress: bool | None = False,
+    quiet: bool = True,
 ) -> dict[str, Any]:
     """Run ``n`` generated scenarios and count silent violations and errors by class.
+
+    The runs are independent tasks of :func:`flatctl.sweep.sweep`: in this process
+    (``workers=1``, the default here), on a local Dask cluster (``workers=N``, ``None`` for one
+    per core), or on a running scheduler (``scheduler="tcp://host:8786"``). Records are the same
+    in every case (run ``i`` draws from ``default_rng([seed, i])``).
 
     Parameters
     ----------
     n : int
         Number of runs, ``>= 0``.
     seed : int
-        Seed of the generator (run ``i`` draws from ``default_rng([seed, i])``).
+        Seed of the generator.
     progress : callable, optional
-        Called after each run with ``(i, record)``.
+        Called after each new run with ``(i, record)``, ``i`` counting the runs finished so far.
+    workers, scheduler, client : optional
+        Where the runs execute (see :func:`flatctl.sweep.sweep`).
+    records : str or Path, optional
+        JSON-lines file receiving one record per run as it finishes.
+    resume : bool
+        Keep the records already in ``records`` and run only the missing ones.
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline (see :func:`run_one`); adds the top-level fields
+        ``failures_feasible``, ``failures_infeasible``, ``failures_unclassified``,
+        ``rmse_ratio_median``, ``rmse_ratio_p90`` and ``against_nmpc`` (counts per plug-in and
+        error class) to the report.
+    show_progress : bool, optional
+        The sweep's progress bar (``None``: when standard error is a terminal).
+    quiet : bool
+        Do not print the local cluster's dashboard address.
 
     Returns
     -------
@@ -468,21 +586,59 @@ def run_campaign(
         (the largest such value, with its run), ``by_system``
         (per system: runs, ok, violations, errors), ``unexpected`` (errors that are not
         :class:`FlatctlError`: library bugs), ``violation_details`` and ``failures`` (the first
-        50 records of each kind).
+        50 records of each kind), ``workers`` (where it ran).
     """
+    from .sweep import sweep
+
     n, seed = int(n), int(seed)
     if n < 0:
         raise ValueError(f"run_campaign: n must be >= 0, got {n}")
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
     start = _time.perf_counter()
+    count = 0
+
+    def on_record(record: dict[str, Any]) -> None:
+        nonlocal count
+        if progress is not None:
+            progress(count, record)
+        count += 1
+
+    done = sweep(
+        campaign_tasks(n, seed, against_nmpc),
+        campaign_task,
+        out=records,
+        resume=resume,
+        workers=workers,
+        scheduler=scheduler,
+        client=client,
+        on_record=on_record,
+        progress=show_progress,
+        description="campaign",
+        quiet=quiet,
+    )
+    report = summarize(done, seed)
+    report["wall_s"] = _time.perf_counter() - start
+    report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
+    return report
+
+
+def summarize(records: list[dict[str, Any]], seed: int) -> dict[str, Any]:
+    """The campaign report of a list of run records (any order; counted in index order).
+
+    See :func:`run_campaign` for the fields; ``wall_s`` here is the sum of the runs' own times.
+    """
+    records = sorted(records, key=lambda r: int(r.get("index", -1)))
     errors: Counter[str] = Counter()
     by_system: dict[str, dict[str, Any]] = {}
     violations, ok, relaxed = [], 0, 0
     relaxed_worst: dict[str, Any] | None = None
     failures, unexpected = [], []
-    for i in range(n):
-        record = run_one(seed, i)
+    for record in records:
         entry = by_system.setdefault(
-            record["system"], {"runs": 0, "ok": 0, "violations": 0, "errors": Counter()}
+            str(record.get("system")), {"runs": 0, "ok": 0, "violations": 0, "errors": Counter()}
         )
         entry["runs"] += 1
         if record["status"] == "ok":
@@ -494,10 +650,12 @@ def run_campaign(
         else:
             errors[record["error"]] += 1
             entry["errors"][record["error"]] += 1
-            brief = {k: record[k] for k in ("index", "system", "error", "stage", "time", "message")}
+            brief = {
+                k: record.get(k) for k in ("index", "system", "error", "stage", "time", "message")
+            }
             if len(failures) < 50:
                 failures.append(brief)
-            if not record["flatctl"]:
+            if not record.get("flatctl", False):
                 unexpected.append(brief)
         if "relaxed_exceedance" in record:
             relaxed += 1
@@ -507,14 +665,12 @@ def run_campaign(
                     "system": record["system"],
                     "value": record["relaxed_exceedance"],
                 }
-        if progress is not None:
-            progress(i, record)
-    return {
-        "runs": n,
+    report: dict[str, Any] = {
+        "runs": len(records),
         "violations": len(violations),
         "errors": dict(sorted(errors.items())),
-        "seed": seed,
-        "wall_s": _time.perf_counter() - start,
+        "seed": int(seed),
+        "wall_s": float(sum(float(r.get("wall_s") or 0.0) for r in records)),
         "ok": ok,
         "relaxed_exceedances": relaxed,
         "relaxed_worst": relaxed_worst,
@@ -525,6 +681,49 @@ def run_campaign(
         "unexpected": unexpected[:50],
         "violation_details": violations[:50],
         "failures": failures,
+    }
+    if any("class" in r for r in records):
+        report.update(_against_nmpc_summary(records))
+    return report
+
+
+def _against_nmpc_summary(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts of IC-TVO failures by class, per plug-in and error class; RMSE ratios."""
+    from .feasibility import FEASIBLE_TOL, ratio_stats
+
+    kinds = ("feasible", "infeasible", "unclassified")
+    totals: Counter[str] = Counter()
+    table: dict[str, dict[str, dict[str, int]]] = {}
+    ratios: list[float] = []
+    certified = 0
+    for r in records:
+        kind = r.get("class")
+        if kind is not None:
+            totals[kind] += 1
+            row = table.setdefault(str(r["system"]), {}).setdefault(
+                r["error"], dict.fromkeys(kinds, 0)
+            )
+            row[kind] += 1
+            certified += bool(r.get("certificate"))
+        nmpc = r.get("nmpc") or {}
+        if r["status"] == "ok" and nmpc.get("status") == "ok":
+            ic, nm = r.get("rmse"), nmpc.get("rmse")
+            if ic is not None and nm is not None and np.isfinite(ic) and nm > 0:
+                ratios.append(float(ic) / float(nm))
+    median, p90 = ratio_stats(ratios)
+    return {
+        "failures_feasible": totals["feasible"],
+        "failures_infeasible": totals["infeasible"],
+        "failures_unclassified": totals["unclassified"],
+        "rmse_ratio_median": median,
+        "rmse_ratio_p90": p90,
+        "against_nmpc": {
+            "tolerance": FEASIBLE_TOL,
+            "nmpc_runs": sum(1 for r in records if r.get("nmpc") is not None),
+            "certified_infeasible": certified,
+            "both_complete": len(ratios),
+            "by_system": {k: dict(sorted(v.items())) for k, v in sorted(table.items())},
+        },
     }
 
 
@@ -558,7 +757,43 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(
             f"errors that are not FlatctlError (library bugs): {len(report['unexpected'])}"
         )
+    if "failures_feasible" in report:
+        lines += _format_against_nmpc(report)
     lines.append(f"silent violations: {report['violations']}")
     for v in report.get("violation_details", [])[:10]:
         lines.append(f"  run {v['index']} ({v['system']}): {'; '.join(v['problems'])}")
     return "\n".join(lines)
+
+
+def _format_against_nmpc(report: dict[str, Any]) -> list[str]:
+    """The ``--against-nmpc`` part of the text report."""
+    info = report["against_nmpc"]
+    fails = sum(report["errors"].values())
+    lines = [
+        f"IC-TVO failures against the NMPC ({info['nmpc_runs']} NMPC runs; feasible: the NMPC "
+        f"keeps every constraint within {info['tolerance']:g}):",
+        f"  {'system':<20}{'error':<24}{'feasible':>10}{'infeasible':>12}{'unclassified':>14}",
+    ]
+    for name, rows in info["by_system"].items():
+        for error, counts in rows.items():
+            lines.append(
+                f"  {name:<20}{error:<24}{counts['feasible']:>10}{counts['infeasible']:>12}"
+                f"{counts['unclassified']:>14}"
+            )
+    lines.append(
+        f"  {'total':<44}{report['failures_feasible']:>10}{report['failures_infeasible']:>12}"
+        f"{report['failures_unclassified']:>14}"
+    )
+    runs = max(report["runs"], 1)
+    lines.append(
+        f"  failures on feasible problems: {report['failures_feasible']} of {fails} failures, "
+        f"{100 * report['failures_feasible'] / runs:.1f} % of all runs; "
+        f"{info['certified_infeasible']} proven infeasible by a certificate"
+    )
+    median, p90 = report["rmse_ratio_median"], report["rmse_ratio_p90"]
+    if median is not None:
+        lines.append(
+            f"  RMSE ratio IC-TVO / NMPC on {info['both_complete']} runs both complete: median "
+            f"{median:.3f}, 90th percentile {p90:.3f}"
+        )
+    return lines

@@ -38,10 +38,15 @@ def _json_default(value: Any) -> Any:
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Run the campaign; print the table; exit 1 when a silent violation was found."""
     from .campaign import format_report, run_campaign
+    from .errors import ConfigurationError
+    from .sweep import parse_workers
 
     if args.n < 0:
         print("flatctl campaign: --n must be >= 0", file=sys.stderr)
         return 2
+    if args.resume and not args.records:
+        raise ConfigurationError("flatctl campaign: --resume needs --records FILE")
+    workers = parse_workers(args.workers)
     progress = None
     if args.verbose:
 
@@ -49,21 +54,29 @@ def cmd_campaign(args: argparse.Namespace) -> int:
             what = record.get("error") or (
                 "; ".join(record["problems"]) if record["status"] == "violation" else "ok"
             )
+            if record.get("class"):
+                what += f" [{record['class']}]"
             print(
-                f"run {i:>6} {record['system']:<18} {record['wall_s'] * 1e3:7.0f} ms  {what}",
+                f"run {record['index']:>6} {record['system']:<18} "
+                f"{record['wall_s'] * 1e3:7.0f} ms  {what}",
                 flush=True,
             )
 
-    elif sys.stderr.isatty():
-
-        def progress(i: int, record: dict[str, Any]) -> None:
-            if (i + 1) % 10 == 0 or i + 1 == args.n:
-                print(f"\rcampaign: {i + 1}/{args.n}", end="", file=sys.stderr, flush=True)
-                if i + 1 == args.n:
-                    print(file=sys.stderr)
-
-    report = run_campaign(args.n, args.seed, progress=progress)
+    report = run_campaign(
+        args.n,
+        args.seed,
+        progress=progress,
+        workers=workers,
+        scheduler=args.scheduler,
+        records=args.records,
+        resume=args.resume,
+        against_nmpc=args.nmpc_on if args.against_nmpc else None,
+        show_progress=None if not args.verbose else False,
+        quiet=False,
+    )
     print(format_report(report))
+    if args.records:
+        print(f"records         {args.records}")
     if args.json:
         _write_json_atomic(Path(args.json), report)
         print(f"report          {args.json}")
@@ -79,11 +92,51 @@ def add_commands(subparsers: Any) -> None:
             "Run N hypothesis-style generated scenarios (random plug-in, constraints containing "
             "the start, smooth reference, gains and barrier schedules, input limits) and check "
             "every error-free run for constraint values >= 0 or a singular state: a silent "
-            "violation. Exit status 1 if there is any."
+            "violation. Exit status 1 if there is any. The runs are Dask tasks: a local "
+            "cluster of one worker process per core by default, in this process with "
+            "--workers 1, or a running scheduler with --scheduler; each record is appended to "
+            "--records as its run finishes, and --resume continues an interrupted campaign."
         ),
     )
     p.add_argument("--n", type=int, default=100, help="number of runs (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the generator (default 0)")
     p.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE")
+    p.add_argument(
+        "--records",
+        metavar="FILE",
+        help="append one JSON line per run to FILE as runs finish (JSON lines)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the runs already in --records and run only the missing ones",
+    )
+    p.add_argument(
+        "--workers",
+        metavar="N",
+        help="worker processes of a local Dask cluster (default: one per core; 1: no cluster)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on an existing Dask scheduler, e.g. tcp://host:8786 (instead of a local one)",
+    )
+    p.add_argument(
+        "--against-nmpc",
+        action="store_true",
+        help=(
+            "also run the NMPC baseline (bundled [nmpc] settings) and classify each IC-TVO "
+            "failure as feasible (the NMPC keeps every constraint within 1e-3) or infeasible"
+        ),
+    )
+    p.add_argument(
+        "--nmpc-on",
+        choices=("all", "failures"),
+        default="all",
+        help=(
+            "with --against-nmpc: run the NMPC on every run (default; gives the RMSE ratio on "
+            "runs both complete, ~0.5-1.5 s each) or only where IC-TVO raised"
+        ),
+    )
     p.add_argument("--verbose", action="store_true", help="one line per run")
     p.set_defaults(func=cmd_campaign)

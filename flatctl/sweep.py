@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import socket
 import sys
 import time
@@ -61,6 +62,7 @@ __all__ = [
     "default_key",
     "error_record",
     "iter_records",
+    "message_of",
     "normalized",
     "parse_workers",
     "sweep",
@@ -94,14 +96,26 @@ def default_key(task: Any) -> str:
     return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
+_ADDRESS = re.compile(r"\s*\(0x[0-9a-fA-F]+\)|\bat 0x[0-9a-fA-F]+")
+
+
+def message_of(exc: BaseException, limit: int = 300) -> str:
+    """The first line of an exception's message, without memory addresses, at most ``limit``.
+
+    Addresses (``Function f (0x55d0...)``, ``<... at 0x7f...>``) differ between processes; a
+    record must not, so they are removed.
+    """
+    text = _ADDRESS.sub("", str(exc)).strip()
+    return text.splitlines()[0][:limit] if text else ""
+
+
 def error_record(exc: BaseException) -> Record:
     """The record of a run that raised: ``status``, ``error`` (class), ``flatctl``, ``message``."""
-    text = str(exc).strip()
     return {
         "status": "error",
         "error": type(exc).__name__,
         "flatctl": isinstance(exc, FlatctlError),
-        "message": text.splitlines()[0][:300] if text else "",
+        "message": message_of(exc),
     }
 
 

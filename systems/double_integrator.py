@@ -178,5 +178,70 @@ class DoubleIntegrator(FlatSystem):
             inputs.append(box)
         return CampaignDraw(system, np.r_[p0, v0], ref, inputs, desc)
 
+    def infeasibility_certificate(
+        self,
+        x0: Any,
+        t_final: float,
+        output_constraints: Any,
+        input_constraints: Any,
+        dt: float = 1e-3,
+    ) -> str | None:
+        """Prove, when it is cheap, that no admissible input keeps a half-space: full braking.
+
+        For a half-space ``g = n . p + b(t) <= 0`` (a constraint with a ``normal`` and an
+        ``offset``) and input boxes ``lower(t) <= u <= upper(t)`` (constraints with ``lower`` and
+        ``upper``), every admissible run has ``n . u(t) >= a(t) = sum_i min(n_i lower_i,
+        n_i upper_i)``, hence
+
+        ``g(t) >= g_min(t) = n . (p0 + v0 t) + b(t) + int_0^t int_0^s a(r) dr ds``.
+
+        If ``g_min(t) >= 0`` at some ``t <= t_final`` the wall is reached whatever the input: the
+        problem is infeasible (for a strict barrier method and for any other controller).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (2 m,)
+            Start ``(p, v)`` (m, m/s).
+        t_final : float
+            Run length (s).
+        output_constraints, input_constraints : sequence of Constraint
+            The problem's constraints; others than half-spaces and boxes are ignored (a
+            certificate from a subset of the constraints holds for all of them).
+        dt : float
+            Grid of the double integral (s).
+
+        Returns
+        -------
+        str or None
+            The reason (which half-space, when, by how much), or ``None`` when not proven.
+        """
+        boxes = [c for c in input_constraints if hasattr(c, "lower") and hasattr(c, "upper")]
+        walls = [c for c in output_constraints if hasattr(c, "normal") and hasattr(c, "offset")]
+        if not boxes or not walls:
+            return None
+        m = self.dims
+        x0 = np.asarray(x0, float).reshape(-1)
+        p0, v0 = x0[:m], x0[m:]
+        t = np.linspace(0.0, t_final, int(round(t_final / dt)) + 1)
+        lower = np.max([[c.lower.numeric(ti) for ti in t] for c in boxes], axis=0)  # (N, m)
+        upper = np.min([[c.upper.numeric(ti) for ti in t] for c in boxes], axis=0)
+        for j, wall in enumerate(walls):
+            n = np.asarray(wall.normal, float).reshape(-1)
+            a = np.sum(np.minimum(n * lower, n * upper), axis=1)
+            velocity = np.concatenate([[0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * np.diff(t))])
+            drift = np.concatenate(
+                [[0.0], np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t))]
+            )
+            offset = np.array([wall.offset.numeric(ti)[0] for ti in t])
+            g_min = n @ p0 + (n @ v0) * t + offset + drift
+            hit = np.flatnonzero(g_min >= 1e-9)
+            if hit.size:
+                k = int(hit[0])
+                return (
+                    f"output constraint {j} ({wall!r}) is reached at t = {t[k]:.3f} s under full "
+                    f"braking (g >= {g_min[k]:.3g} whatever the input)"
+                )
+        return None
+
     def __repr__(self) -> str:
         return f"DoubleIntegrator(dims={self.dims})"
