@@ -327,8 +327,7 @@ class SpeedLimit(_SelectsEntries):
             )
         if state.numel() <= i_s:
             raise ConfigurationError(
-                f"SpeedLimit: speed_index {i_s} is out of range of a state of size "
-                f"{state.numel()}"
+                f"SpeedLimit: speed_index {i_s} is out of range of a state of size {state.numel()}"
             )
         a, s = u[i_a], state[i_s]
         rows = []

@@ -61,6 +61,7 @@ __all__ = [
     "check_result",
     "format_report",
     "generate_scenario",
+    "measure_sweep",
     "run_campaign",
     "run_one",
     "summarize",
@@ -498,7 +499,7 @@ def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str,
         # worked (it raised while building the cascade).
         try:
             scenario = generate_scenario(seed, index)
-        except Exception:  # noqa: BLE001 - no problem objects, nothing to compare
+        except Exception:  # no problem objects, nothing to compare
             scenario = None
     if scenario is not None and (failed or against_nmpc == "all"):
         nmpc, _ = run_nmpc(scenario)
@@ -797,3 +798,96 @@ def _format_against_nmpc(report: dict[str, Any]) -> list[str]:
             f"{median:.3f}, 90th percentile {p90:.3f}"
         )
     return lines
+
+
+def measure_sweep(
+    n: int = 400, seed: int = 0, workers: int = 2, records: str | Path | None = None
+) -> dict[str, Any]:
+    """Time a campaign on 1 worker and on a local cluster of ``workers``: the sweep bench case.
+
+    Parameters
+    ----------
+    n, seed : int
+        The campaign (the same runs on both).
+    workers : int
+        Worker processes of the local cluster (one thread each).
+    records : str or Path, optional
+        Folder for the two campaigns' JSON-lines files (kept; default a temporary folder), so the
+        timings include writing every record.
+
+    Returns
+    -------
+    dict
+        ``serial_s`` (1 worker, in process), ``cluster_start_s``, ``parallel_s`` (the campaign on
+        the started cluster), ``speedup`` (serial over parallel, cluster start excluded) and
+        ``speedup_with_start``, ``run_ms`` (mean of the runs' own ``wall_s``, serial),
+        ``overhead_ms_in_process`` and ``overhead_ms_cluster`` (per task, from
+        :func:`flatctl.sweep.measure_overhead` with and without the cluster, records written),
+        ``same_records`` (the two campaigns' records agree but for wall times), ``load_before``
+        and ``load_after`` (the machine's 1-minute load average), ``cores``.
+    """
+    import logging
+    import os
+    import tempfile
+
+    from distributed import Client, LocalCluster
+
+    from .sweep import available_workers, iter_records, measure_overhead
+
+    def strip(record: dict[str, Any]) -> dict[str, Any]:
+        return {
+            k: ({kk: vv for kk, vv in v.items() if kk != "wall_s"} if isinstance(v, dict) else v)
+            for k, v in record.items()
+            if k != "wall_s"
+        }
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(records or tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        serial_path, parallel_path = folder / "serial.jsonl", folder / "parallel.jsonl"
+        for path in (serial_path, parallel_path):
+            path.unlink(missing_ok=True)
+        load_before = os.getloadavg()[0]
+        start = _time.perf_counter()
+        run_campaign(n, seed, workers=1, records=serial_path)
+        serial_s = _time.perf_counter() - start
+        overhead_local = measure_overhead(1000, out=folder / "noop_local.jsonl")
+        (folder / "noop_local.jsonl").unlink(missing_ok=True)
+        start = _time.perf_counter()
+        with (
+            LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+            ) as cluster,
+            Client(cluster, set_as_default=False) as client,
+        ):
+            client.wait_for_workers(workers)
+            cluster_start_s = _time.perf_counter() - start
+            start = _time.perf_counter()
+            run_campaign(n, seed, client=client, records=parallel_path)
+            parallel_s = _time.perf_counter() - start
+            overhead_cluster = measure_overhead(1000, client=client, out=folder / "noop.jsonl")
+            (folder / "noop.jsonl").unlink(missing_ok=True)
+        serial = sorted(iter_records(serial_path), key=lambda r: r["index"])
+        parallel = sorted(iter_records(parallel_path), key=lambda r: r["index"])
+        run_ms = 1e3 * float(np.mean([r["wall_s"] for r in serial])) if serial else float("nan")
+        return {
+            "runs": int(n),
+            "seed": int(seed),
+            "workers": int(workers),
+            "cores": available_workers(),
+            "serial_s": serial_s,
+            "cluster_start_s": cluster_start_s,
+            "parallel_s": parallel_s,
+            "speedup": serial_s / parallel_s,
+            "speedup_with_start": serial_s / (parallel_s + cluster_start_s),
+            "run_ms": run_ms,
+            "overhead_ms_in_process": overhead_local["ms_per_task"],
+            "overhead_ms_cluster": overhead_cluster["ms_per_task"],
+            "same_records": [strip(r) for r in serial] == [strip(r) for r in parallel],
+            "load_before": load_before,
+            "load_after": os.getloadavg()[0],
+        }

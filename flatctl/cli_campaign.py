@@ -47,6 +47,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.resume and not args.records:
         raise ConfigurationError("flatctl campaign: --resume needs --records FILE")
     workers = parse_workers(args.workers)
+    if args.measure:
+        return _measure(args, workers or 2)
     progress = None
     if args.verbose:
 
@@ -81,6 +83,32 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         _write_json_atomic(Path(args.json), report)
         print(f"report          {args.json}")
     return 0 if report["violations"] == 0 else 1
+
+
+def _measure(args: argparse.Namespace, workers: int) -> int:
+    """``--measure``: the campaign on 1 worker and on ``workers``; speed-up and overhead."""
+    from .campaign import measure_sweep
+
+    m = measure_sweep(args.n, args.seed, workers)
+    print(
+        f"campaign of {m['runs']} runs (seed {m['seed']}) on a {m['cores']}-core machine, "
+        f"load {m['load_before']:.1f} before, {m['load_after']:.1f} after"
+    )
+    print(f"1 worker (in process)      {m['serial_s']:8.1f} s")
+    print(
+        f"{m['workers']} workers (local cluster)  {m['parallel_s']:8.1f} s   speed-up "
+        f"{m['speedup']:.2f}x ({m['speedup_with_start']:.2f}x with the cluster start, "
+        f"{m['cluster_start_s']:.1f} s)"
+    )
+    print(
+        f"per run: {m['run_ms']:.0f} ms of work; executor overhead {m['overhead_ms_cluster']:.2f} "
+        f"ms on the cluster, {m['overhead_ms_in_process']:.2f} ms in process (record written)"
+    )
+    print(f"same records on 1 and {m['workers']} workers: {m['same_records']}")
+    if args.json:
+        _write_json_atomic(Path(args.json), m)
+        print(f"report          {args.json}")
+    return 0 if m["same_records"] else 1
 
 
 def add_commands(subparsers: Any) -> None:
@@ -136,6 +164,14 @@ def add_commands(subparsers: Any) -> None:
         help=(
             "with --against-nmpc: run the NMPC on every run (default; gives the RMSE ratio on "
             "runs both complete, ~0.5-1.5 s each) or only where IC-TVO raised"
+        ),
+    )
+    p.add_argument(
+        "--measure",
+        action="store_true",
+        help=(
+            "time the campaign on 1 worker and on --workers N (default 2): wall times, "
+            "speed-up and the executor's per-task overhead"
         ),
     )
     p.add_argument("--verbose", action="store_true", help="one line per run")

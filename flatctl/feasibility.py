@@ -64,8 +64,8 @@ def nmpc_settings(system_name: str) -> dict[str, Any]:
     Returns
     -------
     dict
-        :class:`~flatctl.baselines.NMPC` keywords (``horizon``, ``dt``, ``solver``, ``weight``, ...);
-        empty when no bundled scenario uses the plug-in (the NMPC's own defaults then apply).
+        :class:`~flatctl.baselines.NMPC` keywords (``horizon``, ``dt``, ``solver``, ``weight``,
+        ...); empty when no bundled scenario uses the plug-in (the NMPC's own defaults then apply).
     """
     return dict(_bundled_nmpc().get(system_name, {}))
 

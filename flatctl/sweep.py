@@ -40,7 +40,9 @@ with ``def square(task): return {"status": "ok", "y": task["x"] ** 2}`` in an im
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import itertools
 import json
 import os
 import re
@@ -62,7 +64,9 @@ __all__ = [
     "default_key",
     "error_record",
     "iter_records",
+    "measure_overhead",
     "message_of",
+    "noop",
     "normalized",
     "parse_workers",
     "sweep",
@@ -131,6 +135,11 @@ def _execute(run: Callable[[Any], Record], task: Any, key: str) -> Record:
     except Exception as exc:  # a record, never a lost task
         record = error_record(exc)
     return {"key": key, **{k: v for k, v in record.items() if k != "key"}}
+
+
+def _execute_batch(run: Callable[[Any], Record], items: list[tuple[str, Any]]) -> list[Record]:
+    """A worker's batch of tasks: the record of each, in order."""
+    return [_execute(run, task, k) for k, task in items]
 
 
 def _json_default(value: Any) -> Any:
@@ -338,7 +347,7 @@ def _worker_count(client: Any) -> int:
     try:
         info = client.scheduler_info()
         return max(sum(w.get("nthreads", 1) for w in info["workers"].values()), 1)
-    except Exception:  # noqa: BLE001 - a count for the window size only
+    except Exception:  # a count for the window size only
         return 1
 
 
@@ -359,6 +368,7 @@ def sweep(
     description: str = "sweep",
     timeout: float = 5.0,
     window: int | None = None,
+    batch: int = 1,
     quiet: bool = False,
 ) -> list[Record]:
     """Run ``run(task)`` for every task, on Dask, streaming each record to ``out`` as it finishes.
@@ -399,8 +409,12 @@ def sweep(
     timeout : float
         Seconds to reach a ``scheduler`` before failing.
     window : int, optional
-        Tasks submitted ahead of the finished ones (default 8 per worker, at least 32): a sweep of
-        10^6 tasks never holds 10^6 futures.
+        Dask tasks submitted ahead of the finished ones (default 8 per worker, at least 32): a
+        sweep of 10^6 tasks never holds 10^6 futures.
+    batch : int
+        Runs per Dask task (default 1). On a large cluster, batches of 10 to 100 short runs cut
+        the scheduler's work by as much; the records of a batch are written when it finishes, and
+        a batch whose worker dies is run again whole (each record is still written once).
     quiet : bool
         Do not print the local cluster's dashboard address.
 
@@ -424,6 +438,8 @@ def sweep(
         raise ConfigurationError(f"sweep: two tasks have the key {dup}")
     if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
         raise ConfigurationError(f"sweep: workers must be >= 1, got {workers!r}")
+    if isinstance(batch, bool) or int(batch) < 1:
+        raise ConfigurationError(f"sweep: batch must be >= 1, got {batch!r}")
     with ExitStack() as stack:
         records: dict[str, Record] = {}
         file: RecordFile | None = None
@@ -467,8 +483,15 @@ def sweep(
                     )
                     stack.enter_context(cluster)
                     stack.enter_context(client)
-                _run_distributed(client, run, pending, finish, retries, window)
+                _run_distributed(client, run, pending, finish, retries, window, int(batch))
     return [records[k] for k in keys]
+
+
+def _import(module: str) -> None:
+    """Import ``module`` (on a worker)."""
+    import importlib
+
+    importlib.import_module(module)
 
 
 def _run_distributed(
@@ -478,33 +501,43 @@ def _run_distributed(
     finish: Callable[[Record], None],
     retries: int,
     window: int | None,
+    batch: int = 1,
 ) -> None:
     """Submit ``pending`` through ``client`` a window at a time; ``finish`` each as it completes."""
     from distributed import as_completed
 
     size = window or max(32, 8 * _worker_count(client))
-    queue: Iterator[tuple[str, Any]] = iter(pending)
+    # Import run's module on every worker now, not inside the first task of each (an
+    # optimisation: the tasks import it anyway).
+    with contextlib.suppress(Exception):
+        client.run(_import, run.__module__)
+    batches: Iterator[list[tuple[str, Any]]] = (
+        pending[i : i + batch] for i in range(0, len(pending), batch)
+    )
     stamp = f"{time.time_ns():x}"
-    owner: dict[str, str] = {}
+    owner: dict[str, list[tuple[str, Any]]] = {}
+    counter = itertools.count()
 
-    def submit(item: tuple[str, Any]) -> Any:
-        k, task = item
-        dask_key = f"flatctl-sweep-{stamp}-{len(owner)}"
-        owner[dask_key] = k
-        return client.submit(_execute, run, task, k, key=dask_key, retries=retries, pure=False)
+    def submit(items: list[tuple[str, Any]]) -> Any:
+        dask_key = f"flatctl-sweep-{stamp}-{next(counter)}"
+        owner[dask_key] = items
+        return client.submit(_execute_batch, run, items, key=dask_key, retries=retries, pure=False)
 
-    first = [submit(item) for _, item in zip(range(size), queue, strict=False)]
+    first = [submit(items) for _, items in zip(range(size), batches, strict=False)]
     futures = as_completed(first, loop=client.loop)
     for future in futures:
         try:
-            record = future.result()
-        except Exception as exc:  # the task could not finish (its workers kept dying): a record
-            record = {"key": owner[future.key], **error_record(exc), "executor": True}
+            records = future.result()
+        except Exception as exc:  # the batch could not finish (its workers kept dying)
+            lost = error_record(exc)
+            records = [{"key": k, **lost, "executor": True} for k, _ in owner[future.key]]
         future.release()
-        finish(record)
-        item = next(queue, None)
-        if item is not None:
-            futures.add(submit(item))
+        del owner[future.key]
+        for record in records:
+            finish(record)
+        items = next(batches, None)
+        if items is not None:
+            futures.add(submit(items))
 
 
 def parse_workers(value: str | int | None) -> int | None:
@@ -526,3 +559,49 @@ def iter_records(path: str | Path) -> Iterator[Record]:
     for line in data[: data.rfind(b"\n") + 1].splitlines():
         if line.strip():
             yield json.loads(line)
+
+
+def noop(task: Any) -> Record:
+    """A task that does nothing: what :func:`measure_overhead` times (the executor alone)."""
+    return {"status": "ok"}
+
+
+def measure_overhead(
+    n: int = 2000, *, client: Any = None, out: str | Path | None = None
+) -> dict[str, float]:
+    """The executor's own cost per task: ``n`` no-op tasks, timed end to end.
+
+    Parameters
+    ----------
+    n : int
+        Number of no-op tasks.
+    client : distributed.Client, optional
+        Time the tasks on this cluster; default in this process (``workers=1``).
+    out : str or Path, optional
+        Also write the records (one ``fsync`` each), to include the file's cost.
+
+    Returns
+    -------
+    dict
+        ``tasks``, ``workers`` (threads of the cluster, 1 in process), ``wall_s`` and
+        ``ms_per_task`` (wall time times workers over tasks: the worker time a task costs beyond
+        its own run, scheduling, pickling, transfer and writing included).
+    """
+    workers = 1 if client is None else _worker_count(client)
+    start = time.perf_counter()
+    sweep(
+        [{"noop": i} for i in range(int(n))],
+        noop,
+        out=out,
+        workers=1 if client is None else None,
+        client=client,
+        progress=False,
+        key=lambda task: str(task["noop"]),
+    )
+    wall = time.perf_counter() - start
+    return {
+        "tasks": int(n),
+        "workers": workers,
+        "wall_s": wall,
+        "ms_per_task": 1e3 * wall * workers / max(int(n), 1),
+    }

@@ -222,7 +222,7 @@ class DoubleIntegrator(FlatSystem):
         m = self.dims
         x0 = np.asarray(x0, float).reshape(-1)
         p0, v0 = x0[:m], x0[m:]
-        t = np.linspace(0.0, t_final, int(round(t_final / dt)) + 1)
+        t = np.linspace(0.0, t_final, round(t_final / dt) + 1)
         lower = np.max([[c.lower.numeric(ti) for ti in t] for c in boxes], axis=0)  # (N, m)
         upper = np.min([[c.upper.numeric(ti) for ti in t] for c in boxes], axis=0)
         for j, wall in enumerate(walls):

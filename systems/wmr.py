@@ -157,10 +157,8 @@ class WheeledMobileRobot(FlatSystem):
         """``("speed s",)``: the name of :meth:`regular`'s entry in error messages."""
         return ("speed s",)
 
-    def speed_limit(
-        self, s_min: Any = None, s_max: Any = None, gain: float = 1.0
-    ) -> Any:
-        """Speed limits ``s_min(t) <= s <= s_max(t)`` as a CBF input constraint, bound to this robot.
+    def speed_limit(self, s_min: Any = None, s_max: Any = None, gain: float = 1.0) -> Any:
+        """Speed limits ``s_min(t) <= s <= s_max(t)`` as a CBF input constraint of this robot.
 
         Parameters
         ----------

@@ -38,7 +38,7 @@ def test_cli_campaign_small_sample_has_no_silent_violation(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "reports" / "campaign.json"
-    code = main(["campaign", "--n", "12", "--seed", "0", "--json", str(out)])
+    code = main(["campaign", "--n", "12", "--seed", "0", "--workers", "1", "--json", str(out)])
     printed = capsys.readouterr().out
     report = json.loads(out.read_text())
     _assert_schema(report, 12)
@@ -77,8 +77,8 @@ def test_cli_exit_status_reports_silent_violations(
         "violation_details": [{"index": 0, "system": "wmr", "problems": ["made up"]}],
         "failures": [],
     }
-    monkeypatch.setattr(campaign, "run_campaign", lambda n, seed, progress=None: fake)
-    assert main(["campaign", "--n", "1"]) == 1
+    monkeypatch.setattr(campaign, "run_campaign", lambda n, seed, **options: fake)
+    assert main(["campaign", "--n", "1", "--workers", "1"]) == 1
     assert "silent violations: 1" in capsys.readouterr().out
 
 
@@ -293,13 +293,151 @@ def test_checker_demands_honest_reporting_of_relaxed_constraints(
     assert check_result(relaxed, honest)[0] == []
 
 
+# ----------------------------------------------------------------------------- plug-in hooks
+
+
+def test_each_plugin_draws_its_own_part_and_binds_its_state_limits(
+    drawn: list[campaign.CampaignScenario],
+) -> None:
+    """The core knows no plug-in: the systems' ``campaign_draw`` hooks give the start, reference
+    and input limits; a state limit is bound to its plant's labels (no fallback index)."""
+    from flatctl.draws import CampaignDraw
+
+    for name in campaign.campaign_systems():
+        part = fc.registry.plugin_class("flatctl.systems", name).campaign_draw(
+            np.random.default_rng([0, 1]), 2.0
+        )
+        assert isinstance(part, CampaignDraw)
+        assert part.x0.shape == (part.system.n_states,)
+    limits = [c for sc in drawn for c in sc.input_constraints if getattr(c, "uses_state", False)]
+    assert limits, "no speed or thrust limit drawn"
+    assert all(c.bound for c in limits)
+    for sc in drawn:  # the state-limit checks come from the constraints themselves
+        assert len(sc.state_limits) == sum(
+            c.state_limits(np.zeros(sc.system.n_states), 0.0) is not None
+            for c in sc.input_constraints
+        )
+
+
+def test_a_system_without_a_hook_is_not_drawn(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = campaign.plugin_class
+
+    class Plain:  # a registered system that offers no campaign_draw
+        pass
+
+    def fake(group: str, name: str) -> Any:
+        return Plain if name == "wmr" else real(group, name)
+
+    monkeypatch.setattr(campaign, "plugin_class", fake)
+    assert campaign.campaign_systems() == ["double_integrator", "planar_quadrotor"]
+
+
+def test_state_limits_select_by_label() -> None:
+    from flatctl.constraints import SpeedLimit, ThrustLimit
+
+    robot, quad = fc.load_system("wmr"), fc.load_system("planar_quadrotor")
+    limit = robot.speed_limit(s_max=1.2, gain=5.0)
+    assert (limit.speed_index, limit.accel_index) == (3, 0)
+    assert float(limit([0.5, 0.0], 0.0, [0.0, 0.0, 0.0, 1.0])) == pytest.approx(-0.5)
+    thrust = quad.thrust_limit(1.0, 20.0, 4.0)
+    assert (thrust.thrust_index, thrust.thrust_rate_index, thrust.input_index) == (6, 7, 0)
+    # Another robot's labels: a point mass whose speed is v0, driven by a0.
+    point = DoubleIntegrator(dims=1)
+    on_point = SpeedLimit(s_max=2.0, gain=1.0, state="v0", input="a0").bind(point)
+    assert (on_point.speed_index, on_point.accel_index) == (1, 0)
+    with pytest.raises(fc.ConfigurationError, match=r"no state labelled 's' \(its states: p0, v0"):
+        SpeedLimit(s_max=1.0).bind(point)
+    with pytest.raises(fc.ConfigurationError, match="must be different states"):
+        ThrustLimit(1.0, 2.0, 1.0, state="T", rate="T")
+    with pytest.warns(fc.FlatctlWarning, match="not bound to a system"):
+        SpeedLimit(s_max=1.0)([0.0, 0.0], 0.0, [0.0, 0.0, 0.0, 1.0])
+
+
+# ----------------------------------------------------------------------------- against the NMPC
+
+
+def _wall_scenario(speed: float, wall: float, a_max: float) -> campaign.CampaignScenario:
+    """A point mass on a line at 0 m moving at ``speed`` towards a wall ``p <= wall`` with
+    ``|a| <= a_max``; its reference runs through the wall."""
+    system = DoubleIntegrator(dims=1)
+    ref = fc.SplineReference([0.0, 0.5, 1.0, 1.5], [[0.0], [0.5 * speed], [speed], [1.5 * speed]])
+    halfspace = HalfSpace([1.0], -wall)
+    box = Box([-a_max], [a_max])
+    cascade = fc.Cascade(
+        system,
+        [
+            fc.OutputTVO(fc.Tracking(ref), [halfspace], poles=[-3.0, -3.0]),
+            fc.InputTVO([box], gain=30.0),
+        ],
+    )
+    return campaign.CampaignScenario(
+        index=0,
+        system_name="double_integrator",
+        system=system,
+        cascade=cascade,
+        x0=np.array([0.0, speed]),
+        t_final=1.0,
+        simulation={"method": "cvodes"},
+        output_constraints=[halfspace],
+        input_constraints=[box],
+        output_relaxed=False,
+        input_relaxed=False,
+    )
+
+
+FAILED = {"status": "error", "error": "ConstraintViolation"}
+
+
+def test_an_infeasible_wall_is_classified_infeasible() -> None:
+    """At 2 m/s, 0.3 m from the wall, with 1 m/s^2 of braking: the stopping distance is 2 m."""
+    from flatctl.feasibility import certificate, classify, run_nmpc
+
+    sc = _wall_scenario(speed=2.0, wall=0.3, a_max=1.0)
+    proof = certificate(sc)
+    assert proof is not None and "full braking" in proof and "t = 0.1" in proof
+    nmpc, _ = run_nmpc(sc)
+    assert nmpc["status"] != "ok" or nmpc["max_violation"] > 1e-3  # the NMPC loses it too
+    assert classify(FAILED, nmpc, proof) == "infeasible"
+    assert classify(FAILED, nmpc, None) in ("infeasible", "unclassified")
+
+
+def test_a_feasible_wall_is_classified_feasible() -> None:
+    """At 0.5 m/s, 1 m from the wall, with 4 m/s^2 of braking: 3 cm suffice."""
+    from flatctl.feasibility import certificate, classify, run_nmpc
+
+    sc = _wall_scenario(speed=0.5, wall=1.0, a_max=4.0)
+    assert certificate(sc) is None
+    nmpc, result = run_nmpc(sc)
+    assert nmpc["status"] == "ok" and nmpc["max_violation"] <= 1e-3, nmpc
+    assert result.times[-1] == pytest.approx(1.0)
+    assert classify(FAILED, nmpc, None) == "feasible"
+    assert classify({"status": "ok"}, nmpc, None) is None  # only failures are classified
+    assert classify(FAILED, {"status": "error", "error": "IntegrationError"}, None) == (
+        "unclassified"
+    )
+
+
+def test_campaign_against_nmpc_report_fields(tmp_path: Path) -> None:
+    out = tmp_path / "against.json"
+    args = ["campaign", "--n", "3", "--seed", "0", "--workers", "1", "--against-nmpc"]
+    code = main([*args, "--nmpc-on", "failures", "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert code == 0
+    _assert_schema(report, 3)
+    for key in ("failures_feasible", "failures_infeasible", "rmse_ratio_median", "rmse_ratio_p90"):
+        assert key in report
+    assert report["failures_feasible"] + report["failures_infeasible"] + report[
+        "failures_unclassified"
+    ] == sum(report["errors"].values())
+
+
 # ----------------------------------------------------------------------------- the big one
 
 
 @pytest.mark.slow
 def test_campaign_of_ten_thousand_runs_has_no_silent_violation(tmp_path: Path) -> None:
     out = tmp_path / "campaign_10000.json"
-    code = main(["campaign", "--n", "10000", "--seed", "0", "--json", str(out)])
+    code = main(["campaign", "--n", "10000", "--seed", "0", "--json", str(out)])  # every core
     report = json.loads(out.read_text())
     _assert_schema(report, 10000)
     assert report["violations"] == 0, report["violation_details"][:5]

@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import sweep_tasks
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
-import sweep_tasks
 from flatctl.campaign import campaign_task, campaign_tasks, run_campaign
 from flatctl.cli import main
 from flatctl.errors import ConfigurationError
@@ -87,11 +87,12 @@ def test_an_interrupted_campaign_resumed_gives_the_full_record_set(tmp_path: Pat
     # An interrupted run: 3 complete lines, then a line cut short by the crash.
     lines = full.read_text().splitlines(keepends=True)
     part.write_text("".join(lines[:3]) + lines[3][: len(lines[3]) // 2])
-    code = main([*args, "--records", str(part), "--resume", "--json", str(tmp_path / "report.json")])
+    report = tmp_path / "report.json"
+    code = main([*args, "--records", str(part), "--resume", "--json", str(report)])
     assert code == 0
     assert part.read_text().endswith("\n")
     assert _without_timing(list(iter_records(part))) == _without_timing(list(iter_records(full)))
-    assert json.loads((tmp_path / "report.json").read_text())["runs"] == 6
+    assert json.loads(report.read_text())["runs"] == 6
 
 
 def test_an_interrupted_sweep_keeps_what_it_finished(tmp_path: Path) -> None:
