@@ -65,13 +65,16 @@ def test_two_worker_campaign_equals_the_serial_one(cluster: str, tmp_path: Path)
     assert [r["index"] for r in serial] == list(range(6))  # returned in task order
 
 
+@pytest.mark.parametrize("batch", [1, 2])
 def test_a_worker_killed_mid_task_is_retried_and_its_run_appears_once(
-    cluster: str, tmp_path: Path
+    cluster: str, tmp_path: Path, batch: int
 ) -> None:
     marker = tmp_path / "killed"
     tasks = [{"x": i, "victim": 2, "marker": str(marker)} for i in range(6)]
     out = tmp_path / "records.jsonl"
-    records = sweep(tasks, sweep_tasks.dies_once, scheduler=cluster, out=out, retries=3)
+    records = sweep(
+        tasks, sweep_tasks.dies_once, scheduler=cluster, out=out, retries=3, batch=batch
+    )
     assert marker.exists()  # the first attempt of task 2 did kill its worker
     lines = list(iter_records(out))
     assert len(lines) == 6
@@ -183,3 +186,10 @@ def test_resume_after_a_crash_at_any_byte_gives_the_uninterrupted_file(
     resumed = sweep(tasks, sweep_tasks.square, workers=1, out=crashed, resume=True)
     assert resumed == expected
     assert sorted(crashed.read_bytes().splitlines()) == sorted(data.splitlines())
+
+
+def test_a_local_cluster_prints_its_dashboard(capsys: pytest.CaptureFixture[str]) -> None:
+    records = sweep([{"x": i} for i in range(4)], sweep_tasks.square, workers=2, batch=3)
+    assert [r["y"] for r in records] == [0, 1, 4, 9]
+    err = capsys.readouterr().err
+    assert "local cluster of 2 worker processes, dashboard http://" in err
