@@ -343,6 +343,13 @@ class SpeedLimit(_SelectsEntries):
         """The speed limits themselves, ``[s - s_max(t); s_min(t) - s]`` (those given), in m/s.
 
         The CBF keeps them only if they hold at the start.
+
+        Parameters
+        ----------
+        x : CasADi column or array_like, shape (n,)
+            The plant state.
+        t : float or CasADi scalar
+            Time (s).
         """
         s = Constraint.column(x)[self.speed_index]
         rows = []
@@ -365,6 +372,15 @@ class SpeedLimit(_SelectsEntries):
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``s_min(t) < s_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of grid times.
+        t0 : float
+            Start of the checked interval (s).
 
         Raises
         ------
@@ -591,6 +607,13 @@ class ThrustLimit(_SelectsEntries):
         ``[T - T_max; T_min - T; -(hdot+ + lam h+); -(hdot- + lam h-)]`` with ``h+ = T_max - T``,
         ``h- = T - T_min``: the second-order CBF keeps ``h >= 0`` only if ``psi = hdot + lam h``
         starts non-negative too (the thrust must not start towards a limit too fast).
+
+        Parameters
+        ----------
+        x : CasADi column or array_like, shape (n,)
+            The plant state.
+        t : float or CasADi scalar
+            Time (s).
         """
         state = Constraint.column(x)
         thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
@@ -615,6 +638,15 @@ class ThrustLimit(_SelectsEntries):
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``0 < T_min(t) < T_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of grid times.
+        t0 : float
+            Start of the checked interval (s).
 
         Raises
         ------
