@@ -435,7 +435,9 @@ def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario 
         scenario = generate_scenario(seed, index)
         record["system"] = scenario.system_name
         stage = "simulate"
-        result = simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+        result = simulate(
+            scenario.cascade, scenario.x0, scenario.t_final, check=False, **scenario.simulation
+        )
     except Exception as exc:  # counted by class; non-flatctl classes are library bugs
         record.update(
             status="error",

@@ -326,6 +326,8 @@ def _run(
     from .simulate import simulate
 
     start = time.perf_counter()
+    if not hasattr(controller, "simulate"):  # a cascade: a sweep reports outcomes, not warnings
+        sim = {**sim, "check": False}
     try:
         result = simulate(controller, scenario.x0, t_final, **sim)
         if warm_up:
