@@ -5,7 +5,8 @@
 - :func:`inputs_figure`: each input against time, applied and nominal, with its bounds (the
   paper's Fig. 3). The y-range fits the bounds and the applied input, so a spike of the nominal
   input does not squash the bounds band; where the nominal input leaves the range, its peak is
-  marked at the edge with its value.
+  marked at the edge with its value. Each applied input's legend entry gives its largest rate
+  ``max |du/dt|`` (between samples) and, when the input layer keeps a rate limit, the limit.
 - :func:`trajectory_figure`: the path in the plane with the reference and the moving output
   constraint (the paper's Fig. 2), only for plug-ins whose flat output is a planar position.
 
@@ -245,10 +246,32 @@ def _mark_clipped(ax: Any, times: np.ndarray, values: np.ndarray, span: tuple, c
     return clipped
 
 
+def _rate_note(r: Any, j: int, unit: str) -> str:
+    """``max |du/dt|`` of input ``j`` between samples, and the input layer's rate limit if any."""
+    times, u = np.asarray(r.times, float), np.asarray(r.u, float)[:, j]
+    if times.size < 2:
+        return ""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rates = np.abs(np.diff(u) / np.diff(times))
+    rates = rates[np.isfinite(rates)]
+    if not rates.size:
+        return ""
+    per_s = f" ({unit})/s" if unit else "/s"
+    note = f"max |du/dt| {rates.max():.3g}{per_s}"
+    signals = getattr(r, "signals", None) or {}
+    keys = [k for k in signals if k.endswith(".rate_limit")]
+    if keys:
+        limit = np.asarray(signals[keys[-1]], float)
+        if limit.ndim == 2 and limit.shape[1] > j:
+            note += f", limit {np.nanmin(limit[:, j]):.3g}"
+    return f" ({note})"
+
+
 def inputs_figure(results: Mapping[str, Any], title: str | None = None) -> Any:
     """Nominal input ``ur``, applied input ``ub``, baseline inputs and the bounds, against time
     (Fig. 3); units from the plug-in. The y-range fits the bounds and the applied inputs; a
-    nominal input beyond it is clipped and its peak marked (triangle and value)."""
+    nominal input beyond it is clipped and its peak marked (triangle and value). The legend gives
+    each applied input's largest rate between samples (and the input layer's rate limit)."""
     first = next(iter(results.values()))
     m = first.u.shape[1]
     names, units = _names(first, "input", m)
@@ -265,7 +288,8 @@ def inputs_figure(results: Mapping[str, Any], title: str | None = None) -> Any:
                 )
                 if span is not None:
                     clipped |= _mark_clipped(ax, r.times, nominal, span, color)
-            ax.plot(r.times, r.u[:, j], color=color, lw=1.6, label=f"{name} applied")
+            note = _rate_note(r, j, units[j])
+            ax.plot(r.times, r.u[:, j], color=color, lw=1.6, label=f"{name} applied{note}")
             for bound in (r.input_lower, r.input_upper):
                 if _has(bound, j):
                     ax.plot(r.times, bound[:, j], color="tab:red", lw=1.0, ls="--")

@@ -80,6 +80,7 @@ _SECTIONS = {
         "reach",
         "initial",
         "output_weight",
+        "rate_limit",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
     "family": set(FAMILY_KEYS),  # read by flatctl.family
@@ -431,6 +432,13 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             0.0,
             lambda v: None if v >= 0 else "must be >= 0",
         )
+        rate_limit = in_data.get("rate_limit")  # input units per second: number, list, "f(t)"
+        if rate_limit is not None:
+            try:
+                rate_limit = parse_time_parameter(rate_limit)
+                InputTVO(rate_limit=rate_limit).validate_rate_limit(system, t_final)
+            except (FlatctlError, TypeError, ValueError) as exc:
+                raise reader.fail("input_layer", "rate_limit", str(exc)) from exc
         layers.append(
             InputTVO(
                 in_cons,
@@ -438,6 +446,7 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 gain=gain,
                 initial=initial,
                 output_weight=output_weight,
+                rate_limit=rate_limit,
             )
         )
     try:

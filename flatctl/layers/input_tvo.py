@@ -13,6 +13,7 @@ from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
 from ..regularity import RegularityGuard
+from ..timevarying import TimeVarying, as_time_function
 from .base import BuildContext, Layer
 
 __all__ = ["InputTVO"]
@@ -58,6 +59,11 @@ class InputTVO(Layer):
         margin is refused (:class:`~flatctl.errors.InfeasibleStartError`).
     regular_gain : float
         CBF gain of the regularity guard (1/s, default 5).
+    rate_limit : None, float, array_like of shape (m,) or callable of t
+        ``r(t) > 0`` (input units per second, per channel; a number applies to every channel):
+        keep ``|d ub_j/dt| < r_j(t)`` by the smooth limiter
+        ``ubdot_j = w_j / (1 + (w_j / r_j)^4)^(1/4)`` of the M9 rate ``w`` (default None: no
+        limit, the plain M9 flow, bit for bit). See *Rate limit* below for what it guarantees.
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -74,7 +80,21 @@ class InputTVO(Layer):
     Notes
     -----
     Ports: inputs ``x`` (plant state), ``u`` (requested input ``ur``); output ``u`` (applied
-    ``ub``). Monitors: ``sigma``, ``c`` and the input constraint values.
+    ``ub``). Monitors: ``sigma``, ``c``, the input constraint values, ``requested`` and, with a
+    ``rate_limit``, ``rate_limit`` (``r(t)``, shape (m,)).
+
+    **Rate limit.** With ``rate_limit`` the state follows ``ubdot = w / (1 + (w / r)^4)^(1/4)``
+    (per channel), ``w`` the M9 rate: smooth, increasing in ``w``, of the sign of ``w``. What it
+    guarantees: ``|ubdot_j| < r_j(t)`` at every instant (strictly, by construction), so the
+    applied input is Lipschitz in time with constant ``r``; where ``|w_j| < r_j / 2`` the flow is
+    M9 within 0.8 % (relative error about ``(w_j / r_j)^4 / 4``). Each channel moves in the
+    direction M9 asks, never faster, so against a fixed box the limited flow approaches a bound
+    no faster than M9 does. What it does not
+    guarantee: while a channel is limited ``sigma`` no longer decays as ``exp(-b t)`` (the M9
+    invariant holds only where the limit is inactive), ``ub`` lags the barrier optimum, and a
+    limit that moves towards ``ub`` faster than ``r`` (a time-varying box, or a state-dependent
+    limit such as a speed CBF) can reach it: the run then raises
+    :class:`~flatctl.errors.ConstraintViolation` naming the limit, never a silent violation.
     """
 
     output_ports = ("u",)
@@ -92,6 +112,7 @@ class InputTVO(Layer):
         output_weight: float = 0.0,
         regular_margin: Any = "auto",
         regular_gain: float = 5.0,
+        rate_limit: Any = None,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -124,6 +145,54 @@ class InputTVO(Layer):
             )
         self.regular_margin = regular_margin
         self.regular_gain = float(regular_gain)
+        self.rate_limit = rate_limit
+
+    def rate_limit_of(self, system: Any) -> TimeVarying | None:
+        """``r(t)`` as a :class:`~flatctl.timevarying.TimeVarying` of 1 or ``m`` entries, or None.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its input size ``m``).
+
+        Raises
+        ------
+        ConfigurationError
+            A constant limit that is not positive, or a limit of the wrong size.
+        """
+        if self.rate_limit is None:
+            return None
+        limit = as_time_function(self.rate_limit, f"{self.name}: rate_limit")
+        if limit.size not in (1, system.n_inputs):
+            raise ConfigurationError(
+                f"{self.name}: rate_limit has {limit.size} entries, the input of "
+                f"{type(system).__name__} has {system.n_inputs} (or give one number)"
+            )
+        if limit.is_constant and not np.all(limit.numeric(0.0) > 0):
+            raise ConfigurationError(
+                f"{self.name}: rate_limit must be positive (input units per second), got "
+                f"{limit.numeric(0.0).tolist()}"
+            )
+        return limit
+
+    def validate_rate_limit(self, system: Any, t_final: float, t0: float = 0.0) -> None:
+        """Check ``r(t) > 0`` and finite over ``[t0, t_final]`` (a run does it before it starts).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its input size).
+        t_final, t0 : float
+            The interval (s).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the first time and value where it is not.
+        """
+        limit = self.rate_limit_of(system)
+        if limit is not None:
+            _PositiveRate(limit, self.name).validate(t_final, t0)
 
     def guards(self, system: Any) -> tuple[Constraint, ...]:
         """The constraints the layer adds on its own: the regularity guard (default on where the
@@ -195,6 +264,7 @@ class InputTVO(Layer):
         """
         m, n = system.n_inputs, system.n_states
         self.weight(system)
+        self.rate_limit_of(system)
         for c in self.constraints:
             c.check_dimension(m, f"the input of {type(system).__name__}")
             if self.check_convexity:
@@ -321,6 +391,13 @@ class InputTVO(Layer):
         ur_dot = ctx.ddt(ur, f"the requested input of {self.name}")
         rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + self.gain * sigma)
         rate = ca.substitute(rate, ur_sym, ur)
+        limit = self.rate_limit_of(ctx.system)
+        if limit is not None:
+            # Smooth, monotone, strictly within |ubdot| < r: w / (1 + (w / r)^4)^(1/4).
+            r = limit(t) * ca.DM.ones(m, 1) if limit.size == 1 else limit(t)
+            rate = rate / (1 + (rate / r) ** 4) ** 0.25
+            ctx.validators.append(_PositiveRate(limit, self.name))
+            ctx.monitor(self.name, "rate_limit", r)
         ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur))
         ctx.set_rate(ub, rate)
 
@@ -477,3 +554,33 @@ class InputTVO(Layer):
             f"barrier={self.barrier!r}, gain={self.gain:g}"
             + (f", output_weight={self.output_weight:g})" if self.output_weight else ")")
         )
+
+
+class _PositiveRate:
+    """Checks a time-varying rate limit ``r(t) > 0`` over a run's interval before it runs."""
+
+    def __init__(self, limit: TimeVarying, owner: str) -> None:
+        self.limit, self.owner = limit, owner
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+        """Raise :class:`~flatctl.errors.ConfigurationError` at the first time ``r(t) <= 0``.
+
+        Parameters
+        ----------
+        t_final, t0 : float
+            The run's interval (s).
+        samples : int
+            Equally spaced times checked, both ends included.
+        """
+        tsym = ca.SX.sym("t")
+        f = ca.Function("rate_limit", [tsym], [self.limit(tsym)]).map(samples)
+        times = np.linspace(t0, t_final, samples)
+        values = np.asarray(f(times), float)
+        bad = ~(np.isfinite(values) & (values > 0))
+        if bad.any():
+            j = int(np.argmax(bad.any(axis=0)))
+            i = int(np.argmax(bad[:, j]))
+            raise ConfigurationError(
+                f"{self.owner}: rate_limit must stay positive and finite, got "
+                f"{values[i, j]:.6g} at t = {times[j]:.4g} s"
+            )

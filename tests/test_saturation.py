@@ -1,0 +1,232 @@
+"""The cascade under saturation: the input layer's rate limit and the anti-windup defaults.
+
+The rate limit (``InputTVO(rate_limit=r)``) must keep ``|du/dt| < r`` on a run where the plain
+layer exceeds it, leave a layer without it bit-for-bit unchanged, keep strict feasibility against
+a fixed box for any request (however far outside the box), and refuse a limit that is not
+positive, naming the time.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import casadi as ca
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import flatctl as fc
+from flatctl.constraints import Box
+from flatctl.errors import ConfigurationError, ConstraintViolation, ScenarioError
+from flatctl.layers import BuildContext, Layer
+from flatctl.plotting import inputs_figure
+from flatctl.systems import DoubleIntegrator
+
+
+class Arm(fc.FlatSystem):
+    """Two uncoupled joints driven by torques through inertias (rad, N m)."""
+
+    states = ("q1", "q2", "q1d", "q2d")
+    inputs = ("tau1", "tau2")
+    outputs = ("q1", "q2")
+    output_units = ("rad", "rad")
+    input_units = ("N m", "N m")
+    order = 2
+    inertia = (0.5, 0.2)
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        return ca.vertcat(x[2], x[3], u[0] / self.inertia[0], u[1] / self.inertia[1])
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        return ca.vertcat(x[0], x[1], x[2], x[3]), ca.vertcat(
+            u[0] / self.inertia[0], u[1] / self.inertia[1]
+        )
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        return z, ca.vertcat(self.inertia[0] * v[0], self.inertia[1] * v[1])
+
+
+def arm_cascade(rate_limit: Any = None) -> fc.Cascade:
+    """Joint limits the reference leaves, torque limits that bind: the torque moves fast."""
+    ref = fc.SplineReference(
+        [0.0, 0.5, 1.0, 1.5], [(0.0, 0.0), (0.6, -0.4), (1.0, -0.6), (1.1, -0.5)]
+    )
+    joints = Box(lower=[-1.0, -0.55], upper=[0.9, 1.0])  # rad
+    torque = Box(lower=[-2.0, -1.0], upper=[2.0, 1.0])  # N m
+    return fc.Cascade(
+        Arm(),
+        [
+            fc.OutputTVO(
+                fc.Tracking(ref), [joints], barrier=fc.LogBarrier(5.0, 1.0), poles=[-5, -5]
+            ),
+            fc.InputTVO(
+                [torque], barrier=fc.LogBarrier(20.0, 0.5), gain=40.0, rate_limit=rate_limit
+            ),
+        ],
+    )
+
+
+def max_rate(result: fc.Result) -> np.ndarray:
+    """``max |du/dt|`` per input between samples, shape (m,)."""
+    return np.max(np.abs(np.diff(result.u, axis=0)) / np.diff(result.times)[:, None], axis=0)
+
+
+@pytest.fixture(scope="module")
+def arm_runs() -> dict[str, fc.Result]:
+    return {
+        "plain": fc.simulate(arm_cascade(), np.zeros(4), 1.0),
+        "limited": fc.simulate(arm_cascade(10.0), np.zeros(4), 1.0),
+    }
+
+
+# ----------------------------------------------------------------------------- rate limit
+
+
+def test_the_rate_limit_holds_where_the_plain_layer_exceeds_it(
+    arm_runs: dict[str, fc.Result],
+) -> None:
+    plain, limited = arm_runs["plain"], arm_runs["limited"]
+    assert max_rate(plain)[0] > 15.0  # the plain layer moves the shoulder torque faster
+    assert np.all(max_rate(limited) <= 10.0)
+    assert limited.max_violation() < 0  # every constraint kept strictly
+    np.testing.assert_allclose(limited.signals["input_tvo.rate_limit"], 10.0)
+    # The rate-limited run tracks about as well (here even slightly better).
+    assert limited.rmse() < 1.05 * plain.rmse()
+
+
+def test_without_a_rate_limit_the_layer_is_bit_for_bit_the_plain_one() -> None:
+    cascade = arm_cascade()
+    first = fc.simulate(cascade, np.zeros(4), 0.3)
+    cascade.layers[1].rate_limit = 10.0
+    limited = fc.simulate(cascade, np.zeros(4), 0.3)
+    cascade.layers[1].rate_limit = None
+    again = fc.simulate(cascade, np.zeros(4), 0.3)
+    assert not np.array_equal(first.u, limited.u)
+    for name in ("states", "u", "u_nominal", "y"):
+        assert np.array_equal(getattr(first, name), getattr(again, name)), name
+    assert "input_tvo.rate_limit" not in again.signals
+
+
+def test_a_time_varying_per_channel_limit() -> None:
+    limit = lambda t: ca.vertcat(8.0 + 4.0 * t, 3.0)  # noqa: E731 (N m / s)
+    result = fc.simulate(arm_cascade(limit), np.zeros(4), 1.0)
+    r = np.asarray(result.signals["input_tvo.rate_limit"])
+    rates = np.abs(np.diff(result.u, axis=0)) / np.diff(result.times)[:, None]
+    assert np.all(rates <= np.maximum(r[1:], r[:-1]))
+    assert result.max_violation() < 0
+
+
+class Request(Layer):
+    """Requests ``ur(t) = amp sin(freq t)``: far outside the box when ``amp`` is large."""
+
+    input_ports = ()
+    output_ports = ("u",)
+
+    def __init__(self, amp: float, freq: float) -> None:
+        super().__init__("request")
+        self.amp, self.freq = amp, freq
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        return {"u": self.amp * ca.sin(self.freq * ctx.t)}
+
+
+@given(
+    amp=st.floats(0.1, 50.0),
+    freq=st.floats(0.5, 30.0),
+    width=st.floats(0.05, 2.0),
+    r=st.floats(0.05, 20.0),
+    c0=st.floats(1.0, 100.0),
+    gain=st.floats(1.0, 100.0),
+)
+def test_a_fixed_box_is_kept_strictly_for_any_request_and_rate_limit(
+    amp: float, freq: float, width: float, r: float, c0: float, gain: float
+) -> None:
+    layer = fc.InputTVO(
+        [Box([-width], [width])], barrier=fc.LogBarrier(c0, 0.5), gain=gain, rate_limit=r
+    )
+    cascade = fc.Cascade(DoubleIntegrator(1), [Request(amp, freq), layer])
+    result = fc.simulate(cascade, np.zeros(2), 0.5, method="cvodes", max_num_steps=20000)
+    u = np.asarray(result.u)[:, 0]
+    assert np.all(np.abs(u) < width)
+    assert np.all(max_rate(result) <= r * (1 + 1e-5))  # integration error
+
+
+def test_a_limit_that_lags_a_moving_bound_raises_a_named_violation() -> None:
+    # The upper bound falls at 4 N m/s, the torque may fall at 1 N m/s: the bound catches it.
+    torque = Box(lower=[-3.0], upper=[lambda t: 2.0 - 4.0 * t])
+    layer = fc.InputTVO([torque], gain=30.0, rate_limit=1.0)
+    cascade = fc.Cascade(DoubleIntegrator(1), [Request(1.5, 0.0), layer])
+    with pytest.raises(ConstraintViolation, match=r"input constraint Box\.upper\[0\]"):
+        fc.simulate(cascade, np.zeros(2), 1.0)
+
+
+def test_rate_limits_that_are_not_positive_are_refused() -> None:
+    system = DoubleIntegrator(2)
+    box = Box([-1.0, -1.0], [1.0, 1.0])
+    with pytest.raises(ConfigurationError, match="rate_limit must be positive"):
+        fc.Cascade(system, [Request(1.0, 1.0), fc.InputTVO([box], rate_limit=[1.0, 0.0])])
+    with pytest.raises(ConfigurationError, match="rate_limit has 3 entries"):
+        fc.Cascade(system, [Request(1.0, 1.0), fc.InputTVO([box], rate_limit=[1.0, 1.0, 1.0])])
+    cascade = fc.Cascade(
+        DoubleIntegrator(1),
+        [Request(1.0, 1.0), fc.InputTVO([Box([-1.0], [1.0])], rate_limit=lambda t: 1.0 - t)],
+    )
+    with pytest.raises(ConfigurationError, match=r"rate_limit must stay positive.*t = 1 s"):
+        fc.simulate(cascade, np.zeros(2), 2.0)
+
+
+SCENARIO = """
+name = "tiny"
+[system]
+name = "double_integrator"
+params = { dims = 1 }
+[initial]
+state = [0.0, 0.0]
+[simulation]
+t_final = 0.5
+[reference]
+times = [0.0, 0.5, 1.0]
+points = [[0.0], [0.5], [0.0]]
+degree = 3
+[output_layer]
+c0 = 2.0
+[input_layer]
+gain = 30.0
+rate_limit = 4.0
+[[input_layer.constraints]]
+type = "box"
+lower = [-1.0]
+upper = [1.0]
+"""
+
+
+def test_the_scenario_key_sets_the_rate_limit() -> None:
+    scenario = fc.parse_scenario(SCENARIO, "tiny.toml")
+    assert scenario.cascade.layers[1].rate_limit == 4.0
+    timed = fc.parse_scenario(SCENARIO.replace("= 4.0", '= "4.0 + t"'), "tiny.toml")
+    assert callable(timed.cascade.layers[1].rate_limit)
+    lines = SCENARIO.splitlines()
+    line = next(i for i, text in enumerate(lines, 1) if text.startswith("rate_limit"))
+    with pytest.raises(ScenarioError, match=rf"tiny.toml:{line}: field 'input_layer.rate_limit'"):
+        fc.parse_scenario(SCENARIO.replace("= 4.0", "= -4.0"), "tiny.toml")
+    with pytest.raises(ScenarioError, match=r"field 'input_layer.rate_limit'.*t = 0.4"):
+        fc.parse_scenario(SCENARIO.replace("= 4.0", '= "0.4 - t"'), "tiny.toml")
+
+
+def test_the_inputs_figure_gives_the_largest_rate_and_the_limit(
+    arm_runs: dict[str, fc.Result],
+) -> None:
+    fig = inputs_figure({"IC-TVO": arm_runs["limited"]})
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    applied = next(text for text in labels if "applied" in text)
+    peak = float(re.search(r"max \|du/dt\| ([0-9.]+)", applied).group(1))
+    assert peak == pytest.approx(max_rate(arm_runs["limited"])[0], rel=1e-2)
+    assert "(N m)/s" in applied and "limit 10" in applied
+    plt.close(fig)
+    fig = inputs_figure({"IC-TVO": arm_runs["plain"]})
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert not any("limit" in text for text in labels)
+    plt.close(fig)
