@@ -149,8 +149,9 @@ class CascadeBuilder:
                 src, dst
             ) else graph.edges[src, dst]["ports"].append((sport, dport))
         for name, layer in self.layers.items():
+            optional = getattr(layer, "optional_input_ports", ())
             for port in layer.input_ports:
-                if (name, port) not in wires:
+                if (name, port) not in wires and port not in optional:
                     raise AlgebraicLoopError(
                         f"input {name}.{port} is not connected; available signals: "
                         f"{self._available()}"
@@ -377,6 +378,8 @@ class Cascade(Layer):
                 )
                 if source is not None:
                     builder.connect(f"{source}.{port}", f"{layer.name}.{port}")
+                elif port in getattr(layer, "optional_input_ports", ()):
+                    continue  # a port the layer does without (InputTVO's "auto" output weight)
                 elif i == 0:
                     builder.connect(f"{EXTERNAL}.{port}", f"{layer.name}.{port}")
                 else:
@@ -451,7 +454,11 @@ class Cascade(Layer):
         layer_inputs: dict[str, dict[str, Any]] = {}
         produced: dict[str, Any] = {}
         for layer in self.layers:
-            ins = {port: signals[self.wires[(layer.name, port)]] for port in layer.input_ports}
+            ins = {
+                port: signals[self.wires[(layer.name, port)]]
+                for port in layer.input_ports
+                if (layer.name, port) in self.wires  # an unwired optional port is left out
+            }
             layer_inputs[layer.name] = ins
             outs = layer.outputs(ctx, ins)
             missing = set(layer.output_ports) - set(outs)

@@ -1,9 +1,12 @@
-"""The cascade under saturation: the input layer's rate limit and the anti-windup defaults.
+"""The cascade under saturation: the input layer's rate limit and the default output weight.
 
 The rate limit (``InputTVO(rate_limit=r)``) must keep ``|du/dt| < r`` on a run where the plain
 layer exceeds it, leave a layer without it bit-for-bit unchanged, keep strict feasibility against
 a fixed box for any request (however far outside the box), and refuse a limit that is not
-positive, naming the time.
+positive, naming the time. The default output weight (``output_weight="auto"``) must leave a
+layer without an output layer upstream the plain one, equal ``output_weight=1`` after one, and
+turn a run that used to end in ``IntegrationError`` with a runaway nominal input into a complete,
+strictly feasible one.
 """
 
 from __future__ import annotations
@@ -19,8 +22,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import flatctl as fc
+from flatctl.campaign import check_result, generate_scenario
 from flatctl.constraints import Box
-from flatctl.errors import ConfigurationError, ConstraintViolation, ScenarioError
+from flatctl.errors import (
+    ConfigurationError,
+    ConstraintViolation,
+    IntegrationError,
+    ScenarioError,
+)
 from flatctl.layers import BuildContext, Layer
 from flatctl.plotting import inputs_figure
 from flatctl.systems import DoubleIntegrator
@@ -72,6 +81,9 @@ def arm_cascade(rate_limit: Any = None) -> fc.Cascade:
 def max_rate(result: fc.Result) -> np.ndarray:
     """``max |du/dt|`` per input between samples, shape (m,)."""
     return np.max(np.abs(np.diff(result.u, axis=0)) / np.diff(result.times)[:, None], axis=0)
+
+
+pytestmark = pytest.mark.filterwarnings("ignore::flatctl.checks.ReferenceWarning")
 
 
 @pytest.fixture(scope="module")
@@ -230,3 +242,56 @@ def test_the_inputs_figure_gives_the_largest_rate_and_the_limit(
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert not any("limit" in text for text in labels)
     plt.close(fig)
+
+
+# ----------------------------------------------------------------------------- anti-windup
+
+
+def test_the_auto_output_weight_needs_no_output_layer() -> None:
+    # [request, InputTVO]: nothing provides barrier_curvature, so the layer is the plain one.
+    layer = fc.InputTVO([Box([-1.0], [1.0])])
+    assert layer.output_weight == "auto" and layer.beta(False) == 0.0
+    cascade = fc.Cascade(DoubleIntegrator(1), [Request(2.0, 3.0), layer])
+    assert ("input_tvo", "barrier_curvature") not in cascade.wires
+    assert "barrier_curvature" not in cascade.input_ports  # not a cascade input either
+    plain = fc.Cascade(
+        DoubleIntegrator(1), [Request(2.0, 3.0), fc.InputTVO([Box([-1.0], [1.0])], output_weight=0)]
+    )
+    a, b = fc.simulate(cascade, np.zeros(2), 0.3), fc.simulate(plain, np.zeros(2), 0.3)
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.states, b.states)
+    # A number > 0 still requires the port.
+    with pytest.raises(Exception, match="barrier_curvature"):
+        fc.Cascade(
+            DoubleIntegrator(1),
+            [Request(2.0, 3.0), fc.InputTVO([Box([-1.0], [1.0])], output_weight=1.0)],
+        )
+    with pytest.raises(ConfigurationError, match="output_weight must be 'auto' or a number"):
+        fc.InputTVO(output_weight="on")
+
+
+def test_after_an_output_layer_auto_is_the_output_weight_of_one(
+    arm_runs: dict[str, fc.Result],
+) -> None:
+    cascade = arm_cascade()
+    assert cascade.wires[("input_tvo", "barrier_curvature")] == ("output_tvo", "barrier_curvature")
+    cascade.layers[1].output_weight = 1.0
+    explicit = fc.simulate(cascade, np.zeros(4), 1.0)
+    assert np.array_equal(explicit.u, arm_runs["plain"].u)
+
+
+def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes() -> None:
+    """Campaign run (seed 0, index 79): a WMR whose turn rate binds. With the plain input layer
+    the nominal turn rate runs away (over 10^4 rad/s against a 2.1 rad/s box) until CVODES gives
+    up; with the default output weight the run completes strictly feasible."""
+    scenario = generate_scenario(0, 79)
+    layer = scenario.cascade.layers[-1]
+    assert layer.output_weight == "auto"
+    layer.output_weight = 0.0
+    with pytest.raises(IntegrationError) as info:
+        fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+    partial = info.value.partial
+    assert np.max(np.abs(partial.u_nominal[:, 1])) > 1e3 * np.max(np.abs(partial.input_upper[:, 1]))
+    layer.output_weight = "auto"
+    result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+    assert check_result(scenario, result)[0] == []
+    assert result.max_violation() < 0

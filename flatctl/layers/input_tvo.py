@@ -16,7 +16,11 @@ from ..regularity import RegularityGuard
 from ..timevarying import TimeVarying, as_time_function
 from .base import BuildContext, Layer
 
-__all__ = ["InputTVO"]
+__all__ = ["AUTO_OUTPUT_WEIGHT", "InputTVO"]
+
+#: ``beta`` of ``output_weight="auto"`` where an upstream output layer provides its barrier
+#: curvature (docs/saturation.md: the campaign measurements behind it).
+AUTO_OUTPUT_WEIGHT = 1.0
 
 
 class InputTVO(Layer):
@@ -40,8 +44,8 @@ class InputTVO(Layer):
         layer's poles (small-gain, MATH.md §3).
     cost : array_like, shape (m, m), optional
         Weight ``W`` of ``l0 = (ub - ur)^T W (ub - ur)``; default the identity.
-    output_weight : float
-        ``beta >= 0`` (default 0): also measure the deviation by its effect on the upstream output
+    output_weight : float or "auto"
+        ``beta >= 0``: also measure the deviation by its effect on the upstream output
         layer's barrier, ``l0 = e^T (W + beta J^T Bhat J) e`` with ``e = ub - ur``,
         ``J = dv/du`` (the flat input's Jacobian in the input, from the flatness map, at ``ur``)
         and ``Bhat`` the Hessian in ``y`` of that layer's barrier term
@@ -49,6 +53,10 @@ class InputTVO(Layer):
         stays strongly convex). Far from every output constraint ``Bhat ~ 0`` and the layer is
         the plain one; near one, an input limit that binds is made up where it keeps the plant off
         that constraint (a saturated turn rate heading into a wall: less acceleration into it).
+        ``"auto"`` (default): ``beta =`` :data:`AUTO_OUTPUT_WEIGHT` where the port
+        ``barrier_curvature`` is wired (a chain :class:`~flatctl.cascade.Cascade` wires it from
+        an :class:`OutputTVO` upstream), the plain layer (``beta = 0``) where nothing provides
+        it. A number > 0 requires the port.
     regular_margin : "auto", None or array_like, shape (r,)
         The regularity guard (:class:`~flatctl.regularity.RegularityGuard`): keep each of the
         plant's ``regular(x)`` quantities at least this far from the singular value 0 (their
@@ -109,7 +117,7 @@ class InputTVO(Layer):
         margin: float = 1e-3,
         name: str | None = None,
         check_convexity: bool = True,
-        output_weight: float = 0.0,
+        output_weight: float | str = "auto",
         regular_margin: Any = "auto",
         regular_gain: float = 5.0,
         rate_limit: Any = None,
@@ -129,11 +137,18 @@ class InputTVO(Layer):
                 f"InputTVO: initial must be 'optimal' or 'projected', got {initial!r}"
             )
         self.initial, self.margin = initial, float(margin)
-        output_weight = float(output_weight)
-        if not (output_weight >= 0 and np.isfinite(output_weight)):
-            raise ConfigurationError(
-                f"InputTVO: output_weight must be >= 0 and finite, got {output_weight}"
-            )
+        if isinstance(output_weight, str):
+            if output_weight != "auto":
+                raise ConfigurationError(
+                    f"InputTVO: output_weight must be 'auto' or a number >= 0, got "
+                    f"{output_weight!r}"
+                )
+        else:
+            output_weight = float(output_weight)
+            if not (output_weight >= 0 and np.isfinite(output_weight)):
+                raise ConfigurationError(
+                    f"InputTVO: output_weight must be >= 0 and finite, got {output_weight}"
+                )
         self.output_weight = output_weight
         self.cost = None if cost is None else np.asarray(cost, dtype=float)
         self.check_convexity = check_convexity
@@ -229,6 +244,24 @@ class InputTVO(Layer):
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
         """``x``, ``u`` and, with an ``output_weight``, ``barrier_curvature``."""
         return ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+
+    @property
+    def optional_input_ports(self) -> tuple[str, ...]:
+        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
+        return ("barrier_curvature",) if self.output_weight == "auto" else ()
+
+    def beta(self, has_curvature: bool) -> float:
+        """The output weight in effect: a number as given; ``"auto"``:
+        :data:`AUTO_OUTPUT_WEIGHT` with the barrier curvature wired, else 0.
+
+        Parameters
+        ----------
+        has_curvature : bool
+            Whether the ``barrier_curvature`` port is wired.
+        """
+        if self.output_weight == "auto":
+            return AUTO_OUTPUT_WEIGHT if has_curvature else 0.0
+        return float(self.output_weight)
 
     def weight(self, system: Any) -> np.ndarray:
         """The base weight ``W`` of ``l0``, shape (m, m) (the identity by default).
@@ -339,7 +372,8 @@ class InputTVO(Layer):
             port, wired to this layer's input port of the same name).
         """
         weight = ca.DM(self.weight(system))
-        if not self.output_weight:
+        beta = self.beta(curvature is not None)
+        if not beta:
             return weight
         if curvature is None:
             raise ConfigurationError(
@@ -350,7 +384,7 @@ class InputTVO(Layer):
         u_sym = ca.SX.sym("u", m)
         _, v = system.forward(x, u_sym)
         jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
-        return weight + self.output_weight * ca.mtimes([jac.T, curvature, jac])
+        return weight + beta * ca.mtimes([jac.T, curvature, jac])
 
     def declare(self, ctx: BuildContext) -> None:
         """The state ``ub``, one entry per plant input."""
@@ -410,17 +444,19 @@ class InputTVO(Layer):
         system = ctx.system
         built: dict[str, Any] = {}
 
+        wired = "barrier_curvature" in inputs
+
         def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
             if not built:  # on the first run: a build that is never run compiles nothing
-                built.update(self._functions(system))
+                built.update(self._functions(system, wired))
             return self._initial(system, built, values, t0)
 
         return initial
 
-    def _functions(self, system: Any) -> dict[str, Any]:
+    def _functions(self, system: Any, wired: bool) -> dict[str, Any]:
         m, n = system.n_inputs, system.n_states
         ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
-        curvature = ca.SX.sym("curvature", m, m) if self.output_weight else None
+        curvature = ca.SX.sym("curvature", m, m) if self.beta(wired) else None
         surrogate = self.surrogate(system, ub, ur, t, x, curvature)
         sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
         values = self.constraint_values(ub, t, x, system)
@@ -512,7 +548,8 @@ class InputTVO(Layer):
         -------
         numpy.ndarray, shape (m,)
         """
-        return self._initial(system, self._functions(system), inputs, t0)
+        functions = self._functions(system, "barrier_curvature" in inputs)
+        return self._initial(system, functions, inputs, t0)
 
     def _initial(
         self, system: Any, functions: dict[str, Any], inputs: dict[str, np.ndarray], t0: float
@@ -552,7 +589,7 @@ class InputTVO(Layer):
         return (
             f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
             f"barrier={self.barrier!r}, gain={self.gain:g}"
-            + (f", output_weight={self.output_weight:g})" if self.output_weight else ")")
+            + (f", output_weight={self.output_weight!r})" if self.output_weight else ")")
         )
 
 
