@@ -424,13 +424,17 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
         )
         initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
-        output_weight = reader.get(
-            in_data,
-            "input_layer",
-            "output_weight",
-            float,
-            0.0,
-            lambda v: None if v >= 0 else "must be >= 0",
+        output_weight = (  # "auto" (the layer's default) or a number >= 0
+            "auto"
+            if in_data.get("output_weight", "auto") == "auto"
+            else reader.get(
+                in_data,
+                "input_layer",
+                "output_weight",
+                float,
+                0.0,
+                lambda v: None if v >= 0 else "must be >= 0",
+            )
         )
         rate_limit = in_data.get("rate_limit")  # input units per second: number, list, "f(t)"
         if rate_limit is not None:

@@ -32,6 +32,7 @@ from flatctl.errors import (
 )
 from flatctl.layers import BuildContext, Layer
 from flatctl.plotting import inputs_figure
+from flatctl.scenario import parse_scenario
 from flatctl.systems import DoubleIntegrator
 
 
@@ -216,16 +217,16 @@ upper = [1.0]
 
 
 def test_the_scenario_key_sets_the_rate_limit() -> None:
-    scenario = fc.parse_scenario(SCENARIO, "tiny.toml")
+    scenario = parse_scenario(SCENARIO, "tiny.toml")
     assert scenario.cascade.layers[1].rate_limit == 4.0
-    timed = fc.parse_scenario(SCENARIO.replace("= 4.0", '= "4.0 + t"'), "tiny.toml")
+    timed = parse_scenario(SCENARIO.replace("= 4.0", '= "4.0 + t"'), "tiny.toml")
     assert callable(timed.cascade.layers[1].rate_limit)
     lines = SCENARIO.splitlines()
     line = next(i for i, text in enumerate(lines, 1) if text.startswith("rate_limit"))
     with pytest.raises(ScenarioError, match=rf"tiny.toml:{line}: field 'input_layer.rate_limit'"):
-        fc.parse_scenario(SCENARIO.replace("= 4.0", "= -4.0"), "tiny.toml")
+        parse_scenario(SCENARIO.replace("= 4.0", "= -4.0"), "tiny.toml")
     with pytest.raises(ScenarioError, match=r"field 'input_layer.rate_limit'.*t = 0.4"):
-        fc.parse_scenario(SCENARIO.replace("= 4.0", '= "0.4 - t"'), "tiny.toml")
+        parse_scenario(SCENARIO.replace("= 4.0", '= "0.4 - t"'), "tiny.toml")
 
 
 def test_the_inputs_figure_gives_the_largest_rate_and_the_limit(
