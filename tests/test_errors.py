@@ -838,7 +838,10 @@ def test_cvodes_failure_pressed_against_a_wall_names_the_constraint() -> None:
     # (f ~ -1e-9) and CVODES runs out of steps at t = 4.99 s. The message names that constraint.
     # (The input layer's output_weight, which the bundled scenario uses, prevents it: removed.)
     text = re.sub(
-        r"^output_weight = .*\n", "", fc.bundled_scenario("wmr_paper").read_text(), flags=re.M
+        r"^output_weight = .*\n",
+        "output_weight = 0.0\n",  # the plain layer (an absent key means "auto")
+        fc.bundled_scenario("wmr_paper").read_text(),
+        flags=re.M,
     )
     text = re.sub(
         r"\[output_layer\]\n(?:[a-z]+ = .*\n)+",

@@ -30,7 +30,7 @@ coefficients = [{A0}, {A1}]
 def _scenario() -> fc.Scenario:
     text = fc.bundled_scenario("wmr_paper").read_text()
     text = re.sub(r"\[output_layer\]\n(?:[a-z]+ = .*\n)+", OUTPUT_LAYER, text, count=1)
-    text = re.sub(r"^output_weight = .*\n", "", text, flags=re.M)  # the plain input layer
+    text = re.sub(r"^output_weight = .*\n", "output_weight = 0.0\n", text, flags=re.M)  # plain
     text = text.replace("s_max = 1.2\ngain = 20.0", "s_max = 1.2\ngain = 90.0")
     text = text.replace("jit = true", "jit = false")
     assert OUTPUT_LAYER in text and "gain = 90.0" in text
