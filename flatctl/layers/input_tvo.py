@@ -121,6 +121,7 @@ class InputTVO(Layer):
         regular_margin: Any = "auto",
         regular_gain: float = 5.0,
         rate_limit: Any = None,
+        deviation_scale: Any = None,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -161,6 +162,16 @@ class InputTVO(Layer):
         self.regular_margin = regular_margin
         self.regular_gain = float(regular_gain)
         self.rate_limit = rate_limit
+        if not (
+            deviation_scale is None
+            or deviation_scale == "box"
+            or (not isinstance(deviation_scale, str) and float(deviation_scale) > 0)
+        ):
+            raise ConfigurationError(
+                f"InputTVO: deviation_scale must be None, 'box' or a number > 0, got "
+                f"{deviation_scale!r}"
+            )
+        self.deviation_scale = deviation_scale
 
     def rate_limit_of(self, system: Any) -> TimeVarying | None:
         """``r(t)`` as a :class:`~flatctl.timevarying.TimeVarying` of 1 or ``m`` entries, or None.
@@ -354,7 +365,33 @@ class InputTVO(Layer):
         e = ub - ur
         weight = self.deviation_weight(system, ur, x, curvature)
         values = self.constraint_values(ub, t, x, system)
-        return ca.bilin(weight, e, e) + self.barrier(values, t)
+        q = ca.bilin(weight, e, e)
+        scale = self.deviation_scale_at(t)
+        if scale is not None:  # pseudo-Huber: q near e = 0, linear growth beyond the scale
+            q = 2 * scale**2 * (ca.sqrt(1 + q / scale**2) - 1)
+        return q + self.barrier(values, t)
+
+    def deviation_scale_at(self, t: Any) -> Any:
+        """``delta(t)`` of the pseudo-Huber deviation, or None for the quadratic one.
+
+        Parameters
+        ----------
+        t : casadi.SX
+            Time (s).
+        """
+        scale = self.deviation_scale
+        if scale is None:
+            return None
+        if isinstance(scale, str):  # "box": the narrowest width of the box limits
+            widths = [
+                ca.mmin(c.upper(t) - c.lower(t))
+                for c in self.constraints
+                if hasattr(c, "lower") and hasattr(c, "upper")
+            ]
+            if not widths:
+                return None
+            return widths[0] if len(widths) == 1 else ca.mmin(ca.vertcat(*widths))
+        return float(scale)
 
     def deviation_weight(self, system: Any, ur: Any, x: Any, curvature: Any = None) -> Any:
         """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
