@@ -32,14 +32,30 @@ class Reference(Configurable):
         raise NotImplementedError
 
     def numeric(self, times: np.ndarray) -> np.ndarray:
-        """Values at numeric times, shape ``(len(times), m)``."""
+        """Values at numeric times.
+
+        Parameters
+        ----------
+        times : array_like, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        ndarray, shape (N, m)
+        """
         t = ca.SX.sym("t")
         f = ca.Function("reference", [t], [self(t)])
         return np.asarray(f.map(len(times))(np.asarray(times, float).reshape(1, -1))).T
 
 
 class ConstantReference(Reference):
-    """A constant set point, shape ``(m,)``; infinitely smooth."""
+    """A constant set point; infinitely smooth.
+
+    Parameters
+    ----------
+    value : array_like, shape (m,)
+        The set point (units of the flat output).
+    """
 
     def __init__(self, value: Any) -> None:
         self.value = np.asarray(value, dtype=float).reshape(-1)

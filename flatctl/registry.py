@@ -146,6 +146,17 @@ def register_constraint(name: str, cls: type, *, replace: bool = False) -> type:
 def plugin_class(group: str, name: str) -> type:
     """The class registered under ``name`` in ``group`` (this process first, then entry points).
 
+    Parameters
+    ----------
+    group : str
+        ``SYSTEMS_GROUP`` or ``CONSTRAINTS_GROUP``.
+    name : str
+        The plug-in name.
+
+    Returns
+    -------
+    type
+
     Raises
     ------
     UnknownPluginError
@@ -163,6 +174,24 @@ def plugin_class(group: str, name: str) -> type:
 def load_system(name: str, **params: Any) -> Any:
     """Make the flat system registered as ``name`` with keyword ``params``.
 
+    Parameters
+    ----------
+    name : str
+        The plug-in name (an entry point of ``flatctl.systems`` or a :func:`register_system`).
+    **params
+        Keyword arguments of the system's constructor.
+
+    Returns
+    -------
+    FlatSystem
+
+    Raises
+    ------
+    UnknownPluginError
+        ``name`` is not registered (the known names are listed).
+    ConfigurationError
+        The constructor refuses ``params``.
+
     Examples
     --------
     >>> import flatctl as fc
@@ -176,7 +205,27 @@ def load_system(name: str, **params: Any) -> Any:
 
 
 def load_constraint(name: str, **params: Any) -> Any:
-    """Make the constraint registered as ``name`` with keyword ``params``."""
+    """Make the constraint registered as ``name`` with keyword ``params``.
+
+    Parameters
+    ----------
+    name : str
+        The plug-in name (an entry point of ``flatctl.constraints`` or a
+        :func:`register_constraint`).
+    **params
+        Keyword arguments of the constraint's constructor.
+
+    Returns
+    -------
+    Constraint
+
+    Raises
+    ------
+    UnknownPluginError
+        ``name`` is not registered (the known names are listed).
+    ConfigurationError
+        The constructor refuses ``params``.
+    """
     cls = plugin_class(CONSTRAINTS_GROUP, name)
     try:
         return cls(**params)

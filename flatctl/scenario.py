@@ -93,6 +93,7 @@ class Scenario:
     Attributes
     ----------
     name : str
+    description : str
     system : FlatSystem
     cascade : Cascade
     x0 : ndarray, shape (n,)
@@ -261,6 +262,13 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
 
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     """Build a :class:`Scenario` from TOML text (see :func:`build_scenario`).
+
+    Parameters
+    ----------
+    text : str
+        The scenario file's TOML text.
+    path : str
+        Where it came from, for messages.
 
     Raises
     ------
@@ -471,7 +479,24 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and build a scenario file (see :func:`parse_scenario`)."""
+    """Read and build a scenario file (see :func:`build_scenario`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigurationError
+        No file at ``path``.
+    ScenarioError
+        A malformed scenario (the file and line named).
+    """
     p = Path(path)
     if not p.is_file():
         raise ConfigurationError(f"no scenario file at {p}")
@@ -488,7 +513,22 @@ def bundled_scenarios() -> list[str]:
 
 
 def bundled_scenario(name: str) -> Path:
-    """Path of a bundled scenario (``"wmr_paper"``, ...)."""
+    """Path of a bundled scenario.
+
+    Parameters
+    ----------
+    name : str
+        The scenario's name (``"wmr_paper"``, ``"double_integrator"``, ``"planar_quadrotor"``).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ConfigurationError
+        No bundled scenario of that name (the known ones are listed).
+    """
     target = resources.files("flatctl.scenarios") / f"{name}.toml"
     if not target.is_file():
         raise ConfigurationError(f"no bundled scenario {name!r}; known: {bundled_scenarios()}")
