@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .errors import FlatctlError
+from .runner import run_scenario
 
-__all__ = ["main"]
+__all__ = ["main", "run_scenario"]  # run_scenario is flatctl.runner's, kept importable here
 
 
 def _progress(label: str) -> Any:
@@ -30,72 +27,6 @@ def _progress(label: str) -> Any:
             )
 
     return report
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    tmp.replace(path)
-
-
-def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[str, Any]:
-    """Run a scenario with IC-TVO; write figures and ``metrics.json`` into ``out``."""
-    from .plotting import plot_result
-    from .scenario import load_scenario
-    from .simulate import simulate
-
-    scenario = load_scenario(path)
-    build_start = time.perf_counter()
-    loop = scenario.cascade.closed_loop
-    build_s = time.perf_counter() - build_start
-    result = simulate(
-        scenario.cascade,
-        scenario.x0,
-        scenario.t_final,
-        progress=None if quiet else _progress(scenario.name),
-        **scenario.simulation,
-    )
-    first_run_s = time.perf_counter() - build_start - build_s
-    walls, totals = [], []
-    for _ in range(3):
-        start = time.perf_counter()
-        timed = simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
-        totals.append(time.perf_counter() - start)
-        walls.append(timed.meta["wall_s"])
-    out.mkdir(parents=True, exist_ok=True)
-    figs = plot_result(result, out / scenario.name, title=f"{scenario.name}: IC-TVO")
-    nominal_crosses = _nominal_crosses_bounds(result)
-    metrics = {
-        "scenario": scenario.name,
-        "system": type(scenario.system).__name__,
-        "rmse": result.rmse(),
-        "rmse_units": result.rmse_units(),
-        "max_violation": result.max_violation(),
-        "max_output_constraint": float(result.output_constraints.max())
-        if result.output_constraints.size
-        else None,
-        "max_input_constraint": float(result.input_constraints.max())
-        if result.input_constraints.size
-        else None,
-        "wall_s": float(np.median(walls)),
-        "total_s": float(np.median(totals)),
-        "build_s": build_s,
-        "first_run_s": first_run_s,
-        "closed_loop_states": loop.n_states,
-        "nominal_input_crosses_bounds": nominal_crosses,
-        "figures": [str(f.saved_path) for f in figs],
-        "result": str(result.save(out / f"{scenario.name}.npz")),
-    }
-    _write_json(out / f"{scenario.name}_metrics.json", metrics)
-    metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
-    return metrics
-
-
-def _nominal_crosses_bounds(result: Any) -> bool:
-    lo, hi, ur = result.input_lower, result.input_upper, result.u_nominal
-    with np.errstate(invalid="ignore"):
-        return bool(np.any(ur < lo) or np.any(ur > hi))
 
 
 def _print_metrics(m: dict[str, Any]) -> None:
@@ -121,13 +52,21 @@ def _print_metrics(m: dict[str, Any]) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     from .scenario import bundled_scenario
 
-    metrics = run_scenario(bundled_scenario("wmr_paper"), Path(args.out), quiet=args.quiet)
+    metrics = run_scenario(
+        bundled_scenario("wmr_paper"),
+        Path(args.out),
+        progress=None if args.quiet else _progress("wmr_paper"),
+    )
     _print_metrics(metrics)
     return 0 if metrics["max_violation"] < 0 else 1
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    metrics = run_scenario(args.scenario, Path(args.out), quiet=args.quiet)
+    metrics = run_scenario(
+        args.scenario,
+        Path(args.out),
+        progress=None if args.quiet else _progress(Path(args.scenario).stem),
+    )
     _print_metrics(metrics)
     return 0
 
