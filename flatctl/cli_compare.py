@@ -86,22 +86,23 @@ def _side(entry: dict[str, Any]) -> str:
     return f"RMSE {_fmt(entry.get('rmse'), '.4f')}, max {_fmt(entry.get('max_violation'), '.2g')}"
 
 
-def _print_family(payload: dict[str, Any], scenario: str, seed: int) -> None:
-    print(f"{scenario}: {payload['draws']} family draws, seed {seed} (IC-TVO | NMPC)")
-    for r in payload["per_draw"]:
-        if "error" in r:
-            print(f"  draw {r['index']:3d}: {r['error']}")
-            continue
-        ratio = r["rmse_ratio"]
-        flag = (
-            "  IC-TVO failed where the NMPC kept every constraint"
-            if r["ictvo_failed_where_nmpc_feasible"]
-            else ""
-        )
-        print(
-            f"  draw {r['index']:3d}: {_side(r['ictvo']):<36} | {_side(r['nmpc']):<36} "
-            f"ratio {_fmt(ratio, '.3f')}{flag}"
-        )
+def _print_draw(r: dict[str, Any]) -> None:
+    if "error" in r:
+        print(f"  draw {r['index']:3d}: {r['error']}", flush=True)
+        return
+    flag = (
+        "  IC-TVO failed where the NMPC kept every constraint"
+        if r["ictvo_failed_where_nmpc_feasible"]
+        else ""
+    )
+    print(
+        f"  draw {r['index']:3d}: {_side(r['ictvo']):<36} | {_side(r['nmpc']):<36} "
+        f"ratio {_fmt(r['rmse_ratio'], '.3f')}{flag}",
+        flush=True,
+    )
+
+
+def _print_family(payload: dict[str, Any]) -> None:
     print(f"IC-TVO failures: {payload['ictvo_failures']} of {payload['draws']}")
     print(f"NMPC failures:   {payload['nmpc_failures']} of {payload['draws']}")
     print(
@@ -122,6 +123,7 @@ def _cmd_family(args: argparse.Namespace) -> int:
     path = Path(args.scenario)
     if not path.is_file():
         raise ConfigurationError(f"no scenario file at {path}")
+    print(f"{path.stem}: {args.family} family draws, seed {args.seed} (IC-TVO | NMPC)", flush=True)
     payload = run_family(
         path.read_text(),
         args.family,
@@ -129,8 +131,9 @@ def _cmd_family(args: argparse.Namespace) -> int:
         path=str(path),
         t_final=args.t_final,
         jit=False if args.no_jit else None,
+        on_record=_print_draw,
     )
-    _print_family(payload, path.stem, args.seed)
+    _print_family(payload)
     if args.json:
         _write_json(Path(args.json), payload)
         print(f"json    {args.json}")

@@ -434,16 +434,34 @@ def family_tasks(
     return [DrawTask(text, int(seed), i, path, t_final, jit) for i in range(int(n))]
 
 
+Executor = Callable[[Callable[[DrawTask], Any], Iterable[DrawTask]], Iterable[Any]]
+
+
 def run_tasks(
     tasks: Sequence[DrawTask],
-    executor: Callable[[Callable[[DrawTask], Any], Iterable[DrawTask]], Iterable[Any]]
-    | None = None,
+    executor: Executor | None = None,
+    on_record: Callable[[dict[str, Any]], Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the tasks, in order: one after the other, or by ``executor(fn, tasks)`` (any
-    ``map``-like callable, e.g. ``concurrent.futures.ProcessPoolExecutor().map``)."""
-    if executor is None:
-        return [task() for task in tasks]
-    return list(executor(_call, tasks))
+    """Run the tasks and return their records in task order.
+
+    Parameters
+    ----------
+    tasks : sequence of DrawTask
+        The draws.
+    executor : callable, optional
+        ``executor(fn, tasks)``, any ``map``-like callable that yields ``fn(task)`` in task order
+        (e.g. ``concurrent.futures.ProcessPoolExecutor().map``); default: one after the other
+        in this process.
+    on_record : callable, optional
+        Receives each record as it arrives (for progress).
+    """
+    results = (task() for task in tasks) if executor is None else executor(_call, tasks)
+    records = []
+    for record in results:
+        records.append(record)
+        if on_record is not None:
+            on_record(record)
+    return records
 
 
 def _call(task: DrawTask) -> dict[str, Any]:
@@ -498,9 +516,32 @@ def run_family(
     path: str = "<scenario>",
     t_final: float | None = None,
     jit: bool | None = None,
-    executor: Any = None,
+    executor: Executor | None = None,
+    on_record: Callable[[dict[str, Any]], Any] | None = None,
 ) -> dict[str, Any]:
-    """Run ``n`` draws of the family of the scenario ``text`` with IC-TVO and the NMPC; the
-    family's JSON record (:func:`summarize`)."""
+    """Run ``n`` draws of the family of a scenario with IC-TVO and the NMPC.
+
+    Parameters
+    ----------
+    text : str
+        The scenario file's TOML text, with its ``[family]``.
+    n : int
+        Number of draws (>= 1).
+    seed : int
+        The family's seed.
+    path : str
+        For messages.
+    t_final : float, optional
+        Run length (s); default the scenario's.
+    jit : bool, optional
+        Override the scenario's ``jit`` for both controllers.
+    executor, on_record : callable, optional
+        See :func:`run_tasks`.
+
+    Returns
+    -------
+    dict
+        The family's JSON record (:func:`summarize`).
+    """
     tasks = family_tasks(text, n, seed, path=path, t_final=t_final, jit=jit)
-    return summarize(run_tasks(tasks, executor))
+    return summarize(run_tasks(tasks, executor, on_record))
