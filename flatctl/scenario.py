@@ -65,6 +65,7 @@ _SECTIONS = {
         "degree",
         "tolerance",
         "reach",
+        "scale",
     },
     "input_layer": {
         "c",
@@ -80,6 +81,8 @@ _SECTIONS = {
         "reach",
         "initial",
         "output_weight",
+        "scale",
+        "regular_margin",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
     "family": set(FAMILY_KEYS),  # read by flatctl.family
@@ -263,6 +266,23 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
     return out
 
 
+def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int) -> Any:
+    """A per-entry positive size: absent -> ``"auto"`` (the plug-in's), ``false`` -> None, a
+    number or a list of ``size`` numbers."""
+    if key not in section:
+        return "auto"
+    value = section[key]
+    if value is False:
+        return None
+    values = np.asarray(value if isinstance(value, list) else [value], dtype=object)
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in values)
+    if not ok or values.size not in (1, size):
+        raise reader.fail(
+            name, key, f"must be false, a positive number or {size} positive numbers, got {value!r}"
+        )
+    return np.asarray(values, dtype=float)
+
+
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     """Build a :class:`Scenario` from TOML text (see :func:`build_scenario`).
 
@@ -410,7 +430,14 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 raise reader.fail("output_layer", key, str(exc)) from exc
         barrier = _barrier(reader, out_data, "output_layer", (5.0, 0.5))  # names its own field
         layers.append(
-            OutputTVO(cost, out_cons, barrier=barrier, poles=poles, coefficients=coefficients)
+            OutputTVO(
+                cost,
+                out_cons,
+                barrier=barrier,
+                poles=poles,
+                coefficients=coefficients,
+                scale=_scale(reader, out_data, "output_layer", "scale", system.n_inputs),
+            )
         )
     except ScenarioError:
         raise
@@ -438,6 +465,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 gain=gain,
                 initial=initial,
                 output_weight=output_weight,
+                scale=_scale(reader, in_data, "input_layer", "scale", system.n_inputs),
+                regular_margin=_scale(
+                    reader, in_data, "input_layer", "regular_margin", len(system.regular_labels())
+                ),
             )
         )
     try:

@@ -49,6 +49,10 @@ class FlatSystem(Configurable, ABC):
     regular_margin : tuple of float or None
         Optional: how far each :meth:`regular` quantity is kept from 0 by the input layer's
         regularity guard (its units; ``None``: no guard by default).
+    output_scale, input_scale : tuple of float or None
+        Optional characteristic size of each flat output and input, in their units (a length in
+        m, an angle in rad, a torque in N m): the layers divide their quadratic costs by them,
+        so one default tuning serves robots whose outputs differ in units or size (``None``: 1).
 
     Notes
     -----
@@ -64,6 +68,8 @@ class FlatSystem(Configurable, ABC):
     planar_position: bool = False
     order: int = 0
     regular_margin: tuple[float, ...] | None = None
+    output_scale: tuple[float, ...] | None = None
+    input_scale: tuple[float, ...] | None = None
 
     def __init__(self) -> None:
         cls = type(self)

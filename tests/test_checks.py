@@ -9,7 +9,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
@@ -178,3 +178,57 @@ def test_the_regularity_guard_finds_the_relative_degree_by_ad() -> None:
     assert float(guard([0.4, 0.0], 0.0, xq)) == pytest.approx(want)
     with pytest.raises(fc.ConfigurationError, match="declares no regular"):
         RegularityGuard(DoubleIntegrator(1), 0.1)
+
+
+# ----------------------------------------------------------------------------- units
+
+
+class Centimetres(DoubleIntegrator):
+    """The double integrator with its positions in cm (and accelerations in cm/s^2)."""
+
+    output_scale = (100.0, 100.0)
+    input_scale = (100.0, 100.0)
+
+
+@settings(max_examples=3, deadline=None)
+@given(c0=st.floats(2.0, 30.0), wall=st.floats(0.3, 1.0), bound=st.floats(2.0, 4.0))
+def test_declared_scales_make_one_tuning_serve_any_units(
+    c0: float, wall: float, bound: float
+) -> None:
+    def run(system: Any, k: float) -> Any:
+        ref = fc.SplineReference(
+            [0, 1, 2, 3], k * np.array([(0.0, 0.0), (1.0, 0.4), (1.5, 1.5), (2.0, 2.0)])
+        )
+        cascade = fc.Cascade(
+            system,
+            [
+                fc.OutputTVO(
+                    fc.Tracking(ref),
+                    [HalfSpace([0.0, 1.0], -k * wall)],
+                    fc.LogBarrier(c0, 0.5),
+                    poles=[-3.0, -3.0],
+                ),
+                fc.InputTVO([Box([-k * bound] * 2, [k * bound] * 2)], fc.LogBarrier(20.0, 0.5)),
+            ],
+        )
+        return fc.simulate(
+            cascade,
+            k * np.array([0.0, 0.0, 0.5, 0.2]),
+            2.0,
+            rtol=1e-10,
+            atol=1e-12 * k,
+            check=False,
+        )
+
+    try:
+        metres = run(DoubleIntegrator(2), 1.0)
+    except fc.FlatctlError:
+        assume(False)  # the property is about two runs of one problem, not about this one
+    centimetres = run(Centimetres(2), 100.0)
+    np.testing.assert_allclose(centimetres.states / 100.0, metres.states, rtol=1e-5, atol=1e-7)
+    # without the declared scales the same numbers give another behaviour in cm (or none)
+    try:
+        plain = run(DoubleIntegrator(2), 100.0)
+    except fc.FlatctlError:
+        return
+    assert np.abs(plain.states / 100.0 - metres.states).max() > 1e-3

@@ -58,6 +58,10 @@ class InputTVO(Layer):
         margin is refused (:class:`~flatctl.errors.InfeasibleStartError`).
     regular_gain : float
         CBF gain of the regularity guard (1/s, default 5).
+    scale : "auto", None or array_like, shape (m,)
+        Characteristic size of each input (its units): the deviation weight is
+        ``W / (L_i L_j)``, so one barrier penalty ``c_u`` suits the same problem in any units.
+        ``"auto"`` (default) uses the plug-in's ``input_scale`` (none declared: 1).
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -92,6 +96,7 @@ class InputTVO(Layer):
         output_weight: float = 0.0,
         regular_margin: Any = "auto",
         regular_gain: float = 5.0,
+        scale: Any = "auto",
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -124,6 +129,7 @@ class InputTVO(Layer):
             )
         self.regular_margin = regular_margin
         self.regular_gain = float(regular_gain)
+        self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
 
     def guards(self, system: Any) -> tuple[Constraint, ...]:
         """The constraints the layer adds on its own: the regularity guard (default on where the
@@ -183,6 +189,20 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
+        scale = self.scale
+        if isinstance(scale, str):
+            if scale != "auto":
+                raise ConfigurationError(
+                    f"{self.name}: scale must be 'auto', None or numbers, got {scale!r}"
+                )
+            scale = getattr(system, "input_scale", None)
+        if scale is not None:
+            values = np.broadcast_to(np.asarray(scale, float).reshape(-1), (m,))
+            if not np.all(np.isfinite(values) & (values > 0)):
+                raise ConfigurationError(
+                    f"{self.name}: the input scale must be positive, got {values.tolist()}"
+                )
+            w = w / np.outer(values, values)
         return w
 
     def setup(self, system: Any) -> None:

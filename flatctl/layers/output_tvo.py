@@ -43,6 +43,11 @@ class OutputTVO(Layer):
         Layer name (default ``"output_tvo"``).
     check_convexity : bool
         Spot-check every constraint's convexity at setup (default True).
+    scale : "auto", None or array_like, shape (m,)
+        Characteristic size of each output (its units, e.g. m or rad): ``f0`` is divided by
+        ``L^2`` (:meth:`cost_scale`), so the barrier penalties and poles that suit one problem
+        suit the same problem in other units. ``"auto"`` (default) uses the plug-in's
+        ``output_scale`` (none declared: 1); ``None``: 1.
 
     Notes
     -----
@@ -72,6 +77,7 @@ class OutputTVO(Layer):
         coefficients: Any = None,
         name: str | None = None,
         check_convexity: bool = True,
+        scale: Any = "auto",
     ) -> None:
         super().__init__(name or "output_tvo")
         if not isinstance(cost, Cost):
@@ -89,6 +95,40 @@ class OutputTVO(Layer):
         self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
         self.poles, self.coefficients = poles, coefficients
         self.check_convexity = check_convexity
+        self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
+
+    def cost_scale(self, system: Any) -> float:
+        """``L^2``, the square of the outputs' characteristic size, that divides ``f0``.
+
+        The law is invariant under a change of units of ``y`` except for the balance between
+        ``f0`` and the barrier: with ``f0`` divided by ``L^2`` (``L`` the geometric mean of the
+        per-output scales), the same ``c(t)`` and poles give the same behaviour in metres,
+        centimetres or radians, relative to the problem's size.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant; ``scale="auto"`` reads its ``output_scale`` (none declared: 1).
+
+        Returns
+        -------
+        float
+        """
+        scale = self.scale
+        if isinstance(scale, str):
+            if scale != "auto":
+                raise ConfigurationError(
+                    f"{self.name}: scale must be 'auto', None or numbers, got {scale!r}"
+                )
+            scale = getattr(system, "output_scale", None)
+        if scale is None:
+            return 1.0
+        values = np.broadcast_to(np.asarray(scale, float).reshape(-1), (system.n_inputs,))
+        if not np.all(np.isfinite(values) & (values > 0)):
+            raise ConfigurationError(
+                f"{self.name}: the output scale must be positive, got {values.tolist()}"
+            )
+        return float(np.exp(2.0 * np.mean(np.log(values))))
 
     def setup(self, system: Any) -> None:
         """Check the target system, the reference's smoothness and the constraints against the
@@ -197,7 +237,7 @@ class OutputTVO(Layer):
         a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
-        surrogate = self.cost.f0(y, t) + self.barrier_term(y, t)
+        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
         direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
