@@ -54,9 +54,11 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         scenario.x0,
         scenario.t_final,
         progress=None if quiet else _progress(scenario.name),
+        check=False,
         **scenario.simulation,
     )
     first_run_s = time.perf_counter() - build_start - build_s
+    findings = scenario.cascade.check(scenario.x0, scenario.t_final)
     walls, totals = [], []
     for _ in range(3):
         start = time.perf_counter()
@@ -86,6 +88,7 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "nominal_input_crosses_bounds": nominal_crosses,
         "figures": [str(f.saved_path) for f in figs],
         "result": str(result.save(out / f"{scenario.name}.npz")),
+        "reference_findings": [str(f) for f in findings],
     }
     _write_json(out / f"{scenario.name}_metrics.json", metrics)
     metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
@@ -113,6 +116,8 @@ def _print_metrics(m: dict[str, Any]) -> None:
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
     )
+    for finding in m.get("reference_findings", []):
+        print(f"reference check {finding}")
     for f in m["figures"]:
         print(f"figure          {f}")
     print(f"metrics         {m['metrics_file']}")
