@@ -394,6 +394,9 @@ def test_d_far_bounds_are_transparent(data: Any, name: str) -> None:
         constraints=[Box([-far] * m, [far] * m)],
         gain=b,
         barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.5),
+        # the regularity guard is a limit too, and near whenever the drawn reference brings the
+        # WMR to rest: this property is about far bounds only
+        regular_margin=None,
     )
     result = fc.simulate(
         fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0, scenario.t_final, **TOL
