@@ -726,15 +726,14 @@ def simulate(
         controller.system.verify()
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
-    if check:
-        checked = loop.cache.setdefault("checked", set())
-        if (t0, t_final) not in checked:
-            checked.add((t0, t_final))
-            warn_findings(check_cascade(controller, float(t0), float(t_final)))
     cache = loop.cache.setdefault("simulators", {})
     key = (method, dt, rtol, atol, max_num_steps, jit)
-    if key not in cache:
+    if key not in cache:  # validates the options
         cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
+    checked = loop.cache.setdefault("checked", set())
+    if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:
+        checked.add((t0, t_final))
+        warn_findings(check_cascade(controller, float(t0), float(t_final)))
     return cache[key].run(x0, t_final, t0, progress)
 
 

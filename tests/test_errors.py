@@ -513,15 +513,22 @@ def test_start_without_thrust_is_singular_for_the_quadrotor() -> None:
 
 
 def test_wmr_braking_to_rest_reaches_the_singularity() -> None:
-    """A reference that stops at 0.5 m after 1 s: the robot brakes through speed 0."""
+    """A reference that stops at 0.5 m after 1 s: without the regularity guard the robot brakes
+    through speed 0; with it (the default) it keeps crawling at the margin instead."""
     stop = fc.SplineReference([0.0, 1.0, 2.0, 3.0, 4.0], [[0.0, 0.0]] + [[0.5, 0.0]] * 4)
-    cascade = fc.Cascade(
-        WheeledMobileRobot(),
-        [
-            fc.OutputTVO(fc.Tracking(stop), poles=[-3.0, -3.0]),
-            fc.InputTVO([Box([-3.0, -2.0], [3.0, 2.0])]),
-        ],
-    )
+
+    def cascade_with(margin: Any) -> fc.Cascade:
+        return fc.Cascade(
+            WheeledMobileRobot(),
+            [
+                fc.OutputTVO(fc.Tracking(stop), poles=[-3.0, -3.0]),
+                fc.InputTVO([Box([-3.0, -2.0], [3.0, 2.0])], regular_margin=margin),
+            ],
+        )
+
+    guarded = fc.simulate(cascade_with("auto"), [0.0, 0.0, 0.0, 1.0], 3.0)
+    assert guarded.states[:, 3].min() >= 0.02 - 1e-9
+    cascade = cascade_with(None)
     with pytest.raises(
         SingularityError,
         match=r"the trajectory reached a singular region at t = 1\.3\d{3} s: speed s = -[0-9.e-]+ "
@@ -853,7 +860,7 @@ def test_cvodes_failure_pressed_against_a_wall_names_the_constraint() -> None:
     with pytest.raises(
         IntegrationError,
         match=r"\(CV_TOO_MUCH_WORK\): the last good sample \(t = 4\.9\d{3} s\) is pressed "
-        r"against output constraint HalfSpace of output_tvo \(value -\d\.\de-0[6-9]\)",
+        r"against output constraint HalfSpace of output_tvo \(value -[\d.]+e-0[6-9]\)",
     ) as info:
         fc.simulate(scenario.cascade, [0.0274, -3.046, 1.1526, 1.0], 5.0, **scenario.simulation)
     assert -1e-6 < info.value.partial.output_constraints[-1, 0] < 0

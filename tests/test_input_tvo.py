@@ -164,7 +164,10 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     )
     box = MovingBox(data, 2)
     c0, alpha, b = data.draw(st.floats(1.0, 50.0)), data.draw(st.floats(0.0, 1.0)), 15.0
-    layer = fc.InputTVO([box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b)
+    # the closed form is the box's alone: no regularity guard
+    layer = fc.InputTVO(
+        [box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b, regular_margin=None
+    )
     cascade = fc.Cascade(plant, [out, layer])
     loop = cascade.closed_loop
     t = data.draw(st.floats(0.5, 5.0), label="t")
