@@ -38,6 +38,7 @@ from .registry import (
 from .result import Result
 from .scenario import Scenario, bundled_scenario, load_scenario
 from .simulate import simulate
+from .sweep import sweep
 from .system import FlatSystem
 from .timevarying import TimeVarying, as_time_function
 
@@ -86,4 +87,5 @@ __all__ = [
     "register_constraint",
     "register_system",
     "simulate",
+    "sweep",
 ]

@@ -2,24 +2,30 @@
 
 A campaign draws ``n`` scenarios "hypothesis-style" from a NumPy generator seeded by ``seed`` (run
 ``i`` uses ``numpy.random.default_rng([seed, i])``, so any single run can be reproduced on its own
-with :func:`generate_scenario`): a random registered plug-in, random feasible output constraints
-(half-spaces and keep-in balls that contain the start strictly, some of them moving), a random
-smooth reference (cubic for flat order ``k <= 2``, quintic for ``k = 4``), random poles, gains and
-barrier schedules, input box limits (sometimes tight, sometimes time-varying), and for the WMR and
-the quadrotor sometimes their state-dependent limits (:class:`SpeedLimit`, :class:`ThrustLimit`).
-Starts are feasible and regular by construction.
+with :func:`generate_scenario`). The core only orchestrates: draw ``(seed, index)`` -> scenario ->
+run -> check -> record. It picks a registered plug-in that draws its own part of a scenario (the
+class method ``campaign_draw(rng, t_final)`` of the system, returning a
+:class:`flatctl.draws.CampaignDraw`: the system with drawn parameters, a feasible and regular
+start, a smooth reference, its input limits and state limits bound to its own state labels), and
+draws the rest the same way for every plug-in: feasible output constraints (half-spaces and
+keep-in balls that contain the start strictly, some of them moving), random poles, gains, barrier
+schedules and integrator settings.
 
 Each run calls :func:`flatctl.simulate` and catches the library's errors by class. Every run that
 raises *no* error is then checked independently of the simulator's own guards: every output and
 input constraint, re-evaluated from the constraint objects on the returned samples, must be
 strictly negative over the whole run (a relaxed barrier's constraints may be slightly positive, but
 :meth:`Result.max_violation` must report it), the flatness maps must stay regular, the state limits
-behind the CBF input constraints must hold, every array must be finite and the run must reach
-``t_final``. A run that fails any of these without an error is a *silent violation*; there must be
-none.
+that the input constraints keep (their ``state_limits``) must hold, every array must be finite and
+the run must reach ``t_final``. A run that fails any of these without an error is a *silent
+violation*; there must be none.
 
-Plug-ins are loaded through the registry (entry points), exactly like a user's, and nothing is
-reused between runs: each run builds its own system, constraints, cascade and integrator.
+Runs are independent tasks of :func:`flatctl.sweep.sweep` (in process, on a local Dask cluster or
+on a running scheduler), each built from its ``(seed, index)`` on the worker, so the records are
+the same on any number of workers. Plug-ins are loaded through the registry (entry points),
+exactly like a user's, and nothing is reused between runs. With ``against_nmpc`` each run is also
+given to the NMPC baseline, and each IC-TVO failure is classified as a failure on a feasible
+problem or a likely infeasible one (:mod:`flatctl.feasibility`).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import time as _time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -36,16 +43,29 @@ import numpy as np
 from .barrier import LogBarrier, RelaxedLogBarrier
 from .cascade import Cascade
 from .cost import Tracking
-from .errors import FlatctlError
+from .draws import CampaignDraw, log_uniform, unit
+from .errors import ConfigurationError, FlatctlError
 from .layers import InputTVO, OutputTVO
 from .reference import SplineReference
-from .registry import available_systems, load_constraint, load_system
+from .registry import SYSTEMS_GROUP, available_systems, load_constraint, plugin_class
 from .result import Result
 from .simulate import simulate
+from .sweep import message_of
 
-__all__ = ["CampaignScenario", "generate_scenario", "run_campaign", "run_one"]
-
-_G = 9.81
+__all__ = [
+    "NMPC_MODES",
+    "CampaignScenario",
+    "campaign_systems",
+    "campaign_task",
+    "campaign_tasks",
+    "check_result",
+    "format_report",
+    "generate_scenario",
+    "measure_sweep",
+    "run_campaign",
+    "run_one",
+    "summarize",
+]
 
 
 @dataclass
@@ -94,16 +114,7 @@ class CampaignScenario:
     description: dict[str, Any] = field(default_factory=dict)
 
 
-# ----------------------------------------------------------------------------- drawing helpers
-
-
-def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
-    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-
-
-def _unit(rng: np.random.Generator, m: int) -> np.ndarray:
-    d = rng.normal(size=m)
-    return d / np.linalg.norm(d)
+# ----------------------------------------------------------------------------- drawing
 
 
 def _poles(rng: np.random.Generator, k: int) -> list[complex] | list[float]:
@@ -122,76 +133,19 @@ def _poles(rng: np.random.Generator, k: int) -> list[complex] | list[float]:
 def _barrier(
     rng: np.random.Generator, c0_range: tuple[float, float], k: int, p_relaxed: float
 ) -> tuple[LogBarrier, dict[str, Any]]:
-    c0 = _log_uniform(rng, *c0_range)
+    c0 = log_uniform(rng, *c0_range)
     rate = float(rng.uniform(0.0, 1.0)) if rng.random() < 0.7 else 0.0
     c_max = (
-        _log_uniform(rng, 20.0 * c0_range[0], 500.0 * c0_range[0]) if rng.random() < 0.3 else None
+        log_uniform(rng, 20.0 * c0_range[0], 500.0 * c0_range[0]) if rng.random() < 0.3 else None
     )
     desc: dict[str, Any] = {"c0": c0, "rate": rate, "c_max": c_max}
     if rng.random() < p_relaxed:
-        delta = _log_uniform(rng, 0.01, 0.1)
+        delta = log_uniform(rng, 0.01, 0.1)
         degree = k + 2 + 2 * int(rng.integers(0, 2))
         desc.update(kind="relaxed", delta=delta, degree=degree)
         return RelaxedLogBarrier(c0, rate, delta=delta, degree=degree, c_max=c_max), desc
     desc["kind"] = "log"
     return LogBarrier(c0, rate, c_max=c_max), desc
-
-
-def _spline_path(
-    rng: np.random.Generator,
-    m: int,
-    y0: np.ndarray,
-    degree: int,
-    t_final: float,
-    speed: tuple[float, float],
-    turn: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Knot times over ``[0, >= t_final]`` and way-points of a forward-moving path from ``y0``."""
-    n_knots = degree + 1 + int(rng.integers(0, 3))
-    times = np.linspace(0.0, t_final * rng.uniform(1.0, 1.3), n_knots)
-    direction = _unit(rng, m)
-    points = [np.asarray(y0, float)]
-    for dt in np.diff(times):
-        direction = direction + turn * rng.normal(size=m)
-        direction /= np.linalg.norm(direction)
-        points.append(points[-1] + rng.uniform(*speed) * dt * direction)
-    return times, np.array(points)
-
-
-def _reference(
-    rng: np.random.Generator,
-    m: int,
-    y0: np.ndarray,
-    degree: int,
-    t_final: float,
-    speed: tuple[float, float],
-    accept: Callable[[SplineReference], bool],
-) -> SplineReference:
-    """A spline reference passing ``accept``; the path is made gentler after each rejection."""
-    turn = 0.6
-    for _ in range(30):
-        times, points = _spline_path(rng, m, y0, degree, t_final, speed, turn)
-        ref = SplineReference(times, points, degree=degree)
-        if accept(ref):
-            return ref
-        turn *= 0.7
-    times = np.linspace(0.0, t_final, degree + 1)
-    direction = _unit(rng, m)
-    points = y0 + np.outer(times, np.mean(speed) * direction)
-    return SplineReference(times, points, degree=degree)
-
-
-def _derivatives(ref: SplineReference, orders: int, t: np.ndarray) -> list[np.ndarray]:
-    """``[r(t), r'(t), ..., r^(orders)(t)]`` from scipy's piecewise polynomial, each (N, m)."""
-    return [ref.ppoly.derivative(j)(t) if j else ref.ppoly(t) for j in range(orders + 1)]
-
-
-def _flat_flag(ref: SplineReference, k: int, t: float = 0.0) -> np.ndarray:
-    """``z = (r, r', ..., r^(k-1))`` at ``t``, shape (k m,)."""
-    return np.concatenate([d.reshape(-1) for d in _derivatives(ref, k - 1, np.array([t]))])
-
-
-# ----------------------------------------------------------------------------- constraints
 
 
 def _output_constraints(
@@ -206,16 +160,16 @@ def _output_constraints(
             target = ref.ppoly(rng.uniform(0.3, 1.0) * t_final)
             direction = target - y0
             if np.linalg.norm(direction) < 1e-3:
-                direction = _unit(rng, m)
-            unit = direction / np.linalg.norm(direction) + 0.5 * rng.normal(size=m)
-            unit /= np.linalg.norm(unit)
-            ahead = float(unit @ (target - y0))
+                direction = unit(rng, m)
+            normal_dir = direction / np.linalg.norm(direction) + 0.5 * rng.normal(size=m)
+            normal_dir /= np.linalg.norm(normal_dir)
+            ahead = float(normal_dir @ (target - y0))
             if ahead > 0.25 and rng.random() < 0.7:
                 d = float(rng.uniform(0.2, 0.8) * ahead)  # the reference crosses the wall
             else:
                 d = float(rng.uniform(0.1, 1.5))
             d = max(d, 0.05)
-            normal = unit * rng.uniform(0.5, 2.0)
+            normal = normal_dir * rng.uniform(0.5, 2.0)
             scale = float(np.linalg.norm(normal))
             b0 = float(-normal @ y0 - d * scale)
             bdot = float(rng.uniform(-0.2, 0.2) * scale) if rng.random() < 0.4 else 0.0
@@ -226,7 +180,7 @@ def _output_constraints(
             )
         else:
             radius = float(rng.uniform(0.6, 3.0))
-            c0 = y0 + _unit(rng, m) * rng.uniform(0.0, 0.7) * radius
+            c0 = y0 + unit(rng, m) * rng.uniform(0.0, 0.7) * radius
             vc = rng.normal(scale=0.15, size=m) if rng.random() < 0.4 else np.zeros(m)
             rdot = float(rng.uniform(-0.15, 0.15)) if rng.random() < 0.3 else 0.0
             rdot = max(rdot, -0.5 * radius / t_final)
@@ -249,172 +203,39 @@ def _output_constraints(
     return constraints, desc
 
 
-def _box(rng: np.random.Generator, scales: list[tuple[float, float]]) -> tuple[Any, dict[str, Any]]:
-    """A box ``lower(t) < 0 < upper(t)`` with channel scales drawn log-uniformly in ``scales``."""
-    mags = np.array([_log_uniform(rng, lo, hi) for lo, hi in scales])
-    lower = -mags * rng.uniform(0.6, 1.4, size=mags.size)
-    upper = mags * rng.uniform(0.6, 1.4, size=mags.size)
-    desc: dict[str, Any] = {"type": "box", "lower": lower.tolist(), "upper": upper.tolist()}
-    if rng.random() < 0.3:
-        amp = rng.uniform(0.0, 0.5, size=(2, mags.size))
-        omega = rng.uniform(0.5, 3.0, size=(2, mags.size))
-        phase = rng.uniform(0.0, 2 * np.pi, size=(2, mags.size))
+def _state_limit_checks(
+    system: Any, constraints: list[Any]
+) -> list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]]:
+    """Numeric ``g(x (N, n), t (N,)) -> (N, rows)`` of every constraint's ``state_limits``.
 
-        def varying(base: np.ndarray, row: int) -> Callable[[Any], Any]:
-            return lambda t: [
-                base[i] * (1.0 + amp[row, i] * ca.sin(omega[row, i] * t + phase[row, i]))
-                for i in range(base.size)
-            ]
+    Read from the constraint objects themselves (a plug-in's speed or thrust limit says which
+    state limits its CBF keeps), so the checker knows no plug-in's state layout.
+    """
+    checks = []
+    x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
+    for c in constraints:
+        values = c.state_limits(x, t)
+        if values is None or not values.numel():
+            continue
+        f = ca.Function("state_limits", [x, t], [values])
 
-        desc.update(amplitude=amp.tolist(), omega=omega.tolist(), phase=phase.tolist())
-        return load_constraint("box", lower=varying(lower, 0), upper=varying(upper, 1)), desc
-    return load_constraint("box", lower=lower, upper=upper), desc
+        def check(xs: np.ndarray, ts: np.ndarray, f: ca.Function = f) -> np.ndarray:
+            mapped = f.map(xs.shape[0])
+            return np.asarray(mapped(xs.T, np.asarray(ts, float)[None, :]), float).T
 
-
-# ----------------------------------------------------------------------------- per system
-
-
-@dataclass
-class _Drawn:
-    system: Any
-    x0: np.ndarray
-    ref: SplineReference
-    input_constraints: list[Any]
-    state_limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]]
-    description: dict[str, Any]
+        label = " / ".join(c.state_limit_labels()) or repr(c)
+        checks.append((check, label))
+    return checks
 
 
-def _draw_double_integrator(rng: np.random.Generator, t_final: float) -> _Drawn:
-    dims = int(rng.integers(1, 4))
-    system = load_system("double_integrator", dims=dims)
-    start = rng.normal(size=dims)
-    degree = 3 if rng.random() < 0.8 else 5
-    ref = _reference(rng, dims, start, degree, t_final, (0.2, 1.5), lambda r: True)
-    r0, r1 = (d[0] for d in _derivatives(ref, 1, np.array([0.0])))
-    p0 = r0 + (rng.normal(scale=0.1, size=dims) if rng.random() < 0.5 else 0.0)
-    v0 = r1 + (rng.normal(scale=0.2, size=dims) if rng.random() < 0.5 else 0.0)
-    inputs, desc = [], {"dims": dims, "degree": degree}
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(0.5, 8.0)] * dims)
-        inputs.append(box)
-    return _Drawn(system, np.r_[p0, v0], ref, inputs, [], desc)
-
-
-def _draw_wmr(rng: np.random.Generator, t_final: float) -> _Drawn:
-    system = load_system("wmr")
-    start = rng.normal(size=2)
-
-    def moving(ref: SplineReference) -> bool:
-        grid = np.linspace(0.0, t_final, 200)
-        return bool(np.min(np.linalg.norm(ref.ppoly.derivative(1)(grid), axis=1)) > 0.25)
-
-    ref = _reference(rng, 2, start, 3, t_final, (0.4, 2.0), moving)
-    r0, r1 = (d[0] for d in _derivatives(ref, 1, np.array([0.0])))
-    p0 = r0 + (rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else 0.0)
-    th0 = float(np.arctan2(r1[1], r1[0]) + (rng.normal(scale=0.1) if rng.random() < 0.5 else 0.0))
-    s0 = float(np.linalg.norm(r1) * (rng.uniform(0.8, 1.2) if rng.random() < 0.5 else 1.0))
-    x0 = np.array([p0[0], p0[1], th0, s0])
-    inputs: list[Any] = []
-    limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]] = []
-    desc: dict[str, Any] = {}
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(0.5, 5.0), (0.5, 4.0)])
-        inputs.append(box)
-    if rng.random() < 0.4:
-        gain = float(rng.uniform(1.0, 10.0))
-        s_max0 = s0 * rng.uniform(1.1, 2.0)
-        amp = 0.4 * (s_max0 - s0) if rng.random() < 0.3 else 0.0
-        omega = float(rng.uniform(0.5, 2.0))
-        s_min = s0 * rng.uniform(0.1, 0.6) if rng.random() < 0.5 else None
-        s_max: Any = s_max0 if amp == 0.0 else (lambda t: s_max0 + amp * ca.sin(omega * t))
-        inputs.append(load_constraint("speed_limit", s_min=s_min, s_max=s_max, gain=gain))
-        desc["speed_limit"] = {
-            "s_min": s_min,
-            "s_max": s_max0,
-            "s_max_amplitude": amp,
-            "omega": omega,
-            "gain": gain,
-        }
-
-        def speed(x: np.ndarray, t: np.ndarray) -> np.ndarray:
-            rows = [x[:, 3] - (s_max0 + amp * np.sin(omega * t))]
-            if s_min is not None:
-                rows.append(s_min - x[:, 3])
-            return np.stack(rows, axis=1)
-
-        limits.append((speed, "speed limit"))
-    desc["start"] = {"heading": th0, "speed": s0}
-    return _Drawn(system, x0, ref, inputs, limits, desc)
-
-
-def _draw_planar_quadrotor(rng: np.random.Generator, t_final: float) -> _Drawn:
-    mass = float(rng.uniform(0.5, 2.0))
-    inertia = float(rng.uniform(0.005, 0.05))
-    system = load_system("planar_quadrotor", mass=mass, inertia=inertia)
-    start = rng.normal(size=2)
-
-    def gentle(ref: SplineReference) -> bool:
-        grid = np.linspace(0.0, t_final, 200)
-        acc = np.abs(ref.ppoly.derivative(2)(grid)).max()
-        jerk = np.abs(ref.ppoly.derivative(3)(grid)).max()
-        return bool(acc < 0.4 * _G and jerk < 3.0 * _G)
-
-    ref = _reference(rng, 2, start, 5, t_final, (0.0, 1.5), gentle)
-    offset = rng.normal(scale=0.1, size=2) if rng.random() < 0.5 else np.zeros(2)
-    if rng.random() < 0.5:
-        start_kind = "hover"
-        r0 = ref.ppoly(0.0)
-        x0 = np.array([*(r0 + offset), 0.0, 0.0, 0.0, 0.0, mass * _G, 0.0])
-    else:
-        start_kind = "flat"
-        z = _flat_flag(ref, 4)
-        z[:2] += offset
-        x0 = np.asarray(system.state_from_flat(z), float).reshape(-1)
-    inputs: list[Any] = []
-    limits: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]] = []
-    desc: dict[str, Any] = {"mass": mass, "inertia": inertia, "start": start_kind}
-    box_bounds = None
-    if rng.random() < 0.85:
-        box, desc["box"] = _box(rng, [(5.0 * mass, 80.0 * mass), (inertia, 50.0 * inertia)])
-        inputs.append(box)
-        box_bounds = (box.lower.numeric(0.0)[0], box.upper.numeric(0.0)[0])
-    if rng.random() < 0.4:
-        thrust, rate = float(x0[6]), float(x0[7])
-        for _ in range(10):
-            gain = float(rng.uniform(2.0, 8.0))
-            t_min = thrust * rng.uniform(0.2, 0.7)
-            t_max = thrust * rng.uniform(1.5, 3.0)
-            # Start conditions of the second-order CBF: psi = hdot + lam h > 0 for both limits,
-            # and Tddot admissible for both rows inside the box.
-            lo = -2 * gain * rate - gain**2 * (thrust - t_min)
-            hi = -2 * gain * rate + gain**2 * (t_max - thrust)
-            if box_bounds is not None:
-                lo, hi = max(lo, box_bounds[0]), min(hi, box_bounds[1])
-            psi_ok = rate + gain * (thrust - t_min) > 0 and -rate + gain * (t_max - thrust) > 0
-            if psi_ok and hi - lo > 0.1 * abs(hi) + 1e-6:
-                inputs.append(load_constraint("thrust_limit", T_min=t_min, T_max=t_max, gain=gain))
-                desc["thrust_limit"] = {"T_min": t_min, "T_max": t_max, "gain": gain}
-
-                def thrust_rows(
-                    x: np.ndarray, t: np.ndarray, lo_t: float = t_min, hi_t: float = t_max
-                ) -> np.ndarray:
-                    return np.stack([x[:, 6] - hi_t, lo_t - x[:, 6]], axis=1)
-
-                limits.append((thrust_rows, "thrust limit"))
-                break
-    return _Drawn(system, x0, ref, inputs, limits, desc)
-
-
-_GENERATORS: dict[str, Callable[[np.random.Generator, float], _Drawn]] = {
-    "double_integrator": _draw_double_integrator,
-    "wmr": _draw_wmr,
-    "planar_quadrotor": _draw_planar_quadrotor,
-}
+def _hook(name: str) -> Callable[[np.random.Generator, float], CampaignDraw] | None:
+    """The ``campaign_draw`` class method of the system registered as ``name``, if it has one."""
+    return getattr(plugin_class(SYSTEMS_GROUP, name), "campaign_draw", None)
 
 
 def campaign_systems() -> list[str]:
-    """Registered systems the campaign knows how to draw scenarios for."""
-    return [name for name in available_systems() if name in _GENERATORS]
+    """Registered systems that draw their own campaign scenarios (a ``campaign_draw`` hook)."""
+    return [name for name in available_systems() if _hook(name) is not None]
 
 
 def generate_scenario(seed: int, index: int) -> CampaignScenario:
@@ -430,16 +251,24 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
     name = names[int(rng.integers(len(names)))]
     # On the 1 ms output grid, so that the last sample is exactly t_final.
     t_final = round(float(rng.uniform(1.0, 3.0)), 2)
-    drawn = _GENERATORS[name](rng, t_final)
+    hook = _hook(name)
+    assert hook is not None
+    drawn = hook(rng, t_final)
+    if not isinstance(drawn, CampaignDraw):
+        raise ConfigurationError(
+            f"{name}.campaign_draw must return a flatctl.draws.CampaignDraw, got {drawn!r}"
+        )
     system = drawn.system
     k = system.order
     y0 = np.asarray(system.flat_output(drawn.x0), float).reshape(-1)
-    out_cons, out_desc = _output_constraints(rng, y0, drawn.ref, t_final)
+    out_cons, out_desc = _output_constraints(rng, y0, drawn.reference, t_final)
     poles = _poles(rng, k)
     out_barrier, out_bdesc = _barrier(rng, (0.5, 10.0), k, p_relaxed=0.1)
-    weight = _log_uniform(rng, 0.3, 3.0)
+    weight = log_uniform(rng, 0.3, 3.0)
     layers: list[Any] = [
-        OutputTVO(Tracking(drawn.ref, weight=weight), out_cons, barrier=out_barrier, poles=poles)
+        OutputTVO(
+            Tracking(drawn.reference, weight=weight), out_cons, barrier=out_barrier, poles=poles
+        )
     ]
     in_cons = drawn.input_constraints
     use_input = bool(in_cons) or rng.random() < 0.5
@@ -470,9 +299,9 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         "t_final": t_final,
         "x0": drawn.x0.tolist(),
         "reference": {
-            "degree": drawn.ref.degree,
-            "times": drawn.ref.times.tolist(),
-            "points": drawn.ref.points.tolist(),
+            "degree": drawn.reference.degree,
+            "times": drawn.reference.times.tolist(),
+            "points": drawn.reference.points.tolist(),
         },
         "tracking_weight": weight,
         "poles": [str(p) for p in poles],
@@ -494,7 +323,7 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         input_constraints=in_cons,
         output_relaxed=bool(out_barrier.relaxed),
         input_relaxed=bool(use_input and layers[-1].barrier.relaxed),
-        state_limits=drawn.state_limits,
+        state_limits=_state_limit_checks(system, in_cons),
         description=description,
     )
 
@@ -592,33 +421,35 @@ def check_result(scenario: CampaignScenario, result: Result) -> tuple[list[str],
 
 # ----------------------------------------------------------------------------- running
 
+#: ``against_nmpc`` modes: run the NMPC on every run (RMSE ratios) or on IC-TVO's failures only.
+NMPC_MODES = ("all", "failures")
 
-def run_one(seed: int, index: int) -> dict[str, Any]:
-    """Generate, simulate and check run ``index``; returns a JSON-ready record.
 
-    The record has ``index``, ``system``, ``status`` (``"ok"``, ``"error"`` or ``"violation"``),
-    ``error`` (class name) and ``message`` for an error, ``problems`` for a violation,
-    ``max_violation`` and ``wall_s``.
-    """
+def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario | None, Any]:
+    """Generate, simulate and check run ``index``: its record, scenario and result (or None)."""
     start = _time.perf_counter()
     record: dict[str, Any] = {"index": int(index), "system": None, "status": "ok"}
     stage = "build"
+    scenario, result = None, None
     try:
         scenario = generate_scenario(seed, index)
         record["system"] = scenario.system_name
         stage = "simulate"
-        result = simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+        result = simulate(
+            scenario.cascade, scenario.x0, scenario.t_final, check=False, **scenario.simulation
+        )
     except Exception as exc:  # counted by class; non-flatctl classes are library bugs
         record.update(
             status="error",
             error=type(exc).__name__,
             flatctl=isinstance(exc, FlatctlError),
             stage=stage,
-            message=str(exc).strip().splitlines()[0][:300] if str(exc).strip() else "",
+            message=message_of(exc),
             time=getattr(exc, "time", None),
         )
         if record["system"] is None:
             record["system"] = _system_of(seed, index)
+        result = None
     else:
         problems, relaxed_max = check_result(scenario, result)
         record["max_violation"] = result.max_violation()
@@ -628,6 +459,56 @@ def run_one(seed: int, index: int) -> dict[str, Any]:
             record.update(status="violation", problems=problems)
             record["scenario"] = scenario.description
     record["wall_s"] = _time.perf_counter() - start
+    return record, scenario, result
+
+
+def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str, Any]:
+    """Generate, simulate and check run ``index``; returns a JSON-ready record.
+
+    Parameters
+    ----------
+    seed, index : int
+        The run (drawn from ``default_rng([seed, index])``).
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline on the same problem: on every run, or only where IC-TVO raised.
+
+    Returns
+    -------
+    dict
+        ``index``, ``system``, ``status`` (``"ok"``, ``"error"`` or ``"violation"``), ``error``
+        (class name), ``flatctl``, ``stage``, ``time`` and ``message`` for an error, ``problems``
+        and ``scenario`` for a violation, ``max_violation`` and ``wall_s``. With ``against_nmpc``
+        also ``rmse`` (a completed IC-TVO run), ``nmpc`` (see
+        :func:`flatctl.feasibility.run_nmpc`), ``certificate`` (a proof of infeasibility, or
+        ``None``) and ``class`` (of an IC-TVO failure: ``"feasible"``, ``"infeasible"`` or
+        ``"unclassified"``, see :func:`flatctl.feasibility.classify`).
+    """
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
+    record, scenario, result = _run_ictvo(seed, index)
+    if against_nmpc is None:
+        return record
+    from .feasibility import certificate, classify, run_nmpc
+
+    if result is not None:
+        record["rmse"] = result.rmse()
+    failed = record["status"] == "error"
+    nmpc, proof = None, None
+    if scenario is None and failed:
+        # The scenario could not even be built: regenerate it for the NMPC if the draw itself
+        # worked (it raised while building the cascade).
+        try:
+            scenario = generate_scenario(seed, index)
+        except Exception:  # no problem objects, nothing to compare
+            scenario = None
+    if scenario is not None and (failed or against_nmpc == "all"):
+        nmpc, _ = run_nmpc(scenario)
+        proof = certificate(scenario) if failed else None
+    record["nmpc"] = nmpc
+    record["certificate"] = proof
+    record["class"] = classify(record, nmpc, proof)
     return record
 
 
@@ -637,19 +518,67 @@ def _system_of(seed: int, index: int) -> str:
     return names[int(rng.integers(len(names)))]
 
 
+def campaign_task(task: dict[str, Any]) -> dict[str, Any]:
+    """A sweep task's run: ``{"seed", "index"[, "nmpc"]}`` -> :func:`run_one`'s record.
+
+    Module-level so that Dask workers import it; the task is two integers (and the NMPC mode),
+    the scenario is drawn on the worker.
+    """
+    return run_one(int(task["seed"]), int(task["index"]), task.get("nmpc"))
+
+
+def campaign_tasks(n: int, seed: int, against_nmpc: str | None = None) -> list[dict[str, Any]]:
+    """The ``n`` tasks of the campaign seeded by ``seed`` (the NMPC mode is part of each task)."""
+    base: dict[str, Any] = {"seed": int(seed)}
+    if against_nmpc is not None:
+        base["nmpc"] = against_nmpc
+    return [{**base, "index": i} for i in range(int(n))]
+
+
 def run_campaign(
-    n: int, seed: int = 0, *, progress: Callable[[int, dict[str, Any]], None] | None = None
+    n: int,
+    seed: int = 0,
+    *,
+    progress: Callable[[int, dict[str, Any]], None] | None = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
+    client: Any = None,
+    records: str | Path | None = None,
+    resume: bool = False,
+    against_nmpc: str | None = None,
+    show_progress: bool | None = False,
+    quiet: bool = True,
 ) -> dict[str, Any]:
     """Run ``n`` generated scenarios and count silent violations and errors by class.
+
+    The runs are independent tasks of :func:`flatctl.sweep.sweep`: in this process
+    (``workers=1``, the default here), on a local Dask cluster (``workers=N``, ``None`` for one
+    per core), or on a running scheduler (``scheduler="tcp://host:8786"``). Records are the same
+    in every case (run ``i`` draws from ``default_rng([seed, i])``).
 
     Parameters
     ----------
     n : int
         Number of runs, ``>= 0``.
     seed : int
-        Seed of the generator (run ``i`` draws from ``default_rng([seed, i])``).
+        Seed of the generator.
     progress : callable, optional
-        Called after each run with ``(i, record)``.
+        Called after each new run with ``(i, record)``, ``i`` counting the runs finished so far.
+    workers, scheduler, client : optional
+        Where the runs execute (see :func:`flatctl.sweep.sweep`).
+    records : str or Path, optional
+        JSON-lines file receiving one record per run as it finishes.
+    resume : bool
+        Keep the records already in ``records`` and run only the missing ones.
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline (see :func:`run_one`); adds the top-level fields
+        ``failures_feasible``, ``failures_infeasible``, ``failures_unclassified``,
+        ``rmse_ratio_median``, ``rmse_ratio_p90`` and ``against_nmpc`` (counts per plug-in and
+        error class) to the report.
+    show_progress : bool, optional
+        The sweep's progress bar (``None``: when standard error is a terminal).
+    quiet : bool
+        Do not print the local cluster's dashboard address.
 
     Returns
     -------
@@ -660,21 +589,59 @@ def run_campaign(
         (the largest such value, with its run), ``by_system``
         (per system: runs, ok, violations, errors), ``unexpected`` (errors that are not
         :class:`FlatctlError`: library bugs), ``violation_details`` and ``failures`` (the first
-        50 records of each kind).
+        50 records of each kind), ``workers`` (where it ran).
     """
+    from .sweep import sweep
+
     n, seed = int(n), int(seed)
     if n < 0:
         raise ValueError(f"run_campaign: n must be >= 0, got {n}")
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
     start = _time.perf_counter()
+    count = 0
+
+    def on_record(record: dict[str, Any]) -> None:
+        nonlocal count
+        if progress is not None:
+            progress(count, record)
+        count += 1
+
+    done = sweep(
+        campaign_tasks(n, seed, against_nmpc),
+        campaign_task,
+        out=records,
+        resume=resume,
+        workers=workers,
+        scheduler=scheduler,
+        client=client,
+        on_record=on_record,
+        progress=show_progress,
+        description="campaign",
+        quiet=quiet,
+    )
+    report = summarize(done, seed)
+    report["wall_s"] = _time.perf_counter() - start
+    report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
+    return report
+
+
+def summarize(records: list[dict[str, Any]], seed: int) -> dict[str, Any]:
+    """The campaign report of a list of run records (any order; counted in index order).
+
+    See :func:`run_campaign` for the fields; ``wall_s`` here is the sum of the runs' own times.
+    """
+    records = sorted(records, key=lambda r: int(r.get("index", -1)))
     errors: Counter[str] = Counter()
     by_system: dict[str, dict[str, Any]] = {}
     violations, ok, relaxed = [], 0, 0
     relaxed_worst: dict[str, Any] | None = None
     failures, unexpected = [], []
-    for i in range(n):
-        record = run_one(seed, i)
+    for record in records:
         entry = by_system.setdefault(
-            record["system"], {"runs": 0, "ok": 0, "violations": 0, "errors": Counter()}
+            str(record.get("system")), {"runs": 0, "ok": 0, "violations": 0, "errors": Counter()}
         )
         entry["runs"] += 1
         if record["status"] == "ok":
@@ -686,10 +653,12 @@ def run_campaign(
         else:
             errors[record["error"]] += 1
             entry["errors"][record["error"]] += 1
-            brief = {k: record[k] for k in ("index", "system", "error", "stage", "time", "message")}
+            brief = {
+                k: record.get(k) for k in ("index", "system", "error", "stage", "time", "message")
+            }
             if len(failures) < 50:
                 failures.append(brief)
-            if not record["flatctl"]:
+            if not record.get("flatctl", False):
                 unexpected.append(brief)
         if "relaxed_exceedance" in record:
             relaxed += 1
@@ -699,14 +668,12 @@ def run_campaign(
                     "system": record["system"],
                     "value": record["relaxed_exceedance"],
                 }
-        if progress is not None:
-            progress(i, record)
-    return {
-        "runs": n,
+    report: dict[str, Any] = {
+        "runs": len(records),
         "violations": len(violations),
         "errors": dict(sorted(errors.items())),
-        "seed": seed,
-        "wall_s": _time.perf_counter() - start,
+        "seed": int(seed),
+        "wall_s": float(sum(float(r.get("wall_s") or 0.0) for r in records)),
         "ok": ok,
         "relaxed_exceedances": relaxed,
         "relaxed_worst": relaxed_worst,
@@ -717,6 +684,49 @@ def run_campaign(
         "unexpected": unexpected[:50],
         "violation_details": violations[:50],
         "failures": failures,
+    }
+    if any("class" in r for r in records):
+        report.update(_against_nmpc_summary(records))
+    return report
+
+
+def _against_nmpc_summary(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts of IC-TVO failures by class, per plug-in and error class; RMSE ratios."""
+    from .feasibility import FEASIBLE_TOL, ratio_stats
+
+    kinds = ("feasible", "infeasible", "unclassified")
+    totals: Counter[str] = Counter()
+    table: dict[str, dict[str, dict[str, int]]] = {}
+    ratios: list[float] = []
+    certified = 0
+    for r in records:
+        kind = r.get("class")
+        if kind is not None:
+            totals[kind] += 1
+            row = table.setdefault(str(r["system"]), {}).setdefault(
+                r["error"], dict.fromkeys(kinds, 0)
+            )
+            row[kind] += 1
+            certified += bool(r.get("certificate"))
+        nmpc = r.get("nmpc") or {}
+        if r["status"] == "ok" and nmpc.get("status") == "ok":
+            ic, nm = r.get("rmse"), nmpc.get("rmse")
+            if ic is not None and nm is not None and np.isfinite(ic) and nm > 0:
+                ratios.append(float(ic) / float(nm))
+    median, p90 = ratio_stats(ratios)
+    return {
+        "failures_feasible": totals["feasible"],
+        "failures_infeasible": totals["infeasible"],
+        "failures_unclassified": totals["unclassified"],
+        "rmse_ratio_median": median,
+        "rmse_ratio_p90": p90,
+        "against_nmpc": {
+            "tolerance": FEASIBLE_TOL,
+            "nmpc_runs": sum(1 for r in records if r.get("nmpc") is not None),
+            "certified_infeasible": certified,
+            "both_complete": len(ratios),
+            "by_system": {k: dict(sorted(v.items())) for k, v in sorted(table.items())},
+        },
     }
 
 
@@ -750,7 +760,136 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(
             f"errors that are not FlatctlError (library bugs): {len(report['unexpected'])}"
         )
+    if "failures_feasible" in report:
+        lines += _format_against_nmpc(report)
     lines.append(f"silent violations: {report['violations']}")
     for v in report.get("violation_details", [])[:10]:
         lines.append(f"  run {v['index']} ({v['system']}): {'; '.join(v['problems'])}")
     return "\n".join(lines)
+
+
+def _format_against_nmpc(report: dict[str, Any]) -> list[str]:
+    """The ``--against-nmpc`` part of the text report."""
+    info = report["against_nmpc"]
+    fails = sum(report["errors"].values())
+    lines = [
+        f"IC-TVO failures against the NMPC ({info['nmpc_runs']} NMPC runs; feasible: the NMPC "
+        f"keeps every constraint within {info['tolerance']:g}):",
+        f"  {'system':<20}{'error':<24}{'feasible':>10}{'infeasible':>12}{'unclassified':>14}",
+    ]
+    for name, rows in info["by_system"].items():
+        for error, counts in rows.items():
+            lines.append(
+                f"  {name:<20}{error:<24}{counts['feasible']:>10}{counts['infeasible']:>12}"
+                f"{counts['unclassified']:>14}"
+            )
+    lines.append(
+        f"  {'total':<44}{report['failures_feasible']:>10}{report['failures_infeasible']:>12}"
+        f"{report['failures_unclassified']:>14}"
+    )
+    runs = max(report["runs"], 1)
+    lines.append(
+        f"  failures on feasible problems: {report['failures_feasible']} of {fails} failures, "
+        f"{100 * report['failures_feasible'] / runs:.1f} % of all runs; "
+        f"{info['certified_infeasible']} proven infeasible by a certificate"
+    )
+    median, p90 = report["rmse_ratio_median"], report["rmse_ratio_p90"]
+    if median is not None:
+        lines.append(
+            f"  RMSE ratio IC-TVO / NMPC on {info['both_complete']} runs both complete: median "
+            f"{median:.3f}, 90th percentile {p90:.3f}"
+        )
+    return lines
+
+
+def measure_sweep(
+    n: int = 400, seed: int = 0, workers: int = 2, records: str | Path | None = None
+) -> dict[str, Any]:
+    """Time a campaign on 1 worker and on a local cluster of ``workers``: the sweep bench case.
+
+    Parameters
+    ----------
+    n, seed : int
+        The campaign (the same runs on both).
+    workers : int
+        Worker processes of the local cluster (one thread each).
+    records : str or Path, optional
+        Folder for the two campaigns' JSON-lines files (kept; default a temporary folder), so the
+        timings include writing every record.
+
+    Returns
+    -------
+    dict
+        ``serial_s`` (1 worker, in process), ``cluster_start_s``, ``parallel_s`` (the campaign on
+        the started cluster), ``speedup`` (serial over parallel, cluster start excluded) and
+        ``speedup_with_start``, ``run_ms`` (mean of the runs' own ``wall_s``, serial),
+        ``overhead_ms_in_process`` and ``overhead_ms_cluster`` (per task, from
+        :func:`flatctl.sweep.measure_overhead` with and without the cluster, records written),
+        ``same_records`` (the two campaigns' records agree but for wall times), ``load_before``
+        and ``load_after`` (the machine's 1-minute load average), ``cores``.
+    """
+    import logging
+    import os
+    import tempfile
+
+    from distributed import Client, LocalCluster
+
+    from .sweep import available_workers, iter_records, measure_overhead
+
+    def strip(record: dict[str, Any]) -> dict[str, Any]:
+        return {
+            k: ({kk: vv for kk, vv in v.items() if kk != "wall_s"} if isinstance(v, dict) else v)
+            for k, v in record.items()
+            if k != "wall_s"
+        }
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(records or tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        serial_path, parallel_path = folder / "serial.jsonl", folder / "parallel.jsonl"
+        for path in (serial_path, parallel_path):
+            path.unlink(missing_ok=True)
+        load_before = os.getloadavg()[0]
+        start = _time.perf_counter()
+        run_campaign(n, seed, workers=1, records=serial_path)
+        serial_s = _time.perf_counter() - start
+        overhead_local = measure_overhead(1000, out=folder / "noop_local.jsonl")
+        (folder / "noop_local.jsonl").unlink(missing_ok=True)
+        start = _time.perf_counter()
+        with (
+            LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+            ) as cluster,
+            Client(cluster, set_as_default=False) as client,
+        ):
+            client.wait_for_workers(workers)
+            cluster_start_s = _time.perf_counter() - start
+            start = _time.perf_counter()
+            run_campaign(n, seed, client=client, records=parallel_path)
+            parallel_s = _time.perf_counter() - start
+            overhead_cluster = measure_overhead(1000, client=client, out=folder / "noop.jsonl")
+            (folder / "noop.jsonl").unlink(missing_ok=True)
+        serial = sorted(iter_records(serial_path), key=lambda r: r["index"])
+        parallel = sorted(iter_records(parallel_path), key=lambda r: r["index"])
+        run_ms = 1e3 * float(np.mean([r["wall_s"] for r in serial])) if serial else float("nan")
+        return {
+            "runs": int(n),
+            "seed": int(seed),
+            "workers": int(workers),
+            "cores": available_workers(),
+            "serial_s": serial_s,
+            "cluster_start_s": cluster_start_s,
+            "parallel_s": parallel_s,
+            "speedup": serial_s / parallel_s,
+            "speedup_with_start": serial_s / (parallel_s + cluster_start_s),
+            "run_ms": run_ms,
+            "overhead_ms_in_process": overhead_local["ms_per_task"],
+            "overhead_ms_cluster": overhead_cluster["ms_per_task"],
+            "same_records": [strip(r) for r in serial] == [strip(r) for r in parallel],
+            "load_before": load_before,
+            "load_after": os.getloadavg()[0],
+        }

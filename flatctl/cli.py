@@ -44,6 +44,8 @@ def _print_metrics(m: dict[str, Any]) -> None:
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
     )
+    for finding in m.get("reference_findings", []):
+        print(f"reference check {finding}")
     for f in m["figures"]:
         print(f"figure          {f}")
     print(f"metrics         {m['metrics_file']}")

@@ -149,13 +149,14 @@ def plugin_class(group: str, name: str) -> type:
     Parameters
     ----------
     group : str
-        ``SYSTEMS_GROUP`` or ``CONSTRAINTS_GROUP``.
+        The entry-point group (``"flatctl.systems"`` or ``"flatctl.constraints"``).
     name : str
-        The plug-in name.
+        The entry point's name (e.g. ``"wmr"``).
 
     Returns
     -------
     type
+        The loaded class.
 
     Raises
     ------
@@ -177,7 +178,7 @@ def load_system(name: str, **params: Any) -> Any:
     Parameters
     ----------
     name : str
-        The plug-in name (an entry point of ``flatctl.systems`` or a :func:`register_system`).
+        A name of :func:`available_systems` (e.g. ``"wmr"``).
     **params
         Keyword arguments of the system's constructor.
 
@@ -188,9 +189,9 @@ def load_system(name: str, **params: Any) -> Any:
     Raises
     ------
     UnknownPluginError
-        ``name`` is not registered (the known names are listed).
+        ``name`` is not registered (the message lists the known names).
     ConfigurationError
-        The constructor refuses ``params``.
+        The constructor refuses ``params`` (an unknown or missing keyword, or a bad value).
 
     Examples
     --------
@@ -210,8 +211,7 @@ def load_constraint(name: str, **params: Any) -> Any:
     Parameters
     ----------
     name : str
-        The plug-in name (an entry point of ``flatctl.constraints`` or a
-        :func:`register_constraint`).
+        A name of :func:`available_constraints` (e.g. ``"halfspace"``).
     **params
         Keyword arguments of the constraint's constructor.
 
@@ -222,9 +222,9 @@ def load_constraint(name: str, **params: Any) -> Any:
     Raises
     ------
     UnknownPluginError
-        ``name`` is not registered (the known names are listed).
+        ``name`` is not registered (the message lists the known names).
     ConfigurationError
-        The constructor refuses ``params``.
+        The constructor refuses ``params`` (an unknown or missing keyword, or a bad value).
     """
     cls = plugin_class(CONSTRAINTS_GROUP, name)
     try:

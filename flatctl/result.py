@@ -244,7 +244,15 @@ class Result:
         return float(max(np.max(a) for a in values))
 
     def set_field_source(self, source: Any) -> None:
-        """Give a callable that computes :attr:`constraint_field` when first needed."""
+        """Give a callable that computes :attr:`constraint_field` when first needed.
+
+        Parameters
+        ----------
+        source : callable
+            ``() -> dict`` of str to numpy.ndarray, the field (``xs``, ``ys``, ``times``,
+            ``values``); called once, by :meth:`field`, and only if :attr:`constraint_field` is
+            still empty then.
+        """
         self._field_source = source
 
     def field(self) -> dict[str, np.ndarray]:
@@ -256,7 +264,19 @@ class Result:
         return self.constraint_field
 
     def truncated(self, n: int) -> Result:
-        """The first ``n`` samples (for a partial result)."""
+        """The first ``n`` samples (for a partial result).
+
+        Parameters
+        ----------
+        n : int
+            Number of samples kept (a slice ``[:n]`` of every per-sample array and signal).
+
+        Returns
+        -------
+        Result
+            A new Result with ``meta["partial"] = True``; labels and the constraint field are
+            shared with this one.
+        """
         kwargs = {f.name: getattr(self, f.name) for f in fields(self)}
         for name in _ARRAYS:
             kwargs[name] = kwargs[name][:n]
@@ -287,15 +307,42 @@ class Result:
         with its reference and constraints (``<path>_outputs.png``), the inputs with their bounds
         (``<path>_inputs.png``, the paper's Fig. 3) and, where the plug-in says its outputs are a
         planar position, the path in the plane with the moving constraint
-        (``<path>_trajectory.png``, Fig. 2). Written when ``path`` is given; returns the
-        matplotlib figures."""
+        (``<path>_trajectory.png``, Fig. 2).
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            Prefix of the PNG files (missing parent directories are created); default: draw
+            only, write nothing.
+        title : str, optional
+            Title of the figures.
+
+        Returns
+        -------
+        list of matplotlib.figure.Figure
+        """
         from . import plotting
 
         return plotting.plot_result(self, path, title=title)
 
     # ---------------------------------------------------------------- files
     def save(self, path: str | os.PathLike) -> Path:
-        """Write an ``.npz`` file atomically (temporary file in the same folder, then rename)."""
+        """Write an ``.npz`` file atomically (temporary file in the same folder, then rename).
+
+        Every array, the labels, ``meta`` (as JSON), the constraint field (computed now if it is
+        deferred) and every signal are written.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file (its suffix is replaced by ``.npz``; missing parent directories are
+            created).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
@@ -329,7 +376,19 @@ class Result:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Result:
-        """Read a file written by :meth:`save`."""
+        """Read a file written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The ``.npz`` file.
+
+        Returns
+        -------
+        Result
+            The saved arrays, labels, ``meta`` (as read back from JSON), constraint field and
+            signals.
+        """
         with np.load(Path(path), allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS if name in data.files}
             text = json.loads(str(data["_json"]))

@@ -54,9 +54,11 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         scenario.x0,
         scenario.t_final,
         progress=progress,
+        check=False,
         **scenario.simulation,
     )
     first_run_s = time.perf_counter() - build_start - build_s
+    findings = scenario.cascade.check(scenario.x0, scenario.t_final)
     walls, totals = [], []
     for _ in range(3):
         start = time.perf_counter()
@@ -86,6 +88,7 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         "nominal_input_crosses_bounds": nominal_crosses,
         "figures": [str(f.saved_path) for f in figs],
         "result": str(result.save(out / f"{scenario.name}.npz")),
+        "reference_findings": [str(f) for f in findings],
     }
     _write_json(out / f"{scenario.name}_metrics.json", metrics)
     metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")

@@ -65,6 +65,7 @@ _SECTIONS = {
         "degree",
         "tolerance",
         "reach",
+        "scale",
     },
     "input_layer": {
         "c",
@@ -80,6 +81,8 @@ _SECTIONS = {
         "reach",
         "initial",
         "output_weight",
+        "scale",
+        "regular_margin",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
     "family": set(FAMILY_KEYS),  # read by flatctl.family
@@ -93,7 +96,9 @@ class Scenario:
     Attributes
     ----------
     name : str
+        The file's ``name`` field (default: the file name without its suffix).
     description : str
+        The file's ``description`` field (default empty).
     system : FlatSystem
     cascade : Cascade
     x0 : ndarray, shape (n,)
@@ -107,6 +112,7 @@ class Scenario:
     nmpc : dict
         Settings of the NMPC baseline.
     path : str
+        Where the scenario was read from (``"<scenario>"`` for text parsed directly).
     data : dict
         The scenario's tables as parsed (what :func:`build_scenario` built the objects from);
         a copy changed and built again gives a variant (a family draw, a bench case).
@@ -258,6 +264,23 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
         except FlatctlError as exc:
             raise reader.fail(f"{section}.constraints", "type", f"{item['type']}: {exc}") from exc
     return out
+
+
+def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int) -> Any:
+    """A per-entry positive size: absent -> ``"auto"`` (the plug-in's), ``false`` -> None, a
+    number or a list of ``size`` numbers."""
+    if key not in section:
+        return "auto"
+    value = section[key]
+    if value is False:
+        return None
+    values = np.asarray(value if isinstance(value, list) else [value], dtype=object)
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in values)
+    if not ok or values.size not in (1, size):
+        raise reader.fail(
+            name, key, f"must be false, a positive number or {size} positive numbers, got {value!r}"
+        )
+    return np.asarray(values, dtype=float)
 
 
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
@@ -414,7 +437,14 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 raise reader.fail("output_layer", key, str(exc)) from exc
         barrier = _barrier(reader, out_data, "output_layer", (5.0, 0.5))  # names its own field
         layers.append(
-            OutputTVO(cost, out_cons, barrier=barrier, poles=poles, coefficients=coefficients)
+            OutputTVO(
+                cost,
+                out_cons,
+                barrier=barrier,
+                poles=poles,
+                coefficients=coefficients,
+                scale=_scale(reader, out_data, "output_layer", "scale", system.n_inputs),
+            )
         )
     except ScenarioError:
         raise
@@ -442,6 +472,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 gain=gain,
                 initial=initial,
                 output_weight=output_weight,
+                scale=_scale(reader, in_data, "input_layer", "scale", system.n_inputs),
+                regular_margin=_scale(
+                    reader, in_data, "input_layer", "regular_margin", len(system.regular_labels())
+                ),
             )
         )
     try:
@@ -479,12 +513,12 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and build a scenario file (see :func:`build_scenario`).
+    """Read and build a scenario file (see :func:`parse_scenario`).
 
     Parameters
     ----------
-    path : str or Path
-        The TOML file.
+    path : str or pathlib.Path
+        A TOML scenario file (e.g. :func:`bundled_scenario`'s).
 
     Returns
     -------
@@ -495,7 +529,7 @@ def load_scenario(path: str | Path) -> Scenario:
     ConfigurationError
         No file at ``path``.
     ScenarioError
-        A malformed scenario (the file and line named).
+        A malformed file (as :func:`parse_scenario`), naming the file, line and field.
     """
     p = Path(path)
     if not p.is_file():
@@ -513,21 +547,21 @@ def bundled_scenarios() -> list[str]:
 
 
 def bundled_scenario(name: str) -> Path:
-    """Path of a bundled scenario.
+    """Path of a bundled scenario (``"wmr_paper"``, ...).
 
     Parameters
     ----------
     name : str
-        The scenario's name (``"wmr_paper"``, ``"double_integrator"``, ``"planar_quadrotor"``).
+        The scenario's file name without ``.toml`` (one of :func:`bundled_scenarios`).
 
     Returns
     -------
-    Path
+    pathlib.Path
 
     Raises
     ------
     ConfigurationError
-        No bundled scenario of that name (the known ones are listed).
+        No bundled scenario of that name (the message lists the known ones).
     """
     target = resources.files("flatctl.scenarios") / f"{name}.toml"
     if not target.is_file():
