@@ -132,6 +132,7 @@ def _cmd_family(args: argparse.Namespace) -> int:
         t_final=args.t_final,
         jit=False if args.no_jit else None,
         on_record=_print_draw,
+        workers=args.workers,
     )
     _print_family(payload)
     if args.json:
@@ -227,6 +228,14 @@ def add_commands(subparsers: Any) -> None:
         "per_draw}",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the family draws (default 0)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="W",
+        help="with --family: run the draws on a local Dask cluster of W worker processes "
+        "(flatctl.sweep; 1: in this process); default: one after the other, no Dask",
+    )
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument(
         "--out", default="flatctl-out", help="folder for the figures (default ./flatctl-out)"

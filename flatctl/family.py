@@ -30,7 +30,8 @@ A draw is a function of ``(scenario, seed, index)`` only: its generator is
 constraints is drawn again from the same generator (at most 100 times).
 
 :class:`DrawTask` runs one draw with both controllers and returns a JSON-ready record; tasks are
-independent and picklable, so any executor can run them (:func:`run_tasks`).
+independent and picklable, so any executor can run them (:func:`run_tasks`), and
+:func:`run_family` sends them through :func:`flatctl.sweep.sweep` (Dask) with ``workers``.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ __all__ = [
     "draw_data",
     "draw_scenario",
     "family_tasks",
+    "run_draw",
     "run_family",
     "run_tasks",
     "summarize",
@@ -397,7 +399,15 @@ class DrawTask:
             sim["jit"] = self.jit
         # IC-TVO builds (and compiles) its closed loop in its first run, the NMPC in its
         # constructor: the IC-TVO run is timed after a warm-up, so neither time has a build.
-        record["ictvo"] = _run(scenario.cascade, scenario, t_final, sim, warm_up=True)
+        # The reference findings (flatctl.checks) go into the record instead of warnings.
+        try:
+            findings = scenario.cascade.check(scenario.x0, t_final)
+        except FlatctlError as exc:
+            findings = [f"{type(exc).__name__}: {exc}"]
+        record["reference_findings"] = [str(f) for f in findings]
+        record["ictvo"] = _run(
+            scenario.cascade, scenario, t_final, dict(sim, check=False), warm_up=True
+        )
         overrides = {} if self.jit is None else {"jit": self.jit}
         try:
             nmpc = NMPC.from_scenario(scenario, **overrides)
@@ -470,6 +480,49 @@ def _call(task: DrawTask) -> dict[str, Any]:
     return task()
 
 
+def run_draw(task: dict[str, Any]) -> dict[str, Any]:
+    """The record of one draw from its task as a dict (the fields of :class:`DrawTask`): the
+    module-level function :func:`flatctl.sweep.sweep` sends to its workers.
+
+    Parameters
+    ----------
+    task : dict
+        ``text``, ``seed``, ``index`` and optionally ``path``, ``t_final``, ``jit``.
+
+    Returns
+    -------
+    dict
+        The draw's record, with ``"status"`` ``"ok"`` (a draw that fails is a record too).
+    """
+    return {"status": "ok", **DrawTask(**task)()}
+
+
+def _sweep(
+    tasks: Sequence[DrawTask], workers: int, on_record: Callable[[dict[str, Any]], Any] | None
+) -> list[dict[str, Any]]:
+    """The draws through :func:`flatctl.sweep.sweep` (Dask; ``workers = 1``: this process)."""
+    from dataclasses import asdict
+
+    from .sweep import sweep
+
+    def strip(record: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in record.items() if k not in ("key", "status")}
+
+    records = sweep(
+        [asdict(task) for task in tasks],
+        run_draw,
+        workers=workers,
+        on_record=None if on_record is None else (lambda r: on_record(strip(r))),
+        description="family",
+    )
+    out = []
+    for task, record in zip(tasks, records, strict=True):
+        if "index" not in record:  # run_draw raised something that is not a FlatctlError
+            record = {"index": task.index, "seed": task.seed, "error": record.get("error", "")}
+        out.append(strip(record))
+    return out
+
+
 # ----------------------------------------------------------------------------- summary
 def _percentile(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
@@ -520,6 +573,7 @@ def run_family(
     jit: bool | None = None,
     executor: Executor | None = None,
     on_record: Callable[[dict[str, Any]], Any] | None = None,
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """Run ``n`` draws of the family of a scenario with IC-TVO and the NMPC.
 
@@ -539,6 +593,10 @@ def run_family(
         Override the scenario's ``jit`` for both controllers.
     executor, on_record : callable, optional
         See :func:`run_tasks`.
+    workers : int, optional
+        Run the draws through :func:`flatctl.sweep.sweep` on a local Dask cluster of this many
+        worker processes (``1``: in this process) instead of ``executor``. The records are the
+        same either way (each depends on its draw only); the wall times are each process's.
 
     Returns
     -------
@@ -546,4 +604,6 @@ def run_family(
         The family's JSON record (:func:`summarize`).
     """
     tasks = family_tasks(text, n, seed, path=path, t_final=t_final, jit=jit)
+    if workers is not None:
+        return summarize(_sweep(tasks, workers, on_record))
     return summarize(run_tasks(tasks, executor, on_record))

@@ -166,3 +166,26 @@ def test_compare_family_writes_the_promised_json(
     out = capsys.readouterr().out
     assert "IC-TVO failures where the NMPC completed within 1e-3 of every constraint" in out
     assert main(["compare", str(scenario), "--family", "0"]) == 2
+
+
+def test_the_sweep_executor_gives_the_same_records() -> None:
+    # flatctl.sweep with one worker (this process) and the serial loop: the same draws and outcomes
+    text = _short("double_integrator", 0.2)
+    timing = {"wall_s", "elapsed_s"}
+
+    def untimed(records: list) -> list:
+        return [
+            {
+                k: (
+                    {kk: vv for kk, vv in v.items() if kk not in timing}
+                    if isinstance(v, dict)
+                    else v
+                )
+                for k, v in r.items()
+            }
+            for r in records
+        ]
+
+    serial = fc.family.run_family(text, 2, seed=3)["per_draw"]
+    swept = fc.family.run_family(text, 2, seed=3, workers=1)["per_draw"]
+    assert untimed(swept) == untimed(serial)
