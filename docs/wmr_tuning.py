@@ -7,7 +7,7 @@ perturbed run completes strictly feasible: a schedule timed to a knife edge fail
 
 Usage: ``python docs/wmr_tuning.py [SCENARIO.toml] [--corners] [--starts N]
 [--set SECTION.KEY=VALUE ...]`` (default: the bundled ``wmr_paper``; ``--corners`` runs only the 16
-corners of the box, as ``tests/test_wmr_tuning.py`` does; ``--starts N`` also runs the nominal
+corners of the box; ``--starts N`` also runs the nominal
 tuning from N starts moved by up to 0.1 m, the draw of ``flatctl bench``'s batch cases; each
 ``--set`` replaces one existing line ``KEY = ...`` of a section by ``KEY = VALUE``, VALUE in TOML,
 to try another tuning without editing the file). Prints the failing runs, then how many fail and
