@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from .cascade import Cascade, ClosedLoop
+from .compiled import use_compiled
 from .errors import (
     ConfigurationError,
     ConstraintViolation,
@@ -27,9 +28,9 @@ from .errors import (
     SingularityError,
 )
 from .fields import ConstraintField
-from .jit import JIT_OPTIONS as _JIT_OPTIONS
+from .integrator import IntegratorOptions
 from .jit import Buffered
-from .jit import compiling as _compiling
+from .loop_functions import dae_function, loop_functions
 from .result import Deferred, Result, grid_steps
 
 __all__ = ["Simulator", "simulate"]
@@ -71,9 +72,12 @@ class Simulator:
     chunk : float
         After a failure the run is repeated in chunks of this length (s), so the partial result
         keeps everything up to the chunk that fails.
-    jit : bool
-        Compile the closed-loop vector field to C (CasADi JIT with the system's C compiler) before
-        integrating: about 2x faster runs for a one-time build of ~0.5 s.
+    jit : bool, optional
+        Run the closed loop compiled: its vector field, Jacobian and signal functions generated
+        as C, compiled at ``-O3`` and cached on disk under a hash of the source
+        (:mod:`flatctl.compiled`; a rerun in a new process compiles nothing). ``None``
+        (default): compiled where a C compiler exists, else CasADi's virtual machine with a
+        :class:`~flatctl.compiled.CompilerMissingWarning`; ``False``: the virtual machine.
     """
 
     def __init__(
@@ -85,7 +89,7 @@ class Simulator:
         atol: float = 1e-10,
         max_num_steps: int = 20000,
         chunk: float = 0.1,
-        jit: bool = False,
+        jit: bool | None = None,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
@@ -93,75 +97,61 @@ class Simulator:
         self.dt = 1e-3 if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
+        self.options = IntegratorOptions(rtol, atol, max_num_steps)
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.chunk_steps = max(1, round(chunk / self.dt))
-        self.jit = bool(jit)
         self.loop: ClosedLoop = cascade.closed_loop
-        self._steppers: dict[tuple[int, bool], ca.Function] = {}
+        self.compiled = use_compiled(jit)
+        self.jit = self.compiled
+        self.functions = loop_functions(self.loop, self.compiled)
+        self._steppers: dict[tuple[int, bool], Buffered] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()
 
     # ------------------------------------------------------------ integrators
-    def _stepper(self, n_steps: int, guarded: bool = True) -> ca.Function:
-        """Integrator ``x0 = (X0, t0) -> xf`` at ``t0 + dt, ..., t0 + n dt``, shape (nX + 1, n).
+    def _stepper(self, n_steps: int, guarded: bool = True) -> Buffered:
+        """States at ``t0 + dt, ..., t0 + n dt`` from ``(X0, t0)``: a buffered call
+        ``(X0, p) -> xf``, ``xf`` of shape (nX, n) (``p = (t0, 1)`` for CVODES, ``t0`` for RK4).
 
         CVODES integrates the guarded vector field (:meth:`ClosedLoop.guarded_rhs`) unless
-        ``guarded`` is False (used only to name the constraint a failed run would cross)."""
+        ``guarded`` is False (used only to name the constraint a failed run would cross), in one
+        call over the whole output grid; compiled, the field and its Jacobian are the cached C
+        library's (:mod:`flatctl.loop_functions`)."""
         if (n_steps, guarded) in self._steppers:
             return self._steppers[(n_steps, guarded)]
-        rhs, nX, h = self.loop.rhs, self.loop.n_states, self.dt
+        nX, h = self.loop.n_states, self.dt
         if self.method == "cvodes":
             grid = [h * (i + 1) for i in range(n_steps)]
-            opts: dict[str, Any] = {
-                "abstol": self.atol,
-                "reltol": self.rtol,
-                "max_num_steps": self.max_num_steps,
-                "disable_internal_warnings": True,
-                "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
-            }
-            if self.jit:  # the vector field and its Jacobian compiled to C
-                opts.update(_JIT_OPTIONS)
-            # Time enters as CVODES' own time (shifted by the chunk's start t0, a parameter), not
-            # as an extra state with tdot = 1: with time as a state, the BDF corrector on this
-            # stiff, explicitly time-varying barrier law accepted steps that crossed a barrier
-            # (measured: an input constraint at +1.4 where the same tolerances keep -2.8e-3).
-            Xs, tau, start = ca.SX.sym("X", nX), ca.SX.sym("tau"), ca.SX.sym("t0")
-            ode = self.loop.guarded_rhs(Xs, tau + start) if guarded else rhs(Xs, tau + start)
-            dae = {"x": Xs, "t": tau, "p": start, "ode": ode}
-            with _compiling(self.jit):
-                flow = ca.integrator("closed_loop_cvodes", "cvodes", dae, 0.0, grid, opts)
-            x0 = ca.MX.sym("x0", nX + 1)
-            xf = flow(x0=x0[:nX], p=x0[nX])["xf"]
-            times = x0[nX] + ca.DM(grid).T
-            stepper = ca.Function(
-                "closed_loop_cvodes_run", [x0], [ca.vertcat(xf, times)], ["x0"], ["xf"]
+            # The guarded field and its Jacobian come from the loop's functions (compiled or
+            # not); the plain one, used only after a failure, always from the virtual machine.
+            dae = self.functions.ode if guarded else dae_function(self.loop, guarded=False)
+            flow = ca.integrator(
+                "closed_loop_cvodes", "cvodes", dae, 0.0, grid, self.options.cvodes()
+            )
+            stepper = Buffered(
+                flow, (flow.index_in("x0"), flow.index_in("p")), (flow.index_out("xf"),)
             )
         else:
-            Xt = ca.SX.sym("Xt", nX + 1)
+            Xt = ca.MX.sym("Xt", nX + 1) if self.compiled else ca.SX.sym("Xt", nX + 1)
             X, t = Xt[:nX], Xt[nX]
+            rhs = self.functions.rhs
             k1 = rhs(X, t)
             k2 = rhs(X + h / 2 * k1, t + h / 2)
             k3 = rhs(X + h / 2 * k2, t + h / 2)
             k4 = rhs(X + h * k3, t + h)
-            with _compiling(self.jit):
-                step = ca.Function(
-                    "rk4_step",
-                    [Xt],
-                    [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
-                    ["Xt"],
-                    ["Xt_next"],
-                    self._jit_options(),
-                )
+            step = ca.Function(
+                "rk4_step",
+                [Xt],
+                [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
+                ["Xt"],
+                ["Xt_next"],
+            )
             roll = step.mapaccum("rk4_roll", n_steps)
-            x0 = ca.MX.sym("x0", nX + 1)
-            # Same input and output names as the CVODES integrator, so the two swap.
-            stepper = ca.Function("closed_loop_rk4", [x0], [roll(x0)], ["x0"], ["xf"])
+            x0, p = ca.MX.sym("x0", nX), ca.MX.sym("p")
+            f = ca.Function("closed_loop_rk4", [x0, p], [roll(ca.vertcat(x0, p))[:nX, :]])
+            stepper = Buffered(f, (0, 1), (0,))
         self._steppers[(n_steps, guarded)] = stepper
         return stepper
-
-    def _jit_options(self) -> dict[str, Any]:
-        """Options for a Function evaluated on a grid: compiled to C with ``jit``."""
-        return dict(_JIT_OPTIONS) if self.jit else {}
 
     def _advance(self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
@@ -169,19 +159,17 @@ class Simulator:
         SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
         RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
         """
-        key = ("buffered", n_steps, guarded)
-        if key not in self._maps:
-            f = self._stepper(n_steps, guarded)
-            self._maps[key] = Buffered(f, (f.index_in("x0"),), (f.index_out("xf"),))
+        stepper = self._stepper(n_steps, guarded)
+        p = np.array([t0, 1.0]) if self.method == "cvodes" else np.array([t0])
         with _CapturedStderr() as captured:
             try:
-                (out,) = self._maps[key](np.r_[X0, t0])
+                (out,) = stepper(X0, p)
             except RuntimeError as exc:
                 said = captured.text()
                 raise RuntimeError(
                     f"{exc}\nCVODES: {_shift_times(said, t0)}" if said else str(exc)
                 ) from exc
-        return out[:, : self.loop.n_states].T
+        return out.T
 
     # ------------------------------------------------------------ run
     def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
@@ -321,27 +309,8 @@ class Simulator:
         """
         key = ("signals", group, n)
         if key not in self._maps:
-            f = self.loop.signals
-            X, t = ca.SX.sym("X", self.loop.n_states), ca.SX.sym("t")
-            outs = dict(zip(f.name_out(), f(X, t), strict=True))
-            names = [
-                name
-                for name in outs
-                if not name.endswith(".requested")  # the upstream u: not part of a Result
-                and (group == "diagnostics") == _is_diagnostic(name)
-            ]
-            with _compiling(self.jit):
-                stacked = ca.Function(
-                    f"signals_{group}",
-                    [X, t],
-                    [ca.cse(ca.vertcat(*[ca.vec(outs[name]) for name in names]))],
-                    self._jit_options(),
-                )
-            sizes = [outs[name].numel() for name in names]
-            offsets = dict(
-                zip(names, zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True)
-            )
-            self._maps[key] = (Buffered(stacked.map(n), (0, 1), (0,)), offsets)
+            f, offsets = self.functions.signals[group]
+            self._maps[key] = (Buffered(f.map(n), (0, 1), (0,)), offsets)
         return self._maps[key]
 
     def _evaluate_signals(
@@ -448,8 +417,7 @@ class Simulator:
         """Box input bounds over time (NaN where none), shape (N, m) each."""
         key = ("bounds", times.size)
         if key not in self._maps:
-            with _compiling(self.jit):
-                f = _box_bounds_function(input_layers, m, self._jit_options())
+            f = _box_bounds_function(input_layers, m, {})
             self._maps[key] = (
                 Buffered(f.map(times.size), (0,), (0,)) if isinstance(f, ca.Function) else f
             )
@@ -465,9 +433,7 @@ class Simulator:
         if "field" not in self._maps:
             constraints = [c for layer in output_layers for c in layer.constraints]
             m = self.cascade.system.n_inputs
-            self._maps["field"] = (
-                ConstraintField(constraints, jit=self.jit) if constraints and m == 2 else None
-            )
+            self._maps["field"] = ConstraintField(constraints) if constraints and m == 2 else None
         return self._maps["field"]
 
     def _check_run(self, result: Result) -> None:
@@ -636,7 +602,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_num_steps: int = 20000,
-    jit: bool = False,
+    jit: bool | None = None,
     progress: Any = None,
 ) -> Result:
     """Simulate a controller in closed loop with its plant.
@@ -660,8 +626,8 @@ def simulate(
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
-    jit : bool
-        Compile the closed loop to C first (see :class:`Simulator`).
+    jit : bool, optional
+        Compiled closed loop (default where a C compiler exists; see :class:`Simulator`).
     progress : callable, optional
         Called with the completed fraction in [0, 1].
 
@@ -691,8 +657,3 @@ def simulate(
     if key not in cache:
         cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
     return cache[key].run(x0, t_final, t0, progress)
-
-
-def _is_diagnostic(name: str) -> bool:
-    """Signals a Result evaluates only when read: the nominal input and the gradient stacks."""
-    return name == "u_nominal" or name.endswith((".eta", ".sigma"))

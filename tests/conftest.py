@@ -11,6 +11,10 @@ from hypothesis import HealthCheck, settings
 
 matplotlib.use("Agg")
 
+# simulate(jit=None) runs on CasADi's virtual machine in tests: hundreds of one-off cascades would
+# each compile a library (the compiled path is tested with jit=True, tests/test_compiled.py).
+os.environ.setdefault("FLATCTL_COMPILE", "0")
+
 settings.register_profile(
     "default", max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
