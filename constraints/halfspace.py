@@ -7,7 +7,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatctl.constraint import Constraint
+from flatctl.constraint import Constraint, affine_kernel
 from flatctl.errors import ConfigurationError
 from flatctl.timevarying import TimeLike, TimeVarying
 
@@ -76,6 +76,14 @@ class HalfSpace(Constraint):
         """``normal . s + offset(t)``, shape ``(1, 1)``; see :meth:`Constraint.evaluate`."""
         s = signal
         return ca.mtimes(ca.DM(self.normal).T, s) + self.offset(t)
+
+    def kernel(self, t: Any) -> tuple[ca.Function, Any]:
+        """The affine kernel with ``P = (normal, offset(t))``; see :meth:`Constraint.kernel`."""
+        return affine_kernel(self.dim), ca.vertcat(ca.DM(self.normal), self.offset(t))
+
+    def check_convex(self, dim: int | None = None, **options: Any) -> None:
+        """Affine, hence convex: only the size is checked (see :meth:`Constraint.check_convex`)."""
+        self.check_dimension(self.dim if dim is None else dim)
 
     def labels(self) -> tuple[str, ...]:
         """``("HalfSpace",)``."""

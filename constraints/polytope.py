@@ -7,7 +7,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from flatctl.constraint import Constraint
+from flatctl.constraint import Constraint, affine_kernel
 from flatctl.errors import ConfigurationError
 from flatctl.timevarying import TimeLike, TimeVarying
 
@@ -82,6 +82,17 @@ class Polytope(Constraint):
         if self.b.size != self.size:
             b = ca.repmat(b, self.size, 1)
         return ca.mtimes(ca.DM(self.A), s) - b
+
+    def kernel(self, t: Any) -> tuple[ca.Function, Any]:
+        """The affine kernel with ``P[:, i] = (A_i, -b_i(t))``; see :meth:`Constraint.kernel`."""
+        b = self.b(t)
+        if self.b.size != self.size:
+            b = ca.repmat(b, self.size, 1)
+        return affine_kernel(self.dim), ca.vertcat(ca.DM(self.A.T), -ca.vec(b).T)
+
+    def check_convex(self, dim: int | None = None, **options: Any) -> None:
+        """Affine, hence convex: only the size is checked (see :meth:`Constraint.check_convex`)."""
+        self.check_dimension(self.dim if dim is None else dim)
 
     def contains(self, point: Any, t: float) -> bool:
         """Whether ``point`` (shape (m,)) is strictly inside the polytope at time ``t`` (s)."""

@@ -10,7 +10,14 @@ import numpy as np
 from .errors import ConfigurationError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
-__all__ = ["LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
+__all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
+
+# Constraints of one kind are stacked into one mapped call from this many inequalities on. Below,
+# inlined copies are smaller and faster (a call node costs a function call and a loop per
+# derivative); above, the inlined graph's derivatives (k-fold for the output law, then the
+# integrator's Jacobian) grow the generated code by ~1 100 operations per inequality, and the C
+# compiler's time with it (measured: 10 half-spaces, 14 000 Jacobian operations, 5.2 s at -O3).
+STACK_MIN = 4
 
 
 class LogBarrier:
@@ -74,6 +81,69 @@ class LogBarrier:
         if self.reach is None:
             return -ca.log(slack)
         return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
+
+    def of_constraints(self, constraints: Any, signal: Any, t: Any, x: Any = None) -> Any:
+        """Barrier term ``(1/c(t)) sum_i B(-f_i(signal, t[, x]))`` of a list of constraints.
+
+        Inequalities of one stackable kind (:meth:`~flatctl.constraint.Constraint.kernel`), at
+        least :data:`STACK_MIN` of them, are evaluated by one call of a mapped kernel (a CasADi
+        call node, never inlined): the expression graph, every derivative the layers and the
+        integrator take of it, and the generated C stay the size of one kernel plus a loop, so the
+        build cost grows linearly in the number of constraints. The others are inlined. Equal to
+        ``self(values, t)`` with the stacked values.
+
+        Parameters
+        ----------
+        constraints : sequence of Constraint
+        signal : casadi.SX, shape (m, 1)
+        t : casadi.SX scalar (s)
+        x : casadi.SX, optional
+            The plant state, for constraints that use it.
+        """
+        tau = ca.SX.sym("t")
+        groups: dict[int, tuple[ca.Function, list[Any], list[Any]]] = {}
+        inline: list[Any] = []
+        for c in constraints:
+            form = None if c.uses_state else c.kernel(tau)
+            if form is None:
+                inline.append(c)
+                continue
+            kernel, params = form
+            group = groups.setdefault(id(kernel), (kernel, [], []))
+            group[1].append(params)
+            group[2].append(c)
+        total: Any = 0
+        for kernel, blocks, members in groups.values():
+            params = ca.horzcat(*blocks)
+            if params.size2() < STACK_MIN:
+                inline.extend(members)
+            else:
+                total += self._stacked(kernel, tau, params, members)(signal, t)
+        if inline:
+            values = ca.vertcat(*[c(signal, t, x if c.uses_state else None) for c in inline])
+            total += ca.sum1(self.slack_barrier(-values))
+        if isinstance(total, int):
+            return 0
+        return total / self.penalty(t)
+
+    def _stacked(self, kernel: ca.Function, tau: Any, params: Any, members: list) -> ca.Function:
+        """``(s, t) -> sum_j B(-kernel(s, P(t)[:, j]))``, never inlined; ``P(t)`` is evaluated
+        inside, so every call site passes ``s`` and ``t`` only (not ``n`` parameters)."""
+        cache = self.__dict__.setdefault("_stacked_sums", {})
+        key = (kernel.name(), tuple(id(c) for c in members))
+        if key not in cache:
+            n = params.size2()
+            name = f"{kernel.name()}_barrier{len(cache)}_{n}"
+            s = ca.MX.sym("s", kernel.size1_in(0))
+            p = ca.MX.sym("p", kernel.size1_in(1))
+            term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
+            mapped = term.map(f"{name}_map", "serial", n, [0], [0])
+            schedule = ca.Function(f"{name}_params", [tau], [params])
+            S, T = ca.MX.sym("s", s.numel()), ca.MX.sym("t")
+            cache[key] = ca.Function(
+                name, [S, T], [mapped(S, schedule(T))], ["s", "t"], ["B"], {"never_inline": True}
+            )
+        return cache[key]
 
     def __call__(self, values: Any, t: Any) -> Any:
         """Barrier term ``(1/c(t)) sum_i B(-f_i)`` for constraint values ``f`` (shape (p, 1))."""

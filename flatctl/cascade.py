@@ -401,6 +401,13 @@ class Cascade(Layer):
 
         return generate_c(self, path)
 
+    def export_c(self, folder: Any, **options: Any) -> Any:
+        """Write a self-contained C controller library (header, sources, Makefile, example)
+        into ``folder`` (see :func:`flatctl.export.export_c`)."""
+        from .export import export_c
+
+        return export_c(self, folder, **options)
+
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:
         """A table of every wire: source signal -> destination input."""

@@ -15,7 +15,23 @@ import numpy as np
 from .errors import ConfigurationError, NonConvexConstraintError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
-__all__ = ["Constraint"]
+__all__ = ["Constraint", "affine_kernel"]
+
+_AFFINE_KERNELS: dict[int, ca.Function] = {}
+
+
+def affine_kernel(dim: int) -> ca.Function:
+    """The kernel of affine inequalities ``a . s + b <= 0``: ``(s, p) -> p[:dim] . s + p[dim]``.
+
+    One Function per signal size, shared by every affine constraint (half-spaces, polytope rows),
+    so the barrier stacks them all into one mapped call (:meth:`Constraint.kernel`).
+    """
+    if dim not in _AFFINE_KERNELS:
+        s, p = ca.SX.sym("s", dim), ca.SX.sym("p", dim + 1)
+        _AFFINE_KERNELS[dim] = ca.Function(
+            f"affine_kernel_{dim}", [s, p], [ca.dot(p[:dim], s) + p[dim]], ["s", "p"], ["f"]
+        )
+    return _AFFINE_KERNELS[dim]
 
 
 class Constraint(ABC):
@@ -61,6 +77,19 @@ class Constraint(ABC):
         s = Constraint.column(signal)
         self.check_dimension(s.numel(), "the signal")
         return ca.vec(self.evaluate(s, t, x))
+
+    def kernel(self, t: Any) -> tuple[ca.Function, Any] | None:
+        """A stackable form of the constraint, or ``None`` (the default: not stackable).
+
+        ``(kernel, P)``: ``kernel(signal, P[:, j])`` is inequality ``j`` (a scalar), with one
+        kernel Function object shared by every constraint of one kind and signal size, and ``P``
+        (shape ``(n_p, size)``) its parameters, numbers or expressions of ``t``. A barrier over
+        many constraints of one kind then evaluates them by one mapped call instead of inlined
+        copies, so the expression graph, its derivatives and the generated code stay the size of
+        one kernel (:meth:`~flatctl.barrier.LogBarrier.of_constraints`). The values must equal
+        :meth:`evaluate`'s.
+        """
+        return None
 
     def state_limits(self, x: Any, t: Any) -> Any | None:
         """State inequalities ``h(x, t) < 0`` that this constraint keeps through the input.

@@ -8,15 +8,16 @@ layer's ``ub``, ...) are carried over, so the applied input is a continuous-time
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from .compiled import use_compiled
 from .errors import ConfigurationError, ConstraintViolation, IntegrationError
-
-if TYPE_CHECKING:
-    from .cascade import Cascade
+from .integrator import IntegratorOptions
+from .jit import Buffered
+from .loop_functions import dae_function, loop_functions
 
 __all__ = ["SampledController", "generate_c"]
 
@@ -40,6 +41,10 @@ class SampledController:
         raises :class:`~flatctl.errors.ConfigurationError` naming the time and value, up to one
         window before the controller would reach that time (each check costs a few ms, so it is
         not repeated at every sample).
+    jit : bool, optional
+        The prediction's vector field, Jacobian and outputs from the compiled library of the
+        closed loop (:mod:`flatctl.compiled`); default where a C compiler exists. Either way one
+        CVODES call per prediction, no Python per integration step.
 
     Examples
     --------
@@ -51,61 +56,47 @@ class SampledController:
 
     def __init__(
         self,
-        cascade: Cascade,
+        cascade: Any,
         x0: Any,
         t0: float = 0.0,
         rtol: float = 1e-8,
         atol: float = 1e-10,
         window: float = 1.0,
+        jit: bool | None = None,
     ) -> None:
         if not (window > 0 and np.isfinite(window)):
             raise ConfigurationError(f"controller: window must be positive, got {window!r}")
+        t0 = float(t0)
+        if not np.isfinite(t0):
+            raise ConfigurationError(f"controller: t0 must be finite, got {t0!r}")
         self.cascade = cascade
         loop = cascade.closed_loop
         self._loop = loop
-        self._strict = loop.strict_indices()  # guard entries that must stay < 0
+        self._strict = np.asarray(loop.strict_indices(), dtype=int)  # must stay < 0
         self._window = float(window)
-        self._checked_until = float(t0)
-        self._check_ahead(float(t0) + self._window)
+        self._checked_until = t0
+        self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
         self._X = cascade.initial_state(x0, t0)
-        self._t = float(t0)
-        nX = loop.n_states
+        self._t = t0
+        self.compiled = use_compiled(jit, "the controller's prediction")
+        functions = loop_functions(loop, self.compiled)
+        options = IntegratorOptions(rtol, atol).cvodes()
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
-        # start and length are parameters (time is not a state: see Simulator._stepper). It
-        # integrates the guarded vector field (ClosedLoop.guarded_rhs), so no accepted step
-        # crosses a strict constraint; the plain one only names the crossing after a failure.
-        Xs, tau, start, h = (
-            ca.SX.sym(name, size) for name, size in (("X", nX), ("tau", 1), ("t0", 1), ("h", 1))
+        # start and length are parameters (loop_functions.dae_function). It integrates the
+        # guarded vector field, so no accepted step crosses a strict constraint; the plain one
+        # only names the crossing after a failure.
+        flow = ca.integrator("controller_prediction", "cvodes", functions.ode, 0.0, 1.0, options)
+        plain = ca.integrator(
+            "controller_prediction_plain", "cvodes", dae_function(loop, False), 0.0, 1.0, options
         )
-        opts = {
-            "abstol": atol,
-            "reltol": rtol,
-            "max_num_steps": 20000,
-            "disable_internal_warnings": True,
-            "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
-        }
         self._flow, self._plain_flow = (
-            ca.integrator(
-                f"controller_prediction{suffix}",
-                "cvodes",
-                {"x": Xs, "t": tau, "p": ca.vertcat(start, h), "ode": h * ode(Xs, start + h * tau)},
-                0.0,
-                1.0,
-                opts,
-            )
-            for suffix, ode in (("", loop.guarded_rhs), ("_plain", loop.rhs))
+            Buffered(f, (f.index_in("x0"), f.index_in("p")), (f.index_out("xf"),))
+            for f in (flow, plain)
         )
-        X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
-        sig = loop.signals(X, t)
-        names = loop.signals.name_out()
-        self._outputs = ca.Function(
-            "controller_outputs",
-            [X, t],
-            [sig[names.index("u")], sig[names.index("guards")]],
-            ["X", "t"],
-            ["u", "guards"],
-        )
+        self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        self._n = loop.n_plant
+        self._system = cascade.system
 
     @property
     def time(self) -> float:
@@ -126,15 +117,18 @@ class SampledController:
         self._checked_until = end
 
     def _predict(self, t: float) -> np.ndarray:
+        if not np.isfinite(t):
+            raise ConfigurationError(f"controller: time must be finite, got {t!r}")
         if t < self._t - 1e-12:
             raise ConfigurationError(
                 f"controller: time {t:g} s is before the last update at {self._t:g} s"
             )
-        self._check_ahead(t)
+        if t > self._checked_until:
+            self._check_ahead(t)
         if t - self._t <= 0:
             return self._X.copy()
         try:
-            out = self._flow(x0=self._X, p=[self._t, t - self._t])["xf"]
+            (out,) = self._flow(self._X, np.array([self._t, t - self._t]))
         except RuntimeError as exc:
             # No step could stay inside: if the plain vector field crosses a strict constraint
             # over the same interval, that is the failure to report, at t.
@@ -144,50 +138,77 @@ class SampledController:
                 time=self._t,
                 state=self._X,
             ) from exc
-        return np.asarray(out).reshape(-1)
+        return out.reshape(-1)
 
     def _check_crossing(self, t: float) -> None:
         """Raise :class:`ConstraintViolation` if the unguarded prediction to ``t`` succeeds and
         leaves a strict constraint there."""
         try:
-            out = self._plain_flow(x0=self._X, p=[self._t, t - self._t])["xf"]
+            (out,) = self._plain_flow(self._X, np.array([self._t, t - self._t]))
         except RuntimeError:
             return
-        guards = np.asarray(self._outputs(out, t)[1]).reshape(-1)
-        self._check(guards, t)
+        _, guards, _ = self._outputs(out.reshape(-1), np.array([t]))
+        self._check(guards.reshape(-1), t)
 
     def input(self, t: float) -> np.ndarray:
-        """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,)."""
-        X = self._predict(float(t))
-        u, guards = (np.asarray(a).reshape(-1) for a in self._outputs(X, float(t)))
-        self._check(guards, float(t))
-        return u
+        """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,).
 
-    def update(self, x_measured: Any, t: float) -> None:
-        """Integrate the controller state to ``t`` and take the new measurement."""
+        Raises
+        ------
+        ConfigurationError
+            ``t`` before the last update or not finite.
+        ConstraintViolation
+            A strict constraint is not strictly negative at ``t``.
+        """
         t = float(t)
         X = self._predict(t)
-        x = self.cascade.system.check_state(x_measured, t, "measured state")
-        X[: self._loop.n_plant] = x
-        guards = np.asarray(self._outputs(X, t)[1]).reshape(-1)
-        self._check(guards, t)
+        u, guards, _ = self._outputs(X, np.array([t]))
+        self._check(guards.reshape(-1), t)
+        return u.reshape(-1)
+
+    def update(self, x_measured: Any, t: float) -> None:
+        """Integrate the controller state to ``t`` and take the new measurement.
+
+        Raises
+        ------
+        ConfigurationError
+            ``t`` before the last update or not finite; a measurement of the wrong size or with
+            a non-finite entry (the controller state is left as it was).
+        ConstraintViolation
+            The measured state violates a strict constraint.
+        """
+        t = float(t)
+        x = np.asarray(x_measured, dtype=float).reshape(-1)
+        if x.size != self._n or not np.all(np.isfinite(x)):
+            # The full check names the wrong size or the non-finite entries.
+            self._system.check_state(x, t, "measured state")
+        X = self._predict(t)
+        X[: self._n] = x
+        _, guards, regular = self._outputs(X, np.array([t]))
+        if regular.size and not np.all(regular > 0):
+            self._system.check_state(x, t, "measured state")  # raises SingularityError
+        self._check(guards.reshape(-1), t)
         self._X, self._t = X, t
 
     def _check(self, guards: np.ndarray, t: float) -> None:
-        for j in self._strict:
-            value = guards[j]
-            if not value < 0:
-                kind, layer, label = self._loop.guard_labels()[j]
-                raise ConstraintViolation(
-                    f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
-                    f"{value:.4g} (must stay < 0)",
-                    time=t,
-                    constraint=label,
-                    value=float(value),
-                )
+        if not self._strict.size:
+            return
+        values = guards[self._strict]
+        if np.all(values < 0):
+            return
+        j = int(self._strict[int(np.argmax(~(values < 0)))])
+        value = guards[j]
+        kind, layer, label = self._loop.guard_labels()[j]
+        raise ConstraintViolation(
+            f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
+            f"{value:.4g} (must stay < 0)",
+            time=t,
+            constraint=label,
+            value=float(value),
+        )
 
 
-def generate_c(cascade: Cascade, path: str | Path) -> Path:
+def generate_c(cascade: Any, path: str | Path) -> Path:
     """Write C source of the closed-loop right-hand side and of the controller (no solver inside).
 
     The file defines ``closed_loop(X, t) -> Xdot`` (plant and layer states),

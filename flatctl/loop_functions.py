@@ -10,15 +10,12 @@ path uses the same CasADi Functions as they are, so the two paths evaluate the s
 from __future__ import annotations
 
 import weakref
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from .compiled import Library, compile_functions
-
-if TYPE_CHECKING:
-    from .cascade import ClosedLoop
 
 __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 
@@ -30,7 +27,7 @@ def is_diagnostic(name: str) -> bool:
     return name == "u_nominal" or name.endswith((".eta", ".sigma"))
 
 
-def dae_function(loop: ClosedLoop, guarded: bool = True) -> ca.Function:
+def dae_function(loop: Any, guarded: bool = True) -> ca.Function:
     """The closed loop in CasADi's integrator form, ``(t, x, z, p, u) -> (ode, alg, quad, zero)``.
 
     ``x`` is the closed-loop state, ``t`` the integrator's time ``tau`` and ``p = (start, h)``:
@@ -54,7 +51,7 @@ def dae_function(loop: ClosedLoop, guarded: bool = True) -> ca.Function:
     )
 
 
-def signal_stack(loop: ClosedLoop, group: str) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
+def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
     """One ``group`` of signals stacked in one output, ``(X, t) -> stack``, with each signal's
     (offset, size) in the stack.
 
@@ -83,16 +80,17 @@ def signal_stack(loop: ClosedLoop, group: str) -> tuple[ca.Function, dict[str, t
     return stacked, {k: (int(a), int(b)) for k, (a, b) in offsets.items()}
 
 
-def outputs_function(loop: ClosedLoop) -> ca.Function:
-    """``(X, t) -> (u, guards)``: the applied input and the stacked guards."""
+def outputs_function(loop: Any) -> ca.Function:
+    """``(X, t) -> (u, guards, regular)``: the applied input, the stacked guards and the
+    regularity values of the flatness maps (must stay > 0)."""
     X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
     sig = loop.signals(X, t)
     names = loop.signals.name_out()
-    u, guards = sig[names.index("u")], sig[names.index("guards")]
-    return ca.Function("cl_outputs", [X, t], ca.cse([u, guards]), ["X", "t"], ["u", "guards"])
+    outs = [ca.densify(sig[names.index(k)]) for k in ("u", "guards", "regular")]
+    return ca.Function("cl_outputs", [X, t], ca.cse(outs), ["X", "t"], ["u", "guards", "regular"])
 
 
-def rhs_function(loop: ClosedLoop) -> ca.Function:
+def rhs_function(loop: Any) -> ca.Function:
     """``(X, t) -> Xdot``: the plain closed-loop vector field."""
     X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
     return ca.Function("cl_rhs", [X, t], [loop.rhs(X, t)], ["X", "t"], ["Xdot"])
@@ -121,7 +119,7 @@ class LoopFunctions:
         The compiled library (None on the virtual machine).
     """
 
-    def __init__(self, loop: ClosedLoop, compiled: bool) -> None:
+    def __init__(self, loop: Any, compiled: bool) -> None:
         self.compiled = compiled
         ode = dae_function(loop)
         stacks = {group: signal_stack(loop, group) for group in GROUPS}
@@ -144,7 +142,7 @@ class LoopFunctions:
 _CACHE: dict[tuple[int, bool], tuple[Any, LoopFunctions]] = {}
 
 
-def loop_functions(loop: ClosedLoop, compiled: bool) -> LoopFunctions:
+def loop_functions(loop: Any, compiled: bool) -> LoopFunctions:
     """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop object."""
     key = (id(loop), bool(compiled))
     hit = _CACHE.get(key)

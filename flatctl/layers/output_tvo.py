@@ -138,7 +138,7 @@ class OutputTVO(Layer):
 
     def barrier_term(self, y: Any, t: Any) -> Any:
         """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M3)."""
-        return self.barrier(self.constraint_values(y, t), t)
+        return self.barrier.of_constraints(self.constraints, y, t)
 
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD)."""
