@@ -12,12 +12,14 @@ from .timevarying import TimeLike, TimeVarying, as_time_function
 
 __all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
 
-# Constraints of one kind are stacked into one mapped call from this many inequalities on. Below,
-# inlined copies are smaller and faster (a call node costs a function call and a loop per
-# derivative); above, the inlined graph's derivatives (k-fold for the output law, then the
-# integrator's Jacobian) grow the generated code by ~1 100 operations per inequality, and the C
-# compiler's time with it (measured: 10 half-spaces, 14 000 Jacobian operations, 5.2 s at -O3).
-STACK_MIN = 4
+# Constraints of one kind are stacked into one mapped call from this many inequalities on.
+# Inlined, every inequality adds ~190 operations to the vector field and ~1 100 to its Jacobian,
+# and the C compiler's time grows with them (10 half-spaces: 5 s at -O3; 100: over a minute).
+# Stacked, the generated code stays the size of one kernel's derivatives (~4 s to compile for any
+# number), but each evaluation re-runs the nested derivative kernels per call site: about
+# 2 us per inequality and evaluation compiled against ~0.1 us inlined, and far slower on the
+# virtual machine. So few constraints are inlined and many stacked (python -m flatctl.speed).
+STACK_MIN = 16
 
 
 class LogBarrier:

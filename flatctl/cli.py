@@ -184,10 +184,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _add_optional_commands(sub: Any) -> None:
-    """Subcommands that live in their own modules (compare and bench, campaign)."""
+    """Subcommands that live in their own modules (compare and bench, campaign, export)."""
     from importlib import import_module
 
-    for module in ("cli_compare", "cli_campaign"):
+    for module in ("cli_compare", "cli_campaign", "cli_export"):
         try:
             commands = import_module(f"{__package__}.{module}")
         except ModuleNotFoundError as exc:

@@ -272,3 +272,58 @@ def build(folder: str | Path, compiler: str | None = None) -> Path:
         if done.returncode != 0:
             raise ConfigurationError(f"export build: {cc} failed:\n{done.stderr[-3000:]}")
     return folder / "libflatctl_controller.so"
+
+
+class CController:
+    """An exported and built C controller loaded through :mod:`ctypes` (tests, the bench).
+
+    Parameters
+    ----------
+    library : str or Path
+        ``libflatctl_controller.so`` (see :func:`build`).
+    n_states, n_plant, n_inputs : int
+        Closed-loop state, plant state and input sizes (from the header).
+
+    Every method returns the C status code (0: ok; see the header's ``flatctl_status``).
+    """
+
+    def __init__(self, library: str | Path, n_states: int, n_plant: int, n_inputs: int) -> None:
+        import ctypes
+
+        self._ct = ctypes
+        self.lib = ctypes.CDLL(str(library))
+        self.lib.flatctl_controller_size.restype = ctypes.c_size_t
+        self.lib.flatctl_status_text.restype = ctypes.c_char_p
+        self._buffer = ctypes.create_string_buffer(self.lib.flatctl_controller_size())
+        self.n_states, self.n_plant, self.n_inputs = n_states, n_plant, n_inputs
+
+    def _ptr(self, array: np.ndarray) -> Any:
+        return array.ctypes.data_as(self._ct.POINTER(self._ct.c_double))
+
+    @property
+    def state(self) -> np.ndarray:
+        """The closed-loop state at the last update (a copy), shape (n_states,)."""
+        return np.frombuffer(self._buffer, dtype=np.float64, count=self.n_states).copy()
+
+    def init(self, x0: Any, t0: float) -> int:
+        """``flatctl_init``."""
+        x = np.ascontiguousarray(x0, dtype=float)
+        return int(self.lib.flatctl_init(self._buffer, self._ptr(x), self._ct.c_double(t0)))
+
+    def update(self, x: Any, t: float) -> int:
+        """``flatctl_update``."""
+        x = np.ascontiguousarray(x, dtype=float)
+        return int(self.lib.flatctl_update(self._buffer, self._ptr(x), self._ct.c_double(t)))
+
+    def input(self, t: float) -> tuple[int, np.ndarray]:
+        """``flatctl_input``: the status and the input, shape (n_inputs,)."""
+        u = np.zeros(self.n_inputs)
+        return int(self.lib.flatctl_input(self._buffer, self._ct.c_double(t), self._ptr(u))), u
+
+    def set_max_step(self, max_step: float) -> int:
+        """``flatctl_set_max_step``."""
+        return int(self.lib.flatctl_set_max_step(self._buffer, self._ct.c_double(max_step)))
+
+    def status_text(self, status: int) -> str:
+        """``flatctl_status_text``."""
+        return self.lib.flatctl_status_text(int(status)).decode()

@@ -554,6 +554,7 @@ class _CapturedStderr:
     def __exit__(self, *exc: Any) -> None:
         os.dup2(self._saved, 2)
         os.close(self._saved)
+        self._file.close()
 
     def text(self) -> str:
         """What was written, stripped."""

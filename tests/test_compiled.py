@@ -1,0 +1,108 @@
+"""The compiled closed loop (flatctl/compiled.py, flatctl/loop_functions.py).
+
+It must give the same runs as CasADi's virtual machine on every bundled scenario, never reuse a
+cached library for a changed problem, fall back to the virtual machine with a specific warning
+where no compiler exists, and the stacked barrier of many constraints must equal the inlined one.
+"""
+
+from __future__ import annotations
+
+import warnings
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import flatctl as fc
+import flatctl.barrier as barrier_module
+from flatctl.compiled import CompilerMissingWarning, find_compiler
+from flatctl.constraints import Box, HalfSpace
+from flatctl.errors import ConfigurationError
+from flatctl.loop_functions import LoopFunctions
+from flatctl.scenario import load_scenario
+from flatctl.systems import DoubleIntegrator
+
+needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+SCENARIOS = ["wmr_paper", "double_integrator", "planar_quadrotor"]
+
+
+def _cascade(offset: float = -1.0, walls: int = 1) -> fc.Cascade:
+    limits = [HalfSpace(normal=[1.0], offset=offset)]
+    limits += [HalfSpace(normal=[-1.0], offset=-5.0 - 0.1 * i) for i in range(walls - 1)]
+    return fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(
+                fc.Tracking(np.array([3.0])),
+                limits,
+                barrier=fc.LogBarrier(5.0, 0.5),
+                poles=[-4, -4],
+            ),
+            fc.InputTVO([Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+        ],
+    )
+
+
+@needs_cc
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_compiled_and_virtual_machine_runs_agree(name: str) -> None:
+    scenario = load_scenario(resources.files("flatctl.scenarios") / f"{name}.toml")
+    sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
+    t_final = min(scenario.t_final, 2.0)
+    compiled = fc.simulate(scenario.cascade, scenario.x0, t_final, jit=True, **sim)
+    machine = fc.simulate(scenario.cascade, scenario.x0, t_final, jit=False, **sim)
+    assert compiled.meta["jit"] and not machine.meta["jit"]
+    for field in ("states", "controller_states", "u", "y", "output_constraints"):
+        np.testing.assert_allclose(getattr(compiled, field), getattr(machine, field), atol=1e-9)
+    np.testing.assert_allclose(compiled.u_nominal, machine.u_nominal, atol=1e-9)
+
+
+@needs_cc
+def test_a_changed_constraint_never_reuses_a_cached_library(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("FLATCTL_CACHE_DIR", str(tmp_path))
+    first = LoopFunctions(_cascade(-1.0).closed_loop, compiled=True)
+    again = LoopFunctions(_cascade(-1.0).closed_loop, compiled=True)  # same problem: reused
+    moved = LoopFunctions(_cascade(-1.1).closed_loop, compiled=True)  # moved wall: compiled
+    assert first.library.compiled and not again.library.compiled
+    assert again.library.path == first.library.path
+    assert moved.library.compiled and moved.library.path != first.library.path
+    X = np.array([0.5, 0.2, 1.0])
+    assert float(first.outputs(X, 0.0)[1][0]) == pytest.approx(0.5 - 1.0)
+    assert float(moved.outputs(X, 0.0)[1][0]) == pytest.approx(0.5 - 1.1)
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".so", ".so"]  # nothing half-written
+
+
+def test_without_a_compiler_the_virtual_machine_runs_with_a_warning(monkeypatch) -> None:
+    monkeypatch.setenv("FLATCTL_CC", "none")
+    monkeypatch.delenv("FLATCTL_COMPILE", raising=False)
+    cascade = _cascade()
+    with pytest.warns(CompilerMissingWarning, match="no C compiler found"):
+        result = fc.simulate(cascade, [0.0, 0.0], 0.2)  # the default: compile where possible
+    assert result.meta["jit"] is False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fc.simulate(cascade, [0.0, 0.0], 0.2, jit=False)  # asked for the VM: no warning
+
+
+def test_the_stacked_barrier_equals_the_inlined_one(monkeypatch) -> None:
+    states = np.random.default_rng(1).uniform([-0.5, -1.0, -5.0], [0.5, 1.0, 5.0], (5, 3))
+    values = []
+    for stack_min in (4, 10**9):
+        monkeypatch.setattr(barrier_module, "STACK_MIN", stack_min)
+        loop = _cascade(walls=6).closed_loop
+        values.append(np.hstack([np.asarray(loop.rhs(X, 0.3 * i)) for i, X in enumerate(states)]))
+    np.testing.assert_allclose(values[0], values[1], rtol=1e-12, atol=1e-12)
+
+
+def test_the_controller_refuses_a_non_finite_measurement_and_time() -> None:
+    ctrl = _cascade().controller([0.0, 0.0], jit=False)
+    ctrl.update([0.01, 0.1], 0.1)
+    before = ctrl.state
+    with pytest.raises(ConfigurationError, match=r"measured state at t = 0.2 s is not finite"):
+        ctrl.update([0.02, float("nan")], 0.2)
+    with pytest.raises(ConfigurationError, match="time must be finite"):
+        ctrl.update([0.02, 0.1], float("inf"))
+    with pytest.raises(ConfigurationError, match="before the last update"):
+        ctrl.update([0.02, 0.1], 0.05)
+    np.testing.assert_array_equal(ctrl.state, before)
+    assert ctrl.time == 0.1
