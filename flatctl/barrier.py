@@ -7,6 +7,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
@@ -22,7 +23,7 @@ __all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"
 STACK_MIN = 16
 
 
-class LogBarrier:
+class LogBarrier(Configurable):
     """Log barrier ``-(1/c(t)) sum_i log(-f_i)`` with ``c(t) = c0 exp(rate t)`` (M1–M3).
 
     Parameters

@@ -12,6 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .configurable import Configurable
 from .errors import ConfigurationError, NonConvexConstraintError
 from .timevarying import TimeLike, TimeVarying, as_time_function
 
@@ -34,7 +35,7 @@ def affine_kernel(dim: int) -> ca.Function:
     return _AFFINE_KERNELS[dim]
 
 
-class Constraint(ABC):
+class Constraint(Configurable, ABC):
     """A vector of inequalities ``f(signal, t[, x]) <= 0``, each convex in ``signal``.
 
     Subclasses implement :meth:`evaluate` with CasADi operations, and :attr:`size`.

@@ -58,18 +58,19 @@ def _dense(f: ca.Function, name: str) -> ca.Function:
     return ca.Function(name, args, outs, f.name_in(), f.name_out())
 
 
-def _stateful_inputs(loop: Any) -> list[dict[str, Any]]:
+def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
     """For each stateful layer: its C initialiser's pieces. Only input layers (a box clip plus
     Newton on ``sigma``) are supported; another stateful layer is refused by name."""
+    by_name = {layer.name: layer for layer in loop.layers}
     layers = []
-    for index, (layer, f, where) in enumerate(loop.initializers):
+    for index, (name, f, where, _) in enumerate(loop.initializers):
+        layer = by_name.get(name)
         functions = getattr(layer, "_functions", None)
         if functions is None or not hasattr(layer, "margin"):
             raise ConfigurationError(
-                f"export_c: the stateful layer {layer.name!r} has no C initialiser (only input "
+                f"export_c: the stateful layer {name!r} has no C initialiser (only input "
                 "layers are exported to C)"
             )
-        system = getattr(layer, "_system", None)
         newton = functions(system)["newton"].f
         t = ca.SX.sym("t")
         boxes = [c for c in layer.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
@@ -87,13 +88,13 @@ def _stateful_inputs(loop: Any) -> list[dict[str, Any]]:
             )
         X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
         ins = dict(zip(f.f.name_out(), f.f(X, tt), strict=True))
+        curvature = ca.vec(ins["barrier_curvature"]) if "barrier_curvature" in ins else ca.SX(0, 1)
         inputs = _dense(
-            ca.Function(f"flatctl_init_inputs{index}", [X, tt], [ins["x"], ins["u"]]),
+            ca.Function(f"init{index}", [X, tt], [ins["x"], ins["u"], curvature]),
             f"flatctl_init_inputs{index}",
         )
         layers.append(
             {
-                "layer": layer,
                 "inputs": inputs,
                 "newton": _dense(newton, f"flatctl_newton{index}"),
                 "boxes": box_f,
@@ -105,7 +106,7 @@ def _stateful_inputs(loop: Any) -> list[dict[str, Any]]:
     return layers
 
 
-def export_functions(loop: Any) -> tuple[list[ca.Function], list[dict[str, Any]]]:
+def export_functions(loop: Any, system: Any) -> tuple[list[ca.Function], list[dict[str, Any]]]:
     """The CasADi Functions of the C controller, and the input layers' initialiser pieces."""
     X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
     sig = loop.signals(X, t)
@@ -123,7 +124,7 @@ def export_functions(loop: Any) -> tuple[list[ca.Function], list[dict[str, Any]]
             "flatctl_outputs",
         ),
     ]
-    layers = _stateful_inputs(loop)
+    layers = _stateful_inputs(loop, system)
     for entry in layers:
         functions += [entry["inputs"], entry["newton"]]
         if entry["boxes"] is not None:
@@ -181,7 +182,7 @@ def export_c(
     loop = cascade.closed_loop
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    functions, layers = export_functions(loop)
+    functions, layers = export_functions(loop, cascade.system)
     gen = ca.CodeGenerator("flatctl_functions.c", {"with_header": True})
     for f in functions:
         gen.add(f)

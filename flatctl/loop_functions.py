@@ -9,7 +9,6 @@ path uses the same CasADi Functions as they are, so the two paths evaluate the s
 
 from __future__ import annotations
 
-import weakref
 from typing import Any
 
 import casadi as ca
@@ -23,8 +22,9 @@ GROUPS = ("checks", "diagnostics")
 
 
 def is_diagnostic(name: str) -> bool:
-    """Signals a Result evaluates only when read: the nominal input and the gradient stacks."""
-    return name == "u_nominal" or name.endswith((".eta", ".sigma"))
+    """Signals a Result evaluates only when read: the nominal input, the gradient stacks and
+    the requested input of an input layer (the upstream signal, not needed by any check)."""
+    return name == "u_nominal" or name.endswith((".eta", ".sigma", ".requested"))
 
 
 def dae_function(loop: Any, guarded: bool = True) -> ca.Function:
@@ -62,12 +62,7 @@ def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[in
     f = loop.signals
     X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
     outs = dict(zip(f.name_out(), f(X, t), strict=True))
-    names = [
-        name
-        for name in outs
-        if not name.endswith(".requested")  # the upstream u: not part of a Result
-        and (group == "diagnostics") == is_diagnostic(name)
-    ]
+    names = [name for name in outs if (group == "diagnostics") == is_diagnostic(name)]
     stacked = ca.Function(
         f"cl_signals_{group}",
         [X, t],
@@ -139,15 +134,10 @@ class LoopFunctions:
         }
 
 
-_CACHE: dict[tuple[int, bool], tuple[Any, LoopFunctions]] = {}
-
-
 def loop_functions(loop: Any, compiled: bool) -> LoopFunctions:
-    """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop object."""
-    key = (id(loop), bool(compiled))
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0]() is loop:
-        return hit[1]
-    functions = LoopFunctions(loop, bool(compiled))
-    _CACHE[key] = (weakref.ref(loop, lambda _ref, key=key: _CACHE.pop(key, None)), functions)
-    return functions
+    """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop (kept in its
+    ``cache``, so a rebuilt loop gets new ones)."""
+    key = ("loop_functions", bool(compiled))
+    if key not in loop.cache:
+        loop.cache[key] = LoopFunctions(loop, bool(compiled))
+    return loop.cache[key]
