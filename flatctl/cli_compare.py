@@ -26,6 +26,7 @@ import numpy as np
 
 from .barrier import LogBarrier
 from .errors import ConfigurationError, ConstraintViolation, FlatctlError, IntegrationError
+from .integrator import IntegratorOptions
 from .reference import Reference
 
 __all__ = ["add_commands", "compare_scenario", "perturbed_starts", "run_bench"]
@@ -517,13 +518,9 @@ def _batch_case(
     # The guarded field simulate integrates (ClosedLoop.guarded_rhs): no accepted step of the
     # batch crosses a strict constraint of any robot.
     ode = ca.vertcat(*[loop.guarded_rhs(X[i * nX : (i + 1) * nX], t) for i in range(robots)])
-    opts: dict[str, Any] = {
-        "abstol": sim.get("atol", 1e-10),
-        "reltol": sim.get("rtol", 1e-8),
-        "max_num_steps": 200000,
-        "disable_internal_warnings": True,
-        "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
-    }
+    opts: dict[str, Any] = IntegratorOptions(
+        sim.get("rtol", 1e-8), sim.get("atol", 1e-10), 200000
+    ).cvodes()
     if sim.get("jit"):
         opts.update(_JIT_OPTIONS)
     batch = ca.integrator(
@@ -675,10 +672,13 @@ def run_bench(
             continue
 
         def build(path: Path = path, name: str = name) -> dict[str, Any]:
+            from .speed import case_fields
+
             sc = load_scenario(path)
-            return _bench_scenario(
+            entry = _bench_scenario(
                 name, sc, short or sc.t_final, reps, solver, jit, scenario_name=sc.name
             )
+            return {**entry, **case_fields(sc, quick)}  # eval_us, update_us, c_update_us
 
         guarded(name, build)
 
