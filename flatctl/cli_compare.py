@@ -765,7 +765,11 @@ def run_bench(
             )
 
         guarded(f"wmr_batch_{robots}", build_b)
-    return {"cases": cases}
+    if quick:
+        return {"cases": cases}
+    from .speed import build_table  # build + first run against 1..1000 half-spaces, cold cache
+
+    return {"cases": cases, "build_table": build_table()}
 
 
 def _case_line(entry: dict[str, Any]) -> str:

@@ -548,11 +548,18 @@ def _integration_message(
     )
 
 
+_STDERR_FILES: list[Any] = []  # one temporary file per process, emptied for each call
+
+
 class _CapturedStderr:
     """Redirect the process's C-level stderr (fd 2) to a temporary file for one call."""
 
     def __enter__(self) -> _CapturedStderr:
-        self._file = tempfile.TemporaryFile(mode="w+b")
+        if not _STDERR_FILES:
+            _STDERR_FILES.append(tempfile.TemporaryFile(mode="w+b"))
+        self._file = _STDERR_FILES[0]
+        self._file.seek(0)
+        self._file.truncate()
         sys.stderr.flush()
         self._saved = os.dup(2)
         os.dup2(self._file.fileno(), 2)
@@ -561,7 +568,6 @@ class _CapturedStderr:
     def __exit__(self, *exc: Any) -> None:
         os.dup2(self._saved, 2)
         os.close(self._saved)
-        self._file.close()
 
     def text(self) -> str:
         """What was written, stripped."""

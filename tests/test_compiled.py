@@ -106,3 +106,21 @@ def test_the_controller_refuses_a_non_finite_measurement_and_time() -> None:
         ctrl.update([0.02, 0.1], 0.05)
     np.testing.assert_array_equal(ctrl.state, before)
     assert ctrl.time == 0.1
+
+
+def test_deployment_modules_do_not_import_the_cascade() -> None:
+    # One-way dependency: cascade -> deploy/export (its controller() and export_c()), never back.
+    import ast
+    from pathlib import Path
+
+    import flatctl
+
+    root = Path(flatctl.__file__).parent
+    for module in ("deploy.py", "export.py", "loop_functions.py", "compiled.py"):
+        tree = ast.parse((root / module).read_text())
+        imported = {
+            node.module
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module is not None
+        }
+        assert "cascade" not in imported, module

@@ -75,3 +75,12 @@ def test_the_export_command_writes_a_library_whose_example_runs(tmp_path) -> Non
     rows = np.loadtxt(out.stdout.splitlines())
     assert rows.shape[0] == round(load_scenario(scenario).t_final * 1000)
     assert np.all(np.isfinite(rows))
+
+
+def test_generate_c_still_writes_source_that_compiles(tmp_path) -> None:
+    scenario = load_scenario(resources.files("flatctl.scenarios") / "double_integrator.toml")
+    path = scenario.cascade.generate_c(tmp_path / "controller.c")
+    assert path.exists() and path.with_suffix(".h").exists()
+    subprocess.run(
+        [find_compiler(), "-c", str(path), "-o", str(tmp_path / "controller.o")], check=True
+    )
