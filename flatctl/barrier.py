@@ -141,10 +141,13 @@ class LogBarrier(Configurable):
             p = ca.MX.sym("p", kernel.size1_in(1))
             term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
             mapped = term.map(f"{name}_map", "serial", n, [0], [0])
-            schedule = ca.Function(f"{name}_params", [tau], [params])
             S, T = ca.MX.sym("s", s.numel()), ca.MX.sym("t")
+            if ca.depends_on(params, tau):
+                P = ca.Function(f"{name}_params", [tau], [params])(T)
+            else:  # fixed parameters: one constant table in the generated code, no derivatives
+                P = ca.DM(ca.evalf(params))
             cache[key] = ca.Function(
-                name, [S, T], [mapped(S, schedule(T))], ["s", "t"], ["B"], {"never_inline": True}
+                name, [S, T], [mapped(S, P)], ["s", "t"], ["B"], {"never_inline": True}
             )
         return cache[key]
 

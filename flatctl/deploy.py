@@ -44,7 +44,14 @@ class SampledController:
     jit : bool, optional
         The prediction's vector field, Jacobian and outputs from the compiled library of the
         closed loop (:mod:`flatctl.compiled`); default where a C compiler exists. Either way one
-        CVODES call per prediction, no Python per integration step.
+        integrator call per prediction, no Python per integration step.
+    method : {"cvodes", "rk4"}
+        The prediction: CVODES (adaptive, guarded; default) or fixed-step RK4 with steps of at
+        most ``max_step``, the algorithm of the exported C controller (:mod:`flatctl.export`),
+        with which it agrees to rounding. A fixed step must be short enough for the barrier
+        laws (see the exported header).
+    max_step : float
+        Largest RK4 step (s), with ``method="rk4"``.
 
     Examples
     --------
@@ -63,7 +70,16 @@ class SampledController:
         atol: float = 1e-10,
         window: float = 1.0,
         jit: bool | None = None,
+        method: str = "cvodes",
+        max_step: float = 5e-4,
     ) -> None:
+        if method not in ("cvodes", "rk4"):
+            raise ConfigurationError(
+                f"controller: method must be 'cvodes' or 'rk4', got {method!r}"
+            )
+        if not (max_step > 0 and np.isfinite(max_step)):
+            raise ConfigurationError(f"controller: max_step must be positive, got {max_step!r}")
+        self.method, self.max_step = method, float(max_step)
         if not (window > 0 and np.isfinite(window)):
             raise ConfigurationError(f"controller: window must be positive, got {window!r}")
         t0 = float(t0)
@@ -95,6 +111,8 @@ class SampledController:
             for f in (flow, plain)
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        self._rhs = functions.rhs
+        self._rolls: dict[int, Buffered] = {}
         self._n = loop.n_plant
         self._system = cascade.system
 
@@ -127,6 +145,8 @@ class SampledController:
             self._check_ahead(t)
         if t - self._t <= 0:
             return self._X.copy()
+        if self.method == "rk4":
+            return self._rk4(t)
         try:
             (out,) = self._flow(self._X, np.array([self._t, t - self._t]))
         except RuntimeError as exc:
@@ -139,6 +159,36 @@ class SampledController:
                 state=self._X,
             ) from exc
         return out.reshape(-1)
+
+    def _rk4(self, t: float) -> np.ndarray:
+        """RK4 from the last update to ``t``: ``n = ceil(span / max_step)`` equal steps, as the
+        exported C controller takes them (one buffered call, no Python per step)."""
+        span = t - self._t
+        n = max(1, int(np.ceil(span / self.max_step - 1e-9)))
+        if n not in self._rolls:
+            nX = self._loop.n_states
+            Xt, h = ca.MX.sym("Xt", nX + 1), ca.MX.sym("h")
+            X, tk, rhs = Xt[:nX], Xt[nX], self._rhs
+            k1 = rhs(X, tk)
+            k2 = rhs(X + h / 2 * k1, tk + h / 2)
+            k3 = rhs(X + h / 2 * k2, tk + h / 2)
+            k4 = rhs(X + h * k3, tk + h)
+            step = ca.Function(
+                "rk4_step", [Xt, h], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tk + h)]
+            )
+            x0, p = ca.MX.sym("x0", nX), ca.MX.sym("p", 2)
+            roll = step.mapaccum("rk4_prediction", n, [0], [0])
+            f = ca.Function("controller_rk4", [x0, p], [roll(ca.vertcat(x0, p[0]), p[1])[:nX, -1]])
+            self._rolls[n] = Buffered(f, (0, 1), (0,))
+        (out,) = self._rolls[n](self._X, np.array([self._t, span / n]))
+        X = out.reshape(-1)
+        if not np.all(np.isfinite(X)):
+            raise IntegrationError(
+                f"controller RK4 prediction from t = {self._t:g} s to {t:g} s is not finite",
+                time=self._t,
+                state=self._X,
+            )
+        return X
 
     def _check_crossing(self, t: float) -> None:
         """Raise :class:`ConstraintViolation` if the unguarded prediction to ``t`` succeeds and

@@ -59,14 +59,20 @@ def eval_us(cascade: Any, x0: Any, samples: int = 20000, repeats: int = 5) -> fl
 
 
 def update_us(
-    cascade: Any, x0: Any, t_final: float = 2.0, period: float = 0.01, **sim: Any
+    cascade: Any,
+    x0: Any,
+    t_final: float = 2.0,
+    period: float = 0.01,
+    method: str = "cvodes",
+    **sim: Any,
 ) -> float:
     """Median microseconds of one Python ``update()`` per sample of ``period`` s, fed the states
-    of a simulated run (compiled path)."""
+    of a simulated run (compiled path; ``method`` of the prediction, see
+    :class:`~flatctl.deploy.SampledController`)."""
     from .simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
-    ctrl = cascade.controller(x0, jit=True)
+    ctrl = cascade.controller(x0, jit=True, method=method)
     walls = []
     for k in range(1, round(t_final / period)):
         t = k * period
@@ -206,12 +212,26 @@ def warm_first_s(scenario_text: str) -> float:
 
 
 def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
-    """The speed fields of a bench case for one scenario: ``eval_us``, ``update_us`` and
-    ``c_update_us`` (``None`` where no C compiler exists or the measurement fails; the reason
-    in ``speed_error``)."""
+    """The speed fields of a bench case for one scenario.
+
+    ``eval_us``, ``update_us`` (CVODES prediction), ``update_rk4_us`` (RK4, 0.5 ms steps) and
+    ``c_update_us``; ``None`` where no C compiler exists or the measurement fails (the reason in
+    ``speed_error``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    quick : bool
+        Shorter runs (tests).
+    """
     from .compiled import find_compiler
 
-    fields: dict[str, Any] = {"eval_us": None, "update_us": None, "c_update_us": None}
+    fields: dict[str, Any] = {
+        "eval_us": None,
+        "update_us": None,
+        "update_rk4_us": None,
+        "c_update_us": None,
+    }
     if find_compiler() is None:
         fields["speed_error"] = "no C compiler"
         return fields
@@ -220,6 +240,13 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
         fields["update_us"] = update_us(
             scenario.cascade, scenario.x0, 0.5 if quick else min(2.0, scenario.t_final), **sim
+        )
+        fields["update_rk4_us"] = update_us(
+            scenario.cascade,
+            scenario.x0,
+            0.5 if quick else min(2.0, scenario.t_final),
+            method="rk4",
+            **sim,
         )
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name

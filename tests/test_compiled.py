@@ -10,6 +10,7 @@ from __future__ import annotations
 import warnings
 from importlib import resources
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -26,9 +27,13 @@ needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 SCENARIOS = ["wmr_paper", "double_integrator", "planar_quadrotor"]
 
 
-def _cascade(offset: float = -1.0, walls: int = 1) -> fc.Cascade:
+def _cascade(offset: float = -1.0, walls: int = 1, moving: bool = False) -> fc.Cascade:
     limits = [HalfSpace(normal=[1.0], offset=offset)]
-    limits += [HalfSpace(normal=[-1.0], offset=-5.0 - 0.1 * i) for i in range(walls - 1)]
+    for i in range(walls - 1):
+        b = -5.0 - 0.1 * i
+        limits.append(
+            HalfSpace(normal=[-1.0], offset=(lambda t, b=b: b + 0.1 * ca.sin(t)) if moving else b)
+        )
     return fc.Cascade(
         DoubleIntegrator(1),
         [
@@ -84,12 +89,13 @@ def test_without_a_compiler_the_virtual_machine_runs_with_a_warning(monkeypatch)
         fc.simulate(cascade, [0.0, 0.0], 0.2, jit=False)  # asked for the VM: no warning
 
 
-def test_the_stacked_barrier_equals_the_inlined_one(monkeypatch) -> None:
+@pytest.mark.parametrize("moving", [False, True])
+def test_the_stacked_barrier_equals_the_inlined_one(monkeypatch, moving: bool) -> None:
     states = np.random.default_rng(1).uniform([-0.5, -1.0, -5.0], [0.5, 1.0, 5.0], (5, 3))
     values = []
     for stack_min in (4, 10**9):
         monkeypatch.setattr(barrier_module, "STACK_MIN", stack_min)
-        loop = _cascade(walls=6).closed_loop
+        loop = _cascade(walls=6, moving=moving).closed_loop
         values.append(np.hstack([np.asarray(loop.rhs(X, 0.3 * i)) for i, X in enumerate(states)]))
     np.testing.assert_allclose(values[0], values[1], rtol=1e-12, atol=1e-12)
 

@@ -84,3 +84,19 @@ def test_generate_c_still_writes_source_that_compiles(tmp_path) -> None:
     subprocess.run(
         [find_compiler(), "-c", str(path), "-o", str(tmp_path / "controller.o")], check=True
     )
+
+
+def test_the_python_rk4_controller_is_the_c_controller(tmp_path) -> None:
+    scenario, c = _exported("wmr_paper", tmp_path)
+    cascade, x0 = scenario.cascade, scenario.x0
+    assert c.init(x0, 0.0) == OK
+    python = cascade.controller(x0, jit=True, method="rk4", max_step=5e-4)
+    run = fc.simulate(cascade, x0, 0.3, jit=False)
+    for k in range(1, 31):
+        t = 0.01 * k
+        status, u = c.input(t - 0.004)
+        assert status == OK
+        np.testing.assert_allclose(u, python.input(t - 0.004), rtol=1e-9, atol=1e-9)
+        assert c.update(run.states[round(t / 1e-3)], t) == OK
+        python.update(run.states[round(t / 1e-3)], t)
+        np.testing.assert_allclose(c.state[len(x0) :], python.state, rtol=1e-9, atol=1e-9)
