@@ -78,7 +78,13 @@ class HalfSpace(Constraint):
         return ca.mtimes(ca.DM(self.normal).T, s) + self.offset(t)
 
     def kernel(self, t: Any) -> tuple[ca.Function, Any]:
-        """The affine kernel with ``P = (normal, offset(t))``; see :meth:`Constraint.kernel`."""
+        """The affine kernel with ``P = (normal, offset(t))``; see :meth:`Constraint.kernel`.
+
+        Parameters
+        ----------
+        t : casadi.SX
+            The time symbol (s).
+        """
         return affine_kernel(self.dim), ca.vertcat(ca.DM(self.normal), self.offset(t))
 
     def check_convex(self, dim: int | None = None, **options: Any) -> None:

@@ -84,7 +84,13 @@ class Polytope(Constraint):
         return ca.mtimes(ca.DM(self.A), s) - b
 
     def kernel(self, t: Any) -> tuple[ca.Function, Any]:
-        """The affine kernel with ``P[:, i] = (A_i, -b_i(t))``; see :meth:`Constraint.kernel`."""
+        """The affine kernel with ``P[:, i] = (A_i, -b_i(t))``; see :meth:`Constraint.kernel`.
+
+        Parameters
+        ----------
+        t : casadi.SX
+            The time symbol (s).
+        """
         b = self.b(t)
         if self.b.size != self.size:
             b = ca.repmat(b, self.size, 1)

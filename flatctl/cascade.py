@@ -593,7 +593,15 @@ class Cascade(Layer):
 
     def export_c(self, folder: Any, **options: Any) -> Any:
         """Write a self-contained C controller library (header, sources, Makefile, example)
-        into ``folder`` (see :func:`flatctl.export.export_c`)."""
+        into ``folder`` (see :func:`flatctl.export.export_c`).
+
+        Parameters
+        ----------
+        folder : str or Path
+            Output folder (created if missing).
+        **options
+            ``x0``, ``t_final``, ``name``, ``max_step`` of :func:`flatctl.export.export_c`.
+        """
         from .export import export_c
 
         return export_c(self, folder, **options)

@@ -89,6 +89,15 @@ class Constraint(Configurable, ABC):
         copies, so the expression graph, its derivatives and the generated code stay the size of
         one kernel (:meth:`~flatctl.barrier.LogBarrier.of_constraints`). The values must equal
         :meth:`evaluate`'s.
+
+        Parameters
+        ----------
+        t : casadi.SX
+            The time symbol (s); ``P`` may depend on it and on nothing else.
+
+        Returns
+        -------
+        (casadi.Function, casadi.SX) or None
         """
         return None
 
