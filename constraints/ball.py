@@ -76,6 +76,13 @@ class Ball(Constraint):
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Check ``r(t) > 0`` and a finite centre on a grid of ``n`` times in ``[t0, t_final]`` (s).
 
+        Parameters
+        ----------
+        t_final, t0 : float
+            The interval (s).
+        n : int
+            Number of times checked.
+
         Raises
         ------
         ConfigurationError

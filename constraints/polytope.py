@@ -101,7 +101,14 @@ class Polytope(Constraint):
         self.check_dimension(self.dim if dim is None else dim)
 
     def contains(self, point: Any, t: float) -> bool:
-        """Whether ``point`` (shape (m,)) is strictly inside the polytope at time ``t`` (s)."""
+        """Whether ``point`` is strictly inside the polytope at time ``t``.
+
+        Parameters
+        ----------
+        point : array_like, shape (m,)
+        t : float
+            Time (s).
+        """
         tau = ca.SX.sym("t")
         f = ca.Function("polytope", [tau], [ca.SX(self.evaluate(ca.DM(np.ravel(point)), tau))])
         return bool(np.all(np.asarray(f(float(t)), dtype=float) < 0))

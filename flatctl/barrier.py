@@ -72,7 +72,13 @@ class LogBarrier(Configurable):
         self.c_max = None if c_max is None else float(c_max)
 
     def penalty(self, t: Any) -> Any:
-        """Penalty ``c(t)`` (M3), a CasADi expression or number."""
+        """Penalty ``c(t)`` (M3), a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or casadi.SX
+            Time (s).
+        """
         if self.c_max is None:
             return self.c0 * ca.exp(self.rate * t)
         # Written with exp(-rate t) so that neither the value nor its derivatives overflow.
@@ -80,7 +86,13 @@ class LogBarrier(Configurable):
 
     def slack_barrier(self, slack: Any) -> Any:
         """``-log(s)``, or ``-log(l (1 - e^{-s/l}))`` with a reach ``l``, elementwise on slacks
-        ``s = -f > 0``."""
+        ``s = -f > 0``.
+
+        Parameters
+        ----------
+        slack : casadi.SX or casadi.MX
+            Slacks ``s = -f`` (units of the constraint values).
+        """
         if self.reach is None:
             return -ca.log(slack)
         return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
@@ -104,7 +116,7 @@ class LogBarrier(Configurable):
             The plant state, for constraints that use it.
         """
         tau = ca.SX.sym("t")
-        groups: dict[int, tuple[ca.Function, list[Any], list[Any]]] = {}
+        groups: dict[tuple[int, bool], tuple[ca.Function, list[Any], list[Any]]] = {}
         inline: list[Any] = []
         for c in constraints:
             form = None if c.uses_state else c.kernel(tau)
@@ -112,7 +124,9 @@ class LogBarrier(Configurable):
                 inline.append(c)
                 continue
             kernel, params = form
-            group = groups.setdefault(id(kernel), (kernel, [], []))
+            # Fixed and time-varying parameters apart: a fixed group is one constant table.
+            moving = bool(ca.depends_on(params, tau))
+            group = groups.setdefault((id(kernel), moving), (kernel, [], []))
             group[1].append(params)
             group[2].append(c)
         total: Any = 0
@@ -205,11 +219,24 @@ class ScheduledLogBarrier(LogBarrier):
         self.c0 = c0
 
     def penalty(self, t: Any) -> Any:
-        """Penalty ``c(t)``, a CasADi expression or number."""
+        """Penalty ``c(t)``, a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or casadi.SX
+            Time (s).
+        """
         return self.schedule(t)
 
     def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
         """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
+
+        Parameters
+        ----------
+        t_final, t0 : float
+            The interval (s).
+        samples : int
+            Number of times checked.
 
         Raises
         ------
@@ -285,7 +312,13 @@ class RelaxedLogBarrier(LogBarrier):
         return self.degree
 
     def slack_barrier(self, slack: Any) -> Any:
-        """Relaxed ``B_delta(s)`` elementwise (MATH.md §4)."""
+        """Relaxed ``B_delta(s)`` elementwise (docs/relaxed_barrier.md).
+
+        Parameters
+        ----------
+        slack : casadi.SX or casadi.MX
+            Slacks ``s = -f`` (units of the constraint values).
+        """
         delta = self.delta
         w = (slack - delta) / delta
         poly = -ca.log(delta) + sum((-1) ** j * w**j / j for j in range(1, self.degree + 1))

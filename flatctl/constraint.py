@@ -107,6 +107,13 @@ class Constraint(Configurable, ABC):
         A state-dependent input constraint in control-barrier-function form (a speed or thrust
         limit) keeps a *state* limit only if that limit holds at the start; the input layer checks
         these values at the start and along the run. Default: none.
+
+        Parameters
+        ----------
+        x : casadi.SX
+            Plant state.
+        t : casadi.SX
+            Time (s).
         """
         return None
 
@@ -121,18 +128,38 @@ class Constraint(Configurable, ABC):
 
     @staticmethod
     def column(value: Any) -> Any:
-        """A signal or state as a CasADi column (symbols pass through, numbers become a DM)."""
+        """A signal or state as a CasADi column (symbols pass through, numbers become a DM).
+
+        Parameters
+        ----------
+        value : array_like or casadi.SX or casadi.MX or casadi.DM
+        """
         if isinstance(value, (ca.SX, ca.MX, ca.DM)):
             return ca.vec(value)
         return ca.DM(np.asarray(value, dtype=float).reshape(-1))
 
     @staticmethod
     def parameter(value: TimeLike | TimeVarying, name: str) -> TimeVarying:
-        """Wrap a time-varying parameter (number, array or callable of the time symbol)."""
+        """Wrap a time-varying parameter (number, array or callable of the time symbol).
+
+        Parameters
+        ----------
+        value : float, array_like, callable or TimeVarying
+        name : str
+            For error messages.
+        """
         return as_time_function(value, name)
 
     def check_dimension(self, dim: int, where: str = "") -> None:
-        """Raise :class:`ConfigurationError` if the constraint does not fit a signal of ``dim``."""
+        """Raise :class:`ConfigurationError` if the constraint does not fit a signal of ``dim``.
+
+        Parameters
+        ----------
+        dim : int
+            Size of the signal.
+        where : str
+            What the signal is, for the message.
+        """
         if self.dim is not None and self.dim != dim:
             raise ConfigurationError(
                 f"{self!r} applies to a signal of size {self.dim}, but {where or 'the signal'} "
