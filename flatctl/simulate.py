@@ -7,6 +7,7 @@ the feasible set silently.
 
 from __future__ import annotations
 
+import atexit
 import os
 import re
 import sys
@@ -557,6 +558,7 @@ class _CapturedStderr:
     def __enter__(self) -> _CapturedStderr:
         if not _STDERR_FILES:
             _STDERR_FILES.append(tempfile.TemporaryFile(mode="w+b"))
+            atexit.register(_STDERR_FILES[0].close)
         self._file = _STDERR_FILES[0]
         self._file.seek(0)
         self._file.truncate()
