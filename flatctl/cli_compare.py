@@ -678,6 +678,8 @@ def run_bench(
             entry = _bench_scenario(
                 name, sc, short or sc.t_final, reps, solver, jit, scenario_name=sc.name
             )
+            if quick and name != "wmr_paper":  # quick: the speed fields of one case only
+                return entry
             return {**entry, **case_fields(sc, quick)}  # eval_us, update_us, c_update_us
 
         guarded(name, build)
