@@ -130,3 +130,15 @@ def test_deployment_modules_do_not_import_the_cascade() -> None:
             if isinstance(node, ast.ImportFrom) and node.module is not None
         }
         assert "cascade" not in imported, module
+
+
+def test_one_integrator_options_object_checks_its_values() -> None:
+    from flatctl.integrator import IntegratorOptions
+
+    opts = IntegratorOptions(1e-6, 1e-8, 500).cvodes()
+    assert (opts["reltol"], opts["abstol"], opts["max_num_steps"]) == (1e-6, 1e-8, 500)
+    for bad in ({"rtol": 0.0}, {"atol": float("nan")}, {"max_num_steps": 0}):
+        with pytest.raises(ConfigurationError, match=r"must be (a )?positive"):
+            IntegratorOptions(**bad)
+    with pytest.raises(ConfigurationError, match="rtol must be positive"):
+        fc.simulate(_cascade(), [0.0, 0.0], 0.1, rtol=-1.0, jit=False)
