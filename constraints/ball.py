@@ -78,15 +78,18 @@ class Ball(Constraint):
 
         Parameters
         ----------
-        t_final, t0 : float
-            The interval (s).
+        t_final : float
+            End of the checked interval (s).
         n : int
-            Number of times checked.
+            Number of equally spaced grid times, both ends included (``>= 2``, default 201).
+        t0 : float
+            Start of the checked interval (s, default 0).
 
         Raises
         ------
         ConfigurationError
-            Naming the first grid time (s) where the radius is not positive or a value not finite.
+            Naming the first grid time (s) where the radius is not positive or a value not finite;
+            also for a non-finite or reversed interval or ``n < 2``.
         """
         name = type(self).__name__
         if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0) or int(n) < 2:

@@ -101,13 +101,19 @@ class Polytope(Constraint):
         self.check_dimension(self.dim if dim is None else dim)
 
     def contains(self, point: Any, t: float) -> bool:
-        """Whether ``point`` is strictly inside the polytope at time ``t``.
+        """Whether ``point`` (shape (m,)) is strictly inside the polytope at time ``t`` (s).
 
         Parameters
         ----------
         point : array_like, shape (m,)
+            The point (units of the signal; flattened).
         t : float
             Time (s).
+
+        Returns
+        -------
+        bool
+            True when every inequality is strictly negative, ``A point < b(t)``.
         """
         tau = ca.SX.sym("t")
         f = ca.Function("polytope", [tau], [ca.SX(self.evaluate(ca.DM(np.ravel(point)), tau))])

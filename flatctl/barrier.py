@@ -76,8 +76,14 @@ class LogBarrier(Configurable):
 
         Parameters
         ----------
-        t : float or casadi.SX
+        t : float or CasADi scalar
             Time (s).
+
+        Returns
+        -------
+        float or CasADi scalar
+            ``c0 e^{rate t}``, or its smooth cap with ``c_max`` (dimensionless); a float for a
+            numeric ``t``.
         """
         if self.c_max is None:
             return self.c0 * ca.exp(self.rate * t)
@@ -90,8 +96,13 @@ class LogBarrier(Configurable):
 
         Parameters
         ----------
-        slack : casadi.SX or casadi.MX
-            Slacks ``s = -f`` (units of the constraint values).
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` of the constraint values (units of the constraint), ``> 0``.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B(s)`` of each slack (not yet divided by ``c(t)``).
         """
         if self.reach is None:
             return -ca.log(slack)
@@ -223,8 +234,13 @@ class ScheduledLogBarrier(LogBarrier):
 
         Parameters
         ----------
-        t : float or casadi.SX
+        t : float or CasADi scalar
             Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+            The schedule's value ``c(t)`` (dimensionless; a ``casadi.DM`` for a numeric ``t``).
         """
         return self.schedule(t)
 
@@ -233,10 +249,12 @@ class ScheduledLogBarrier(LogBarrier):
 
         Parameters
         ----------
-        t_final, t0 : float
-            The interval (s).
+        t_final : float
+            End of the checked interval (s).
+        t0 : float
+            Its start (s, default 0).
         samples : int
-            Number of times checked.
+            Number of equally spaced times checked, both ends included (default 2001).
 
         Raises
         ------
@@ -316,8 +334,14 @@ class RelaxedLogBarrier(LogBarrier):
 
         Parameters
         ----------
-        slack : casadi.SX or casadi.MX
-            Slacks ``s = -f`` (units of the constraint values).
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` (units of the constraint); any real value: below ``delta``
+            (including ``s <= 0``, a violated constraint) the polynomial extension applies.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B_delta(s)`` of each slack (finite everywhere).
         """
         delta = self.delta
         w = (slack - delta) / delta

@@ -54,9 +54,11 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         scenario.x0,
         scenario.t_final,
         progress=None if quiet else _progress(scenario.name),
+        check=False,
         **scenario.simulation,
     )
     first_run_s = time.perf_counter() - build_start - build_s
+    findings = scenario.cascade.check(scenario.x0, scenario.t_final)
     walls, totals = [], []
     for _ in range(3):
         start = time.perf_counter()
@@ -70,6 +72,7 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "scenario": scenario.name,
         "system": type(scenario.system).__name__,
         "rmse": result.rmse(),
+        "rmse_units": result.rmse_units(),
         "max_violation": result.max_violation(),
         "max_output_constraint": float(result.output_constraints.max())
         if result.output_constraints.size
@@ -85,6 +88,7 @@ def run_scenario(path: str | Path, out: Path, *, quiet: bool = False) -> dict[st
         "nominal_input_crosses_bounds": nominal_crosses,
         "figures": [str(f.saved_path) for f in figs],
         "result": str(result.save(out / f"{scenario.name}.npz")),
+        "reference_findings": [str(f) for f in findings],
     }
     _write_json(out / f"{scenario.name}_metrics.json", metrics)
     metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
@@ -99,7 +103,7 @@ def _nominal_crosses_bounds(result: Any) -> bool:
 
 def _print_metrics(m: dict[str, Any]) -> None:
     print(f"scenario        {m['scenario']} ({m['system']})")
-    print(f"RMSE            {m['rmse']:.4f} m")
+    print(f"RMSE            {m['rmse']:.4f} {m['rmse_units']}".rstrip())
     print(f"max violation   {m['max_violation']:.4g}  (negative: strictly feasible throughout)")
     print(
         f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "
@@ -112,6 +116,8 @@ def _print_metrics(m: dict[str, Any]) -> None:
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
     )
+    for finding in m.get("reference_findings", []):
+        print(f"reference check {finding}")
     for f in m["figures"]:
         print(f"figure          {f}")
     print(f"metrics         {m['metrics_file']}")
@@ -129,6 +135,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     metrics = run_scenario(args.scenario, Path(args.out), quiet=args.quiet)
     _print_metrics(metrics)
     return 0
+
+
+def _with_units(names: Any, units: Any) -> str:
+    return ", ".join(f"{n} ({u})" if u else n for n, u in zip(names, units, strict=True))
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -150,7 +160,8 @@ def cmd_list(args: argparse.Namespace) -> int:
             status = "  verify: ok"
         print(
             f"  {name:<18} order {system.order}  states {', '.join(system.states)}  "
-            f"inputs {', '.join(system.inputs)}{status}"
+            f"inputs {_with_units(system.inputs, system.input_units)}  "
+            f"outputs {_with_units(system.outputs, system.output_units)}{status}"
         )
     print("constraints (entry-point group flatctl.constraints):")
     for name in available_constraints():

@@ -110,10 +110,16 @@ class Constraint(Configurable, ABC):
 
         Parameters
         ----------
-        x : casadi.SX
-            Plant state.
-        t : casadi.SX
+        x : CasADi column or array_like, shape (n, 1)
+            The plant state.
+        t : float or CasADi scalar
             Time (s).
+
+        Returns
+        -------
+        CasADi column or None
+            The state inequalities, one per label of :meth:`state_limit_labels`; ``None`` (the
+            default) when the constraint keeps no state limit.
         """
         return None
 
@@ -132,7 +138,12 @@ class Constraint(Configurable, ABC):
 
         Parameters
         ----------
-        value : array_like or casadi.SX or casadi.MX or casadi.DM
+        value : array_like or casadi.SX, casadi.MX or casadi.DM
+            A number or array (flattened), or a CasADi matrix (stacked column by column).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (k, 1)
         """
         if isinstance(value, (ca.SX, ca.MX, ca.DM)):
             return ca.vec(value)
@@ -145,8 +156,19 @@ class Constraint(Configurable, ABC):
         Parameters
         ----------
         value : float, array_like, callable or TimeVarying
+            A constant, or a callable ``value(t)`` of the time (s); a
+            :class:`~flatctl.timevarying.TimeVarying` is returned as it is.
         name : str
-            For error messages.
+            Name used in error messages (e.g. ``"HalfSpace.offset"``).
+
+        Returns
+        -------
+        TimeVarying
+
+        Raises
+        ------
+        ConfigurationError
+            A constant that is not finite, or a callable that fails on a symbolic time.
         """
         return as_time_function(value, name)
 
@@ -156,9 +178,15 @@ class Constraint(Configurable, ABC):
         Parameters
         ----------
         dim : int
-            Size of the signal.
+            Size of the signal the constraint is applied to.
         where : str
-            What the signal is, for the message.
+            What the signal is, for the message (e.g. ``"the flat output"``; default
+            ``"the signal"``).
+
+        Raises
+        ------
+        ConfigurationError
+            :attr:`dim` is set and differs from ``dim``.
         """
         if self.dim is not None and self.dim != dim:
             raise ConfigurationError(

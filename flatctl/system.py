@@ -34,9 +34,25 @@ class FlatSystem(Configurable, ABC):
     inputs : tuple of str
         Labels of the input ``u``, shape ``(m,)``; there are ``m`` flat outputs.
     outputs : tuple of str
-        Labels of the flat output ``y`` (default ``y0 ... y{m-1}``).
+        Labels of the flat output ``y`` (default ``y0 ... y{m-1}``), as python-control's
+        ``outputs``.
+    output_units, input_units : tuple of str
+        Units of each flat output and each input, e.g. ``("m", "m")``, ``("m/s^2", "rad/s")``,
+        ``("rad",)``, ``("N m",)``; figures and summaries print them. Default ``""`` each
+        (unknown: printed without a unit).
+    planar_position : bool
+        True when the flat output is a position in a plane, ``m = 2`` (a wheeled robot's
+        ``(px, py)``, a planar quadrotor's ``(x, z)``): then figures also draw the path in that
+        plane. Default False (e.g. joint angles: only time series).
     order : int
         Flat order ``k``: the flat input is ``v = y^(k)``.
+    regular_margin : tuple of float or None
+        Optional: how far each :meth:`regular` quantity is kept from 0 by the input layer's
+        regularity guard (its units; ``None``: no guard by default).
+    output_scale, input_scale : tuple of float or None
+        Optional characteristic size of each flat output and input, in their units (a length in
+        m, an angle in rad, a torque in N m): the layers divide their quadratic costs by them,
+        so one default tuning serves robots whose outputs differ in units or size (``None``: 1).
 
     Notes
     -----
@@ -47,7 +63,13 @@ class FlatSystem(Configurable, ABC):
     states: tuple[str, ...] = ()
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
+    output_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
+    planar_position: bool = False
     order: int = 0
+    regular_margin: tuple[float, ...] | None = None
+    output_scale: tuple[float, ...] | None = None
+    input_scale: tuple[float, ...] | None = None
 
     def __init__(self) -> None:
         cls = type(self)
@@ -63,8 +85,25 @@ class FlatSystem(Configurable, ABC):
                 f"order * m = {self.order} * {len(self.inputs)}; add a dynamic extension "
                 "(MATH.md §0)"
             )
+        m = len(self.inputs)
         if not self.outputs:
-            self.outputs = tuple(f"y{i}" for i in range(len(self.inputs)))
+            self.outputs = tuple(f"y{i}" for i in range(m))
+        if not self.output_units:
+            self.output_units = ("",) * m
+        if not self.input_units:
+            self.input_units = ("",) * m
+        for what in ("outputs", "output_units", "input_units"):
+            value = getattr(self, what)
+            if len(value) != m or not all(isinstance(v, str) for v in value):
+                raise ConfigurationError(
+                    f"{cls.__name__}.{what} must be {m} strings (one per input and flat output), "
+                    f"got {value!r}"
+                )
+        if self.planar_position and m != 2:
+            raise ConfigurationError(
+                f"{cls.__name__}.planar_position is True but the flat output has {m} entries "
+                f"{self.outputs}; a planar position has 2"
+            )
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -76,6 +115,18 @@ class FlatSystem(Configurable, ABC):
     def n_inputs(self) -> int:
         """Number of inputs and of flat outputs ``m``."""
         return len(self.inputs)
+
+    def signal_labels(self) -> dict[str, Any]:
+        """Names and units of the flat output and the input, as a :class:`~flatctl.result.Result`
+        carries them: ``output_names``, ``output_units``, ``input_names``, ``input_units`` (lists
+        of str, one per entry) and ``planar_position`` (bool)."""
+        return {
+            "output_names": list(self.outputs),
+            "output_units": list(self.output_units),
+            "input_names": list(self.inputs),
+            "input_units": list(self.input_units),
+            "planar_position": bool(self.planar_position),
+        }
 
     # ------------------------------------------------------------- abstract
     @abstractmethod
@@ -99,6 +150,13 @@ class FlatSystem(Configurable, ABC):
     def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
         """Flat flag of a state and input: ``(z, v)``.
 
+        Parameters
+        ----------
+        x : casadi.SX, shape (n, 1)
+            State.
+        u : casadi.SX, shape (m, 1)
+            Input.
+
         Returns
         -------
         z : casadi expression, shape (k m, 1)
@@ -111,6 +169,13 @@ class FlatSystem(Configurable, ABC):
     def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
         """State and input from the flat flag: ``(x, u) = (phi^-1(z), psi^-1(z, v))``.
 
+        Parameters
+        ----------
+        z : casadi.SX, shape (k m, 1)
+            Flat state ``col(y, ydot, ..., y^(k-1))``.
+        v : casadi.SX, shape (m, 1)
+            Flat input ``y^(k)``.
+
         Returns
         -------
         x : casadi expression, shape (n, 1)
@@ -122,6 +187,16 @@ class FlatSystem(Configurable, ABC):
 
         Returns ``None`` (the default) when the maps are defined everywhere; otherwise a CasADi
         column, shape ``(n_r, 1)``, each entry of which must be strictly positive.
+
+        Parameters
+        ----------
+        x : casadi.SX, shape (n, 1)
+            State.
+
+        Returns
+        -------
+        casadi expression, shape (n_r, 1), or None
+            A list or tuple of scalar expressions is stacked into a column.
         """
         return None
 
@@ -132,6 +207,14 @@ class FlatSystem(Configurable, ABC):
     def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw a flat flag ``(z, v)`` for :meth:`verify`; override to stay in a regular region.
 
+        The default draws every entry from a standard normal distribution; :meth:`verify`
+        skips draws that are not regular.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The sampler (seeded by :meth:`verify`).
+
         Returns
         -------
         z : ndarray, shape (k m,)
@@ -141,19 +224,62 @@ class FlatSystem(Configurable, ABC):
 
     # --------------------------------------------------------- given maps
     def flat_output(self, x: Any) -> Any:
-        """Flat output ``y = h(x)``, shape ``(m, 1)``: the first block of :meth:`flat_state`."""
+        """Flat output ``y = h(x)``, shape ``(m, 1)``: the first block of :meth:`flat_state`.
+
+        Parameters
+        ----------
+        x : array_like or CasADi column, shape (n,)
+            State (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (m, 1)
+        """
         return self.flat_state(x)[: self.n_inputs]
 
     def flat_state(self, x: Any) -> Any:
-        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0)."""
+        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0).
+
+        Parameters
+        ----------
+        x : array_like or CasADi column, shape (n,)
+            State (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (k m, 1)
+            ``col(y, ydot, ..., y^(k-1))``.
+        """
         return self.functions["flat_state"](x)
 
     def state_from_flat(self, z: Any) -> Any:
-        """Inverse flat state map ``x = phi^-1(z)``, shape ``(n, 1)``."""
+        """Inverse flat state map ``x = phi^-1(z)``, shape ``(n, 1)``.
+
+        Parameters
+        ----------
+        z : array_like or CasADi column, shape (k m,)
+            Flat state ``col(y, ydot, ..., y^(k-1))`` (numeric or symbolic).
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (n, 1)
+        """
         return self.functions["state_from_flat"](z)
 
     def input_from_flat(self, z: Any, v: Any) -> Any:
-        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8)."""
+        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8).
+
+        Parameters
+        ----------
+        z : array_like or CasADi column, shape (k m,)
+            Flat state (numeric or symbolic).
+        v : array_like or CasADi column, shape (m,)
+            Flat input ``y^(k)``.
+
+        Returns
+        -------
+        casadi.DM, casadi.SX or casadi.MX, shape (m, 1)
+        """
         return self.functions["input_from_flat"](z, v)
 
     @property

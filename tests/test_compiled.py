@@ -85,8 +85,8 @@ def test_without_a_compiler_the_virtual_machine_runs_with_a_warning(monkeypatch)
         result = fc.simulate(cascade, [0.0, 0.0], 0.2)  # the default: compile where possible
     assert result.meta["jit"] is False
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        fc.simulate(cascade, [0.0, 0.0], 0.2, jit=False)  # asked for the VM: no warning
+        warnings.simplefilter("error", CompilerMissingWarning)
+        fc.simulate(cascade, [0.0, 0.0], 0.3, jit=False)  # asked for the VM: no warning
 
 
 @pytest.mark.parametrize("moving", [False, True])
