@@ -63,16 +63,16 @@ def update_us(
     x0: Any,
     t_final: float = 2.0,
     period: float = 0.01,
-    method: str = "cvodes",
+    prediction: str = "cvodes",
     **sim: Any,
 ) -> float:
     """Median microseconds of one Python ``update()`` per sample of ``period`` s, fed the states
-    of a simulated run (compiled path; ``method`` of the prediction, see
-    :class:`~flatctl.deploy.SampledController`)."""
+    of a simulated run (compiled path; ``prediction``: the controller's ``method``, see
+    :class:`~flatctl.deploy.SampledController`; ``sim``: options of the simulated run)."""
     from .simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
-    ctrl = cascade.controller(x0, jit=True, method=method)
+    ctrl = cascade.controller(x0, jit=True, method=prediction)
     walls = []
     for k in range(1, round(t_final / period)):
         t = k * period
@@ -245,7 +245,7 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
             scenario.cascade,
             scenario.x0,
             0.5 if quick else min(2.0, scenario.t_final),
-            method="rk4",
+            prediction="rk4",
             **sim,
         )
         fields["c_update_us"] = c_update_us(
