@@ -273,7 +273,10 @@ def test_input_layer_differentiates_through_a_user_low_pass(data: Any, plant_nam
     plant = DoubleIntegrator(2) if plant_name == "double_integrator" else WheeledMobileRobot()
     tau = data.draw(st.floats(0.05, 1.0), label="tau")
     b = data.draw(st.floats(1.0, 40.0), label="gain")
-    cascade = fc.Cascade(plant, [output_layer(), LowPass(tau), input_layer(gain=b)])
+    # the closed form below is the box's alone: no regularity guard
+    cascade = fc.Cascade(
+        plant, [output_layer(), LowPass(tau), input_layer(gain=b, regular_margin=None)]
+    )
     loop = cascade.closed_loop
     n = plant.n_states
     assert loop.state_labels[n : n + 2] == ("low_pass[0]", "low_pass[1]")
