@@ -25,7 +25,7 @@ import numpy as np
 from ..configurable import Configurable
 from ..errors import AlgebraicLoopError, ConfigurationError
 
-__all__ = ["BuildContext", "Guard", "Layer"]
+__all__ = ["BuildContext", "Guard", "Layer", "resolve_scale"]
 
 Initializer = Callable[[dict[str, np.ndarray], float], np.ndarray]
 
@@ -498,6 +498,47 @@ class Layer(Configurable, ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+def resolve_scale(owner: str, scale: Any, declared: Any, size: int, what: str) -> np.ndarray | None:
+    """The characteristic sizes of a signal: ``scale`` as given, or (``"auto"``) the plug-in's.
+
+    Parameters
+    ----------
+    owner : str
+        The layer's name (errors).
+    scale : "auto", None or array_like
+        The layer's ``scale`` parameter.
+    declared : array_like or None
+        The plug-in's own (``output_scale`` / ``input_scale``), used for ``"auto"``.
+    size : int
+        Size of the signal.
+    what : str
+        The signal, for errors (``"output"``, ``"input"``).
+
+    Returns
+    -------
+    numpy.ndarray of shape (size,), or None for no scaling
+
+    Raises
+    ------
+    ConfigurationError
+        An unknown string, or sizes that are not positive and finite.
+    """
+    if isinstance(scale, str):
+        if scale != "auto":
+            raise ConfigurationError(
+                f"{owner}: scale must be 'auto', None or numbers, got {scale!r}"
+            )
+        scale = declared
+    if scale is None:
+        return None
+    values = np.broadcast_to(np.asarray(scale, float).reshape(-1), (size,))
+    if not np.all(np.isfinite(values) & (values > 0)):
+        raise ConfigurationError(
+            f"{owner}: the {what} scale must be positive, got {values.tolist()}"
+        )
+    return values
 
 
 def _snake(name: str) -> str:

@@ -13,7 +13,7 @@ from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
 from ..regularity import RegularityGuard
-from .base import BuildContext, Layer
+from .base import BuildContext, Layer, resolve_scale
 
 __all__ = ["InputTVO"]
 
@@ -189,21 +189,9 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-        scale = self.scale
-        if isinstance(scale, str):
-            if scale != "auto":
-                raise ConfigurationError(
-                    f"{self.name}: scale must be 'auto', None or numbers, got {scale!r}"
-                )
-            scale = getattr(system, "input_scale", None)
-        if scale is not None:
-            values = np.broadcast_to(np.asarray(scale, float).reshape(-1), (m,))
-            if not np.all(np.isfinite(values) & (values > 0)):
-                raise ConfigurationError(
-                    f"{self.name}: the input scale must be positive, got {values.tolist()}"
-                )
-            w = w / np.outer(values, values)
-        return w
+        declared = getattr(system, "input_scale", None)
+        values = resolve_scale(self.name, self.scale, declared, m, "input")
+        return w if values is None else w / np.outer(values, values)
 
     def setup(self, system: Any) -> None:
         """Check the cost weight and the input constraints against the plant's input.

@@ -12,7 +12,7 @@ from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..cost import Cost
 from ..errors import ConfigurationError, ReferenceSmoothnessError
-from .base import BuildContext, Layer
+from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 
 __all__ = ["OutputTVO"]
@@ -114,20 +114,10 @@ class OutputTVO(Layer):
         -------
         float
         """
-        scale = self.scale
-        if isinstance(scale, str):
-            if scale != "auto":
-                raise ConfigurationError(
-                    f"{self.name}: scale must be 'auto', None or numbers, got {scale!r}"
-                )
-            scale = getattr(system, "output_scale", None)
-        if scale is None:
+        declared = getattr(system, "output_scale", None)
+        values = resolve_scale(self.name, self.scale, declared, system.n_inputs, "output")
+        if values is None:
             return 1.0
-        values = np.broadcast_to(np.asarray(scale, float).reshape(-1), (system.n_inputs,))
-        if not np.all(np.isfinite(values) & (values > 0)):
-            raise ConfigurationError(
-                f"{self.name}: the output scale must be positive, got {values.tolist()}"
-            )
         return float(np.exp(2.0 * np.mean(np.log(values))))
 
     def setup(self, system: Any) -> None:
