@@ -127,6 +127,22 @@ class Constraint(Configurable, ABC):
         """Labels of :meth:`state_limits`."""
         return ()
 
+    def bind(self, system: Any) -> Constraint:
+        """This constraint for ``system``: a constraint that names plant entries by label (a
+        speed or thrust limit) resolves them here; the layers bind every constraint to their
+        plant when they are set up and built. Default: the constraint itself.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+
+        Returns
+        -------
+        Constraint
+        """
+        return self
+
     def labels(self) -> tuple[str, ...]:
         """A name for each inequality, used in results and error messages."""
         base = type(self).__name__

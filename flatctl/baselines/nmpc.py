@@ -225,8 +225,8 @@ class NMPC:
         if not (np.isfinite(regular_margin) and regular_margin >= 0):
             raise ConfigurationError(f"NMPC: regular_margin must be >= 0, got {regular_margin!r}")
         self.system, self.cost = system, cost
-        self.output_constraints = list(output_constraints)
-        self.input_constraints = list(input_constraints)
+        self.output_constraints = [c.bind(system) for c in output_constraints]
+        self.input_constraints = [c.bind(system) for c in input_constraints]
         self.horizon, self.dt, self.solver_name = int(horizon), float(dt), solver
         self.integrator_steps, self.max_iter = int(integrator_steps), int(max_iter)
         self.regular_margin = float(regular_margin)

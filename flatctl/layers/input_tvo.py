@@ -160,7 +160,7 @@ class InputTVO(Layer):
         system : FlatSystem
             The plant.
         """
-        return self.constraints + self.guards(system)
+        return tuple(c.bind(system) for c in self.constraints) + self.guards(system)
 
     @property
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -204,6 +204,7 @@ class InputTVO(Layer):
         m, n = system.n_inputs, system.n_states
         self.weight(system)
         for c in self.constraints:
+            c = c.bind(system)
             c.check_dimension(m, f"the input of {type(system).__name__}")
             if self.check_convexity:
                 c.check_convex(m, n_states=n if c.uses_state else None)
