@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import ConfigurationError, ConstraintViolation, IntegrationError
+from .integrator import IntegratorOptions
 from .jit import JIT_OPTIONS, compiling
 from .result import grid_steps
 
@@ -126,13 +127,7 @@ class BatchSimulator:
         ode = ca.vertcat(
             *[loop.guarded_rhs(X[i * nX : (i + 1) * nX], t) for i in range(self.robots)]
         )
-        opts: dict[str, Any] = {
-            "abstol": atol,
-            "reltol": rtol,
-            "max_num_steps": 200000,
-            "disable_internal_warnings": True,
-            "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
-        }
+        opts: dict[str, Any] = IntegratorOptions(rtol, atol, 200000).cvodes()
         if jit:
             opts.update(JIT_OPTIONS)
         with compiling(jit):

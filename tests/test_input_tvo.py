@@ -164,8 +164,13 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     )
     box = MovingBox(data, 2)
     c0, alpha, b = data.draw(st.floats(1.0, 50.0)), data.draw(st.floats(0.0, 1.0)), 15.0
-    layer = fc.InputTVO(  # M10 as printed: the plain deviation weight
-        [box.constraint()], barrier=fc.LogBarrier(c0, alpha), gain=b, output_weight=0.0
+    # the closed form is the box's alone (M10 as printed): no regularity guard, no output weight
+    layer = fc.InputTVO(
+        [box.constraint()],
+        barrier=fc.LogBarrier(c0, alpha),
+        gain=b,
+        regular_margin=None,
+        output_weight=0.0,
     )
     cascade = fc.Cascade(plant, [out, layer])
     loop = cascade.closed_loop

@@ -14,7 +14,7 @@ from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
 from ..regularity import RegularityGuard
 from ..timevarying import TimeVarying, as_time_function
-from .base import BuildContext, Layer
+from .base import BuildContext, Layer, resolve_scale
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "InputTVO"]
 
@@ -72,6 +72,17 @@ class InputTVO(Layer):
         keep ``|d ub_j/dt| < r_j(t)`` by the smooth limiter
         ``ubdot_j = w_j / (1 + (w_j / r_j)^4)^(1/4)`` of the M9 rate ``w`` (default None: no
         limit, the plain M9 flow, bit for bit). See *Rate limit* below for what it guarantees.
+    deviation_scale : None, float or "box"
+        ``delta`` of a pseudo-Huber deviation ``l0 = 2 delta^2 (sqrt(1 + q / delta^2) - 1)``,
+        ``q = e^T W e`` (default None: ``l0 = q``). It equals ``q`` to first order near
+        ``e = 0`` and grows linearly beyond ``delta``, so a runaway request ``ur`` pulls ``ub``
+        with a bounded force and the barrier keeps a slack of order ``1 / (c_u delta)``;
+        ``"box"``: ``delta(t)`` the narrowest width of the box limits. Opt-in: measured in
+        docs/saturation.md.
+    scale : "auto", None or array_like, shape (m,)
+        Characteristic size of each input (its units): the deviation weight is
+        ``W / (L_i L_j)``, so one barrier penalty ``c_u`` suits the same problem in any units.
+        ``"auto"`` (default) uses the plug-in's ``input_scale`` (none declared: 1).
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -122,6 +133,7 @@ class InputTVO(Layer):
         regular_gain: float = 5.0,
         rate_limit: Any = None,
         deviation_scale: Any = None,
+        scale: Any = "auto",
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -172,6 +184,7 @@ class InputTVO(Layer):
                 f"{deviation_scale!r}"
             )
         self.deviation_scale = deviation_scale
+        self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
 
     def rate_limit_of(self, system: Any) -> TimeVarying | None:
         """``r(t)`` as a :class:`~flatctl.timevarying.TimeVarying` of 1 or ``m`` entries, or None.
@@ -249,7 +262,7 @@ class InputTVO(Layer):
         system : FlatSystem
             The plant.
         """
-        return self.constraints + self.guards(system)
+        return tuple(c.bind(system) for c in self.constraints) + self.guards(system)
 
     @property
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -296,7 +309,9 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-        return w
+        declared = getattr(system, "input_scale", None)
+        values = resolve_scale(self.name, self.scale, declared, m, "input")
+        return w if values is None else w / np.outer(values, values)
 
     def setup(self, system: Any) -> None:
         """Check the cost weight and the input constraints against the plant's input.
@@ -310,6 +325,7 @@ class InputTVO(Layer):
         self.weight(system)
         self.rate_limit_of(system)
         for c in self.constraints:
+            c = c.bind(system)
             c.check_dimension(m, f"the input of {type(system).__name__}")
             if self.check_convexity:
                 c.check_convex(m, n_states=n if c.uses_state else None)
