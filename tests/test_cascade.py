@@ -91,6 +91,7 @@ def output_layer(**kwargs: Any) -> fc.OutputTVO:
 
 def input_layer(**kwargs: Any) -> fc.InputTVO:
     kwargs.setdefault("gain", 15.0)
+    kwargs.setdefault("output_weight", 0.0)  # the plain layer of the closed form M10
     return fc.InputTVO([Box([-6.0, -5.0], [6.0, 5.0])], barrier=fc.LogBarrier(10.0, 0.3), **kwargs)
 
 

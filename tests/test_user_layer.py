@@ -57,7 +57,11 @@ def _problem() -> tuple[Any, fc.OutputTVO, fc.InputTVO, list[float]]:
     out = fc.OutputTVO(
         fc.Tracking(ref), [wall], fc.LogBarrier(10.0, 1.0, c_max=18.0), poles=[-6.0, -6.0]
     )
-    inp = fc.InputTVO([Box([-3.0, -2.0], [3.0, 2.0])], fc.LogBarrier(20.0, 0.5), gain=60.0)
+    # The plain layer (output_weight 0): a nested [filter, input] cascade has no barrier
+    # curvature to read, so "auto" would differ between the nested and the flat chain.
+    inp = fc.InputTVO(
+        [Box([-3.0, -2.0], [3.0, 2.0])], fc.LogBarrier(20.0, 0.5), gain=60.0, output_weight=0.0
+    )
     return robot, out, inp, [0.0, -3.0, 1.1526, 1.0]
 
 
