@@ -56,7 +56,8 @@ class InputTVO(Layer):
         ``"auto"`` (default): ``beta =`` :data:`AUTO_OUTPUT_WEIGHT` where the port
         ``barrier_curvature`` is wired (a chain :class:`~flatctl.cascade.Cascade` wires it from
         an :class:`OutputTVO` upstream), the plain layer (``beta = 0``) where nothing provides
-        it. A number > 0 requires the port.
+        it (in a nested cascade, only its own layers count). A number > 0 requires the port.
+        What it guarantees and what it does not: docs/saturation.md.
     regular_margin : "auto", None or array_like, shape (r,)
         The regularity guard (:class:`~flatctl.regularity.RegularityGuard`): keep each of the
         plant's ``regular(x)`` quantities at least this far from the singular value 0 (their
