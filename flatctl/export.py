@@ -71,7 +71,9 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
                 f"export_c: the stateful layer {name!r} has no C initialiser (only input "
                 "layers are exported to C)"
             )
-        newton = functions(system)["newton"].f
+        X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+        ins = dict(zip(f.f.name_out(), f.f(X, tt), strict=True))
+        newton = functions(system, "barrier_curvature" in ins)["newton"].f
         t = ca.SX.sym("t")
         boxes = [c for c in layer.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
         box_f = None
@@ -86,8 +88,6 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
                 ca.Function(f"flatctl_boxes{index}", [t], [ca.horzcat(*lows), ca.horzcat(*highs)]),
                 f"flatctl_boxes{index}",
             )
-        X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
-        ins = dict(zip(f.f.name_out(), f.f(X, tt), strict=True))
         curvature = ca.vec(ins["barrier_curvature"]) if "barrier_curvature" in ins else ca.SX(0, 1)
         inputs = _dense(
             ca.Function(f"init{index}", [X, tt], [ins["x"], ins["u"], curvature]),

@@ -89,7 +89,11 @@ def test_a_law_that_cannot_stop_before_the_wall_raises_at_the_crossing() -> None
                 barrier=fc.LogBarrier(5.0, 0.5),
                 poles=[-4, -4],
             ),
-            fc.InputTVO([Box([-1.0], [1.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+            # the plain layer: with the default output weight the box is named instead (the
+            # weight grows without bound as the wall nears, and the input barrier gives way)
+            fc.InputTVO(
+                [Box([-1.0], [1.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0, output_weight=0
+            ),
         ],
     )
     ctrl = cascade.controller([0.5, 3.0])

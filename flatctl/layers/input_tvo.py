@@ -16,11 +16,14 @@ from ..regularity import RegularityGuard
 from ..timevarying import TimeVarying, as_time_function
 from .base import BuildContext, Layer, resolve_scale
 
-__all__ = ["AUTO_OUTPUT_WEIGHT", "InputTVO"]
+__all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
 
 #: ``beta`` of ``output_weight="auto"`` where an upstream output layer provides its barrier
 #: curvature (docs/saturation.md: the campaign measurements behind it).
 AUTO_OUTPUT_WEIGHT = 1.0
+#: Band of the saturation gate of ``"auto"``: the weight rises from 0 to its full value while a
+#: limit's value at the request goes from ``-GATE_BAND`` (box: times its width) to 0.
+GATE_BAND = 0.1
 
 
 class InputTVO(Layer):
@@ -380,7 +383,7 @@ class InputTVO(Layer):
             The upstream output layer's barrier curvature (needed with an ``output_weight``).
         """
         e = ub - ur
-        weight = self.deviation_weight(system, ur, x, curvature)
+        weight = self.deviation_weight(system, ur, x, curvature, t=t)
         values = self.constraint_values(ub, t, x, system)
         q = ca.bilin(weight, e, e)
         scale = self.deviation_scale_at(t)
@@ -410,7 +413,44 @@ class InputTVO(Layer):
             return widths[0] if len(widths) == 1 else ca.mmin(ca.vertcat(*widths))
         return float(scale)
 
-    def deviation_weight(self, system: Any, ur: Any, x: Any, curvature: Any = None) -> Any:
+    def saturation_gate(self, system: Any, ur: Any, t: Any, x: Any) -> Any:
+        """``g(ur, t, x)`` in [0, 1]: 0 while the request is well inside every input limit, 1 once
+        it reaches one; the ``"auto"`` output weight is ``g`` :data:`AUTO_OUTPUT_WEIGHT`.
+
+        Each limit's value at the request, ``l_i(ur)`` (divided by the box width for a box), is
+        passed through a quintic smooth step from 0 at ``-GATE_BAND`` to 1 at 0 (C^2);
+        ``g = 1 - prod_i (1 - step_i)``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        ur : casadi.SX, shape (m, 1)
+            Requested input.
+        t : casadi.SX
+            Time (s).
+        x : casadi.SX, shape (n, 1)
+            Plant state.
+        """
+        rows = []
+        for c in self.all_constraints(system):
+            value = c(ur, t, x if c.uses_state else None)
+            if hasattr(c, "lower") and hasattr(c, "upper"):
+                width = c.upper(t) - c.lower(t)
+                value = value / ca.vertcat(width, width)
+            rows.append(value)
+        if not rows:
+            return ca.SX(0)
+        z = ca.fmin(ca.fmax(1 + ca.vertcat(*rows) / GATE_BAND, 0), 1)
+        step = z**3 * (10 - 15 * z + 6 * z**2)
+        free = 1
+        for i in range(step.numel()):
+            free = free * (1 - step[i])
+        return 1 - free
+
+    def deviation_weight(
+        self, system: Any, ur: Any, x: Any, curvature: Any = None, t: Any = None
+    ) -> Any:
         """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
 
         Parameters
@@ -424,6 +464,9 @@ class InputTVO(Layer):
         curvature : casadi.SX, shape (m, m), optional
             ``Bhat``, the upstream output layer's barrier curvature (its ``barrier_curvature``
             port, wired to this layer's input port of the same name).
+        t : casadi.SX, optional
+            Time (s): with ``"auto"``, ``beta`` is gated by :meth:`saturation_gate` (without
+            ``t``, ungated).
         """
         weight = ca.DM(self.weight(system))
         beta = self.beta(curvature is not None)
@@ -438,6 +481,8 @@ class InputTVO(Layer):
         u_sym = ca.SX.sym("u", m)
         _, v = system.forward(x, u_sym)
         jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
+        if self.output_weight == "auto" and t is not None:
+            beta = beta * self.saturation_gate(system, ur, t, x)
         return weight + beta * ca.mtimes([jac.T, curvature, jac])
 
     def declare(self, ctx: BuildContext) -> None:
