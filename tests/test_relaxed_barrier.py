@@ -44,7 +44,8 @@ def paper_cascade(relaxed: bool) -> fc.Cascade:
         WheeledMobileRobot(),
         [
             fc.OutputTVO(fc.Tracking(ref), [wall], barrier=out_barrier, poles=[-4.0, -4.0]),
-            fc.InputTVO([limits], barrier=in_barrier, gain=40.0),
+            # the plain layer: the output weight deepens the relaxed turn-rate overshoot
+            fc.InputTVO([limits], barrier=in_barrier, gain=40.0, output_weight=0.0),
         ],
     )
 

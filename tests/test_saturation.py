@@ -128,7 +128,7 @@ def test_a_time_varying_per_channel_limit() -> None:
     result = fc.simulate(arm_cascade(limit), np.zeros(4), 1.0)
     r = np.asarray(result.signals["input_tvo.rate_limit"])
     rates = np.abs(np.diff(result.u, axis=0)) / np.diff(result.times)[:, None]
-    assert np.all(rates <= np.maximum(r[1:], r[:-1]))
+    assert np.all(rates <= np.maximum(r[1:], r[:-1]) * (1 + 1e-5))  # integration error
     assert result.max_violation() < 0
 
 
@@ -169,7 +169,7 @@ def test_a_fixed_box_is_kept_strictly_for_any_request_and_rate_limit(
 
 def test_a_limit_that_lags_a_moving_bound_raises_a_named_violation() -> None:
     # The upper bound falls at 4 N m/s, the torque may fall at 1 N m/s: the bound catches it.
-    torque = Box(lower=[-3.0], upper=[lambda t: 2.0 - 4.0 * t])
+    torque = Box(lower=[-3.0], upper=lambda t: 2.0 - 4.0 * t)
     layer = fc.InputTVO([torque], gain=30.0, rate_limit=1.0)
     cascade = fc.Cascade(DoubleIntegrator(1), [Request(1.5, 0.0), layer])
     with pytest.raises(ConstraintViolation, match=r"input constraint Box\.upper\[0\]"):
@@ -201,8 +201,8 @@ state = [0.0, 0.0]
 [simulation]
 t_final = 0.5
 [reference]
-times = [0.0, 0.5, 1.0]
-points = [[0.0], [0.5], [0.0]]
+times = [0.0, 0.5, 1.0, 1.5]
+points = [[0.0], [0.5], [0.0], [0.2]]
 degree = 3
 [output_layer]
 c0 = 2.0
@@ -270,14 +270,25 @@ def test_the_auto_output_weight_needs_no_output_layer() -> None:
         fc.InputTVO(output_weight="on")
 
 
-def test_after_an_output_layer_auto_is_the_output_weight_of_one(
+def test_auto_is_the_plain_layer_while_the_request_is_inside_the_limits(
     arm_runs: dict[str, fc.Result],
 ) -> None:
     cascade = arm_cascade()
     assert cascade.wires[("input_tvo", "barrier_curvature")] == ("output_tvo", "barrier_curvature")
-    cascade.layers[1].output_weight = 1.0
-    explicit = fc.simulate(cascade, np.zeros(4), 1.0)
-    assert np.array_equal(explicit.u, arm_runs["plain"].u)
+    # The arm's torque limits bind: the gated weight acts, the run differs from the plain one.
+    plain = arm_cascade()
+    plain.layers[1].output_weight = 0.0
+    assert not np.array_equal(fc.simulate(plain, np.zeros(4), 1.0).u, arm_runs["plain"].u)
+    # Far limits (the request stays inside by far more than the gate's band): the plain layer
+    # to rounding (the gate is exactly 0; the expression graph differs by the zero term).
+    far = [Box(lower=[-200.0, -100.0], upper=[200.0, 100.0])]
+    auto, zero = arm_cascade(), arm_cascade()
+    auto.layers[1].constraints = tuple(far)
+    zero.layers[1].constraints = tuple(far)
+    zero.layers[1].output_weight = 0.0
+    a, b = fc.simulate(auto, np.zeros(4), 0.5), fc.simulate(zero, np.zeros(4), 0.5)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
 
 
 def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes() -> None:
