@@ -33,7 +33,9 @@ def _cascade(barrier: fc.LogBarrier | None = None, wall: float = 1.0) -> fc.Casc
                 barrier=barrier or fc.LogBarrier(5.0, 0.5),
                 poles=[-4, -4],
             ),
-            fc.InputTVO([Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+            fc.InputTVO(  # the plain layer: the controller is checked against simulate to 1e-5
+                [Box([-20.0], [20.0])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0, output_weight=0
+            ),
         ],
     )
 

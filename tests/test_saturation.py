@@ -161,7 +161,9 @@ def test_a_fixed_box_is_kept_strictly_for_any_request_and_rate_limit(
         [Box([-width], [width])], barrier=fc.LogBarrier(c0, 0.5), gain=gain, rate_limit=r
     )
     cascade = fc.Cascade(DoubleIntegrator(1), [Request(amp, freq), layer])
-    result = fc.simulate(cascade, np.zeros(2), 0.5, method="cvodes", max_num_steps=20000)
+    result = fc.simulate(
+        cascade, np.zeros(2), 0.5, method="cvodes", rtol=1e-9, atol=1e-11, max_num_steps=20000
+    )
     u = np.asarray(result.u)[:, 0]
     assert np.all(np.abs(u) < width)
     assert np.all(max_rate(result) <= r * (1 + 1e-5))  # integration error

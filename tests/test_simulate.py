@@ -42,7 +42,12 @@ def di_cascade(wall: float = 5.0, a_max: float = 10.0, target: float = 0.0) -> f
                 poles=[-2.0, -2.0],
                 barrier=fc.LogBarrier(5.0, 0.3),
             ),
-            fc.InputTVO([Box([-a_max], [a_max])], barrier=fc.LogBarrier(20.0, 0.3), gain=20.0),
+            fc.InputTVO(  # the plain layer (output_weight 0): these tests pin its errors
+                [Box([-a_max], [a_max])],
+                barrier=fc.LogBarrier(20.0, 0.3),
+                gain=20.0,
+                output_weight=0,
+            ),
         ],
     )
 
@@ -206,7 +211,7 @@ def test_a_wall_faster_than_the_robot_is_a_constraint_violation(data: Any, metho
         DoubleIntegrator(2),
         [
             fc.OutputTVO(fc.Tracking([0.0, 0.0]), [wall], poles=[-2.0, -2.0]),
-            fc.InputTVO([Box([-0.5, -0.5], [0.5, 0.5])], gain=20.0),
+            fc.InputTVO([Box([-0.5, -0.5], [0.5, 0.5])], gain=20.0, output_weight=0),
         ],
     )
     with pytest.raises(ConstraintViolation) as info:
