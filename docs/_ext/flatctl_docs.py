@@ -1,0 +1,383 @@
+"""Pages of the flatctl site that are generated from the code, so that they cannot drift.
+
+- :func:`write_api_index`: ``docs/api.rst``, an autosummary of every name in ``flatctl.__all__``
+  and of every registered plug-in (grouped for reading; a name no group claims still appears,
+  under "Other").
+- ``.. flatctl-scenario-reference::``: every section and key the scenario parser accepts
+  (``flatctl.scenario``), with the type and default the parser applies (recorded while it parses),
+  and the parameters of every registered system and constraint plug-in (from their signatures
+  and numpydoc docstrings). A key without a description, or a description of a key the parser
+  does not accept, stops the build.
+- ``.. flatctl-results::``: the compare and bench tables, from ``docs/results/*.json``.
+- ``.. flatctl-errors::``: the exception hierarchy of :mod:`flatctl.errors`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from docutils import nodes
+from docutils.statemachine import StringList
+from sphinx.util.docutils import SphinxDirective
+
+import flatctl
+
+DOCS = Path(__file__).resolve().parents[1]
+
+# ----------------------------------------------------------------------------- API index
+
+API_GROUPS: list[tuple[str, str, list[str]]] = [
+    (
+        "Systems and signals",
+        "A plant, its flat output and the references it follows.",
+        ["FlatSystem", "Reference", "SplineReference", "ConstantReference", "TimeVarying",
+         "as_time_function"],
+    ),
+    (
+        "Costs, constraints and barriers",
+        "What the layers optimise and keep; see :doc:`/theory` (M1-M4) and the relaxed "
+        "barrier (:doc:`/relaxed_barrier`).",
+        ["Cost", "Tracking", "Constraint", "LogBarrier", "ScheduledLogBarrier",
+         "RelaxedLogBarrier"],
+    ),
+    (
+        "Layers and cascades",
+        "The output layer (M5-M8), the input layer (M9, M10), and how layers are wired.",
+        ["Layer", "OutputTVO", "InputTVO", "Cascade", "CascadeBuilder"],
+    ),
+    (
+        "Running",
+        "Simulation, results, scenario files and plug-in discovery.",
+        ["simulate", "Result", "Scenario", "load_scenario", "bundled_scenario", "load_system",
+         "load_constraint", "available_systems", "available_constraints", "register_system",
+         "register_constraint"],
+    ),
+]
+
+#: Public names outside ``flatctl.__all__`` that a plug-in or layer author needs (documented when
+#: importable).
+API_EXTRAS: list[tuple[str, str, list[str]]] = [
+    (
+        "Building blocks for layers and deployment",
+        "Used when writing a layer (:doc:`/tutorials/new_layer`) or deploying a cascade "
+        "(:doc:`/tutorials/deployment`).",
+        ["flatctl.layers.BuildContext", "flatctl.layers.Guard", "flatctl.deploy.SampledController",
+         "flatctl.deploy.generate_c", "flatctl.baselines.NMPC"],
+    ),
+]
+
+ERROR_NAMES = {
+    name
+    for name in flatctl.__all__
+    if inspect.isclass(getattr(flatctl, name))
+    and issubclass(getattr(flatctl, name), (flatctl.FlatctlError, Warning))
+}
+
+
+def plugin_targets(group: str) -> dict[str, str]:
+    """``name -> dotted public path`` of every plug-in registered in entry-point ``group``.
+
+    The path is the package's re-export (``flatctl.systems.WheeledMobileRobot``) when the
+    package exports the class, else its module path.
+    """
+    out = {}
+    for ep in entry_points(group=group):
+        module, _, attr = ep.value.partition(":")
+        package = module.rsplit(".", 1)[0]
+        try:
+            pkg = __import__(package, fromlist=["__all__"])
+            exported = attr in getattr(pkg, "__all__", ())
+        except ImportError:
+            exported = False
+        out[ep.name] = f"{package}.{attr}" if exported else f"{module}.{attr}"
+    return dict(sorted(out.items()))
+
+
+def _importable(dotted: str) -> bool:
+    module, _, attr = dotted.rpartition(".")
+    try:
+        return hasattr(__import__(module, fromlist=[attr]), attr)
+    except ImportError:
+        return False
+
+
+def api_names() -> dict[str, list[str]]:
+    """Section title -> fully qualified names documented in ``api.rst``."""
+    public = [n for n in flatctl.__all__ if n not in ERROR_NAMES]
+    claimed: set[str] = set()
+    sections: dict[str, list[str]] = {}
+    for title, _, names in API_GROUPS:
+        present = [n for n in names if n in public]
+        claimed.update(present)
+        sections[title] = [f"flatctl.{n}" for n in present]
+    other = [n for n in public if n not in claimed]
+    if other:
+        sections["Other"] = [f"flatctl.{n}" for n in other]
+    sections["Errors and warnings"] = [f"flatctl.{n}" for n in sorted(ERROR_NAMES)]
+    sections["System plug-ins"] = list(plugin_targets("flatctl.systems").values())
+    sections["Constraint plug-ins"] = list(plugin_targets("flatctl.constraints").values())
+    for title, _, names in API_EXTRAS:
+        sections[title] = [n for n in names if _importable(n)]
+    return sections
+
+
+def write_api_index(path: Path) -> None:
+    """Write the API reference page (an autosummary per section); unchanged text is not
+    rewritten, so Sphinx does not rebuild it needlessly."""
+    blurbs = {title: blurb for title, blurb, _ in API_GROUPS + API_EXTRAS}
+    blurbs["Other"] = "Public names not yet placed in a group above."
+    blurbs["Errors and warnings"] = (
+        "Every error flatctl raises on purpose is a :class:`~flatctl.FlatctlError`; the "
+        "hierarchy and what each one means are on :doc:`/errors`."
+    )
+    blurbs["System plug-ins"] = (
+        "Registered in the entry-point group ``flatctl.systems`` (``flatctl list``); load one by "
+        "name with :func:`flatctl.load_system`. See :doc:`/tutorials/new_robot`."
+    )
+    blurbs["Constraint plug-ins"] = (
+        "Registered in the entry-point group ``flatctl.constraints``; in a scenario file, "
+        "``type = \"<name>\"`` (:doc:`/scenario_reference`). See :doc:`/tutorials/new_constraint`."
+    )
+    lines = [
+        ".. This file is generated by docs/_ext/flatctl_docs.py (write_api_index): do not edit.",
+        "",
+        "API reference",
+        "=============",
+        "",
+        "Every public name of :mod:`flatctl` (``flatctl.__all__``) and every registered plug-in,",
+        "one page each, generated from the docstrings.",
+        "",
+    ]
+    for title, names in api_names().items():
+        if not names:
+            continue
+        lines += [title, "-" * len(title), "", blurbs.get(title, ""), ""]
+        lines += [".. autosummary::", "   :toctree: generated", "   :nosignatures:", ""]
+        lines += [f"   {n}" for n in names]
+        lines.append("")
+    text = "\n".join(lines)
+    if not path.is_file() or path.read_text() != text:
+        path.write_text(text)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+class _RstDirective(SphinxDirective):
+    """A directive that renders generated reStructuredText."""
+
+    has_content = False
+
+    def rst(self) -> list[str]:
+        raise NotImplementedError
+
+    def run(self) -> list[nodes.Node]:
+        container = nodes.section() if False else nodes.container()
+        source = self.get_source_info()[0]
+        self.state.nested_parse(StringList(self.rst(), source=source), 0, container)
+        return container.children
+
+
+def _table(header: list[str], rows: list[list[str]], widths: str | None = None) -> list[str]:
+    lines = [".. list-table::", "   :header-rows: 1"]
+    if widths:
+        lines.append(f"   :widths: {widths}")
+    lines.append("")
+    for row in [header, *rows]:
+        lines.append(f"   * - {row[0] or ' '}")
+        lines += [f"     - {cell or ' '}" for cell in row[1:]]
+    lines.append("")
+    return lines
+
+
+# ----------------------------------------------------------------------------- scenario reference
+
+
+class ScenarioReference(_RstDirective):
+    """Every table and key the scenario parser accepts (see :mod:`scenario_keys`)."""
+
+    def rst(self) -> list[str]:
+        from scenario_keys import documented_reference
+
+        out: list[str] = []
+        for section, title, blurb, rows in documented_reference():
+            heading = f"``[{section}]``" if section else "Top level"
+            out += [heading, "~" * len(heading), "", title, ""]
+            if blurb:
+                out += [blurb, ""]
+            if rows:
+                out += _table(
+                    ["key", "type", "default", "unit", "meaning"],
+                    [[f"``{r.key}``", r.type, r.default, r.unit, r.meaning] for r in rows],
+                    "14 14 14 10 48",
+                )
+        out += _plugin_parameters()
+        return out
+
+
+def _numpydoc_parameters(cls: type) -> dict[str, tuple[str, str]]:
+    from numpydoc.docscrape import ClassDoc
+
+    doc = ClassDoc(cls, config={"show_class_members": False})
+    return {p.name.strip(): (p.type, " ".join(p.desc)) for p in doc["Parameters"]}
+
+
+def plugin_parameters(group: str) -> dict[str, list[tuple[str, str, str, str]]]:
+    """``plug-in name -> [(parameter, type, default, description)]`` from the signatures."""
+    out = {}
+    for ep in sorted(entry_points(group=group), key=lambda e: e.name):
+        cls = ep.load()
+        docs = {}
+        for names, (kind, desc) in _numpydoc_parameters(cls).items():
+            for name in names.split(","):
+                docs[name.strip()] = (kind, desc)
+        rows = []
+        for p in inspect.signature(cls.__init__).parameters.values():
+            if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                continue
+            kind, desc = docs.get(p.name, ("", ""))
+            default = "required" if p.default is p.empty else f"``{p.default!r}``"
+            rows.append((p.name, kind, default, desc))
+        out[ep.name] = rows
+    return out
+
+
+def _plugin_parameters() -> list[str]:
+    out: list[str] = []
+    for group, title, intro in (
+        (
+            "flatctl.systems",
+            "System parameters (``[system] params``)",
+            "``name`` is one of the registered systems below; ``params`` (an inline table) "
+            "holds the keyword arguments of its class.",
+        ),
+        (
+            "flatctl.constraints",
+            "Constraint parameters (``[[output_layer.constraints]]``, "
+            "``[[input_layer.constraints]]``)",
+            "Each entry names a registered constraint by ``type``; every other key is a keyword "
+            "argument of its class. A time-varying parameter is a number, a list, or a string "
+            "expression of ``t`` (``\"0.2 * t - 0.1\"``; numbers, ``t``, ``pi``, ``+ - * / **``, "
+            "``sin cos tan exp log sqrt tanh atan abs``), per entry in a list.",
+        ),
+    ):
+        out += [title, "~" * len(title), "", intro, ""]
+        targets = plugin_targets(group)
+        for name, rows in plugin_parameters(group).items():
+            out += [f"``{name}`` (:class:`{targets[name]}`)", "", ]
+            if rows:
+                out += _table(
+                    ["key", "type", "default", "meaning"],
+                    [[f"``{p}``", k, d, desc] for p, k, d, desc in rows],
+                    "14 20 12 54",
+                )
+            else:
+                out += ["No parameters.", ""]
+    return out
+
+
+# ----------------------------------------------------------------------------- results
+
+
+def _ms(seconds: float) -> str:
+    return f"{1e3 * seconds:.1f} ms" if seconds < 1 else f"{seconds:.2f} s"
+
+
+class Results(_RstDirective):
+    """``.. flatctl-results:: compare`` or ``bench``: a table from docs/results/*.json."""
+
+    required_arguments = 1
+
+    def rst(self) -> list[str]:
+        kind = self.arguments[0]
+        if kind == "compare":
+            path = DOCS / "results" / "compare_wmr.json"
+            self.env.note_dependency(str(path))
+            d = json.loads(path.read_text())
+            i, n = d["ictvo"], d["nmpc"]
+            rows = [
+                ["RMSE (m)", f"{i['rmse']:.4f}", f"{n['rmse']:.4f}"],
+                ["RMSE ratio IC-TVO / NMPC", f"{i['rmse'] / n['rmse']:.3f}", ""],
+                [
+                    "largest constraint value (negative: strictly feasible)",
+                    f"{i['max_violation']:.2e}",
+                    f"{n['max_violation']:.2e}",
+                ],
+                ["whole run", _ms(i["wall_s"]), _ms(n["wall_s"])],
+                ["NMPC solve, median", "", f"{n.get('per_step_ms', float('nan')):.1f} ms"],
+                ["NMPC failed solves", "", str(n.get("failures", ""))],
+                ["wall-time ratio NMPC / IC-TVO", "", f"{d['ratio_wall']:.0f}×"],
+            ]
+            head = [f"scenario ``{d['scenario']}``", "IC-TVO", "NMPC"]
+            return _table(head, rows, "50 25 25")
+        if kind == "bench":
+            path = DOCS / "results" / "bench.json"
+            self.env.note_dependency(str(path))
+            d = json.loads(path.read_text())
+            rows = []
+            for c in d["cases"]:
+                nmpc = c.get("nmpc_wall_s")
+                ratio = c.get("ratio")
+                rmse = (
+                    f"{c['ictvo_rmse']:.3f} / {c['nmpc_rmse']:.3f}"
+                    if c.get("nmpc_rmse") is not None
+                    else f"{c['ictvo_rmse']:.3f} / –"
+                    if c.get("ictvo_rmse") is not None
+                    else ""
+                )
+                rows.append(
+                    [
+                        f"``{c['name']}``",
+                        _ms(c["ictvo_wall_s"]),
+                        _ms(nmpc) if nmpc else "not run",
+                        f"{ratio:.0f}×" if ratio else "",
+                        rmse,
+                        f"{c['ictvo_max_violation']:.1e}"
+                        if c.get("ictvo_max_violation") is not None
+                        else "",
+                    ]
+                )
+            head = ["case", "IC-TVO", "NMPC (ipopt)", "ratio", "RMSE IC-TVO / NMPC (m)",
+                    "IC-TVO largest constraint value"]
+            out = _table(head, rows, "26 12 14 8 22 18")
+            notes = [f"``{c['name']}``: {c['note']}" for c in d["cases"] if c.get("note")]
+            if notes:
+                out += ["Notes:", ""] + [f"- {n}" for n in notes] + [""]
+            return out
+        raise self.error(f"flatctl-results: unknown table {kind!r} (compare, bench)")
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+class ErrorTaxonomy(_RstDirective):
+    """The subclasses of FlatctlError (and FlatctlWarning) as a nested list."""
+
+    def rst(self) -> list[str]:
+        out: list[str] = []
+
+        def walk(cls: type, depth: int) -> None:
+            doc = inspect.getdoc(cls) or ""
+            first = doc.split("\n\n")[0].replace("\n", " ")
+            public = cls.__name__ in flatctl.__all__
+            name = f":class:`~flatctl.{cls.__name__}`" if public else f"``{cls.__name__}``"
+            out.append(f"{'  ' * depth}- {name}: {first}")
+            out.append("")
+            for sub in sorted(cls.__subclasses__(), key=lambda c: c.__name__):
+                if sub.__module__.startswith("flatctl"):
+                    walk(sub, depth + 1)
+
+        walk(flatctl.FlatctlError, 0)
+        walk(flatctl.FlatctlWarning, 0)
+        return out
+
+
+def setup(app: Any) -> dict[str, Any]:
+    app.add_directive("flatctl-scenario-reference", ScenarioReference)
+    app.add_directive("flatctl-results", Results)
+    app.add_directive("flatctl-errors", ErrorTaxonomy)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
