@@ -23,6 +23,7 @@ from typing import Any
 from docutils import nodes
 from docutils.statemachine import StringList
 from sphinx.util.docutils import SphinxDirective
+from sphinx.util.nodes import nested_parse_with_titles
 
 import flatctl
 
@@ -176,9 +177,9 @@ class _RstDirective(SphinxDirective):
         raise NotImplementedError
 
     def run(self) -> list[nodes.Node]:
-        container = nodes.section() if False else nodes.container()
+        container = nodes.section()
         source = self.get_source_info()[0]
-        self.state.nested_parse(StringList(self.rst(), source=source), 0, container)
+        nested_parse_with_titles(self.state, StringList(self.rst(), source=source), container)
         return container.children
 
 
