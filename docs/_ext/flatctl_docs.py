@@ -67,7 +67,8 @@ API_EXTRAS: list[tuple[str, str, list[str]]] = [
         "Used when writing a layer (:doc:`/tutorials/new_layer`) or deploying a cascade "
         "(:doc:`/tutorials/deployment`).",
         ["flatctl.layers.BuildContext", "flatctl.layers.Guard", "flatctl.deploy.SampledController",
-         "flatctl.deploy.generate_c", "flatctl.baselines.NMPC"],
+         "flatctl.deploy.generate_c", "flatctl.baselines.NMPC", "flatctl.campaign.run_campaign",
+         "flatctl.campaign.format_report"],
     ),
 ]
 

@@ -96,7 +96,7 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("output_layer", "degree"): ("", "", "Relaxed barrier: even degree of that polynomial, at least ``k + 2``."),
     ("output_layer", "tolerance"): ("", "units of f", "Relaxed barrier: the largest constraint value accepted before the run raises (unset: ``10 delta``)."),
     ("output_layer", "reach"): ("", "units of f", "Log barrier ``-log(l (1 - e^{-s/l}))``: the pull of a constraint fades beyond slack ``l``."),
-    ("output_layer", "poles"): ("", "1/s", "Real poles of the target system, ``k`` of them, all negative; e.g. ``[-6.0, -6.0]`` (complex poles: give ``coefficients``)."),
+    ("output_layer", "poles"): ("list of float", "1/s", "Real poles of the target system, ``k`` of them, all negative; e.g. ``[-6.0, -6.0]`` (complex poles: give ``coefficients``)."),
     ("output_layer", "coefficients"): ("list of float", "", "Target polynomial ``s^k + a_{k-1} s^{k-1} + ... + a_0`` as ``[a_0, ..., a_{k-1}]`` (Hurwitz)."),
     ("output_layer", "constraints"): ("array of tables", "", "Constraints ``f(y, t) <= 0`` on the flat output (below)."),
     ("input_layer", "c"): ("", "", "Penalty schedule ``c_u(t) > 0``, an expression of ``t``."),
