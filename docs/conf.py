@@ -12,12 +12,13 @@ matplotlib.use("Agg")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE / "_ext"))
 
-import flatctl  # noqa: E402
 from flatctl_docs import write_api_index  # noqa: E402
+
+import flatctl  # noqa: E402
 
 project = "flatctl"
 author = "the flatctl authors"
-copyright = "2026, the flatctl authors"  # noqa: A001
+copyright = "2026, the flatctl authors"
 release = version = flatctl.__version__
 
 extensions = [

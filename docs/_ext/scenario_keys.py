@@ -45,12 +45,15 @@ SECTIONS: dict[str, tuple[str, str]] = {
         "The reference of the flat output: a spline through points (:class:`flatctl.SplineReference`).",
         "Held at its end value after the last time.",
     ),
-    "cost": ("The tracking cost ``f0 = (y - r(t))^T W (y - r(t))`` (:class:`flatctl.Tracking`).", ""),
+    "cost": (
+        "The tracking cost ``f0 = (y - r(t))^T W (y - r(t))`` (:class:`flatctl.Tracking`).",
+        "",
+    ),
     "output_layer": (
         "The output layer (:class:`flatctl.OutputTVO`; :doc:`/theory`, M1, M3, M5-M8).",
         "The barrier is either a schedule ``c`` of your own (:class:`flatctl.ScheduledLogBarrier`) "
         "or ``c0``, ``rate``, ``c_max`` (:class:`flatctl.LogBarrier`, or "
-        ":class:`flatctl.RelaxedLogBarrier` with ``barrier = \"relaxed\"``): giving ``c`` with "
+        ':class:`flatctl.RelaxedLogBarrier` with ``barrier = "relaxed"``): giving ``c`` with '
         "any of ``c0``, ``rate``, ``c_max``, ``barrier``, ``delta``, ``degree``, ``tolerance`` is "
         "refused. ``poles`` or ``coefficients`` fix the target system (one of the two; neither: "
         "the layer's default). Constraints are ``[[output_layer.constraints]]`` entries on the "
@@ -71,47 +74,155 @@ SECTIONS: dict[str, tuple[str, str]] = {
 
 # (section, key) -> (type, unit, meaning); type "" takes the parser's recorded type.
 MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
-    ("", "name"): ("str", "", "Scenario name, in reports and figure file names (default: the file's stem)."),
+    ("", "name"): (
+        "str",
+        "",
+        "Scenario name, in reports and figure file names (default: the file's stem).",
+    ),
     ("", "description"): ("str", "", "One line shown by ``flatctl list``."),
     ("system", "name"): ("", "", "Registered system name (``wmr``, ``planar_quadrotor``, ...)."),
     ("system", "params"): ("table", "", "Keyword arguments of the system's class (below)."),
-    ("initial", "state"): ("", "the system's", "Plant state ``x(0)``, one entry per state label of the system, in its order."),
-    ("simulation", "t_final"): ("", "s", "Run length; must be a whole number of output steps ``dt``."),
-    ("simulation", "method"): ("", "", "``\"cvodes\"`` (adaptive, the default) or ``\"rk4\"`` (fixed step ``dt``)."),
-    ("simulation", "dt"): ("", "s", "Output grid spacing; for ``rk4`` also the step. Unset: :func:`flatctl.simulate`'s default."),
+    ("initial", "state"): (
+        "",
+        "the system's",
+        "Plant state ``x(0)``, one entry per state label of the system, in its order.",
+    ),
+    ("simulation", "t_final"): (
+        "",
+        "s",
+        "Run length; must be a whole number of output steps ``dt``.",
+    ),
+    ("simulation", "method"): (
+        "",
+        "",
+        '``"cvodes"`` (adaptive, the default) or ``"rk4"`` (fixed step ``dt``).',
+    ),
+    ("simulation", "dt"): (
+        "",
+        "s",
+        "Output grid spacing; for ``rk4`` also the step. Unset: :func:`flatctl.simulate`'s default.",
+    ),
     ("simulation", "rtol"): ("", "", "CVODES relative tolerance."),
     ("simulation", "atol"): ("", "", "CVODES absolute tolerance."),
-    ("simulation", "max_num_steps"): ("", "", "CVODES' limit on internal steps between two output samples."),
-    ("simulation", "jit"): ("bool", "", "Compile the closed loop to C with the system compiler (seconds once, faster runs)."),
+    ("simulation", "max_num_steps"): (
+        "",
+        "",
+        "CVODES' limit on internal steps between two output samples.",
+    ),
+    ("simulation", "jit"): (
+        "bool",
+        "",
+        "Compile the closed loop to C with the system compiler (seconds once, faster runs).",
+    ),
     ("reference", "times"): ("", "s", "Knot times, increasing."),
-    ("reference", "points"): ("list of lists of float", "the flat output's", "One point of the flat output per knot time, shape ``(len(times), m)``."),
-    ("reference", "degree"): ("", "", "Spline degree; must give the ``k`` time derivatives the flat law needs (3 for ``k <= 2``, 5 for ``k = 4``)."),
-    ("cost", "weight"): ("float or list", "", "Tracking weight ``W``: a number, a diagonal ``(m,)`` or a matrix ``(m, m)``, positive definite."),
-    ("output_layer", "c"): ("", "", "Penalty schedule ``c(t) > 0``, an expression of ``t`` (checked positive over the run)."),
+    ("reference", "points"): (
+        "list of lists of float",
+        "the flat output's",
+        "One point of the flat output per knot time, shape ``(len(times), m)``.",
+    ),
+    ("reference", "degree"): (
+        "",
+        "",
+        "Spline degree; must give the ``k`` time derivatives the flat law needs (3 for ``k <= 2``, 5 for ``k = 4``).",
+    ),
+    ("cost", "weight"): (
+        "float or list",
+        "",
+        "Tracking weight ``W``: a number, a diagonal ``(m,)`` or a matrix ``(m, m)``, positive definite.",
+    ),
+    ("output_layer", "c"): (
+        "",
+        "",
+        "Penalty schedule ``c(t) > 0``, an expression of ``t`` (checked positive over the run).",
+    ),
     ("output_layer", "c0"): ("", "", "Initial penalty ``c(0)`` of ``c(t) = c0 e^{rate t}`` (M3)."),
     ("output_layer", "rate"): ("", "1/s", "Growth rate of the penalty."),
-    ("output_layer", "c_max"): ("", "", "Cap on the penalty (bounds the stiffness); unset: no cap."),
-    ("output_layer", "barrier"): ("", "", "``\"log\"`` (exact, strict) or ``\"relaxed\"`` (finite below ``delta``; :doc:`/relaxed_barrier`)."),
-    ("output_layer", "delta"): ("", "units of f", "Relaxed barrier: the slack below which ``-log`` is replaced by its Taylor polynomial."),
-    ("output_layer", "degree"): ("", "", "Relaxed barrier: even degree of that polynomial, at least ``k + 2``."),
-    ("output_layer", "tolerance"): ("", "units of f", "Relaxed barrier: the largest constraint value accepted before the run raises (unset: ``10 delta``)."),
-    ("output_layer", "reach"): ("", "units of f", "Log barrier ``-log(l (1 - e^{-s/l}))``: the pull of a constraint fades beyond slack ``l``."),
-    ("output_layer", "poles"): ("list of float", "1/s", "Real poles of the target system, ``k`` of them, all negative; e.g. ``[-6.0, -6.0]`` (complex poles: give ``coefficients``)."),
-    ("output_layer", "coefficients"): ("list of float", "", "Target polynomial ``s^k + a_{k-1} s^{k-1} + ... + a_0`` as ``[a_0, ..., a_{k-1}]`` (Hurwitz)."),
-    ("output_layer", "constraints"): ("array of tables", "", "Constraints ``f(y, t) <= 0`` on the flat output (below)."),
+    ("output_layer", "c_max"): (
+        "",
+        "",
+        "Cap on the penalty (bounds the stiffness); unset: no cap.",
+    ),
+    ("output_layer", "barrier"): (
+        "",
+        "",
+        '``"log"`` (exact, strict) or ``"relaxed"`` (finite below ``delta``; :doc:`/relaxed_barrier`).',
+    ),
+    ("output_layer", "delta"): (
+        "",
+        "units of f",
+        "Relaxed barrier: the slack below which ``-log`` is replaced by its Taylor polynomial.",
+    ),
+    ("output_layer", "degree"): (
+        "",
+        "",
+        "Relaxed barrier: even degree of that polynomial, at least ``k + 2``.",
+    ),
+    ("output_layer", "tolerance"): (
+        "",
+        "units of f",
+        "Relaxed barrier: the largest constraint value accepted before the run raises (unset: ``10 delta``).",
+    ),
+    ("output_layer", "reach"): (
+        "",
+        "units of f",
+        "Log barrier ``-log(l (1 - e^{-s/l}))``: the pull of a constraint fades beyond slack ``l``.",
+    ),
+    ("output_layer", "poles"): (
+        "list of float",
+        "1/s",
+        "Real poles of the target system, ``k`` of them, all negative; e.g. ``[-6.0, -6.0]`` (complex poles: give ``coefficients``).",
+    ),
+    ("output_layer", "coefficients"): (
+        "list of float",
+        "",
+        "Target polynomial ``s^k + a_{k-1} s^{k-1} + ... + a_0`` as ``[a_0, ..., a_{k-1}]`` (Hurwitz).",
+    ),
+    ("output_layer", "constraints"): (
+        "array of tables",
+        "",
+        "Constraints ``f(y, t) <= 0`` on the flat output (below).",
+    ),
     ("input_layer", "c"): ("", "", "Penalty schedule ``c_u(t) > 0``, an expression of ``t``."),
     ("input_layer", "c0"): ("", "", "Initial penalty ``c_u(0)``."),
     ("input_layer", "rate"): ("", "1/s", "Growth rate of the penalty."),
     ("input_layer", "c_max"): ("", "", "Cap on the penalty; unset: no cap."),
-    ("input_layer", "barrier"): ("", "", "``\"log\"`` or ``\"relaxed\"``."),
-    ("input_layer", "delta"): ("", "units of l", "Relaxed barrier: slack below which the barrier is polynomial."),
+    ("input_layer", "barrier"): ("", "", '``"log"`` or ``"relaxed"``.'),
+    ("input_layer", "delta"): (
+        "",
+        "units of l",
+        "Relaxed barrier: slack below which the barrier is polynomial.",
+    ),
     ("input_layer", "degree"): ("", "", "Relaxed barrier: even degree of the polynomial."),
-    ("input_layer", "tolerance"): ("", "units of l", "Relaxed barrier: largest constraint value accepted (unset: ``10 delta``)."),
-    ("input_layer", "reach"): ("", "units of l", "Log barrier with a reach (as in ``[output_layer]``)."),
-    ("input_layer", "gain"): ("", "1/s", "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles."),
-    ("input_layer", "initial"): ("", "", "``ub(0)``: ``\"optimal\"`` (the minimiser of the surrogate at ``t = 0``) or ``\"projected\"`` (the nominal input moved strictly inside)."),
-    ("input_layer", "output_weight"): ("", "", "``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer's barrier curvature (:doc:`/tuning`)."),
-    ("input_layer", "constraints"): ("array of tables", "", "Constraints ``l(u, t[, x]) <= 0`` on the applied input (below)."),
+    ("input_layer", "tolerance"): (
+        "",
+        "units of l",
+        "Relaxed barrier: largest constraint value accepted (unset: ``10 delta``).",
+    ),
+    ("input_layer", "reach"): (
+        "",
+        "units of l",
+        "Log barrier with a reach (as in ``[output_layer]``).",
+    ),
+    ("input_layer", "gain"): (
+        "",
+        "1/s",
+        "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles.",
+    ),
+    ("input_layer", "initial"): (
+        "",
+        "",
+        '``ub(0)``: ``"optimal"`` (the minimiser of the surrogate at ``t = 0``) or ``"projected"`` (the nominal input moved strictly inside).',
+    ),
+    ("input_layer", "output_weight"): (
+        "",
+        "",
+        "``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer's barrier curvature (:doc:`/tuning`).",
+    ),
+    ("input_layer", "constraints"): (
+        "array of tables",
+        "",
+        "Constraints ``l(u, t[, x]) <= 0`` on the applied input (below).",
+    ),
 }
 
 
@@ -176,8 +287,14 @@ def _variants() -> list[dict]:
     wmr = tomllib.loads(bundled_scenario("wmr_paper").read_text())
     relaxed = copy.deepcopy(wmr)
     relaxed["output_layer"] = {
-        "c0": 2.0, "rate": 0.5, "c_max": 50.0, "barrier": "relaxed", "delta": 0.05, "degree": 4,
-        "tolerance": 0.5, "poles": [-4.0, -4.0],
+        "c0": 2.0,
+        "rate": 0.5,
+        "c_max": 50.0,
+        "barrier": "relaxed",
+        "delta": 0.05,
+        "degree": 4,
+        "tolerance": 0.5,
+        "poles": [-4.0, -4.0],
         "constraints": wmr["output_layer"]["constraints"],
     }
     relaxed["input_layer"].update(
@@ -185,8 +302,12 @@ def _variants() -> list[dict]:
     )
     relaxed["simulation"].update({"method": "rk4", "dt": 0.01, "max_num_steps": 1000})
     reach = copy.deepcopy(wmr)
-    reach["input_layer"] = {"c": "20 + t", "reach": 0.5, "gain": 40.0,
-                            "constraints": wmr["input_layer"]["constraints"]}
+    reach["input_layer"] = {
+        "c": "20 + t",
+        "reach": 0.5,
+        "gain": 40.0,
+        "constraints": wmr["input_layer"]["constraints"],
+    }
     return [*base, relaxed, reach]
 
 
@@ -205,7 +326,7 @@ def parser_reads() -> tuple[set[tuple[str, str]], dict[tuple[str, str], set[tupl
     original_get = scenario_module._Reader.get
     kinds = {float: "float", int: "int", str: "str", "vector": "list of float", None: "any"}
 
-    def recording_get(self, data, section, key, kind=None, default=..., check=None):  # noqa: ANN001
+    def recording_get(self, data, section, key, kind=None, default=..., check=None):
         if default is ...:
             shown = "required"
         elif default is None:
@@ -218,7 +339,9 @@ def parser_reads() -> tuple[set[tuple[str, str]], dict[tuple[str, str], set[tupl
     for data in _variants():
         with (
             mock.patch.object(scenario_module._Reader, "get", recording_get),
-            mock.patch.object(scenario_module.tomllib, "loads", lambda _text, d=data: _wrap(d, reads)),
+            mock.patch.object(
+                scenario_module.tomllib, "loads", lambda _text, d=data: _wrap(d, reads)
+            ),
         ):
             scenario_module.parse_scenario("", "<variant>")
     return reads, typed

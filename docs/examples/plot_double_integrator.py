@@ -22,13 +22,17 @@ ref = fc.SplineReference(
 )
 ball = Ball(center=lambda t: ca.vertcat(1.2 + 0.1 * t, -0.3 - 0.2 * t), radius=1.8)
 limit = lambda t: 2.0 + 2.0 * ca.exp(-0.5 * t)  # noqa: E731  (m/s², from 4 down to 2)
-limits = Box(lower=lambda t: -ca.vertcat(limit(t), limit(t)),
-             upper=lambda t: ca.vertcat(limit(t), limit(t)))
+limits = Box(
+    lower=lambda t: -ca.vertcat(limit(t), limit(t)), upper=lambda t: ca.vertcat(limit(t), limit(t))
+)
 
-cascade = fc.Cascade(plant, [
-    fc.OutputTVO(fc.Tracking(ref), [ball], barrier=fc.LogBarrier(2.0, 0.5), poles=[-3.0, -3.0]),
-    fc.InputTVO([limits], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
-])
+cascade = fc.Cascade(
+    plant,
+    [
+        fc.OutputTVO(fc.Tracking(ref), [ball], barrier=fc.LogBarrier(2.0, 0.5), poles=[-3.0, -3.0]),
+        fc.InputTVO([limits], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0),
+    ],
+)
 result = fc.simulate(cascade, [0.0, 0.0, 0.5, 0.0], 6.0, dt=1e-3, rtol=1e-6, atol=1e-8)
 print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violation():.2e}")
 

@@ -41,6 +41,8 @@ class FirstOrderFilter(fc.Layer):
 
     def initial_state(self, system, inputs, t0):
         return np.asarray(inputs["u"], dtype=float)  # start on the request: no initial transient
+
+
 # sphinx_gallery_end_layer
 
 
@@ -64,7 +66,9 @@ print(filtered.connection_table())
 plain = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
 result = fc.simulate(filtered, scenario.x0, scenario.t_final, **scenario.simulation)
 print(f"without the filter: RMSE {plain.rmse():.4f} m, max constraint {plain.max_violation():.1e}")
-print(f"with a 10 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}")
+print(
+    f"with a 10 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}"
+)
 # sphinx_gallery_end_wire
 
 # %%

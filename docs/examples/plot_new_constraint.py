@@ -4,7 +4,8 @@ A new constraint: a keep-in ellipse
 
 A constraint is a vector of inequalities ``f(signal, t[, x]) <= 0``, convex in the signal,
 written with CasADi operations. This one keeps the flat output inside a moving ellipse,
-``(s - c(t))^T P (s - c(t)) - 1 <= 0`` with ``P`` positive definite. :doc:`/tutorials/new_constraint`
+``(s - c(t))^T P (s - c(t)) - 1 <= 0`` with ``P`` positive definite.
+:doc:`/tutorials/new_constraint`
 explains each part; a plug-in package registers it under the entry-point group
 ``flatctl.constraints`` to make it usable from scenario files.
 """
@@ -48,6 +49,8 @@ class KeepInEllipse(fc.Constraint):
 
     def labels(self):
         return ("KeepInEllipse",)
+
+
 # sphinx_gallery_end_constraint
 
 
@@ -65,9 +68,12 @@ print("f at the centre, t = 0:", float(room([0.0, 0.0], 0.0)))  # -1: inside
 room.check_convex(2)
 
 ref = fc.SplineReference([0.0, 2.0, 4.0, 6.0], [[0.0, 0.0], [1.5, 1.0], [2.0, -1.0], [2.5, 0.0]])
-cascade = fc.Cascade(DoubleIntegrator(), [
-    fc.OutputTVO(fc.Tracking(ref), [room], barrier=fc.LogBarrier(5.0, 0.5), poles=[-3.0, -3.0]),
-])
+cascade = fc.Cascade(
+    DoubleIntegrator(),
+    [
+        fc.OutputTVO(fc.Tracking(ref), [room], barrier=fc.LogBarrier(5.0, 0.5), poles=[-3.0, -3.0]),
+    ],
+)
 result = fc.simulate(cascade, [0.0, 0.0, 0.5, 0.0], 6.0)
 print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violation():.2e}")
 # sphinx_gallery_end_use

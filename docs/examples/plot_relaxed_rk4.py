@@ -31,10 +31,13 @@ def paper_cascade(relaxed: bool) -> fc.Cascade:
         in_b = fc.RelaxedLogBarrier(20.0, 0.5, delta=0.01, degree=4)
     else:
         out_b, in_b = fc.LogBarrier(2.0, 0.5), fc.LogBarrier(20.0, 0.5)
-    return fc.Cascade(WheeledMobileRobot(), [
-        fc.OutputTVO(fc.Tracking(ref), [wall], barrier=out_b, poles=[-4.0, -4.0]),
-        fc.InputTVO([limits], barrier=in_b, gain=40.0),
-    ])
+    return fc.Cascade(
+        WheeledMobileRobot(),
+        [
+            fc.OutputTVO(fc.Tracking(ref), [wall], barrier=out_b, poles=[-4.0, -4.0]),
+            fc.InputTVO([limits], barrier=in_b, gain=40.0),
+        ],
+    )
 
 
 try:
@@ -45,8 +48,10 @@ except (fc.ConstraintViolation, fc.IntegrationError) as exc:
     print(str(exc).splitlines()[0][:160])
 
 relaxed = fc.simulate(paper_cascade(True), X0, 5.0, method="rk4", dt=0.02)
-print(f"relaxed barrier, RK4 20 ms: completes, RMSE {relaxed.rmse():.3f} m, "
-      f"max_violation() = {relaxed.max_violation():.4f} (delta_u = 0.01)")
+print(
+    f"relaxed barrier, RK4 20 ms: completes, RMSE {relaxed.rmse():.3f} m, "
+    f"max_violation() = {relaxed.max_violation():.4f} (delta_u = 0.01)"
+)
 
 # %%
 # The turn rate of the relaxed run against its bound.

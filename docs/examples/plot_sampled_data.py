@@ -26,8 +26,9 @@ cascade, x0 = scenario.cascade, scenario.x0
 # The real plant: a double integrator whose actuators deliver 95 % of the command.
 x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
 h_in = 1e-3
-plant = ca.integrator("plant", "cvodes", {"x": x, "p": u, "ode": ca.vertcat(x[2:], 0.95 * u)},
-                      0.0, h_in)
+plant = ca.integrator(
+    "plant", "cvodes", {"x": x, "p": u, "ode": ca.vertcat(x[2:], 0.95 * u)}, 0.0, h_in
+)
 
 ctrl = cascade.controller(x0)
 t_final, every = 6.0, 20  # a measurement every 20 input periods: 50 Hz
@@ -48,8 +49,10 @@ ideal = fc.simulate(cascade, x0, t_final, **scenario.simulation)
 ball = scenario.output_constraints[0]
 margin = max(float(ball(s[:2], t)) for s, t in zip(states[::20], times[::20], strict=True))
 print(f"sampled-data run: largest keep-in constraint value {margin:.3e} (strictly inside)")
-print(f"largest distance from the continuous-time run: "
-      f"{np.max(np.linalg.norm(states[::1, :2] - ideal.y, axis=1)):.3f} m")
+print(
+    f"largest distance from the continuous-time run: "
+    f"{np.max(np.linalg.norm(states[::1, :2] - ideal.y, axis=1)):.3f} m"
+)
 
 # %%
 # The path of the sampled-data loop on the model-mismatched plant, against the continuous one.

@@ -41,23 +41,28 @@ class TwoLinkArm(fc.FlatSystem):
     # -- the model -------------------------------------------------------------------------
     def tip(self, q):
         l1, l2 = self.l1, self.l2
-        return ca.vertcat(l1 * ca.cos(q[0]) + l2 * ca.cos(q[0] + q[1]),
-                          l1 * ca.sin(q[0]) + l2 * ca.sin(q[0] + q[1]))
+        return ca.vertcat(
+            l1 * ca.cos(q[0]) + l2 * ca.cos(q[0] + q[1]),
+            l1 * ca.sin(q[0]) + l2 * ca.sin(q[0] + q[1]),
+        )
 
     def mass_matrix(self, q):
         l1, l2, m1, m2 = self.l1, self.l2, self.m1, self.m2
         c2 = ca.cos(q[1])
         m12 = m2 * l2**2 + m2 * l1 * l2 * c2
-        return ca.blockcat([[(m1 + m2) * l1**2 + m2 * l2**2 + 2 * m2 * l1 * l2 * c2, m12],
-                            [m12, m2 * l2**2]])
+        return ca.blockcat(
+            [[(m1 + m2) * l1**2 + m2 * l2**2 + 2 * m2 * l1 * l2 * c2, m12], [m12, m2 * l2**2]]
+        )
 
     def bias(self, q, qd):
         """Coriolis, centrifugal and gravity torques ``c(q, qd) + G(q)``."""
         l1, l2, m1, m2, g = self.l1, self.l2, self.m1, self.m2, self.gravity
         h = m2 * l1 * l2 * ca.sin(q[1])
         coriolis = ca.vertcat(-h * (2 * qd[0] * qd[1] + qd[1] ** 2), h * qd[0] ** 2)
-        grav = ca.vertcat((m1 + m2) * g * l1 * ca.cos(q[0]) + m2 * g * l2 * ca.cos(q[0] + q[1]),
-                          m2 * g * l2 * ca.cos(q[0] + q[1]))
+        grav = ca.vertcat(
+            (m1 + m2) * g * l1 * ca.cos(q[0]) + m2 * g * l2 * ca.cos(q[0] + q[1]),
+            m2 * g * l2 * ca.cos(q[0] + q[1]),
+        )
         return coriolis + grav
 
     def kinematics(self, q, qd):
@@ -106,6 +111,8 @@ class TwoLinkArm(fc.FlatSystem):
         u = rng.normal(scale=5.0, size=2)
         f = self.functions
         return np.asarray(f["flat_state"](x)).ravel(), np.asarray(f["flat_input"](x, u)).ravel()
+
+
 # sphinx_gallery_end_robot
 
 
@@ -136,15 +143,23 @@ except fc.SingularityError as exc:
 # sphinx_gallery_start_run
 from flatctl.constraints import Box, HalfSpace  # noqa: E402
 
-ref = fc.SplineReference([0.0, 1.0, 2.0, 3.0, 4.0],
-                         [[1.2, 0.2], [1.0, 0.8], [0.6, 1.3], [0.2, 1.1], [0.3, 0.6]])
-ceiling = HalfSpace(normal=[0.0, 1.0], offset=-1.1)      # py - 1.1 <= 0
+ref = fc.SplineReference(
+    [0.0, 1.0, 2.0, 3.0, 4.0], [[1.2, 0.2], [1.0, 0.8], [0.6, 1.3], [0.2, 1.1], [0.3, 0.6]]
+)
+ceiling = HalfSpace(normal=[0.0, 1.0], offset=-1.1)  # py - 1.1 <= 0
 torques = Box(lower=[-30.0, -7.0], upper=[30.0, 7.0])  # N m
-cascade = fc.Cascade(arm, [
-    fc.OutputTVO(fc.Tracking(ref), [ceiling], barrier=fc.LogBarrier(5.0, 1.0, c_max=50.0),
-                 poles=[-5.0, -5.0]),
-    fc.InputTVO([torques], barrier=fc.LogBarrier(20.0, 0.5), gain=50.0),
-])
+cascade = fc.Cascade(
+    arm,
+    [
+        fc.OutputTVO(
+            fc.Tracking(ref),
+            [ceiling],
+            barrier=fc.LogBarrier(5.0, 1.0, c_max=50.0),
+            poles=[-5.0, -5.0],
+        ),
+        fc.InputTVO([torques], barrier=fc.LogBarrier(20.0, 0.5), gain=50.0),
+    ],
+)
 q0 = np.asarray(arm.functions["state_from_flat"]([1.2, 0.2, 0.0, 0.0])).ravel()
 result = fc.simulate(cascade, q0, 4.0)
 print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violation():.2e}")

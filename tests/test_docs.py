@@ -1,0 +1,172 @@
+"""The documentation site: it builds with warnings as errors, documents every public name and
+every scenario key the parser accepts, and the examples in docstrings run.
+
+The build (``sphinx-build -W``, the gallery examples executed) runs once per session, in a
+subprocess, into a temporary folder; it takes 30-60 s on two cores.
+"""
+
+from __future__ import annotations
+
+import doctest
+import html
+import importlib
+import inspect
+import pkgutil
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import flatctl
+from flatctl import scenario as scenario_module
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+sys.path.insert(0, str(DOCS / "_ext"))
+
+import scenario_keys  # noqa: E402  (docs/_ext: the reference's link to the parser)
+
+
+@pytest.fixture(scope="session")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The site built with warnings as errors (the README's docs command, into a temp folder)."""
+    out = tmp_path_factory.mktemp("site")
+    proc = subprocess.run(
+        [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
+         "-d", str(out / "doctrees"), str(DOCS), str(out / "html")],
+        cwd=ROOT, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stderr[-6000:]}"
+    return out / "html"
+
+
+def _text(path: Path) -> str:
+    return html.unescape(re.sub(r"<[^>]+>", " ", path.read_text()))
+
+
+def test_the_site_builds_with_warnings_as_errors(site: Path) -> None:
+    for page in ("index", "getting_started", "theory", "scenario_reference", "results", "api",
+                 "errors", "tutorials/new_robot", "auto_examples/index"):  # fmt: skip
+        assert (site / f"{page}.html").is_file(), page
+    theory = _text(site / "theory.html")
+    for label in [f"M{i}" for i in range(1, 11)]:  # docstrings cite these labels
+        assert re.search(rf"\\tag{{{label}}}|\({label}\)|{label}\b", theory), label
+
+
+def test_every_gallery_example_ran_and_drew(site: Path) -> None:
+    examples = sorted((DOCS / "examples").glob("plot_*.py"))
+    assert len(examples) >= 7
+    for example in examples:
+        page = site / "auto_examples" / f"{example.stem}.html"
+        assert page.is_file(), example.name
+        assert "sphx-glr-single-img" in page.read_text() or "sphx-glr-multi-img" in (
+            page.read_text()
+        ), f"{example.name} drew no figure"
+
+
+def _plugin_pages(group: str) -> dict[str, set[str]]:
+    from importlib.metadata import entry_points
+
+    out = {}
+    for ep in entry_points(group=group):
+        cls = ep.load()
+        package = cls.__module__.rsplit(".", 1)[0]
+        out[ep.name] = {f"{cls.__module__}.{cls.__name__}", f"{package}.{cls.__name__}"}
+    return out
+
+
+def test_every_public_name_and_plugin_has_an_api_page(site: Path) -> None:
+    api = (site / "api.html").read_text()
+    missing = []
+    for name in flatctl.__all__:
+        if not (site / "generated" / f"flatctl.{name}.html").is_file():
+            missing.append(name)
+        elif f"generated/flatctl.{name}.html" not in api:
+            missing.append(f"{name} (not linked from the API page)")
+    plugins = {
+        **{f"system {k}": v for k, v in _plugin_pages("flatctl.systems").items()},
+        **{f"constraint {k}": v for k, v in _plugin_pages("flatctl.constraints").items()},
+    }
+    assert {k.split()[1] for k in plugins if k.startswith("system")} == set(
+        flatctl.available_systems()
+    )
+    assert {k.split()[1] for k in plugins if k.startswith("constraint")} == set(
+        flatctl.available_constraints()
+    )
+    for label, paths in plugins.items():
+        if not any((site / "generated" / f"{p}.html").is_file() for p in paths):
+            missing.append(label)
+    assert not missing, f"no API page for {missing}"
+
+
+def test_the_parser_reads_every_key_it_accepts() -> None:
+    """The whitelist of the parser and what it reads agree (an accepted key it never reads would
+    be silently ignored); ``[nmpc]`` is handed to the NMPC, whose keywords must cover it."""
+    from flatctl.baselines import NMPC
+
+    reads, _ = scenario_keys.parser_reads()
+    sections = scenario_module._SECTIONS
+    whitelist = {(s, k) for s, keys in sections.items() if keys for k in keys}
+    read_in_tables = {(s, k) for s, k in reads if sections.get(s)}
+    assert read_in_tables <= whitelist, f"read but refused: {sorted(read_in_tables - whitelist)}"
+    unread = {(s, k) for s, k in whitelist - read_in_tables if s != "nmpc"}
+    assert not unread, f"accepted but never read (silently ignored): {sorted(unread)}"
+    nmpc_keywords = set(inspect.signature(NMPC.__init__).parameters)
+    assert {k for s, k in whitelist if s == "nmpc"} <= nmpc_keywords
+
+
+def test_the_scenario_reference_lists_every_key_the_parser_accepts(site: Path) -> None:
+    page = (site / "scenario_reference.html").read_text()
+    chunks = {}
+    for match in re.finditer(r'<section id="([^"]+)">(.*?)(?=<section id=|\Z)', page, re.S):
+        chunks[match.group(1)] = match.group(2)
+    missing = []
+    for section, key in sorted(scenario_keys.accepted_keys()):
+        anchor = section.replace("_", "-") if section else "top-level"
+        chunk = chunks.get(anchor, "")
+        if f'<span class="pre">{key}</span>' not in chunk:
+            missing.append(f"[{section}] {key}")
+    assert not missing, f"the scenario reference does not list {missing}"
+    for group in ("flatctl.systems", "flatctl.constraints"):
+        for name, rows in scenario_keys_plugin_parameters(group).items():
+            for parameter in rows:
+                assert f'<span class="pre">{parameter}</span>' in page, (name, parameter)
+
+
+def scenario_keys_plugin_parameters(group: str) -> dict[str, list[str]]:
+    from importlib.metadata import entry_points
+
+    out = {}
+    for ep in entry_points(group=group):
+        params = inspect.signature(ep.load().__init__).parameters.values()
+        out[ep.name] = [
+            p.name
+            for p in params
+            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        ]
+    return out
+
+
+def _modules() -> list[str]:
+    names = []
+    for package in (flatctl, importlib.import_module("flatctl.systems"),
+                    importlib.import_module("flatctl.constraints")):  # fmt: skip
+        names.append(package.__name__)
+        for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+            names.append(info.name)
+    return sorted(set(names))
+
+
+@pytest.mark.parametrize("module", _modules())
+def test_docstring_examples_run(module: str, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # examples that write files write them here
+    mod = importlib.import_module(module)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    failures = []
+    for test in finder.find(mod, module):
+        if test.examples:
+            result = runner.run(test, out=failures.append)
+            assert result.failed == 0, f"{test.name}:\n{''.join(failures)}"
