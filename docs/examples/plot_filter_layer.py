@@ -60,6 +60,8 @@ builder.add(input_layer)
 builder.connect("output_tvo.u", "filter.u")
 builder.connect("filter.u", "input_tvo.u")
 builder.connect("input_tvo.u", "plant.u")
+# the input layer's output weight reads the output layer's barrier curvature (theory §3)
+builder.connect("output_tvo.barrier_curvature", "input_tvo.barrier_curvature")
 filtered = builder.build()
 print(filtered.connection_table())
 
