@@ -37,7 +37,7 @@ class Box(Constraint):
     Attributes
     ----------
     lower, upper : TimeVarying
-        The bounds, each of size ``m``; the input layer uses them for the closed form (MATH.md
+        The bounds, each of size ``m``; the input layer uses them for the closed form (theory
         M10) and plots draw them.
 
     Raises
@@ -50,7 +50,7 @@ class Box(Constraint):
     Notes
     -----
     ``f(s, t) = [lower(t) - s; s - upper(t)]``, affine in ``s`` (convex). In the log barrier (M2)
-    the two rows give the slacks ``s- = s - lower`` and ``s+ = upper - s`` of MATH.md §3.
+    the two rows give the slacks ``s- = s - lower`` and ``s+ = upper - s`` of theory M10.
     Strict interior needs ``lower(t) < upper(t)`` at every time of a run.
 
     Examples

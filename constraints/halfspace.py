@@ -15,7 +15,7 @@ __all__ = ["HalfSpace"]
 
 
 class HalfSpace(Constraint):
-    """One linear inequality ``normal . s + offset(t) <= 0``.
+    """One linear inequality ``normal^T s + offset(t) <= 0``.
 
     Parameters
     ----------
@@ -36,7 +36,7 @@ class HalfSpace(Constraint):
     -----
     ``f(s, t) = a^T s + b(t)`` is affine in ``s``, hence convex (its Hessian is zero). The set is
     the half-space on the side opposite to ``a``; its boundary moves with ``b(t)``, at speed
-    ``-b'(t) / ||a||`` along ``a``. The WMR experiment's wall (WMR.md) is
+    ``-b'(t) / ||a||`` along ``a``. The WMR experiment's wall (theory §5) is
     ``HalfSpace(normal=[1, 2], offset=lambda t: 0.2 * t - 0.1)``.
 
     Examples
@@ -73,7 +73,7 @@ class HalfSpace(Constraint):
         return 1
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``normal . s + offset(t)``, shape ``(1, 1)``; see :meth:`Constraint.evaluate`."""
+        """``normal^T s + offset(t)``, shape ``(1, 1)``; see :meth:`Constraint.evaluate`."""
         s = signal
         return ca.mtimes(ca.DM(self.normal).T, s) + self.offset(t)
 

@@ -1,4 +1,4 @@
-"""State-dependent input constraints in control-barrier-function form (WMR.md, "Speed limits").
+"""State-dependent input constraints in control-barrier-function form (theory §3).
 
 A limit on a *state* (the WMR's speed, the quadrotor's thrust) is not an input set, but it becomes
 one through a control barrier function (CBF): with ``h(x, t) >= 0`` the state limit, an input
@@ -113,7 +113,7 @@ class SpeedLimit(Constraint):
 
     Notes
     -----
-    With ``h+ = s_max(t) - s`` and ``hdot+ >= -lam h+`` (WMR.md):
+    With ``h+ = s_max(t) - s`` and ``hdot+ >= -lam h+`` (theory §3):
 
     ``f_max(a, x, t) = a - s_max'(t) - lam (s_max(t) - s) <= 0``
 
@@ -271,7 +271,7 @@ class ThrustLimit(Constraint):
     """Thrust limits ``T_min(t) <= T <= T_max(t)`` of the planar quadrotor (second-order CBF).
 
     For the planar quadrotor with dynamic extension (state
-    ``(x, z, th, xdot, zdot, thdot, T, Tdot)``, input ``(Tddot, tau)``, MATH.md §5) the thrust has
+    ``(x, z, th, xdot, zdot, thdot, T, Tdot)``, input ``(Tddot, tau)``, theory §5) the thrust has
     relative degree 2 with respect to ``Tddot``.
 
     Parameters

@@ -1,4 +1,4 @@
-"""Barrier functions and their penalty schedules (MATH.md M1–M3, §4)."""
+"""Barrier functions and their penalty schedules (theory M1–M3, §4)."""
 
 from __future__ import annotations
 
@@ -210,7 +210,7 @@ class RelaxedLogBarrier(LogBarrier):
         return self.degree
 
     def slack_barrier(self, slack: Any) -> Any:
-        """Relaxed ``B_delta(s)`` elementwise (MATH.md §4)."""
+        """Relaxed ``B_delta(s)`` elementwise (theory §4)."""
         delta = self.delta
         w = (slack - delta) / delta
         poly = -ca.log(delta) + sum((-1) ** j * w**j / j for j in range(1, self.degree + 1))

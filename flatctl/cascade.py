@@ -56,7 +56,7 @@ class CascadeBuilder:
     >>> import flatctl as fc
     >>> from flatctl.systems import DoubleIntegrator
     >>> from flatctl.constraints import Box
-    >>> robot = DoubleIntegrator(axes=1)
+    >>> robot = DoubleIntegrator(dims=1)
     >>> b = fc.CascadeBuilder(robot)
     >>> b.add(fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0]))
     'output_tvo'

@@ -1,7 +1,7 @@
-"""Constraints ``f(signal, t[, x]) <= 0``, convex in the signal (MATH.md §1).
+"""Constraints ``f(signal, t[, x]) <= 0``, convex in the signal (theory §1).
 
 The output layer applies constraints to the flat output ``y``; the input layer to its state ``ub``,
-optionally also to the plant state ``x`` (state-dependent actuator limits, WMR.md).
+optionally also to the plant state ``x`` (state-dependent actuator limits, theory §3).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Costs ``f0(y, t)``, strongly convex in the flat output (MATH.md M1)."""
+"""Costs ``f0(y, t)``, strongly convex in the flat output (theory M1)."""
 
 from __future__ import annotations
 

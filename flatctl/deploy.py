@@ -43,10 +43,13 @@ class SampledController:
 
     Examples
     --------
-    >>> ctrl = cascade.controller(x0, t0=0.0)
-    >>> for k in range(1, 100):
-    ...     u = ctrl.input(0.01 * k)        # continuous-time input between samples
-    ...     ctrl.update(measure(), 0.01 * k)  # new measurement at the sample time
+    >>> import flatctl as fc
+    >>> sc = fc.load_scenario(fc.bundled_scenario("double_integrator"))
+    >>> ctrl = sc.cascade.controller(sc.x0, t0=0.0)
+    >>> u = ctrl.input(0.01)  # the applied input at any time after the last update
+    >>> ctrl.update(sc.x0 + 1e-3, 0.01)  # a new measurement at the sample time
+    >>> u.shape
+    (2,)
     """
 
     def __init__(

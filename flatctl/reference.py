@@ -1,4 +1,4 @@
-"""Spline references with exact symbolic time derivatives (MATH.md §2, last item)."""
+"""Spline references with exact symbolic time derivatives (theory §2, smoothness)."""
 
 from __future__ import annotations
 

@@ -295,7 +295,12 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
         "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
         "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
         "max_num_steps": reader.get(
-            sim, "simulation", "max_num_steps", int, 20000, lambda v: None if v > 0 else "must be > 0"
+            sim,
+            "simulation",
+            "max_num_steps",
+            int,
+            20000,
+            lambda v: None if v > 0 else "must be > 0",
         ),
         "jit": reader.get(
             sim,

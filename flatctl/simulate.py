@@ -1,7 +1,7 @@
 """Closed-loop simulation: the vector field built once, integrated by CVODES or fixed-step RK4.
 
 Strict feasibility is checked at every output sample (and every RK4 step): the barrier law stays
-finite and flips sign past a boundary (MATH.md §1), so without this check a trajectory could leave
+finite and flips sign past a boundary (theory §1), so without this check a trajectory could leave
 the feasible set silently.
 """
 

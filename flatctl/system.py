@@ -1,4 +1,4 @@
-"""The flat-system abstraction: a control-affine plant with a 0-flat structure (MATH.md §0).
+"""The flat-system abstraction: a control-affine plant with a 0-flat structure (theory §0).
 
 A :class:`FlatSystem` declares its state and input labels and its flat order ``k`` and provides the
 plant ``xdot = f(x) + g(x) u`` and the two flatness maps in python-control's vocabulary:
@@ -41,7 +41,7 @@ class FlatSystem(Configurable, ABC):
     Notes
     -----
     ``forward`` and ``reverse`` are python-control's names (``control.flatsys``), restricted to
-    the 0-flat case: ``z = phi(x)`` is a diffeomorphism, ``u = psi^-1(z, v)`` (MATH.md §0).
+    the 0-flat case: ``z = phi(x)`` is a diffeomorphism, ``u = psi^-1(z, v)`` (theory §0).
     """
 
     states: tuple[str, ...] = ()
@@ -61,7 +61,7 @@ class FlatSystem(Configurable, ABC):
             raise ConfigurationError(
                 f"{cls.__name__} is not 0-flat as declared: n = {len(self.states)} states but "
                 f"order * m = {self.order} * {len(self.inputs)}; add a dynamic extension "
-                "(MATH.md §0)"
+                "(theory §0)"
             )
         if not self.outputs:
             self.outputs = tuple(f"y{i}" for i in range(len(self.inputs)))
@@ -145,7 +145,7 @@ class FlatSystem(Configurable, ABC):
         return self.flat_state(x)[: self.n_inputs]
 
     def flat_state(self, x: Any) -> Any:
-        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (MATH.md §0)."""
+        """Flat state ``z = phi(x)``, shape ``(k m, 1)`` (theory §0)."""
         return self.functions["flat_state"](x)
 
     def state_from_flat(self, z: Any) -> Any:
@@ -153,7 +153,7 @@ class FlatSystem(Configurable, ABC):
         return self.functions["state_from_flat"](z)
 
     def input_from_flat(self, z: Any, v: Any) -> Any:
-        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (MATH.md M8)."""
+        """Physical input ``u = psi^-1(z, v)``, shape ``(m, 1)`` (theory M8)."""
         return self.functions["input_from_flat"](z, v)
 
     @property
@@ -180,7 +180,7 @@ class FlatSystem(Configurable, ABC):
         if ca.depends_on(zf, u):
             raise FlatnessError(
                 f"{name}.forward: the flat state z depends on the input u; the system is not "
-                "0-flat in this form (MATH.md §0)"
+                "0-flat in this form (theory §0)"
             )
         xr, ur = self.reverse(z, v)
         xr = self._column(xr, n, "reverse(z, v)[0] (x)")

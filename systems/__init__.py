@@ -6,9 +6,9 @@ by name with :func:`flatctl.load_system`.
 
 - :class:`DoubleIntegrator` (``"double_integrator"``): ``pddot = u`` in ``dims`` axes, ``k = 2``.
 - :class:`WheeledMobileRobot` (``"wmr"``): the unicycle with its speed as a state, ``k = 2``
-  (WMR.md); singular at speed 0.
+  (theory §5); singular at speed 0.
 - :class:`PlanarQuadrotor` (``"planar_quadrotor"``): thrust extended twice, ``k = 4``
-  (MATH.md §5); singular at thrust 0.
+  (theory §5); singular at thrust 0.
 
 The modules import only the core (``flatctl.system``, ``flatctl.errors``), never each other.
 """

@@ -1,4 +1,4 @@
-"""The double integrator in ``m`` axes: the simplest 0-flat plant (MATH.md §5).
+"""The double integrator in ``m`` axes: the simplest 0-flat plant (theory §5).
 
 Per axis ``pddot = u``; the flat output is the position, the flat order is ``k = 2``, and both
 flatness maps are identities: ``z = x = (p, pdot)``, ``v = u``.
@@ -43,7 +43,7 @@ class DoubleIntegrator(FlatSystem):
     Notes
     -----
     The state is ordered all positions first, then all velocities, so that ``z = phi(x) = x``
-    literally and ``v = psi(x, u) = u`` (MATH.md §0, §5). The maps are defined everywhere:
+    literally and ``v = psi(x, u) = u`` (theory §0, §5). The maps are defined everywhere:
     :meth:`regular` is ``None``.
 
     Examples
@@ -90,7 +90,7 @@ class DoubleIntegrator(FlatSystem):
         return ca.vertcat(x[self.dims :], u)
 
     def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-        """Flat flag ``z = phi(x) = x``, ``v = u`` (MATH.md §5).
+        """Flat flag ``z = phi(x) = x``, ``v = u`` (theory §5).
 
         Parameters
         ----------

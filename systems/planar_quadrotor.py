@@ -1,4 +1,4 @@
-"""The planar quadrotor with its thrust extended twice: a 0-flat plant of order 4 (MATH.md §5).
+"""The planar quadrotor with its thrust extended twice: a 0-flat plant of order 4 (theory §5).
 
 ``m xddot = T sin th``, ``m zddot = T cos th - m g``, ``J thddot = tau``. With the thrust ``T`` and
 its rate ``Tdot`` as states and ``Tddot`` as an input, the flat output ``y = (x, z)`` has order
@@ -42,7 +42,7 @@ def _positive(name: str, value: Any) -> float:
 
 
 class PlanarQuadrotor(FlatSystem):
-    """Planar (vertical-plane) quadrotor with thrust and thrust rate as states (MATH.md §5).
+    """Planar (vertical-plane) quadrotor with thrust and thrust rate as states (theory §5).
 
     State ``x = (x, z, th, xdot, zdot, thdot, T, Tdot)``, shape ``(8,)``: position (m), pitch
     (rad, from the vertical, positive tilting the thrust towards ``+x``), their rates (m/s, rad/s),
@@ -67,7 +67,7 @@ class PlanarQuadrotor(FlatSystem):
     -----
     ``forward`` is ``phi`` and ``psi``: ``y^(i)`` for ``i = 0 ... 4`` are the Lie derivatives of
     ``y`` along :meth:`dynamics`, computed by CasADi AD (``jtimes``), never by hand.
-    ``reverse`` uses the closed form of MATH.md §5, with ``fx = xddot``, ``fz = zddot + g``,
+    ``reverse`` uses the closed form of theory §5, with ``fx = xddot``, ``fz = zddot + g``,
     ``rho = sqrt(fx^2 + fz^2)``, ``n = x''' fz - fx z'''``, ``q = fx x''' + fz z'''``:
     ``th = atan2(fx, fz)``, ``T = m rho``, ``thdot = n / rho^2``, ``Tdot = m q / rho``,
     ``tau = J [(x'''' fz - fx z'''') / rho^2 - 2 n q / rho^4]``,
@@ -125,7 +125,7 @@ class PlanarQuadrotor(FlatSystem):
         )
 
     def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-        """Flat flag ``z = (y, ydot, yddot, y''')``, ``v = y''''`` (MATH.md §0, §5).
+        """Flat flag ``z = (y, ydot, yddot, y''')``, ``v = y''''`` (theory §0, §5).
 
         Parameters
         ----------
@@ -167,7 +167,7 @@ class PlanarQuadrotor(FlatSystem):
         )
 
     def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-        """State and input from the flat flag, by the closed form of MATH.md §5.
+        """State and input from the flat flag, by the closed form of theory §5.
 
         Parameters
         ----------

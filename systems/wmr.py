@@ -1,4 +1,4 @@
-"""The wheeled mobile robot (unicycle) with its speed as a state: a 0-flat plant (WMR.md).
+"""The wheeled mobile robot (unicycle) with its speed as a state: a 0-flat plant (theory §5).
 
 The bare kinematic unicycle is flat of order 2 with 3 states, so it is not 0-flat; the dynamic
 extension (Oriolo, De Luca and Vendittelli, IEEE TCST 2002) makes the speed ``s`` a state and the
@@ -27,7 +27,7 @@ def _as_casadi(a: Any) -> Any:
 
 
 class WheeledMobileRobot(FlatSystem):
-    """Unicycle with acceleration and turn-rate inputs (the dynamic extension of WMR.md).
+    """Unicycle with acceleration and turn-rate inputs (the dynamic extension, theory §0).
 
     State ``x = (px, py, th, s)``: position (m), heading (rad), forward speed (m/s), shape
     ``(4,)``. Input ``u = (a, w)``: forward acceleration (m/s²), turn rate (rad/s), shape ``(2,)``.
@@ -35,7 +35,7 @@ class WheeledMobileRobot(FlatSystem):
 
     Notes
     -----
-    With ``e_th = (cos th, sin th)`` and ``e_th_perp = (-sin th, cos th)`` (WMR.md):
+    With ``e_th = (cos th, sin th)`` and ``e_th_perp = (-sin th, cos th)`` (theory §5):
 
     - ``phi``: ``z = (p, s e_th)``; ``v = yddot = a e_th + s w e_th_perp`` (by AD along
       :meth:`dynamics`).
@@ -81,7 +81,7 @@ class WheeledMobileRobot(FlatSystem):
         return ca.vertcat(s * ca.cos(th), s * ca.sin(th), u[1], u[0])
 
     def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-        """Flat flag ``z = (p, s e_th)`` and ``v = yddot`` (WMR.md).
+        """Flat flag ``z = (p, s e_th)`` and ``v = yddot`` (theory §5).
 
         Parameters
         ----------
@@ -111,7 +111,7 @@ class WheeledMobileRobot(FlatSystem):
         )
 
     def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-        """State and input from the flat flag (WMR.md).
+        """State and input from the flat flag (theory §5).
 
         ``th = atan2(ydot_2, ydot_1)``, ``s = ||ydot||``, ``a = e_th . yddot``,
         ``w = e_th_perp . yddot / s``.

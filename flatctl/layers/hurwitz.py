@@ -21,7 +21,7 @@ def hurwitz_coefficients(order: int, poles: Any = None, coefficients: Any = None
     poles : array_like, shape (k,), optional
         Roots (1/s), complex ones in conjugate pairs; all real parts < 0.
     coefficients : array_like, shape (k,), optional
-        ``(a_0, ..., a_{k-1})`` directly (MATH.md M6: ``a_i`` multiplies ``eta_i``).
+        ``(a_0, ..., a_{k-1})`` directly (theory M6: ``a_i`` multiplies ``eta_i``).
 
     Raises
     ------

@@ -35,7 +35,7 @@ class InputTVO(Layer):
         Barrier and schedule ``c_u(t)`` (default ``LogBarrier(c0=20, rate=0.5)``).
     gain : float
         ``b > 0`` (1/s): the rate at which ``sigma`` decays; should be several times the output
-        layer's poles (small-gain, MATH.md §3).
+        layer's poles (small-gain, theory §6).
     cost : array_like, shape (m, m), optional
         Weight ``W`` of ``l0 = (ub - ur)^T W (ub - ur)``; default the identity.
     output_weight : float

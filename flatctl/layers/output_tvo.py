@@ -1,4 +1,4 @@
-"""Output layer: time-varying optimization of the flat output (MATH.md M5–M8, paper eq. 4)."""
+"""Output layer: time-varying optimization of the flat output (theory M5–M8, paper eq. 4)."""
 
 from __future__ import annotations
 
@@ -111,7 +111,7 @@ class OutputTVO(Layer):
             raise ConfigurationError(
                 f"{self.name}: RelaxedLogBarrier(degree={self.barrier.smoothness}) is only "
                 f"C^{self.barrier.smoothness} at delta; flat order {k} needs degree >= {k + 2} "
-                "(MATH.md §4), or the command jumps when a constraint crosses delta"
+                "(theory §4), or the command jumps when a constraint crosses delta"
             )
         for c in self.constraints:
             c.check_dimension(m, f"the flat output of {type(system).__name__}")
