@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -65,6 +66,9 @@ sphinx_gallery_conf = {
     "within_subsection_order": "FileNameSortKey",
     "show_memory": False,
     "plot_gallery": "True",
+    # Examples are re-run only when their source changed, unless FLATCTL_DOCS_RERUN=1 (what
+    # tests/test_docs.py sets, so a library change that breaks an example fails the suite).
+    "run_stale_examples": os.environ.get("FLATCTL_DOCS_RERUN") == "1",
 }
 
 html_theme = "pydata_sphinx_theme"

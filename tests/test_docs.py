@@ -11,6 +11,7 @@ import doctest
 import html
 import importlib
 import inspect
+import os
 import pkgutil
 import re
 import subprocess
@@ -37,6 +38,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
         [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
          "-d", str(out / "doctrees"), str(DOCS), str(out / "html")],
         cwd=ROOT, capture_output=True, text=True, timeout=900,
+        env={**os.environ, "FLATCTL_DOCS_RERUN": "1"},  # run every example, cached or not
     )  # fmt: skip
     assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stderr[-6000:]}"
     return out / "html"

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
@@ -383,9 +384,14 @@ class Results(_RstDirective):
                 "IC-TVO largest constraint value",
             ]
             out = _table(head, rows, "26 12 14 8 22 18")
-            notes = [f"``{c['name']}``: {c['note']}" for c in d["cases"] if c.get("note")]
+            notes: dict[str, list[str]] = {}
+            for c in d["cases"]:
+                if c.get("note"):
+                    notes.setdefault(c["note"], []).append(f"``{c['name']}``")
             if notes:
-                out += ["Notes:", ""] + [f"- {n}" for n in notes] + [""]
+                out += ["Notes:", ""]
+                out += [f"- {', '.join(names)}: {note}" for note, names in notes.items()]
+                out.append("")
             return out
         raise self.error(f"flatctl-results: unknown table {kind!r} (compare, bench)")
 
@@ -403,7 +409,16 @@ class ErrorTaxonomy(_RstDirective):
             doc = inspect.getdoc(cls) or ""
             first = doc.split("\n\n")[0].replace("\n", " ")
             public = cls.__name__ in flatctl.__all__
-            name = f":class:`~flatctl.{cls.__name__}`" if public else f"``{cls.__name__}``"
+            name = (
+                f":class:`~flatctl.{cls.__name__}`" if public else f"``{cls.__name__}`` (private)"
+            )
+            also = [
+                b.__name__
+                for b in cls.__bases__
+                if not b.__module__.startswith("flatctl") and b not in (Exception, object)
+            ]
+            if also and depth:
+                name += f" (also a ``{'``, ``'.join(also)}``)"
             out.append(f"{'  ' * depth}- {name}: {first}")
             out.append("")
             for sub in sorted(cls.__subclasses__(), key=lambda c: c.__name__):
@@ -415,7 +430,30 @@ class ErrorTaxonomy(_RstDirective):
         return out
 
 
+# ----------------------------------------------------------------------------- theory links
+
+_THEORY = re.compile(r"theory (?:§(\d)(?:\.(\d))?|M(\d+))(?:[–-]M\d+)?")
+
+
+def _theory_link(match: re.Match) -> str:
+    section, sub, equation = match.groups()
+    suffix = f"-{sub}" if sub else ""
+    label = f"m{equation}" if equation else f"theory-s{section}{suffix}"
+    return f":ref:`{match.group(0)} <{label}>`"
+
+
+def link_theory(app: Any, what: str, name: str, obj: Any, options: Any, lines: list[str]) -> None:
+    """Docstrings cite the theory page as "theory §3" or "theory M7": make those links."""
+    for i, line in enumerate(lines):
+        if ">>>" in line or line.count("``") % 2:
+            continue  # a doctest, or a literal that runs on to the next line
+        parts = line.split("``")  # even parts are text, odd ones literals
+        parts[::2] = [_THEORY.sub(_theory_link, part) for part in parts[::2]]
+        lines[i] = "``".join(parts)
+
+
 def setup(app: Any) -> dict[str, Any]:
+    app.connect("autodoc-process-docstring", link_theory)
     app.add_directive("flatctl-scenario-reference", ScenarioReference)
     app.add_directive("flatctl-results", Results)
     app.add_directive("flatctl-errors", ErrorTaxonomy)

@@ -33,7 +33,9 @@ class FirstOrderFilter(fc.Layer):
         ctx.new_state(self.name, m, tuple(f"{self.name}.w{i}" for i in range(m)))
 
     def outputs(self, ctx, inputs):
-        return {"u": ctx.state_of(self.name)}
+        w = ctx.state_of(self.name)
+        ctx.monitor(self.name, "lag", inputs["u"] - w)  # Result.signals["filter.lag"]
+        return {"u": w}
 
     def state_rate(self, ctx, inputs):
         w = ctx.state_of(self.name)
@@ -53,25 +55,37 @@ class FirstOrderFilter(fc.Layer):
 scenario = fc.load_scenario(fc.bundled_scenario("wmr_paper"))
 output_layer, input_layer = scenario.cascade.layers
 
-builder = fc.CascadeBuilder(scenario.system)
-builder.add(output_layer)
-builder.add(FirstOrderFilter(tau=0.01, name="filter"))
-builder.add(input_layer)
-builder.connect("output_tvo.u", "filter.u")
-builder.connect("filter.u", "input_tvo.u")
-builder.connect("input_tvo.u", "plant.u")
-# the input layer's output weight reads the output layer's barrier curvature (theory §3)
-builder.connect("output_tvo.barrier_curvature", "input_tvo.barrier_curvature")
-filtered = builder.build()
-print(filtered.connection_table())
 
+def filtered_cascade(tau: float) -> fc.Cascade:
+    builder = fc.CascadeBuilder(scenario.system)
+    builder.add(output_layer)
+    builder.add(FirstOrderFilter(tau=tau, name="filter"))
+    builder.add(input_layer)
+    builder.connect("output_tvo.u", "filter.u")
+    builder.connect("filter.u", "input_tvo.u")
+    builder.connect("input_tvo.u", "plant.u")
+    # the input layer's output weight reads the output layer's barrier curvature (theory §3)
+    builder.connect("output_tvo.barrier_curvature", "input_tvo.barrier_curvature")
+    return builder.build()
+
+
+filtered = filtered_cascade(0.05)
+print(filtered.connection_table())
 plain = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
 result = fc.simulate(filtered, scenario.x0, scenario.t_final, **scenario.simulation)
-print(f"without the filter: RMSE {plain.rmse():.4f} m, max constraint {plain.max_violation():.1e}")
-print(
-    f"with a 10 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}"
-)
+print(f"without a filter: RMSE {plain.rmse():.4f} m, max constraint {plain.max_violation():.1e}")
+print(f"50 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}")
 # sphinx_gallery_end_wire
+
+# %%
+# The lag costs tracking (the output layer's target system assumes its request is applied at
+# once). Too much lag loses the run: with a 100 ms filter the robot meets the wall late, brakes
+# to a stop, where its flatness map is singular, and the run stops with the reason and the time
+# instead of returning a wrong result.
+try:
+    fc.simulate(filtered_cascade(0.1), scenario.x0, scenario.t_final, **scenario.simulation)
+except fc.FlatctlError as exc:
+    print(f"100 ms filter: {type(exc).__name__}: {str(exc)[:110]}...")
 
 # %%
 # The block diagram, and the filter's state against the request it filters.
@@ -79,9 +93,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 ax = filtered.draw()
 fig, ax = plt.subplots(figsize=(6, 2.6))
-w = result.controller_states[:, : scenario.system.n_inputs]
+lag = result.signals["filter.lag"]  # what the layer reported: u_nominal - w, per sample
 ax.plot(result.times, result.u_nominal[:, 0], ":", label="nominal a (output layer)")
-ax.plot(result.times, w[:, 0], label="filtered a")
+ax.plot(result.times, result.u_nominal[:, 0] - lag[:, 0], label="filtered a")
 ax.plot(result.times, result.u[:, 0], label="applied a (input layer)")
 ax.set(xlabel="t (s)", ylabel="a (m/s²)")
 ax.legend(fontsize=7)

@@ -148,13 +148,15 @@ ref = fc.SplineReference(
 )
 ceiling = HalfSpace(normal=[0.0, 1.0], offset=-1.1)  # py - 1.1 <= 0
 torques = Box(lower=[-30.0, -7.0], upper=[30.0, 7.0])  # N m
+# c(0) = 20: 0.9 m below the ceiling the barrier shifts the tip by about 1 / (2 c d) = 3 cm
+# (see the tuning tutorial); c rises to 200 so that the tip can run close under the ceiling.
 cascade = fc.Cascade(
     arm,
     [
         fc.OutputTVO(
             fc.Tracking(ref),
             [ceiling],
-            barrier=fc.LogBarrier(5.0, 1.0, c_max=50.0),
+            barrier=fc.LogBarrier(20.0, 1.0, c_max=200.0),
             poles=[-5.0, -5.0],
         ),
         fc.InputTVO([torques], barrier=fc.LogBarrier(20.0, 0.5), gain=50.0),
