@@ -11,7 +11,7 @@ from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 from .configurable import Configurable
 from .errors import ConfigurationError
 
-__all__ = ["ConstantReference", "Reference", "SplineReference"]
+__all__ = ["CircleReference", "ConstantReference", "Reference", "SplineReference"]
 
 
 class Reference(Configurable):
@@ -22,24 +22,50 @@ class Reference(Configurable):
     dim : int
         Size ``m``.
     smoothness : int or float
-        ``r`` is ``C^smoothness`` in time (``inf`` for a constant).
+        ``r`` is ``C^smoothness`` in time (``inf`` for a constant). A subclass must declare it:
+        an output layer of flat order ``k`` needs ``C^k`` and refuses a reference that does not
+        say (:class:`~flatctl.errors.ReferenceSmoothnessError`).
     """
 
     dim: int = 0
-    smoothness: float = float("inf")
+    smoothness: float | None = None
 
     def __call__(self, t: Any) -> Any:  # pragma: no cover - interface
         raise NotImplementedError
 
     def numeric(self, times: np.ndarray) -> np.ndarray:
-        """Values at numeric times, shape ``(len(times), m)``."""
+        """Values at numeric times.
+
+        Parameters
+        ----------
+        times : array_like, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, m)
+            ``r(times[k])`` in row ``k``.
+        """
         t = ca.SX.sym("t")
         f = ca.Function("reference", [t], [self(t)])
         return np.asarray(f.map(len(times))(np.asarray(times, float).reshape(1, -1))).T
 
 
 class ConstantReference(Reference):
-    """A constant set point, shape ``(m,)``; infinitely smooth."""
+    """A constant set point, shape ``(m,)``; infinitely smooth.
+
+    Parameters
+    ----------
+    value : float or array_like, shape (m,)
+        The set point (units of the flat output); flattened, so a scalar gives ``m = 1``.
+
+    Raises
+    ------
+    ConfigurationError
+        If an entry is not finite.
+    """
+
+    smoothness = float("inf")
 
     def __init__(self, value: Any) -> None:
         self.value = np.asarray(value, dtype=float).reshape(-1)
@@ -49,6 +75,58 @@ class ConstantReference(Reference):
 
     def __call__(self, t: Any) -> Any:
         return ca.DM(self.value)
+
+
+class CircleReference(Reference):
+    """``r(t) = c + R (cos(w t + phi), sin(w t + phi))``: exact in ``t`` at any run length.
+
+    A spline through way-points over a long run needs many knots, and its symbolic form grows
+    with them (``pw_const`` is linear in the knot count); a circle stays one expression, so a run
+    of 500 s costs per second what a run of 5 s does.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Centre ``c`` (units of the flat output, e.g. m).
+    radius : float
+        Radius ``R`` (units of the flat output), > 0.
+    rate : float
+        Angular rate ``w`` (rad/s); the speed along the circle is ``R |w|``.
+    phase : float
+        Angle ``phi`` at ``t = 0`` (rad).
+
+    Raises
+    ------
+    ConfigurationError
+        A non-finite parameter or a radius that is not positive.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> ref = fc.CircleReference((0.0, 0.0), 2.0, 0.5, 0.0)
+    >>> ref.numeric([0.0]).round(6).tolist()
+    [[2.0, 0.0]]
+    """
+
+    smoothness = float("inf")
+
+    def __init__(self, center: Any, radius: float, rate: float, phase: float = 0.0) -> None:
+        self.center = np.asarray(center, dtype=float).reshape(-1)
+        self.radius, self.rate, self.phase = float(radius), float(rate), float(phase)
+        values = [*self.center, self.radius, self.rate, self.phase]
+        if self.center.size != 2 or not np.all(np.isfinite(values)) or not self.radius > 0:
+            raise ConfigurationError(
+                "CircleReference: needs a centre of 2 finite entries, a finite radius > 0 and a "
+                f"finite rate and phase; got center={self.center.tolist()}, radius={radius}, "
+                f"rate={rate}, phase={phase}"
+            )
+        self.dim = 2
+
+    def __call__(self, t: Any) -> Any:
+        a = self.rate * t + self.phase
+        return ca.vertcat(
+            self.center[0] + self.radius * ca.cos(a), self.center[1] + self.radius * ca.sin(a)
+        )
 
 
 class SplineReference(Reference):
