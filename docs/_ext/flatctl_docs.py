@@ -40,6 +40,7 @@ API_GROUPS: list[tuple[str, str, list[str]]] = [
             "FlatSystem",
             "Reference",
             "SplineReference",
+            "CircleReference",
             "ConstantReference",
             "TimeVarying",
             "as_time_function",
@@ -65,9 +66,10 @@ API_GROUPS: list[tuple[str, str, list[str]]] = [
     ),
     (
         "Running",
-        "Simulation, results, scenario files and plug-in discovery.",
+        "Simulation, results, scenario files, sweeps on Dask and plug-in discovery.",
         [
             "simulate",
+            "sweep",
             "Result",
             "Scenario",
             "load_scenario",
@@ -85,6 +87,15 @@ API_GROUPS: list[tuple[str, str, list[str]]] = [
 #: Public names outside ``flatctl.__all__`` that a plug-in or layer author needs (documented when
 #: importable).
 API_EXTRAS: list[tuple[str, str, list[str]]] = [
+    (
+        "Checks and guards",
+        "What is checked before and along a run besides the constraints themselves.",
+        [
+            "flatctl.checks.ReferenceWarning",
+            "flatctl.checks.Finding",
+            "flatctl.regularity.RegularityGuard",
+        ],
+    ),
     (
         "Building blocks for layers and deployment",
         "Used when writing a layer (:doc:`/tutorials/new_layer`) or deploying a cascade "

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import re
 import tomllib
 from dataclasses import dataclass
 from typing import Any
@@ -42,8 +43,10 @@ SECTIONS: dict[str, tuple[str, str]] = {
         "",
     ),
     "reference": (
-        "The reference of the flat output: a spline through points (:class:`flatctl.SplineReference`).",
-        "Held at its end value after the last time.",
+        "The reference of the flat output: a spline through points (:class:`flatctl.SplineReference`, "
+        "held at its end value after the last time) or a circle (:class:`flatctl.CircleReference`).",
+        "``times``, ``points``, ``degree`` belong to a spline, ``center``, ``radius``, ``rate``, "
+        "``phase`` to a circle; a key of the other kind is refused.",
     ),
     "cost": (
         "The tracking cost ``f0 = (y - r(t))^T W (y - r(t))`` (:class:`flatctl.Tracking`).",
@@ -64,6 +67,13 @@ SECTIONS: dict[str, tuple[str, str]] = {
         "without it the nominal input is applied.",
         "Barrier keys as in ``[output_layer]``. Constraints are ``[[input_layer.constraints]]`` "
         "entries on the applied input (see below).",
+    ),
+    "family": (
+        "How the draws of a scenario family differ from the scenario "
+        "(``flatctl compare --family N``; :mod:`flatctl.family`). Every key is optional.",
+        "A draw is a function of the scenario, the seed and its index only "
+        "(``numpy.random.default_rng([seed, index])``); a draw whose start is not strictly inside "
+        "its output constraints is drawn again (at most 100 times).",
     ),
     "nmpc": (
         "The NMPC baseline of ``flatctl compare`` and ``flatctl bench`` "
@@ -114,16 +124,25 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "",
         "Compile the closed loop to C with the system compiler (seconds once, faster runs).",
     ),
-    ("reference", "times"): ("", "s", "Knot times, increasing."),
+    ("reference", "type"): ("", "", '``"spline"`` or ``"circle"``.'),
+    ("reference", "center"): ("", "the flat output's", "Circle: centre ``c``, shape ``(2,)``."),
+    ("reference", "radius"): ("", "the flat output's", "Circle: radius ``R > 0``."),
+    ("reference", "rate"): (
+        "",
+        "rad/s",
+        "Circle: angular rate ``w``; the speed along the circle is ``R |w|``.",
+    ),
+    ("reference", "phase"): ("", "rad", "Circle: angle at ``t = 0``."),
+    ("reference", "times"): ("", "s", "Spline: knot times, increasing."),
     ("reference", "points"): (
         "list of lists of float",
         "the flat output's",
-        "One point of the flat output per knot time, shape ``(len(times), m)``.",
+        "Spline: one point of the flat output per knot time, shape ``(len(times), m)``.",
     ),
     ("reference", "degree"): (
         "",
         "",
-        "Spline degree; must give the ``k`` time derivatives the flat law needs (3 for ``k <= 2``, 5 for ``k = 4``).",
+        "Spline: its degree; must give the ``k`` time derivatives the flat law needs (3 for ``k <= 2``, 5 for ``k = 4``).",
     ),
     ("cost", "weight"): (
         "float or list",
@@ -308,7 +327,15 @@ def _variants() -> list[dict]:
         "gain": 40.0,
         "constraints": wmr["input_layer"]["constraints"],
     }
-    return [*base, relaxed, reach]
+    circle = copy.deepcopy(wmr)
+    circle["reference"] = {
+        "type": "circle",
+        "center": [0.0, -1.0],
+        "radius": 2.0,
+        "rate": 0.5,
+        "phase": -1.5708,
+    }
+    return [*base, relaxed, reach, circle]
 
 
 def parser_reads() -> tuple[set[tuple[str, str]], dict[tuple[str, str], set[tuple[str, str]]]]:
@@ -358,6 +385,25 @@ def accepted_keys() -> set[tuple[str, str]]:
     return keys
 
 
+def _family_rows() -> dict[str, tuple[str, str, str]]:
+    """``key -> (type, default, meaning)`` from :mod:`flatctl.family`'s docstring, whose
+    definition list documents every key of ``FAMILY_KEYS`` (a key missing there is drift)."""
+    from flatctl import family
+
+    out = {}
+    entries = re.findall(r"^``(\w+) = ([^`]+)``\n((?:    .+\n?)+)", family.__doc__ or "", re.M)
+    for key, example, text in entries:
+        kind = (
+            "table"
+            if example.startswith("{")
+            else "[low, high]"
+            if example.startswith("[")
+            else "float"
+        )
+        out[key] = (kind, "unset (no change)", " ".join(text.split()))
+    return out
+
+
 def _nmpc_rows() -> dict[str, tuple[str, str, str]]:
     from numpydoc.docscrape import ClassDoc
 
@@ -379,9 +425,14 @@ def documented_reference() -> list[tuple[str, str, str, list[Row]]]:
     """``[(section, title, blurb, rows)]`` for the page, checked against the parser."""
     accepted = accepted_keys()
     nmpc = _nmpc_rows()
+    family = _family_rows()
     # Every NMPC keyword could be read from [nmpc]; only those the parser accepts are listed.
-    described = set(MEANINGS) | {("nmpc", k) for k in nmpc if ("nmpc", k) in accepted}
-    missing = sorted(accepted - set(MEANINGS) - {("nmpc", k) for k in nmpc})
+    described = (
+        set(MEANINGS)
+        | {("nmpc", k) for k in nmpc if ("nmpc", k) in accepted}
+        | {("family", k) for k in family}
+    )
+    missing = sorted(accepted - described - {("nmpc", k) for k in nmpc})
     stale = sorted(described - accepted)
     unknown_sections = sorted({s for s, _ in accepted} - set(SECTIONS))
     if missing or unknown_sections:
@@ -398,8 +449,8 @@ def documented_reference() -> list[tuple[str, str, str, list[Row]]]:
     for section, (title, blurb) in SECTIONS.items():
         rows = []
         for s, key in sorted(k for k in accepted if k[0] == section):
-            if section == "nmpc":
-                kind, default, meaning = nmpc[key]
+            if section in ("nmpc", "family"):
+                kind, default, meaning = (nmpc if section == "nmpc" else family)[key]
                 rows.append(Row(key, kind, default, "", meaning))
                 continue
             kind, unit, meaning = MEANINGS[(s, key)]

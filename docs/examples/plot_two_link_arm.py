@@ -32,7 +32,11 @@ class TwoLinkArm(fc.FlatSystem):
     states = ("q1", "q2", "qd1", "qd2")
     inputs = ("tau1", "tau2")
     outputs = ("px", "py")
+    output_units = ("m", "m")  # printed by figures and summaries
+    input_units = ("N m", "N m")
+    planar_position = True  # the flat output is a point in a plane: figures draw its path
     order = 2
+    regular_margin = (0.05,)  # the input layer keeps sin(q2) >= 0.05 (a regularity guard)
 
     def __init__(self, l1=1.0, l2=0.8, m1=1.0, m2=1.0, gravity=9.81):
         self.l1, self.l2, self.m1, self.m2, self.gravity = l1, l2, m1, m2, gravity
@@ -138,9 +142,13 @@ except fc.SingularityError as exc:
 # ----------
 # The tip follows a spline that rises above a ceiling ``py <= 1.1`` m, with torque limits of
 # 30 and 7 N m (the elbow limit binds). The arm starts at rest, with its tip on the
-# reference's first point.
+# reference's first point. Before it runs, ``simulate`` checks the reference against the
+# constraints and the limits and warns where exact tracking is impossible (here both: the
+# reference crosses the ceiling, and following it would need more elbow torque).
 
 # sphinx_gallery_start_run
+import warnings  # noqa: E402
+
 from flatctl.constraints import Box, HalfSpace  # noqa: E402
 
 ref = fc.SplineReference(
@@ -163,9 +171,25 @@ cascade = fc.Cascade(
     ],
 )
 q0 = np.asarray(arm.functions["state_from_flat"]([1.2, 0.2, 0.0, 0.0])).ravel()
-result = fc.simulate(cascade, q0, 4.0)
+with warnings.catch_warnings(record=True) as caught:  # the checks before the run
+    warnings.simplefilter("always")
+    result = fc.simulate(cascade, q0, 4.0)
+for w in caught:
+    if not issubclass(w.category, fc.FlatctlWarning):
+        continue
+    print(f"{type(w.message).__name__}: {w.message}")
 print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violation():.2e}")
 # sphinx_gallery_end_run
 
 # %%
 figures = result.plot(title="two-link arm under a ceiling")
+
+# %%
+# Register it
+# -----------
+# In one process, :func:`flatctl.register_system` makes the class available by name, as an
+# entry point in the group ``flatctl.systems`` does for an installed package: to
+# :func:`flatctl.load_system` and to scenario files (``[system] name = "two_link_arm"``, its
+# keyword arguments in ``params``).
+fc.register_system("two_link_arm", TwoLinkArm, replace=True)
+print(fc.load_system("two_link_arm", l2=0.7), "l2 =", fc.load_system("two_link_arm", l2=0.7).l2)
