@@ -245,6 +245,16 @@ class ScenarioReference(_RstDirective):
     def rst(self) -> list[str]:
         from scenario_keys import documented_reference
 
+        import flatctl.baselines.nmpc
+        import flatctl.family
+        import flatctl.scenario
+
+        # rebuilt when the parser, the family reader, the NMPC or a plug-in changes
+        sources = [flatctl.scenario, flatctl.family, flatctl.baselines.nmpc]
+        sources += [ep.load() for g in ("flatctl.systems", "flatctl.constraints")
+                    for ep in entry_points(group=g)]  # fmt: skip
+        for source in sources:
+            self.env.note_dependency(inspect.getsourcefile(source))
         out: list[str] = []
         for section, title, blurb, rows in documented_reference():
             heading = f"``[{section}]``" if section else "Top level"
@@ -414,6 +424,11 @@ class ErrorTaxonomy(_RstDirective):
     """The subclasses of FlatctlError (and FlatctlWarning) as a nested list."""
 
     def rst(self) -> list[str]:
+        import flatctl.checks
+        import flatctl.errors
+
+        for module in (flatctl.errors, flatctl.checks):
+            self.env.note_dependency(inspect.getsourcefile(module))
         out: list[str] = []
 
         def walk(cls: type, depth: int) -> None:

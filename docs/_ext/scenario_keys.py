@@ -201,6 +201,21 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "",
         "Constraints ``f(y, t) <= 0`` on the flat output (below).",
     ),
+    ("output_layer", "scale"): (
+        "false, float or list of float",
+        "the flat output's",
+        "Characteristic size ``L`` of each output: ``f0`` is divided by ``L^2`` (geometric mean), so one tuning serves any units (:doc:`/tutorials/tuning`); ``false``: 1.",
+    ),
+    ("input_layer", "scale"): (
+        "false, float or list of float",
+        "the input's",
+        "Characteristic size of each input: the deviation weight is divided by ``L_i L_j``; ``false``: 1.",
+    ),
+    ("input_layer", "regular_margin"): (
+        "false, float or list of float",
+        "the regular quantities'",
+        "Regularity guard: keep each ``regular(x)`` quantity of the plant at least this far from 0 (:doc:`/tutorials/new_robot`); ``false``: no guard.",
+    ),
     ("input_layer", "c"): ("", "", "Penalty schedule ``c_u(t) > 0``, an expression of ``t``."),
     ("input_layer", "c0"): ("", "", "Initial penalty ``c_u(0)``."),
     ("input_layer", "rate"): ("", "1/s", "Growth rate of the penalty."),
@@ -257,6 +272,9 @@ DEFAULTS: dict[tuple[str, str], str] = {
     ("output_layer", "constraints"): "none",
     ("input_layer", "constraints"): "none",
     ("output_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
+    ("output_layer", "scale"): "the plug-in's ``output_scale`` (none: 1)",
+    ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: 1)",
+    ("input_layer", "regular_margin"): "the plug-in's ``regular_margin`` (none: no guard)",
     ("input_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
 }
 
