@@ -456,6 +456,27 @@ class ErrorTaxonomy(_RstDirective):
         return out
 
 
+# ----------------------------------------------------------------------------- modules
+
+
+class ModuleTable(_RstDirective):
+    """Every module of the package with the first sentence of its docstring."""
+
+    def rst(self) -> list[str]:
+        import pkgutil
+
+        rows = []
+        for info in sorted(
+            pkgutil.walk_packages(flatctl.__path__, "flatctl."), key=lambda i: i.name
+        ):
+            module = __import__(info.name, fromlist=["__doc__"])
+            self.env.note_dependency(inspect.getsourcefile(module))
+            doc = inspect.getdoc(module) or ""
+            first = " ".join(doc.split("\n\n")[0].split())
+            rows.append([f"``{info.name}``", first])
+        return _table(["module", "what it does (its docstring)"], rows, "28 72")
+
+
 # ----------------------------------------------------------------------------- theory links
 
 _THEORY = re.compile(r"theory (?:§(\d)(?:\.(\d))?|M(\d+))(?:[–-]M\d+)?")
@@ -483,4 +504,5 @@ def setup(app: Any) -> dict[str, Any]:
     app.add_directive("flatctl-scenario-reference", ScenarioReference)
     app.add_directive("flatctl-results", Results)
     app.add_directive("flatctl-errors", ErrorTaxonomy)
+    app.add_directive("flatctl-modules", ModuleTable)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

@@ -69,23 +69,23 @@ def filtered_cascade(tau: float) -> fc.Cascade:
     return builder.build()
 
 
-filtered = filtered_cascade(0.05)
+filtered = filtered_cascade(0.02)
 print(filtered.connection_table())
 plain = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
 result = fc.simulate(filtered, scenario.x0, scenario.t_final, **scenario.simulation)
 print(f"without a filter: RMSE {plain.rmse():.4f} m, max constraint {plain.max_violation():.1e}")
-print(f"50 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}")
+print(f"20 ms filter: RMSE {result.rmse():.4f} m, max constraint {result.max_violation():.1e}")
 # sphinx_gallery_end_wire
 
 # %%
 # The lag costs tracking (the output layer's target system assumes its request is applied at
-# once). Too much lag loses the run: with a 100 ms filter the robot meets the wall late, brakes
-# to a stop, where its flatness map is singular, and the run stops with the reason and the time
-# instead of returning a wrong result.
+# once). Too much lag loses the run: with a 50 ms filter the robot meets the moving wall too
+# late, and the run stops with the reason, the time and the state instead of returning a wrong
+# result.
 try:
-    fc.simulate(filtered_cascade(0.1), scenario.x0, scenario.t_final, **scenario.simulation)
+    fc.simulate(filtered_cascade(0.05), scenario.x0, scenario.t_final, **scenario.simulation)
 except fc.FlatctlError as exc:
-    print(f"100 ms filter: {type(exc).__name__}: {str(exc)[:110]}...")
+    print(f"50 ms filter: {type(exc).__name__}: {str(exc)[:150]}...")
 
 # %%
 # The block diagram, and the filter's state against the request it filters.
