@@ -171,6 +171,11 @@ def _modules() -> list[str]:
 @pytest.mark.parametrize("module", _modules())
 def test_docstring_examples_run(module: str, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)  # examples that write files write them here
+    # examples may register plug-ins in this process (register_system's does): undo that after
+    from flatctl import registry
+
+    snapshot = {group: dict(classes) for group, classes in registry._REGISTERED.items()}
+    monkeypatch.setattr(registry, "_REGISTERED", snapshot)
     mod = importlib.import_module(module)
     finder = doctest.DocTestFinder(exclude_empty=True)
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
