@@ -653,6 +653,21 @@ class Cascade(Layer):
 
         return generate_c(self, path)
 
+    def export_c(self, folder: Any, **options: Any) -> Any:
+        """Write a self-contained C controller library (header, sources, Makefile, example)
+        into ``folder`` (see :func:`flatctl.export.export_c`).
+
+        Parameters
+        ----------
+        folder : str or Path
+            Output folder (created if missing).
+        **options
+            ``x0``, ``t_final``, ``name``, ``max_step`` of :func:`flatctl.export.export_c`.
+        """
+        from .export import export_c
+
+        return export_c(self, folder, **options)
+
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:
         """A table of every wire: source signal -> destination input.
