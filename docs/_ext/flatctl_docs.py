@@ -105,6 +105,8 @@ API_EXTRAS: list[tuple[str, str, list[str]]] = [
             "flatctl.layers.Guard",
             "flatctl.deploy.SampledController",
             "flatctl.deploy.generate_c",
+            "flatctl.export.export_c",
+            "flatctl.export.ExportedController",
             "flatctl.baselines.NMPC",
             "flatctl.campaign.run_campaign",
             "flatctl.campaign.format_report",

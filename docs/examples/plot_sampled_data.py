@@ -65,11 +65,12 @@ ax.legend(fontsize=7)
 fig.tight_layout()
 
 # %%
-# C code: the closed loop, the controller's state rate, its input and the constraint values, in
-# CasADi's self-contained C (no solver inside), for an embedded target.
-out = Path(tempfile.mkdtemp()) / "double_integrator_controller.c"
-path = cascade.generate_c(out)
-header = path.with_suffix(".h").read_text()
-print(f"{path.name}: {path.stat().st_size // 1024} kB; functions:")
-for name in ("closed_loop", "controller_rate", "controller_input", "constraint_values"):
-    print(" ", next(line for line in header.splitlines() if line.startswith(f"int {name}(")))
+# C code: ``cascade.export_c(folder)`` (``flatctl export``) writes a self-contained C controller
+# library with the same three calls, ``flatctl_init``, ``flatctl_update`` and ``flatctl_input``,
+# a Makefile and an example (no solver inside); ``make`` in that folder builds it.
+folder = Path(tempfile.mkdtemp()) / "double_integrator_c"
+exported = cascade.export_c(folder, x0=x0, name="double_integrator")
+print("written:", ", ".join(sorted(p.name for p in exported.files)))
+for line in exported.header.read_text().splitlines():
+    if line.startswith("int flatctl_"):
+        print(" ", line)
