@@ -286,6 +286,13 @@ def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int)
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     """Build a :class:`Scenario` from TOML text (see :func:`build_scenario`).
 
+    Parameters
+    ----------
+    text : str
+        The scenario file's TOML text.
+    path : str
+        Where it came from, for messages.
+
     Raises
     ------
     ScenarioError
