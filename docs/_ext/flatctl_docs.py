@@ -416,7 +416,28 @@ class Results(_RstDirective):
                 out += [f"- {', '.join(names)}: {note}" for note, names in notes.items()]
                 out.append("")
             return out
-        raise self.error(f"flatctl-results: unknown table {kind!r} (compare, bench)")
+        if kind == "family":
+            rows = []
+            for path in sorted((DOCS / "results").glob("family_*.json")):
+                self.env.note_dependency(str(path))
+                d = json.loads(path.read_text())
+                ratio = d.get("rmse_ratio_median"), d.get("rmse_ratio_p90")
+                rows.append(
+                    [
+                        f"``{path.stem.removeprefix('family_')}``",
+                        str(d["draws"]),
+                        str(d["ictvo_failures"]),
+                        str(d["nmpc_failures"]),
+                        str(d["ictvo_failures_where_nmpc_feasible"]),
+                        f"{ratio[0]:.3f} / {ratio[1]:.3f}" if None not in ratio else "",
+                        f"{d['ratio_wall']:.0f}×" if d.get("ratio_wall") else "",
+                    ]
+                )
+            head = ["family", "draws", "IC-TVO failures", "NMPC failures",
+                    "IC-TVO failures where the NMPC was feasible", "RMSE ratio median / p90",
+                    "wall-time ratio"]  # fmt: skip
+            return _table(head, rows, "18 8 12 12 20 16 14")
+        raise self.error(f"flatctl-results: unknown table {kind!r} (compare, bench, family)")
 
 
 # ----------------------------------------------------------------------------- errors
