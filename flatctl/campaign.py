@@ -546,6 +546,7 @@ def run_campaign(
     against_nmpc: str | None = None,
     show_progress: bool | None = False,
     quiet: bool = True,
+    batch: int = 1,
 ) -> dict[str, Any]:
     """Run ``n`` generated scenarios and count silent violations and errors by class.
 
@@ -577,6 +578,8 @@ def run_campaign(
         The sweep's progress bar (``None``: when standard error is a terminal).
     quiet : bool
         Do not print the local cluster's dashboard address.
+    batch : int
+        Runs per Dask task (see :func:`flatctl.sweep.sweep`).
 
     Returns
     -------
@@ -619,6 +622,7 @@ def run_campaign(
         progress=show_progress,
         description="campaign",
         quiet=quiet,
+        batch=batch,
     )
     report = summarize(done, seed)
     report["wall_s"] = _time.perf_counter() - start

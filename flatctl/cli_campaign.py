@@ -78,6 +78,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         against_nmpc=args.nmpc_on if args.against_nmpc else None,
         show_progress=None if not args.verbose else False,
         quiet=False,
+        batch=args.batch,
     )
     print(format_report(report))
     if args.records:
@@ -151,6 +152,13 @@ def add_commands(subparsers: Any) -> None:
         "--scheduler",
         metavar="ADDRESS",
         help="run on an existing Dask scheduler, e.g. tcp://host:8786 (instead of a local one)",
+    )
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        metavar="K",
+        help="runs per Dask task (default 1; 10-100 on a large cluster spares the scheduler)",
     )
     p.add_argument(
         "--against-nmpc",
