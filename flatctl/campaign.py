@@ -824,7 +824,9 @@ def measure_sweep(
     dict
         ``serial_s`` (1 worker, in process), ``cluster_start_s``, ``parallel_s`` (the campaign on
         the started cluster), ``speedup`` (serial over parallel, cluster start excluded) and
-        ``speedup_with_start``, ``run_ms`` (mean of the runs' own ``wall_s``, serial),
+        ``speedup_with_start``, ``run_ms`` and ``run_ms_parallel`` (mean of the runs' own
+        ``wall_s``, serial and on the cluster: their ratio shows how much of the cores the
+        machine's other load left),
         ``overhead_ms_in_process`` and ``overhead_ms_cluster`` (per task, from
         :func:`flatctl.sweep.measure_overhead` with and without the cluster, records written),
         ``same_records`` (the two campaigns' records agree but for wall times), ``load_before``
@@ -878,6 +880,9 @@ def measure_sweep(
         serial = sorted(iter_records(serial_path), key=lambda r: r["index"])
         parallel = sorted(iter_records(parallel_path), key=lambda r: r["index"])
         run_ms = 1e3 * float(np.mean([r["wall_s"] for r in serial])) if serial else float("nan")
+        run_ms_parallel = (
+            1e3 * float(np.mean([r["wall_s"] for r in parallel])) if parallel else float("nan")
+        )
         return {
             "runs": int(n),
             "seed": int(seed),
@@ -889,6 +894,7 @@ def measure_sweep(
             "speedup": serial_s / parallel_s,
             "speedup_with_start": serial_s / (parallel_s + cluster_start_s),
             "run_ms": run_ms,
+            "run_ms_parallel": run_ms_parallel,
             "overhead_ms_in_process": overhead_local["ms_per_task"],
             "overhead_ms_cluster": overhead_cluster["ms_per_task"],
             "same_records": [strip(r) for r in serial] == [strip(r) for r in parallel],

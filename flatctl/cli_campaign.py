@@ -105,8 +105,9 @@ def _measure(args: argparse.Namespace, workers: int) -> int:
         f"{m['cluster_start_s']:.1f} s)"
     )
     print(
-        f"per run: {m['run_ms']:.0f} ms of work; executor overhead {m['overhead_ms_cluster']:.2f} "
-        f"ms on the cluster, {m['overhead_ms_in_process']:.2f} ms in process (record written)"
+        f"per run: {m['run_ms']:.0f} ms of work in process, {m['run_ms_parallel']:.0f} ms on a "
+        f"cluster worker; executor overhead {m['overhead_ms_cluster']:.2f} ms per run on the "
+        f"cluster, {m['overhead_ms_in_process']:.2f} ms in process (record written)"
     )
     print(f"same records on 1 and {m['workers']} workers: {m['same_records']}")
     if args.json:
