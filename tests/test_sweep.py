@@ -193,3 +193,16 @@ def test_a_local_cluster_prints_its_dashboard(capsys: pytest.CaptureFixture[str]
     assert [r["y"] for r in records] == [0, 1, 4, 9]
     err = capsys.readouterr().err
     assert "local cluster of 2 worker processes, dashboard http://" in err
+
+
+def test_cli_campaign_on_a_scheduler(cluster: str, tmp_path: Path) -> None:
+    out = tmp_path / "records.jsonl"
+    code = main(
+        ["campaign", "--n", "3", "--seed", "4", "--scheduler", cluster, "--records", str(out)]
+    )
+    assert code == 0
+    records = list(iter_records(out))
+    assert sorted(r["index"] for r in records) == [0, 1, 2]
+    assert all(
+        r["key"] == json.dumps({"index": r["index"], "seed": 4}).replace(" ", "") for r in records
+    )
