@@ -350,6 +350,10 @@ class SpeedLimit(_SelectsEntries):
             The plant state.
         t : float or CasADi scalar
             Time (s).
+
+        Returns
+        -------
+        CasADi column, shape (size, 1)
         """
         s = Constraint.column(x)[self.speed_index]
         rows = []
@@ -378,9 +382,9 @@ class SpeedLimit(_SelectsEntries):
         t_final : float
             End of the checked interval (s).
         n : int
-            Number of grid times.
+            Number of equally spaced grid times, both ends included (default 201).
         t0 : float
-            Start of the checked interval (s).
+            Start of the checked interval (s, default 0).
 
         Raises
         ------
@@ -614,6 +618,10 @@ class ThrustLimit(_SelectsEntries):
             The plant state.
         t : float or CasADi scalar
             Time (s).
+
+        Returns
+        -------
+        CasADi column, shape (4, 1)
         """
         state = Constraint.column(x)
         thrust, rate = state[self.thrust_index], state[self.thrust_rate_index]
@@ -644,9 +652,9 @@ class ThrustLimit(_SelectsEntries):
         t_final : float
             End of the checked interval (s).
         n : int
-            Number of grid times.
+            Number of equally spaced grid times, both ends included (default 201).
         t0 : float
-            Start of the checked interval (s).
+            Start of the checked interval (s, default 0).
 
         Raises
         ------

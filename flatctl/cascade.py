@@ -576,17 +576,79 @@ class Cascade(Layer):
             X0[where] = initial(ins, t0)
         return X0
 
+    def check(self, x0: Any, t_final: float, t0: float = 0.0, dt: float = 1e-3) -> list[Any]:
+        """The reference findings over a run: where the input that exact tracking needs leaves
+        the input limits, where the reference leaves an output constraint or passes a singular
+        point of the flatness maps, and a run past the reference's last knot.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Initial plant state (checked for size and finiteness).
+        t_final : float
+            Final time (s).
+        t0 : float
+            Initial time (s).
+        dt : float
+            Grid spacing of the check (s).
+
+        Returns
+        -------
+        list of Finding
+            :class:`flatctl.checks.Finding` records; :func:`flatctl.simulate` warns with the same
+            (:class:`flatctl.checks.ReferenceWarning`).
+        """
+        from .checks import check_cascade
+
+        self.system.check_state(x0, t0, "initial state")
+        return check_cascade(self, float(t0), float(t_final), dt)
+
     # ------------------------------------------------------------ deployment
     def controller(self, x0: Any, t0: float = 0.0, **options: Any) -> Any:
         """A sampled-data controller: ``update(x_measured, t)`` and ``input(t)``
-        (see :class:`flatctl.deploy.SampledController`)."""
+        (see :class:`flatctl.deploy.SampledController`).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            First measured plant state.
+        t0 : float
+            Its time (s).
+        **options
+            ``rtol``, ``atol`` (CVODES tolerances of the prediction between samples) and
+            ``window`` (s), passed on to :class:`~flatctl.deploy.SampledController`.
+
+        Returns
+        -------
+        flatctl.deploy.SampledController
+
+        Raises
+        ------
+        ConfigurationError
+            A non-positive ``window``, a measured state of the wrong size or not finite, or a
+            time-varying parameter that fails its check over ``[t0, t0 + window]``.
+        SingularityError
+            ``x0`` lies where the flatness maps are undefined.
+        """
         from .deploy import SampledController
 
         return SampledController(self, x0, t0, **options)
 
     def generate_c(self, path: Any) -> Any:
         """Write C source of the closed loop and the controller
-        (see :func:`flatctl.deploy.generate_c`)."""
+        (see :func:`flatctl.deploy.generate_c`).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The C file to write (its suffix is replaced by ``.c``; a ``.h`` header is written
+            beside it; missing parent directories are created).
+
+        Returns
+        -------
+        pathlib.Path
+            The ``.c`` file written.
+        """
         from .deploy import generate_c
 
         return generate_c(self, path)

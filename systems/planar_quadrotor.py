@@ -85,6 +85,9 @@ class PlanarQuadrotor(FlatSystem):
     states = ("x", "z", "th", "xdot", "zdot", "thdot", "T", "Tdot")
     inputs = ("Tddot", "tau")
     outputs = ("x", "z")
+    output_units = ("m", "m")
+    input_units = ("N/s^2", "N m")
+    planar_position = True
     order = 4
 
     def __init__(self, mass: float = 1.0, inertia: float = 0.01, gravity: float = 9.81) -> None:
@@ -92,6 +95,11 @@ class PlanarQuadrotor(FlatSystem):
         self.inertia = _positive("inertia", inertia)
         self.gravity = _positive("gravity", gravity)
         super().__init__()
+
+    @property
+    def regular_margin(self) -> tuple[float, ...]:
+        """The input layer's regularity guard keeps the thrust above ``0.05 m g`` (N)."""
+        return (0.05 * self.mass * self.gravity,)
 
     def dynamics(self, x: Any, u: Any) -> Any:
         """Plant vector field: rigid body in the plane, thrust extended twice.

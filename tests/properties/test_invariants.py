@@ -252,6 +252,7 @@ def test_b_sigma_decays_exponentially(name: str, data: Any) -> None:
         initial="projected",
         gain=b,
         barrier=fc.LogBarrier(c_u0, data.draw(st.floats(0.0, 1.0), label="rate")),
+        regular_margin=None,  # the closed form of sigma(0) below is the box's alone
     )
     cascade = fc.Cascade(system, [scenario.output_layer(), layer])
     result = fc.simulate(cascade, scenario.x0, scenario.t_final, **TOL)
@@ -393,6 +394,9 @@ def test_d_far_bounds_are_transparent(data: Any, name: str) -> None:
         constraints=[Box([-far] * m, [far] * m)],
         gain=b,
         barrier=fc.LogBarrier(data.draw(st.floats(1.0, 50.0), label="c_u0"), 0.5),
+        # the regularity guard is a limit too, and near whenever the drawn reference brings the
+        # WMR to rest: this property is about far bounds only
+        regular_margin=None,
     )
     result = fc.simulate(
         fc.Cascade(system, [scenario.output_layer(), layer]), scenario.x0, scenario.t_final, **TOL
