@@ -297,10 +297,15 @@ def run_bench(
             continue
 
         def build(path: Path = path, name: str = name) -> dict[str, Any]:
+            from .speed import case_fields
+
             sc = load_scenario(path)
-            return scenario_case(
+            entry = scenario_case(
                 name, sc, short or sc.t_final, reps, solver, jit, scenario_name=sc.name
             )
+            if quick and name != "wmr_paper":  # quick: the speed fields of one case only
+                return entry
+            return {**entry, **case_fields(sc, quick)}  # eval_us, update_us, c_update_us
 
         guarded(name, build)
 
@@ -356,4 +361,8 @@ def run_bench(
             )
 
         guarded(f"wmr_batch_{robots}", build_b)
-    return {"cases": cases}
+    if quick:
+        return {"cases": cases}
+    from .speed import build_table  # build + first run against 1..1000 half-spaces, cold cache
+
+    return {"cases": cases, "build_table": build_table()}
