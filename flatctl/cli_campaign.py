@@ -21,6 +21,9 @@ def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
         with os.fdopen(fd, "w") as handle:
             json.dump(payload, handle, indent=2, default=_json_default)
             handle.write("\n")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a report is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -75,6 +78,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         against_nmpc=args.nmpc_on if args.against_nmpc else None,
         show_progress=None if not args.verbose else False,
         quiet=False,
+        batch=args.batch,
     )
     print(format_report(report))
     if args.records:
@@ -101,8 +105,9 @@ def _measure(args: argparse.Namespace, workers: int) -> int:
         f"{m['cluster_start_s']:.1f} s)"
     )
     print(
-        f"per run: {m['run_ms']:.0f} ms of work; executor overhead {m['overhead_ms_cluster']:.2f} "
-        f"ms on the cluster, {m['overhead_ms_in_process']:.2f} ms in process (record written)"
+        f"per run: {m['run_ms']:.0f} ms of work in process, {m['run_ms_parallel']:.0f} ms on a "
+        f"cluster worker; executor overhead {m['overhead_ms_cluster']:.2f} ms per run on the "
+        f"cluster, {m['overhead_ms_in_process']:.2f} ms in process (record written)"
     )
     print(f"same records on 1 and {m['workers']} workers: {m['same_records']}")
     if args.json:
@@ -148,6 +153,13 @@ def add_commands(subparsers: Any) -> None:
         "--scheduler",
         metavar="ADDRESS",
         help="run on an existing Dask scheduler, e.g. tcp://host:8786 (instead of a local one)",
+    )
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        metavar="K",
+        help="runs per Dask task (default 1; 10-100 on a large cluster spares the scheduler)",
     )
     p.add_argument(
         "--against-nmpc",
