@@ -11,6 +11,7 @@ measured and reported, never asserted.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import statistics
 import tomllib
@@ -244,6 +245,90 @@ def batch_case(
     )
 
 
+@functools.lru_cache(maxsize=4)
+def _fleet_scenario(text: str) -> Scenario:
+    """The scenario of a fleet task, built once per worker process and scenario text."""
+    return build_scenario(tomllib.loads(text), "<fleet>", text=text)
+
+
+def fleet_run(task: dict[str, Any]) -> dict[str, Any]:
+    """One robot of a fleet as an independent sweep task (``flatctl.sweep``).
+
+    Parameters
+    ----------
+    task : dict
+        ``{"scenario": TOML text, "x0": start, "t_final": s, "index": robot}``: small and
+        picklable; each worker builds (and caches) the closed loop itself.
+
+    Returns
+    -------
+    dict
+        ``index``, ``rmse``, ``max_violation`` and ``wall_s`` of the run.
+    """
+    from .simulate import simulate
+
+    scenario = _fleet_scenario(task["scenario"])
+    sim = simulation_settings(scenario, jit=None)
+    result = simulate(scenario.cascade, task["x0"], task["t_final"], check=False, **sim)
+    return {
+        "index": task["index"],
+        "rmse": result.rmse(),
+        "max_violation": result.max_violation(),
+        "wall_s": result.meta["wall_s"],
+    }
+
+
+def fleet_sweep_case(path: Path, robots: int, workers: int, seed: int = 0) -> dict[str, Any]:
+    """``robots`` perturbed starts of a scenario as independent runs on the sweep executor.
+
+    Parameters
+    ----------
+    path : Path
+        The scenario file.
+    robots : int
+        Number of independent runs.
+    workers : int
+        Local Dask workers (1: in process).
+    seed : int
+        Seed of the perturbed starts (the batch cases' draw).
+
+    Returns
+    -------
+    dict
+        The case record: ``ictvo_sweep_wall_s`` (all runs, cluster started), the mean run,
+        and the worst constraint value over the fleet.
+    """
+    import time
+
+    from .sweep import sweep
+
+    text = path.read_text()
+    sc = load_scenario(path)
+    x0s = perturbed_starts(sc.x0, robots, seed)
+    tasks = [
+        {"scenario": text, "x0": [float(v) for v in x], "t_final": sc.t_final, "index": i}
+        for i, x in enumerate(x0s)
+    ]
+    start = time.perf_counter()
+    records = sweep(tasks, fleet_run, workers=workers, progress=False, quiet=True)
+    wall = time.perf_counter() - start
+    failed = [r for r in records if "error" in r]
+    worst = max((r["max_violation"] for r in records if "max_violation" in r), default=None)
+    return {
+        "name": f"wmr_fleet_{robots}_sweep_{workers}w",
+        "ictvo_wall_s": None,
+        "nmpc_wall_s": None,
+        "ratio": None,
+        "robots": robots,
+        "workers": workers,
+        "ictvo_sweep_wall_s": wall,
+        "run_mean_s": float(np.mean([r["wall_s"] for r in records if "wall_s" in r] or [np.nan])),
+        "max_violation": worst,
+        "failed": len(failed),
+        "note": "independent runs as Dask tasks (cluster start and per-worker builds included)",
+    }
+
+
 def _empty(name: str, **why: str) -> dict[str, Any]:
     return {"name": name, "ictvo_wall_s": None, "nmpc_wall_s": None, "ratio": None, **why}
 
@@ -361,8 +446,18 @@ def run_bench(
             )
 
         guarded(f"wmr_batch_{robots}", build_b)
+    for workers in (1,) if quick else (1, 2):
+        guarded(
+            f"wmr_fleet_sweep_{workers}w",
+            lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
+        )
     if quick:
         return {"cases": cases}
+    from .campaign import measure_sweep  # a 400-run campaign on 1 worker and on 2
+
+    guarded(
+        "campaign_sweep_400", lambda: {"name": "campaign_sweep_400", **measure_sweep(400, 0, 2)}
+    )
     from .speed import build_table  # build + first run against 1..1000 half-spaces, cold cache
 
     return {"cases": cases, "build_table": build_table()}

@@ -173,6 +173,18 @@ def _case_line(entry: dict[str, Any]) -> str:
         return f"{entry['name']:<24} skipped: {entry['skipped']}"
     if "error" in entry:
         return f"{entry['name']:<24} error: {entry['error']}"
+    if "ictvo_sweep_wall_s" in entry:
+        return (
+            f"{entry['name']:<24} {entry['robots']} independent runs on {entry['workers']} "
+            f"worker(s): {entry['ictvo_sweep_wall_s']:.2f} s (mean run "
+            f"{1e3 * entry['run_mean_s']:.1f} ms), failed {entry['failed']}"
+        )
+    if "speedup" in entry:
+        return (
+            f"{entry['name']:<24} 1 worker {entry['serial_s']:.1f} s, {entry.get('workers', 2)} "
+            f"workers {entry['parallel_s']:.1f} s: speed-up {entry['speedup']:.2f}x "
+            f"(same records: {entry['same_records']})"
+        )
     ic, nm, ratio = entry["ictvo_wall_s"], entry["nmpc_wall_s"], entry["ratio"]
     parts = [f"{entry['name']:<24}", f"IC-TVO {1e3 * ic:9.2f} ms"]
     parts.append(f"NMPC {1e3 * nm:9.1f} ms" if nm is not None else f"NMPC {'-':>9}   ")

@@ -75,7 +75,13 @@ def test_bench_quick_writes_every_case(tmp_path: Path) -> None:
     assert names[:3] == ["wmr_paper", "double_integrator", "planar_quadrotor"]
     assert {"wmr_constraints_1", "wmr_constraints_10", "wmr_batch_2"} <= set(names)
     assert sum(name.startswith("wmr_horizon_") for name in names) == 2
+    sweeps = [case for case in payload["cases"] if "ictvo_sweep_wall_s" in case]
+    assert [case["name"] for case in sweeps] == ["wmr_fleet_2_sweep_1w"]
+    for case in sweeps:  # the fleet as independent runs on the sweep executor
+        assert "error" not in case and case["failed"] == 0 and case["max_violation"] < 0, case
     for case in payload["cases"]:
+        if case in sweeps:
+            continue
         assert set(case) >= CASE_KEYS, case
         # every case must run: an errored or skipped case fails the test, with its message
         assert "error" not in case and "skipped" not in case, case
