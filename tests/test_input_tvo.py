@@ -257,8 +257,13 @@ def _wall_cascade(beta: float, reach: float | None) -> tuple[fc.Cascade, fc.Inpu
         barrier=fc.LogBarrier(4.0, 0.3, reach=reach),
         poles=[-3, -4],
     )
+    # the drawn inputs fill the box: without the regularity guard, whose CBF a braking ub can
+    # violate at the drawn low speeds
     layer = fc.InputTVO(
-        [Box([-3.0, -2.0], [3.0, 2.0])], barrier=fc.LogBarrier(20.0, 0.5), output_weight=beta
+        [Box([-3.0, -2.0], [3.0, 2.0])],
+        barrier=fc.LogBarrier(20.0, 0.5),
+        output_weight=beta,
+        regular_margin=None,
     )
     return fc.Cascade(WheeledMobileRobot(), [out, layer]), layer
 
