@@ -1,4 +1,4 @@
-"""Command line: ``flatctl demo | run | compare | bench | list | campaign``."""
+"""Command line: ``flatctl demo | run | compare | bench | list | campaign | tune``."""
 
 from __future__ import annotations
 
@@ -190,10 +190,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _add_optional_commands(sub: Any) -> None:
-    """Subcommands that live in their own modules (compare and bench, campaign)."""
+    """Subcommands that live in their own modules (compare and bench, campaign, tune)."""
     from importlib import import_module
 
-    for module in ("cli_compare", "cli_campaign"):
+    for module in ("cli_compare", "cli_campaign", "cli_tune"):
         try:
             commands = import_module(f"{__package__}.{module}")
         except ModuleNotFoundError as exc:
