@@ -65,9 +65,7 @@ def add_commands(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the training draws (default 0)")
     p.add_argument("--out", default=None, help="tuned scenario file (default <stem>_tuned.toml)")
     p.add_argument("--storage", default=None, help="study SQLite file (default <out>.db)")
-    p.add_argument(
-        "--t-final", type=float, default=None, dest="t_final", help="run length in s"
-    )
+    p.add_argument("--t-final", type=float, default=None, dest="t_final", help="run length in s")
     p.add_argument(
         "--workers",
         type=int,

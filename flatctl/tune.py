@@ -181,8 +181,7 @@ def _box(scales: Scales) -> tuple[tuple[str, float, float, bool], ...]:
 def suggest_tuning(trial: Any, scales: Scales) -> dict[str, float]:
     """Ask ``trial`` (an Optuna trial) for every dimensionless variable of the box."""
     return {
-        name: trial.suggest_float(name, low, high, log=log)
-        for name, low, high, log in _box(scales)
+        name: trial.suggest_float(name, low, high, log=log) for name, low, high, log in _box(scales)
     }
 
 
@@ -560,13 +559,11 @@ def tune(
     db = Path(storage) if storage is not None else Path(str(out_path) + ".db")
     db.parent.mkdir(parents=True, exist_ok=True)
 
-    with _executor(int(workers)) as run:
+    with _Executor(int(workers)) as run:
         nmpc_start = time.perf_counter()
         cache = Path(str(db) + ".nmpc.json")
         cached = cache.is_file()
-        nmpc = nmpc_records(
-            text, str(path), int(seed), int(draws), cache, t_final=t_final, run=run
-        )
+        nmpc = nmpc_records(text, str(path), int(seed), int(draws), cache, t_final=t_final, run=run)
         nmpc_s = 0.0 if cached and len(nmpc) == draws else time.perf_counter() - nmpc_start
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -698,7 +695,7 @@ def _existing(optuna: Any, db: Path, name: str, seed: int, draws: int) -> list[A
     return list(study.trials)
 
 
-class _executor:
+class _Executor:
     """``run(tasks, fn) -> records`` in this process (one worker) or on a local Dask cluster
     through :func:`flatctl.sweep.sweep`; a context manager that closes the cluster."""
 
