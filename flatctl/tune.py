@@ -14,7 +14,7 @@ The search box is in units that scale with the scenario (:class:`Scales`): penal
 of one over the constraint values' range, the reach in units of that range, rates and
 frequencies in units of one over the reference's knot spacing, the input gain relative to the
 target system's frequency; every box is searched log-uniformly except the damping. The output
-weight's box is absolute (``1e-3 .. 1``).
+weight's box is absolute (``1e-3 .. 3``).
 
 The objective (minimised) of a tuning is computed over ``D`` family draws of one seed (the
 *training* draws): per draw the RMSE ratio IC-TVO / NMPC; a draw where IC-TVO fails counts as
@@ -164,12 +164,12 @@ _BOX: tuple[tuple[str, float, float, bool], ...] = (
     ("out_reach", 0.003, 1.0, True),  # reach / constraint scale
     ("in_c0", 1.0, 1000.0, True),  # c0 * input scale
     ("in_rate", 0.03, 3.0, True),  # rate * time scale
-    ("in_gain", 2.0, 30.0, True),  # gain / target frequency
-    ("output_weight", 1e-3, 1.0, True),  # absolute
+    ("in_gain", 1.0, 30.0, True),  # gain / target frequency
+    ("output_weight", 1e-3, 3.0, True),  # absolute
 )
 _SECOND_ORDER = (
     ("omega", 1.0, 20.0, True),  # natural frequency * time scale
-    ("damping", 0.5, 1.5, False),
+    ("damping", 0.5, 3.0, False),
 )
 _OTHER_ORDER = (("pole", 1.0, 20.0, True),)  # repeated real pole speed * time scale
 
