@@ -168,3 +168,20 @@ def test_tuned_tables_replace_a_schedule_and_poles_and_keep_the_rest() -> None:
     assert tables["input_layer"]["constraints"] == data["input_layer"]["constraints"]
     assert tables["family"] == data["family"] and "c" in data["output_layer"]  # base unchanged
     build_scenario(tables)  # it builds
+
+
+def test_the_bundled_tuned_wmr_scenario_is_of_the_family_tune_searches() -> None:
+    data = tomllib.loads(fc.bundled_scenario("wmr_tuned").read_text())
+    paper = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    out, inp = data["output_layer"], data["input_layer"]
+    assert "c" not in out and {"c0", "rate", "c_max", "reach", "coefficients"} <= set(out)
+    assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
+    tuning = {
+        "output_layer": {k: out[k] for k in ("c0", "rate", "c_max", "reach", "coefficients")},
+        "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight")},
+    }
+    expected = tuned_tables(paper, tuning)
+    for key in ("name", "description"):
+        expected[key] = data[key]
+    assert data == expected  # the paper's problem and family, only the tuning changed
+    assert fc.load_scenario(fc.bundled_scenario("wmr_tuned")).name == "wmr_tuned"
