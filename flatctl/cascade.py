@@ -56,7 +56,7 @@ class CascadeBuilder:
     >>> import flatctl as fc
     >>> from flatctl.systems import DoubleIntegrator
     >>> from flatctl.constraints import Box
-    >>> robot = DoubleIntegrator(axes=1)
+    >>> robot = DoubleIntegrator(dims=1)
     >>> b = fc.CascadeBuilder(robot)
     >>> b.add(fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0]))
     'output_tvo'
@@ -652,6 +652,21 @@ class Cascade(Layer):
         from .deploy import generate_c
 
         return generate_c(self, path)
+
+    def export_c(self, folder: Any, **options: Any) -> Any:
+        """Write a self-contained C controller library (header, sources, Makefile, example)
+        into ``folder`` (see :func:`flatctl.export.export_c`).
+
+        Parameters
+        ----------
+        folder : str or Path
+            Output folder (created if missing).
+        **options
+            ``x0``, ``t_final``, ``name``, ``max_step`` of :func:`flatctl.export.export_c`.
+        """
+        from .export import export_c
+
+        return export_c(self, folder, **options)
 
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:

@@ -286,6 +286,13 @@ def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int)
 def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     """Build a :class:`Scenario` from TOML text (see :func:`build_scenario`).
 
+    Parameters
+    ----------
+    text : str
+        The scenario file's TOML text.
+    path : str
+        Where it came from, for messages.
+
     Raises
     ------
     ScenarioError
@@ -399,6 +406,14 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         "dt": reader.get(sim, "simulation", "dt", float, None),
         "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
         "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+        "max_num_steps": reader.get(
+            sim,
+            "simulation",
+            "max_num_steps",
+            int,
+            20000,
+            lambda v: None if v > 0 else "must be > 0",
+        ),
         "jit": reader.get(
             sim,
             "simulation",
