@@ -170,9 +170,13 @@ def test_tuned_tables_replace_a_schedule_and_poles_and_keep_the_rest() -> None:
     build_scenario(tables)  # it builds
 
 
-def test_the_bundled_tuned_wmr_scenario_is_of_the_family_tune_searches() -> None:
-    data = tomllib.loads(fc.bundled_scenario("wmr_tuned").read_text())
-    paper = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+@pytest.mark.parametrize(
+    ("tuned", "base"),
+    [("wmr_tuned", "wmr_paper"), ("double_integrator_tuned", "double_integrator")],
+)
+def test_the_bundled_tuned_scenarios_are_of_the_family_tune_searches(tuned: str, base: str) -> None:
+    data = tomllib.loads(fc.bundled_scenario(tuned).read_text())
+    paper = tomllib.loads(fc.bundled_scenario(base).read_text())
     out, inp = data["output_layer"], data["input_layer"]
     assert "c" not in out and {"c0", "rate", "c_max", "reach", "coefficients"} <= set(out)
     assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
@@ -184,4 +188,4 @@ def test_the_bundled_tuned_wmr_scenario_is_of_the_family_tune_searches() -> None
     for key in ("name", "description"):
         expected[key] = data[key]
     assert data == expected  # the paper's problem and family, only the tuning changed
-    assert fc.load_scenario(fc.bundled_scenario("wmr_tuned")).name == "wmr_tuned"
+    assert fc.load_scenario(fc.bundled_scenario(tuned)).name == tuned
