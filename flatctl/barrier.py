@@ -1,4 +1,4 @@
-"""Barrier functions and their penalty schedules (MATH.md M1–M3, §4)."""
+"""Barrier functions and their penalty schedules (theory M1–M3, §4)."""
 
 from __future__ import annotations
 
@@ -330,7 +330,7 @@ class RelaxedLogBarrier(LogBarrier):
         return self.degree
 
     def slack_barrier(self, slack: Any) -> Any:
-        """Relaxed ``B_delta(s)`` elementwise (docs/relaxed_barrier.md).
+        """Relaxed ``B_delta(s)`` elementwise (theory §4; docs: relaxed_barrier).
 
         Parameters
         ----------

@@ -407,6 +407,14 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         "dt": reader.get(sim, "simulation", "dt", float, None),
         "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
         "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+        "max_num_steps": reader.get(
+            sim,
+            "simulation",
+            "max_num_steps",
+            int,
+            20000,
+            lambda v: None if v > 0 else "must be > 0",
+        ),
         "jit": reader.get(
             sim,
             "simulation",
