@@ -250,7 +250,12 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("input_layer", "output_weight"): (
         "",
         "",
-        "``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer's barrier curvature (:doc:`/tuning`).",
+        "``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer's barrier curvature (:doc:`/tuning`); ``\"auto\"``: ``beta = 1`` while the request saturates, 0 while it is inside its limits (:doc:`/saturation`).",
+    ),
+    ("input_layer", "rate_limit"): (
+        "float, list of float or expression of t",
+        "input units/s",
+        "Keep ``|d ub/dt| < r(t)`` per input by a smooth limiter of the rate (:doc:`/saturation`); unset: no limit.",
     ),
     ("input_layer", "constraints"): (
         "array of tables",
@@ -276,6 +281,8 @@ DEFAULTS: dict[tuple[str, str], str] = {
     ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: 1)",
     ("input_layer", "regular_margin"): "the plug-in's ``regular_margin`` (none: no guard)",
     ("input_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
+    ("input_layer", "output_weight"): '``"auto"``',
+    ("input_layer", "rate_limit"): "unset (no limit)",
 }
 
 
