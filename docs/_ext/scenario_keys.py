@@ -250,7 +250,7 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("input_layer", "output_weight"): (
         "",
         "",
-        "``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer's barrier curvature (:doc:`/tuning`); ``\"auto\"``: ``beta = 1`` while the request saturates, 0 while it is inside its limits (:doc:`/saturation`).",
+        '``beta`` of the deviation weight ``I + beta J^T Bhat J`` from the output layer\'s barrier curvature (:doc:`/tuning`); ``"auto"``: ``beta = 1`` while the request saturates, 0 while it is inside its limits (:doc:`/saturation`).',
     ),
     ("input_layer", "rate_limit"): (
         "float, list of float or expression of t",
