@@ -436,7 +436,12 @@ def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario 
         record["system"] = scenario.system_name
         stage = "simulate"
         result = simulate(
-            scenario.cascade, scenario.x0, scenario.t_final, check=False, **scenario.simulation
+            scenario.cascade,
+            scenario.x0,
+            scenario.t_final,
+            check=False,
+            # each generated problem runs once: compiling it to C would cost more than it saves
+            **{"jit": False, **scenario.simulation},
         )
     except Exception as exc:  # counted by class; non-flatctl classes are library bugs
         record.update(
