@@ -81,3 +81,26 @@ def m10(
     lam = 2.0 * W + np.diag((1.0 / c) * (1.0 / sm**2 + 1.0 / sp**2))
     dsigma = -alpha * beta - (1.0 / c) * (lodot / sm**2 + hidot / sp**2)
     return np.linalg.solve(lam, 2.0 * W @ urdot - dsigma - b * sigma), sigma
+
+
+class TwoJointArm(FlatSystem):
+    """Two uncoupled joints driven by torques through inertias, outputs in rad, inputs in N m."""
+
+    states = ("q1", "q2", "q1d", "q2d")
+    inputs = ("tau1", "tau2")
+    outputs = ("q1", "q2")
+    output_units = ("rad", "rad")
+    input_units = ("N m", "N m")
+    order = 2
+    inertia = (0.5, 0.2)
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        return ca.vertcat(x[2], x[3], u[0] / self.inertia[0], u[1] / self.inertia[1])
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        return ca.vertcat(x[0], x[1], x[2], x[3]), ca.vertcat(
+            u[0] / self.inertia[0], u[1] / self.inertia[1]
+        )
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        return z, ca.vertcat(self.inertia[0] * v[0], self.inertia[1] * v[1])

@@ -7,37 +7,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from closed_forms import TwoJointArm
 
 import flatctl as fc
 from flatctl.constraints import Box
 from flatctl.plotting import inputs_figure
-
-
-class TwoJointArm(fc.FlatSystem):
-    """Two joints driven by torques through inertias (an arm without coupling), in rad."""
-
-    states = ("q1", "q2", "q1d", "q2d")
-    inputs = ("tau1", "tau2")
-    outputs = ("q1", "q2")
-    output_units = ("rad", "rad")
-    input_units = ("N m", "N m")
-    order = 2
-    inertia = (0.5, 0.2)
-
-    def dynamics(self, x: Any, u: Any) -> Any:
-        return ca.vertcat(x[2], x[3], u[0] / self.inertia[0], u[1] / self.inertia[1])
-
-    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-        return ca.vertcat(x[0], x[1], x[2], x[3]), ca.vertcat(
-            u[0] / self.inertia[0], u[1] / self.inertia[1]
-        )
-
-    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-        return z, ca.vertcat(self.inertia[0] * v[0], self.inertia[1] * v[1])
 
 
 @pytest.fixture(scope="module")

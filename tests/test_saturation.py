@@ -18,6 +18,7 @@ import casadi as ca
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from closed_forms import TwoJointArm as Arm
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -34,29 +35,6 @@ from flatctl.layers import BuildContext, Layer
 from flatctl.plotting import inputs_figure
 from flatctl.scenario import parse_scenario
 from flatctl.systems import DoubleIntegrator
-
-
-class Arm(fc.FlatSystem):
-    """Two uncoupled joints driven by torques through inertias (rad, N m)."""
-
-    states = ("q1", "q2", "q1d", "q2d")
-    inputs = ("tau1", "tau2")
-    outputs = ("q1", "q2")
-    output_units = ("rad", "rad")
-    input_units = ("N m", "N m")
-    order = 2
-    inertia = (0.5, 0.2)
-
-    def dynamics(self, x: Any, u: Any) -> Any:
-        return ca.vertcat(x[2], x[3], u[0] / self.inertia[0], u[1] / self.inertia[1])
-
-    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
-        return ca.vertcat(x[0], x[1], x[2], x[3]), ca.vertcat(
-            u[0] / self.inertia[0], u[1] / self.inertia[1]
-        )
-
-    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
-        return z, ca.vertcat(self.inertia[0] * v[0], self.inertia[1] * v[1])
 
 
 def arm_cascade(rate_limit: Any = None) -> fc.Cascade:
