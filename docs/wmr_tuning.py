@@ -18,10 +18,12 @@ such command per row of its table)::
 
     python docs/wmr_tuning.py --set input_layer.output_weight=0.055 --set output_layer.reach=0.25
 
-The scenario's ``[output_layer]`` must give ``c = "..."`` (an expression of ``t``), ``reach`` (a
-number or an expression of ``t``) and ``poles`` or ``coefficients`` (the target system's
-characteristic coefficients ``a_0, ..., a_{k-1}``, e.g. for complex poles; scaling the poles by
-``f`` scales ``a_j`` by ``f^(k-j)``), each on one line.
+The scenario's ``[output_layer]`` must give its penalty either as ``c = "..."`` (an expression of
+``t``) or as ``c0``, ``rate`` and optionally ``c_max`` (the capped exponential
+``1 / (exp(-rate t) / c0 + 1 / c_max)``, which the perturbed run writes as an expression),
+``reach`` (a number or an expression of ``t``) and ``poles`` or ``coefficients`` (the target
+system's characteristic coefficients ``a_0, ..., a_{k-1}``, e.g. for complex poles; scaling the
+poles by ``f`` scales ``a_j`` by ``f^(k-j)``), each on one line.
 """
 
 from __future__ import annotations
@@ -42,6 +44,10 @@ C_SCALES = (0.9, 1.0, 1.1)
 POLE_SCALES = (0.93, 1.0, 1.07)
 REACH_SCALES = (0.9, 1.0, 1.1)
 SHIFTS = (-0.1, 0.0, 0.1)  # s
+_NUMBER = r"[-+\d.eE]+"
+_SCHEDULE = {
+    key: re.compile(rf"^{key} = (?P<value>{_NUMBER})\n", re.M) for key in ("c0", "rate", "c_max")
+}
 _LINE = {
     "c": re.compile(r'^c = "(?P<value>[^"\n]+)"$', re.M),
     "reach": re.compile(r'^reach = (?P<value>"[^"\n]+"|[-+\d.eE]+)$', re.M),
@@ -87,10 +93,26 @@ def with_setting(text: str, setting: str) -> str:
     return text[:start] + section + text[end:]
 
 
+def _as_expression(section: str) -> str:
+    """``section`` with a ``c0`` / ``rate`` / ``c_max`` schedule replaced by the equivalent line
+    ``c = "..."`` (unchanged if it has none)."""
+    found = {key: pattern.search(section) for key, pattern in _SCHEDULE.items()}
+    if found["c0"] is None:
+        return section
+    c0 = found["c0"]["value"]
+    rate = found["rate"]["value"] if found["rate"] else "0.0"
+    cap = f" + 1 / {found['c_max']['value']}" if found["c_max"] else ""
+    line = f'c = "1 / (exp(-{rate} * t) / {c0}{cap})"\n'
+    for match in sorted((m for m in found.values() if m), key=lambda m: -m.start()):
+        section = section[: match.start()] + section[match.end() :]
+    head = section.index("\n") + 1  # right under the [output_layer] header
+    return section[:head] + line + section[head:]
+
+
 def perturbed(text: str, f: float, fp: float, fr: float, dt: float) -> str:
     """The scenario ``text`` with its output-layer tuning perturbed as described above."""
     start, end = _section(text)
-    section = text[start:end]
+    section = _as_expression(text[start:end])
     found = {key: pattern.search(section) for key, pattern in _LINE.items()}
     missing = [key for key, match in found.items() if match is None]
     if missing:

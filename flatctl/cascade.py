@@ -285,8 +285,9 @@ class ClosedLoop:
         non-finite right-hand side is a recoverable error for CVODES: it retries a shorter step,
         so every accepted step stays inside. If no step can (the law has lost authority, e.g.
         under input saturation), CVODES stops; the caller then names the crossed constraint with
-        one step of the plain field :attr:`rhs`. Fixed-step RK4 cannot retry a step, so it
-        integrates the plain field and the check at every sample names a crossing.
+        one step of the plain field :attr:`rhs`. Fixed-step RK4 integrates the plain field and
+        halves a step that would cross a strict guard instead (:func:`flatctl.rk4.rk4_step`);
+        the check at every sample names a crossing that remains.
 
         Parameters
         ----------

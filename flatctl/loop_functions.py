@@ -91,6 +91,20 @@ def rhs_function(loop: Any) -> ca.Function:
     return ca.Function("cl_rhs", [X, t], [loop.rhs(X, t)], ["X", "t"], ["Xdot"])
 
 
+def rhs_margin_function(loop: Any) -> ca.Function:
+    """``(X, t) -> (Xdot, margin)``: the plain field and the largest strict guard (must stay
+    < 0; ``-inf`` for a loop without strict guards), with their common subexpressions shared."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    strict = loop.strict_indices()
+    if strict:
+        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
+        margin = ca.mmax(guards[strict])
+    else:
+        margin = ca.SX(-ca.inf)
+    outs = ca.cse([loop.rhs(X, t), margin])
+    return ca.Function("cl_rhs_margin", [X, t], outs, ["X", "t"], ["Xdot", "margin"])
+
+
 class LoopFunctions:
     """The functions a run of one closed loop calls, on one path.
 
@@ -105,7 +119,9 @@ class LoopFunctions:
     ode : casadi.Function
         :func:`dae_function` (guarded); compiled together with its Jacobian ``jac_cl_ode``.
     rhs : casadi.Function
-        ``(X, t) -> Xdot``, the plain field (fixed-step RK4).
+        ``(X, t) -> Xdot``, the plain field.
+    rhs_margin : casadi.Function
+        :func:`rhs_margin_function` (RK4's stages, :func:`flatctl.rk4.rk4_step`).
     outputs : casadi.Function
         :func:`outputs_function`.
     signals : dict
@@ -118,7 +134,7 @@ class LoopFunctions:
         self.compiled = compiled
         ode = dae_function(loop)
         stacks = {group: signal_stack(loop, group) for group in GROUPS}
-        functions = [ode, rhs_function(loop), outputs_function(loop)]
+        functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
         if compiled:
@@ -128,6 +144,7 @@ class LoopFunctions:
             loaded = {f.name(): f for f in functions}
         self.ode = loaded["cl_ode"]
         self.rhs = loaded["cl_rhs"]
+        self.rhs_margin = loaded["cl_rhs_margin"]
         self.outputs = loaded["cl_outputs"]
         self.signals = {
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()

@@ -35,6 +35,7 @@ from .jit import Buffered
 from .layers import InputTVO, OutputTVO
 from .loop_functions import dae_function, is_diagnostic, loop_functions
 from .result import Deferred, Result, grid_steps
+from .rk4 import rk4_step
 
 __all__ = ["Simulator", "simulate"]
 
@@ -77,6 +78,9 @@ class Simulator:
     chunk : float
         After a failure the run is repeated in chunks of this length (s), so the partial result
         keeps everything up to the chunk that fails.
+    rk4_refine : int
+        RK4: the most times a step that would leave a strict set is halved (default 10, i.e.
+        down to ``dt / 1024``; 0: plain fixed steps; :func:`flatctl.rk4.rk4_step`).
     jit : bool, optional
         Run the closed loop compiled: its vector field, Jacobian and signal functions generated
         as C, compiled at ``-O3`` and cached on disk under a hash of the source
@@ -95,6 +99,7 @@ class Simulator:
         max_num_steps: int = 20000,
         chunk: float = 0.1,
         jit: bool | None = None,
+        rk4_refine: int = 10,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
@@ -105,6 +110,11 @@ class Simulator:
         self.options = IntegratorOptions(rtol, atol, max_num_steps)
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.chunk_steps = max(1, round(chunk / self.dt))
+        if not (isinstance(rk4_refine, int | np.integer) and 0 <= rk4_refine <= 30):
+            raise ConfigurationError(
+                f"simulate: rk4_refine must be an integer in 0..30, got {rk4_refine!r}"
+            )
+        self.rk4_refine = int(rk4_refine)
         self.loop: ClosedLoop = cascade.closed_loop
         self.compiled = use_compiled(jit)
         self.jit = self.compiled
@@ -137,23 +147,12 @@ class Simulator:
                 flow, (flow.index_in("x0"), flow.index_in("p")), (flow.index_out("xf"),)
             )
         else:
-            Xt = ca.MX.sym("Xt", nX + 1) if self.compiled else ca.SX.sym("Xt", nX + 1)
-            X, t = Xt[:nX], Xt[nX]
-            rhs = self.functions.rhs
-            k1 = rhs(X, t)
-            k2 = rhs(X + h / 2 * k1, t + h / 2)
-            k3 = rhs(X + h / 2 * k2, t + h / 2)
-            k4 = rhs(X + h * k3, t + h)
-            step = ca.Function(
-                "rk4_step",
-                [Xt],
-                [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + h)],
-                ["Xt"],
-                ["Xt_next"],
-            )
+            functions = self.functions
+            step = rk4_step(functions.rhs_margin, nX, h, self.rk4_refine)
             roll = step.mapaccum("rk4_roll", n_steps)
             x0, p = ca.MX.sym("x0", nX), ca.MX.sym("p")
-            f = ca.Function("closed_loop_rk4", [x0, p], [roll(ca.vertcat(x0, p))[:nX, :]])
+            start = ca.vertcat(x0, p, *functions.rhs_margin(x0, p))
+            f = ca.Function("closed_loop_rk4", [x0, p], [roll(start)[:nX, :]])
             stepper = Buffered(f, (0, 1), (0,))
         self._steppers[(n_steps, guarded)] = stepper
         return stepper
@@ -624,6 +623,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_num_steps: int = 20000,
+    rk4_refine: int = 10,
     jit: bool | None = None,
     progress: Any = None,
     check: bool = True,
@@ -650,6 +650,10 @@ def simulate(
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
+    rk4_refine : int
+        RK4: a step whose stages or end point would leave a strict set is halved, up to this
+        many times (default 10: down to ``dt / 1024``), as CVODES retries a shorter step there;
+        0 gives plain fixed steps. See :func:`flatctl.rk4.rk4_step`.
     jit : bool, optional
         Compiled closed loop (default where a C compiler exists; see :class:`Simulator`).
     progress : callable, optional
@@ -692,6 +696,7 @@ def simulate(
                 ("rtol", rtol, 1e-8),
                 ("atol", atol, 1e-10),
                 ("max_num_steps", max_num_steps, 20000),
+                ("rk4_refine", rk4_refine, 10),
                 ("jit", jit, None),
             )
             if value != default
@@ -707,9 +712,11 @@ def simulate(
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
     cache = loop.cache.setdefault("simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps, jit)
+    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine)
     if key not in cache:  # validates the options
-        cache[key] = Simulator(controller, method, dt, rtol, atol, max_num_steps, jit=jit)
+        cache[key] = Simulator(
+            controller, method, dt, rtol, atol, max_num_steps, jit=jit, rk4_refine=rk4_refine
+        )
     checked = loop.cache.setdefault("checked", set())
     if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:
         checked.add((t0, t_final))

@@ -15,6 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
+from hand_tunings import hand_scenario
 
 import flatctl as fc
 import flatctl.errors as errors_module
@@ -847,7 +848,7 @@ def test_cvodes_failure_pressed_against_a_wall_names_the_constraint() -> None:
     text = re.sub(
         r"^output_weight = .*\n",
         "output_weight = 0.0\n",  # the plain layer (an absent key means "auto")
-        fc.bundled_scenario("wmr_paper").read_text(),
+        hand_scenario("wmr_paper").read_text(),  # its input layer (c_u = 20 e^(0.5 t), gain 60)
         flags=re.M,
     )
     text = re.sub(

@@ -39,16 +39,23 @@ def test_the_c_controller_matches_the_python_controller(name: str, tmp_path) -> 
     np.testing.assert_allclose(c.state, cascade.initial_state(x0, 0.0), atol=1e-9)
     assert c.set_max_step(1e-4) == OK
     run = fc.simulate(cascade, x0, 0.5, jit=False)
-    python = cascade.controller(x0, jit=False, rtol=1e-11, atol=1e-12)
+    # the same fixed 0.1 ms RK4 steps in Python: equal to rounding; CVODES at 1e-11: equal to
+    # the integration error (about 1e-6 of relative error on the tuned double integrator,
+    # whatever the C step: CVODES's own between-sample interpolation)
+    python = cascade.controller(x0, jit=False, method="rk4", max_step=1e-4)
+    accurate = cascade.controller(x0, jit=False, rtol=1e-11, atol=1e-12)
     for k in range(1, 51):  # 10 ms samples
         t = 0.01 * k
         status, u = c.input(t - 0.005)
         assert status == OK
-        np.testing.assert_allclose(u, python.input(t - 0.005), atol=1e-6, rtol=1e-7)
+        np.testing.assert_allclose(u, python.input(t - 0.005), atol=1e-9, rtol=1e-9)
+        np.testing.assert_allclose(u, accurate.input(t - 0.005), atol=1e-5, rtol=1e-5)
         measured = run.states[round(t / 1e-3)]
         assert c.update(measured, t) == OK
         python.update(measured, t)
-        np.testing.assert_allclose(c.state[len(x0) :], python.state, atol=1e-6, rtol=1e-7)
+        accurate.update(measured, t)
+        np.testing.assert_allclose(c.state[len(x0) :], python.state, atol=1e-9, rtol=1e-9)
+        np.testing.assert_allclose(c.state[len(x0) :], accurate.state, atol=1e-5, rtol=1e-5)
 
 
 def test_bad_measurements_give_status_codes_and_keep_the_state(tmp_path) -> None:

@@ -12,6 +12,7 @@ import re
 
 import numpy as np
 import pytest
+from hand_tunings import hand_scenario
 
 import flatctl as fc
 from flatctl.batch import check_batch
@@ -28,7 +29,7 @@ coefficients = [{A0}, {A1}]
 
 
 def _scenario() -> fc.Scenario:
-    text = fc.bundled_scenario("wmr_paper").read_text()
+    text = hand_scenario("wmr_paper").read_text()  # its sharp input layer
     text = re.sub(r"\[output_layer\]\n(?:[a-z]+ = .*\n)+", OUTPUT_LAYER, text, count=1)
     text = re.sub(r"^output_weight = .*\n", "output_weight = 0.0\n", text, flags=re.M)  # plain
     text = text.replace("s_max = 1.2\ngain = 20.0", "s_max = 1.2\ngain = 90.0")

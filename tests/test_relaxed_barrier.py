@@ -1,6 +1,6 @@
 """The relaxed log barrier (MATH.md §4): smoothness at ``delta``, the ``C^(k+2)`` requirement, and
-the trade it makes: fixed-step RK4 survives a step at which the exact barrier loses feasibility,
-at the price of a slight, honestly reported violation.
+the trade it makes: plain fixed-step RK4 (``rk4_refine=0``) survives a step at which the exact
+barrier loses feasibility, at the price of a slight, honestly reported violation.
 
 The demonstration is the paper's WMR experiment (WMR.md, the bundled scenario without the speed
 limit): wall ``(1, 2) . p + 0.2 t - 0.1 <= 0``, box limits ``|a| <= 3``, ``|w| <= 2``, 5 s. With
@@ -148,13 +148,24 @@ def relaxed_rk4() -> fc.Result:
 
 @pytest.mark.parametrize("dt", [0.02, 0.03, 0.05])
 def test_exact_barrier_loses_feasibility_under_coarse_rk4(dt: float) -> None:
+    # plain fixed steps (rk4_refine=0): what a controller with a fixed cost per step does
     with pytest.raises((ConstraintViolation, IntegrationError)) as info:
         t_final = dt * round(T_FINAL / dt)  # on the step grid (5.01 s for 30 ms)
-        fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=dt)
+        fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=dt, rk4_refine=0)
     err = info.value
     assert err.time is not None and 3.0 < err.time < T_FINAL
     assert isinstance(err.partial, fc.Result) and err.partial.times[-1] <= err.time + 1e-12
     assert np.all(np.isfinite(err.partial.states))
+
+
+@pytest.mark.parametrize("dt", [0.02, 0.05])
+def test_refined_rk4_keeps_the_exact_barrier_at_the_same_coarse_steps(dt: float) -> None:
+    # the default RK4 halves the steps that would cross (flatctl.rk4): the same run is feasible
+    t_final = dt * round(T_FINAL / dt)
+    result = fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=dt)
+    assert result.times[-1] == pytest.approx(t_final) and result.max_violation() < 0
+    fine = fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=0.005)
+    assert result.rmse() == pytest.approx(fine.rmse(), rel=0.05)
 
 
 def test_exact_barrier_holds_with_fine_rk4() -> None:

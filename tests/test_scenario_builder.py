@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hand_tunings import hand_scenario
 
 import flatctl as fc
 from flatctl.bench import constraints_scenario, horizon_scenario
@@ -39,7 +40,8 @@ def describe(layer: Any) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def wmr_data() -> dict[str, Any]:
-    data = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    # the hand tuning: its output layer gives c as an expression, which the fields below change
+    data = tomllib.loads(hand_scenario("wmr_paper").read_text())
     data["simulation"]["jit"] = False
     return data
 
@@ -93,7 +95,7 @@ def test_plain_output_barrier_fields_reach_the_built_layer(wmr_data: dict[str, A
 
 def test_the_bench_cases_run_the_scenarios_input_layer(wmr_data: dict[str, Any]) -> None:
     scenario_layers = _layers(wmr_data)
-    assert scenario_layers[1]["output_weight"] == 0.044  # what the bundled scenario says
+    assert scenario_layers[1]["output_weight"] == wmr_data["input_layer"]["output_weight"]
     horizon_layers = horizon_scenario(wmr_data, 5.0).cascade.layers
     horizon = [describe(layer) for layer in horizon_layers]
     # the run-length case changes only the input barrier's cap (the scenario has none)

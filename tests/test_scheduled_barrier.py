@@ -10,6 +10,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from hand_tunings import hand_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +20,7 @@ from flatctl.errors import ConfigurationError, ScenarioError
 from flatctl.scenario import parse_scenario
 from flatctl.systems import DoubleIntegrator
 
-SCENARIO = fc.bundled_scenario("double_integrator").read_text()
+SCENARIO = hand_scenario("double_integrator").read_text()  # c0 = 2.0, rate = 0.5, poles
 C0 = "c0 = 2.0\nrate = 0.5\n"
 
 TOL = {"rtol": 1e-10, "atol": 1e-12}

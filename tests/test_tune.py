@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+from hand_tunings import hand_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -110,7 +111,7 @@ def test_tune_refuses_bad_counts_and_a_scenario_without_a_family(tmp_path: Path)
     with pytest.raises(ConfigurationError, match="trials must be >= 1"):
         tune(scenario, 0, out=tmp_path / "x.toml")
     plain = tmp_path / "plain.toml"
-    plain.write_text(scenario.read_text().split("[family]")[0])
+    plain.write_text(scenario.read_text().split("\n[family]\n")[0])
     with pytest.raises(fc.ScenarioError, match="no \\[family\\]"):
         tune(plain, 1, out=tmp_path / "y.toml")
     with pytest.raises(ConfigurationError, match="no scenario file"):
@@ -157,8 +158,8 @@ def test_the_objective_counts_failures_where_the_nmpc_kept_every_constraint_as_w
 
 
 def test_tuned_tables_replace_a_schedule_and_poles_and_keep_the_rest() -> None:
-    data = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
-    scales = scales_of(fc.load_scenario(fc.bundled_scenario("wmr_paper")))
+    data = tomllib.loads(hand_scenario("wmr_paper").read_text())  # c = "...": an expression
+    scales = scales_of(fc.load_scenario(hand_scenario("wmr_paper")))
     assert scales.order == 2 and scales.time == pytest.approx(1.25)
     params = {name: lo for name, lo, _, _ in _box(scales)}
     tables = tuned_tables(data, tuning_of(params, scales))
@@ -170,22 +171,23 @@ def test_tuned_tables_replace_a_schedule_and_poles_and_keep_the_rest() -> None:
     build_scenario(tables)  # it builds
 
 
-@pytest.mark.parametrize(
-    ("tuned", "base"),
-    [("wmr_tuned", "wmr_paper"), ("double_integrator_tuned", "double_integrator")],
-)
-def test_the_bundled_tuned_scenarios_are_of_the_family_tune_searches(tuned: str, base: str) -> None:
-    data = tomllib.loads(fc.bundled_scenario(tuned).read_text())
-    paper = tomllib.loads(fc.bundled_scenario(base).read_text())
+@pytest.mark.parametrize("name", ["wmr_paper", "double_integrator", "planar_quadrotor"])
+def test_the_bundled_tunings_are_of_the_family_tune_searches(name: str) -> None:
+    # Each bundled scenario is its hand-tuned original (tests/data) with only the tuning replaced
+    # by a point of tune's search box: the problem and its family are unchanged.
+    data = tomllib.loads(fc.bundled_scenario(name).read_text())
+    hand = tomllib.loads(hand_scenario(name).read_text())
     out, inp = data["output_layer"], data["input_layer"]
-    assert "c" not in out and {"c0", "rate", "c_max", "reach", "coefficients"} <= set(out)
+    # order 2: frequency and damping as coefficients; other orders: repeated real poles
+    keys = ("c0", "rate", "c_max", "reach", "coefficients" if "coefficients" in out else "poles")
+    assert "c" not in out and set(keys) <= set(out)
     assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
     tuning = {
-        "output_layer": {k: out[k] for k in ("c0", "rate", "c_max", "reach", "coefficients")},
+        "output_layer": {k: out[k] for k in keys},
         "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight")},
     }
-    expected = tuned_tables(paper, tuning)
+    expected = tuned_tables(hand, tuning)
     for key in ("name", "description"):
         expected[key] = data[key]
-    assert data == expected  # the paper's problem and family, only the tuning changed
-    assert fc.load_scenario(fc.bundled_scenario(tuned)).name == tuned
+    assert data == expected  # the hand scenario's problem and family, only the tuning changed
+    assert fc.load_scenario(fc.bundled_scenario(name)).name == name

@@ -105,7 +105,8 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("simulation", "method"): (
         "",
         "",
-        '``"cvodes"`` (adaptive, the default) or ``"rk4"`` (fixed step ``dt``).',
+        '``"cvodes"`` (adaptive, the default) or ``"rk4"`` (fixed step ``dt``, halved where a step '
+        "would cross a strict guard: :func:`flatctl.rk4.rk4_step`).",
     ),
     ("simulation", "dt"): (
         "",
