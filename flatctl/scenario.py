@@ -84,6 +84,7 @@ _SECTIONS = {
         "scale",
         "regular_margin",
         "rate_limit",
+        "deviation_scale",
     },
     "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
     "family": set(FAMILY_KEYS),  # read by flatctl.family
@@ -265,6 +266,18 @@ def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
         except FlatctlError as exc:
             raise reader.fail(f"{section}.constraints", "type", f"{item['type']}: {exc}") from exc
     return out
+
+
+def _deviation_scale(reader: Any, data: dict[str, Any]) -> float | str | None:
+    """``input_layer.deviation_scale``: unset (the quadratic deviation), ``"box"`` or a number
+    ``> 0`` (input units)."""
+    value = data.get("deviation_scale")
+    if value is None or value == "box":
+        return value
+    return reader.get(
+        data, "input_layer", "deviation_scale", float, None,
+        lambda v: None if v > 0 else 'must be > 0 or "box"',
+    )  # fmt: skip
 
 
 def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int) -> Any:
@@ -497,6 +510,7 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                     reader, in_data, "input_layer", "regular_margin", len(system.regular_labels())
                 ),
                 rate_limit=rate_limit,
+                deviation_scale=_deviation_scale(reader, in_data),
             )
         )
     try:

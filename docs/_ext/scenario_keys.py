@@ -258,6 +258,12 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "input units/s",
         "Keep ``|d ub/dt| < r(t)`` per input by a smooth limiter of the rate (:doc:`/saturation`); unset: no limit.",
     ),
+    ("input_layer", "deviation_scale"): (
+        'float or ``"box"``',
+        "input units",
+        "``delta`` of a pseudo-Huber deviation from the nominal input (a runaway request pulls "
+        '``ub`` with a bounded force); ``"box"``: the narrowest box width (:doc:`/saturation`).',
+    ),
     ("input_layer", "constraints"): (
         "array of tables",
         "",
@@ -284,6 +290,7 @@ DEFAULTS: dict[tuple[str, str], str] = {
     ("input_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
     ("input_layer", "output_weight"): '``"auto"``',
     ("input_layer", "rate_limit"): "unset (no limit)",
+    ("input_layer", "deviation_scale"): "unset (quadratic)",
 }
 
 
