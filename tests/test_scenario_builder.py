@@ -63,6 +63,8 @@ CHANGES = [
     ("input_layer", {"barrier": "relaxed", "delta": 0.02}),
     ("input_layer", {"barrier": "relaxed", "degree": 6}),
     ("input_layer", {"barrier": "relaxed", "tolerance": 0.5}),
+    ("input_layer", {"deviation_scale": "box"}),
+    ("input_layer", {"deviation_scale": 0.5}),
     ("output_layer", {"reach": 0.3}),
     ("output_layer", {"coefficients": [60.0, 12.0]}),
     ("output_layer", {"c": "10 + t"}),
@@ -122,4 +124,12 @@ def test_a_circle_reference_in_a_scenario_file(wmr_data: dict[str, Any]) -> None
     )
     data["reference"]["times"] = [0.0, 1.0]
     with pytest.raises(fc.ScenarioError, match="not a field of a circle reference"):
+        build_scenario(data)
+
+
+@pytest.mark.parametrize("bad", [-1.0, 0.0, "wide"])
+def test_a_bad_deviation_scale_names_the_field(wmr_data: dict[str, Any], bad: Any) -> None:
+    data = copy.deepcopy(wmr_data)
+    data["input_layer"]["deviation_scale"] = bad
+    with pytest.raises(fc.ScenarioError, match=r"input_layer\.deviation_scale"):
         build_scenario(data)
