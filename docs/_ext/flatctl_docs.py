@@ -340,6 +340,21 @@ def _plugin_parameters() -> list[str]:
 # ----------------------------------------------------------------------------- results
 
 
+def _ictvo_time(case: dict) -> str:
+    """The IC-TVO column of a bench case: a whole run, or a sweep's wall time (the Dask cases,
+    whose records have no single run)."""
+    if case.get("ictvo_wall_s") is not None:
+        return _ms(case["ictvo_wall_s"])
+    if case.get("ictvo_sweep_wall_s") is not None:
+        return f"{_ms(case['ictvo_sweep_wall_s'])} ({case['robots']} runs, {case['workers']} w.)"
+    if case.get("serial_s") is not None:
+        return (
+            f"{_ms(case['serial_s'])} / {_ms(case['parallel_s'])} ({case['runs']} runs, 1 / "
+            f"{case['workers']} workers: {case['speedup']:.2f}×)"
+        )
+    return ""
+
+
 def _ms(seconds: float) -> str:
     return f"{1e3 * seconds:.1f} ms" if seconds < 1 else f"{seconds:.2f} s"
 
@@ -389,7 +404,7 @@ class Results(_RstDirective):
                 rows.append(
                     [
                         f"``{c['name']}``",
-                        _ms(c["ictvo_wall_s"]),
+                        _ictvo_time(c),
                         _ms(nmpc) if nmpc else "not run",
                         f"{ratio:.0f}×" if ratio else "",
                         rmse,
