@@ -3,39 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from .jsonfile import write_json
+
 __all__ = ["add_commands", "cmd_campaign"]
-
-
-def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` as JSON: a temporary file in the same folder, then a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=2, default=_json_default)
-            handle.write("\n")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a report is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):
-        return value.item()
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return str(value)
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
@@ -84,7 +58,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.records:
         print(f"records         {args.records}")
     if args.json:
-        _write_json_atomic(Path(args.json), report)
+        write_json(Path(args.json), report)
         print(f"report          {args.json}")
     return 0 if report["violations"] == 0 else 1
 
@@ -111,7 +85,7 @@ def _measure(args: argparse.Namespace, workers: int) -> int:
     )
     print(f"same records on 1 and {m['workers']} workers: {m['same_records']}")
     if args.json:
-        _write_json_atomic(Path(args.json), m)
+        write_json(Path(args.json), m)
         print(f"report          {args.json}")
     return 0 if m["same_records"] else 1
 

@@ -7,22 +7,15 @@ The work is done by :mod:`flatctl.compare` (IC-TVO and the NMPC side by side on 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigurationError
+from .jsonfile import write_json
 
 __all__ = ["add_commands"]
 
 _SOLVERS = ("ipopt", "fatrop", "sqpmethod")
-
-
-def _write_json(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
-    tmp.replace(path)
 
 
 def _fmt(value: float | None, spec: str) -> str:
@@ -136,7 +129,7 @@ def _cmd_family(args: argparse.Namespace) -> int:
     )
     _print_family(payload)
     if args.json:
-        _write_json(Path(args.json), payload)
+        write_json(args.json, payload, allow_nan=False)
         print(f"json    {args.json}")
     return 0
 
@@ -163,7 +156,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     )
     _print_compare(payload, details)
     if args.json:
-        _write_json(Path(args.json), payload)
+        write_json(args.json, payload, allow_nan=False)
         print(f"json    {args.json}")
     return 0
 
@@ -212,7 +205,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         on_case=lambda entry: print(_case_line(entry), flush=True),
     )
     if args.json:
-        _write_json(Path(args.json), payload)
+        write_json(args.json, payload, allow_nan=False)
         print(f"json    {args.json}")
     return 0
 

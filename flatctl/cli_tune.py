@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 from typing import Any
+
+from .jsonfile import write_json
 
 __all__ = ["add_commands", "cmd_tune"]
 
@@ -42,9 +42,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(f"  [{section}] " + ", ".join(f"{k} = {v}" for k, v in keys.items()))
     print(f"scenario {report['out']}")
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(report, indent=2) + "\n")
+        write_json(args.json, report)
         print(f"json     {args.json}")
     return 0
 

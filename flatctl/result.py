@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigurationError
+from .jsonfile import json_default
 
 __all__ = ["Deferred", "Result", "Signals", "grid_steps"]
 
@@ -359,7 +360,7 @@ class Result:
             "planar_position": self.planar_position,
             "meta": self.meta,
         }
-        payload["_json"] = np.array(json.dumps(text, default=_json_default))
+        payload["_json"] = np.array(json.dumps(text, default=json_default))
         for key, value in self.field().items():
             payload[f"_field_{key}"] = np.asarray(value)
         for key, value in self.signals.items():
@@ -397,14 +398,6 @@ class Result:
                 k[len("_signal_") :]: data[k] for k in data.files if k.startswith("_signal_")
             }
         return cls(**arrays, **text, constraint_field=cfield, signals=Signals(signals))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)
 
 
 def grid_steps(t0: float, t_final: float, dt: float, who: str = "simulate") -> int:

@@ -5,21 +5,15 @@ What ``flatctl run`` and ``flatctl demo`` do; the CLI prints the metrics.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .jsonfile import write_json
+
 __all__ = ["run_scenario"]
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    tmp.replace(path)
 
 
 def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[str, Any]:
@@ -90,7 +84,7 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         "result": str(result.save(out / f"{scenario.name}.npz")),
         "reference_findings": [str(f) for f in findings],
     }
-    _write_json(out / f"{scenario.name}_metrics.json", metrics)
+    write_json(out / f"{scenario.name}_metrics.json", metrics)
     metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
     return metrics
 

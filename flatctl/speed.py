@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from .jsonfile import write_json
+
 __all__ = [
     "build_first",
     "build_table",
@@ -282,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = build_table(tuple(args.counts))
     print(_table_markdown(rows))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+        write_json(args.json, rows)
     return 0
 
 

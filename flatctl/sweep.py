@@ -57,6 +57,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from .errors import ConfigurationError, FlatctlError
+from .jsonfile import json_default
 
 __all__ = [
     "RecordFile",
@@ -142,21 +143,13 @@ def _execute_batch(run: Callable[[Any], Record], items: list[tuple[str, Any]]) -
     return [_execute(run, task, k) for k, task in items]
 
 
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):
-        return value.item()
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return str(value)
-
-
 def normalized(record: Record) -> Record:
     """``record`` as it reads back from a JSON line (tuples as lists, numpy scalars as numbers).
 
     Non-finite floats are kept (as ``Infinity``/``NaN``, which Python's json reads back), so a
     record from the file and one just computed compare equal.
     """
-    return json.loads(json.dumps(record, default=_json_default))
+    return json.loads(json.dumps(record, default=json_default))
 
 
 class RecordFile:
@@ -219,7 +212,7 @@ class RecordFile:
 
     def append(self, record: Record) -> None:
         """Write ``record`` as one line: a single ``os.write`` of the whole line, then fsync."""
-        line = json.dumps(record, default=_json_default) + "\n"
+        line = json.dumps(record, default=json_default) + "\n"
         data = line.encode()
         written = os.write(self._fd, data)
         while written < len(data):  # a short write on a regular file is rare; finish it

@@ -55,6 +55,7 @@ import numpy as np
 
 from .errors import ConfigurationError, ScenarioError
 from .family import FEASIBLE_TOLERANCE, draw_data
+from .jsonfile import write_json
 from .scenario import Scenario, build_scenario
 
 __all__ = [
@@ -351,10 +352,7 @@ def nmpc_records(
         records = (run or _serial)(missing, _nmpc_task)
         for task, record in zip(missing, records, strict=True):
             stored[key(task["index"])] = {k: v for k, v in record.items() if k != "key"}
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_suffix(cache.suffix + ".tmp")
-        tmp.write_text(json.dumps(stored, indent=1, allow_nan=False) + "\n")
-        tmp.replace(cache)
+        write_json(cache, stored, indent=1, allow_nan=False)
     return [stored[key(i)] for i in range(draws)]
 
 
