@@ -25,10 +25,10 @@ finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 @st.composite
 def results(draw: Any, n_max: int = 40) -> fc.Result:
     """A Result with random contents of consistent shapes (N samples, m outputs)."""
-    n = draw(st.integers(1, n_max), label="N")
-    m = draw(st.integers(1, 3), label="m")
-    p = draw(st.integers(0, 3), label="output constraints")
-    q = draw(st.integers(0, 4), label="input constraints")
+    n = draw(st.integers(1, n_max))
+    m = draw(st.integers(1, 3))
+    p = draw(st.integers(0, 3))
+    q = draw(st.integers(0, 4))
 
     def arr(*shape: int, nan: bool = False) -> np.ndarray:
         elements = finite | st.just(np.nan) if nan else finite
