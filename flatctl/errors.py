@@ -16,6 +16,8 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "HorizonWarning",
+    "InfeasibleQPError",
     "InfeasibleStartError",
     "IntegrationError",
     "NonConvexConstraintError",
@@ -133,5 +135,46 @@ class IntegrationError(_RunError):
         self.state = state
 
 
+class InfeasibleQPError(_RunError):
+    """A safety filter's quadratic program has no solution at a sample (no slack allowed).
+
+    Parameters
+    ----------
+    message : str
+        What failed, naming the controller, the time, the rows left violated and the state.
+    time : float, optional
+        The sample time (s); also kept as ``time``.
+    rows : list of str, optional
+        Labels of the constraint rows the solver's answer violates; also kept as ``rows``.
+    state : numpy.ndarray, optional
+        The plant state there; also kept as ``state``.
+    partial : Result, optional
+        The run up to that sample; also kept as ``partial``.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        time: float | None = None,
+        rows: list[str] | None = None,
+        state: Any = None,
+        partial: Any = None,
+    ) -> None:
+        super().__init__(message, time=time, partial=partial)
+        self.rows = list(rows or [])
+        self.state = state
+
+
 class FlatctlWarning(UserWarning):
     """Base class of flatctl's warnings."""
+
+
+class HorizonWarning(FlatctlWarning):
+    """A baseline's prediction horizon runs past the end of its reference.
+
+    A :class:`~flatctl.reference.SplineReference` holds its end value after its last knot, so a
+    predictive controller whose horizon reaches past it sees the reference stop and brakes ahead
+    of the end: its tracking error then measures the reference's end, not the controller. Extend
+    the reference past ``t_final`` plus the horizon, or shorten the horizon.
+    """

@@ -4,8 +4,13 @@
 multiple shooting, solved once per sample by a CasADi NLP solver, with the same system, cost and
 constraints. It runs through :func:`flatctl.simulate` exactly like a cascade and returns the same
 :class:`~flatctl.result.Result`.
+
+:class:`CBFQP` is the controller a robotics user would try first: a flatness-based tracking law
+with a control-barrier-function QP safety filter, one small QP per sample, on the same problem
+objects and through the same :func:`flatctl.simulate`.
 """
 
+from .cbf_qp import CBFQP
 from .nmpc import NMPC
 
-__all__ = ["NMPC"]
+__all__ = ["CBFQP", "NMPC"]

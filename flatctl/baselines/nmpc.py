@@ -20,6 +20,7 @@ the end of its interval) is the default ``hold_constraints="all"``; see :class:`
 from __future__ import annotations
 
 import time as _time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..constraint import Constraint
 from ..cost import Cost
-from ..errors import ConfigurationError, IntegrationError
+from ..errors import ConfigurationError, HorizonWarning, IntegrationError
 from ..fields import ConstraintField
 from ..jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..jit import compiling
@@ -557,6 +558,12 @@ class NMPC:
             Wrong size or non-finite start, or ``t_final <= t0``.
         SingularityError
             The start lies where the flatness maps are undefined.
+
+        Warns
+        -----
+        HorizonWarning
+            A sample's horizon ends past the reference's last knot (a
+            :class:`~flatctl.reference.SplineReference` holds its end value there).
         """
         start = _time.perf_counter()
         n, N = self._n, self.horizon
@@ -572,6 +579,7 @@ class NMPC:
         n_out = grid_steps(t0, t_final, h, "NMPC.simulate")
         times = t0 + h * np.arange(n_out + 1)
         n_samples = int(np.ceil((times[-1] - t0) / self.dt - 1e-9))
+        self._warn_horizon(t0 + (n_samples - 1) * self.dt, t_final)
         states = np.empty((n_out + 1, n))
         states[0] = x
         tol = 1e-9 * h
@@ -672,6 +680,28 @@ class NMPC:
         result = self._result(times, states, u_out, meta)
         result.meta["wall_s"] = _time.perf_counter() - start
         return result
+
+    def _warn_horizon(self, t_last: float, t_final: float) -> None:
+        """Warn (:class:`~flatctl.errors.HorizonWarning`) when a horizon reaches past the last knot.
+
+        ``t_last`` is the last sample time (s); its horizon ends at ``t_last + horizon dt``.
+        """
+        knots = getattr(self._reference, "times", None)
+        if knots is None or np.size(knots) == 0:
+            return
+        end = float(np.asarray(knots, dtype=float).reshape(-1)[-1])
+        span = self.horizon * self.dt
+        if t_last + span <= end + 1e-9 * max(1.0, abs(end)):
+            return
+        warnings.warn(
+            f"NMPC: the horizon ({self.horizon} x {self.dt:.4g} s = {span:.4g} s) runs past the "
+            f"reference's last knot at t = {end:.4g} s from t = {max(end - span, 0.0):.4g} s on "
+            f"(run to {t_final:.4g} s, last horizon ends at {t_last + span:.4g} s): the reference "
+            "holds its end value there, so the NMPC brakes ahead of the end; extend the reference "
+            f"to t >= {t_last + span:.4g} s or shorten the horizon for a fair comparison",
+            HorizonWarning,
+            stacklevel=3,
+        )
 
     def _initial_guess(self, x: np.ndarray, t: float) -> np.ndarray:
         """The model's rollout under the input closest to zero within the bounds at ``t``."""
