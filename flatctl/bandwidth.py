@@ -37,14 +37,15 @@ def reference_bandwidth(
     *,
     samples: int = 2001,
 ) -> float:
-    """``w_r = rms(r'') / rms(r')`` over ``[t0, t1]``: the reference's bandwidth (rad/s).
+    """``w_r = max(rms(r'') / rms(r'), 2 pi / (t1 - t0))``: the reference's bandwidth (rad/s).
 
     The ratio of the root-mean-square norms of the second and first time derivatives, taken by
     AD of the symbolic reference on ``samples`` evenly spaced times. It is ``w`` for a sinusoid
     ``A sin(w t + phase)`` (any amplitude and phase on each axis), independent of the units and
-    the size of the output, and of the spacing of a spline's knots. A reference that stands
-    still (``rms(r') = 0``) or whose second derivative is not finite gets
-    :data:`DEFAULT_BANDWIDTH`.
+    the size of the output, and of the spacing of a spline's knots. It is floored at the span's
+    fundamental ``2 pi / (t1 - t0)``, so that a straight run at constant speed (``r'' = 0``) or
+    a reference standing still gets a finite, positive bandwidth; one whose derivatives are not
+    finite gets :data:`DEFAULT_BANDWIDTH`.
 
     Parameters
     ----------
@@ -81,6 +82,9 @@ def reference_bandwidth(
     d1, d2 = (np.asarray(v, dtype=float) for v in f(times.reshape(1, -1)))
     rms1 = float(np.sqrt(np.mean(np.sum(d1**2, axis=0))))
     rms2 = float(np.sqrt(np.mean(np.sum(d2**2, axis=0))))
-    if not (np.isfinite(rms1) and np.isfinite(rms2)) or rms1 <= 1e-12 or rms2 <= 0:
+    floor = 2.0 * np.pi / (t1 - t0)
+    if not (np.isfinite(rms1) and np.isfinite(rms2)):
         return DEFAULT_BANDWIDTH
-    return rms2 / rms1
+    if rms1 <= 1e-12:
+        return floor
+    return max(rms2 / rms1, floor)

@@ -430,7 +430,8 @@ class CBFQP:
             ["u_nom", "g", "a", "lba", "uba", "lbx", "ubx"],
         )
         spec = {"h": self._H.sparsity(), "a": ca.Sparsity.dense(n_rows, n_w)}
-        self._solver = ca.conic("cbf_qp", self.qp_solver, spec, _qp_options(self.qp_solver))
+        with _quiet_c_stdout():
+            self._solver = ca.conic("cbf_qp", self.qp_solver, spec, _qp_options(self.qp_solver))
         y = self.system.flat_output(x)
         out = [ca.SX(c(y, t)) for c in self.output_constraints]
         all_in = [ca.SX(c(u, t, x if c.uses_state else None)) for c in self.input_constraints]
