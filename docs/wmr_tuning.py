@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 
 import flatctl as fc
-from flatctl.batch import perturbed_starts
-from flatctl.scenario import parse_scenario
+from flatctl.engine.batch import perturbed_starts
+from flatctl.scenario.builder import parse_scenario
 
 C_SCALES = (0.9, 1.0, 1.1)
 POLE_SCALES = (0.93, 1.0, 1.07)

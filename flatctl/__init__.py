@@ -6,10 +6,13 @@ input layer that keeps the applied input strictly inside time-varying actuator l
 are ODEs built symbolically with CasADi; no solver runs at deployment.
 """
 
-from .barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
-from .cascade import Cascade, CascadeBuilder
+import sys
+
+from . import _moved
 from .constraint import Constraint
-from .cost import Cost, Tracking
+from .engine.cascade import Cascade, CascadeBuilder
+from .engine.result import Result
+from .engine.simulate import simulate
 from .errors import (
     AlgebraicLoopError,
     ConfigurationError,
@@ -26,7 +29,9 @@ from .errors import (
     UnknownPluginError,
 )
 from .layers import InputTVO, Layer, OutputTVO
-from .reference import CircleReference, ConstantReference, Reference, SplineReference
+from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
+from .model.cost import Cost, Tracking
+from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
 from .registry import (
     available_constraints,
     available_systems,
@@ -35,14 +40,14 @@ from .registry import (
     register_constraint,
     register_system,
 )
-from .result import Result
-from .scenario import Scenario, bundled_scenario, load_scenario
-from .simulate import simulate
-from .sweep import sweep
+from .scenario.builder import Scenario, bundled_scenario, load_scenario
+from .studies.sweep import sweep
 from .system import FlatSystem
 from .timevarying import TimeVarying, as_time_function
 
 __version__ = "0.1.0"
+
+_moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...) still import
 
 __all__ = [
     "AlgebraicLoopError",

@@ -87,7 +87,7 @@ class Constraint(Configurable, ABC):
         (shape ``(n_p, size)``) its parameters, numbers or expressions of ``t``. A barrier over
         many constraints of one kind then evaluates them by one mapped call instead of inlined
         copies, so the expression graph, its derivatives and the generated code stay the size of
-        one kernel (:meth:`~flatctl.barrier.LogBarrier.of_constraints`). The values must equal
+        one kernel (:meth:`~flatctl.model.barrier.LogBarrier.of_constraints`). The values must equal
         :meth:`evaluate`'s.
 
         Parameters

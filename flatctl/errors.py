@@ -70,7 +70,7 @@ class SingularityError(FlatctlError):
 
 
 class _RunError(FlatctlError):
-    """An error raised during a run; carries the partial :class:`~flatctl.result.Result`."""
+    """An error raised during a run; carries the partial :class:`~flatctl.engine.result.Result`."""
 
     def __init__(self, message: str, *, time: float | None = None, partial: Any = None) -> None:
         super().__init__(message)

@@ -10,7 +10,8 @@
 - :func:`trajectory_figure`: the path in the plane with the reference and the moving output
   constraint (the paper's Fig. 2), only for plug-ins whose flat output is a planar position.
 
-Takes :class:`~flatctl.result.Result` objects (arrays only); imported lazily by ``Result.plot``.
+Takes :class:`~flatctl.engine.result.Result` objects (arrays only); imported lazily by
+``Result.plot``.
 """
 
 from __future__ import annotations

@@ -117,7 +117,8 @@ class FlatSystem(Configurable, ABC):
         return len(self.inputs)
 
     def signal_labels(self) -> dict[str, Any]:
-        """Names and units of the flat output and the input, as a :class:`~flatctl.result.Result`
+        """Names and units of the flat output and the input, as a
+        :class:`~flatctl.engine.result.Result`
         carries them: ``output_names``, ``output_units``, ``input_names``, ``input_units`` (lists
         of str, one per entry) and ``planar_position`` (bool)."""
         return {

@@ -163,9 +163,9 @@ class DoubleIntegrator(FlatSystem):
 
         Returns
         -------
-        flatctl.draws.CampaignDraw
+        flatctl.scenario.draws.CampaignDraw
         """
-        from flatctl.draws import CampaignDraw, derivatives, draw_box, draw_reference
+        from flatctl.scenario.draws import CampaignDraw, derivatives, draw_box, draw_reference
 
         dims = int(rng.integers(1, 4))
         system = cls(dims=dims)

@@ -286,9 +286,9 @@ class PlanarQuadrotor(FlatSystem):
 
         Returns
         -------
-        flatctl.draws.CampaignDraw
+        flatctl.scenario.draws.CampaignDraw
         """
-        from flatctl.draws import CampaignDraw, draw_box, draw_reference, flat_flag
+        from flatctl.scenario.draws import CampaignDraw, draw_box, draw_reference, flat_flag
 
         mass = float(rng.uniform(0.5, 2.0))
         inertia = float(rng.uniform(0.005, 0.05))

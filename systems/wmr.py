@@ -199,9 +199,9 @@ class WheeledMobileRobot(FlatSystem):
 
         Returns
         -------
-        flatctl.draws.CampaignDraw
+        flatctl.scenario.draws.CampaignDraw
         """
-        from flatctl.draws import CampaignDraw, derivatives, draw_box, draw_reference
+        from flatctl.scenario.draws import CampaignDraw, derivatives, draw_box, draw_reference
 
         system = cls()
         start = rng.normal(size=2)

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import flatctl as fc
-import flatctl.campaign as campaign
-from flatctl.campaign import check_result, generate_scenario, run_campaign, run_one
+import flatctl.studies.campaign as campaign
 from flatctl.cli import main
 from flatctl.constraints import Box, HalfSpace
+from flatctl.studies.campaign import check_result, generate_scenario, run_campaign, run_one
 from flatctl.systems import DoubleIntegrator
 
 
@@ -301,7 +301,7 @@ def test_each_plugin_draws_its_own_part_and_binds_its_state_limits(
 ) -> None:
     """The core knows no plug-in: the systems' ``campaign_draw`` hooks give the start, reference
     and input limits; a state limit is bound to its plant's labels (no fallback index)."""
-    from flatctl.draws import CampaignDraw
+    from flatctl.scenario.draws import CampaignDraw
 
     for name in campaign.campaign_systems():
         part = fc.registry.plugin_class("flatctl.systems", name).campaign_draw(
@@ -390,7 +390,7 @@ FAILED = {"status": "error", "error": "ConstraintViolation"}
 
 def test_an_infeasible_wall_is_classified_infeasible() -> None:
     """At 2 m/s, 0.3 m from the wall, with 1 m/s^2 of braking: the stopping distance is 2 m."""
-    from flatctl.feasibility import certificate, classify, run_nmpc
+    from flatctl.studies.feasibility import certificate, classify, run_nmpc
 
     sc = _wall_scenario(speed=2.0, wall=0.3, a_max=1.0)
     proof = certificate(sc)
@@ -403,7 +403,7 @@ def test_an_infeasible_wall_is_classified_infeasible() -> None:
 
 def test_a_feasible_wall_is_classified_feasible() -> None:
     """At 0.5 m/s, 1 m from the wall, with 4 m/s^2 of braking: 3 cm suffice."""
-    from flatctl.feasibility import certificate, classify, run_nmpc
+    from flatctl.studies.feasibility import certificate, classify, run_nmpc
 
     sc = _wall_scenario(speed=0.5, wall=1.0, a_max=4.0)
     assert certificate(sc) is None

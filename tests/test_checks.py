@@ -13,10 +13,10 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.checks import ReferenceWarning
 from flatctl.constraints import Box, HalfSpace
+from flatctl.engine.checks import ReferenceWarning
 from flatctl.errors import FlatnessError, ReferenceSmoothnessError, SingularityError
-from flatctl.regularity import RegularityGuard
+from flatctl.layers.regularity import RegularityGuard
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
 
 

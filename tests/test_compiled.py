@@ -1,4 +1,4 @@
-"""The compiled closed loop (flatctl/compiled.py, flatctl/loop_functions.py).
+"""The compiled closed loop (flatctl/engine/compiled.py, flatctl/engine/loop_functions.py).
 
 It must give the same runs as CasADi's virtual machine on every bundled scenario, never reuse a
 cached library for a changed problem, fall back to the virtual machine with a specific warning
@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 import flatctl as fc
-import flatctl.barrier as barrier_module
-from flatctl.compiled import CompilerMissingWarning, find_compiler
+import flatctl.model.barrier as barrier_module
 from flatctl.constraints import Box, HalfSpace
+from flatctl.engine.compiled import CompilerMissingWarning, find_compiler
+from flatctl.engine.loop_functions import LoopFunctions
 from flatctl.errors import ConfigurationError
-from flatctl.loop_functions import LoopFunctions
-from flatctl.scenario import load_scenario
+from flatctl.scenario.builder import load_scenario
 from flatctl.systems import DoubleIntegrator
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
@@ -133,7 +133,7 @@ def test_deployment_modules_do_not_import_the_cascade() -> None:
 
 
 def test_one_integrator_options_object_checks_its_values() -> None:
-    from flatctl.integrator import IntegratorOptions
+    from flatctl.engine.integrator import IntegratorOptions
 
     opts = IntegratorOptions(1e-6, 1e-8, 500).cvodes()
     assert (opts["reltol"], opts["abstol"], opts["max_num_steps"]) == (1e-6, 1e-8, 500)

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flatctl.barrier import LogBarrier, RelaxedLogBarrier
-from flatctl.cost import Tracking
 from flatctl.errors import ConfigurationError
-from flatctl.reference import ConstantReference, SplineReference
+from flatctl.model.barrier import LogBarrier, RelaxedLogBarrier
+from flatctl.model.cost import Tracking
+from flatctl.model.reference import ConstantReference, SplineReference
 
 # --- Tracking -------------------------------------------------------------------------------
 

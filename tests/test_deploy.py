@@ -1,4 +1,4 @@
-"""The sampled-data controller (:class:`flatctl.deploy.SampledController`).
+"""The sampled-data controller (:class:`flatctl.deploy.controller.SampledController`).
 
 Fed the exact plant state at every sample, it must reproduce the simulated closed loop (its
 continuous-time input between samples is the same law integrated from the same state); it must

@@ -107,7 +107,7 @@ def test_every_public_name_and_plugin_has_an_api_page(site: Path) -> None:
 def test_the_parser_reads_every_key_it_accepts() -> None:
     """The whitelist of the parser and what it reads agree (an accepted key it never reads would
     be silently ignored); ``[nmpc]`` is handed to the NMPC, whose keywords must cover it, and
-    ``[family]`` to :mod:`flatctl.family`, whose docstring must define each of its keys."""
+    ``[family]`` to :mod:`flatctl.studies.family`, whose docstring must define each of its keys."""
     from flatctl import family
     from flatctl.baselines import NMPC
 

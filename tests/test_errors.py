@@ -21,6 +21,7 @@ import flatctl as fc
 import flatctl.errors as errors_module
 from flatctl.constraint import Constraint
 from flatctl.constraints import Ball, Box, HalfSpace, NormBound, SpeedLimit, ThrustLimit
+from flatctl.engine.simulate import Simulator
 from flatctl.errors import (
     ConfigurationError,
     FlatctlError,
@@ -33,8 +34,7 @@ from flatctl.errors import (
     SingularityError,
     UnknownPluginError,
 )
-from flatctl.scenario import parse_scenario
-from flatctl.simulate import Simulator
+from flatctl.scenario.builder import parse_scenario
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
 
 WMR_X0 = [0.0, -3.0, 1.1526, 1.0]

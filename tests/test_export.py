@@ -1,4 +1,4 @@
-"""The exported C controller (flatctl/export.py, flatctl/c/).
+"""The exported C controller (flatctl/deploy/export.py, flatctl/deploy/c/).
 
 Compiled with the system's C compiler (skipped without one) and run through ctypes, it must match
 the Python sampled-data controller fed the same measurements, start from the same initial
@@ -15,9 +15,9 @@ import pytest
 
 import flatctl as fc
 from flatctl.cli import main
-from flatctl.compiled import find_compiler
-from flatctl.export import CController, build
-from flatctl.scenario import load_scenario
+from flatctl.deploy.export import CController, build
+from flatctl.engine.compiled import find_compiler
+from flatctl.scenario.builder import load_scenario
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 OK, NONFINITE, CONSTRAINT_LOST, TIME_BACKWARDS = 0, 1, 2, 5

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.cli import main
-from flatctl.family import DrawTask, draw_data, family_tasks, run_tasks, summarize
+from flatctl.studies.family import DrawTask, draw_data, family_tasks, run_tasks, summarize
 
 KEYS = {
     "draws",

@@ -15,10 +15,10 @@ import pytest
 from hand_tunings import hand_scenario
 
 import flatctl as fc
-from flatctl.batch import check_batch
-from flatctl.bench import batch_case
+from flatctl.engine.batch import check_batch
 from flatctl.errors import ConstraintViolation
-from flatctl.scenario import parse_scenario
+from flatctl.scenario.builder import parse_scenario
+from flatctl.studies.bench import batch_case
 
 A0, A1 = 61.0 * 1.07**2, 12.0 * 1.07  # s^2 + a1 s + a0: a tuning with faster poles
 OUTPUT_LAYER = f"""[output_layer]

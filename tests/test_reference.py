@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flatctl.errors import ConfigurationError
-from flatctl.reference import ConstantReference, SplineReference
+from flatctl.model.reference import ConstantReference, SplineReference
 
 DEGREES = [3, 5, 7]
 

@@ -14,7 +14,7 @@ import pytest
 import flatctl as fc
 from flatctl import registry
 from flatctl.cli import main
-from flatctl.scenario import parse_scenario
+from flatctl.scenario.builder import parse_scenario
 
 
 class Cart(fc.FlatSystem):

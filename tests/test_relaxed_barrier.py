@@ -160,7 +160,8 @@ def test_exact_barrier_loses_feasibility_under_coarse_rk4(dt: float) -> None:
 
 @pytest.mark.parametrize("dt", [0.02, 0.05])
 def test_refined_rk4_keeps_the_exact_barrier_at_the_same_coarse_steps(dt: float) -> None:
-    # the default RK4 halves the steps that would cross (flatctl.rk4): the same run is feasible
+    # the default RK4 halves the steps that would cross (flatctl.engine.rk4): the same run is
+    # feasible
     t_final = dt * round(T_FINAL / dt)
     result = fc.simulate(paper_cascade(relaxed=False), X0, t_final, method="rk4", dt=dt)
     assert result.times[-1] == pytest.approx(t_final) and result.max_violation() < 0

@@ -16,7 +16,7 @@ from hypothesis.extra import numpy as hnp
 
 import flatctl as fc
 from flatctl.constraints import Box, HalfSpace
-from flatctl.result import _ARRAYS
+from flatctl.engine.result import _ARRAYS
 from flatctl.systems import DoubleIntegrator, WheeledMobileRobot
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)

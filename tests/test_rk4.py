@@ -1,4 +1,5 @@
-"""RK4 that halves a step rather than cross a strict guard (:mod:`flatctl.rk4`): the same numbers
+"""RK4 that halves a step rather than cross a strict guard (:mod:`flatctl.engine.rk4`): the same
+numbers
 as plain fixed steps wherever no step would cross, strict feasibility kept at steps where plain
 RK4 crosses, a blow-up still reported, and the option validated."""
 

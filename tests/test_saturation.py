@@ -23,7 +23,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.campaign import check_result, generate_scenario
 from flatctl.constraints import Box
 from flatctl.errors import (
     ConfigurationError,
@@ -33,7 +32,8 @@ from flatctl.errors import (
 )
 from flatctl.layers import BuildContext, Layer
 from flatctl.plotting import inputs_figure
-from flatctl.scenario import parse_scenario
+from flatctl.scenario.builder import parse_scenario
+from flatctl.studies.campaign import check_result, generate_scenario
 from flatctl.systems import DoubleIntegrator
 
 
@@ -62,7 +62,7 @@ def max_rate(result: fc.Result) -> np.ndarray:
     return np.max(np.abs(np.diff(result.u, axis=0)) / np.diff(result.times)[:, None], axis=0)
 
 
-pytestmark = pytest.mark.filterwarnings("ignore::flatctl.checks.ReferenceWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::flatctl.engine.checks.ReferenceWarning")
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ import pytest
 from hand_tunings import hand_scenario
 
 import flatctl as fc
-from flatctl.bench import constraints_scenario, horizon_scenario
-from flatctl.scenario import build_scenario
+from flatctl.scenario.builder import build_scenario
+from flatctl.studies.bench import constraints_scenario, horizon_scenario
 
 
 def _plain(value: Any) -> Any:

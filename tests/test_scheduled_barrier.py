@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 import flatctl as fc
 from flatctl.constraints import Box, HalfSpace
 from flatctl.errors import ConfigurationError, ScenarioError
-from flatctl.scenario import parse_scenario
+from flatctl.scenario.builder import parse_scenario
 from flatctl.systems import DoubleIntegrator
 
 SCENARIO = hand_scenario("double_integrator").read_text()  # c0 = 2.0, rate = 0.5, poles

@@ -18,10 +18,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.campaign import campaign_task, campaign_tasks, run_campaign
 from flatctl.cli import main
 from flatctl.errors import ConfigurationError
-from flatctl.sweep import RecordFile, iter_records, sweep
+from flatctl.studies.campaign import campaign_task, campaign_tasks, run_campaign
+from flatctl.studies.sweep import RecordFile, iter_records, sweep
 
 
 @pytest.fixture(scope="module")

@@ -21,8 +21,8 @@ import flatctl as fc
 from flatctl.cli import main
 from flatctl.errors import ConfigurationError
 from flatctl.layers.hurwitz import hurwitz_coefficients
-from flatctl.scenario import build_scenario
-from flatctl.tune import (
+from flatctl.scenario.builder import build_scenario
+from flatctl.studies.tune import (
     FAIL_RATIO,
     FEASIBLE_FAILURE_PENALTY,
     Scales,

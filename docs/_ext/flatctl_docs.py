@@ -4,7 +4,8 @@
   and of every registered plug-in (grouped for reading; a name no group claims still appears,
   under "Other").
 - ``.. flatctl-scenario-reference::``: every section and key the scenario parser accepts
-  (``flatctl.scenario``), with the type and default the parser applies (recorded while it parses),
+  (``flatctl.scenario.builder``), with the type and default the parser applies (recorded while it
+  parses),
   and the parameters of every registered system and constraint plug-in (from their signatures
   and numpydoc docstrings). A key without a description, or a description of a key the parser
   does not accept, stops the build.
@@ -91,9 +92,9 @@ API_EXTRAS: list[tuple[str, str, list[str]]] = [
         "Checks and guards",
         "What is checked before and along a run besides the constraints themselves.",
         [
-            "flatctl.checks.ReferenceWarning",
-            "flatctl.checks.Finding",
-            "flatctl.regularity.RegularityGuard",
+            "flatctl.engine.checks.ReferenceWarning",
+            "flatctl.engine.checks.Finding",
+            "flatctl.layers.regularity.RegularityGuard",
         ],
     ),
     (
@@ -103,13 +104,13 @@ API_EXTRAS: list[tuple[str, str, list[str]]] = [
         [
             "flatctl.layers.BuildContext",
             "flatctl.layers.Guard",
-            "flatctl.deploy.SampledController",
-            "flatctl.deploy.generate_c",
-            "flatctl.export.export_c",
-            "flatctl.export.ExportedController",
+            "flatctl.deploy.controller.SampledController",
+            "flatctl.deploy.controller.generate_c",
+            "flatctl.deploy.export.export_c",
+            "flatctl.deploy.export.ExportedController",
             "flatctl.baselines.NMPC",
-            "flatctl.campaign.run_campaign",
-            "flatctl.campaign.format_report",
+            "flatctl.studies.campaign.run_campaign",
+            "flatctl.studies.campaign.format_report",
         ],
     ),
 ]
@@ -248,11 +249,11 @@ class ScenarioReference(_RstDirective):
         from scenario_keys import documented_reference
 
         import flatctl.baselines.nmpc
-        import flatctl.family
-        import flatctl.scenario
+        import flatctl.scenario.builder
+        import flatctl.studies.family
 
         # rebuilt when the parser, the family reader, the NMPC or a plug-in changes
-        sources = [flatctl.scenario, flatctl.family, flatctl.baselines.nmpc]
+        sources = [flatctl.scenario.builder, flatctl.studies.family, flatctl.baselines.nmpc]
         sources += [ep.load() for g in ("flatctl.systems", "flatctl.constraints")
                     for ep in entry_points(group=g)]  # fmt: skip
         for source in sources:
@@ -462,10 +463,10 @@ class ErrorTaxonomy(_RstDirective):
     """The subclasses of FlatctlError (and FlatctlWarning) as a nested list."""
 
     def rst(self) -> list[str]:
-        import flatctl.checks
+        import flatctl.engine.checks
         import flatctl.errors
 
-        for module in (flatctl.errors, flatctl.checks):
+        for module in (flatctl.errors, flatctl.engine.checks):
             self.env.note_dependency(inspect.getsourcefile(module))
         out: list[str] = []
 

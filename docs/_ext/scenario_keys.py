@@ -1,4 +1,4 @@
-"""The scenario file reference, checked against the parser (``flatctl.scenario``).
+"""The scenario file reference, checked against the parser (``flatctl.scenario.builder``).
 
 Three sources, merged by :func:`documented_reference`:
 
@@ -26,7 +26,7 @@ from typing import Any
 from unittest import mock
 
 from flatctl import scenario as scenario_module
-from flatctl.scenario import bundled_scenario, bundled_scenarios
+from flatctl.scenario.builder import bundled_scenario, bundled_scenarios
 
 
 class ReferenceDrift(RuntimeError):
@@ -70,7 +70,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     ),
     "family": (
         "How the draws of a scenario family differ from the scenario "
-        "(``flatctl compare --family N``; :mod:`flatctl.family`). Every key is optional.",
+        "(``flatctl compare --family N``; :mod:`flatctl.studies.family`). Every key is optional.",
         "A draw is a function of the scenario, the seed and its index only "
         "(``numpy.random.default_rng([seed, index])``); a draw whose start is not strictly inside "
         "its output constraints is drawn again (at most 100 times).",
@@ -106,7 +106,7 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "",
         "",
         '``"cvodes"`` (adaptive, the default) or ``"rk4"`` (fixed step ``dt``, halved where a step '
-        "would cross a strict guard: :func:`flatctl.rk4.rk4_step`).",
+        "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`).",
     ),
     ("simulation", "dt"): (
         "",
@@ -419,7 +419,7 @@ def accepted_keys() -> set[tuple[str, str]]:
 
 
 def _family_rows() -> dict[str, tuple[str, str, str]]:
-    """``key -> (type, default, meaning)`` from :mod:`flatctl.family`'s docstring, whose
+    """``key -> (type, default, meaning)`` from :mod:`flatctl.studies.family`'s docstring, whose
     definition list documents every key of ``FAMILY_KEYS`` (a key missing there is drift)."""
     from flatctl import family
 

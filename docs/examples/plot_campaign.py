@@ -11,7 +11,7 @@ against the constraint objects). This is a small campaign (12 runs); see :doc:`/
 
 import matplotlib.pyplot as plt
 
-from flatctl.campaign import format_report, run_campaign
+from flatctl.studies.campaign import format_report, run_campaign
 
 report = run_campaign(12, seed=0)
 print(format_report(report))

@@ -4,7 +4,7 @@ Deployment: a sampled-data controller and C code
 
 On a robot the controller does not integrate the plant: it receives a measured state at sample
 times and commands an input in between. ``cascade.controller(x0)`` returns a
-:class:`flatctl.deploy.SampledController`: ``update(x_measured, t)`` takes a measurement,
+:class:`flatctl.deploy.controller.SampledController`: ``update(x_measured, t)`` takes a measurement,
 ``input(t)`` gives the applied input at any later time (the layers' states predicted by CVODES
 from the last measurement). Here the measurements arrive at 50 Hz, the input is refreshed at
 1 kHz and held between refreshes, and the "real" plant is integrated separately, with its

@@ -3,7 +3,7 @@
 :class:`NMPC` is the comparison the paper makes (section V): nonlinear model predictive control by
 multiple shooting, solved once per sample by a CasADi NLP solver, with the same system, cost and
 constraints. It runs through :func:`flatctl.simulate` exactly like a cascade and returns the same
-:class:`~flatctl.result.Result`.
+:class:`~flatctl.engine.result.Result`.
 """
 
 from .nmpc import NMPC

@@ -27,12 +27,12 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
-from ..cost import Cost
+from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, IntegrationError
-from ..fields import ConstraintField
-from ..jit import JIT_OPTIONS as _JIT_OPTIONS
-from ..jit import compiling
-from ..result import Result, grid_steps
+from ..model.cost import Cost
+from ..model.fields import ConstraintField
+from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
+from ..model.jit import compiling
 from ..system import FlatSystem
 from ..timevarying import TimeVarying
 
@@ -110,7 +110,8 @@ class NMPC:
     system : FlatSystem
         The plant; its :meth:`~flatctl.system.FlatSystem.dynamics` is the prediction model.
     cost : Cost
-        The tracking cost; with a reference (:class:`~flatctl.cost.Tracking`) the stage cost is
+        The tracking cost; with a reference (:class:`~flatctl.model.cost.Tracking`) the stage cost
+        is
         ``||y - r(t)||^2_W``, otherwise ``cost.f0(y, t)`` scaled by ``weight``.
     output_constraints : sequence of Constraint
         Constraints ``f(y, t) <= 0`` on the flat output, imposed at nodes ``k = 1..N``.
@@ -267,7 +268,8 @@ class NMPC:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_scenario(cls, scenario: Any, **overrides: Any) -> NMPC:
-        """An NMPC on a :class:`~flatctl.scenario.Scenario`'s problem, with its ``[nmpc]`` settings.
+        """An NMPC on a :class:`~flatctl.scenario.builder.Scenario`'s problem, with its ``[nmpc]``
+        settings.
 
         Parameters
         ----------

@@ -8,13 +8,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
-from ..jit import NumericFunction
-from ..regularity import RegularityGuard
+from ..model.barrier import LogBarrier
+from ..model.jit import NumericFunction
 from ..timevarying import TimeVarying, as_time_function
 from .base import BuildContext, Layer, resolve_scale
+from .regularity import RegularityGuard
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
 
@@ -57,12 +57,13 @@ class InputTVO(Layer):
         the plain one; near one, an input limit that binds is made up where it keeps the plant off
         that constraint (a saturated turn rate heading into a wall: less acceleration into it).
         ``"auto"`` (default): ``beta =`` :data:`AUTO_OUTPUT_WEIGHT` where the port
-        ``barrier_curvature`` is wired (a chain :class:`~flatctl.cascade.Cascade` wires it from
+        ``barrier_curvature`` is wired (a chain :class:`~flatctl.engine.cascade.Cascade` wires it
+        from
         an :class:`OutputTVO` upstream), the plain layer (``beta = 0``) where nothing provides
         it (in a nested cascade, only its own layers count). A number > 0 requires the port.
         What it guarantees and what it does not: docs/saturation.md.
     regular_margin : "auto", None or array_like, shape (r,)
-        The regularity guard (:class:`~flatctl.regularity.RegularityGuard`): keep each of the
+        The regularity guard (:class:`~flatctl.layers.regularity.RegularityGuard`): keep each of the
         plant's ``regular(x)`` quantities at least this far from the singular value 0 (their
         units: m/s for the WMR's speed, N for the quadrotor's thrust) by an exponential CBF on
         the input, so that a robot pressed against a constraint slows to a crawl and turns
@@ -249,7 +250,7 @@ class InputTVO(Layer):
         Returns
         -------
         tuple of Constraint
-            Empty, or one :class:`~flatctl.regularity.RegularityGuard`.
+            Empty, or one :class:`~flatctl.layers.regularity.RegularityGuard`.
         """
         margin = self.regular_margin
         if isinstance(margin, str):  # "auto": the plug-in's own margin, if it declares one

@@ -8,10 +8,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..barrier import LogBarrier
 from ..constraint import Constraint
-from ..cost import Cost
 from ..errors import ConfigurationError, ReferenceSmoothnessError
+from ..model.barrier import LogBarrier
+from ..model.cost import Cost
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 

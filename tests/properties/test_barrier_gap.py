@@ -15,10 +15,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flatctl.barrier import LogBarrier, ScheduledLogBarrier
 from flatctl.constraint import Constraint
 from flatctl.constraints import Ball, HalfSpace
-from flatctl.cost import Tracking
+from flatctl.model.barrier import LogBarrier, ScheduledLogBarrier
+from flatctl.model.cost import Tracking
 
 # bound_relax_factor 0: ipopt otherwise relaxes `g <= 0` to `g <= 1e-8`, which on a small ball
 # lowers f0(y*) by more than the bound's slack

@@ -1,0 +1,301 @@
+"""Deployment: a sampled-data controller with a continuous-time input, and C code generation.
+
+Between samples the controller predicts the plant with its model: at each measurement the plant
+part of the closed-loop state is reset to the measured state and the layer states (the input
+layer's ``ub``, ...) are carried over, so the applied input is a continuous-time signal.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..engine.compiled import use_compiled
+from ..engine.integrator import IntegratorOptions
+from ..engine.loop_functions import dae_function, loop_functions
+from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
+from ..model.jit import Buffered
+
+__all__ = ["SampledController", "generate_c"]
+
+
+class SampledController:
+    """A cascade run as a sampled-data controller.
+
+    Parameters
+    ----------
+    cascade : Cascade
+    x0 : array_like, shape (n,)
+        First measured plant state.
+    t0 : float
+        Its time (s).
+    rtol, atol : float
+        CVODES tolerances of the prediction between samples.
+    window : float
+        Time-varying constraint parameters and barrier schedules are checked ahead over windows
+        of this length (s, default 1): on creation over ``[t0, t0 + window]``, then whenever a
+        prediction or update reaches past the checked horizon, over the next window. A failure
+        raises :class:`~flatctl.errors.ConfigurationError` naming the time and value, up to one
+        window before the controller would reach that time (each check costs a few ms, so it is
+        not repeated at every sample).
+    jit : bool, optional
+        The prediction's vector field, Jacobian and outputs from the compiled library of the
+        closed loop (:mod:`flatctl.engine.compiled`); default where a C compiler exists. Either way
+        one
+        integrator call per prediction, no Python per integration step.
+    method : {"cvodes", "rk4"}
+        The prediction: CVODES (adaptive, guarded; default) or fixed-step RK4 with steps of at
+        most ``max_step``, the algorithm of the exported C controller
+        (:mod:`flatctl.deploy.export`),
+        with which it agrees to rounding. A fixed step must be short enough for the barrier
+        laws (see the exported header).
+    max_step : float
+        Largest RK4 step (s), with ``method="rk4"``.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> sc = fc.load_scenario(fc.bundled_scenario("double_integrator"))
+    >>> ctrl = sc.cascade.controller(sc.x0, t0=0.0)
+    >>> u = ctrl.input(0.01)  # the applied input at any time after the last update
+    >>> ctrl.update(sc.x0 + 1e-3, 0.01)  # a new measurement at the sample time
+    >>> u.shape
+    (2,)
+    """
+
+    def __init__(
+        self,
+        cascade: Any,
+        x0: Any,
+        t0: float = 0.0,
+        rtol: float = 1e-8,
+        atol: float = 1e-10,
+        window: float = 1.0,
+        jit: bool | None = None,
+        method: str = "cvodes",
+        max_step: float = 5e-4,
+    ) -> None:
+        if method not in ("cvodes", "rk4"):
+            raise ConfigurationError(
+                f"controller: method must be 'cvodes' or 'rk4', got {method!r}"
+            )
+        if not (max_step > 0 and np.isfinite(max_step)):
+            raise ConfigurationError(f"controller: max_step must be positive, got {max_step!r}")
+        self.method, self.max_step = method, float(max_step)
+        if not (window > 0 and np.isfinite(window)):
+            raise ConfigurationError(f"controller: window must be positive, got {window!r}")
+        t0 = float(t0)
+        if not np.isfinite(t0):
+            raise ConfigurationError(f"controller: t0 must be finite, got {t0!r}")
+        self.cascade = cascade
+        loop = cascade.closed_loop
+        self._loop = loop
+        self._strict = np.asarray(loop.strict_indices(), dtype=int)  # must stay < 0
+        self._window = float(window)
+        self._checked_until = t0
+        self._check_ahead(t0 + self._window)
+        x0 = cascade.system.check_state(x0, t0, "measured state")
+        self._X = cascade.initial_state(x0, t0)
+        self._t = t0
+        self.compiled = use_compiled(jit, "the controller's prediction")
+        functions = loop_functions(loop, self.compiled)
+        options = IntegratorOptions(rtol, atol).cvodes()
+        # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
+        # start and length are parameters (loop_functions.dae_function). It integrates the
+        # guarded vector field, so no accepted step crosses a strict constraint; the plain one
+        # only names the crossing after a failure.
+        flow = ca.integrator("controller_prediction", "cvodes", functions.ode, 0.0, 1.0, options)
+        plain = ca.integrator(
+            "controller_prediction_plain", "cvodes", dae_function(loop, False), 0.0, 1.0, options
+        )
+        self._flow, self._plain_flow = (
+            Buffered(f, (f.index_in("x0"), f.index_in("p")), (f.index_out("xf"),))
+            for f in (flow, plain)
+        )
+        self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        self._rhs = functions.rhs
+        self._rolls: dict[int, Buffered] = {}
+        self._n = loop.n_plant
+        self._system = cascade.system
+
+    @property
+    def time(self) -> float:
+        """Time of the last update (s)."""
+        return self._t
+
+    @property
+    def state(self) -> np.ndarray:
+        """Controller (layer) states at the last update, shape (q,)."""
+        return self._X[self._loop.n_plant :].copy()
+
+    def _check_ahead(self, t: float) -> None:
+        """Validate the time-varying parameters from the checked horizon to past ``t``."""
+        if t <= self._checked_until:
+            return
+        end = max(t, self._checked_until + self._window)
+        self._loop.validate_time_varying(self._checked_until, end)
+        self._checked_until = end
+
+    def _predict(self, t: float) -> np.ndarray:
+        if not np.isfinite(t):
+            raise ConfigurationError(f"controller: time must be finite, got {t!r}")
+        if t < self._t - 1e-12:
+            raise ConfigurationError(
+                f"controller: time {t:g} s is before the last update at {self._t:g} s"
+            )
+        if t > self._checked_until:
+            self._check_ahead(t)
+        if t - self._t <= 0:
+            return self._X.copy()
+        if self.method == "rk4":
+            return self._rk4(t)
+        try:
+            (out,) = self._flow(self._X, np.array([self._t, t - self._t]))
+        except RuntimeError as exc:
+            # No step could stay inside: if the plain vector field crosses a strict constraint
+            # over the same interval, that is the failure to report, at t.
+            self._check_crossing(t)
+            raise IntegrationError(
+                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
+                time=self._t,
+                state=self._X,
+            ) from exc
+        return out.reshape(-1)
+
+    def _rk4(self, t: float) -> np.ndarray:
+        """RK4 from the last update to ``t``: ``n = ceil(span / max_step)`` equal steps, as the
+        exported C controller takes them (one buffered call, no Python per step)."""
+        span = t - self._t
+        n = max(1, int(np.ceil(span / self.max_step - 1e-9)))
+        if n not in self._rolls:
+            nX = self._loop.n_states
+            Xt, h = ca.MX.sym("Xt", nX + 1), ca.MX.sym("h")
+            X, tk, rhs = Xt[:nX], Xt[nX], self._rhs
+            k1 = rhs(X, tk)
+            k2 = rhs(X + h / 2 * k1, tk + h / 2)
+            k3 = rhs(X + h / 2 * k2, tk + h / 2)
+            k4 = rhs(X + h * k3, tk + h)
+            step = ca.Function(
+                "rk4_step", [Xt, h], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tk + h)]
+            )
+            x0, p = ca.MX.sym("x0", nX), ca.MX.sym("p", 2)
+            roll = step.mapaccum("rk4_prediction", n, [0], [0])
+            f = ca.Function("controller_rk4", [x0, p], [roll(ca.vertcat(x0, p[0]), p[1])[:nX, -1]])
+            self._rolls[n] = Buffered(f, (0, 1), (0,))
+        (out,) = self._rolls[n](self._X, np.array([self._t, span / n]))
+        X = out.reshape(-1)
+        if not np.all(np.isfinite(X)):
+            raise IntegrationError(
+                f"controller RK4 prediction from t = {self._t:g} s to {t:g} s is not finite",
+                time=self._t,
+                state=self._X,
+            )
+        return X
+
+    def _check_crossing(self, t: float) -> None:
+        """Raise :class:`ConstraintViolation` if the unguarded prediction to ``t`` succeeds and
+        leaves a strict constraint there."""
+        try:
+            (out,) = self._plain_flow(self._X, np.array([self._t, t - self._t]))
+        except RuntimeError:
+            return
+        _, guards, _ = self._outputs(out.reshape(-1), np.array([t]))
+        self._check(guards.reshape(-1), t)
+
+    def input(self, t: float) -> np.ndarray:
+        """Applied input at time ``t >= time`` (continuous in ``t``), shape (m,).
+
+        Raises
+        ------
+        ConfigurationError
+            ``t`` before the last update or not finite.
+        ConstraintViolation
+            A strict constraint is not strictly negative at ``t``.
+        """
+        t = float(t)
+        X = self._predict(t)
+        u, guards, _ = self._outputs(X, np.array([t]))
+        self._check(guards.reshape(-1), t)
+        return u.reshape(-1)
+
+    def update(self, x_measured: Any, t: float) -> None:
+        """Integrate the controller state to ``t`` and take the new measurement.
+
+        Raises
+        ------
+        ConfigurationError
+            ``t`` before the last update or not finite; a measurement of the wrong size or with
+            a non-finite entry (the controller state is left as it was).
+        ConstraintViolation
+            The measured state violates a strict constraint.
+        """
+        t = float(t)
+        x = np.asarray(x_measured, dtype=float).reshape(-1)
+        if x.size != self._n or not np.all(np.isfinite(x)):
+            # The full check names the wrong size or the non-finite entries.
+            self._system.check_state(x, t, "measured state")
+        X = self._predict(t)
+        X[: self._n] = x
+        _, guards, regular = self._outputs(X, np.array([t]))
+        if regular.size and not np.all(regular > 0):
+            self._system.check_state(x, t, "measured state")  # raises SingularityError
+        self._check(guards.reshape(-1), t)
+        self._X, self._t = X, t
+
+    def _check(self, guards: np.ndarray, t: float) -> None:
+        if not self._strict.size:
+            return
+        values = guards[self._strict]
+        if np.all(values < 0):
+            return
+        j = int(self._strict[int(np.argmax(~(values < 0)))])
+        value = guards[j]
+        kind, layer, label = self._loop.guard_labels()[j]
+        raise ConstraintViolation(
+            f"controller at t = {t:.4f} s: {kind} constraint {label} of {layer} = "
+            f"{value:.4g} (must stay < 0)",
+            time=t,
+            constraint=label,
+            value=float(value),
+        )
+
+
+def generate_c(cascade: Any, path: str | Path) -> Path:
+    """Write C source of the closed-loop right-hand side and of the controller (no solver inside).
+
+    The file defines ``closed_loop(X, t) -> Xdot`` (plant and layer states),
+    ``controller_rate(X, t)`` (the layer states' rates only), ``controller_input(X, t) -> u``
+    and ``constraint_values(X, t)`` (values that must stay strictly negative), in CasADi's
+    self-contained C with a header.
+
+    Returns
+    -------
+    Path
+        The ``.c`` file written (a ``.h`` beside it).
+    """
+    path = Path(path)
+    if path.suffix != ".c":
+        path = path.with_suffix(".c")
+    loop = cascade.closed_loop
+    nX, n = loop.n_states, loop.n_plant
+    X, t = ca.SX.sym("X", nX), ca.SX.sym("t")
+    sig = loop.signals(X, t)
+    names = loop.signals.name_out()
+    rhs = loop.rhs(X, t)
+    functions = [
+        ca.Function("closed_loop", [X, t], [rhs], ["X", "t"], ["Xdot"]),
+        ca.Function("controller_rate", [X, t], [rhs[n:]], ["X", "t"], ["rate"]),
+        ca.Function("controller_input", [X, t], [sig[names.index("u")]], ["X", "t"], ["u"]),
+        ca.Function(
+            "constraint_values", [X, t], [sig[names.index("guards")]], ["X", "t"], ["values"]
+        ),
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    gen = ca.CodeGenerator(path.name, {"with_header": True})
+    for f in functions:
+        gen.add(f)
+    gen.generate(str(path.parent) + "/")
+    return path

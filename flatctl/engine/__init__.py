@@ -1,0 +1,2 @@
+"""Wire, build once, integrate, guard, return arrays: cascade, checks, simulate, integrators,
+result."""

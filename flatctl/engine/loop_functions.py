@@ -1,0 +1,162 @@
+"""The numeric functions of a closed loop that runs call: on CasADi's virtual machine or compiled.
+
+One :class:`LoopFunctions` per closed loop and path holds the vector field in the integrator's
+form with its Jacobian, the stacked signal groups a :class:`~flatctl.engine.result.Result` is
+assembled
+from and the controller's outputs. The compiled path generates all of them into one C library
+(:mod:`flatctl.engine.compiled`: ``-O3``, cached on disk under a hash of the source); the
+virtual-machine
+path uses the same CasADi Functions as they are, so the two paths evaluate the same operations.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .compiled import Library, compile_functions
+
+__all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
+
+GROUPS = ("checks", "diagnostics")
+
+
+def is_diagnostic(name: str) -> bool:
+    """Signals a Result evaluates only when read: the nominal input, the gradient stacks and
+    the requested input of an input layer (the upstream signal, not needed by any check)."""
+    return name == "u_nominal" or name.endswith((".eta", ".sigma", ".requested"))
+
+
+def dae_function(loop: Any, guarded: bool = True) -> ca.Function:
+    """The closed loop in CasADi's integrator form, ``(t, x, z, p, u) -> (ode, alg, quad, zero)``.
+
+    ``x`` is the closed-loop state, ``t`` the integrator's time ``tau`` and ``p = (start, h)``:
+    ``ode = h f(x, start + h tau)``. A run over an output grid uses ``h = 1`` (tau is the time
+    since ``start``); the sampled-data controller maps ``[t_last, t]`` onto ``tau`` in [0, 1].
+    Time enters as the integrator's own time, not as a state with ``tdot = 1``: with time as a
+    state, the BDF corrector on this stiff, explicitly time-varying barrier law accepted steps
+    that crossed a barrier (measured: an input constraint at +1.4 where the same tolerances keep
+    -2.8e-3). ``guarded``: the field is NaN outside the strict sets
+    (:meth:`~flatctl.engine.cascade.ClosedLoop.guarded_rhs`).
+    """
+    nX = loop.n_states
+    X, tau, p = ca.SX.sym("x", nX), ca.SX.sym("t"), ca.SX.sym("p", 2)
+    start, h = p[0], p[1]
+    field = loop.guarded_rhs if guarded else loop.rhs
+    ode = h * field(X, start + h * tau)
+    empty = ca.SX(0, 1)
+    name = "cl_ode" if guarded else "cl_ode_plain"
+    return ca.Function(
+        name, [tau, X, empty, p, empty], [ode, empty, empty, empty], ca.dyn_in(), ca.dyn_out()
+    )
+
+
+def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
+    """One ``group`` of signals stacked in one output, ``(X, t) -> stack``, with each signal's
+    (offset, size) in the stack.
+
+    ``"checks"``: what the feasibility checks and the tracking metrics need, evaluated for every
+    run. ``"diagnostics"``: the nominal input and the layers' gradient stacks, evaluated when a
+    Result first reads them (they cost as much again).
+    """
+    f = loop.signals
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    outs = dict(zip(f.name_out(), f(X, t), strict=True))
+    names = [name for name in outs if (group == "diagnostics") == is_diagnostic(name)]
+    stacked = ca.Function(
+        f"cl_signals_{group}",
+        [X, t],
+        [ca.cse(ca.vertcat(*[ca.vec(outs[name]) for name in names]))],
+        ["X", "t"],
+        ["stack"],
+    )
+    sizes = [outs[name].numel() for name in names]
+    offsets = dict(zip(names, zip(np.cumsum([0, *sizes[:-1]]), sizes, strict=True), strict=True))
+    return stacked, {k: (int(a), int(b)) for k, (a, b) in offsets.items()}
+
+
+def outputs_function(loop: Any) -> ca.Function:
+    """``(X, t) -> (u, guards, regular)``: the applied input, the stacked guards and the
+    regularity values of the flatness maps (must stay > 0)."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    sig = loop.signals(X, t)
+    names = loop.signals.name_out()
+    outs = [ca.densify(sig[names.index(k)]) for k in ("u", "guards", "regular")]
+    return ca.Function("cl_outputs", [X, t], ca.cse(outs), ["X", "t"], ["u", "guards", "regular"])
+
+
+def rhs_function(loop: Any) -> ca.Function:
+    """``(X, t) -> Xdot``: the plain closed-loop vector field."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    return ca.Function("cl_rhs", [X, t], [loop.rhs(X, t)], ["X", "t"], ["Xdot"])
+
+
+def rhs_margin_function(loop: Any) -> ca.Function:
+    """``(X, t) -> (Xdot, margin)``: the plain field and the largest strict guard (must stay
+    < 0; ``-inf`` for a loop without strict guards), with their common subexpressions shared."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    strict = loop.strict_indices()
+    if strict:
+        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
+        margin = ca.mmax(guards[strict])
+    else:
+        margin = ca.SX(-ca.inf)
+    outs = ca.cse([loop.rhs(X, t), margin])
+    return ca.Function("cl_rhs_margin", [X, t], outs, ["X", "t"], ["Xdot", "margin"])
+
+
+class LoopFunctions:
+    """The functions a run of one closed loop calls, on one path.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    compiled : bool
+        Generate C, compile at ``-O3`` (cached) and load; else CasADi's virtual machine.
+
+    Attributes
+    ----------
+    ode : casadi.Function
+        :func:`dae_function` (guarded); compiled together with its Jacobian ``jac_cl_ode``.
+    rhs : casadi.Function
+        ``(X, t) -> Xdot``, the plain field.
+    rhs_margin : casadi.Function
+        :func:`rhs_margin_function` (RK4's stages, :func:`flatctl.engine.rk4.rk4_step`).
+    outputs : casadi.Function
+        :func:`outputs_function`.
+    signals : dict
+        ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
+    library : Library or None
+        The compiled library (None on the virtual machine).
+    """
+
+    def __init__(self, loop: Any, compiled: bool) -> None:
+        self.compiled = compiled
+        ode = dae_function(loop)
+        stacks = {group: signal_stack(loop, group) for group in GROUPS}
+        functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
+        functions += [f for f, _ in stacks.values()]
+        self.library: Library | None = None
+        if compiled:
+            self.library = compile_functions([*functions, ode.jacobian()], "flatctl_loop")
+            loaded = {f.name(): self.library[f.name()] for f in functions}
+        else:
+            loaded = {f.name(): f for f in functions}
+        self.ode = loaded["cl_ode"]
+        self.rhs = loaded["cl_rhs"]
+        self.rhs_margin = loaded["cl_rhs_margin"]
+        self.outputs = loaded["cl_outputs"]
+        self.signals = {
+            group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
+        }
+
+
+def loop_functions(loop: Any, compiled: bool) -> LoopFunctions:
+    """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop (kept in its
+    ``cache``, so a rebuilt loop gets new ones)."""
+    key = ("loop_functions", bool(compiled))
+    if key not in loop.cache:
+        loop.cache[key] = LoopFunctions(loop, bool(compiled))
+    return loop.cache[key]

@@ -1,0 +1,356 @@
+"""Barrier functions and their penalty schedules (theory M1–M3, §4)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..configurable import Configurable
+from ..errors import ConfigurationError
+from ..timevarying import TimeLike, TimeVarying, as_time_function
+
+__all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
+
+# Constraints of one kind are stacked into one mapped call from this many inequalities on.
+# Inlined, every inequality adds ~190 operations to the vector field and ~1 100 to its Jacobian,
+# and the C compiler's time grows with them (10 half-spaces: 5 s at -O3; 100: over a minute).
+# Stacked, the generated code stays the size of one kernel's derivatives (~4 s to compile for any
+# number), but each evaluation re-runs the nested derivative kernels per call site: about
+# 2 us per inequality and evaluation compiled against ~0.1 us inlined, and far slower on the
+# virtual machine. So few constraints are inlined and many stacked (python -m
+# flatctl.studies.speed).
+STACK_MIN = 16
+
+
+class LogBarrier(Configurable):
+    """Log barrier ``-(1/c(t)) sum_i log(-f_i)`` with ``c(t) = c0 exp(rate t)`` (M1–M3).
+
+    Parameters
+    ----------
+    c0 : float
+        Initial penalty ``c(0) > 0`` (dimensionless; the barrier scales as ``1/c``).
+    rate : float
+        Growth rate ``alpha >= 0`` (1/s) of the schedule.
+    c_max : float, optional
+        Cap on the penalty. The cap is smooth, ``c = (1/(c0 e^{alpha t}) + 1/c_max)^-1``, so every
+        time derivative the layers take of ``c`` stays continuous; it bounds the stiffness.
+    reach : float, optional
+        Range ``l > 0`` of the barrier (units of the constraint values). With it the barrier is
+        ``B(s) = -log(l (1 - e^{-s/l}))`` of the slack ``s = -f``: ``-log s`` near the boundary
+        (``s << l``), but its pull ``|B'(s)| = 1 / (l (e^{s/l} - 1))`` fades exponentially
+        beyond ``l`` instead of as ``1/s``, so a far constraint no longer drags the optimum. ``B``
+        is convex and decreasing, and the optimality gap stays within ``n_f / c`` (M4: each
+        constraint contributes ``s |B'(s)| / c <= 1 / c``). Default: the plain ``-log s``.
+
+    Raises
+    ------
+    ConfigurationError
+        For a non-positive ``c0``, ``c_max`` or ``reach``, a negative or non-finite ``rate``.
+    """
+
+    relaxed = False
+
+    def __init__(
+        self,
+        c0: float,
+        rate: float = 0.0,
+        c_max: float | None = None,
+        reach: float | None = None,
+    ) -> None:
+        if reach is not None and not (0 < float(reach) < float("inf")):
+            raise ConfigurationError(f"LogBarrier: reach must be positive and finite, got {reach}")
+        self.reach = None if reach is None else float(reach)
+        c0, rate = float(c0), float(rate)
+        if not (c0 > 0 and c0 < float("inf")):
+            raise ConfigurationError(f"LogBarrier: c0 must be positive and finite, got {c0}")
+        if not (rate >= 0 and rate < float("inf")):
+            raise ConfigurationError(f"LogBarrier: rate must be >= 0 and finite, got {rate}")
+        if c_max is not None and not (float(c_max) > 0):
+            raise ConfigurationError(f"LogBarrier: c_max must be positive, got {c_max}")
+        self.c0, self.rate = c0, rate
+        self.c_max = None if c_max is None else float(c_max)
+
+    def penalty(self, t: Any) -> Any:
+        """Penalty ``c(t)`` (M3), a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        float or CasADi scalar
+            ``c0 e^{rate t}``, or its smooth cap with ``c_max`` (dimensionless); a float for a
+            numeric ``t``.
+        """
+        if self.c_max is None:
+            return self.c0 * ca.exp(self.rate * t)
+        # Written with exp(-rate t) so that neither the value nor its derivatives overflow.
+        return 1.0 / (ca.exp(-self.rate * t) / self.c0 + 1.0 / self.c_max)
+
+    def slack_barrier(self, slack: Any) -> Any:
+        """``-log(s)``, or ``-log(l (1 - e^{-s/l}))`` with a reach ``l``, elementwise on slacks
+        ``s = -f > 0``.
+
+        Parameters
+        ----------
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` of the constraint values (units of the constraint), ``> 0``.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B(s)`` of each slack (not yet divided by ``c(t)``).
+        """
+        if self.reach is None:
+            return -ca.log(slack)
+        return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
+
+    def of_constraints(self, constraints: Any, signal: Any, t: Any, x: Any = None) -> Any:
+        """Barrier term ``(1/c(t)) sum_i B(-f_i(signal, t[, x]))`` of a list of constraints.
+
+        Inequalities of one stackable kind (:meth:`~flatctl.constraint.Constraint.kernel`), at
+        least :data:`STACK_MIN` of them, are evaluated by one call of a mapped kernel (a CasADi
+        call node, never inlined): the expression graph, every derivative the layers and the
+        integrator take of it, and the generated C stay the size of one kernel plus a loop, so the
+        build cost grows linearly in the number of constraints. The others are inlined. Equal to
+        ``self(values, t)`` with the stacked values.
+
+        Parameters
+        ----------
+        constraints : sequence of Constraint
+        signal : casadi.SX, shape (m, 1)
+        t : casadi.SX scalar (s)
+        x : casadi.SX, optional
+            The plant state, for constraints that use it.
+        """
+        tau = ca.SX.sym("t")
+        groups: dict[tuple[int, bool], tuple[ca.Function, list[Any], list[Any]]] = {}
+        inline: list[Any] = []
+        for c in constraints:
+            form = None if c.uses_state else c.kernel(tau)
+            if form is None:
+                inline.append(c)
+                continue
+            kernel, params = form
+            # Fixed and time-varying parameters apart: a fixed group is one constant table.
+            moving = bool(ca.depends_on(params, tau))
+            group = groups.setdefault((id(kernel), moving), (kernel, [], []))
+            group[1].append(params)
+            group[2].append(c)
+        total: Any = 0
+        for kernel, blocks, members in groups.values():
+            params = ca.horzcat(*blocks)
+            if params.size2() < STACK_MIN:
+                inline.extend(members)
+            else:
+                total += self._stacked(kernel, tau, params, members)(signal, t)
+        if inline:
+            values = ca.vertcat(*[c(signal, t, x if c.uses_state else None) for c in inline])
+            total += ca.sum1(self.slack_barrier(-values))
+        if isinstance(total, int):
+            return 0
+        return total / self.penalty(t)
+
+    def _stacked(self, kernel: ca.Function, tau: Any, params: Any, members: list) -> ca.Function:
+        """``(s, t) -> sum_j B(-kernel(s, P(t)[:, j]))``, never inlined; ``P(t)`` is evaluated
+        inside, so every call site passes ``s`` and ``t`` only (not ``n`` parameters)."""
+        cache = self.__dict__.setdefault("_stacked_sums", {})
+        key = (kernel.name(), tuple(id(c) for c in members))
+        if key not in cache:
+            n = params.size2()
+            name = f"{kernel.name()}_barrier{len(cache)}_{n}"
+            s = ca.MX.sym("s", kernel.size1_in(0))
+            p = ca.MX.sym("p", kernel.size1_in(1))
+            term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
+            mapped = term.map(f"{name}_map", "serial", n, [0], [0])
+            S, T = ca.MX.sym("s", s.numel()), ca.MX.sym("t")
+            if ca.depends_on(params, tau):
+                P = ca.Function(f"{name}_params", [tau], [params])(T)
+            else:  # fixed parameters: one constant table in the generated code, no derivatives
+                P = ca.DM(ca.evalf(params))
+            cache[key] = ca.Function(
+                name, [S, T], [mapped(S, P)], ["s", "t"], ["B"], {"never_inline": True}
+            )
+        return cache[key]
+
+    def __call__(self, values: Any, t: Any) -> Any:
+        """Barrier term ``(1/c(t)) sum_i B(-f_i)`` for constraint values ``f`` (shape (p, 1))."""
+        if values.numel() == 0:
+            return 0
+        return ca.sum1(self.slack_barrier(-values)) / self.penalty(t)
+
+    def __repr__(self) -> str:
+        cap = "" if self.c_max is None else f", c_max={self.c_max:g}"
+        reach = "" if self.reach is None else f", reach={self.reach:g}"
+        return f"{type(self).__name__}(c0={self.c0:g}, rate={self.rate:g}{cap}{reach})"
+
+
+class ScheduledLogBarrier(LogBarrier):
+    """Log barrier with a penalty schedule ``c(t)`` of the user's instead of ``c0 e^{rate t}``.
+
+    For a scenario whose difficulty is known in time: e.g. a moderate ``c`` while the plant meets
+    a constraint with an input saturated (a sharp barrier there is felt too late), raised once it
+    runs along it (the barrier's offset from the boundary is ``~1/c``). The optimality-gap bound
+    ``n_f / c(t)`` and every law of the layers hold for any smooth positive ``c(t)``.
+
+    Parameters
+    ----------
+    schedule : float or callable
+        ``c(t)`` (dimensionless): a callable of the CasADi time symbol, smooth (the output layer
+        differentiates it ``k`` times along the closed loop) and positive over the run.
+    label : str, optional
+        Text shown in ``repr`` (e.g. the scenario's expression).
+    reach : float, optional
+        As :class:`LogBarrier`.
+
+    Raises
+    ------
+    ConfigurationError
+        If the schedule is not scalar; from :meth:`validate`, if it is not positive and finite
+        over the run.
+    """
+
+    def __init__(
+        self,
+        schedule: TimeLike | TimeVarying,
+        label: str | None = None,
+        reach: float | None = None,
+    ) -> None:
+        self.schedule = as_time_function(schedule, "barrier schedule c(t)")
+        if self.schedule.size != 1:
+            raise ConfigurationError(
+                f"ScheduledLogBarrier: c(t) must be a scalar, got {self.schedule.size} values"
+            )
+        self.label = label or repr(schedule)
+        c0 = float(self.schedule.numeric(0.0)[0])
+        super().__init__(c0 if c0 > 0 and np.isfinite(c0) else 1.0, 0.0, reach=reach)
+        self.c0 = c0
+
+    def penalty(self, t: Any) -> Any:
+        """Penalty ``c(t)``, a CasADi expression or number.
+
+        Parameters
+        ----------
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+            The schedule's value ``c(t)`` (dimensionless; a ``casadi.DM`` for a numeric ``t``).
+        """
+        return self.schedule(t)
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+        """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        t0 : float
+            Its start (s, default 0).
+        samples : int
+            Number of equally spaced times checked, both ends included (default 2001).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the first time and value where it is not.
+        """
+        tsym = ca.SX.sym("t")
+        f = ca.Function("c_schedule", [tsym], [self.penalty(tsym)]).map(samples)
+        times = np.linspace(t0, t_final, samples)
+        values = np.asarray(f(times)).reshape(-1)
+        bad = ~(np.isfinite(values) & (values > 0))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ConfigurationError(
+                f"ScheduledLogBarrier {self.label}: c(t) must stay positive and finite, got "
+                f"{values[i]:.6g} at t = {times[i]:.4g} s"
+            )
+
+    def __repr__(self) -> str:
+        reach = "" if self.reach is None else f", reach={self.reach:g}"
+        return f"ScheduledLogBarrier(c(t) = {self.label}{reach})"
+
+
+class RelaxedLogBarrier(LogBarrier):
+    """Relaxed log barrier: ``-log s`` for ``s > delta``, an even Taylor extension below (§4).
+
+    Below ``delta`` the barrier is ``T_p(s) = -ln delta + sum_{j=1}^p (-1)^j w^j / j`` with
+    ``w = (s - delta)/delta``: the Taylor polynomial of degree ``p`` of ``-log`` at ``delta``, so
+    the barrier is ``C^p`` there and, ``p`` even, convex. It is finite everywhere, so a relaxed
+    constraint may be slightly violated: ``max_violation()`` reports it.
+
+    Parameters
+    ----------
+    c0, rate, c_max
+        As :class:`LogBarrier`.
+    delta : float
+        Relaxation threshold on the slack ``s = -f`` (units of the constraint), ``> 0``.
+    degree : int
+        Even degree ``p`` of the extension; the output law needs ``p >= k + 2`` (checked by the
+        layer).
+    tolerance : float, optional
+        Largest constraint value a run may reach (units of the constraint) before it raises
+        :class:`~flatctl.errors.ConstraintViolation`; default ``10 delta``. ``math.inf`` accepts
+        any violation (then read :meth:`~flatctl.engine.result.Result.max_violation`).
+    """
+
+    relaxed = True
+
+    def __init__(
+        self,
+        c0: float,
+        rate: float = 0.0,
+        delta: float = 1e-2,
+        degree: int = 4,
+        c_max: float | None = None,
+        tolerance: float | None = None,
+    ) -> None:
+        super().__init__(c0, rate, c_max)
+        if not (float(delta) > 0 and np.isfinite(float(delta))):
+            raise ConfigurationError(f"RelaxedLogBarrier: delta must be > 0, got {delta}")
+        if int(degree) < 2 or int(degree) % 2:
+            raise ConfigurationError(
+                f"RelaxedLogBarrier: degree must be even and >= 2 (convexity), got {degree}"
+            )
+        self.delta, self.degree = float(delta), int(degree)
+        self.tolerance = 10.0 * self.delta if tolerance is None else float(tolerance)
+        if not self.tolerance >= 0:
+            raise ConfigurationError(f"RelaxedLogBarrier: tolerance must be >= 0, got {tolerance}")
+
+    @property
+    def smoothness(self) -> int:
+        """Order of continuity ``p`` of the barrier at ``delta``."""
+        return self.degree
+
+    def slack_barrier(self, slack: Any) -> Any:
+        """Relaxed ``B_delta(s)`` elementwise (theory §4; docs: relaxed_barrier).
+
+        Parameters
+        ----------
+        slack : CasADi column, shape (p, 1)
+            Slacks ``s = -f`` (units of the constraint); any real value: below ``delta``
+            (including ``s <= 0``, a violated constraint) the polynomial extension applies.
+
+        Returns
+        -------
+        CasADi column, shape (p, 1)
+            ``B_delta(s)`` of each slack (finite everywhere).
+        """
+        delta = self.delta
+        w = (slack - delta) / delta
+        poly = -ca.log(delta) + sum((-1) ** j * w**j / j for j in range(1, self.degree + 1))
+        return ca.if_else(slack > delta, -ca.log(ca.fmax(slack, delta)), poly)
+
+    def __repr__(self) -> str:
+        return (
+            f"RelaxedLogBarrier(c0={self.c0:g}, rate={self.rate:g}, delta={self.delta:g}, "
+            f"degree={self.degree}, tolerance={self.tolerance:g})"
+        )

@@ -1,0 +1,116 @@
+"""Costs ``f0(y, t)``, strongly convex in the flat output (theory M1)."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..configurable import Configurable
+from ..errors import ConfigurationError
+from .reference import ConstantReference, Reference
+
+__all__ = ["Cost", "Tracking"]
+
+
+class Cost(Configurable, ABC):
+    """A time-varying cost ``f0(y, t)``, strongly convex in ``y``.
+
+    Attributes
+    ----------
+    smoothness : int or float
+        ``f0`` is ``C^smoothness`` in time; a layer of flat order ``k`` needs ``>= k``.
+    reference : Reference or None
+        The tracked reference, if any (for results and plots).
+    """
+
+    smoothness: float = float("inf")
+    reference: Reference | None = None
+
+    @abstractmethod
+    def f0(self, y: Any, t: Any) -> Any:
+        """Cost value (scalar CasADi expression) at flat output ``y`` (shape (m, 1)), time ``t``.
+
+        Parameters
+        ----------
+        y : CasADi column, shape (m, 1)
+            Flat output (symbolic: the layers differentiate the cost by AD).
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+            ``f0(y, t)``.
+        """
+
+    def __call__(self, y: Any, t: Any) -> Any:
+        return self.f0(y, t)
+
+
+class Tracking(Cost):
+    """Quadratic tracking ``f0 = (y - r(t))^T W (y - r(t))``.
+
+    Parameters
+    ----------
+    reference : Reference or array_like
+        A :class:`~flatctl.model.reference.Reference` (e.g. :class:`SplineReference`) or a constant
+        set point, shape ``(m,)``.
+    weight : float or array_like, shape (m,) or (m, m)
+        Positive weight: a scalar, a diagonal, or a symmetric positive definite matrix.
+
+    Raises
+    ------
+    ConfigurationError
+        If the weight is not symmetric positive definite or not finite.
+    """
+
+    def __init__(self, reference: Reference | Any, weight: Any = 1.0) -> None:
+        if not isinstance(reference, Reference):
+            reference = ConstantReference(reference)
+        self.reference = reference
+        self.smoothness = reference.smoothness
+        w = np.asarray(weight, dtype=float)
+        m = reference.dim
+        if not np.all(np.isfinite(w)):
+            raise ConfigurationError(f"Tracking: weight must be finite, got {w.tolist()}")
+        if w.ndim == 0:
+            w = w * np.eye(m)
+        elif w.ndim == 1:
+            w = np.diag(w)
+        if w.shape != (m, m) or not np.all(np.isfinite(w)):
+            raise ConfigurationError(
+                f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; "
+                f"got shape {w.shape}"
+            )
+        if not np.allclose(w, w.T):
+            raise ConfigurationError(f"Tracking: weight must be symmetric, got {w.tolist()}")
+        eig = np.linalg.eigvalsh(w)
+        if eig[0] <= 0:
+            raise ConfigurationError(
+                f"Tracking: weight must be positive definite (strong convexity); smallest "
+                f"eigenvalue {eig[0]:.3g}"
+            )
+        self.weight = w
+
+    def f0(self, y: Any, t: Any) -> Any:
+        """Tracking cost ``(y - r(t))^T W (y - r(t))``.
+
+        Parameters
+        ----------
+        y : CasADi column, shape (m, 1)
+            Flat output.
+        t : float or CasADi scalar
+            Time (s).
+
+        Returns
+        -------
+        CasADi scalar
+        """
+        e = y - self.reference(t)
+        return ca.bilin(ca.DM(self.weight), e, e)
+
+    def __repr__(self) -> str:
+        return f"Tracking({self.reference!r})"

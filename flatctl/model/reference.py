@@ -1,0 +1,251 @@
+"""Spline references with exact symbolic time derivatives (theory §2, smoothness)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
+
+from ..configurable import Configurable
+from ..errors import ConfigurationError
+
+__all__ = ["CircleReference", "ConstantReference", "Reference", "SplineReference"]
+
+
+class Reference(Configurable):
+    """A reference signal ``r(t)``, shape ``(m, 1)``, with a known smoothness in time.
+
+    Attributes
+    ----------
+    dim : int
+        Size ``m``.
+    smoothness : int or float
+        ``r`` is ``C^smoothness`` in time (``inf`` for a constant). A subclass must declare it:
+        an output layer of flat order ``k`` needs ``C^k`` and refuses a reference that does not
+        say (:class:`~flatctl.errors.ReferenceSmoothnessError`).
+    """
+
+    dim: int = 0
+    smoothness: float | None = None
+
+    def __call__(self, t: Any) -> Any:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def numeric(self, times: np.ndarray) -> np.ndarray:
+        """Values at numeric times.
+
+        Parameters
+        ----------
+        times : array_like, shape (N,)
+            Times (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, m)
+            ``r(times[k])`` in row ``k``.
+        """
+        t = ca.SX.sym("t")
+        f = ca.Function("reference", [t], [self(t)])
+        return np.asarray(f.map(len(times))(np.asarray(times, float).reshape(1, -1))).T
+
+
+class ConstantReference(Reference):
+    """A constant set point, shape ``(m,)``; infinitely smooth.
+
+    Parameters
+    ----------
+    value : float or array_like, shape (m,)
+        The set point (units of the flat output); flattened, so a scalar gives ``m = 1``.
+
+    Raises
+    ------
+    ConfigurationError
+        If an entry is not finite.
+    """
+
+    smoothness = float("inf")
+
+    def __init__(self, value: Any) -> None:
+        self.value = np.asarray(value, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(self.value)):
+            raise ConfigurationError(f"ConstantReference: value must be finite, got {self.value}")
+        self.dim = self.value.size
+
+    def __call__(self, t: Any) -> Any:
+        return ca.DM(self.value)
+
+
+class CircleReference(Reference):
+    """``r(t) = c + R (cos(w t + phi), sin(w t + phi))``: exact in ``t`` at any run length.
+
+    A spline through way-points over a long run needs many knots, and its symbolic form grows
+    with them (``pw_const`` is linear in the knot count); a circle stays one expression, so a run
+    of 500 s costs per second what a run of 5 s does.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Centre ``c`` (units of the flat output, e.g. m).
+    radius : float
+        Radius ``R`` (units of the flat output), > 0.
+    rate : float
+        Angular rate ``w`` (rad/s); the speed along the circle is ``R |w|``.
+    phase : float
+        Angle ``phi`` at ``t = 0`` (rad).
+
+    Raises
+    ------
+    ConfigurationError
+        A non-finite parameter or a radius that is not positive.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> ref = fc.CircleReference((0.0, 0.0), 2.0, 0.5, 0.0)
+    >>> ref.numeric([0.0]).round(6).tolist()
+    [[2.0, 0.0]]
+    """
+
+    smoothness = float("inf")
+
+    def __init__(self, center: Any, radius: float, rate: float, phase: float = 0.0) -> None:
+        self.center = np.asarray(center, dtype=float).reshape(-1)
+        self.radius, self.rate, self.phase = float(radius), float(rate), float(phase)
+        values = [*self.center, self.radius, self.rate, self.phase]
+        if self.center.size != 2 or not np.all(np.isfinite(values)) or not self.radius > 0:
+            raise ConfigurationError(
+                "CircleReference: needs a centre of 2 finite entries, a finite radius > 0 and a "
+                f"finite rate and phase; got center={self.center.tolist()}, radius={radius}, "
+                f"rate={rate}, phase={phase}"
+            )
+        self.dim = 2
+
+    def __call__(self, t: Any) -> Any:
+        a = self.rate * t + self.phase
+        return ca.vertcat(
+            self.center[0] + self.radius * ca.cos(a), self.center[1] + self.radius * ca.sin(a)
+        )
+
+
+class SplineReference(Reference):
+    """Interpolating spline through way-points, as an exact symbolic piecewise polynomial of ``t``.
+
+    The spline is built by scipy (``CubicSpline``, not-a-knot, for degree 3;
+    ``make_interp_spline`` for degrees 5 and 7, not-a-knot as well unless ``bc_type`` is given) and
+    converted to a :class:`scipy.interpolate.PPoly`. Its symbolic form uses ``casadi.pw_const`` for
+    the piecewise-constant coefficients, so every time derivative by AD is the exact polynomial
+    derivative. Outside ``[times[0], times[-1]]`` the reference holds the end value (its
+    derivatives are then zero, so the hold is only ``C^0``; a run should end by the last knot or
+    tolerate that jump).
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Strictly increasing knot times (s), ``N >= degree + 1``.
+    points : array_like, shape (N, m) or (N,)
+        Way-points (units of the flat output).
+    degree : {3, 5, 7}
+        Polynomial degree; the spline is ``C^(degree - 1)``.
+    bc_type : optional
+        Boundary conditions passed to scipy.
+
+    Raises
+    ------
+    ConfigurationError
+        Non-increasing or non-finite times, wrong shapes, too few points.
+    """
+
+    def __init__(self, times: Any, points: Any, degree: int = 3, bc_type: Any = None) -> None:
+        times = np.asarray(times, dtype=float).reshape(-1)
+        points = np.asarray(points, dtype=float)
+        if points.ndim == 1:
+            points = points[:, None]
+        if degree not in (3, 5, 7):
+            raise ConfigurationError(f"SplineReference: degree must be 3, 5 or 7, got {degree}")
+        if points.ndim != 2 or points.shape[0] != times.size:
+            raise ConfigurationError(
+                f"SplineReference: points must have shape ({times.size}, m), got {points.shape}"
+            )
+        if times.size < degree + 1:
+            raise ConfigurationError(
+                f"SplineReference: degree {degree} needs at least {degree + 1} points, "
+                f"got {times.size}"
+            )
+        if not (np.all(np.isfinite(times)) and np.all(np.isfinite(points))):
+            raise ConfigurationError("SplineReference: times and points must be finite")
+        if np.any(np.diff(times) <= 0):
+            i = int(np.argmax(np.diff(times) <= 0))
+            raise ConfigurationError(
+                f"SplineReference: times must be strictly increasing; times[{i}] = {times[i]} "
+                f">= times[{i + 1}] = {times[i + 1]}"
+            )
+        self.times, self.points, self.degree = times, points, int(degree)
+        self.dim = points.shape[1]
+        self.smoothness = self.degree - 1
+        if degree == 3:
+            spline = CubicSpline(
+                times, points, bc_type="not-a-knot" if bc_type is None else bc_type
+            )
+            self.scipy_spline: Any = spline
+            self.ppoly = PPoly(spline.c, spline.x)
+        else:
+            spline = make_interp_spline(times, points, k=degree, bc_type=bc_type)
+            self.scipy_spline = spline
+            columns = [
+                PPoly.from_spline(BSpline(spline.t, spline.c[:, j], spline.k))
+                for j in range(self.dim)
+            ]
+            self.ppoly = PPoly(np.stack([p.c for p in columns], axis=-1), columns[0].x)
+        self._numeric: ca.Function | None = None
+        self._build_pieces()
+
+    def _build_pieces(self) -> None:
+        breaks = self.ppoly.x
+        coeffs = self.ppoly.c  # (degree+1, n_intervals, m), highest power first
+        keep = np.diff(breaks) > 0  # PPoly.from_spline pads zero-length end intervals
+        starts = breaks[:-1][keep]
+        coeffs = coeffs[:, keep, :]
+        n_pieces = starts.size
+        end_value = self.points[-1]
+        start_value = self.points[0]
+        # pw_const(t, tval, val): val[0] before tval[0], val[i] on [tval[i-1], tval[i]), ...
+        self._knots = np.r_[
+            starts, np.nextafter(self.times[-1], np.inf)
+        ]  # t_end is in the last piece
+        self._origins = np.r_[starts[0], starts, self.times[-1]]
+        self._coeffs = np.zeros((coeffs.shape[0], n_pieces + 2, self.dim))
+        self._coeffs[:, 1:-1, :] = coeffs
+        self._coeffs[-1, 0, :] = start_value
+        self._coeffs[-1, -1, :] = end_value
+
+    def __call__(self, t: Any) -> Any:
+        """Symbolic (or numeric) value ``r(t)``, shape ``(m, 1)``; exact under AD in ``t``."""
+        if not isinstance(t, (ca.SX, ca.MX)):
+            if self._numeric is None:
+                tsym = ca.SX.sym("t")
+                self._numeric = ca.Function("reference", [tsym], [self(tsym)], ["t"], ["r"])
+            return self._numeric(float(t))
+        knots = ca.DM(self._knots)
+        tau = t - ca.pw_const(t, knots, ca.DM(self._origins))
+        rows = []
+        for j in range(self.dim):
+            value = 0
+            for c in self._coeffs[:, :, j]:
+                value = value * tau + ca.pw_const(t, knots, ca.DM(c))
+            # Outside the knots the value is held exactly (pw_const's summed steps leave ~1e-16
+            # in the zero coefficients, which tau^degree would amplify far from the end).
+            value = ca.if_else(
+                t < self.times[0],
+                self.points[0, j],
+                ca.if_else(t > self._knots[-1], self.points[-1, j], value),
+            )
+            rows.append(value)
+        return ca.vertcat(*rows)
+
+    def __repr__(self) -> str:
+        return (
+            f"SplineReference(degree={self.degree}, knots={self.times.size}, dim={self.dim}, "
+            f"t=[{self.times[0]:g}, {self.times[-1]:g}] s)"
+        )

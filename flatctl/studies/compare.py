@@ -1,0 +1,218 @@
+"""IC-TVO and the NMPC baseline side by side on one scenario: timing and metrics.
+
+Both controllers are timed in one process, on the same problem objects, each as the median wall
+time of whole :func:`flatctl.simulate` calls after one warm-up run (which pays for building the
+closed loop, the NLP solver and any JIT compilation). The runs alternate between the controllers,
+so a change in machine load affects both alike. Speed is measured here and reported, never
+asserted. ``flatctl compare`` prints what :func:`compare_scenario` returns.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..scenario.builder import Scenario, load_scenario
+
+__all__ = [
+    "NMPCRuns",
+    "compare_scenario",
+    "finite",
+    "nmpc_stats",
+    "side_by_side",
+    "simulation_settings",
+    "timed",
+]
+
+
+def finite(value: Any) -> float | None:
+    """A JSON-safe number: ``None`` for NaN and infinities (strict JSON has neither)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def timed(run: Callable[[], Any]) -> tuple[Any, float]:
+    """``run()`` and its wall time (s)."""
+    start = time.perf_counter()
+    out = run()
+    return out, time.perf_counter() - start
+
+
+class NMPCRuns:
+    """Runs of one NMPC, built on the first run (so the build is paid in the warm-up) and every
+    result kept for the per-solve statistics.
+
+    Parameters
+    ----------
+    build : callable
+        ``() -> NMPC``.
+    """
+
+    def __init__(self, build: Callable[[], Any]) -> None:
+        self._build, self._nmpc = build, None
+        self.results: list[Any] = []
+
+    def run(self, x0: Any, t_final: float) -> Any:
+        """One closed-loop run from ``x0`` to ``t_final`` (s)."""
+        from ..engine.simulate import simulate
+
+        if self._nmpc is None:
+            self._nmpc = self._build()
+        result = simulate(self._nmpc, x0, t_final)
+        self.results.append(result)
+        return result
+
+
+def side_by_side(
+    runs: dict[str, Callable[[], Any] | None], repeats: int
+) -> dict[str, dict[str, Any]]:
+    """One warm-up run each, then ``repeats`` alternating timed runs; medians of whole runs.
+
+    Returns, per name: ``result`` (the last run's), ``wall_s`` (median), ``walls`` and
+    ``first_s`` (the warm-up, including any build).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name, run in runs.items():
+        if run is not None:
+            result, first = timed(run)
+            out[name] = {"result": result, "first_s": first, "walls": []}
+    for _ in range(max(0, repeats)):
+        for name, run in runs.items():
+            if run is not None:
+                out[name]["result"], wall = timed(run)
+                out[name]["walls"].append(wall)
+    for entry in out.values():
+        walls = entry["walls"] or [entry["first_s"]]
+        entry["wall_s"] = statistics.median(walls)
+    return out
+
+
+def nmpc_stats(results: list[Any]) -> dict[str, Any]:
+    """Per-solve median (ms) and failures over the NMPC results of the timed runs."""
+    per = [r.meta["per_step_ms"] for r in results]
+    return {
+        "per_step_ms": statistics.median(per),
+        "failures": max(int(r.meta["failures"]) for r in results),
+        "solves": int(results[-1].meta["solves"]),
+        "max_node_violation": finite(results[-1].meta.get("max_node_violation")),
+    }
+
+
+def simulation_settings(scenario: Any, *, jit: bool | None = None) -> dict[str, Any]:
+    """The scenario's :func:`flatctl.simulate` keywords, ``jit`` overridden when given."""
+    sim = dict(scenario.simulation)
+    if jit is not None and "jit" in sim:
+        sim["jit"] = jit
+    return sim
+
+
+def compare_scenario(
+    path: str | Path | Scenario,
+    *,
+    repeats: int = 5,
+    solver: str | None = None,
+    t_final: float | None = None,
+    out: Path | None = None,
+    jit: bool | None = None,
+    hold: str | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run IC-TVO and NMPC on one scenario; time both; optionally write the two figures.
+
+    Parameters
+    ----------
+    path : str, Path or Scenario
+        Scenario file, or a scenario already built.
+    repeats : int
+        Timed whole runs of each controller after one warm-up each; the median is reported.
+    solver : {"ipopt", "fatrop", "sqpmethod"}, optional
+        NMPC solver; default the scenario's ``[nmpc] solver``.
+    t_final : float, optional
+        Run length (s); default the scenario's.
+    out : Path, optional
+        Folder for Fig. 2 and Fig. 3 (``<name>_compare_trajectory.png``, ``..._inputs.png``).
+    jit : bool, optional
+        Override the scenario's ``jit`` setting for both controllers.
+    hold : {"all", "bounds", "none"}, optional
+        The NMPC's ``hold_constraints`` (default ``"all"``).
+
+    Returns
+    -------
+    payload : dict
+        The JSON record (see the command's help).
+    details : dict
+        ``results`` (the last IC-TVO and NMPC results), ``figures`` (paths), ``nmpc`` (extra
+        NMPC statistics), ``first_s`` (warm-up times), the scenario and the settings used.
+    """
+    from ..baselines import NMPC
+    from ..engine.simulate import simulate
+
+    scenario = path if isinstance(path, Scenario) else load_scenario(path)
+    t_end = scenario.t_final if t_final is None else float(t_final)
+    sim = simulation_settings(scenario, jit=jit)
+    overrides: dict[str, Any] = {}
+    if solver is not None:
+        overrides["solver"] = solver
+    if jit is not None:
+        overrides["jit"] = jit
+    if hold is not None:
+        overrides["hold_constraints"] = hold
+    nmpc = NMPCRuns(lambda: NMPC.from_scenario(scenario, **overrides))
+
+    def run_ictvo() -> Any:
+        return simulate(scenario.cascade, scenario.x0, t_end, **sim)
+
+    timing = side_by_side(
+        {"ictvo": run_ictvo, "nmpc": lambda: nmpc.run(scenario.x0, t_end)}, repeats
+    )
+    nmpc_results = nmpc.results
+    r_ic, r_nm = timing["ictvo"]["result"], timing["nmpc"]["result"]
+    timed = nmpc_results[1:] or nmpc_results
+    stats = nmpc_stats(timed)
+    ic_wall, nm_wall = timing["ictvo"]["wall_s"], timing["nmpc"]["wall_s"]
+    payload = {
+        "scenario": scenario.name,
+        "ictvo": {
+            "rmse": finite(r_ic.rmse()),
+            "max_violation": finite(r_ic.max_violation()),
+            "wall_s": ic_wall,
+        },
+        "nmpc": {
+            "rmse": finite(r_nm.rmse()),
+            "max_violation": finite(r_nm.max_violation()),
+            "wall_s": nm_wall,
+            "per_step_ms": stats["per_step_ms"],
+            "failures": stats["failures"],
+        },
+        "ratio_wall": nm_wall / ic_wall,
+    }
+    figures: list[str] = []
+    if out is not None:
+        from ..plotting import plot_comparison
+
+        figs = plot_comparison(
+            {"IC-TVO": r_ic, "NMPC": r_nm},
+            out / f"{scenario.name}_compare",
+            title=f"{scenario.name}: IC-TVO vs NMPC ({r_nm.meta['solver']})",
+        )
+        figures = [str(getattr(f, "saved_path", "")) for f in figs]
+        import matplotlib.pyplot as plt
+
+        for f in figs:
+            plt.close(f)
+    details = {
+        "scenario": scenario,
+        "results": {"ictvo": r_ic, "nmpc": r_nm},
+        "figures": figures,
+        "nmpc": stats,
+        "first_s": {k: v["first_s"] for k, v in timing.items()},
+        "t_final": t_end,
+        "repeats": repeats,
+        "solver": r_nm.meta["solver"],
+    }
+    return payload, details

@@ -1,0 +1,295 @@
+"""Speed measurements of the compiled closed loop, the controllers and the build (for the bench).
+
+Each function returns numbers; none is asserted anywhere (speed is measured, never tested).
+``python -m flatctl.studies.speed`` prints the build-time table against the number of constraints
+and the
+warm-cache first run of a second process.
+
+- :func:`eval_us`: one compiled evaluation of the closed-loop vector field (us).
+- :func:`update_us`: one Python :meth:`~flatctl.deploy.controller.SampledController.update` per
+  sample (us).
+- :func:`c_update_us`: one exported C ``flatctl_update`` per 1 ms step (us).
+- :func:`build_first`: symbolic build, library compile and first run of a cascade (s).
+- :func:`build_table`: :func:`build_first` for the WMR scenario with 1, 10, 100, 1000 half-spaces,
+  each in a fresh process with a cold cache.
+- :func:`warm_first_s`: a second process's build and first run with the cache warm (s).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..jsonfile import write_json
+
+__all__ = [
+    "build_first",
+    "build_table",
+    "c_update_us",
+    "case_fields",
+    "eval_us",
+    "update_us",
+    "warm_first_s",
+]
+
+
+def eval_us(cascade: Any, x0: Any, samples: int = 20000, repeats: int = 5) -> float:
+    """Microseconds per compiled evaluation of the closed-loop vector field (best of
+    ``repeats`` mapped evaluations over ``samples`` copies of the initial state at ``x0``)."""
+    from ..engine.loop_functions import loop_functions
+
+    loop = cascade.closed_loop
+    rhs = loop_functions(loop, True).rhs.map(samples)
+    X0 = np.tile(cascade.initial_state(x0, 0.0)[:, None], (1, samples))
+    t = np.zeros((1, samples))
+    rhs(X0, t)
+    walls = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        rhs(X0, t)
+        walls.append(time.perf_counter() - start)
+    return 1e6 * min(walls) / samples
+
+
+def update_us(
+    cascade: Any,
+    x0: Any,
+    t_final: float = 2.0,
+    period: float = 0.01,
+    prediction: str = "cvodes",
+    **sim: Any,
+) -> float:
+    """Median microseconds of one Python ``update()`` per sample of ``period`` s, fed the states
+    of a simulated run (compiled path; ``prediction``: the controller's ``method``, see
+    :class:`~flatctl.deploy.controller.SampledController`; ``sim``: options of the simulated
+    run)."""
+    from ..engine.simulate import simulate
+
+    run = simulate(cascade, x0, t_final, **sim)
+    ctrl = cascade.controller(x0, jit=True, method=prediction)
+    walls = []
+    for k in range(1, round(t_final / period)):
+        t = k * period
+        measured = run.states[round(t / run.meta["dt"])]
+        start = time.perf_counter()
+        ctrl.update(measured, t)
+        walls.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(walls)
+
+
+def c_update_us(
+    cascade: Any, x0: Any, steps: int = 5000, max_step: float = 5e-4, name: str = "bench"
+) -> float:
+    """Microseconds of one exported C ``flatctl_update`` per 1 ms step (mean over ``steps``
+    updates, each fed the controller's own prediction; RK4 steps of at most ``max_step`` s)."""
+    from ..deploy.export import build, export_c
+
+    with tempfile.TemporaryDirectory(prefix="flatctl-export-") as folder:
+        export_c(cascade, folder, x0=x0, name=name, max_step=max_step)
+        build(folder)
+        out = subprocess.run(
+            [str(Path(folder) / "example"), "--bench", str(steps), repr(max_step)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if out.returncode != 0:
+            raise RuntimeError(f"exported controller failed: {out.stderr.strip()}")
+        return float(out.stdout.strip())
+
+
+def build_first(scenario_text: str, label: str = "scenario") -> dict[str, float]:
+    """Build a scenario's cascade and run it once, compiled; the time of each phase (s).
+
+    ``symbolic_s``: the closed loop (CasADi expressions, AD); ``compile_s``: generating,
+    hashing and (cache cold) compiling the library; ``first_run_s``: the first ``simulate``;
+    ``total_s``: all three, from the parsed scenario. Also ``ops_rhs``, ``ops_jacobian``
+    (operations of the vector field and of its Jacobian) and ``compiled`` (1 if this call
+    compiled).
+    """
+    from ..engine.loop_functions import loop_functions
+    from ..engine.simulate import simulate
+    from ..scenario.builder import parse_scenario
+
+    scenario = parse_scenario(scenario_text, label)
+    start = time.perf_counter()
+    loop = scenario.cascade.closed_loop
+    symbolic = time.perf_counter()
+    functions = loop_functions(loop, True)
+    compiled = time.perf_counter()
+    sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
+    simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
+    done = time.perf_counter()
+    return {
+        "symbolic_s": symbolic - start,
+        "compile_s": compiled - symbolic,
+        "first_run_s": done - compiled,
+        "total_s": done - start,
+        "ops_rhs": float(loop.rhs.n_instructions()),
+        "ops_jacobian": float(_jacobian_ops(loop)),
+        "compiled": float(bool(functions.library and functions.library.compiled)),
+        "library_kb": float(functions.library.path.stat().st_size / 1024)
+        if functions.library
+        else math.nan,
+    }
+
+
+def _jacobian_ops(loop: Any) -> int:
+    from ..engine.loop_functions import dae_function
+
+    return int(dae_function(loop).jacobian().n_instructions())
+
+
+def wmr_with_halfspaces(count: int) -> str:
+    """The bundled WMR scenario with ``count - 1`` extra half-spaces (inactive walls tangent to a
+    circle of 6 m around the path), as TOML text."""
+    text = resources.files("flatctl.scenarios").joinpath("wmr_paper.toml").read_text()
+    blocks = []
+    for i in range(count - 1):
+        a = 2 * math.pi * (i + 0.5) / max(count - 1, 1)
+        nx, ny = math.cos(a), math.sin(a)
+        offset = -(nx * 2.0 + ny * -2.5 + 6.0)
+        blocks.append(
+            '\n[[output_layer.constraints]]\ntype = "halfspace"\n'
+            f"normal = [{nx:.12g}, {ny:.12g}]\noffset = {offset:.12g}\n"
+        )
+    return text + "".join(blocks)
+
+
+def _in_fresh_process(code: str, env: dict[str, str]) -> dict[str, Any]:
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=False,
+        env={**os.environ, **env},
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"measurement process failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def build_table(
+    counts: tuple[int, ...] = (1, 10, 100, 1000), cache: str | None = None
+) -> list[dict[str, Any]]:
+    """:func:`build_first` for the WMR scenario with ``count`` half-spaces, each in a fresh
+    process with an empty cache folder (cold: everything is compiled), then again in a second
+    fresh process with that cache warm (``warm_total_s``)."""
+    rows = []
+    for count in counts:
+        with tempfile.TemporaryDirectory(prefix="flatctl-cache-") as folder:
+            env = {"FLATCTL_CACHE_DIR": cache or folder}
+            code = (
+                "import json; from flatctl.studies.speed import build_first, wmr_with_halfspaces; "
+                f"print(json.dumps(build_first(wmr_with_halfspaces({count}))))"
+            )
+            cold = _in_fresh_process(code, env)
+            warm = _in_fresh_process(code, env)
+        rows.append({"constraints": count, **cold, "warm_total_s": warm["total_s"]})
+    return rows
+
+
+def warm_first_s(scenario_text: str) -> float:
+    """A second process's build and first run (s) with the library cache warm (the first
+    process fills it)."""
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as handle:
+        handle.write(scenario_text)
+    code = (
+        "import json, pathlib; from flatctl.studies.speed import build_first; "
+        f"print(json.dumps(build_first(pathlib.Path({handle.name!r}).read_text())))"
+    )
+    try:
+        _in_fresh_process(code, {})
+        return float(_in_fresh_process(code, {})["total_s"])
+    finally:
+        os.unlink(handle.name)
+
+
+def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
+    """The speed fields of a bench case for one scenario.
+
+    ``eval_us``, ``update_us`` (CVODES prediction), ``update_rk4_us`` (RK4, 0.5 ms steps) and
+    ``c_update_us``; ``None`` where no C compiler exists or the measurement fails (the reason in
+    ``speed_error``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    quick : bool
+        Shorter runs (tests).
+    """
+    from ..engine.compiled import find_compiler
+
+    fields: dict[str, Any] = {
+        "eval_us": None,
+        "update_us": None,
+        "update_rk4_us": None,
+        "c_update_us": None,
+    }
+    if find_compiler() is None:
+        fields["speed_error"] = "no C compiler"
+        return fields
+    sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
+    try:
+        fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
+        fields["update_us"] = update_us(
+            scenario.cascade, scenario.x0, 0.5 if quick else min(2.0, scenario.t_final), **sim
+        )
+        fields["update_rk4_us"] = update_us(
+            scenario.cascade,
+            scenario.x0,
+            0.5 if quick else min(2.0, scenario.t_final),
+            prediction="rk4",
+            **sim,
+        )
+        fields["c_update_us"] = c_update_us(
+            scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
+        )
+    except Exception as exc:  # a measurement, not a check: report why it is missing
+        fields["speed_error"] = f"{type(exc).__name__}: {exc}"
+    return fields
+
+
+def _table_markdown(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| constraints | symbolic (s) | compile (s) | first run (s) | build + first run (s) "
+        "| warm cache, new process (s) | ops rhs | ops Jacobian | library (kB) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['constraints']} | {r['symbolic_s']:.3f} | {r['compile_s']:.2f} | "
+            f"{r['first_run_s']:.3f} | {r['total_s']:.2f} | {r['warm_total_s']:.3f} | "
+            f"{r['ops_rhs']:.0f} | {r['ops_jacobian']:.0f} | {r['library_kb']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m flatctl.studies.speed [COUNTS...] [--json PATH]``: the build-time table."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m flatctl.studies.speed")
+    parser.add_argument("counts", nargs="*", type=int, default=[1, 10, 100, 1000])
+    parser.add_argument("--json", help="also write the rows as JSON here")
+    args = parser.parse_args(argv)
+    rows = build_table(tuple(args.counts))
+    print(_table_markdown(rows))
+    if args.json:
+        write_json(args.json, rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
