@@ -72,7 +72,7 @@ class SingularityError(FlatctlError):
 
 
 class _RunError(FlatctlError):
-    """An error raised during a run; carries the partial :class:`~flatctl.result.Result`."""
+    """An error raised during a run; carries the partial :class:`~flatctl.engine.result.Result`."""
 
     def __init__(self, message: str, *, time: float | None = None, partial: Any = None) -> None:
         super().__init__(message)
@@ -173,7 +173,7 @@ class FlatctlWarning(UserWarning):
 class HorizonWarning(FlatctlWarning):
     """A baseline's prediction horizon runs past the end of its reference.
 
-    A :class:`~flatctl.reference.SplineReference` holds its end value after its last knot, so a
+    A :class:`~flatctl.model.reference.SplineReference` holds its end value after its last knot, so a
     predictive controller whose horizon reaches past it sees the reference stop and brakes ahead
     of the end: its tracking error then measures the reference's end, not the controller. Extend
     the reference past ``t_final`` plus the horizon, or shorten the horizon.

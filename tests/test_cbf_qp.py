@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.bandwidth import reference_bandwidth
+from flatctl.model.bandwidth import reference_bandwidth
 from flatctl.baselines import CBFQP, NMPC
 
 

@@ -41,19 +41,19 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..bandwidth import reference_bandwidth
+from ..model.bandwidth import reference_bandwidth
 from ..constraint import Constraint
-from ..cost import Cost
+from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, InfeasibleQPError, IntegrationError, SingularityError
-from ..fields import ConstraintField
-from ..result import Result, grid_steps
+from ..model.cost import Cost
+from ..model.fields import ConstraintField
 from ..system import FlatSystem
 from .nmpc import _is_box, _weight_matrix
 
 __all__ = ["CBFQP", "DEFAULT_POLE_RATIO", "DEFAULT_RATE_RATIO", "default_qp_solver"]
 
 #: Default closed-loop pole of the tracking law, as a multiple of the reference's bandwidth
-#: (:func:`flatctl.bandwidth.reference_bandwidth`): every pole at ``-DEFAULT_POLE_RATIO w_r``.
+#: (:func:`flatctl.model.bandwidth.reference_bandwidth`): every pole at ``-DEFAULT_POLE_RATIO w_r``.
 DEFAULT_POLE_RATIO = 3.0
 #: Default rate of every stage of the output rows' high-order CBF, as a multiple of the tracking
 #: law's slowest pole magnitude: the filter brakes before the tracking law would close on a wall.
@@ -123,14 +123,14 @@ class CBFQP:
     Built once at construction: the law, the QP data (every Lie derivative by AD) as one
     :class:`casadi.Function`, the ``conic`` solver, and the signal functions for results. Runs
     through :func:`flatctl.simulate` like :class:`~flatctl.baselines.NMPC` and returns the same
-    :class:`~flatctl.result.Result`, so RMSE and failures compare run by run.
+    :class:`~flatctl.engine.result.Result`, so RMSE and failures compare run by run.
 
     Parameters
     ----------
     system : FlatSystem
         The plant (control-affine, 0-flat).
     cost : Cost
-        A :class:`~flatctl.cost.Tracking` cost: its reference is tracked.
+        A :class:`~flatctl.model.cost.Tracking` cost: its reference is tracked.
     output_constraints : sequence of Constraint
         ``f(y, t) <= 0`` on the flat output: one CBF row of relative degree ``k`` each.
     input_constraints : sequence of Constraint
@@ -142,7 +142,7 @@ class CBFQP:
     poles : sequence of float, optional
         ``k`` closed-loop poles of the tracking law (1/s, real parts < 0); default every pole at
         ``-pole_ratio * w_r``, ``w_r`` the reference's bandwidth
-        (:func:`flatctl.bandwidth.reference_bandwidth` over its knots).
+        (:func:`flatctl.model.bandwidth.reference_bandwidth` over its knots).
     pole_ratio : float
         Default pole as a multiple of ``w_r`` (default :data:`DEFAULT_POLE_RATIO`).
     cbf_rate : float or sequence of float, optional
@@ -288,7 +288,7 @@ class CBFQP:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_scenario(cls, scenario: Any, **overrides: Any) -> CBFQP:
-        """A CBF-QP filter on a :class:`~flatctl.scenario.Scenario`'s problem.
+        """A CBF-QP filter on a :class:`~flatctl.scenario.builder.Scenario`'s problem.
 
         Parameters
         ----------

@@ -28,12 +28,12 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
-from ..cost import Cost
+from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, HorizonWarning, IntegrationError
-from ..fields import ConstraintField
-from ..jit import JIT_OPTIONS as _JIT_OPTIONS
-from ..jit import compiling
-from ..result import Result, grid_steps
+from ..model.cost import Cost
+from ..model.fields import ConstraintField
+from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
+from ..model.jit import compiling
 from ..system import FlatSystem
 from ..timevarying import TimeVarying
 
@@ -111,7 +111,8 @@ class NMPC:
     system : FlatSystem
         The plant; its :meth:`~flatctl.system.FlatSystem.dynamics` is the prediction model.
     cost : Cost
-        The tracking cost; with a reference (:class:`~flatctl.cost.Tracking`) the stage cost is
+        The tracking cost; with a reference (:class:`~flatctl.model.cost.Tracking`) the stage cost
+        is
         ``||y - r(t)||^2_W``, otherwise ``cost.f0(y, t)`` scaled by ``weight``.
     output_constraints : sequence of Constraint
         Constraints ``f(y, t) <= 0`` on the flat output, imposed at nodes ``k = 1..N``.
@@ -268,7 +269,8 @@ class NMPC:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_scenario(cls, scenario: Any, **overrides: Any) -> NMPC:
-        """An NMPC on a :class:`~flatctl.scenario.Scenario`'s problem, with its ``[nmpc]`` settings.
+        """An NMPC on a :class:`~flatctl.scenario.builder.Scenario`'s problem, with its ``[nmpc]``
+        settings.
 
         Parameters
         ----------
@@ -563,7 +565,7 @@ class NMPC:
         -----
         HorizonWarning
             A sample's horizon ends past the reference's last knot (a
-            :class:`~flatctl.reference.SplineReference` holds its end value there).
+            :class:`~flatctl.model.reference.SplineReference` holds its end value there).
         """
         start = _time.perf_counter()
         n, N = self._n, self.horizon
