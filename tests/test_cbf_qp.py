@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.model.bandwidth import reference_bandwidth
 from flatctl.baselines import CBFQP, NMPC
+from flatctl.model.bandwidth import reference_bandwidth
 
 
 def _double_integrator(wall: float, a_max: float, speed: float = 1.0) -> dict:

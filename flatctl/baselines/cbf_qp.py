@@ -35,16 +35,15 @@ import sys
 import time as _time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from math import comb
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from ..model.bandwidth import reference_bandwidth
 from ..constraint import Constraint
 from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, InfeasibleQPError, IntegrationError, SingularityError
+from ..model.bandwidth import reference_bandwidth
 from ..model.cost import Cost
 from ..model.fields import ConstraintField
 from ..system import FlatSystem
@@ -250,7 +249,11 @@ class CBFQP:
         self.poles = p.real.tolist() if np.all(p.imag == 0) else p.tolist()
         self.gains = np.asarray(coeffs[1:][::-1], dtype=float)  # K_0 .. K_{k-1}
         slowest = float(np.min(np.abs(p)))
-        rates = np.full(k, DEFAULT_RATE_RATIO * slowest) if cbf_rate is None else np.asarray(cbf_rate, dtype=float)
+        rates = (
+            np.full(k, DEFAULT_RATE_RATIO * slowest)
+            if cbf_rate is None
+            else np.asarray(cbf_rate, dtype=float)
+        )
         rates = np.full(k, float(rates)) if rates.ndim == 0 else rates.reshape(-1)
         if rates.size != k or not np.all(np.isfinite(rates)) or np.any(rates <= 0):
             raise ConfigurationError(
@@ -506,8 +509,10 @@ class CBFQP:
         rows = A @ w if self._n_rows else np.zeros(0)
         with np.errstate(invalid="ignore"):
             excess = np.maximum(lba - rows, rows - uba) if rows.size else np.zeros(0)
-        scale = 1.0 + np.abs(np.where(np.isfinite(lba), lba, 0.0)) + np.abs(
-            np.where(np.isfinite(uba), uba, 0.0)
+        scale = (
+            1.0
+            + np.abs(np.where(np.isfinite(lba), lba, 0.0))
+            + np.abs(np.where(np.isfinite(uba), uba, 0.0))
         )
         bad = excess > self.feasibility_tol * scale
         slack = float(np.max(w[self._m :])) if self._n_slack else 0.0
@@ -754,5 +759,6 @@ class CBFQP:
         poles = ", ".join(f"{p:.3g}" for p in np.real(self.poles))
         return (
             f"CBFQP({type(self.system).__name__}, dt={self.dt:g}, poles=[{poles}], "
-            f"cbf_rate={np.round(self.cbf_rate, 3).tolist()}, qp_solver={self.qp_solver!r}, slack={self.slack})"
+            f"cbf_rate={np.round(self.cbf_rate, 3).tolist()}, qp_solver={self.qp_solver!r}, "
+            f"slack={self.slack})"
         )

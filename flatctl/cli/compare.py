@@ -69,6 +69,22 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
     if rmse_ic is not None and rmse_nm:
         ratio = rmse_ic / rmse_nm
         print(f"RMSE ratio IC-TVO / NMPC: {ratio:.3f} ({100 * (ratio - 1):+.1f} %)")
+    cb = payload.get("cbf_qp")
+    if cb is not None:
+        r_cb = details["results"].get("cbf_qp")
+        if cb["completed"]:
+            meta = r_cb.meta
+            poles = ", ".join(f"{p:.3g}" for p in meta["poles"])
+            print(
+                f"CBF-QP ({meta['qp_solver']}, {1 / meta['dt']:.0f} Hz, poles {poles}): RMSE "
+                f"{_fmt(cb['rmse'], '.4f')}, max violation {_fmt(cb['max_violation'], '.3g')}, "
+                f"wall {_fmt(1e3 * cb['wall_s'], '.1f')} ms, per sample "
+                f"{_fmt(cb['per_step_ms'], '.3f')} ms, {cb['failures']} samples needed slack"
+            )
+            if cb.get("rmse_ratio_nmpc") is not None:
+                print(f"RMSE ratio CBF-QP / NMPC: {cb['rmse_ratio_nmpc']:.3f}")
+        else:
+            print(f"CBF-QP failed: {cb['error']}")
     for f in details["figures"]:
         print(f"figure  {f}")
 
@@ -92,7 +108,9 @@ def _print_draw(r: dict[str, Any]) -> None:
     )
     print(
         f"  draw {r['index']:3d}: {_side(r['ictvo']):<36} | {_side(r['nmpc']):<36} "
-        f"ratio {_fmt(r['rmse_ratio'], '.3f')}{flag}",
+        f"| {_side(r['cbf_qp']) if 'cbf_qp' in r else '-':<36} "
+        f"ratio {_fmt(r['rmse_ratio'], '.3f')}, CBF-QP {_fmt(r.get('cbf_qp_rmse_ratio'), '.3f')}"
+        f"{flag}",
         flush=True,
     )
 
@@ -110,6 +128,23 @@ def _print_family(payload: dict[str, Any]) -> None:
         f"{_fmt(payload['rmse_ratio_p90'], '.3f')}"
     )
     print(f"wall-time ratio NMPC / IC-TVO (summed): {_fmt(payload['ratio_wall'], '.1f')}x")
+    if "cbf_qp_failures" in payload:
+        print(
+            f"CBF-QP failures: {payload['cbf_qp_failures']} of {payload['draws']} "
+            f"({payload['cbf_qp_infeasible_qp']} infeasible QP; "
+            f"{payload['cbf_qp_failures_where_nmpc_feasible']} where the NMPC kept every "
+            "constraint)"
+        )
+        print(
+            f"RMSE ratio CBF-QP / NMPC: median {_fmt(payload['cbf_qp_rmse_ratio_median'], '.3f')}"
+            f", 90th percentile {_fmt(payload['cbf_qp_rmse_ratio_p90'], '.3f')}"
+        )
+        walls = [payload[f"{k}_wall_s_median"] for k in ("ictvo", "nmpc", "cbf_qp")]
+        print(
+            "median wall per draw (s): IC-TVO {}, NMPC {}, CBF-QP {}".format(
+                *(_fmt(w, ".3f") for w in walls)
+            )
+        )
 
 
 def _cmd_family(args: argparse.Namespace) -> int:
@@ -118,7 +153,10 @@ def _cmd_family(args: argparse.Namespace) -> int:
     path = Path(args.scenario)
     if not path.is_file():
         raise ConfigurationError(f"no scenario file at {path}")
-    print(f"{path.stem}: {args.family} family draws, seed {args.seed} (IC-TVO | NMPC)", flush=True)
+    print(
+        f"{path.stem}: {args.family} family draws, seed {args.seed} (IC-TVO | NMPC | CBF-QP)",
+        flush=True,
+    )
     payload = run_family(
         path.read_text(),
         args.family,
@@ -221,7 +259,9 @@ def add_commands(subparsers: Any) -> None:
         description="Run IC-TVO and the NMPC baseline on the same scenario in one process; "
         "each is timed as the median of N whole runs after a warm-up. JSON: {scenario, ictvo: "
         "{rmse, max_violation, wall_s}, nmpc: {rmse, max_violation, wall_s, per_step_ms, "
-        "failures}, ratio_wall}.",
+        "failures}, ratio_wall, cbf_qp: {completed, feasible, rmse, max_violation, wall_s, "
+        "per_step_ms, failures, rmse_ratio_nmpc | error, error_time}}; the CBF-QP baseline "
+        "(flatctl.baselines.CBFQP) runs beside the NMPC.",
     )
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument(
@@ -232,7 +272,9 @@ def add_commands(subparsers: Any) -> None:
         help="run N draws of the scenario's [family] instead (one run of each controller per "
         "draw); JSON: {draws, ictvo_failures, nmpc_failures, "
         "ictvo_failures_where_nmpc_feasible, rmse_ratio_median, rmse_ratio_p90, ratio_wall, "
-        "per_draw}",
+        "cbf_qp_failures, cbf_qp_infeasible_qp, cbf_qp_failures_where_nmpc_feasible, "
+        "cbf_qp_rmse_ratio_median, cbf_qp_rmse_ratio_p90, ictvo_wall_s_median, "
+        "nmpc_wall_s_median, cbf_qp_wall_s_median, per_draw}",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the family draws (default 0)")
     p.add_argument(

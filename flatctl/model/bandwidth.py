@@ -21,7 +21,9 @@ __all__ = ["DEFAULT_BANDWIDTH", "reference_bandwidth", "reference_span"]
 DEFAULT_BANDWIDTH = 1.0
 
 
-def reference_span(reference: Any, default: tuple[float, float] = (0.0, 10.0)) -> tuple[float, float]:
+def reference_span(
+    reference: Any, default: tuple[float, float] = (0.0, 10.0)
+) -> tuple[float, float]:
     """The time span a reference is defined on: its first to last knot, else ``default`` (s)."""
     knots = getattr(reference, "times", None)
     if knots is not None and np.size(knots) >= 2:

@@ -1,4 +1,4 @@
-"""IC-TVO and the NMPC baseline side by side on one scenario: timing and metrics.
+"""IC-TVO, the NMPC and the CBF-QP baselines side by side on one scenario: timing and metrics.
 
 Both controllers are timed in one process, on the same problem objects, each as the median wall
 time of whole :func:`flatctl.simulate` calls after one warm-up run (which pays for building the
@@ -19,7 +19,9 @@ from typing import Any
 from ..scenario.builder import Scenario, load_scenario
 
 __all__ = [
+    "CBFRuns",
     "NMPCRuns",
+    "cbf_record",
     "compare_scenario",
     "finite",
     "nmpc_stats",
@@ -67,6 +69,57 @@ class NMPCRuns:
         result = simulate(self._nmpc, x0, t_final)
         self.results.append(result)
         return result
+
+
+class CBFRuns:
+    """Runs of one CBF-QP baseline, built on the first run; a run that raises a
+    :class:`~flatctl.errors.FlatctlError` (an infeasible QP) returns that error instead of a
+    result, so that the other controllers' timing goes on.
+
+    Parameters
+    ----------
+    build : callable
+        ``() -> CBFQP``.
+    """
+
+    def __init__(self, build: Callable[[], Any]) -> None:
+        self._build, self._filter = build, None
+
+    def run(self, x0: Any, t_final: float) -> Any:
+        """One closed-loop run from ``x0`` to ``t_final`` (s): a Result, or the error raised."""
+        from ..engine.simulate import simulate
+        from ..errors import FlatctlError
+
+        try:
+            if self._filter is None:
+                self._filter = self._build()
+            return simulate(self._filter, x0, t_final)
+        except FlatctlError as exc:
+            return exc
+
+
+def cbf_record(result: Any, wall_s: float) -> dict[str, Any]:
+    """The CBF-QP baseline's JSON record: ``completed``, ``rmse``, ``max_violation``, ``wall_s``,
+    ``per_step_ms``, ``failures`` (samples that needed slack), ``feasible`` (completed within 1e-3
+    of every constraint); for a run that raised, ``error`` and ``error_time`` instead."""
+    if isinstance(result, Exception):
+        return {
+            "completed": False,
+            "feasible": False,
+            "rmse": None,
+            "error": f"{type(result).__name__}: {str(result).splitlines()[0]}",
+            "error_time": finite(getattr(result, "time", None)),
+        }
+    violation = finite(result.max_violation())
+    return {
+        "completed": True,
+        "feasible": violation is None or violation <= 1e-3,
+        "rmse": finite(result.rmse()),
+        "max_violation": violation,
+        "wall_s": wall_s,
+        "per_step_ms": finite(result.meta.get("per_step_ms")),
+        "failures": int(result.meta.get("failures", 0)),
+    }
 
 
 def side_by_side(
@@ -149,7 +202,7 @@ def compare_scenario(
         ``results`` (the last IC-TVO and NMPC results), ``figures`` (paths), ``nmpc`` (extra
         NMPC statistics), ``first_s`` (warm-up times), the scenario and the settings used.
     """
-    from ..baselines import NMPC
+    from ..baselines import CBFQP, NMPC
     from ..engine.simulate import simulate
 
     scenario = path if isinstance(path, Scenario) else load_scenario(path)
@@ -167,8 +220,14 @@ def compare_scenario(
     def run_ictvo() -> Any:
         return simulate(scenario.cascade, scenario.x0, t_end, **sim)
 
+    cbf = CBFRuns(lambda: CBFQP.from_scenario(scenario))
     timing = side_by_side(
-        {"ictvo": run_ictvo, "nmpc": lambda: nmpc.run(scenario.x0, t_end)}, repeats
+        {
+            "ictvo": run_ictvo,
+            "nmpc": lambda: nmpc.run(scenario.x0, t_end),
+            "cbf_qp": lambda: cbf.run(scenario.x0, t_end),
+        },
+        repeats,
     )
     nmpc_results = nmpc.results
     r_ic, r_nm = timing["ictvo"]["result"], timing["nmpc"]["result"]
@@ -190,7 +249,10 @@ def compare_scenario(
             "failures": stats["failures"],
         },
         "ratio_wall": nm_wall / ic_wall,
+        "cbf_qp": cbf_record(timing["cbf_qp"]["result"], timing["cbf_qp"]["wall_s"]),
     }
+    if payload["cbf_qp"]["rmse"] is not None and payload["nmpc"]["rmse"]:
+        payload["cbf_qp"]["rmse_ratio_nmpc"] = payload["cbf_qp"]["rmse"] / payload["nmpc"]["rmse"]
     figures: list[str] = []
     if out is not None:
         from ..plotting import plot_comparison
@@ -207,7 +269,7 @@ def compare_scenario(
             plt.close(f)
     details = {
         "scenario": scenario,
-        "results": {"ictvo": r_ic, "nmpc": r_nm},
+        "results": {"ictvo": r_ic, "nmpc": r_nm, "cbf_qp": timing["cbf_qp"]["result"]},
         "figures": figures,
         "nmpc": stats,
         "first_s": {k: v["first_s"] for k, v in timing.items()},

@@ -356,7 +356,8 @@ def _run(
 
 @dataclass(frozen=True)
 class DrawTask:
-    """One family draw run by IC-TVO and by the NMPC: a function of its fields only.
+    """One family draw run by IC-TVO, the NMPC and the CBF-QP baseline: a function of its fields
+    only.
 
     Calling it returns a JSON-ready record (see :func:`summarize`). Picklable, so that an
     executor may run it in another process.
@@ -384,7 +385,7 @@ class DrawTask:
 
     def __call__(self) -> dict[str, Any]:
         """Draw, run both controllers, and return the record."""
-        from ..baselines import NMPC
+        from ..baselines import CBFQP, NMPC
 
         record: dict[str, Any] = {"index": self.index, "seed": self.seed}
         try:
@@ -415,12 +416,23 @@ class DrawTask:
             record["nmpc"] = {"completed": False, "error": f"{type(exc).__name__}: {exc}"}
         else:
             record["nmpc"] = _run(nmpc, scenario, t_final, {})
-        ic, nm = record["ictvo"], record["nmpc"]
+        try:
+            cbf = CBFQP.from_scenario(scenario)
+        except FlatctlError as exc:
+            record["cbf_qp"] = {"completed": False, "error": f"{type(exc).__name__}: {exc}"}
+        else:
+            record["cbf_qp"] = _run(cbf, scenario, t_final, {})
+        ic, nm, cb = record["ictvo"], record["nmpc"], record["cbf_qp"]
         nmpc_feasible = nm["completed"] and (nm.get("max_violation") or 0.0) <= FEASIBLE_TOLERANCE
         record["nmpc_feasible"] = bool(nmpc_feasible)
         record["ictvo_failed_where_nmpc_feasible"] = bool(nmpc_feasible and not ic["completed"])
         both = ic["completed"] and nm["completed"] and ic.get("rmse") and nm.get("rmse")
         record["rmse_ratio"] = ic["rmse"] / nm["rmse"] if both else None
+        cbf_ok = cb["completed"] and (cb.get("max_violation") or 0.0) <= FEASIBLE_TOLERANCE
+        record["cbf_qp_feasible"] = bool(cbf_ok)
+        record["cbf_qp_failed_where_nmpc_feasible"] = bool(nmpc_feasible and not cbf_ok)
+        with_nm = cbf_ok and nm["completed"] and cb.get("rmse") and nm.get("rmse")
+        record["cbf_qp_rmse_ratio"] = cb["rmse"] / nm["rmse"] if with_nm else None
         return record
 
 
@@ -540,11 +552,19 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         raised where the NMPC completed within 1e-3 of every constraint); ``rmse_ratio_median``
         and ``rmse_ratio_p90`` (IC-TVO / NMPC on draws both complete); ``ratio_wall`` (NMPC /
         IC-TVO, the controllers' wall times ``Result.meta["wall_s"]`` summed over the draws
-        both complete; IC-TVO's timed after a warm-up run); ``per_draw``.
+        both complete; IC-TVO's timed after a warm-up run); the CBF-QP baseline's
+        ``cbf_qp_failures`` (raised, or past 1e-3 of a constraint), ``cbf_qp_infeasible_qp``
+        (of which an infeasible QP), ``cbf_qp_failures_where_nmpc_feasible``,
+        ``cbf_qp_rmse_ratio_median`` and ``cbf_qp_rmse_ratio_p90`` (CBF-QP / NMPC on draws both
+        complete and feasible); the median wall times ``ictvo_wall_s_median``,
+        ``nmpc_wall_s_median``, ``cbf_qp_wall_s_median`` (s); ``per_draw``.
     """
     ic_fail = sum(1 for r in records if not r.get("ictvo", {}).get("completed", False))
     nm_fail = sum(1 for r in records if not r.get("nmpc", {}).get("completed", False))
     ratios = [r["rmse_ratio"] for r in records if r.get("rmse_ratio") is not None]
+    cbf_ratios = [r["cbf_qp_rmse_ratio"] for r in records if r.get("cbf_qp_rmse_ratio")]
+    cbf = [r for r in records if "cbf_qp" in r]
+    cbf_walls = [r["cbf_qp"]["wall_s"] for r in cbf if r["cbf_qp"].get("wall_s")]
     both = [
         r for r in records if r.get("ictvo", {}).get("wall_s") and r.get("nmpc", {}).get("wall_s")
     ]
@@ -560,6 +580,22 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         "rmse_ratio_median": _percentile(ratios, 50),
         "rmse_ratio_p90": _percentile(ratios, 90),
         "ratio_wall": wall_nm / wall_ic if wall_ic > 0 else None,
+        "cbf_qp_failures": sum(1 for r in cbf if not r.get("cbf_qp_feasible")),
+        "cbf_qp_infeasible_qp": sum(
+            1 for r in cbf if "InfeasibleQPError" in str(r["cbf_qp"].get("error", ""))
+        ),
+        "cbf_qp_failures_where_nmpc_feasible": sum(
+            1 for r in cbf if r.get("cbf_qp_failed_where_nmpc_feasible")
+        ),
+        "cbf_qp_rmse_ratio_median": _percentile(cbf_ratios, 50),
+        "cbf_qp_rmse_ratio_p90": _percentile(cbf_ratios, 90),
+        "cbf_qp_wall_s_median": _percentile(cbf_walls, 50),
+        "ictvo_wall_s_median": _percentile(
+            [r["ictvo"]["wall_s"] for r in records if r.get("ictvo", {}).get("wall_s")], 50
+        ),
+        "nmpc_wall_s_median": _percentile(
+            [r["nmpc"]["wall_s"] for r in records if r.get("nmpc", {}).get("wall_s")], 50
+        ),
         "per_draw": records,
     }
 
