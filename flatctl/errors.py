@@ -174,7 +174,7 @@ class HorizonWarning(FlatctlWarning):
     """A baseline's prediction horizon runs past the end of its reference.
 
     A :class:`~flatctl.model.reference.SplineReference` holds its end value after its last knot,
-    so a predictive controller whose horizon reaches past it sees the reference stop and brakes ahead
-    of the end: its tracking error then measures the reference's end, not the controller. Extend
-    the reference past ``t_final`` plus the horizon, or shorten the horizon.
+    so a predictive controller whose horizon reaches past it sees the reference stop and brakes
+    ahead of the end: its tracking error then measures the reference's end, not the controller.
+    Extend the reference past ``t_final`` plus the horizon, or shorten the horizon.
     """
