@@ -14,6 +14,7 @@ from flatctl.cli import main
 
 PAIR_KEYS = {"rmse", "max_violation", "wall_s"}
 NMPC_KEYS = PAIR_KEYS | {"per_step_ms", "failures"}
+CBF_KEYS = PAIR_KEYS | {"completed", "feasible", "per_step_ms", "failures", "rmse_ratio_nmpc"}
 CASE_KEYS = {"name", "ictvo_wall_s", "nmpc_wall_s", "ratio"}
 
 
@@ -38,7 +39,7 @@ def test_compare_writes_json_table_and_figures(
     )
     assert code == 0
     payload = json.loads(target.read_text())
-    assert set(payload) == {"scenario", "ictvo", "nmpc", "ratio_wall"}
+    assert set(payload) == {"scenario", "ictvo", "nmpc", "ratio_wall", "cbf_qp"}
     assert payload["scenario"] == "wmr_paper"
     assert set(payload["ictvo"]) == PAIR_KEYS
     assert set(payload["nmpc"]) == NMPC_KEYS
@@ -53,8 +54,14 @@ def test_compare_writes_json_table_and_figures(
         "wmr_paper_compare_outputs.png",
         "wmr_paper_compare_trajectory.png",
     ]
+    # the CBF-QP baseline beside the NMPC: its record round-trips through the JSON file
+    cbf = payload["cbf_qp"]
+    assert cbf["completed"] and cbf["feasible"] and set(cbf) == CBF_KEYS
+    assert isinstance(cbf["failures"], int) and cbf["wall_s"] > 0
+    assert cbf["rmse_ratio_nmpc"] == pytest.approx(cbf["rmse"] / payload["nmpc"]["rmse"])
     table = capsys.readouterr().out
     assert "RMSE (m)" in table and "wall-time ratio NMPC / IC-TVO" in table
+    assert f"RMSE ratio CBF-QP / NMPC: {cbf['rmse_ratio_nmpc']:.3f}" in table
     ratio = payload["ictvo"]["rmse"] / payload["nmpc"]["rmse"]
     assert f"RMSE ratio IC-TVO / NMPC: {ratio:.3f} ({100 * (ratio - 1):+.1f} %)" in table
 

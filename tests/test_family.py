@@ -26,6 +26,14 @@ KEYS = {
     "rmse_ratio_median",
     "rmse_ratio_p90",
     "ratio_wall",
+    "cbf_qp_failures",
+    "cbf_qp_infeasible_qp",
+    "cbf_qp_failures_where_nmpc_feasible",
+    "cbf_qp_rmse_ratio_median",
+    "cbf_qp_rmse_ratio_p90",
+    "ictvo_wall_s_median",
+    "nmpc_wall_s_median",
+    "cbf_qp_wall_s_median",
     "per_draw",
 }
 BUNDLED = ("wmr_paper", "double_integrator", "planar_quadrotor")
@@ -163,8 +171,17 @@ def test_compare_family_writes_the_promised_json(
     assert all(isinstance(payload[k], int) for k in counts)
     for record in payload["per_draw"]:
         assert record["seed"] == 5 and {"ictvo", "nmpc", "drawn", "rmse_ratio"} <= set(record)
+        assert {"cbf_qp", "cbf_qp_feasible", "cbf_qp_rmse_ratio"} <= set(record)
+        cbf = record["cbf_qp"]
+        if record["cbf_qp_feasible"] and record["nmpc"]["completed"]:
+            assert record["cbf_qp_rmse_ratio"] == pytest.approx(
+                cbf["rmse"] / record["nmpc"]["rmse"]
+            )
+    feasible = [r for r in payload["per_draw"] if r["cbf_qp_feasible"]]
+    assert payload["cbf_qp_failures"] == 2 - len(feasible)
     out = capsys.readouterr().out
     assert "IC-TVO failures where the NMPC completed within 1e-3 of every constraint" in out
+    assert "CBF-QP failures:" in out and "RMSE ratio CBF-QP / NMPC" in out
     assert main(["compare", str(scenario), "--family", "0"]) == 2
 
 
