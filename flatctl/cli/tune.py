@@ -26,6 +26,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         workers=args.workers,
         sampler_seed=args.sampler_seed,
         timeout=args.timeout,
+        sampler=args.sampler,
+        tpe_trials=args.tpe_trials,
     )
     best = report["best"]
     print(
@@ -37,7 +39,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"best trial {best['number']}: objective {best['value']:.4f}, RMSE ratio IC-TVO/NMPC "
         f"median {best['median']:.4f}, p90 {best['p90']:.4f}, IC-TVO failures "
         f"{best['failures']} ({best['failures_where_nmpc_feasible']} where the NMPC kept every "
-        f"constraint) on {args.draws} draws of seed {args.seed}"
+        f"constraint) on {args.draws} draws of seed {args.seed}; input rate "
+        f"{'-' if best['input_rate'] is None else format(best['input_rate'], '.3g')} "
+        f"(proposed by {best['sampler']})"
     )
     for section, keys in best["tuning"].items():
         print(f"  [{section}] " + ", ".join(f"{k} = {v}" for k, v in keys.items()))
@@ -53,10 +57,11 @@ def add_commands(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "tune",
         help="search both layers' tuning with Optuna over a scenario's family draws",
-        description="Optuna study (TPE) over a smooth, monotone family of tunings of both "
-        "layers; the objective is robust over D family draws (RMSE ratio IC-TVO/NMPC, failures "
-        "heavily penalised; the NMPC runs cached). The study is kept in a SQLite file and "
-        "resumed by the next call; the best tuning is written as a scenario file.",
+        description="Optuna study (TPE, CMA-ES or TPE then CMA-ES) over a smooth, monotone "
+        "family of tunings of both layers, in a box scaled by the reference's bandwidth; the "
+        "objective is robust over D family draws (RMSE ratio IC-TVO/NMPC, failures heavily "
+        "penalised, the input rate lightly; the NMPC runs cached). The study is kept in a "
+        "SQLite file and resumed by the next call; the best tuning is written as a scenario file.",
     )
     p.add_argument("scenario", help="scenario file (TOML) with a [family] table")
     p.add_argument("--trials", type=int, required=True, help="new trials to run in this call")
@@ -73,7 +78,21 @@ def add_commands(subparsers: Any) -> None:
         "serial, in this process)",
     )
     p.add_argument(
-        "--sampler-seed", type=int, default=0, dest="sampler_seed", help="TPE sampler seed"
+        "--sampler-seed", type=int, default=0, dest="sampler_seed", help="the sampler's seed"
+    )
+    p.add_argument(
+        "--sampler",
+        choices=("tpe", "cmaes", "tpe+cmaes"),
+        default="tpe",
+        help="Optuna's TPE (default), its CMA-ES, or TPE for --tpe-trials complete trials and "
+        "then CMA-ES from the best of them",
+    )
+    p.add_argument(
+        "--tpe-trials",
+        type=int,
+        default=20,
+        dest="tpe_trials",
+        help="with --sampler tpe+cmaes: complete trials before CMA-ES takes over (default 20)",
     )
     p.add_argument(
         "--timeout",

@@ -320,6 +320,16 @@ def _finite(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def input_rate_rms(result: Any) -> float:
+    """``sqrt(mean_t ||du/dt||^2)`` of a run's applied input, by differences on its output grid
+    (units of the input per second; a held input's jumps count as steep rates)."""
+    u, t = np.asarray(result.u, dtype=float), np.asarray(result.times, dtype=float)
+    if u.shape[0] < 2:
+        return 0.0
+    rates = np.diff(u, axis=0) / np.diff(t)[:, None]
+    return float(np.sqrt(np.mean(np.sum(rates**2, axis=1))))
+
+
 def _run(
     controller: Any, scenario: Scenario, t_final: float, sim: dict, warm_up: bool = False
 ) -> dict[str, Any]:
@@ -348,6 +358,7 @@ def _run(
         "max_violation": _finite(result.max_violation()),
         "wall_s": _finite(result.meta.get("wall_s")),
         "elapsed_s": time.perf_counter() - start,
+        "input_rate_rms": _finite(input_rate_rms(result)),
     }
     if "failures" in result.meta:
         record["solver_failures"] = int(result.meta["failures"])

@@ -12,15 +12,26 @@ one draw:
 
 The search box is in units that scale with the scenario (:class:`Scales`): penalties in units
 of one over the constraint values' range, the reach in units of that range, rates and
-frequencies in units of one over the reference's knot spacing, the input gain relative to the
-target system's frequency; every box is searched log-uniformly except the damping. The output
-weight's box is absolute (``1e-3 .. 3``).
+frequencies in units of the reference's bandwidth ``w_r`` measured from its derivatives
+(:func:`flatctl.model.bandwidth.reference_bandwidth`, ``rms(r'') / rms(r')`` over the run), the
+input gain relative to the target system's frequency; every box is searched log-uniformly except
+the damping. The output weight's box is absolute (``1e-3 .. 3``). The box does not depend on how
+the reference's way-points are spaced: the same path at the same speed through knots 0.25 s
+apart or 1.25 s apart gets the same box.
 
 The objective (minimised) of a tuning is computed over ``D`` family draws of one seed (the
 *training* draws): per draw the RMSE ratio IC-TVO / NMPC; a draw where IC-TVO fails counts as
-the ratio :data:`FAIL_RATIO`. The objective is ``(median + p90) / 2`` of these ratios, plus
-:data:`FEASIBLE_FAILURE_PENALTY` per IC-TVO failure where the NMPC completed within 1e-3 of
-every constraint and :data:`OTHER_FAILURE_PENALTY` per other IC-TVO failure. The NMPC's run of
+the ratio :data:`FAIL_RATIO`. With ``q_d = rms_t ||du/dt|| / (w_r U)`` the IC-TVO input's rate
+on draw ``d`` in units of the bandwidth times the input scale ``U`` (:class:`Scales`), the
+objective is::
+
+    (median + p90) / 2  +  FEASIBLE_FAILURE_PENALTY * (IC-TVO failures where the NMPC completed
+    within 1e-3 of every constraint)  +  OTHER_FAILURE_PENALTY * (other IC-TVO failures)
+    +  INPUT_RATE_WEIGHT * median_d q_d
+
+(:data:`FEASIBLE_FAILURE_PENALTY`, :data:`OTHER_FAILURE_PENALTY`, :data:`INPUT_RATE_WEIGHT`):
+failures dominate, then tracking, and the input-rate term separates tunings that track alike
+but chatter. The NMPC's run of
 each draw does not depend on the trial: it is computed once and cached on disk (a JSON file
 next to the study). IC-TVO runs without JIT compilation in the search (a build of a fraction of
 a second instead of seconds; the numbers are the same).
@@ -28,10 +39,12 @@ a second instead of seconds; the numbers are the same).
 The study lives in Optuna's storage (a SQLite file, default ``<out>.db``) under a name made of
 the scenario's name, the seed and the number of draws, and is loaded if it exists, so a second
 call adds trials to the first (an interrupted call leaves its unfinished trials marked failed).
-Trials run in batches through :func:`flatctl.studies.sweep.sweep` (Optuna's ask and tell; one batch
-of
-``workers`` trials at a time, their draws as the sweep's tasks); with one worker, in this
-process. The best tuning is written as a scenario file: the base scenario's tables with the
+Trials run in batches through :func:`flatctl.studies.sweep.sweep` (Optuna's ask and tell; one
+batch of ``workers`` trials at a time, every draw of each trial a task of the sweep, so ``W``
+workers run ``W`` draws at once); with one worker, in this process. The sampler is Optuna's TPE
+(``sampler="tpe"``), its CMA-ES (``"cmaes"``, from the box's centre), or TPE for the first
+``tpe_trials`` complete trials and then CMA-ES started at the best of them (``"tpe+cmaes"``).
+The best tuning is written as a scenario file: the base scenario's tables with the
 tuned keys replaced (:func:`tuned_tables`), which :func:`flatctl.load_scenario` loads.
 """
 
@@ -62,7 +75,9 @@ from .family import FEASIBLE_TOLERANCE, draw_data
 __all__ = [
     "FAIL_RATIO",
     "FEASIBLE_FAILURE_PENALTY",
+    "INPUT_RATE_WEIGHT",
     "OTHER_FAILURE_PENALTY",
+    "SAMPLERS",
     "Scales",
     "nmpc_records",
     "objective",
@@ -76,6 +91,8 @@ __all__ = [
 FAIL_RATIO = 5.0  # the RMSE ratio a failed IC-TVO run counts as
 FEASIBLE_FAILURE_PENALTY = 1.0  # per IC-TVO failure where the NMPC kept every constraint
 OTHER_FAILURE_PENALTY = 0.2  # per other IC-TVO failure (the NMPC failed or left a constraint)
+INPUT_RATE_WEIGHT = 0.02  # per unit of the median input rate q_d (see the module's description)
+SAMPLERS = ("tpe", "cmaes", "tpe+cmaes")
 
 # Keys the tuning replaces (a schedule, poles or a relaxed barrier of the base go with them).
 _OUTPUT_KEYS = (
@@ -102,7 +119,9 @@ class Scales:
     Attributes
     ----------
     time : float
-        Time scale (s): the reference's knot spacing (a circle reference: a quarter of the run).
+        Time scale (s): one over the reference's bandwidth ``w_r``
+        (:func:`flatctl.model.bandwidth.reference_bandwidth` over ``[0, t_final]``), whatever the
+        spacing of its knots.
     constraint : float
         Output constraint scale (units of the constraint values): the median over the output
         constraints of the range of each one's values along the reference over the run (1 when
@@ -127,12 +146,9 @@ def _median_positive(values: list[float]) -> float:
 
 def scales_of(scenario: Scenario) -> Scales:
     """The :class:`Scales` of a built scenario (see there for each definition)."""
-    ref = scenario.data.get("reference", {})
-    times = ref.get("times")
-    if ref.get("type", "spline") == "spline" and times is not None and len(times) > 1:
-        time_scale = float(times[-1] - times[0]) / (len(times) - 1)
-    else:
-        time_scale = scenario.t_final / 4.0
+    from ..model.bandwidth import reference_bandwidth
+
+    time_scale = 1.0 / reference_bandwidth(scenario.cost.reference, 0.0, scenario.t_final)
     grid = np.linspace(0.0, scenario.t_final, 201)
     reference = scenario.cost.reference.numeric(grid)
     ranges = []
@@ -361,15 +377,30 @@ def _serial(tasks: list[dict[str, Any]], fn: Callable) -> list[dict[str, Any]]:
     return [fn(task) for task in tasks]
 
 
-def objective(ictvo: list[dict[str, Any]], nmpc: list[dict[str, Any]]) -> dict[str, Any]:
+def objective(
+    ictvo: list[dict[str, Any]],
+    nmpc: list[dict[str, Any]],
+    rate_scale: float | None = None,
+) -> dict[str, Any]:
     """The objective of one tuning from its IC-TVO records and the NMPC's, draw by draw.
+
+    Parameters
+    ----------
+    ictvo, nmpc : list of dict
+        The runs' records, one per draw (``completed``, ``rmse``, ``max_violation`` and, for
+        the input-rate term, ``input_rate_rms``).
+    rate_scale : float, optional
+        ``w_r U`` (units of the input per second): with it, the objective adds
+        :data:`INPUT_RATE_WEIGHT` times the median over completed draws of
+        ``input_rate_rms / rate_scale``; without it, no input-rate term.
 
     Returns
     -------
     dict
         ``value`` (minimised; see the module's description), ``median``, ``p90`` (of the ratios,
         failures counted as :data:`FAIL_RATIO`), ``failures``, ``failures_where_nmpc_feasible``,
-        ``ratios`` (per draw; ``None`` where the NMPC did not complete and IC-TVO did).
+        ``input_rate`` (the median ``q_d``, ``None`` without ``rate_scale`` or a completed
+        draw), ``ratios`` (per draw; ``None`` where the NMPC did not complete and IC-TVO did).
     """
     ratios: list[float | None] = []
     failed_feasible = failed_other = 0
@@ -394,10 +425,21 @@ def objective(ictvo: list[dict[str, Any]], nmpc: list[dict[str, Any]]) -> dict[s
         + FEASIBLE_FAILURE_PENALTY * failed_feasible
         + OTHER_FAILURE_PENALTY * failed_other
     )
+    input_rate = None
+    if rate_scale is not None and rate_scale > 0:
+        rates = [
+            float(ic["input_rate_rms"]) / rate_scale
+            for ic in ictvo
+            if ic.get("completed") and ic.get("input_rate_rms") is not None
+        ]
+        if rates:
+            input_rate = float(np.median(rates))
+            value += INPUT_RATE_WEIGHT * input_rate
     return {
         "value": value,
         "median": median,
         "p90": p90,
+        "input_rate": input_rate,
         "failures": failed_feasible + failed_other,
         "failures_where_nmpc_feasible": failed_feasible,
         "ratios": ratios,
@@ -489,6 +531,8 @@ def tune(
     sampler_seed: int = 0,
     progress: bool | None = None,
     timeout: float | None = None,
+    sampler: str = "tpe",
+    tpe_trials: int = 20,
 ) -> dict[str, Any]:
     """Search the tuning of both layers on ``draws`` family draws; write the best as a scenario.
 
@@ -512,19 +556,26 @@ def tune(
         Trials per batch, run as the draws' tasks on a local Dask cluster of this many worker
         processes; ``1`` runs them one after the other in this process.
     sampler_seed : int
-        Seed of Optuna's TPE sampler.
+        Seed of Optuna's sampler.
     progress : bool, optional
         The tqdm bar over trials; default when standard error is a terminal.
     timeout : float, optional
         Ask no new batch of trials after this many seconds of the search (s; the NMPC runs
         not counted): fewer than ``trials`` may run.
+    sampler : {"tpe", "cmaes", "tpe+cmaes"}
+        Optuna's TPE (multivariate, constant liar), its CMA-ES from the box's centre, or TPE
+        until the study holds ``tpe_trials`` complete trials and CMA-ES from the best of them
+        after (the study's earlier trials count, so a resumed call goes on where it stopped).
+    tpe_trials : int
+        With ``"tpe+cmaes"``: the complete trials TPE runs before CMA-ES takes over (>= 1).
 
     Returns
     -------
     dict
         ``study`` (name), ``storage``, ``out``, ``trials`` (in the study, all states),
         ``complete`` (completed trials), ``best`` (``number``, ``value``, ``median``, ``p90``,
-        ``failures``, ``failures_where_nmpc_feasible``, ``params``, ``tuning``), ``scales``,
+        ``failures``, ``failures_where_nmpc_feasible``, ``ratios``, ``input_rate``, ``sampler``
+        (the class that proposed it), ``params``, ``tuning``), ``sampler``, ``scales``,
         ``nmpc`` (per-draw NMPC records), ``wall_s`` (this call), ``nmpc_s`` (NMPC runs this
         call; zero when cached).
 
@@ -542,9 +593,16 @@ def tune(
     path = Path(scenario)
     if not path.is_file():
         raise ConfigurationError(f"tune: no scenario file at {path}")
-    for name, value in (("trials", trials), ("draws", draws), ("workers", workers)):
+    for name, value in (
+        ("trials", trials),
+        ("draws", draws),
+        ("workers", workers),
+        ("tpe_trials", tpe_trials),
+    ):
         if isinstance(value, bool) or int(value) < 1:
             raise ConfigurationError(f"tune: {name} must be >= 1, got {value!r}")
+    if sampler not in SAMPLERS:
+        raise ConfigurationError(f"tune: sampler must be one of {SAMPLERS}, got {sampler!r}")
     text = path.read_text()
     try:
         base_data = tomllib.loads(text)
@@ -566,15 +624,12 @@ def tune(
         nmpc_s = 0.0 if cached and len(nmpc) == draws else time.perf_counter() - nmpc_start
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
+        offset = int(sampler_seed) + len(_existing(optuna, db, base.name, seed, draws))
         study = optuna.create_study(
             study_name=study_name(base.name, int(seed), int(draws)),
             storage=_storage_url(db),
             direction="minimize",
-            sampler=optuna.samplers.TPESampler(
-                seed=int(sampler_seed) + len(_existing(optuna, db, base.name, seed, draws)),
-                constant_liar=True,
-                multivariate=True,
-            ),
+            sampler=_sampler(optuna, "cmaes" if sampler == "cmaes" else "tpe", offset),
             load_if_exists=True,
         )
         for stale in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)):
@@ -595,6 +650,12 @@ def tune(
             while done < trials:
                 if timeout is not None and time.perf_counter() - search_start > timeout:
                     break
+                if sampler == "tpe+cmaes" and not isinstance(
+                    study.sampler, optuna.samplers.CmaEsSampler
+                ):
+                    complete = study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
+                    if len(complete) >= int(tpe_trials):
+                        study.sampler = _sampler(optuna, "cmaes", offset, study.best_trial.params)
                 batch = [study.ask() for _ in range(min(int(workers), int(trials) - done))]
                 tunings = {t.number: tuning_of(suggest_tuning(t, scales), scales) for t in batch}
                 tasks = [
@@ -616,9 +677,16 @@ def tune(
                         (r for r in records if r.get("trial") == t.number),
                         key=lambda r: r["index"],
                     )
-                    score = objective(mine, nmpc)
-                    for k in ("median", "p90", "failures", "failures_where_nmpc_feasible"):
+                    score = objective(mine, nmpc, rate_scale=scales.input / scales.time)
+                    for k in (
+                        "median",
+                        "p90",
+                        "failures",
+                        "failures_where_nmpc_feasible",
+                        "input_rate",
+                    ):
                         t.set_user_attr(k, score[k])
+                    t.set_user_attr("sampler", type(study.sampler).__name__)
                     t.set_user_attr("ratios", score["ratios"])
                     t.set_user_attr("tuning", tunings[t.number])
                     t.set_user_attr("ictvo_wall_s", sum(r.get("wall_s") or 0.0 for r in mine))
@@ -668,17 +736,33 @@ def tune(
             "number": best.number,
             "value": best.value,
             **{
-                k: best.user_attrs[k]
-                for k in ("median", "p90", "failures", "failures_where_nmpc_feasible", "ratios")
+                k: best.user_attrs.get(k)
+                for k in (
+                    "median",
+                    "p90",
+                    "failures",
+                    "failures_where_nmpc_feasible",
+                    "ratios",
+                    "input_rate",
+                    "sampler",
+                )
             },
             "params": best.params,
             "tuning": tuning,
         },
+        "sampler": sampler,
         "scales": asdict(scales),
         "nmpc": nmpc,
         "nmpc_s": nmpc_s,
         "wall_s": time.perf_counter() - start,
     }
+
+
+def _sampler(optuna: Any, kind: str, seed: int, x0: dict[str, float] | None = None) -> Any:
+    """Optuna's TPE (multivariate, constant liar) or CMA-ES (from ``x0``, else the centre)."""
+    if kind == "cmaes":
+        return optuna.samplers.CmaEsSampler(x0=x0, seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=seed, constant_liar=True, multivariate=True)
 
 
 def _existing(optuna: Any, db: Path, name: str, seed: int, draws: int) -> list[Any]:
