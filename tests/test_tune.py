@@ -21,10 +21,12 @@ import flatctl as fc
 from flatctl.cli import main
 from flatctl.errors import ConfigurationError
 from flatctl.layers.hurwitz import hurwitz_coefficients
+from flatctl.model.bandwidth import reference_bandwidth
 from flatctl.scenario.builder import build_scenario
 from flatctl.studies.tune import (
     FAIL_RATIO,
     FEASIBLE_FAILURE_PENALTY,
+    INPUT_RATE_WEIGHT,
     Scales,
     _box,
     objective,
@@ -106,6 +108,63 @@ def test_an_interrupted_trial_is_marked_failed_and_not_counted(tmp_path: Path) -
     assert states.count(optuna.trial.TrialState.FAIL) == 1
 
 
+def test_cmaes_takes_over_from_tpe_and_resumes(tmp_path: Path) -> None:
+    # a tiny study: 2 TPE trials, then CMA-ES from their best; a second call goes on with CMA-ES
+    scenario = _short(tmp_path)
+    out = tmp_path / "tuned.toml"
+    first = tune(scenario, 3, draws=1, out=out, progress=False, sampler="tpe+cmaes", tpe_trials=2)
+    db = Path(first["storage"])
+    study = optuna.load_study(
+        study_name=study_name("double_integrator", 0, 1), storage=f"sqlite:///{db}"
+    )
+    samplers = [t.user_attrs["sampler"] for t in study.trials]
+    assert samplers == ["TPESampler", "TPESampler", "CmaEsSampler"]
+    for t in study.trials:  # the input rate is scored wherever the draw completed
+        assert (t.user_attrs["input_rate"] is None) == (t.user_attrs["failures"] == 1)
+    second = tune(scenario, 1, draws=1, out=out, progress=False, sampler="tpe+cmaes", tpe_trials=2)
+    assert second["trials"] == 4 and second["sampler"] == "tpe+cmaes"
+    study = optuna.load_study(
+        study_name=study_name("double_integrator", 0, 1), storage=f"sqlite:///{db}"
+    )
+    assert study.trials[-1].user_attrs["sampler"] == "CmaEsSampler"
+    with pytest.raises(ConfigurationError, match="sampler must be one of"):
+        tune(scenario, 1, draws=1, out=out, sampler="random")
+
+
+def test_the_box_does_not_depend_on_the_knot_spacing(tmp_path: Path) -> None:
+    # the same path at the same speed through knots 0.25 s apart instead of 1 s: the same box
+    text = fc.bundled_scenario("double_integrator").read_text()
+    base = fc.load_scenario(fc.bundled_scenario("double_integrator"))
+    knots = np.arange(0.0, base.t_final + 1e-9, 0.25)
+    points = base.cost.reference.numeric(knots)
+    fine = re.sub(
+        r"(?ms)^\[reference\].*?^degree = 3$",
+        "[reference]\ntimes = " + json.dumps(knots.tolist())
+        + "\npoints = " + json.dumps(np.round(points, 9).tolist()) + "\ndegree = 3",
+        text,
+    )  # fmt: skip
+    path = tmp_path / "fine.toml"
+    path.write_text(fine)
+    coarse, dense = scales_of(base), scales_of(fc.load_scenario(path))
+    assert len(tomllib.loads(fine)["reference"]["times"]) == knots.size
+    assert dense.time == pytest.approx(coarse.time, rel=0.05)
+    params = {name: hi for name, _, hi, _ in _box(coarse)}  # the box's fastest corner
+    fast = tuning_of(params, dense)["output_layer"]["coefficients"]
+    assert fast == pytest.approx(tuning_of(params, coarse)["output_layer"]["coefficients"], 0.1)
+
+
+def test_the_objective_adds_the_median_input_rate() -> None:
+    ok = {"completed": True, "rmse": 0.2, "max_violation": -1e-3, "input_rate_rms": 3.0}
+    smooth = dict(ok, input_rate_rms=1.0)
+    nm = {"completed": True, "rmse": 0.1, "max_violation": -1e-3}
+    plain = objective([ok, ok], [nm, nm])
+    assert plain["input_rate"] is None
+    rough = objective([ok, ok], [nm, nm], rate_scale=2.0)
+    assert rough["input_rate"] == pytest.approx(1.5)
+    assert rough["value"] == pytest.approx(plain["value"] + INPUT_RATE_WEIGHT * 1.5)
+    assert objective([smooth, smooth], [nm, nm], rate_scale=2.0)["value"] < rough["value"]
+
+
 def test_tune_refuses_bad_counts_and_a_scenario_without_a_family(tmp_path: Path) -> None:
     scenario = _short(tmp_path)
     with pytest.raises(ConfigurationError, match="trials must be >= 1"):
@@ -160,7 +219,9 @@ def test_the_objective_counts_failures_where_the_nmpc_kept_every_constraint_as_w
 def test_tuned_tables_replace_a_schedule_and_poles_and_keep_the_rest() -> None:
     data = tomllib.loads(hand_scenario("wmr_paper").read_text())  # c = "...": an expression
     scales = scales_of(fc.load_scenario(hand_scenario("wmr_paper")))
-    assert scales.order == 2 and scales.time == pytest.approx(1.25)
+    sc = fc.load_scenario(hand_scenario("wmr_paper"))
+    bandwidth = reference_bandwidth(sc.cost.reference, 0.0, sc.t_final)
+    assert scales.order == 2 and scales.time == pytest.approx(1.0 / bandwidth)
     params = {name: lo for name, lo, _, _ in _box(scales)}
     tables = tuned_tables(data, tuning_of(params, scales))
     out = tables["output_layer"]

@@ -43,7 +43,9 @@ Trials run in batches through :func:`flatctl.studies.sweep.sweep` (Optuna's ask 
 batch of ``workers`` trials at a time, every draw of each trial a task of the sweep, so ``W``
 workers run ``W`` draws at once); with one worker, in this process. The sampler is Optuna's TPE
 (``sampler="tpe"``), its CMA-ES (``"cmaes"``, from the box's centre), or TPE for the first
-``tpe_trials`` complete trials and then CMA-ES started at the best of them (``"tpe+cmaes"``).
+``tpe_trials`` complete trials and then CMA-ES warm-started from them (``"tpe+cmaes"``: Optuna's
+``source_trials``, the warm-starting CMA-ES that starts from the distribution of the best tenth,
+once there are 10; before, CMA-ES started at the best one).
 The best tuning is written as a scenario file: the base scenario's tables with the
 tuned keys replaced (:func:`tuned_tables`), which :func:`flatctl.load_scenario` loads.
 """
@@ -564,7 +566,7 @@ def tune(
         not counted): fewer than ``trials`` may run.
     sampler : {"tpe", "cmaes", "tpe+cmaes"}
         Optuna's TPE (multivariate, constant liar), its CMA-ES from the box's centre, or TPE
-        until the study holds ``tpe_trials`` complete trials and CMA-ES from the best of them
+        until the study holds ``tpe_trials`` complete trials and CMA-ES warm-started from them
         after (the study's earlier trials count, so a resumed call goes on where it stopped).
     tpe_trials : int
         With ``"tpe+cmaes"``: the complete trials TPE runs before CMA-ES takes over (>= 1).
@@ -655,7 +657,7 @@ def tune(
                 ):
                     complete = study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
                     if len(complete) >= int(tpe_trials):
-                        study.sampler = _sampler(optuna, "cmaes", offset, study.best_trial.params)
+                        study.sampler = _sampler(optuna, "cmaes", offset, complete)
                 batch = [study.ask() for _ in range(min(int(workers), int(trials) - done))]
                 tunings = {t.number: tuning_of(suggest_tuning(t, scales), scales) for t in batch}
                 tasks = [
@@ -758,10 +760,27 @@ def tune(
     }
 
 
-def _sampler(optuna: Any, kind: str, seed: int, x0: dict[str, float] | None = None) -> Any:
-    """Optuna's TPE (multivariate, constant liar) or CMA-ES (from ``x0``, else the centre)."""
+_WARM_START_MIN = 10  # WS-CMA-ES keeps the best 10 % of its source trials: at least one
+
+
+def _sampler(optuna: Any, kind: str, seed: int, source: list[Any] | None = None) -> Any:
+    """Optuna's TPE (multivariate, constant liar) or CMA-ES: from the box's centre, or
+    warm-started from the complete trials ``source`` (Optuna's ``source_trials``, WS-CMA-ES,
+    from 10 of them on; with fewer, started at the best one)."""
     if kind == "cmaes":
-        return optuna.samplers.CmaEsSampler(x0=x0, seed=seed, warn_independent_sampling=False)
+        import warnings
+
+        options: dict[str, Any] = {}
+        if source and len(source) >= _WARM_START_MIN:
+            options["source_trials"] = source
+        elif source:
+            options["x0"] = min(source, key=lambda t: t.value).params
+        with warnings.catch_warnings():  # source_trials is experimental, x0 deprecated in 4.9
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            return optuna.samplers.CmaEsSampler(
+                seed=seed, warn_independent_sampling=False, **options
+            )
     return optuna.samplers.TPESampler(seed=seed, constant_liar=True, multivariate=True)
 
 
