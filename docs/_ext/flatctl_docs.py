@@ -9,7 +9,8 @@
   and the parameters of every registered system and constraint plug-in (from their signatures
   and numpydoc docstrings). A key without a description, or a description of a key the parser
   does not accept, stops the build.
-- ``.. flatctl-results::``: the compare and bench tables, from ``docs/results/*.json``.
+- ``.. flatctl-results::``: the compare, bench, family and CBF-QP baseline tables, from
+  ``docs/results/*.json``.
 - ``.. flatctl-errors::``: the exception hierarchy of :mod:`flatctl.errors`.
 """
 
@@ -360,6 +361,38 @@ def _ms(seconds: float) -> str:
     return f"{1e3 * seconds:.1f} ms" if seconds < 1 else f"{seconds:.2f} s"
 
 
+def _pair(d: dict, median: str, p90: str) -> str:
+    a, b = d.get(median), d.get(p90)
+    return f"{a:.3f} / {b:.3f}" if a is not None and b is not None else "–"
+
+
+def _cbf_qp_table(env: Any) -> list[str]:
+    """IC-TVO, the NMPC and the CBF-QP baseline per family, from docs/results/cbf_qp_*.json."""
+    rows = []
+    for path in sorted((DOCS / "results").glob("cbf_qp_*.json")):
+        env.note_dependency(str(path))
+        d = json.loads(path.read_text())
+        walls = [d.get(f"{k}_wall_s_median") for k in ("ictvo", "nmpc", "cbf_qp")]
+        rows.append(
+            [
+                f"``{path.stem.removeprefix('cbf_qp_')}``",
+                str(d["draws"]),
+                f"{d['ictvo_failures']} ({d['ictvo_failures_where_nmpc_feasible']})",
+                str(d["nmpc_failures"]),
+                f"{d['cbf_qp_failures']} ({d['cbf_qp_failures_where_nmpc_feasible']}; "
+                f"{d['cbf_qp_infeasible_qp']} infeasible QP)",
+                _pair(d, "rmse_ratio_median", "rmse_ratio_p90"),
+                _pair(d, "cbf_qp_rmse_ratio_median", "cbf_qp_rmse_ratio_p90"),
+                " / ".join("–" if w is None else _ms(w) for w in walls),
+            ]
+        )
+    head = ["family", "draws", "IC-TVO failures (where the NMPC was feasible)", "NMPC failures",
+            "CBF-QP failures (where the NMPC was feasible)", "RMSE ratio IC-TVO / NMPC, median / p90",
+            "RMSE ratio CBF-QP / NMPC, median / p90",
+            "median wall per draw, IC-TVO / NMPC / CBF-QP"]  # fmt: skip
+    return _table(head, rows, "12 6 12 8 16 14 14 18")
+
+
 class Results(_RstDirective):
     """``.. flatctl-results:: compare`` or ``bench``: a table from docs/results/*.json."""
 
@@ -453,7 +486,11 @@ class Results(_RstDirective):
                     "IC-TVO failures where the NMPC was feasible", "RMSE ratio median / p90",
                     "wall-time ratio"]  # fmt: skip
             return _table(head, rows, "18 8 12 12 20 16 14")
-        raise self.error(f"flatctl-results: unknown table {kind!r} (compare, bench, family)")
+        if kind == "cbf_qp":
+            return _cbf_qp_table(self.env)
+        raise self.error(
+            f"flatctl-results: unknown table {kind!r} (compare, bench, family, cbf_qp)"
+        )
 
 
 # ----------------------------------------------------------------------------- errors

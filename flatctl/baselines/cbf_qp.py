@@ -49,7 +49,13 @@ from ..model.fields import ConstraintField
 from ..system import FlatSystem
 from .nmpc import _is_box, _weight_matrix
 
-__all__ = ["CBFQP", "DEFAULT_POLE_RATIO", "DEFAULT_RATE_RATIO", "default_qp_solver"]
+__all__ = [
+    "CBFQP",
+    "DEFAULT_POLE_RATIO",
+    "DEFAULT_RATE_RATIO",
+    "DEFAULT_REGULAR_RATIO",
+    "default_qp_solver",
+]
 
 #: Default closed-loop pole of the tracking law, as a multiple of the reference's bandwidth
 #: (:func:`flatctl.model.bandwidth.reference_bandwidth`): every pole at ``-DEFAULT_POLE_RATIO w_r``.
@@ -57,8 +63,12 @@ DEFAULT_POLE_RATIO = 3.0
 #: Default rate of every stage of the output rows' high-order CBF, as a multiple of the tracking
 #: law's slowest pole magnitude: the filter brakes before the tracking law would close on a wall.
 DEFAULT_RATE_RATIO = 0.5
+#: Default rate of the rows that keep the plant's regular quantities above their margins, as a
+#: multiple of the slowest pole magnitude: fast, so that they bind only near the singular point.
+DEFAULT_REGULAR_RATIO = 5.0
 _OUTPUT_DT = 1e-3
 _MAX_PLANTS = 64
+_CHUNK = 500  # samples per call of the fused run (progress and an early stop between calls)
 _QP_SOLVERS = ("qpoases", "osqp", "qrqp", "hpipm")
 
 
@@ -116,6 +126,40 @@ def _positive(value: Any, name: str) -> float:
     return value
 
 
+class _Run:
+    """What a run collects, sample by sample (both the fused and the step-by-step path)."""
+
+    def __init__(self, times: np.ndarray, states: np.ndarray, n_samples: int) -> None:
+        self.times, self.states, self.n_samples = times, states, n_samples
+        self.next_output = 1
+        self.sample_times: list[float] = []
+        self.sample_states: list[np.ndarray] = []
+        self.inputs: list[np.ndarray] = []
+        self.nominal: list[np.ndarray] = []
+        self.step_ms: list[float] = []
+        self.failure_times: list[float] = []
+        self.max_slack = 0.0
+        self.active = 0
+
+    def add(
+        self,
+        t: float,
+        x: np.ndarray,
+        u: np.ndarray,
+        u_nominal: np.ndarray,
+        ms: float,
+        slack: float,
+        changed: bool,
+    ) -> None:
+        self.sample_times.append(float(t))
+        self.sample_states.append(np.array(x, dtype=float))
+        self.inputs.append(np.array(u, dtype=float))
+        self.nominal.append(np.array(u_nominal, dtype=float))
+        self.step_ms.append(ms)
+        self.max_slack = max(self.max_slack, float(slack))
+        self.active += bool(changed)
+
+
 class CBFQP:
     """Flatness-based tracking law with a CBF-QP safety filter, sampled with a zero-order hold.
 
@@ -151,8 +195,8 @@ class CBFQP:
         ``DEFAULT_RATE_RATIO`` times the tracking law's slowest pole magnitude, at every stage.
         As for any high-order CBF, the guarantee needs ``psi_j >= 0`` at the start.
     regular_rate : float, optional
-        ``lam_r`` of the rows keeping each regular quantity above its margin (1/s); default the
-        last of ``cbf_rate``.
+        ``lam_r`` of the rows keeping each regular quantity above its margin (1/s); default
+        ``DEFAULT_REGULAR_RATIO`` times the slowest pole magnitude.
     regular_margin : sequence of float, optional
         Margins of the regular quantities (their units); default the plug-in's
         ``regular_margin``, else 0.
@@ -262,7 +306,9 @@ class CBFQP:
             )
         self.cbf_rate = rates.tolist()
         self.regular_rate = (
-            float(rates[-1]) if regular_rate is None else _positive(regular_rate, "regular_rate")
+            DEFAULT_REGULAR_RATIO * slowest
+            if regular_rate is None
+            else _positive(regular_rate, "regular_rate")
         )
         n_reg = int(system.functions["regular"].size1_out(0))
         margin = regular_margin if regular_margin is not None else system.regular_margin
@@ -287,6 +333,7 @@ class CBFQP:
         self._build()
         self._plants: dict[tuple[float, ...], ca.Function] = {}
         self._maps: dict[int, ca.Function] = {}
+        self._chunks: dict[int, ca.Function] = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -473,6 +520,53 @@ class CBFQP:
             grid.append(round(length / quantum) * quantum)
         return tuple(grid)
 
+    def _chunk(self, size: int) -> ca.Function:
+        """``size`` samples in one call: law, QP, checks and plant, ``mapaccum`` over the state.
+
+        One sample is one MX function of ``(x, t)``: the QP data, the ``conic`` solve, the answer
+        clipped to the bounds (the nominal input if it is not finite), the largest scaled excess
+        of the rows without their slack (``> feasibility_tol``: the QP had no answer), the
+        largest slack, the largest change the filter made to the nominal input, and the plant
+        over one period by CVODES. Cached per size.
+        """
+        chunk = self._chunks.get(size)
+        if chunk is not None:
+            return chunk
+        m, n_s = self._m, self._n_slack
+        x, t = ca.MX.sym("x", self._n), ca.MX.sym("t")
+        u_nom, g, a, lba, uba, lbx, ubx = self._qp_data(x, t)
+        sol = self._solver(h=ca.MX(self._H), g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        w = sol["x"]
+        finite = ca.mmin((w - w) == 0)  # 0 where any entry is NaN or infinite
+        w = ca.if_else(finite, w, ca.vertcat(u_nom, ca.MX.zeros(n_s)))
+        w = ca.fmin(ca.fmax(w, lbx), ubx)
+        u = w[:m]
+        if self._n_rows:
+            hard = ca.mtimes(a[:, :m], u)
+            big = 1e300
+            scale = (
+                1.0
+                + ca.if_else(ca.fabs(lba) < big, ca.fabs(lba), 0.0)
+                + ca.if_else(ca.fabs(uba) < big, ca.fabs(uba), 0.0)
+            )
+            excess = ca.mmax(ca.fmax(lba - hard, hard - uba) / scale)
+        else:
+            excess = ca.MX(0.0)
+        slack = ca.mmax(w[m:]) if n_s else ca.MX(0.0)
+        change = ca.mmax(ca.fabs(u - u_nom))
+        x_next = self._plant((self.dt,))(x0=x, p=u)["xf"]
+        step = ca.Function(
+            "cbf_qp_step",
+            [x, t],
+            [x_next, u, u_nom, excess, slack, change],
+            ["x", "t"],
+            ["x_next", "u", "u_nom", "excess", "slack", "change"],
+        )
+        chunk = step.mapaccum("cbf_qp_run", size)
+        if len(self._chunks) < 8:
+            self._chunks[size] = chunk
+        return chunk
+
     # ------------------------------------------------------------------ one sample
     def filter(self, x: Any, t: float) -> dict[str, Any]:
         """The law and one QP at state ``x`` and time ``t``: the filtered input and diagnostics.
@@ -596,17 +690,99 @@ class CBFQP:
         n_samples = int(np.ceil((times[-1] - t0) / self.dt - 1e-9))
         states = np.empty((n_out + 1, n))
         states[0] = x
-        tol = 1e-9 * h
-        step_ms: list[float] = []
-        failure_times: list[float] = []
-        max_slack, active = 0.0, 0
-        sample_times, sample_states, sample_inputs, nominal = [], [], [], []
-        j_next = 1
-        for k in range(n_samples):
+        run = _Run(times, states, n_samples)
+        fused = abs(h - self.dt) <= 1e-9 * self.dt and n_out == n_samples
+        k = 0
+        while k < n_samples:
+            if fused:
+                try:
+                    x, k = self._run_fused(run, x, k, t0, min(n_samples, k + _CHUNK))
+                except RuntimeError:  # CVODES failed in the chunk: redo it one sample at a time
+                    fused = False
+                    continue
+            else:
+                x, k = self._run_loop(run, x, k, t0, min(n_samples, k + _CHUNK))
+            if progress is not None:
+                progress(k / n_samples)
+        sample_inputs, nominal, step_ms = run.inputs, run.nominal, run.step_ms
+        failure_times, max_slack, active = run.failure_times, run.max_slack, run.active
+        sample_times, sample_states = run.sample_times, run.sample_states
+        inputs = np.asarray(sample_inputs)
+        which = np.minimum(np.floor((times - t0) / self.dt + 1e-9).astype(int), n_samples - 1)
+        meta = self._meta(h, step_ms, failure_times, max_slack, active, n_samples)
+        meta.update(
+            sample_times=np.asarray(sample_times),
+            sample_states=np.asarray(sample_states),
+            sample_inputs=inputs,
+        )
+        result = self._result(times, states, inputs[which], np.asarray(nominal)[which], meta)
+        result.meta["wall_s"] = _time.perf_counter() - start
+        return result
+
+    def _infeasible(self, run: _Run, x: np.ndarray, k: int, tk: float) -> InfeasibleQPError:
+        """The error of sample ``k`` (time ``tk``, state ``x``) whose QP has no answer."""
+        out = self.filter(x, tk)
+        j = run.next_output
+        partial = self._partial(run.times[:j], run.states[:j], run.inputs, k)
+        return InfeasibleQPError(
+            f"CBFQP: the safety filter's QP ({self.qp_solver}) is infeasible at "
+            f"t = {tk:.4f} s: rows {out['violated']} cannot hold together with the "
+            f"input bounds (residual {out['residual']:.3g}, status "
+            f"{out['status']!r}) at state {np.round(x, 6).tolist()}; pass "
+            "slack=True to soften them",
+            time=tk,
+            rows=out["violated"],
+            state=x.copy(),
+            partial=partial,
+        )
+
+    def _run_fused(
+        self, run: _Run, x: np.ndarray, k0: int, t0: float, k1: int
+    ) -> tuple[np.ndarray, int]:
+        """Samples ``k0 .. k1-1`` in one call of :meth:`_chunk` (one output per sample)."""
+        size = k1 - k0
+        tk = t0 + self.dt * np.arange(k0, k1)
+        tic = _time.perf_counter()
+        with _quiet_c_stdout():
+            out = self._chunk(size)(x, tk[None, :])
+        per = 1e3 * (_time.perf_counter() - tic) / size
+        X, U, UN, excess, slack, change = (np.asarray(v, dtype=float) for v in out)
+        excess, slack, change = excess.reshape(-1), slack.reshape(-1), change.reshape(-1)
+        starts = np.column_stack([x, X[:, :-1]]).T  # the state at each sample
+        singular = ~np.all(np.isfinite(UN), axis=0)
+        bad = (excess > self.feasibility_tol) | ~np.isfinite(excess)
+        stop = size
+        if np.any(singular):
+            stop = int(np.argmax(singular))
+        if not self.slack and np.any(bad[:stop]):
+            stop = int(np.argmax(bad))
+        for j in range(stop):
+            run.add(tk[j], starts[j], U[:, j], UN[:, j], per, slack[j], change[j] > 1e-9)
+            if bad[j]:
+                run.failure_times.append(float(tk[j]))
+            run.states[run.next_output] = X[:, j]
+            run.next_output += 1
+        if stop < size:
+            xj = starts[stop]
+            if singular[stop]:
+                raise SingularityError(
+                    f"CBFQP: the tracking law's input is not finite at t = {tk[stop]:.4f} s from "
+                    f"state {np.round(xj, 6).tolist()} (a singular point of the flatness maps)"
+                )
+            raise self._infeasible(run, xj, k0 + stop, float(tk[stop]))
+        return X[:, -1].copy(), k1
+
+    def _run_loop(
+        self, run: _Run, x: np.ndarray, k0: int, t0: float, k1: int
+    ) -> tuple[np.ndarray, int]:
+        """Samples ``k0 .. k1-1`` one at a time: the law and QP by :meth:`filter`, the plant by
+        CVODES over the hold interval with the output times inside it."""
+        times, n_out, tol = run.times, run.times.size - 1, 1e-9 * self.output_dt
+        for k in range(k0, k1):
             tk = t0 + k * self.dt
             tic = _time.perf_counter()
             out = self.filter(x, tk)
-            step_ms.append(1e3 * (_time.perf_counter() - tic))
+            per = 1e3 * (_time.perf_counter() - tic)
             u = out["u"]
             if not np.all(np.isfinite(out["u_nominal"])):
                 raise SingularityError(
@@ -615,25 +791,11 @@ class CBFQP:
                 )
             if not out["feasible"]:
                 if not self.slack:
-                    partial = self._partial(times[:j_next], states[:j_next], sample_inputs, k)
-                    raise InfeasibleQPError(
-                        f"CBFQP: the safety filter's QP ({self.qp_solver}) is infeasible at "
-                        f"t = {tk:.4f} s: rows {out['violated']} cannot hold together with the "
-                        f"input bounds (residual {out['residual']:.3g}, status "
-                        f"{out['status']!r}) at state {np.round(x, 6).tolist()}; pass "
-                        "slack=True to soften them",
-                        time=tk,
-                        rows=out["violated"],
-                        state=x.copy(),
-                        partial=partial,
-                    )
-                failure_times.append(tk)
-            max_slack = max(max_slack, out["slack"])
-            active += bool(np.max(np.abs(u - out["u_nominal"])) > 1e-9)
-            sample_times.append(tk)
-            sample_states.append(x.copy())
-            sample_inputs.append(u.copy())
-            nominal.append(out["u_nominal"].copy())
+                    raise self._infeasible(run, x, k, tk)
+                run.failure_times.append(tk)
+            change = bool(np.max(np.abs(u - out["u_nominal"])) > 1e-9)
+            run.add(tk, x, u, out["u_nominal"], per, out["slack"], change)
+            j_next = run.next_output
             t_end = min(t0 + (k + 1) * self.dt, times[-1])
             j_hi = j_next
             while j_hi <= n_out and times[j_hi] <= t_end + tol:
@@ -649,22 +811,10 @@ class CBFQP:
                     time=tk,
                     state=x.copy(),
                 ) from exc
-            states[j_next:j_hi] = xs[:, : j_hi - j_next].T
+            run.states[j_next:j_hi] = xs[:, : j_hi - j_next].T
             x = xs[:, -1]
-            j_next = j_hi
-            if progress is not None:
-                progress((k + 1) / n_samples)
-        inputs = np.asarray(sample_inputs)
-        which = np.minimum(np.floor((times - t0) / self.dt + 1e-9).astype(int), n_samples - 1)
-        meta = self._meta(h, step_ms, failure_times, max_slack, active, n_samples)
-        meta.update(
-            sample_times=np.asarray(sample_times),
-            sample_states=np.asarray(sample_states),
-            sample_inputs=inputs,
-        )
-        result = self._result(times, states, inputs[which], np.asarray(nominal)[which], meta)
-        result.meta["wall_s"] = _time.perf_counter() - start
-        return result
+            run.next_output = j_hi
+        return x, k1
 
     def _meta(
         self,
