@@ -130,3 +130,15 @@ def test_nmpc_warns_when_its_horizon_runs_past_the_last_knot():
         warnings.simplefilter("error", fc.HorizonWarning)
         fc.simulate(nmpc, x0, 0.3)
     assert issubclass(fc.HorizonWarning, fc.FlatctlWarning)
+
+
+def test_the_fused_run_and_the_step_by_step_run_agree():
+    # one output per sample: one CasADi call per chunk; a finer output grid: sample by sample
+    problem = _double_integrator(wall=0.6, a_max=3.0, speed=0.2)
+    x0 = problem.pop("x0")
+    filt = CBFQP(**problem, poles=[-5.0, -5.0], cbf_rate=2.0)
+    fused = fc.simulate(filt, x0, 0.8)
+    stepped = fc.simulate(filt, x0, 0.8, dt=5e-4)
+    np.testing.assert_allclose(stepped.states[::2], fused.states, atol=1e-7)
+    np.testing.assert_allclose(stepped.u[::2], fused.u, atol=1e-5)  # CVODES tolerance, x gains
+    assert fused.meta["active_fraction"] == pytest.approx(stepped.meta["active_fraction"])
