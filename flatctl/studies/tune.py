@@ -179,7 +179,7 @@ def scales_of(scenario: Scenario) -> Scales:
 # (name, low, high, log) of every dimensionless search variable
 _BOX: tuple[tuple[str, float, float, bool], ...] = (
     ("out_c0", 0.3, 300.0, True),  # c0 * constraint scale
-    ("out_rate", 0.03, 10.0, True),  # rate * time scale
+    ("out_rate", 0.01, 10.0, True),  # rate * time scale (0.01: the bundled quadrotor tuning)
     ("out_cap", 1.0, 3000.0, True),  # c_max / c0
     ("out_reach", 0.003, 1.0, True),  # reach / constraint scale
     ("in_c0", 1.0, 1000.0, True),  # c0 * input scale
