@@ -110,6 +110,8 @@ API_EXTRAS: list[tuple[str, str, list[str]]] = [
             "flatctl.deploy.export.export_c",
             "flatctl.deploy.export.ExportedController",
             "flatctl.baselines.NMPC",
+            "flatctl.baselines.CBFQP",
+            "flatctl.model.bandwidth.reference_bandwidth",
             "flatctl.studies.campaign.run_campaign",
             "flatctl.studies.campaign.format_report",
         ],

@@ -11,13 +11,14 @@ from the measured state ``x``, with ``z = phi(x)`` the flat state (blocks ``z_0 
 
        min_u  ||u - u_nom||^2_W  (+ rho sum (delta + delta^2) with slack)
        s.t.   lower(t) <= u <= upper(t)                       input boxes, at t_s and t_s + dt
-              (d/dt + lam)^k h_i >= 0  (- delta_i)             output constraints h_i = -f_i(y, t)
+              psi_k(h_i) >= 0  (- delta_i)                     output constraints h_i = -f_i(y, t)
               (d/dt + lam_r)^rho_j (r_j(x) - margin_j) >= 0    the plant's regular quantities
               f(u, t, x) <= 0  (+ delta), linearized in u     other input constraints
 
-The output rows are high-order CBFs of relative degree ``k`` through the flatness map: the
-derivatives along the chain ``z_i' = z_{i+1}``, ``z_{k-1}' = v`` are taken by AD, and the last
-one is affine in ``v = v_0(x) + B(x) u`` (the plant is control-affine), so in ``u``. A state limit
+The output rows are high-order CBFs of relative degree ``k`` through the flatness map,
+``psi_0 = h``, ``psi_j = psi_{j-1}' + lam_j psi_{j-1}``: the derivatives along the chain
+``z_i' = z_{i+1}``, ``z_{k-1}' = v`` are taken by AD, and the last one is affine in
+``v = v_0(x) + B(x) u`` (the plant is control-affine), so in ``u``. A state limit
 given as an input constraint in CBF form (:class:`~flatctl.constraints.SpeedLimit`) is an affine
 row in ``u`` as it stands; the regular quantities (WMR speed, quadrotor thrust) get CBF rows of
 their own relative degree, found by AD along the dynamics.
@@ -26,6 +27,10 @@ Without slack an infeasible QP ends the run with :class:`~flatctl.errors.Infeasi
 (the time, the rows left violated, the state and the partial result); with ``slack=True`` each
 soft row gets a slack ``delta_i >= 0`` and the run goes on, the samples that needed it counted in
 ``meta["failures"]``.
+
+The law, the QP, the check of its answer and the plant over one sample are one CasADi function,
+run by ``mapaccum`` over 500 samples a call when the output grid is the sample grid (no Python
+per sample); another output grid runs sample by sample, with the same numbers.
 """
 
 from __future__ import annotations
