@@ -389,8 +389,8 @@ def _cbf_qp_table(env: Any) -> list[str]:
             ]
         )
     head = ["family", "draws", "IC-TVO failures (where the NMPC was feasible)", "NMPC failures",
-            "CBF-QP failures (where the NMPC was feasible)", "RMSE ratio IC-TVO / NMPC, median / p90",
-            "RMSE ratio CBF-QP / NMPC, median / p90",
+            "CBF-QP failures (where the NMPC was feasible)",
+            "RMSE ratio IC-TVO / NMPC, median / p90", "RMSE ratio CBF-QP / NMPC, median / p90",
             "median wall per draw, IC-TVO / NMPC / CBF-QP"]  # fmt: skip
     return _table(head, rows, "12 6 12 8 16 14 14 18")
 
