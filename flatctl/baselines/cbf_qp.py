@@ -13,7 +13,8 @@ from the measured state ``x``, with ``z = phi(x)`` the flat state (blocks ``z_0 
        s.t.   lower(t) <= u <= upper(t)                       input boxes, at t_s and t_s + dt
               psi_k(h_i) >= 0  (- delta_i)                     output constraints h_i = -f_i(y, t)
               (d/dt + lam_r)^rho_j (r_j(x) - margin_j) >= 0    the plant's regular quantities
-              f(u, t, x) <= 0  (+ delta), linearized in u     other input constraints
+              f(u, t, x) <= 0  (+ delta), linearized in u     other input constraints, at the
+              f(u, t + dt, x + dt xdot) <= 0  (+ delta)        sample and at the hold's end
 
 The output rows are high-order CBFs of relative degree ``k`` through the flatness map,
 ``psi_0 = h``, ``psi_j = psi_{j-1}' + lam_j psi_{j-1}``: the derivatives along the chain
@@ -183,8 +184,9 @@ class CBFQP:
         ``f(y, t) <= 0`` on the flat output: one CBF row of relative degree ``k`` each.
     input_constraints : sequence of Constraint
         ``f(u, t[, x]) <= 0``; a time-only :class:`Box` on the whole input becomes the QP's
-        bounds, the others rows (affine in ``u`` for a CBF-form state limit; linearized at the
-        nominal input otherwise).
+        bounds, the others rows at the sample and at the end of the hold (``t + dt`` and the
+        Euler prediction ``x + dt f(x, u)``, as the NMPC's ``hold_constraints="all"``), affine
+        in ``u`` for a CBF-form state limit, linearized at the nominal input otherwise.
     dt : float
         Sample period of the filter (s); default 1e-3 (1 kHz).
     poles : sequence of float, optional
@@ -452,6 +454,13 @@ class CBFQP:
         u_lin = ca.fmin(ca.fmax(u_nom, lbu), ubu)
         gin = [ca.SX(c(u, t, x if c.uses_state else None)) for c in self._general]
         lab_in = [lab for c in self._general for lab in c.labels()]
+        if self._general:
+            # ... and at the end of the hold, at (u, t + dt, x + dt f(x, u)), as the NMPC's
+            # hold_constraints="all": a state limit ridden at the sample is kept over the hold.
+            x_end = x + self.dt * self.system.functions["dynamics"](x, u)
+            t_end = t + self.dt
+            gin += [ca.SX(c(u, t_end, x_end if c.uses_state else None)) for c in self._general]
+            lab_in += [f"{lab} (hold end)" for c in self._general for lab in c.labels()]
         g_in = ca.vertcat(ca.SX(0, 1), *gin)
         J_in = ca.jacobian(g_in, u)
         J_lin = ca.substitute(J_in, u, u_lin)
