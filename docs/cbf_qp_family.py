@@ -13,6 +13,9 @@ Usage::
 
     python docs/cbf_qp_family.py scenarios/wmr_paper.toml --draws 50 --seed 99 \\
         --against docs/results/family_wmr.json --json docs/results/cbf_qp_wmr.json --check-nmpc 1
+
+``--set KEY=VALUE`` passes a :class:`~flatctl.baselines.CBFQP` keyword (VALUE in JSON), e.g.
+``--set slack=true`` for the softened filter.
 """
 
 from __future__ import annotations
@@ -30,11 +33,11 @@ from flatctl.jsonfile import write_json
 from flatctl.studies.family import FEASIBLE_TOLERANCE, _run, draw_scenario, summarize
 
 
-def cbf_record(text: str, seed: int, index: int, path: str) -> dict:
+def cbf_record(text: str, seed: int, index: int, path: str, options: dict) -> dict:
     """The CBF-QP run of one draw, as the family's per-draw ``cbf_qp`` record."""
     scenario = draw_scenario(text, seed, index, path)
     try:
-        controller = CBFQP.from_scenario(scenario)
+        controller = CBFQP.from_scenario(scenario, **options)
     except fc.FlatctlError as exc:
         return {"completed": False, "error": f"{type(exc).__name__}: {exc}"}
     return _run(controller, scenario, scenario.t_final, {})
@@ -61,7 +64,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--against", required=True, help="a flatctl compare --family JSON file")
     parser.add_argument("--json", required=True, help="the merged summary to write")
     parser.add_argument("--check-nmpc", type=int, default=1, dest="check_nmpc")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a CBFQP keyword, VALUE in JSON (e.g. --set slack=true)",
+    )
     args = parser.parse_args(argv)
+    options = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        options[key] = json.loads(value)
     path = Path(args.scenario)
     text = path.read_text()
     family = json.loads(Path(args.against).read_text())
@@ -82,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     start = time.perf_counter()
     for i in range(args.draws):
-        record = merged(by_index[i], cbf_record(text, args.seed, i, str(path)))
+        record = merged(by_index[i], cbf_record(text, args.seed, i, str(path), options))
         cb = record["cbf_qp"]
         state = (
             f"RMSE {cb['rmse']:.4f}, max {cb['max_violation']:.2g}"
@@ -95,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     summary["source"] = {
         "ictvo_nmpc": str(args.against),
         "cbf_qp": f"python docs/cbf_qp_family.py {args.scenario} --draws {args.draws} "
-        f"--seed {args.seed}",
+        f"--seed {args.seed}" + "".join(f" --set {item}" for item in args.set),
+        "options": options,
         "wall_s": time.perf_counter() - start,
     }
     write_json(args.json, summary, allow_nan=False)
