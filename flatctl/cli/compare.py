@@ -255,10 +255,10 @@ def add_commands(subparsers: Any) -> None:
     """Add ``compare`` and ``bench`` to the ``flatctl`` argument parser's subcommands."""
     p = subparsers.add_parser(
         "compare",
-        help="IC-TVO and NMPC on one scenario, side by side: one table, Fig. 2 and 3",
+        help="IC-TVO, NMPC and CBF-QP on one scenario, side by side: one table, Fig. 2 and 3",
         description="Run IC-TVO, the NMPC and the CBF-QP baselines on the same scenario in one "
-        "process; each is timed as the median of N whole runs after a warm-up. JSON: {scenario, ictvo: "
-        "{rmse, max_violation, wall_s}, nmpc: {rmse, max_violation, wall_s, per_step_ms, "
+        "process; each is timed as the median of N whole runs after a warm-up. JSON: {scenario, "
+        "ictvo: {rmse, max_violation, wall_s}, nmpc: {rmse, max_violation, wall_s, per_step_ms, "
         "failures}, ratio_wall, cbf_qp: {completed, feasible, rmse, max_violation, wall_s, "
         "per_step_ms, failures, rmse_ratio_nmpc | error, error_time}}; the CBF-QP baseline "
         "(flatctl.baselines.CBFQP) runs beside the NMPC.",
