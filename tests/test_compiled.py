@@ -122,10 +122,15 @@ def test_deployment_modules_do_not_import_the_cascade() -> None:
     import flatctl
 
     root = Path(flatctl.__file__).parent
-    for module in ("deploy.py", "export.py", "loop_functions.py", "compiled.py"):
+    for module in (
+        "deploy/controller.py",
+        "deploy/export.py",
+        "engine/loop_functions.py",
+        "engine/compiled.py",
+    ):
         tree = ast.parse((root / module).read_text())
         imported = {
-            node.module
+            node.module.rsplit(".", 1)[-1]
             for node in ast.walk(tree)
             if isinstance(node, ast.ImportFrom) and node.module is not None
         }
