@@ -40,7 +40,7 @@ import os
 import sys
 import time as _time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 from typing import Any
 
 import casadi as ca
@@ -108,7 +108,9 @@ def _qp_options(solver: str) -> dict[str, Any]:
 
 @contextmanager
 def _quiet_c_stdout() -> Iterator[None]:
-    """Send the C library's stdout (qpOASES' banner and messages, OSQP's) to the null device."""
+    """Silence the QP solvers' printing (qpOASES' banner and messages, OSQP's): CasADi routes
+    its plug-ins' output through Python's ``sys.stdout``, a library may write to descriptor 1
+    itself; both go to the null device meanwhile."""
     try:
         fd = sys.stdout.fileno() if hasattr(sys.stdout, "fileno") else 1
     except (OSError, ValueError):  # a captured stream without a descriptor
@@ -118,7 +120,8 @@ def _quiet_c_stdout() -> Iterator[None]:
     null = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(null, fd)
-        yield
+        with open(os.devnull, "w") as sink, redirect_stdout(sink):
+            yield
     finally:
         os.dup2(saved, fd)
         os.close(null)
