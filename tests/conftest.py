@@ -1,6 +1,7 @@
 """Shared test settings: hypothesis profiles chosen by the HYPOTHESIS_PROFILE variable.
 
-``default`` keeps the whole suite within minutes on 2 cores; ``heavy`` runs many more examples
+``default`` keeps the whole suite within minutes on 2 cores and is derandomized (CI sees the same
+examples every run); ``heavy`` runs many more examples
 (``HYPOTHESIS_PROFILE=heavy pytest``).
 """
 
@@ -16,7 +17,11 @@ matplotlib.use("Agg")
 os.environ.setdefault("FLATCTL_COMPILE", "0")
 
 settings.register_profile(
-    "default", max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "default",
+    max_examples=15,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile(
     "heavy", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]

@@ -97,7 +97,7 @@ def test_bench_records_an_errored_case_instead_of_hiding_it(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # a case that raises is recorded with its error and null times (and the test above fails)
-    from flatctl import bench
+    from flatctl.studies import bench
 
     def broken(*args: object, **kwargs: object) -> None:
         raise fc.IntegrationError("CVODES gave up", time=0.1, state=None)

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 import flatctl
-from flatctl import scenario as scenario_module
+from flatctl.scenario import builder as scenario_module
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -108,8 +108,8 @@ def test_the_parser_reads_every_key_it_accepts() -> None:
     """The whitelist of the parser and what it reads agree (an accepted key it never reads would
     be silently ignored); ``[nmpc]`` is handed to the NMPC, whose keywords must cover it, and
     ``[family]`` to :mod:`flatctl.studies.family`, whose docstring must define each of its keys."""
-    from flatctl import family
     from flatctl.baselines import NMPC
+    from flatctl.studies import family
 
     reads, _ = scenario_keys.parser_reads()
     sections = scenario_module._SECTIONS
