@@ -1,0 +1,275 @@
+"""Robots outside the bundle, written from the docs as a new user would, to measure the layers'
+default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
+
+- :class:`KinematicCar`: python-control's kinematic bicycle (``control.flatsys`` example
+  ``vehicle``) dynamically extended: state ``(px, py, th, v)``, inputs the acceleration and the
+  tangent of the steering angle (so ``|delta| <= 0.5`` rad is an exact box on ``tan delta``).
+- :func:`lane_change`: the car passing a slower car (a disc) by a lane change, kept out of the
+  disc by a half-space tangent to it that turns towards the reference (:class:`TangentWall`).
+- :func:`arm_move`: the two-joint arm of :mod:`closed_forms` moving between joint targets through
+  a joint-space wall, with torque limits.
+
+``python tests/robots.py`` prints IC-TVO with default-built layers against the NMPC on the
+design cases and on fresh variations (the command behind the numbers in docs/tuning.md).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+import flatctl as fc
+from flatctl.constraint import Constraint
+from flatctl.system import FlatSystem
+
+__all__ = ["KinematicCar", "TangentWall", "arm_move", "lane_change"]
+
+
+class KinematicCar(FlatSystem):
+    """Kinematic bicycle with its speed as a state: ``x = (px, py, th, v)``, ``u = (a, kappa)``.
+
+    ``kappa = tan(delta)`` (dimensionless), ``thdot = v kappa / wheelbase``, ``vdot = a`` (m/s^2);
+    flat output the rear axle's position ``(px, py)`` (m), flat order 2, singular at ``v = 0``.
+    """
+
+    states = ("px", "py", "th", "v")
+    inputs = ("a", "kappa")
+    outputs = ("px", "py")
+    output_units = ("m", "m")
+    input_units = ("m/s^2", "1")
+    planar_position = True
+    order = 2
+
+    def __init__(self, wheelbase: float = 3.0) -> None:
+        super().__init__()
+        self.wheelbase = float(wheelbase)
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        th, v = x[2], x[3]
+        return ca.vertcat(v * ca.cos(th), v * ca.sin(th), v * u[1] / self.wheelbase, u[0])
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        th, v = x[2], x[3]
+        e, n = ca.vertcat(ca.cos(th), ca.sin(th)), ca.vertcat(-ca.sin(th), ca.cos(th))
+        return ca.vertcat(x[0], x[1], v * e), u[0] * e + v**2 * u[1] / self.wheelbase * n
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        ydot = z[2:4]
+        s = ca.sqrt(ydot[0] ** 2 + ydot[1] ** 2)
+        a = (ydot[0] * v[0] + ydot[1] * v[1]) / s
+        kappa = self.wheelbase * (ydot[0] * v[1] - ydot[1] * v[0]) / s**3
+        return ca.vertcat(z[0], z[1], ca.atan2(ydot[1], ydot[0]), s), ca.vertcat(a, kappa)
+
+    def regular(self, x: Any) -> Any:
+        return x[3]
+
+    def regular_labels(self) -> tuple[str, ...]:
+        return ("speed v",)
+
+
+class TangentWall(Constraint):
+    """Keep out of a moving disc by the half-space tangent to it on the reference's side.
+
+    ``f(y, t) = R - d(t) . (y - c(t)) <= 0`` with ``d = (r(t) - c(t)) / ||r(t) - c(t)||``: affine
+    in ``y`` (convex), its normal turning as the reference passes the disc.
+    """
+
+    dim = 2
+
+    def __init__(self, center: Any, radius: float, reference: fc.Reference) -> None:
+        self.center, self.radius, self.reference = center, float(radius), reference
+
+    @property
+    def size(self) -> int:
+        return 1
+
+    def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
+        c = ca.vertcat(*self.center(t))
+        d = self.reference(t) - c
+        d = d / ca.sqrt(ca.sumsqr(d))
+        return self.radius - ca.dot(d, signal - c)
+
+
+@dataclass
+class Case:
+    """One problem: plant, start, run length, cost and constraints (both controllers use them)."""
+
+    name: str
+    system: FlatSystem
+    x0: np.ndarray
+    t_final: float
+    cost: fc.Tracking
+    output_constraints: list
+    input_constraints: list
+    nmpc_cost: fc.Tracking
+
+
+def _lane_reference(
+    width: float, speed: float, length: float, start: float, t_end: float
+) -> fc.SplineReference:
+    """``(speed t, width q((speed t - start) / length))``, ``q`` the quintic smooth step, as a
+    cubic spline with 0.25 s knots up to ``t_end``."""
+    times = np.arange(0.0, t_end + 1e-9, 0.25)
+    xi = np.clip((speed * times - start) / length, 0.0, 1.0)
+    lateral = width * xi**3 * (10 - 15 * xi + 6 * xi**2)
+    return fc.SplineReference(times, np.c_[speed * times, lateral], degree=3)
+
+
+def lane_change(
+    width: float = 3.5,
+    speed: float = 10.0,
+    length: float = 40.0,
+    obstacle_speed: float = 5.0,
+    obstacle_start: float = 15.0,
+    radius: float = 1.5,
+) -> Case:
+    """The car passing a slower car by a lane change (issue 25's kinematic-car row).
+
+    The lane change of ``width`` (m) at ``speed`` (m/s) spans ``length`` (m) from x = 10 m; the
+    slower car, a disc of ``radius`` (m) on the first lane, starts at x = ``obstacle_start`` (m)
+    and moves at ``obstacle_speed`` (m/s). ``|delta| <= 0.5`` rad, ``|a| <= 2`` m/s^2, speed in
+    [2, 15] m/s (a CBF on the acceleration). The run ends 2 s after the lane change; the NMPC's
+    reference runs 2 s further so that its horizon never sees the reference stop.
+    """
+    car = KinematicCar(3.0)
+    start = 10.0
+    t_final = (start + length) / speed + 2.0
+    ref = _lane_reference(width, speed, length, start, t_final)
+    ref_long = _lane_reference(width, speed, length, start, t_final + 2.0)
+
+    def center(t: Any) -> tuple[Any, Any]:
+        return (obstacle_start + obstacle_speed * t, 0.0 * t)
+
+    wall = TangentWall(center, radius, ref)
+    box = fc.load_constraint("box", lower=[-2.0, -np.tan(0.5)], upper=[2.0, np.tan(0.5)])
+    limit = fc.load_constraint("speed_limit", s_min=2.0, s_max=15.0, state="v", input="a")
+    return Case(
+        f"lane w={width:g} v={speed:g} L={length:g} obs={obstacle_speed:g}@{obstacle_start:g}",
+        car,
+        np.array([0.0, 0.0, 0.0, speed]),
+        t_final,
+        fc.Tracking(ref),
+        [wall],
+        [box, limit.bind(car)],
+        fc.Tracking(ref_long),
+    )
+
+
+def arm_move(
+    target: tuple[float, float] = (1.0, -0.2), duration: float = 2.0, wall: float = 0.9
+) -> Case:
+    """The two-joint arm moving from rest at 0 to ``target`` (rad) in ``duration`` (s) and back
+    to rest, ``q1 + q2 <= wall`` (rad) kept, torques within 1 N m and 0.5 N m."""
+    from closed_forms import TwoJointArm
+
+    arm = TwoJointArm()
+    t_final = duration + 1.0
+
+    def reference(t_end: float) -> fc.SplineReference:
+        times = np.arange(0.0, t_end + 1e-9, 0.1)
+        xi = np.clip(times / duration, 0.0, 1.0)
+        q = xi**3 * (10 - 15 * xi + 6 * xi**2)
+        return fc.SplineReference(times, np.outer(q, target), degree=3)
+
+    joint_wall = fc.load_constraint("halfspace", normal=[1.0, 1.0], offset=-wall)
+    box = fc.load_constraint("box", lower=[-1.0, -0.5], upper=[1.0, 0.5])
+    return Case(
+        f"arm target=({target[0]:g}, {target[1]:g}) T={duration:g} wall={wall:g}",
+        arm,
+        np.zeros(4),
+        t_final,
+        fc.Tracking(reference(t_final)),
+        [joint_wall],
+        [box],
+        fc.Tracking(reference(t_final + 2.0)),
+    )
+
+
+def default_cascade(case: Case, **output_kw: Any) -> fc.Cascade:
+    """The cascade a new user writes first: no tuning argument given."""
+    return fc.Cascade(
+        case.system,
+        [
+            fc.OutputTVO(case.cost, constraints=case.output_constraints, **output_kw),
+            fc.InputTVO(constraints=case.input_constraints),
+        ],
+    )
+
+
+def rmse(result: fc.Result, reference: fc.Reference) -> float:
+    """Root mean square of ``||y - r||`` over the run's samples (m or rad)."""
+    error = result.y - reference.numeric(result.t)
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+
+def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
+    """IC-TVO with default layers and (optionally) the NMPC on one case: RMSE, worst constraint."""
+    from flatctl.baselines import NMPC
+
+    row: dict[str, Any] = {"case": case.name}
+    try:
+        result = fc.simulate(default_cascade(case), case.x0, case.t_final, jit=False)
+        row["ictvo"] = rmse(result, case.cost.reference)
+        row["ictvo_worst"] = float(
+            np.max(np.asarray(result.signals["output_tvo.constraints"]))
+        )
+    except fc.FlatctlError as exc:
+        row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
+    if nmpc:
+        controller = NMPC(
+            case.system,
+            case.nmpc_cost,
+            case.output_constraints,
+            case.input_constraints,
+            horizon=30,
+            dt=1 / 30,
+            weight=10.0,
+            input_weight=0.01,
+            terminal_weight=10.0,
+        )
+        baseline = fc.simulate(controller, case.x0, case.t_final)
+        row["nmpc"] = rmse(baseline, case.cost.reference)
+        row["ratio"] = row["ictvo"] / row["nmpc"]
+    return row
+
+
+DESIGN = {
+    "car": [{}],
+    "arm": [{}],
+}
+FRESH = {
+    "car": [
+        {"width": 3.0, "speed": 8.0, "length": 35.0, "obstacle_speed": 4.0, "obstacle_start": 12.0},
+        {"width": 4.0, "speed": 12.0, "length": 50.0, "obstacle_speed": 6.0, "obstacle_start": 18.0},
+        {"width": 3.5, "speed": 14.0, "length": 45.0, "obstacle_speed": 8.0, "obstacle_start": 14.0},
+        {"width": 2.5, "speed": 6.0, "length": 30.0, "obstacle_speed": 3.0, "obstacle_start": 12.0},
+    ],
+    "arm": [
+        {"target": (0.6, 0.5), "duration": 1.5, "wall": 1.0},
+        {"target": (-0.8, 1.2), "duration": 2.5, "wall": 0.5},
+        {"target": (1.2, -0.2), "duration": 1.6, "wall": 1.1},
+    ],
+}
+
+
+def main(which: str = "design") -> None:
+    """Print the table for ``which`` in {"design", "fresh"}."""
+    table = DESIGN if which == "design" else FRESH
+    for robot, variations in table.items():
+        make = lane_change if robot == "car" else arm_move
+        for kw in variations:
+            row = run_case(make(**kw))
+            print(
+                f"{row['case']:55s} ictvo {row['ictvo']:.4f} nmpc {row.get('nmpc', np.nan):.4f} "
+                f"ratio {row.get('ratio', np.nan):.2f} worst {row.get('ictvo_worst', np.nan):.3g} "
+                f"{row.get('error', '')}",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
