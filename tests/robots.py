@@ -124,14 +124,15 @@ def lane_change(
     speed: float = 10.0,
     length: float = 40.0,
     obstacle_speed: float = 5.0,
-    obstacle_start: float = 15.0,
+    meeting: float = 0.4,
     radius: float = 1.5,
 ) -> Case:
     """The car passing a slower car by a lane change (issue 25's kinematic-car row).
 
     The lane change of ``width`` (m) at ``speed`` (m/s) spans ``length`` (m) from x = 10 m; the
-    slower car, a disc of ``radius`` (m) on the first lane, starts at x = ``obstacle_start`` (m)
-    and moves at ``obstacle_speed`` (m/s). ``|delta| <= 0.5`` rad, ``|a| <= 2`` m/s^2, speed in
+    slower car, a disc of ``radius`` (m) on the first lane moving at ``obstacle_speed`` (m/s), is
+    met (same x) when the lane change is a fraction ``meeting`` done (0.4: the reference is then
+    1.1 m off the first lane, inside the disc). ``|delta| <= 0.5`` rad, ``|a| <= 2`` m/s^2, speed in
     [2, 15] m/s (a CBF on the acceleration). The run ends 2 s after the lane change; the NMPC's
     reference runs 2 s further so that its horizon never sees the reference stop.
     """
@@ -140,6 +141,8 @@ def lane_change(
     t_final = (start + length) / speed + 2.0
     ref = _lane_reference(width, speed, length, start, t_final)
     ref_long = _lane_reference(width, speed, length, start, t_final + 2.0)
+    x_meet = start + meeting * length
+    obstacle_start = x_meet - obstacle_speed * x_meet / speed
 
     def center(t: Any) -> tuple[Any, Any]:
         return (obstacle_start + obstacle_speed * t, 0.0 * t)
@@ -148,7 +151,7 @@ def lane_change(
     box = fc.load_constraint("box", lower=[-2.0, -np.tan(0.5)], upper=[2.0, np.tan(0.5)])
     limit = fc.load_constraint("speed_limit", s_min=2.0, s_max=15.0, state="v", input="a")
     return Case(
-        f"lane w={width:g} v={speed:g} L={length:g} obs={obstacle_speed:g}@{obstacle_start:g}",
+        f"lane w={width:g} v={speed:g} L={length:g} obs={obstacle_speed:g} meet={meeting:g}",
         car,
         np.array([0.0, 0.0, 0.0, speed]),
         t_final,
@@ -202,7 +205,7 @@ def default_cascade(case: Case, **output_kw: Any) -> fc.Cascade:
 
 def rmse(result: fc.Result, reference: fc.Reference) -> float:
     """Root mean square of ``||y - r||`` over the run's samples (m or rad)."""
-    error = result.y - reference.numeric(result.t)
+    error = result.y - reference.numeric(result.times)
     return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
 
 
@@ -215,7 +218,7 @@ def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
         result = fc.simulate(default_cascade(case), case.x0, case.t_final, jit=False)
         row["ictvo"] = rmse(result, case.cost.reference)
         row["ictvo_worst"] = float(
-            np.max(np.asarray(result.signals["output_tvo.constraints"]))
+            np.max(result.output_constraints)
         )
     except fc.FlatctlError as exc:
         row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
@@ -243,10 +246,10 @@ DESIGN = {
 }
 FRESH = {
     "car": [
-        {"width": 3.0, "speed": 8.0, "length": 35.0, "obstacle_speed": 4.0, "obstacle_start": 12.0},
-        {"width": 4.0, "speed": 12.0, "length": 50.0, "obstacle_speed": 6.0, "obstacle_start": 18.0},
-        {"width": 3.5, "speed": 14.0, "length": 45.0, "obstacle_speed": 8.0, "obstacle_start": 14.0},
-        {"width": 2.5, "speed": 6.0, "length": 30.0, "obstacle_speed": 3.0, "obstacle_start": 12.0},
+        {"width": 3.0, "speed": 8.0, "length": 35.0, "obstacle_speed": 4.0, "meeting": 0.35},
+        {"width": 4.0, "speed": 12.0, "length": 50.0, "obstacle_speed": 6.0, "meeting": 0.45},
+        {"width": 3.5, "speed": 14.0, "length": 45.0, "obstacle_speed": 8.0, "meeting": 0.5},
+        {"width": 2.5, "speed": 6.0, "length": 30.0, "obstacle_speed": 3.0, "meeting": 0.3},
     ],
     "arm": [
         {"target": (0.6, 0.5), "duration": 1.5, "wall": 1.0},
