@@ -201,9 +201,16 @@ class _Reader:
         return value
 
 
+_BARRIER_KEYS = ("c", "c0", "rate", "c_max", "reach", "barrier", "delta", "degree", "tolerance")
+
+
 def _barrier(
     reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
-) -> LogBarrier:
+) -> LogBarrier | None:
+    """The section's barrier; None (the layer's derived default) when it sets no barrier key.
+    ``defaults`` fill ``c0`` and ``rate`` of a barrier given in part."""
+    if not any(key in data for key in _BARRIER_KEYS):
+        return None
     reach = reader.get(
         data, section, "reach", float, None, lambda v: None if v > 0 else "must be > 0"
     )
@@ -475,8 +482,8 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
     in_cons: list[Any] = []
     if in_data is not None:
         in_cons = _constraints(reader, in_data.get("constraints", []), "input_layer")
-        gain = reader.get(
-            in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
+        gain = reader.get(  # None: the layer's derived default
+            in_data, "input_layer", "gain", float, None, lambda v: None if v > 0 else "must be > 0"
         )
         initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
         output_weight = (  # "auto" (the layer's default) or a number >= 0

@@ -14,6 +14,7 @@ from ..errors import ConfigurationError, InfeasibleStartError
 from ..jit import NumericFunction
 from ..regularity import RegularityGuard
 from ..timevarying import TimeVarying, as_time_function
+from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
@@ -41,10 +42,15 @@ class InputTVO(Layer):
     constraints : sequence of Constraint
         Input constraints ``l_i(ub, t[, x]) <= 0``, convex in ``ub``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c_u(t)`` (default ``LogBarrier(c0=20, rate=0.5)``).
-    gain : float
+        Barrier and schedule ``c_u(t)``. Default (None):
+        :func:`~flatctl.layers.defaults.input_barrier`, ``c_u = 1 / (2 eps^2)`` constant, a
+        standoff ``eps`` = :data:`~flatctl.layers.defaults.INPUT_STANDOFF` of each input's scale.
+    gain : float, optional
         ``b > 0`` (1/s): the rate at which ``sigma`` decays; should be several times the output
-        layer's poles (small-gain, theory §6).
+        layer's poles (small-gain, theory §6). Default (None): ``rho lambda``
+        (:func:`~flatctl.layers.defaults.input_gain`), ``lambda`` read on the ``target_rate``
+        port from the output layer upstream (nothing upstream: ``rho`` times
+        :data:`~flatctl.layers.defaults.FALLBACK_RATE`).
     cost : array_like, shape (m, m), optional
         Weight ``W`` of ``l0 = (ub - ur)^T W (ub - ur)``; default the identity.
     output_weight : float or "auto"
@@ -86,7 +92,9 @@ class InputTVO(Layer):
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each input (its units): the deviation weight is
         ``W / (L_i L_j)``, so one barrier penalty ``c_u`` suits the same problem in any units.
-        ``"auto"`` (default) uses the plug-in's ``input_scale`` (none declared: 1).
+        ``"auto"`` (default) uses the plug-in's ``input_scale``; none declared, the input box's
+        half-widths when the barrier is the default one (its ``c_u`` is set in those units,
+        :func:`~flatctl.layers.defaults.input_scale`), else 1.
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -126,7 +134,7 @@ class InputTVO(Layer):
         self,
         constraints: Sequence[Constraint] = (),
         barrier: LogBarrier | None = None,
-        gain: float = 20.0,
+        gain: float | None = None,
         cost: Any = None,
         initial: str = "optimal",
         margin: float = 1e-3,
@@ -144,10 +152,13 @@ class InputTVO(Layer):
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise ConfigurationError(f"InputTVO: {c!r} is not a flatctl Constraint")
-        self.barrier = barrier or LogBarrier(c0=20.0, rate=0.5)
-        gain = float(gain)
-        if not (gain > 0 and np.isfinite(gain)):
-            raise ConfigurationError(f"InputTVO: gain b must be positive and finite, got {gain}")
+        self.barrier = barrier
+        if gain is not None:
+            gain = float(gain)
+            if not (gain > 0 and np.isfinite(gain)):
+                raise ConfigurationError(
+                    f"InputTVO: gain b must be positive and finite, got {gain}"
+                )
         self.gain = gain
         if initial not in ("optimal", "projected"):
             raise ConfigurationError(
@@ -189,6 +200,11 @@ class InputTVO(Layer):
             )
         self.deviation_scale = deviation_scale
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
+
+    @property
+    def barrier_in_effect(self) -> LogBarrier:
+        """The barrier given, or (None) :func:`~flatctl.layers.defaults.input_barrier`."""
+        return defaults.input_barrier() if self.barrier is None else self.barrier
 
     def rate_limit_of(self, system: Any) -> TimeVarying | None:
         """``r(t)`` as a :class:`~flatctl.timevarying.TimeVarying` of 1 or ``m`` entries, or None.
@@ -270,13 +286,31 @@ class InputTVO(Layer):
 
     @property
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
-        """``x``, ``u`` and, with an ``output_weight``, ``barrier_curvature``."""
-        return ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+        """``x``, ``u``, with an ``output_weight`` ``barrier_curvature``, with the default gain
+        ``target_rate``."""
+        ports = ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+        return ports + (("target_rate",) if self.gain is None else ())
 
     @property
     def optional_input_ports(self) -> tuple[str, ...]:
-        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
-        return ("barrier_curvature",) if self.output_weight == "auto" else ()
+        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``,
+        ``target_rate`` with the default gain."""
+        ports = ("barrier_curvature",) if self.output_weight == "auto" else ()
+        return ports + (("target_rate",) if self.gain is None else ())
+
+    def gain_of(self, target_rate: Any = None) -> Any:
+        """``b`` (1/s): as given, or :func:`~flatctl.layers.defaults.input_gain` of the
+        upstream target rate ``lambda`` (a number or a constant CasADi expression).
+
+        Parameters
+        ----------
+        target_rate : float or casadi.SX, optional
+            ``lambda`` (1/s) read on the ``target_rate`` port.
+        """
+        if self.gain is not None:
+            return self.gain
+        rate = None if target_rate is None else float(ca.evalf(target_rate))
+        return defaults.input_gain(rate)
 
     def beta(self, has_curvature: bool) -> float:
         """The output weight in effect: a number as given; ``"auto"``:
@@ -314,6 +348,8 @@ class InputTVO(Layer):
                 f"got {w.tolist()}"
             )
         declared = getattr(system, "input_scale", None)
+        if declared is None and self.barrier is None:
+            declared = defaults.input_scale(self.constraints, m)
         values = resolve_scale(self.name, self.scale, declared, m, "input")
         return w if values is None else w / np.outer(values, values)
 
@@ -389,7 +425,7 @@ class InputTVO(Layer):
         scale = self.deviation_scale_at(t)
         if scale is not None:  # pseudo-Huber: q near e = 0, linear growth beyond the scale
             q = 2 * scale**2 * (ca.sqrt(1 + q / scale**2) - 1)
-        return q + self.barrier(values, t)
+        return q + self.barrier_in_effect(values, t)
 
     def deviation_scale_at(self, t: Any) -> Any:
         """``delta(t)`` of the pseudo-Huber deviation, or None for the quadratic one.
@@ -500,13 +536,13 @@ class InputTVO(Layer):
             self.all_constraints(ctx.system),
             ub,
             kind="input",
-            barrier=self.barrier,
+            barrier=self.barrier_in_effect,
             x=x,
             check_convexity=False,
             where=f"the input of {type(ctx.system).__name__}",
         )
         ctx.monitor(self.name, "constraints", values)
-        ctx.monitor(self.name, "c", self.barrier.penalty(t))
+        ctx.monitor(self.name, "c", self.barrier_in_effect.penalty(t))
         ctx.monitor(self.name, "requested", inputs["u"])
         return {"u": ub}
 
@@ -522,7 +558,8 @@ class InputTVO(Layer):
         # output weight's curvature) only.
         dsigma_dt = ctx.ddt(sigma, f"sigma of {self.name}", hold=(ub,))
         ur_dot = ctx.ddt(ur, f"the requested input of {self.name}")
-        rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + self.gain * sigma)
+        gain = self.gain_of(inputs.get("target_rate"))
+        rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + gain * sigma)
         rate = ca.substitute(rate, ur_sym, ur)
         limit = self.rate_limit_of(ctx.system)
         if limit is not None:
@@ -687,7 +724,7 @@ class InputTVO(Layer):
     def __repr__(self) -> str:
         return (
             f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
-            f"barrier={self.barrier!r}, gain={self.gain:g}"
+            f"barrier={self.barrier_in_effect!r}, gain={'default' if self.gain is None else self.gain}"
             + (f", output_weight={self.output_weight!r})" if self.output_weight else ")")
         )
 

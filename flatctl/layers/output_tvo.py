@@ -12,6 +12,7 @@ from ..barrier import LogBarrier
 from ..constraint import Constraint
 from ..cost import Cost
 from ..errors import ConfigurationError, ReferenceSmoothnessError
+from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 
@@ -34,9 +35,13 @@ class OutputTVO(Layer):
     constraints : sequence of Constraint
         Output constraints ``f_i(y, t) <= 0``, convex in ``y``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c(t)`` (default ``LogBarrier(c0=5, rate=0.5)``).
+        Barrier and schedule ``c(t)``. Default (None): derived at build from the reference, the
+        constraints and the output scale (:func:`~flatctl.layers.defaults.output_barrier`:
+        ``c = L^2 / (2 l^2)`` for a standoff ``l``, rising from ``c / rho`` at the target rate).
     poles : array_like, shape (k,), optional
-        Target-system poles (1/s); default ``-3`` repeated ``k`` times.
+        Target-system poles (1/s). Default (neither poles nor coefficients): ``k`` poles at
+        ``-rho omega_r``, ``omega_r`` the reference's bandwidth
+        (:func:`~flatctl.layers.defaults.target_poles`; docs/tuning.md, "Defaults").
     coefficients : array_like, shape (k,), optional
         ``(a_0, ..., a_{k-1})`` instead of poles.
     name : str, optional
@@ -52,9 +57,10 @@ class OutputTVO(Layer):
     Notes
     -----
     Ports: input ``x`` (plant state); outputs ``u`` (nominal input ``ur``, shape (m,)), ``v``
-    (flat input), ``y`` (flat output) and ``barrier_curvature`` (``Bhat``, shape (m, m): the
+    (flat input), ``y`` (flat output), ``barrier_curvature`` (``Bhat``, shape (m, m): the
     Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
-    ``output_weight`` reads). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
+    ``output_weight`` reads) and ``target_rate`` (``lambda``, 1/s, the fastest target pole's
+    magnitude, from which an input layer's default gain is derived). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
     (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
 
     Raises
@@ -66,7 +72,7 @@ class OutputTVO(Layer):
     """
 
     input_ports = ("x",)
-    output_ports = ("u", "v", "y", "barrier_curvature")
+    output_ports = ("u", "v", "y", "barrier_curvature", "target_rate")
 
     def __init__(
         self,
@@ -92,7 +98,7 @@ class OutputTVO(Layer):
                     f"OutputTVO: {c!r} depends on the plant state; "
                     "output constraints act on y and t only"
                 )
-        self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
+        self.barrier = barrier
         self.poles, self.coefficients = poles, coefficients
         self.check_convexity = check_convexity
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
@@ -120,6 +126,39 @@ class OutputTVO(Layer):
             return 1.0
         return float(np.exp(2.0 * np.mean(np.log(values))))
 
+    def barrier_for(self, system: Any) -> LogBarrier:
+        """The barrier in effect: the one given, or the default derived for ``system``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its flat order and output scale).
+
+        Returns
+        -------
+        LogBarrier
+        """
+        if self.barrier is not None:
+            return self.barrier
+        return defaults.output_barrier(
+            self.cost.reference,
+            self.constraints,
+            system.order,
+            float(np.sqrt(self.cost_scale(system))),
+            self.target_rate(system.order),
+        )
+
+    def target_rate(self, order: int) -> float:
+        """``lambda``: the magnitude of the fastest target pole (1/s).
+
+        Parameters
+        ----------
+        order : int
+            The flat order ``k``.
+        """
+        roots = np.roots(np.r_[1.0, self.target_coefficients(order)[::-1]])
+        return float(np.max(np.abs(roots)))
+
     def setup(self, system: Any) -> None:
         """Check the target system, the reference's smoothness and the constraints against the
         plant's flat order and output size.
@@ -143,10 +182,11 @@ class OutputTVO(Layer):
                 f"order {k} of {type(system).__name__} needs C^{k} (M7 uses d^k r/dt^k); use "
                 f"SplineReference(..., degree={k + 1 if k % 2 == 0 else k + 2}) or smoother"
             )
-        if self.barrier.relaxed and self.barrier.smoothness < k + 2:
+        barrier = self.barrier_for(system)
+        if barrier.relaxed and barrier.smoothness < k + 2:
             raise ConfigurationError(
-                f"{self.name}: RelaxedLogBarrier(degree={self.barrier.smoothness}) is only "
-                f"C^{self.barrier.smoothness} at delta; flat order {k} needs degree >= {k + 2} "
+                f"{self.name}: RelaxedLogBarrier(degree={barrier.smoothness}) is only "
+                f"C^{barrier.smoothness} at delta; flat order {k} needs degree >= {k + 2} "
                 "(theory §4), or the command jumps when a constraint crosses delta"
             )
         for c in self.constraints:
@@ -170,11 +210,13 @@ class OutputTVO(Layer):
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Default poles: -3 repeated.
+            Default poles: :func:`~flatctl.layers.defaults.target_poles` of the reference's
+            bandwidth.
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
-            poles = [-3.0] * order
+            bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
+            poles = defaults.target_poles(order, bandwidth)
         return hurwitz_coefficients(order, poles, self.coefficients)
 
     def target_matrix(self, order: int) -> np.ndarray:
@@ -203,7 +245,7 @@ class OutputTVO(Layer):
         """Labels of :meth:`constraint_values`."""
         return tuple(label for c in self.constraints for label in c.labels())
 
-    def barrier_term(self, y: Any, t: Any) -> Any:
+    def barrier_term(self, y: Any, t: Any, system: Any = None) -> Any:
         """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M1).
 
         Parameters
@@ -212,8 +254,11 @@ class OutputTVO(Layer):
             Flat output.
         t : casadi.SX
             Time (s).
+        system : FlatSystem, optional
+            The plant, for the default barrier (:meth:`barrier_for`); needed when none was given.
         """
-        return self.barrier.of_constraints(self.constraints, y, t)
+        barrier = self.barrier if system is None else self.barrier_for(system)
+        return barrier.of_constraints(self.constraints, y, t)
 
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
@@ -227,7 +272,7 @@ class OutputTVO(Layer):
         a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
-        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t)
+        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t, system)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
         direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
@@ -263,27 +308,30 @@ class OutputTVO(Layer):
         m = system.n_inputs
         y = z[:m]
         # Output constraints are checked for size and convexity at setup.
+        barrier = self.barrier_for(system)
         values = ctx.constrain(
             self.name,
             self.constraints,
             y,
             kind="output",
-            barrier=self.barrier,
+            barrier=barrier,
             check_convexity=False,
             where=f"the flat output of {type(system).__name__}",
         )
         y_sym = ca.SX.sym("y", m)
-        curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
+        curvature = ca.hessian(self.barrier_term(y_sym, t, system), y_sym)[0]
         curvature = ca.substitute(curvature, y_sym, y)
         ctx.monitor(self.name, "eta", eta)
-        ctx.monitor(self.name, "c", self.barrier.penalty(t))
+        ctx.monitor(self.name, "c", barrier.penalty(t))
         ctx.monitor(self.name, "constraints", values)
         if self.cost.reference is not None:
             ctx.monitor(self.name, "reference", self.cost.reference(t))
-        return {"u": u, "v": v, "y": y, "barrier_curvature": curvature}
+        rate = ca.SX(self.target_rate(system.order))
+        return {"u": u, "v": v, "y": y, "barrier_curvature": curvature, "target_rate": rate}
 
     def __repr__(self) -> str:
         return (
             f"OutputTVO(name={self.name!r}, cost={self.cost!r}, "
-            f"constraints={len(self.constraints)}, barrier={self.barrier!r})"
+            f"constraints={len(self.constraints)}, "
+            f"barrier={'default' if self.barrier is None else repr(self.barrier)})"
         )
