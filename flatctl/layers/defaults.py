@@ -33,7 +33,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..barrier import LogBarrier
+from ..model.barrier import LogBarrier
 
 __all__ = [
     "FALLBACK_RATE",
