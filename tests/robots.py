@@ -138,7 +138,7 @@ def lane_change(
     """
     car = KinematicCar(3.0)
     start = 10.0
-    t_final = (start + length) / speed + 2.0
+    t_final = round((start + length) / speed + 2.0, 2)
     ref = _lane_reference(width, speed, length, start, t_final)
     ref_long = _lane_reference(width, speed, length, start, t_final + 2.0)
     x_meet = start + meeting * length
@@ -217,9 +217,7 @@ def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
     try:
         result = fc.simulate(default_cascade(case), case.x0, case.t_final, jit=False)
         row["ictvo"] = rmse(result, case.cost.reference)
-        row["ictvo_worst"] = float(
-            np.max(result.output_constraints)
-        )
+        row["ictvo_worst"] = float(np.max(result.output_constraints))
     except fc.FlatctlError as exc:
         row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
     if nmpc:
