@@ -725,7 +725,8 @@ class InputTVO(Layer):
     def __repr__(self) -> str:
         return (
             f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
-            f"barrier={self.barrier_in_effect!r}, gain={'default' if self.gain is None else self.gain}"
+            f"barrier={self.barrier_in_effect!r}, "
+            f"gain={'default' if self.gain is None else self.gain}"
             + (f", output_weight={self.output_weight!r})" if self.output_weight else ")")
         )
 

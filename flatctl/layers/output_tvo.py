@@ -60,8 +60,8 @@ class OutputTVO(Layer):
     (flat input), ``y`` (flat output), ``barrier_curvature`` (``Bhat``, shape (m, m): the
     Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
     ``output_weight`` reads) and ``target_rate`` (``lambda``, 1/s, the fastest target pole's
-    magnitude, from which an input layer's default gain is derived). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
-    (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
+    magnitude, from which an input layer's default gain is derived). Monitors
+    (``Result.signals["output_tvo.<name>"]``): ``eta`` (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
 
     Raises
     ------
