@@ -61,7 +61,8 @@ class OutputTVO(Layer):
     Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
     ``output_weight`` reads) and ``target_rate`` (``lambda``, 1/s, the fastest target pole's
     magnitude, from which an input layer's default gain is derived). Monitors
-    (``Result.signals["output_tvo.<name>"]``): ``eta`` (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
+    (``Result.signals["output_tvo.<name>"]``): ``eta`` (k m), ``c``, ``constraints`` and,
+    with a reference, ``reference``.
 
     Raises
     ------
