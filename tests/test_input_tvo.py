@@ -266,6 +266,7 @@ def _wall_cascade(beta: float, reach: float | None) -> tuple[fc.Cascade, fc.Inpu
     layer = fc.InputTVO(
         [Box([-3.0, -2.0], [3.0, 2.0])],
         barrier=fc.LogBarrier(20.0, 0.5),
+        gain=20.0,
         output_weight=beta,
         regular_margin=None,
     )
