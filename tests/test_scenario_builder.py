@@ -33,6 +33,9 @@ def describe(layer: Any) -> dict[str, Any]:
         if k not in ("cost", "constraints", "barrier") and not k.startswith("__")
     }
     barrier = layer.barrier
+    if barrier is None:  # the layer's derived default
+        out["barrier"] = ("default",)
+        return out
     settings = sorted((k, _plain(v)) for k, v in vars(barrier).items() if k != "schedule")
     out["barrier"] = (type(barrier).__name__, *settings)
     return out

@@ -241,7 +241,10 @@ def input_scale(constraints: Any, size: int) -> np.ndarray | None:
         if lower is None or upper is None:
             continue
         half = 0.5 * (np.asarray(upper.numeric(0.0), float) - np.asarray(lower.numeric(0.0), float))
-        half = np.broadcast_to(half.reshape(-1), (size,))
+        half = half.reshape(-1)
+        if half.size not in (1, size):  # a box of the wrong size: setup names it
+            return None
+        half = np.broadcast_to(half, (size,))
         if np.all(np.isfinite(half) & (half > 0)):
             return np.array(half)
     return None
