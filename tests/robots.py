@@ -257,9 +257,28 @@ FRESH = {
 }
 
 
+# Written after the first formulas had been measured on DESIGN and FRESH (FRESH then became part
+# of the design set); no formula was looked at on these before the numbers in docs/tuning.md.
+HOLDOUT = {
+    "car": [
+        {"width": 3.2, "speed": 9.0, "length": 38.0, "obstacle_speed": 5.5, "meeting": 0.38},
+        {"width": 3.8, "speed": 11.0, "length": 42.0, "obstacle_speed": 4.0, "meeting": 0.42},
+        {"width": 3.0, "speed": 13.0, "length": 55.0, "obstacle_speed": 7.0, "meeting": 0.33},
+        {"width": 3.5, "speed": 7.0, "length": 32.0, "obstacle_speed": 3.5, "meeting": 0.45},
+        {"width": 4.2, "speed": 10.0, "length": 45.0, "obstacle_speed": 6.0, "meeting": 0.36},
+    ],
+    "arm": [
+        {"target": (0.9, 0.3), "duration": 1.8, "wall": 1.1},
+        {"target": (-0.5, 0.9), "duration": 2.2, "wall": 0.35},
+        {"target": (1.1, 0.1), "duration": 1.4, "wall": 1.15},
+        {"target": (0.4, -0.9), "duration": 2.0, "wall": 0.0},
+    ],
+}
+
+
 def main(which: str = "design") -> None:
-    """Print the table for ``which`` in {"design", "fresh"}."""
-    table = DESIGN if which == "design" else FRESH
+    """Print the table for ``which`` in {"design", "fresh", "holdout"}."""
+    table = {"design": DESIGN, "fresh": FRESH, "holdout": HOLDOUT}[which]
     for robot, variations in table.items():
         make = lane_change if robot == "car" else arm_move
         for kw in variations:
