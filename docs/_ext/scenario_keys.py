@@ -241,7 +241,8 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("input_layer", "gain"): (
         "",
         "1/s",
-        "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles.",
+        "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles "
+        "(unset: 4 times the fastest target pole's magnitude, :doc:`/tuning`, Defaults).",
     ),
     ("input_layer", "initial"): (
         "",
@@ -279,13 +280,15 @@ DEFAULTS: dict[tuple[str, str], str] = {
     ("system", "params"): "``{}``",
     ("reference", "points"): "required",
     ("cost", "weight"): "``1.0``",
-    ("output_layer", "poles"): "``-3`` repeated ``k`` times",
+    ("output_layer", "poles"): "``k`` poles at ``-4 omega_r``, the reference's bandwidth "
+    "(:doc:`/tuning`, Defaults)",
     ("output_layer", "coefficients"): "unset",
     ("output_layer", "constraints"): "none",
     ("input_layer", "constraints"): "none",
     ("output_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
     ("output_layer", "scale"): "the plug-in's ``output_scale`` (none: 1)",
-    ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: 1)",
+    ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: the box half-widths with "
+    "the default barrier, else 1)",
     ("input_layer", "regular_margin"): "the plug-in's ``regular_margin`` (none: no guard)",
     ("input_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
     ("input_layer", "output_weight"): '``"auto"``',
