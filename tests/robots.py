@@ -275,10 +275,25 @@ HOLDOUT = {
     ],
 }
 
+# Written after the holdout set had been run on the first formulas and before the entering-speed
+# term of the standoff was run on it (docs/tuning.md).
+HOLDOUT2 = {
+    "car": [
+        {"width": 3.6, "speed": 9.5, "length": 44.0, "obstacle_speed": 4.5, "meeting": 0.41},
+        {"width": 3.3, "speed": 12.5, "length": 48.0, "obstacle_speed": 6.5, "meeting": 0.37},
+        {"width": 2.8, "speed": 8.5, "length": 36.0, "obstacle_speed": 5.0, "meeting": 0.44},
+    ],
+    "arm": [
+        {"target": (0.7, 0.6), "duration": 1.9, "wall": 1.2},
+        {"target": (1.3, -0.4), "duration": 2.4, "wall": 1.0},
+        {"target": (-0.6, 1.0), "duration": 1.7, "wall": 0.45},
+    ],
+}
+
 
 def main(which: str = "design") -> None:
-    """Print the table for ``which`` in {"design", "fresh", "holdout"}."""
-    table = {"design": DESIGN, "fresh": FRESH, "holdout": HOLDOUT}[which]
+    """Print the table for ``which`` in {"design", "fresh", "holdout", "holdout2"}."""
+    table = {"design": DESIGN, "fresh": FRESH, "holdout": HOLDOUT, "holdout2": HOLDOUT2}[which]
     for robot, variations in table.items():
         make = lane_change if robot == "car" else arm_move
         for kw in variations:

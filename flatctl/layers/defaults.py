@@ -172,14 +172,20 @@ def boundary_speed(constraints: Any, reference: Any, order: int, near: float) ->
         for i in range(values.numel()):
             f = values[i]
             grad = ca.norm_2(ca.gradient(f, y))
-            rows = [ca.jacobian(f, t) / grad, f / grad]
-            speeds.append(ca.substitute(ca.vertcat(*rows), y, reference(t)))
+            along = ca.substitute(ca.vertcat(f, grad), y, reference(t))
+            rows = [ca.substitute(ca.jacobian(f, t) / grad, y, reference(t)), along[0] / along[1]]
+            rows.append(ca.jacobian(along[0], t) / along[1])
+            speeds.append(ca.vertcat(*rows))
     fn = ca.Function("boundary_speed", [t], [ca.horzcat(*speeds)]).map(_SAMPLES)
     times = np.linspace(*_span(reference), _SAMPLES)
-    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(2, len(speeds), _SAMPLES)
-    speed, distance = table[0], table[1]
+    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(3, len(speeds), _SAMPLES)
+    speed, distance, entry = table[0], table[1], table[2]
     close = np.isfinite(speed) & (distance > -near)
-    return float(np.max(np.where(close, np.maximum(speed, 0.0), 0.0), initial=0.0))
+    own = float(np.max(np.where(close, np.maximum(speed, 0.0), 0.0), initial=0.0))
+    # the reference's normal speed where it enters a constraint (its signed distance crosses 0)
+    crossing = (distance[:, :-1] <= 0) & (distance[:, 1:] > 0) & np.isfinite(entry[:, 1:])
+    enters = float(np.max(np.where(crossing, np.maximum(entry[:, 1:], 0.0), 0.0), initial=0.0))
+    return own, enters
 
 
 def output_barrier(
@@ -212,8 +218,8 @@ def output_barrier(
         _, values = _derivatives(reference, order)
         lag = _rms(values[order]) / rate**order
         near = _rms(values[1]) / rate
-        speed = boundary_speed(constraints, reference, order, near)
-    standoff = max(lag, speed / input_gain(rate))
+        speed, enters = boundary_speed(constraints, reference, order, near)
+    standoff = max(lag, speed / input_gain(rate), enters / rate)
     if not standoff > 0:  # a set point and fixed constraints: the output's own scale
         standoff = output_scale / SEPARATION
     c = output_scale**2 / (2.0 * standoff**2)
