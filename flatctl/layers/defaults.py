@@ -13,13 +13,19 @@ nothing is fitted to one scenario. Three time scales are kept apart by one facto
 The barrier's sharpness is set by a length, its *standoff* ``l`` (units of the output): with
 ``f0`` divided by ``L^2`` (the output scale), the slack the barrier keeps when the reference runs
 on a constraint's boundary is ``L / sqrt(2 c)``, so ``c = L^2 / (2 l^2)`` (dimensionless, the
-same in any units; :func:`output_barrier`). ``l`` is the larger of the distance the reference's
-``k``-th derivative moves the output within one target time constant, ``rms |r^(k)| / lambda^k``,
-and the distance a constraint's boundary moves towards the reference within one time constant
-of the input layer, ``v_c / b`` (``v_c`` the fastest such normal speed while the reference is
-within ``rms |rdot| / lambda`` of it, :func:`boundary_speed`): the plant can correct no faster
-than its input follows. The penalty starts at ``c / rho`` and rises at ``lambda`` to ``c`` (a
-smooth cap), so a start off the reference is not met by the full sharpness.
+same in any units; :func:`output_barrier`). ``l`` is the largest of three distances
+(:func:`boundary_speed` measures the two speeds):
+
+- ``rms |r^(k)| / lambda^k``: what the reference's ``k``-th derivative moves the output within
+  one target time constant;
+- ``v_c / b``: what a constraint's boundary moves towards the reference within one time constant
+  of the input layer (``v_c`` its fastest normal speed while the reference is within
+  ``rms |rdot| / lambda`` of it): the plant corrects no faster than its input follows;
+- ``v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's fastest
+  normal speed where it enters a constraint (a reference that runs into a wall).
+
+The penalty starts at ``c / rho`` and rises at ``lambda`` to ``c`` (a smooth cap), so a start off
+the reference is not met by the full sharpness.
 
 The input layer measures each input in units of its box half-width (:func:`input_scale`, where
 the plug-in declares no ``input_scale``) and keeps a standoff :data:`INPUT_STANDOFF` of it:
@@ -147,10 +153,16 @@ def input_gain(target_rate: float | None) -> float:
     return SEPARATION * rate
 
 
-def boundary_speed(constraints: Any, reference: Any, order: int, near: float) -> float:
-    """``v_c``: the fastest speed at which a constraint's boundary moves towards the reference,
-    ``max(0, df/dt / |grad_y f|)`` at ``y = r(t)``, over the times the reference is within
-    ``near`` of it (``f(r, t) > -near |grad_y f|``). Units of the output per second.
+def boundary_speed(
+    constraints: Any, reference: Any, order: int, near: float
+) -> tuple[float, float]:
+    """``(v_c, v_e)``: how fast constraints close on the reference (units of the output per s).
+
+    ``v_c``: the fastest speed at which a boundary moves towards the reference,
+    ``max(0, (df/dt) / |grad_y f|)`` at ``y = r(t)`` with ``y`` held, over the times the reference
+    is within ``near`` of it (``f(r, t) > -near |grad_y f|``). ``v_e``: the fastest normal speed
+    of the reference into a constraint, ``d/dt f(r(t), t) / |grad_y f|``, at the samples where
+    its signed distance ``f / |grad_y f|`` crosses 0 upwards (0 if it never enters one).
 
     Parameters
     ----------
@@ -161,9 +173,13 @@ def boundary_speed(constraints: Any, reference: Any, order: int, near: float) ->
         The flat order (unused beyond the reference's size).
     near : float
         The distance (units of the output) within which the boundary's motion counts.
+
+    Returns
+    -------
+    tuple of float
     """
     if reference is None or not constraints:
-        return 0.0
+        return 0.0, 0.0
     t = ca.SX.sym("t")
     y = ca.SX.sym("y", reference.dim)
     speeds = []
