@@ -71,6 +71,20 @@ def test_moving_boundary_softens_the_barrier() -> None:
     assert soft.c_max < stiff.c_max
 
 
+def test_a_reference_entering_a_wall_softens_the_barrier() -> None:
+    """The standoff covers the target system's stopping distance from the entry speed."""
+    times = np.linspace(0.0, 4.0, 17)
+    ref = fc.SplineReference(times, np.c_[times, 0.3 * np.sin(times)], degree=3)
+    apart = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-0.5)
+    entered = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-0.2)
+    assert defaults.boundary_speed([apart], ref, 2, 0.1)[1] == 0.0
+    own, enters = defaults.boundary_speed([entered], ref, 2, 0.1)
+    assert own == 0.0 and 0.0 < enters <= 0.3 + 1e-6  # |d/dt 0.3 sin t| <= 0.3
+    soft = defaults.output_barrier(ref, [entered], 2, 1.0, 3.0)
+    assert soft.c_max == pytest.approx(1.0 / (2.0 * (enters / 3.0) ** 2))
+    assert soft.c_max < defaults.output_barrier(ref, [apart], 2, 1.0, 3.0).c_max
+
+
 def test_input_scale_is_the_box_half_width() -> None:
     box = fc.load_constraint("box", lower=[-2.0, -0.5], upper=[2.0, 1.5])
     np.testing.assert_allclose(defaults.input_scale([box], 2), [2.0, 1.0])
