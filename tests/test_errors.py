@@ -61,12 +61,17 @@ def wmr_cascade(
     inputs: list[Any] | None = (),
     poles: Any = (-4.0, -4.0),  # type: ignore[assignment]
 ) -> fc.Cascade:
-    """The paper's WMR set-up; ``inputs=None`` leaves the input layer out."""
+    """The paper's WMR set-up with fixed barriers; ``inputs=None`` leaves the input layer out."""
     layers: list[Any] = [
-        fc.OutputTVO(fc.Tracking(paper_reference()), list(output), poles=list(poles))
+        fc.OutputTVO(
+            fc.Tracking(paper_reference()),
+            list(output),
+            barrier=fc.LogBarrier(5.0, 0.5),
+            poles=list(poles),
+        )
     ]
     if inputs is not None:
-        layers.append(fc.InputTVO(list(inputs), gain=40.0))
+        layers.append(fc.InputTVO(list(inputs), barrier=fc.LogBarrier(20.0, 0.5), gain=40.0))
     return fc.Cascade(WheeledMobileRobot(), layers)
 
 

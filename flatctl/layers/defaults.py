@@ -184,6 +184,8 @@ def boundary_speed(
     y = ca.SX.sym("y", reference.dim)
     speeds = []
     for c in constraints:
+        if c.dim is not None and c.dim != reference.dim:
+            continue  # the layer's setup names the mismatch
         values = c(y, t)
         for i in range(values.numel()):
             f = values[i]
