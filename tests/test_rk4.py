@@ -29,7 +29,9 @@ def _cascade(limit: float, wall: float) -> fc.Cascade:
                 barrier=fc.LogBarrier(4.0, 0.5),
                 poles=[-4.0, -4.0],
             ),
-            fc.InputTVO([Box(lower=[-limit], upper=[limit])], gain=60.0),
+            fc.InputTVO(
+                [Box(lower=[-limit], upper=[limit])], barrier=fc.LogBarrier(20.0, 0.5), gain=60.0
+            ),
         ],
     )
 
