@@ -1,24 +1,31 @@
 """One rule for parameters changed after a build: the change takes effect on the next run.
 
-Systems, costs, references, constraints, barriers, layers and cascades are :class:`Configurable`:
-every assignment to a public attribute bumps the object's version. A built closed loop remembers
-the versions of every object it was built from (:func:`stamp`); the next run compares them and
-rebuilds when one changed, so a parameter set after a run is never silently ignored. Two mistakes
-that no version could see raise instead: assigning an attribute the object does not have (a
-misspelt parameter, ``layer.tau = 0.3`` on a layer without ``tau``) and editing a stored array in
-place (arrays are stored read-only).
+Systems, costs, references, constraints, barriers, layers and cascades are :class:`Configurable`.
+A class's parameters are the arguments of its constructor (its declared parameter spec), and the
+constructor is the one place that coerces and checks them: assigning a parameter after
+construction runs the constructor again with the other arguments as they were, so the value is
+coerced and checked exactly as at construction (a bad value raises
+:class:`~flatctl.errors.ConfigurationError` at the assignment, the object left as it was) and
+everything derived from it (sizes, labels, private caches) is made anew. Every assignment bumps
+the object's version. A built closed loop remembers the versions of every object it was built
+from (:func:`stamp`); the next run compares them and rebuilds when one changed, so a parameter
+set after a run is never silently ignored. Three mistakes raise instead: assigning an attribute
+the object does not have (a misspelt parameter, ``layer.tau = 0.3`` on a layer without ``tau``),
+assigning an attribute derived from the parameters (``box.dim``: set ``lower`` and ``upper``)
+and editing a stored array in place (arrays are stored read-only).
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, FlatctlError
 
 __all__ = ["Configurable", "constructing", "stamp"]
 
@@ -41,11 +48,13 @@ def constructing(obj: Any) -> Iterator[None]:
 
 
 class Configurable:
-    """Mixin: public attribute assignments bump :attr:`version`; public arrays are stored
+    """Mixin: a constructor argument reassigned after construction is coerced and checked by the
+    constructor again; every public assignment bumps :attr:`version`; public arrays are stored
     read-only.
 
-    After construction, assigning a public attribute the object does not have raises
-    :class:`~flatctl.errors.ConfigurationError` naming the known parameters.
+    After construction, assigning a public attribute that is not a constructor argument raises
+    :class:`~flatctl.errors.ConfigurationError`: an unknown name lists the parameters, a
+    derived attribute (set by the constructor from the parameters) names them too.
     """
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -53,29 +62,86 @@ class Configurable:
         init = cls.__dict__.get("__init__")
         if init is None:
             return
+        signature = inspect.signature(init)
 
         @functools.wraps(init)
         def wrapped(self: Any, *args: Any, **kw: Any) -> None:
+            outer = not self.__dict__.get("_init_depth", 0)
+            bound = signature.bind(self, *args, **kw) if outer else None
             with constructing(self):
                 init(self, *args, **kw)
+            if bound is not None:
+                bound.apply_defaults()
+                object.__setattr__(self, "_init_args", (signature, bound))
 
         cls.__init__ = wrapped  # type: ignore[method-assign]
 
+    def parameters(self) -> tuple[str, ...]:
+        """The names a user may reassign: the constructor's arguments (``*args`` and
+        ``**kwargs`` excluded); empty for an object not made by its constructor (a cascade from
+        :class:`~flatctl.engine.cascade.CascadeBuilder`)."""
+        record = self.__dict__.get("_init_args")
+        if record is None:
+            return ()
+        return tuple(
+            name
+            for i, (name, p) in enumerate(record[0].parameters.items())
+            if i and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and not name.startswith("_")
+        )
+
     def __setattr__(self, name: str, value: Any) -> None:
-        if not name.startswith("_"):
+        if name.startswith("_"):
+            object.__setattr__(self, name, value)
+            return
+        if self.__dict__.get("_init_depth", 0):
             if isinstance(value, np.ndarray) and value.flags.writeable:
                 value = value.copy()
                 value.setflags(write=False)
-            known = name in self.__dict__ or hasattr(type(self), name)
-            if not known and not self.__dict__.get("_init_depth", 0):
-                params = sorted(k for k in self.__dict__ if not k.startswith("_"))
-                raise ConfigurationError(
-                    f"{type(self).__name__} has no parameter {name!r}; its parameters: {params}"
-                )
             object.__setattr__(self, name, value)
             object.__setattr__(self, "_version", self.__dict__.get("_version", 0) + 1)
             return
-        object.__setattr__(self, name, value)
+        params = self.parameters()
+        if name not in params:
+            cls = type(self).__name__
+            known = name in self.__dict__ or hasattr(type(self), name)
+            if not params and "_init_args" not in self.__dict__ and known:
+                raise ConfigurationError(
+                    f"{cls}.{name} cannot be reassigned: this {cls} was not made by its "
+                    "constructor (its parameters are fixed); build a new one"
+                )
+            if known:
+                raise ConfigurationError(
+                    f"{cls}.{name} is derived from its parameters, not one of them; set one of "
+                    f"{list(params)} (or build a new {cls})"
+                )
+            raise ConfigurationError(f"{cls} has no parameter {name!r}; its parameters: {params}")
+        self._reconstruct(name, value)
+
+    def _reconstruct(self, name: str, value: Any) -> None:
+        """Run the constructor again with ``name = value`` and the other arguments as stored,
+        then take the new object's attributes (the old ones are kept if it raises)."""
+        signature, bound = self.__dict__["_init_args"]
+        arguments = dict(bound.arguments)
+        for key in arguments:
+            # The stored (coerced) value of a parameter is what the object holds now; a
+            # parameter the constructor does not store keeps the value it was given.
+            if key in self.__dict__ and not key.startswith("_"):
+                arguments[key] = self.__dict__[key]
+        arguments[name] = value
+        call = inspect.BoundArguments(signature, arguments)  # type: ignore[arg-type]
+        fresh = type(self).__new__(type(self))
+        try:
+            fresh.__init__(*call.args[1:], **call.kwargs)
+        except FlatctlError:
+            raise
+        except Exception as exc:  # a value the constructor's own checks did not anticipate
+            raise ConfigurationError(
+                f"{type(self).__name__}.{name} = {value!r} is not a valid value: {exc}"
+            ) from exc
+        version = self.__dict__.get("_version", 0) + 1
+        self.__dict__.clear()
+        self.__dict__.update(fresh.__dict__)
+        object.__setattr__(self, "_version", version)
 
     @property
     def version(self) -> int:

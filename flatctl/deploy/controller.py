@@ -91,18 +91,25 @@ class SampledController:
         if not np.isfinite(t0):
             raise ConfigurationError(f"controller: t0 must be finite, got {t0!r}")
         self.cascade = cascade
+        self._window = float(window)
+        self._options = IntegratorOptions(rtol, atol).cvodes()
+        self.compiled = use_compiled(jit, "the controller's prediction")
+        self._start(x0, t0)
+
+    def _start(self, x0: Any, t0: float) -> None:
+        """Build the prediction from the cascade's current closed loop and start at ``(x0, t0)``
+        as a new controller would."""
+        cascade = self.cascade
         loop = cascade.closed_loop
         self._loop = loop
         self._strict = np.asarray(loop.strict_indices(), dtype=int)  # must stay < 0
-        self._window = float(window)
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
-        self.compiled = use_compiled(jit, "the controller's prediction")
         functions = loop_functions(loop, self.compiled)
-        options = IntegratorOptions(rtol, atol).cvodes()
+        options = self._options
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
         # start and length are parameters (loop_functions.dae_function). It integrates the
         # guarded vector field, so no accepted step crosses a strict constraint; the plain one
@@ -224,6 +231,11 @@ class SampledController:
     def update(self, x_measured: Any, t: float) -> None:
         """Integrate the controller state to ``t`` and take the new measurement.
 
+        A parameter of the cascade (plant, layers, constraints, ...) reassigned since the last
+        update takes effect here: the prediction up to ``t`` uses the old parameters, then the
+        controller restarts on the rebuilt closed loop as ``cascade.controller(x_measured, t)``
+        would (its layer states initialised afresh from the measurement).
+
         Raises
         ------
         ConfigurationError
@@ -238,6 +250,11 @@ class SampledController:
             # The full check names the wrong size or the non-finite entries.
             self._system.check_state(x, t, "measured state")
         X = self._predict(t)
+        if self.cascade.closed_loop is not self._loop:
+            # A parameter was reassigned: restart on the rebuilt loop, as a new controller
+            # made at this measurement would (its layer states initialised afresh).
+            self._start(x, t)
+            return
         X[: self._n] = x
         _, guards, regular = self._outputs(X, np.array([t]))
         if regular.size and not np.all(regular > 0):

@@ -133,6 +133,13 @@ class CascadeBuilder:
             An unknown layer or port, an input nobody feeds, no applied input, or a cycle among
             layers (named by its path).
         """
+        wires, graph, order = self._graph()
+        return Cascade._from_graph(
+            self.system, [self.layers[n] for n in order], wires, graph, cascade_name
+        )
+
+    def _graph(self) -> tuple[dict, nx.DiGraph, list[str]]:
+        """The checked wiring: ``(wires, graph, evaluation order)`` (no layer is set up)."""
         wires = dict(self.wires)
         for name, layer in self.layers.items():
             if "x" in layer.input_ports and (name, "x") not in wires:
@@ -149,9 +156,8 @@ class CascadeBuilder:
                 src, dst
             ) else graph.edges[src, dst]["ports"].append((sport, dport))
         for name, layer in self.layers.items():
-            optional = getattr(layer, "optional_input_ports", ())
             for port in layer.input_ports:
-                if (name, port) not in wires and port not in optional:
+                if (name, port) not in wires and port not in layer.optional_input_ports:
                     raise AlgebraicLoopError(
                         f"input {name}.{port} is not connected; available signals: "
                         f"{self._available()}"
@@ -173,9 +179,7 @@ class CascadeBuilder:
                 "plant state ('plant.x'); break the cycle or put a stateful layer's output there"
             )
         order = [n for n in nx.topological_sort(layer_graph)]
-        return Cascade._from_graph(
-            self.system, [self.layers[n] for n in order], wires, graph, cascade_name
-        )
+        return wires, graph, order
 
     def _check_port(self, node: str, port: str, output: bool) -> None:
         if node == EXTERNAL:
@@ -367,32 +371,9 @@ class Cascade(Layer):
         layers = list(layers)
         if not layers:
             raise ConfigurationError("a cascade needs at least one layer")
-        builder = CascadeBuilder(system)
-        for layer in layers:
-            builder.add(layer)
-        for i, layer in enumerate(layers):
-            for port in layer.input_ports:
-                if port == "x":
-                    continue
-                source = next(
-                    (p.name for p in reversed(layers[:i]) if port in p.output_ports), None
-                )
-                if source is not None:
-                    builder.connect(f"{source}.{port}", f"{layer.name}.{port}")
-                elif port in getattr(layer, "optional_input_ports", ()):
-                    continue  # a port the layer does without (InputTVO's "auto" output weight)
-                elif i == 0:
-                    builder.connect(f"{EXTERNAL}.{port}", f"{layer.name}.{port}")
-                else:
-                    offered = sorted({p for q in layers[:i] for p in q.output_ports})
-                    raise AlgebraicLoopError(
-                        f"layer {layer.name} reads {port!r}, which no layer before it in the "
-                        f"chain outputs (they output {offered}); put a layer that provides "
-                        f"{port!r} upstream, or wire the graph with CascadeBuilder"
-                    )
-        builder.connect(f"{layers[-1].name}.u", "plant.u")
-        built = builder.build(name)
+        built = _chain(system, layers).build(name)
         self.__dict__.update(built.__dict__)
+        self._chain = True
 
     @classmethod
     def _from_graph(
@@ -505,12 +486,33 @@ class Cascade(Layer):
         if built is not None and built[0] == current:
             return built[1]
         if current != self._setup_stamp:
+            self._rewire()
             for layer in self.layers:
                 layer.setup(self.system)
             self._setup_stamp = current
         loop = self._build()
         self._loop = (current, loop)
         return loop
+
+    def _rewire(self) -> None:
+        """Wire the layers again for their current ports (a layer's ports may depend on its
+        parameters: InputTVO's ``barrier_curvature`` with an ``output_weight``), nested cascades
+        first: a chain by the chain rule, a graph's wires checked again."""
+        for layer in self.layers:
+            if isinstance(layer, Cascade):
+                layer._rewire()
+        if self.__dict__.get("_chain"):
+            builder = _chain(self.system, self.layers)
+        else:
+            builder = CascadeBuilder(self.system)
+            for layer in self.layers:
+                builder.add(layer)
+            builder.wires = dict(self.wires)
+        wires, graph, order = builder._graph()
+        # Derived from the layers' parameters, so no version bump: the stamp stays the same.
+        object.__setattr__(self, "wires", wires)
+        object.__setattr__(self, "layers", tuple(builder.layers[n] for n in order))
+        self._graph = graph
 
     def _build(self) -> ClosedLoop:
         system = self.system
@@ -730,3 +732,32 @@ class Cascade(Layer):
     def __repr__(self) -> str:
         names = ", ".join(layer.name for layer in self.layers)
         return f"Cascade({type(self.system).__name__}, [{names}])"
+
+
+def _chain(system: FlatSystem, layers: Sequence[Layer]) -> CascadeBuilder:
+    """The wiring of a chain (see :class:`Cascade`), on a builder: ``u`` to ``u``, ``x`` to the
+    plant, every other port from the nearest layer upstream that outputs it."""
+    layers = list(layers)
+    builder = CascadeBuilder(system)
+    for layer in layers:
+        builder.add(layer)
+    for i, layer in enumerate(layers):
+        for port in layer.input_ports:
+            if port == "x":
+                continue
+            source = next((p.name for p in reversed(layers[:i]) if port in p.output_ports), None)
+            if source is not None:
+                builder.connect(f"{source}.{port}", f"{layer.name}.{port}")
+            elif port in layer.optional_input_ports:
+                continue  # a port the layer does without (InputTVO's "auto" output weight)
+            elif i == 0:
+                builder.connect(f"{EXTERNAL}.{port}", f"{layer.name}.{port}")
+            else:
+                offered = sorted({p for q in layers[:i] for p in q.output_ports})
+                raise AlgebraicLoopError(
+                    f"layer {layer.name} reads {port!r}, which no layer before it in the "
+                    f"chain outputs (they output {offered}); put a layer that provides "
+                    f"{port!r} upstream, or wire the graph with CascadeBuilder"
+                )
+    builder.connect(f"{layers[-1].name}.u", "plant.u")
+    return builder

@@ -394,6 +394,9 @@ class Layer(Configurable, ABC):
     ----------
     input_ports : tuple of str
         Names of the signals it reads; ``"x"`` (the plant state) is wired to the plant by default.
+    optional_input_ports : tuple of str
+        The input ports a cascade may leave unwired (the layer then does without them; default
+        none); an unwired one is left out of the ``inputs`` its methods receive.
     output_ports : tuple of str
         Names of the signals it writes; ``"u"`` is the input it commands.
     name : str
@@ -401,6 +404,7 @@ class Layer(Configurable, ABC):
     """
 
     input_ports: tuple[str, ...] = ("x",)
+    optional_input_ports: tuple[str, ...] = ()
     output_ports: tuple[str, ...] = ("u",)
 
     def __init__(self, name: str | None = None) -> None:

@@ -275,7 +275,7 @@ class InputTVO(Layer):
         return ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
 
     @property
-    def optional_input_ports(self) -> tuple[str, ...]:
+    def optional_input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
         """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
         return ("barrier_curvature",) if self.output_weight == "auto" else ()
 
