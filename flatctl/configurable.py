@@ -72,6 +72,9 @@ class Configurable:
                 init(self, *args, **kw)
             if bound is not None:
                 bound.apply_defaults()
+                for key, value in bound.arguments.items():
+                    if isinstance(value, (list, dict, np.ndarray)):  # the caller may edit it
+                        bound.arguments[key] = value.copy()
                 object.__setattr__(self, "_init_args", (signature, bound))
 
         cls.__init__ = wrapped  # type: ignore[method-assign]
@@ -123,10 +126,13 @@ class Configurable:
         signature, bound = self.__dict__["_init_args"]
         arguments = dict(bound.arguments)
         for key in arguments:
-            # The stored (coerced) value of a parameter is what the object holds now; a
-            # parameter the constructor does not store keeps the value it was given.
-            if key in self.__dict__ and not key.startswith("_"):
-                arguments[key] = self.__dict__[key]
+            # The arguments as given, so what the constructor derives from them (a default
+            # label, a tolerance of 10 delta) is derived again, as in a fresh build; but the
+            # objects it holds (constraints, a barrier, layers) stay the same objects, with
+            # the parameters they have now.
+            held = self.__dict__.get(key)
+            if held is not None and _children(held):
+                arguments[key] = held
         arguments[name] = value
         call = inspect.BoundArguments(signature, arguments)  # type: ignore[arg-type]
         fresh = type(self).__new__(type(self))

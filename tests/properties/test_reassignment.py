@@ -1,0 +1,444 @@
+"""A parameter reassigned after a run acts like a fresh build, or is refused at once.
+
+Over every public parameter (constructor argument) of every bundled class — systems,
+constraints, costs, references, barriers, layers and the cascade — hypothesis picks a problem, an
+object in it, one of its parameters and a new value. The object is built and run, the value is
+assigned, the problem is run again, and the run must equal the run of a problem built fresh with
+that value in the constructor (states, inputs and signals to 1e-10, or the same error). An
+assignment may instead be refused at once with a :class:`~flatctl.errors.ConfigurationError`,
+then only where the fresh build refuses the value too, and the object keeps its version.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import flatctl as fc
+from flatctl.configurable import Configurable
+from flatctl.constraints import Ball, Box, HalfSpace, NormBound, Polytope, SpeedLimit, ThrustLimit
+from flatctl.errors import ConfigurationError, FlatctlError
+from flatctl.model.barrier import RelaxedLogBarrier, ScheduledLogBarrier
+from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
+
+RUN = {"method": "rk4", "dt": 2e-3, "verify": False}
+T_FINAL = 0.4
+
+
+def scale(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """A factor for a positive parameter."""
+    return st.floats(lo, hi)
+
+
+# ---------------------------------------------------------------- the problems, by role
+# Each factory takes {role: {parameter: value}} and returns (objects by role, x0); every object
+# is made with its role's overrides, so a fresh build with a new value is one call.
+
+
+def _make(overrides: dict[str, dict[str, Any]], role: str, cls: type, **kwargs: Any) -> Any:
+    return cls(**{**kwargs, **overrides.get(role, {})})
+
+
+def double_integrator(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = _make(o, "system", DoubleIntegrator, dims=2)
+    reference = _make(o, "reference", fc.CircleReference, center=[0.0, 0.0], radius=1.0, rate=0.8)
+    cost = _make(o, "cost", fc.Tracking, reference=reference, weight=1.0)
+    wall = _make(o, "wall", HalfSpace, normal=[0.0, 1.0], offset=-1.3)
+    polytope = _make(o, "polytope", Polytope, A=[[1.0, 0.0], [-1.0, 0.0]], b=[1.6, 1.6])
+    norm = _make(o, "norm", NormBound, radius=2.5)
+    out_barrier = _make(o, "out_barrier", fc.LogBarrier, c0=5.0, rate=0.5, c_max=None, reach=None)
+    output = _make(
+        o,
+        "output_layer",
+        fc.OutputTVO,
+        cost=cost,
+        constraints=[wall, polytope, norm],
+        barrier=out_barrier,
+        poles=[-3.0, -3.0],
+    )
+    box = _make(o, "box", Box, lower=[-3.0, -3.0], upper=[3.0, 3.0])
+    in_barrier = _make(o, "in_barrier", fc.LogBarrier, c0=20.0, rate=0.5)
+    inp = _make(o, "input_layer", fc.InputTVO, constraints=[box], barrier=in_barrier, gain=20.0)
+    cascade = _make(o, "cascade", fc.Cascade, system=system, layers=[output, inp])
+    objects = {
+        "system": system,
+        "reference": reference,
+        "cost": cost,
+        "wall": wall,
+        "polytope": polytope,
+        "norm": norm,
+        "out_barrier": out_barrier,
+        "output_layer": output,
+        "box": box,
+        "in_barrier": in_barrier,
+        "input_layer": inp,
+        "cascade": cascade,
+    }
+    return objects, np.array([1.0, 0.0, 0.0, 0.8])
+
+
+def spline_1d(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = _make(o, "system", DoubleIntegrator, dims=1)
+    reference = _make(
+        o,
+        "spline",
+        fc.SplineReference,
+        times=[0.0, 0.5, 1.0, 1.5],
+        points=[[0.0], [0.3], [0.2], [0.5]],
+        degree=3,
+    )
+    cost = _make(o, "cost", fc.Tracking, reference=reference, weight=2.0)
+    ball = _make(o, "ball", Ball, center=[0.1], radius=1.0)
+    scheduled = _make(
+        o, "scheduled", ScheduledLogBarrier, schedule=lambda t: 4.0 + t, label=None, reach=None
+    )
+    output = _make(
+        o, "output_layer", fc.OutputTVO, cost=cost, constraints=[ball], barrier=scheduled
+    )
+    box = _make(o, "box", Box, lower=-2.0, upper=2.0)
+    relaxed = _make(
+        o,
+        "relaxed",
+        RelaxedLogBarrier,
+        c0=20.0,
+        rate=0.0,
+        delta=1e-2,
+        degree=4,
+        c_max=None,
+        tolerance=None,
+    )
+    inp = _make(o, "input_layer", fc.InputTVO, constraints=[box], barrier=relaxed)
+    cascade = fc.Cascade(system, [output, inp])
+    objects = {
+        "system": system,
+        "spline": reference,
+        "cost": cost,
+        "ball": ball,
+        "scheduled": scheduled,
+        "box": box,
+        "relaxed": relaxed,
+        "input_layer": inp,
+        "cascade": cascade,
+    }
+    return objects, np.array([0.0, 0.0])
+
+
+def constant_1d(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = DoubleIntegrator(dims=1)
+    reference = _make(o, "constant", fc.ConstantReference, value=[0.5])
+    output = fc.OutputTVO(fc.Tracking(reference), poles=[-2.0, -2.0])
+    inp = fc.InputTVO([Box(lower=-1.0, upper=1.0)])
+    cascade = fc.Cascade(system, [output, inp])
+    return {"constant": reference, "cascade": cascade}, np.array([0.0, 0.0])
+
+
+def wmr(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = _make(o, "system", WheeledMobileRobot)
+    reference = fc.SplineReference(
+        times=[0.0, 1.0, 2.0, 3.0],
+        points=[[0.0, -3.0], [0.8, -2.6], [1.6, -3.0], [2.4, -2.8]],
+        degree=3,
+    )
+    output = fc.OutputTVO(fc.Tracking(reference), poles=[-3.0, -3.0])
+    limit = _make(o, "speed_limit", SpeedLimit, s_min=None, s_max=1.5, gain=20.0)
+    box = Box(lower=[-3.0, -2.0], upper=[3.0, 2.0])
+    inp = fc.InputTVO([box, limit], output_weight=0.5)
+    cascade = fc.Cascade(system, [output, inp])
+    return {"system": system, "speed_limit": limit, "cascade": cascade}, np.array(
+        [0.0, -3.0, 0.46, 0.9]
+    )
+
+
+def quadrotor(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = _make(o, "system", PlanarQuadrotor, mass=1.0, inertia=0.01, gravity=9.81)
+    reference = fc.ConstantReference([0.1, 1.0])
+    output = fc.OutputTVO(fc.Tracking(reference), poles=[-3.0] * 4)
+    limit = _make(o, "thrust_limit", ThrustLimit, T_min=2.0, T_max=20.0, gain=5.0)
+    inp = fc.InputTVO([Box(lower=[-15.0, -0.05], upper=[15.0, 0.05]), limit], gain=10.0)
+    cascade = fc.Cascade(system, [output, inp])
+    x0 = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 9.81, 0.0])
+    return {"system": system, "thrust_limit": limit, "cascade": cascade}, x0
+
+
+PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], np.ndarray]]] = {
+    "double_integrator": double_integrator,
+    "spline_1d": spline_1d,
+    "constant_1d": constant_1d,
+    "wmr": wmr,
+    "quadrotor": quadrotor,
+}
+
+# ---------------------------------------------------------------- new values, per parameter
+# A strategy per (class, parameter); REUSE assigns the object's current argument again (a
+# parameter whose other values change the problem's structure, not a number: the plant, the
+# layers, a state label).
+REUSE = "reuse"
+schedules = st.sampled_from([lambda t: 3.0 + 2.0 * t, 6.0, lambda t: 5.0 - t])
+
+VALUES: dict[type, dict[str, Any]] = {
+    DoubleIntegrator: {"dims": REUSE},
+    WheeledMobileRobot: {},
+    PlanarQuadrotor: {
+        "mass": scale(0.8, 1.3),
+        "inertia": scale(0.008, 0.02),
+        "gravity": st.sampled_from([9.81, 9.0, 10.0]),
+    },
+    fc.CircleReference: {
+        "center": st.lists(st.floats(-0.2, 0.2), min_size=2, max_size=2),
+        "radius": scale(0.8, 1.2),
+        "rate": scale(0.5, 1.0),
+        "phase": st.floats(-0.2, 0.2),
+    },
+    fc.SplineReference: {
+        "times": st.just([0.0, 0.6, 1.2, 1.8]),
+        "points": st.lists(st.floats(-0.4, 0.4), min_size=4, max_size=4).map(
+            lambda p: [[v] for v in p]
+        ),
+        "degree": st.sampled_from([3, 5]),
+        "bc_type": st.sampled_from([None, "natural", "clamped"]),
+    },
+    fc.ConstantReference: {"value": st.floats(-0.5, 0.5).map(lambda v: [v])},
+    fc.Tracking: {"reference": REUSE, "weight": scale(0.5, 3.0)},
+    HalfSpace: {
+        "normal": st.sampled_from([[0.0, 1.0], [0.1, 1.0], [0.0, 2.0]]),
+        "offset": st.one_of(
+            st.floats(-1.6, -1.2), st.just(lambda t: -1.4 + 0.1 * t)
+        ),  # wall.offset = -0.3 style numbers and a moving wall
+    },
+    Polytope: {
+        "A": st.sampled_from([[[1.0, 0.0], [-1.0, 0.0]], [[1.0, 0.1], [-1.0, 0.0]]]),
+        "b": st.lists(st.floats(1.5, 2.0), min_size=2, max_size=2),
+    },
+    NormBound: {"radius": scale(2.0, 3.0), "center": st.sampled_from([0.0, [0.1, 0.0]])},
+    Ball: {"center": st.floats(-0.1, 0.2).map(lambda v: [v]), "radius": scale(0.9, 1.5)},
+    Box: {
+        "lower": st.floats(-3.5, -2.0).map(lambda v: [v, v]),
+        "upper": st.floats(2.0, 3.5).map(lambda v: [v, v]),
+    },
+    fc.LogBarrier: {
+        "c0": scale(3.0, 30.0),
+        "rate": st.floats(0.0, 1.0),
+        "c_max": st.sampled_from([None, 40.0]),
+        "reach": st.sampled_from([None, 0.3]),
+    },
+    ScheduledLogBarrier: {
+        "schedule": schedules,
+        "label": st.sampled_from([None, "c(t)"]),
+        "reach": st.sampled_from([None, 0.5]),
+    },
+    RelaxedLogBarrier: {
+        "c0": scale(10.0, 30.0),
+        "rate": st.floats(0.0, 0.5),
+        "delta": scale(1e-3, 5e-2),
+        "degree": st.sampled_from([2, 4, 6]),
+        "c_max": st.sampled_from([None, 40.0]),
+        "tolerance": st.sampled_from([None, 0.5]),
+    },
+    fc.OutputTVO: {
+        "cost": REUSE,
+        "constraints": REUSE,
+        "barrier": st.builds(fc.LogBarrier, c0=scale(3.0, 8.0), rate=st.floats(0.0, 1.0)),
+        "poles": st.floats(-4.0, -2.0).map(lambda p: [p, p]),
+        "coefficients": st.just(None),
+        "name": st.sampled_from(["output_tvo", "outer"]),
+        "check_convexity": st.booleans(),
+        "scale": st.sampled_from(["auto", None, [1.0, 2.0]]),
+    },
+    fc.InputTVO: {
+        "constraints": REUSE,
+        "barrier": st.builds(fc.LogBarrier, c0=scale(10.0, 30.0), rate=st.floats(0.0, 1.0)),
+        "gain": scale(10.0, 30.0),
+        "cost": st.sampled_from([None, [[2.0, 0.0], [0.0, 1.0]]]),
+        "initial": st.sampled_from(["optimal", "projected"]),
+        "margin": scale(1e-4, 1e-2),
+        "name": st.sampled_from(["input_tvo", "inner"]),
+        "check_convexity": st.booleans(),
+        # 0 and "auto" switch the barrier_curvature port: the chain is wired again.
+        "output_weight": st.sampled_from([0.0, "auto", 0.5]),
+        "regular_margin": st.sampled_from(["auto", None]),
+        "regular_gain": scale(2.0, 8.0),
+        "rate_limit": st.sampled_from([None, 50.0]),
+        "deviation_scale": st.sampled_from([None, "box", 1.0]),
+        "scale": st.sampled_from(["auto", None, [1.0, 2.0]]),
+    },
+    fc.Cascade: {"system": REUSE, "layers": REUSE, "name": st.sampled_from(["cascade", "loop"])},
+    SpeedLimit: {
+        "s_min": st.sampled_from([None, 0.2]),
+        "s_max": scale(1.2, 2.0),
+        "gain": scale(10.0, 30.0),
+        "state": st.sampled_from(["s", 3]),
+        "input": st.sampled_from(["a", 0]),
+        "speed_index": st.just(None),
+        "accel_index": st.just(None),
+    },
+    ThrustLimit: {
+        "T_min": scale(1.0, 3.0),
+        "T_max": scale(15.0, 25.0),
+        "gain": scale(3.0, 8.0),
+        "state": st.just("T"),
+        "rate": st.just("Tdot"),
+        "input": st.just("Tddot"),
+        "thrust_index": st.just(None),
+        "thrust_rate_index": st.just(None),
+        "input_index": st.just(None),
+    },
+}
+
+CASES = [
+    (problem, role)
+    for problem, factory in PROBLEMS.items()
+    for role, obj in factory({})[0].items()
+    if obj.parameters()
+]
+
+
+def _run(objects: dict[str, Any], x0: np.ndarray) -> Any:
+    try:
+        return fc.simulate(objects["cascade"], x0, T_FINAL, **RUN)
+    except FlatctlError as exc:
+        return exc
+
+
+def _same(a: Any, b: Any) -> None:
+    if isinstance(a, Exception) or isinstance(b, Exception):
+        assert type(a) is type(b), (a, b)
+        return
+    for name in ("times", "states", "u", "y", "sigma", "eta"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-10)
+    assert set(a.signals) == set(b.signals)
+    for key in a.signals:
+        np.testing.assert_allclose(a.signals[key], b.signals[key], rtol=0, atol=1e-10)
+
+
+@pytest.mark.filterwarnings("ignore::flatctl.FlatctlWarning")
+@settings(deadline=None)
+@given(data=st.data())
+def test_a_reassignment_after_a_run_acts_like_a_fresh_build(data: st.DataObject) -> None:
+    problem, role = data.draw(st.sampled_from(CASES))
+    factory = PROBLEMS[problem]
+    objects, x0 = factory({})
+    target = objects[role]
+    name = data.draw(st.sampled_from(target.parameters()))
+    strategy = VALUES[type(target)][name]
+    if strategy == REUSE:
+        value = target._init_args[1].arguments[name]
+    else:
+        value = data.draw(strategy)
+    _run(objects, x0)
+    version = target.version
+    try:
+        setattr(target, name, value)
+    except ConfigurationError as refused:
+        assert str(refused)
+        assert target.version == version  # refused at once, the object as it was
+        with pytest.raises(ConfigurationError):
+            factory({role: {name: value}})
+        return
+    after = _run(objects, x0)
+    fresh, _ = factory({role: {name: value}}) if strategy != REUSE else factory({})
+    _same(after, _run(fresh, x0))
+
+
+def test_every_public_parameter_of_every_bundled_class_has_values() -> None:
+    bundled = {
+        ep.load()
+        for group in ("flatctl.systems", "flatctl.constraints")
+        for ep in importlib.metadata.entry_points(group=group)
+        if ep.value.startswith("flatctl.")
+    }
+    bundled |= {
+        fc.CircleReference,
+        fc.SplineReference,
+        fc.ConstantReference,
+        fc.Tracking,
+        fc.LogBarrier,
+        ScheduledLogBarrier,
+        RelaxedLogBarrier,
+        fc.OutputTVO,
+        fc.InputTVO,
+        fc.Cascade,
+    }
+    samples = {type(obj): obj for f in PROBLEMS.values() for obj in f({})[0].values()}
+    assert bundled <= set(samples), f"no problem holds {bundled - set(samples)}"
+    for cls, sample in samples.items():
+        missing = set(sample.parameters()) - set(VALUES[cls])
+        assert not missing, f"{cls.__name__}: no values for {sorted(missing)}"
+
+
+def test_a_derived_attribute_or_an_unknown_one_is_refused_at_once() -> None:
+    objects, _ = double_integrator({})
+    box, wall, inp = objects["box"], objects["wall"], objects["input_layer"]
+    with pytest.raises(ConfigurationError, match="derived from its parameters"):
+        box.dim = 3
+    with pytest.raises(ConfigurationError, match="no parameter 'tau'"):
+        inp.tau = 0.3
+    version = wall.version
+    with pytest.raises(ConfigurationError, match="HalfSpace: offset must be a scalar"):
+        wall.offset = [0.1, 0.2]
+    assert wall.version == version and wall.offset.numeric(0.0)[0] == -1.3
+    assert isinstance(wall, Configurable)
+
+
+def test_wall_offset_assigned_a_number_is_coerced_as_the_constructor_does() -> None:
+    objects, x0 = double_integrator({})
+    _run(objects, x0)
+    objects["wall"].offset = -1.25
+    assert objects["wall"].offset.numeric(0.0)[0] == -1.25
+    _same(_run(objects, x0), _run(double_integrator({"wall": {"offset": -1.25}})[0], x0))
+
+
+def test_switching_the_output_weight_rewires_the_chain() -> None:
+    objects, x0 = double_integrator({"input_layer": {"output_weight": 0.0}})
+    cascade = objects["cascade"]
+    _run(objects, x0)
+    assert ("input_tvo", "barrier_curvature") not in cascade.wires
+    objects["input_layer"].output_weight = "auto"
+    after = _run(objects, x0)
+    assert cascade.wires[("input_tvo", "barrier_curvature")] == ("output_tvo", "barrier_curvature")
+    _same(after, _run(double_integrator({})[0], x0))
+
+
+def test_the_controller_follows_a_parameter_change_at_its_next_update() -> None:
+    objects, x0 = double_integrator({})
+    cascade = objects["cascade"]
+    ctrl = cascade.controller(x0, 0.0, method="rk4")
+    ctrl.update(x0, 0.01)
+    objects["box"].upper = [2.5, 2.5]
+    x1 = x0 + 1e-3
+    ctrl.update(x1, 0.02)
+    fresh_objects, _ = double_integrator({"box": {"upper": [2.5, 2.5]}})
+    fresh = fresh_objects["cascade"].controller(x1, 0.02, method="rk4")
+    np.testing.assert_allclose(ctrl.input(0.03), fresh.input(0.03), rtol=0, atol=1e-12)
+
+
+def _walls(offsets: list[float]) -> fc.Cascade:
+    system = DoubleIntegrator(dims=2)
+    walls = [
+        HalfSpace(normal=[np.cos(a), np.sin(a)], offset=o)
+        for a, o in zip(np.linspace(0, 2 * np.pi, 16, endpoint=False), offsets, strict=True)
+    ]
+    output = fc.OutputTVO(fc.Tracking(fc.ConstantReference([0.2, 0.0])), walls, poles=[-3, -3])
+    return fc.Cascade(system, [output, fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])])])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the stacked-barrier cache (model/barrier.py) ignores the constraints' versions; "
+    "fixed with the barrier stacking work",
+)
+def test_moving_one_of_sixteen_stacked_walls_acts_like_a_fresh_build() -> None:
+    offsets = [-1.0] * 16
+    cascade = _walls(offsets)
+    x0 = np.zeros(4)
+    fc.simulate(cascade, x0, T_FINAL, **RUN)
+    cascade.layers[0].constraints[0].offset = -0.3
+    offsets[0] = -0.3
+    _same(
+        fc.simulate(cascade, x0, T_FINAL, **RUN), fc.simulate(_walls(offsets), x0, T_FINAL, **RUN)
+    )
