@@ -9,7 +9,7 @@ import numpy as np
 
 from flatctl.constraint import Constraint
 from flatctl.errors import ConfigurationError
-from flatctl.timevarying import TimeLike, TimeVarying
+from flatctl.timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, validation_grid
 
 __all__ = ["Ball"]
 
@@ -73,31 +73,26 @@ class Ball(Constraint):
         s = signal
         return ca.sumsqr(s - self.center(t)) - self.radius(t) ** 2
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Check ``r(t) > 0`` and a finite centre on a grid of ``n`` times in ``[t0, t_final]`` (s).
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check ``r(t) > 0`` and a finite centre on ``samples`` times in ``[t0, t_final]`` (s).
 
         Parameters
         ----------
         t_final : float
             End of the checked interval (s).
-        n : int
-            Number of equally spaced grid times, both ends included (``>= 2``, default 201).
         t0 : float
             Start of the checked interval (s, default 0).
+        samples : int
+            Number of equally spaced grid times, both ends included (``>= 2``).
 
         Raises
         ------
         ConfigurationError
             Naming the first grid time (s) where the radius is not positive or a value not finite;
-            also for a non-finite or reversed interval or ``n < 2``.
+            also for a non-finite or reversed interval or ``samples < 2``.
         """
         name = type(self).__name__
-        if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0) or int(n) < 2:
-            raise ConfigurationError(
-                f"{name}.validate: need finite t0 <= t_final and n >= 2, got t0 = {t0}, "
-                f"t_final = {t_final}, n = {n}"
-            )
-        grid = np.linspace(t0, t_final, int(n))
+        grid = validation_grid(name, t_final, t0, samples)
         tau = ca.SX.sym("t")
         f = ca.Function(
             "ball_parameters", [tau], [ca.SX(self.center(tau)), ca.SX(self.radius(tau))]

@@ -10,7 +10,7 @@ import numpy as np
 
 from flatctl.constraint import Constraint
 from flatctl.errors import ConfigurationError
-from flatctl.timevarying import TimeLike, TimeVarying
+from flatctl.timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, validation_grid
 
 __all__ = ["Box"]
 
@@ -124,17 +124,21 @@ class Box(Constraint):
                 + ("; the bounds are constant, so at every t)" if constant else ")")
             )
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Check ``lower(t) < upper(t)`` on a uniform grid of ``n`` times in ``[t0, t_final]``.
+    def bounds(self) -> tuple[TimeVarying, TimeVarying]:
+        """``(lower, upper)``: a box (see :meth:`Constraint.bounds`)."""
+        return self.lower, self.upper
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check ``lower(t) < upper(t)`` on ``samples`` equally spaced times in ``[t0, t_final]``.
 
         Parameters
         ----------
         t_final : float
             End of the interval (s), ``>= t0``.
-        n : int
-            Number of grid points, ``>= 2``.
         t0 : float
             Start of the interval (s).
+        samples : int
+            Number of grid points, ``>= 2``.
 
         Raises
         ------
@@ -142,13 +146,7 @@ class Box(Constraint):
             "crossed bounds ... at t = ..." at the first grid time where a component crosses; or
             for a bad interval.
         """
-        if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0):
-            raise ConfigurationError(
-                f"Box.validate: need finite t0 <= t_final, got t0 = {t0}, t_final = {t_final}"
-            )
-        if int(n) < 2:
-            raise ConfigurationError(f"Box.validate: n must be >= 2, got {n}")
-        self.check_bounds(np.linspace(t0, t_final, int(n)))
+        self.check_bounds(validation_grid("Box", t_final, t0, samples))
 
     def _numeric(self, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on a grid, each shape ``(m, len(grid))``; one CasADi map, not a Python loop."""

@@ -28,7 +28,7 @@ import numpy as np
 
 from flatctl.constraint import Constraint
 from flatctl.errors import ConfigurationError, FlatctlWarning
-from flatctl.timevarying import TimeLike, TimeVarying
+from flatctl.timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, validation_grid
 
 __all__ = ["SpeedLimit", "ThrustLimit"]
 
@@ -374,27 +374,28 @@ class SpeedLimit(_SelectsEntries):
             if p is not None
         )
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Check ``s_min(t) < s_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check ``s_min(t) < s_max(t)`` on ``samples`` times in ``[t0, t_final]`` (s).
 
         Parameters
         ----------
         t_final : float
             End of the checked interval (s).
-        n : int
-            Number of equally spaced grid times, both ends included (default 201).
         t0 : float
             Start of the checked interval (s, default 0).
+        samples : int
+            Number of equally spaced grid times, both ends included.
 
         Raises
         ------
         ConfigurationError
             Naming the time and both values where the limits cross.
         """
+        grid = validation_grid("SpeedLimit", t_final, t0, samples)
         if self.s_min is None or self.s_max is None:
             return
-        for t in np.linspace(t0, t_final, n):
-            lo, hi = self.s_min.numeric(t)[0], self.s_max.numeric(t)[0]
+        los, his = self.s_min.on_grid(grid)[0], self.s_max.on_grid(grid)[0]
+        for t, lo, hi in zip(grid, los, his, strict=True):
             if not lo < hi:
                 raise ConfigurationError(
                     f"SpeedLimit: crossed limits: s_min = {lo:g} >= s_max = {hi:g} m/s at "
@@ -644,25 +645,26 @@ class ThrustLimit(_SelectsEntries):
             "ThrustLimit.min: start condition Tdot >= T_min' - lam (T - T_min)",
         )
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Check ``0 < T_min(t) < T_max(t)`` on a grid of ``n`` times in ``[t0, t_final]`` (s).
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check ``0 < T_min(t) < T_max(t)`` on ``samples`` times in ``[t0, t_final]`` (s).
 
         Parameters
         ----------
         t_final : float
             End of the checked interval (s).
-        n : int
-            Number of equally spaced grid times, both ends included (default 201).
         t0 : float
             Start of the checked interval (s, default 0).
+        samples : int
+            Number of equally spaced grid times, both ends included.
 
         Raises
         ------
         ConfigurationError
             Naming the time and the values where the limits cross or ``T_min`` is not positive.
         """
-        for t in np.linspace(t0, t_final, n):
-            lo, hi = self.T_min.numeric(t)[0], self.T_max.numeric(t)[0]
+        grid = validation_grid("ThrustLimit", t_final, t0, samples)
+        los, his = self.T_min.on_grid(grid)[0], self.T_max.on_grid(grid)[0]
+        for t, lo, hi in zip(grid, los, his, strict=True):
             if not 0 < lo < hi:
                 raise ConfigurationError(
                     f"ThrustLimit: need 0 < T_min < T_max, at t = {t:g} s T_min = {lo:g}, "

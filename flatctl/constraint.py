@@ -14,7 +14,7 @@ import numpy as np
 
 from .configurable import Configurable
 from .errors import ConfigurationError, NonConvexConstraintError
-from .timevarying import TimeLike, TimeVarying, as_time_function
+from .timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, as_time_function
 
 __all__ = ["Constraint", "affine_kernel"]
 
@@ -100,6 +100,41 @@ class Constraint(Configurable, ABC):
         (casadi.Function, casadi.SX) or None
         """
         return None
+
+    def bounds(self) -> tuple[TimeVarying, TimeVarying] | None:
+        """``(lower, upper)`` when the constraint is an elementwise box ``lower(t) < s <
+        upper(t)`` on the whole signal, each a :class:`~flatctl.timevarying.TimeVarying` of the
+        signal's size; ``None`` (the default) for any other set.
+
+        The input layer clips its start into a box, gates and scales by its width, the NMPC
+        turns it into variable bounds, results and the exported C carry it.
+
+        Returns
+        -------
+        (TimeVarying, TimeVarying) or None
+        """
+        return None
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check the time-varying parameters over ``[t0, t_final]`` (crossed bounds, a radius
+        that turns negative), at ``samples`` equally spaced times; every run calls it before it
+        starts. Default: nothing to check.
+
+        Parameters
+        ----------
+        t_final : float
+            End of the interval (s).
+        t0 : float
+            Its start (s).
+        samples : int
+            Number of times checked, both ends included
+            (:data:`~flatctl.timevarying.VALIDATION_SAMPLES`).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the first time and the values where a parameter is not valid.
+        """
 
     def state_limits(self, x: Any, t: Any) -> Any | None:
         """State inequalities ``h(x, t) < 0`` that this constraint keeps through the input.

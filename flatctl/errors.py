@@ -27,7 +27,15 @@ __all__ = [
 
 
 class FlatctlError(Exception):
-    """Base class of every error flatctl raises."""
+    """Base class of every error flatctl raises.
+
+    Attributes
+    ----------
+    time : float or None
+        The time (s) of the failure, where one applies (errors raised during a run set it).
+    """
+
+    time: float | None = None
 
 
 class ConfigurationError(FlatctlError, ValueError):

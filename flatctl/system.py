@@ -201,6 +201,57 @@ class FlatSystem(Configurable, ABC):
         """
         return None
 
+    # ----------------------------------------------------------------- plug-in hooks
+    @classmethod
+    def campaign_draw(cls, rng: np.random.Generator, t_final: float) -> Any:
+        """Hook: draw this plug-in's part of a generated campaign scenario (its start,
+        reference, constraints and layer settings; :class:`flatctl.scenario.draws.CampaignDraw`).
+
+        Default: not provided (:meth:`provides_campaign_draw` is False and ``flatctl campaign``
+        draws no scenario of this system; calling it raises :class:`NotImplementedError`).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The draw's generator.
+        t_final : float
+            The run's length (s).
+
+        Returns
+        -------
+        flatctl.scenario.draws.CampaignDraw
+        """
+        raise NotImplementedError(f"{cls.__name__} provides no campaign_draw")
+
+    @classmethod
+    def provides_campaign_draw(cls) -> bool:
+        """Whether the plug-in overrides :meth:`campaign_draw` (campaigns draw only those)."""
+        return cls.campaign_draw.__func__ is not FlatSystem.campaign_draw.__func__  # type: ignore[attr-defined]
+
+    def infeasibility_certificate(
+        self, x0: Any, t_final: float, output_constraints: Any, input_constraints: Any
+    ) -> str | None:
+        """Hook: a proof, cheap to check, that no admissible input keeps the constraints from
+        ``x0`` over ``[0, t_final]`` (the campaign then counts an IC-TVO failure as expected).
+
+        Default: not provided, ``None`` (nothing proven).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Start.
+        t_final : float
+            Run length (s).
+        output_constraints, input_constraints : sequence of Constraint
+            The problem's constraints.
+
+        Returns
+        -------
+        str or None
+            The reason, or ``None`` when not proven.
+        """
+        return None
+
     def regular_labels(self) -> tuple[str, ...]:
         """Names of the entries of :meth:`regular`, used in error messages."""
         return tuple(f"regular[{i}]" for i in range(self.functions["regular"].size1_out(0)))

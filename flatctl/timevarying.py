@@ -14,7 +14,37 @@ import numpy as np
 
 from .errors import ConfigurationError
 
-__all__ = ["TimeLike", "TimeVarying", "as_time_function"]
+__all__ = ["VALIDATION_SAMPLES", "TimeLike", "TimeVarying", "as_time_function", "validation_grid"]
+
+#: Equally spaced times, both ends included, at which every time-varying parameter (crossed box
+#: bounds, a radius, a barrier schedule, a rate limit) is checked over a run's interval.
+VALIDATION_SAMPLES = 2001
+
+
+def validation_grid(owner: str, t_final: float, t0: float, samples: int) -> np.ndarray:
+    """The times of a ``validate`` call: ``samples`` equally spaced times in ``[t0, t_final]``.
+
+    Parameters
+    ----------
+    owner : str
+        Who validates (errors).
+    t_final, t0 : float
+        The interval (s), ``t0 <= t_final``.
+    samples : int
+        Number of times, ``>= 2``.
+
+    Raises
+    ------
+    ConfigurationError
+        A non-finite or reversed interval, or fewer than 2 samples.
+    """
+    if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0) or int(samples) < 2:
+        raise ConfigurationError(
+            f"{owner}.validate: need finite t0 <= t_final and samples >= 2, got t0 = {t0}, "
+            f"t_final = {t_final}, samples = {samples}"
+        )
+    return np.linspace(float(t0), float(t_final), int(samples))
+
 
 TimeLike = float | int | np.ndarray | list | tuple | Callable[[Any], Any]
 
@@ -93,6 +123,21 @@ class TimeVarying:
             tsym = ca.SX.sym("t")
             value = ca.Function("p", [tsym], [self(tsym)])(float(t))
         return np.asarray(ca.DM(value), dtype=float).reshape(-1)
+
+    def on_grid(self, times: np.ndarray) -> np.ndarray:
+        """Values at many numeric times by one mapped CasADi call, shape ``(n, len(times))``.
+
+        Parameters
+        ----------
+        times : numpy.ndarray, shape (N,)
+            Times (s).
+        """
+        times = np.asarray(times, dtype=float).reshape(-1)
+        if self.is_constant:
+            return np.repeat(self._constant.reshape(-1, 1), times.size, axis=1)
+        tsym = ca.SX.sym("t")
+        f = ca.Function("p", [tsym], [ca.SX(self(tsym))]).map(times.size)
+        return np.asarray(f(times.reshape(1, -1)), dtype=float).reshape(self.size, times.size)
 
     def __repr__(self) -> str:
         kind = "constant" if self.is_constant else "callable"

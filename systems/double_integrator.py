@@ -11,6 +11,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from flatctl.constraints.halfspace import HalfSpace
 from flatctl.errors import ConfigurationError
 from flatctl.system import FlatSystem
 
@@ -191,10 +192,10 @@ class DoubleIntegrator(FlatSystem):
     ) -> str | None:
         """Prove, when it is cheap, that no admissible input keeps a half-space: full braking.
 
-        For a half-space ``g = n . p + b(t) <= 0`` (a constraint with a ``normal`` and an
-        ``offset``) and input boxes ``lower(t) <= u <= upper(t)`` (constraints with ``lower`` and
-        ``upper``), every admissible run has ``n . u(t) >= a(t) = sum_i min(n_i lower_i,
-        n_i upper_i)``, hence
+        For a half-space ``g = n . p + b(t) <= 0`` (a :class:`~flatctl.constraints.HalfSpace`)
+        and input boxes ``lower(t) <= u <= upper(t)`` (constraints whose
+        :meth:`~flatctl.constraint.Constraint.bounds` are a box), every admissible run has
+        ``n . u(t) >= a(t) = sum_i min(n_i lower_i, n_i upper_i)``, hence
 
         ``g(t) >= g_min(t) = n . (p0 + v0 t) + b(t) + int_0^t int_0^s a(r) dr ds``.
 
@@ -218,16 +219,16 @@ class DoubleIntegrator(FlatSystem):
         str or None
             The reason (which half-space, when, by how much), or ``None`` when not proven.
         """
-        boxes = [c for c in input_constraints if hasattr(c, "lower") and hasattr(c, "upper")]
-        walls = [c for c in output_constraints if hasattr(c, "normal") and hasattr(c, "offset")]
+        boxes = [c.bounds() for c in input_constraints if c.bounds() is not None]
+        walls = [c for c in output_constraints if isinstance(c, HalfSpace)]
         if not boxes or not walls:
             return None
         m = self.dims
         x0 = np.asarray(x0, float).reshape(-1)
         p0, v0 = x0[:m], x0[m:]
         t = np.linspace(0.0, t_final, round(t_final / dt) + 1)
-        lower = np.max([[c.lower.numeric(ti) for ti in t] for c in boxes], axis=0)  # (N, m)
-        upper = np.min([[c.upper.numeric(ti) for ti in t] for c in boxes], axis=0)
+        lower = np.max([lo.on_grid(t).T for lo, _ in boxes], axis=0)  # (N, m)
+        upper = np.min([hi.on_grid(t).T for _, hi in boxes], axis=0)
         for j, wall in enumerate(walls):
             n = np.asarray(wall.normal, float).reshape(-1)
             a = np.sum(np.minimum(n * lower, n * upper), axis=1)
@@ -235,7 +236,7 @@ class DoubleIntegrator(FlatSystem):
             drift = np.concatenate(
                 [[0.0], np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t))]
             )
-            offset = np.array([wall.offset.numeric(ti)[0] for ti in t])
+            offset = wall.offset.on_grid(t)[0]
             g_min = n @ p0 + (n @ v0) * t + offset + drift
             hit = np.flatnonzero(g_min >= 1e-9)
             if hit.size:

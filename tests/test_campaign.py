@@ -228,11 +228,11 @@ def test_checker_catches_a_singular_state_and_a_state_limit(
 ) -> None:
     sc, result = clean_run
 
-    def regular(x: Any) -> Any:  # pretend p_0 > -1 is the regular region
-        return x[0] + 1.0
+    class Pretend(DoubleIntegrator):
+        def regular(self, x: Any) -> Any:  # pretend p_0 > -1 is the regular region
+            return x[0] + 1.0
 
-    system = DoubleIntegrator(dims=2)
-    system.regular = regular  # type: ignore[method-assign]
+    system = Pretend(dims=2)
     bad = _copy(result)
     bad.states = bad.states.copy()
     bad.states[900:, 0] = -2.0

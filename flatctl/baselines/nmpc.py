@@ -34,7 +34,6 @@ from ..model.fields import ConstraintField
 from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..model.jit import compiling
 from ..system import FlatSystem
-from ..timevarying import TimeVarying
 
 __all__ = ["NMPC"]
 
@@ -77,13 +76,8 @@ def _weight_matrix(value: Any, m: int, name: str, *, definite: bool) -> np.ndarr
 
 def _is_box(c: Constraint, m: int) -> bool:
     """A time-only elementwise bound on the whole input: handled as variable bounds."""
-    return (
-        not c.uses_state
-        and isinstance(getattr(c, "lower", None), TimeVarying)
-        and isinstance(getattr(c, "upper", None), TimeVarying)
-        and c.lower.size == m
-        and c.upper.size == m
-    )
+    box = None if c.uses_state else c.bounds()
+    return box is not None and box[0].size == m and box[1].size == m
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any] | None) -> dict[str, Any]:
@@ -247,8 +241,8 @@ class NMPC:
             c.check_dimension(m, "the flat output")
         for c in self.input_constraints:
             c.check_dimension(m, "the input")
-        self._reference = getattr(cost, "reference", None)
-        default_w = getattr(cost, "weight", 1.0) if weight is None else weight
+        self._reference = cost.reference
+        default_w = cost.weight if weight is None else weight
         self.weight = _weight_matrix(default_w, m, "weight", definite=False)
         self.terminal_weight = (
             self.weight.copy()
@@ -285,8 +279,8 @@ class NMPC:
         -------
         NMPC
         """
-        settings: dict[str, Any] = dict(getattr(scenario, "nmpc", {}) or {})
-        sim = dict(getattr(scenario, "simulation", {}) or {})
+        settings: dict[str, Any] = dict(scenario.nmpc or {})
+        sim = dict(scenario.simulation or {})
         if sim.get("rtol") is not None:
             settings.setdefault("plant_rtol", sim["rtol"])
         if sim.get("atol") is not None:
@@ -330,8 +324,8 @@ class NMPC:
             "input_constraints", [u, t, x], [ca.vertcat(ca.SX(0, 1), *gin)], ["u", "t", "x"], ["f"]
         )
         lower, upper = ca.SX(-np.inf * np.ones(m)), ca.SX(np.inf * np.ones(m))
-        for c in self._boxes:
-            lower, upper = ca.fmax(lower, ca.SX(c.lower(t))), ca.fmin(upper, ca.SX(c.upper(t)))
+        for lo, hi in (c.bounds() for c in self._boxes):
+            lower, upper = ca.fmax(lower, ca.SX(lo(t))), ca.fmin(upper, ca.SX(hi(t)))
         self._bounds = ca.Function("input_bounds", [t], [lower, upper], ["t"], ["lower", "upper"])
         ts = ca.SX.sym("t_s")
         nodes = ts + self.dt * ca.DM(np.arange(self.horizon + 1)).T

@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ConfigurationError
+from ..layers import InputTVO
 
 __all__ = ["ExportedController", "export_c", "export_functions"]
 
@@ -65,22 +66,21 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
     layers = []
     for index, (name, f, where, _) in enumerate(loop.initializers):
         layer = by_name.get(name)
-        functions = getattr(layer, "_functions", None)
-        if functions is None or not hasattr(layer, "margin"):
+        if not isinstance(layer, InputTVO):
             raise ConfigurationError(
                 f"export_c: the stateful layer {name!r} has no C initialiser (only input "
                 "layers are exported to C)"
             )
         X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
         ins = dict(zip(f.f.name_out(), f.f(X, tt), strict=True))
-        newton = functions(system, "barrier_curvature" in ins)["newton"].f
+        newton = layer.initial_functions(system, "barrier_curvature" in ins)["newton"].f
         t = ca.SX.sym("t")
-        boxes = [c for c in layer.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
+        boxes = [c.bounds() for c in layer.constraints if c.bounds() is not None]
         box_f = None
         if boxes:
             lows, highs = [], []
-            for box in boxes:
-                lo, hi = ca.vec(box.lower(t)), ca.vec(box.upper(t))
+            for lower, upper in boxes:
+                lo, hi = ca.vec(lower(t)), ca.vec(upper(t))
                 pad = layer.margin * (hi - lo)
                 lows.append(lo + pad)
                 highs.append(hi - pad)
@@ -99,7 +99,7 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
                 "newton": _dense(newton, f"flatctl_newton{index}"),
                 "boxes": box_f,
                 "n_boxes": len(boxes),
-                "optimal": getattr(layer, "initial", "optimal") == "optimal",
+                "optimal": layer.initial == "optimal",
                 "offset": where.start,
             }
         )

@@ -234,6 +234,9 @@ class ClosedLoop:
         Time-varying parameters and schedules checked over a run's interval.
     monitor_names : tuple of str
         The ``"layer.name"`` signals, in the order of :attr:`signals`' outputs.
+    diagnostic_names : tuple of str
+        The signals a result evaluates only when read: ``u_nominal`` and the monitors reported
+        as diagnostic.
     cache : dict
         Integrators and mapped functions made from this loop (dropped with it on a rebuild).
     """
@@ -248,6 +251,7 @@ class ClosedLoop:
     layers: tuple[Layer, ...] = ()
     validators: list[Any] = field(default_factory=list)
     monitor_names: tuple[str, ...] = ()
+    diagnostic_names: tuple[str, ...] = ()
     has_nominal: bool = False
     cache: dict[Any, Any] = field(default_factory=dict)
 
@@ -256,15 +260,18 @@ class ClosedLoop:
         """Size of the closed-loop state ``X``."""
         return len(self.state_labels)
 
-    def layers_of(self, kind: type) -> list[Layer]:
-        """The loop's layers that are instances of ``kind``, in evaluation order.
+    def layers_of(self, role: str | type) -> list[Layer]:
+        """The loop's layers of a :attr:`~flatctl.layers.base.Layer.role`, in evaluation order.
 
         Parameters
         ----------
-        kind : type
-            A :class:`~flatctl.layers.base.Layer` subclass.
+        role : {"output", "input"} or type
+            What the layers do (an output layer, an input layer); or a
+            :class:`~flatctl.layers.base.Layer` subclass, for its instances.
         """
-        return [layer for layer in self.layers if isinstance(layer, kind)]
+        if isinstance(role, type):
+            return [layer for layer in self.layers if isinstance(layer, role)]
+        return [layer for layer in self.layers if layer.role == role]
 
     def guard_labels(self) -> list[tuple[str, str, str]]:
         """``(kind, layer, label)`` for each entry of the stacked guard vector."""
@@ -561,6 +568,7 @@ class Cascade(Layer):
             layers=tuple(ctx.layers),
             validators=ctx.validators,
             monitor_names=tuple(ctx.monitors),
+            diagnostic_names=("u_nominal", *ctx.diagnostics),
             has_nominal=has_nominal,
         )
 

@@ -133,11 +133,9 @@ def check_cascade(cascade: Any, t0: float, t_final: float, dt: float = 1e-3) -> 
     list of Finding
         Empty when the reference fits every limit.
     """
-    from ..layers import InputTVO, OutputTVO
-
     loop = cascade.closed_loop
     system = cascade.system
-    outs, ins = loop.layers_of(OutputTVO), loop.layers_of(InputTVO)
+    outs, ins = loop.layers_of("output"), loop.layers_of("input")
     n = int(min(20001, max(2, round((t_final - t0) / dt) + 1)))
     times = np.linspace(t0, t_final, n)
     findings: list[Finding] = []
@@ -145,12 +143,10 @@ def check_cascade(cascade: Any, t0: float, t_final: float, dt: float = 1e-3) -> 
         reference = out.cost.reference
         if reference is None:
             continue
-        end = getattr(reference, "times", None)
-        if end is not None and t_final > float(end[-1]) + 1e-12:
+        end = reference.end_time
+        if end is not None and t_final > end + 1e-12:
             findings.append(
-                Finding(
-                    "past last knot", out.name, "reference", float(end[-1]), t_final, t_final, 0.0
-                )
+                Finding("past last knot", out.name, "reference", end, t_final, t_final, 0.0)
             )
         flag = _flag_function(system, reference)
         xs, us, regular = (np.asarray(a, float).T for a in flag.map(n)(times.reshape(1, -1)))

@@ -23,10 +23,11 @@ __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 GROUPS = ("checks", "diagnostics")
 
 
-def is_diagnostic(name: str) -> bool:
-    """Signals a Result evaluates only when read: the nominal input, the gradient stacks and
-    the requested input of an input layer (the upstream signal, not needed by any check)."""
-    return name == "u_nominal" or name.endswith((".eta", ".sigma", ".requested"))
+def is_diagnostic(loop: Any, name: str) -> bool:
+    """Signals a Result evaluates only when read: the nominal input and the monitors the layers
+    reported as diagnostic (:meth:`~flatctl.layers.base.BuildContext.monitor`: the gradient
+    stacks, the requested input of an input layer)."""
+    return name in loop.diagnostic_names
 
 
 def dae_function(loop: Any, guarded: bool = True) -> ca.Function:
@@ -64,7 +65,7 @@ def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[in
     f = loop.signals
     X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
     outs = dict(zip(f.name_out(), f(X, t), strict=True))
-    names = [name for name in outs if (group == "diagnostics") == is_diagnostic(name)]
+    names = [name for name in outs if (group == "diagnostics") == is_diagnostic(loop, name)]
     stacked = ca.Function(
         f"cl_signals_{group}",
         [X, t],

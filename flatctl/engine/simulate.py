@@ -14,7 +14,7 @@ import sys
 import tempfile
 import time as _time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -26,7 +26,6 @@ from ..errors import (
     IntegrationError,
     SingularityError,
 )
-from ..layers import InputTVO, OutputTVO
 from ..model.fields import ConstraintField
 from ..model.jit import Buffered
 from .cascade import Cascade, ClosedLoop
@@ -343,7 +342,7 @@ class Simulator:
         loop, cascade = self.loop, self.cascade
         sig = self._evaluate_signals(times, states)
         n, m = loop.n_plant, cascade.system.n_inputs
-        outs, ins = loop.layers_of(OutputTVO), loop.layers_of(InputTVO)
+        outs, ins = loop.layers_of("output"), loop.layers_of("input")
         diagnostics: dict[str, np.ndarray] = {}
 
         def later(name: str) -> Deferred:
@@ -357,7 +356,8 @@ class Simulator:
             return Deferred(value, name)
 
         signals = {
-            name: later(name) if is_diagnostic(name) else sig[name] for name in loop.monitor_names
+            name: later(name) if is_diagnostic(loop, name) else sig[name]
+            for name in loop.monitor_names
         }
 
         def first(layers: list, key: str, width: int) -> Any:
@@ -598,9 +598,10 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     los, his = [], []
     for layer in input_layers:
         for c in layer.constraints:
-            if hasattr(c, "lower") and hasattr(c, "upper") and not c.uses_state:
-                los.append(c.lower(t))
-                his.append(c.upper(t))
+            box = None if c.uses_state else c.bounds()
+            if box is not None:
+                los.append(box[0](t))
+                his.append(box[1](t))
     if not los:
         return None
     lower, upper = los[0], his[0]
@@ -610,6 +611,16 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     if not ca.depends_on(both, t):  # constant bounds: evaluated once, repeated over the grid
         return np.asarray(ca.evalf(both), dtype=float).reshape(-1)
     return ca.Function("input_bounds", [t], [both], opts)
+
+
+@runtime_checkable
+class Baseline(Protocol):
+    """A controller that runs its own closed loop (:class:`flatctl.baselines.NMPC`): what
+    :func:`simulate` accepts besides a :class:`~flatctl.engine.cascade.Cascade`."""
+
+    def simulate(self, x0: Any, t_final: float, **options: Any) -> Result:
+        """Run from ``x0`` to ``t_final`` (s) and return the :class:`Result`."""
+        ...
 
 
 def simulate(
@@ -686,7 +697,7 @@ def simulate(
         The integrator failed (``.time``, ``.state``, ``.partial``).
     """
     if not isinstance(controller, Cascade):
-        if not hasattr(controller, "simulate"):
+        if not isinstance(controller, Baseline):
             raise ConfigurationError(
                 f"simulate: {controller!r} is neither a Cascade nor a baseline"
             )

@@ -85,6 +85,8 @@ class BuildContext:
     monitors : dict of str to casadi.SX
         ``"layer.name" -> expression``: every signal a layer reports (:meth:`monitor`); each
         becomes ``Result.signals["layer.name"]``.
+    diagnostics : list of str
+        The monitors reported as diagnostic (evaluated when first read).
     guards : list of Guard
         Strict inequalities checked along a run (:meth:`constrain`).
     validators : list
@@ -110,6 +112,7 @@ class BuildContext:
     state_labels: list[tuple[str, ...]] = field(default_factory=list)
     rates: dict[int, Any] = field(default_factory=dict)
     monitors: dict[str, Any] = field(default_factory=dict)
+    diagnostics: list[str] = field(default_factory=list)
     guards: list[Guard] = field(default_factory=list)
     validators: list[Any] = field(default_factory=list)
     initializers: dict[str, tuple[Initializer, dict[str, Any]]] = field(default_factory=dict)
@@ -282,7 +285,7 @@ class BuildContext:
         return ca.vertcat(*[self.rates[i] for i in range(len(self.state_symbols))])
 
     # ------------------------------------------------------------ signals and guards
-    def monitor(self, owner: str, name: str, expr: Any) -> None:
+    def monitor(self, owner: str, name: str, expr: Any, *, diagnostic: bool = False) -> None:
         """Report ``expr`` as the signal ``"owner.name"`` (``Result.signals``; one row per sample).
 
         Parameters
@@ -293,11 +296,16 @@ class BuildContext:
             The signal's name within the layer.
         expr : casadi.SX
             Any expression of the closed-loop states and ``t``; stored flattened (column-major).
+        diagnostic : bool
+            A signal no check of a run needs (a gradient stack, the upstream request): a result
+            evaluates it only when it is first read (default False: with every run).
         """
         key = f"{owner}.{name}"
         if key in self.monitors:
             raise ConfigurationError(f"the signal {key!r} is reported twice")
         self.monitors[key] = ca.vec(ca.SX(expr))
+        if diagnostic:
+            self.diagnostics.append(key)
 
     def constrain(
         self,
@@ -354,17 +362,16 @@ class BuildContext:
                 )
             if check_convexity:
                 c.check_convex(dim, n_states=n_states if c.uses_state else None)
-        self.validators.extend(c for c in constraints if hasattr(c, "validate"))
-        if barrier is not None and hasattr(barrier, "validate"):
+        self.validators.extend(constraints)
+        if barrier is not None:
             self.validators.append(barrier)
         if not constraints:
             return ca.SX(0, 1)
         values = ca.vertcat(*[c(signal, self.t, x if c.uses_state else None) for c in constraints])
         labels = tuple(label for c in constraints for label in c.labels())
-        relaxed = bool(getattr(barrier, "relaxed", False))
-        self.guards.append(
-            Guard(owner, labels, values, kind, relaxed, getattr(barrier, "tolerance", 0.0))
-        )
+        relaxed = barrier is not None and barrier.relaxed
+        tolerance = barrier.tolerance if barrier is not None else 0.0
+        self.guards.append(Guard(owner, labels, values, kind, relaxed, tolerance))
         limits = [(c.state_limits(x, self.t), c.state_limit_labels()) for c in constraints]
         limits = [(v, lab) for v, lab in limits if v is not None and v.numel()]
         if limits:
@@ -399,6 +406,15 @@ class Layer(Configurable, ABC):
         none); an unwired one is left out of the ``inputs`` its methods receive.
     output_ports : tuple of str
         Names of the signals it writes; ``"u"`` is the input it commands.
+    role : {"output", "input"} or None
+        What the layer is to a result and the checks before a run: ``"output"`` tracks a
+        reference under output constraints (``cost.reference``, :attr:`constraints` on the flat
+        output, monitors ``reference``, ``c``, ``eta``; :class:`~flatctl.layers.OutputTVO`),
+        ``"input"`` keeps the input inside limits (:attr:`constraints` on the input,
+        :meth:`all_constraints`, monitors ``c``, ``sigma``; :class:`~flatctl.layers.InputTVO`);
+        ``None`` (default) anything else.
+    constraints : tuple of Constraint
+        The constraints the layer keeps on its signal (default none).
     name : str
         Unique name in a cascade.
     """
@@ -406,9 +422,22 @@ class Layer(Configurable, ABC):
     input_ports: tuple[str, ...] = ("x",)
     optional_input_ports: tuple[str, ...] = ()
     output_ports: tuple[str, ...] = ("u",)
+    role: str | None = None
+    constraints: tuple[Any, ...] = ()
 
     def __init__(self, name: str | None = None) -> None:
         self.name = name or _snake(type(self).__name__)
+
+    def all_constraints(self, system: Any) -> tuple[Any, ...]:
+        """Every constraint the layer keeps, bound to ``system``: :attr:`constraints` (a layer
+        that adds its own, such as InputTVO's regularity guard, includes them).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        return tuple(c.bind(system) for c in self.constraints)
 
     def setup(self, system: Any) -> None:
         """Validate the layer against the plant (sizes, smoothness) before a build.

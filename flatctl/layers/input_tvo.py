@@ -12,7 +12,7 @@ from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..model.barrier import LogBarrier
 from ..model.jit import NumericFunction
-from ..timevarying import TimeVarying, as_time_function
+from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
 from .base import BuildContext, Layer, resolve_scale
 from .regularity import RegularityGuard
 
@@ -122,6 +122,7 @@ class InputTVO(Layer):
     """
 
     output_ports = ("u",)
+    role = "input"
 
     def __init__(
         self,
@@ -254,7 +255,7 @@ class InputTVO(Layer):
         """
         margin = self.regular_margin
         if isinstance(margin, str):  # "auto": the plug-in's own margin, if it declares one
-            margin = getattr(system, "regular_margin", None)
+            margin = system.regular_margin
         if margin is None or not system.regular_labels():
             return ()
         return (RegularityGuard(system, margin, self.regular_gain),)
@@ -314,7 +315,7 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-        declared = getattr(system, "input_scale", None)
+        declared = system.input_scale
         values = resolve_scale(self.name, self.scale, declared, m, "input")
         return w if values is None else w / np.outer(values, values)
 
@@ -404,11 +405,8 @@ class InputTVO(Layer):
         if scale is None:
             return None
         if isinstance(scale, str):  # "box": the narrowest width of the box limits
-            widths = [
-                ca.mmin(c.upper(t) - c.lower(t))
-                for c in self.constraints
-                if hasattr(c, "lower") and hasattr(c, "upper")
-            ]
+            boxes = [c.bounds() for c in self.constraints if c.bounds() is not None]
+            widths = [ca.mmin(upper(t) - lower(t)) for lower, upper in boxes]
             if not widths:
                 return None
             return widths[0] if len(widths) == 1 else ca.mmin(ca.vertcat(*widths))
@@ -436,8 +434,9 @@ class InputTVO(Layer):
         rows = []
         for c in self.all_constraints(system):
             value = c(ur, t, x if c.uses_state else None)
-            if hasattr(c, "lower") and hasattr(c, "upper"):
-                width = c.upper(t) - c.lower(t)
+            box = c.bounds()
+            if box is not None:
+                width = box[1](t) - box[0](t)
                 value = value / ca.vertcat(width, width)
             rows.append(value)
         if not rows:
@@ -508,7 +507,7 @@ class InputTVO(Layer):
         )
         ctx.monitor(self.name, "constraints", values)
         ctx.monitor(self.name, "c", self.barrier.penalty(t))
-        ctx.monitor(self.name, "requested", inputs["u"])
+        ctx.monitor(self.name, "requested", inputs["u"], diagnostic=True)
         return {"u": ub}
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
@@ -532,7 +531,7 @@ class InputTVO(Layer):
             rate = rate / (1 + (rate / r) ** 4) ** 0.25
             ctx.validators.append(_PositiveRate(limit, self.name))
             ctx.monitor(self.name, "rate_limit", r)
-        ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur))
+        ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur), diagnostic=True)
         ctx.set_rate(ub, rate)
 
     # ------------------------------------------------------------ initial state
@@ -548,12 +547,28 @@ class InputTVO(Layer):
 
         def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
             if not built:  # on the first run: a build that is never run compiles nothing
-                built.update(self._functions(system, wired))
+                built.update(self.initial_functions(system, wired))
             return self._initial(system, built, values, t0)
 
         return initial
 
-    def _functions(self, system: Any, wired: bool) -> dict[str, Any]:
+    def initial_functions(self, system: Any, wired: bool) -> dict[str, Any]:
+        """The compiled functions of the initial state, built once per build: ``newton``
+        (``(ub, ur, t, x, curvature) -> (L, sigma, Lam, l_max)``), ``values`` (the limits at
+        ``ub``) and the projections onto a general input set (SQP, IPOPT). The exported C
+        controller generates its initialiser from ``newton``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        wired : bool
+            Whether the ``barrier_curvature`` port is wired (the output weight then enters).
+
+        Returns
+        -------
+        dict of str to casadi.Function or NumericFunction
+        """
         m, n = system.n_inputs, system.n_states
         ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
         curvature = ca.SX.sym("curvature", m, m) if self.beta(wired) else None
@@ -602,9 +617,9 @@ class InputTVO(Layer):
         # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
         # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
         ub = ur0.copy()
-        boxes = [c for c in self.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
-        for box in boxes:
-            lo, hi = box.lower.numeric(t0), box.upper.numeric(t0)
+        boxes = [c.bounds() for c in self.constraints if c.bounds() is not None]
+        for lower, upper in boxes:
+            lo, hi = lower.numeric(t0), upper.numeric(t0)
             pad = self.margin * (hi - lo)
             ub = np.clip(ub, lo + pad, hi - pad)
         if np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
@@ -648,7 +663,7 @@ class InputTVO(Layer):
         -------
         numpy.ndarray, shape (m,)
         """
-        functions = self._functions(system, "barrier_curvature" in inputs)
+        functions = self.initial_functions(system, "barrier_curvature" in inputs)
         return self._initial(system, functions, inputs, t0)
 
     def _initial(
@@ -699,7 +714,7 @@ class _PositiveRate:
     def __init__(self, limit: TimeVarying, owner: str) -> None:
         self.limit, self.owner = limit, owner
 
-    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
         """Raise :class:`~flatctl.errors.ConfigurationError` at the first time ``r(t) <= 0``.
 
         Parameters

@@ -67,6 +67,7 @@ class OutputTVO(Layer):
 
     input_ports = ("x",)
     output_ports = ("u", "v", "y", "barrier_curvature")
+    role = "output"
 
     def __init__(
         self,
@@ -114,7 +115,7 @@ class OutputTVO(Layer):
         -------
         float
         """
-        declared = getattr(system, "output_scale", None)
+        declared = system.output_scale
         values = resolve_scale(self.name, self.scale, declared, system.n_inputs, "output")
         if values is None:
             return 1.0
@@ -275,7 +276,7 @@ class OutputTVO(Layer):
         y_sym = ca.SX.sym("y", m)
         curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
         curvature = ca.substitute(curvature, y_sym, y)
-        ctx.monitor(self.name, "eta", eta)
+        ctx.monitor(self.name, "eta", eta, diagnostic=True)
         ctx.monitor(self.name, "c", self.barrier.penalty(t))
         ctx.monitor(self.name, "constraints", values)
         if self.cost.reference is not None:

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..configurable import Configurable
 from ..errors import ConfigurationError
-from ..timevarying import TimeLike, TimeVarying, as_time_function
+from ..timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, as_time_function
 
 __all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
 
@@ -51,6 +51,8 @@ class LogBarrier(Configurable):
     """
 
     relaxed = False
+    #: Largest constraint value a run accepts: 0 (exclusive) for a strict barrier.
+    tolerance: float = 0.0
 
     def __init__(
         self,
@@ -71,6 +73,18 @@ class LogBarrier(Configurable):
             raise ConfigurationError(f"LogBarrier: c_max must be positive, got {c_max}")
         self.c0, self.rate = c0, rate
         self.c_max = None if c_max is None else float(c_max)
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check the penalty schedule over ``[t0, t_final]`` before a run (every layer's barrier
+        is checked so). ``c0 e^{rate t}`` is positive by construction: nothing to check.
+
+        Parameters
+        ----------
+        t_final, t0 : float
+            The run's interval (s).
+        samples : int
+            Number of equally spaced times checked, both ends included.
+        """
 
     def penalty(self, t: Any) -> Any:
         """Penalty ``c(t)`` (M3), a CasADi expression or number.
@@ -245,7 +259,7 @@ class ScheduledLogBarrier(LogBarrier):
         """
         return self.schedule(t)
 
-    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
         """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
 
         Parameters
@@ -255,7 +269,7 @@ class ScheduledLogBarrier(LogBarrier):
         t0 : float
             Its start (s, default 0).
         samples : int
-            Number of equally spaced times checked, both ends included (default 2001).
+            Number of equally spaced times checked, both ends included.
 
         Raises
         ------

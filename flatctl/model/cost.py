@@ -24,10 +24,14 @@ class Cost(Configurable, ABC):
         ``f0`` is ``C^smoothness`` in time; a layer of flat order ``k`` needs ``>= k``.
     reference : Reference or None
         The tracked reference, if any (for results and plots).
+    weight : float or numpy.ndarray
+        The weight of the tracking error ``y - r`` (what a baseline on the same problem, the
+        NMPC, weighs it by; default 1).
     """
 
     smoothness: float = float("inf")
     reference: Reference | None = None
+    weight: Any = 1.0
 
     @abstractmethod
     def f0(self, y: Any, t: Any) -> Any:

@@ -33,6 +33,12 @@ class Reference(Configurable):
     def __call__(self, t: Any) -> Any:  # pragma: no cover - interface
         raise NotImplementedError
 
+    @property
+    def end_time(self) -> float | None:
+        """Time (s) of the last knot, past which the reference is extrapolated; ``None`` (the
+        default) for a reference defined at every time."""
+        return None
+
     def numeric(self, times: np.ndarray) -> np.ndarray:
         """Values at numeric times.
 
@@ -200,6 +206,11 @@ class SplineReference(Reference):
             self.ppoly = PPoly(np.stack([p.c for p in columns], axis=-1), columns[0].x)
         self._numeric: ca.Function | None = None
         self._build_pieces()
+
+    @property
+    def end_time(self) -> float:
+        """The last knot time (s)."""
+        return float(self.times[-1])
 
     def _build_pieces(self) -> None:
         breaks = self.ppoly.x

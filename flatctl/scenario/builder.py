@@ -524,11 +524,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             except FlatctlError as exc:
                 raise reader.fail(section, "c", str(exc)) from exc
     for c in in_cons:
-        if hasattr(c, "validate"):
-            try:
-                c.validate(t_final)
-            except FlatctlError as exc:
-                raise reader.fail("input_layer", "constraints", str(exc)) from exc
+        try:
+            c.validate(t_final)
+        except FlatctlError as exc:
+            raise reader.fail("input_layer", "constraints", str(exc)) from exc
     nmpc = dict(data.get("nmpc", {}))
     return Scenario(
         name=str(data.get("name", Path(path).stem)),

@@ -52,6 +52,7 @@ from ..model.cost import Tracking
 from ..model.reference import SplineReference
 from ..registry import SYSTEMS_GROUP, available_systems, load_constraint, plugin_class
 from ..scenario.draws import CampaignDraw, log_uniform, unit
+from ..system import FlatSystem
 from .sweep import message_of
 
 __all__ = [
@@ -232,7 +233,13 @@ def _state_limit_checks(
 
 def _hook(name: str) -> Callable[[np.random.Generator, float], CampaignDraw] | None:
     """The ``campaign_draw`` class method of the system registered as ``name``, if it has one."""
-    return getattr(plugin_class(SYSTEMS_GROUP, name), "campaign_draw", None)
+    cls = plugin_class(SYSTEMS_GROUP, name)
+    if (
+        not (isinstance(cls, type) and issubclass(cls, FlatSystem))
+        or not cls.provides_campaign_draw()
+    ):
+        return None
+    return cls.campaign_draw
 
 
 def campaign_systems() -> list[str]:
@@ -452,7 +459,7 @@ def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario 
             flatctl=isinstance(exc, FlatctlError),
             stage=stage,
             message=message_of(exc),
-            time=getattr(exc, "time", None),
+            time=exc.time if isinstance(exc, FlatctlError) else None,
         )
         if record["system"] is None:
             record["system"] = _system_of(seed, index)

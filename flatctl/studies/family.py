@@ -325,10 +325,11 @@ def _run(
 ) -> dict[str, Any]:
     """One run as a record; with ``warm_up``, a first run pays for building (and compiling) the
     closed loop and the record is of a second, identical run."""
+    from ..engine.cascade import Cascade
     from ..engine.simulate import simulate
 
     start = time.perf_counter()
-    if not hasattr(controller, "simulate"):  # a cascade: a sweep reports outcomes, not warnings
+    if isinstance(controller, Cascade):  # a sweep reports outcomes, not warnings
         sim = {**sim, "check": False}
     try:
         result = simulate(controller, scenario.x0, t_final, **sim)
@@ -339,7 +340,7 @@ def _run(
         return {
             "completed": False,
             "error": f"{type(exc).__name__}: {str(exc).splitlines()[0]}",
-            "error_time": _finite(getattr(exc, "time", None)),
+            "error_time": _finite(exc.time),
             "elapsed_s": time.perf_counter() - start,
         }
     record = {

@@ -72,10 +72,7 @@ def nmpc_settings(system_name: str) -> dict[str, Any]:
 
 def certificate(scenario: Any) -> str | None:
     """The plug-in's proof that the scenario is infeasible, if it has one and it applies."""
-    prove = getattr(scenario.system, "infeasibility_certificate", None)
-    if prove is None:
-        return None
-    return prove(
+    return scenario.system.infeasibility_certificate(
         scenario.x0, scenario.t_final, scenario.output_constraints, scenario.input_constraints
     )
 
@@ -110,7 +107,7 @@ def run_nmpc(scenario: Any, settings: dict[str, Any] | None = None) -> tuple[dic
     try:
         nmpc = NMPC(
             scenario.system,
-            Tracking(cost.reference, weight=getattr(cost, "weight", 1.0)),
+            Tracking(cost.reference, weight=cost.weight),
             scenario.output_constraints,
             scenario.input_constraints,
             **options,

@@ -338,7 +338,7 @@ def test_box_crossed_time_varying_bounds() -> None:
     box = Box(lambda t: [-1.0, -1.0 + (2.0 / 3.01) * t], [1.0, 1.0])
     box.validate(3.0)
     with pytest.raises(ConfigurationError, match=r"crossed bounds in component 1 at t = 3.025 s"):
-        box.validate(5.0, n=201)
+        box.validate(5.0, samples=201)
     with pytest.raises(ConfigurationError, match="crossed bounds in component 1 at t = 4 s"):
         box.check_bounds([0.0, 1.0, 4.0, 5.0])
     with pytest.raises(ConfigurationError, match="t0 <= t_final"):
@@ -442,12 +442,12 @@ def test_bad_signal_is_refused(constraint: Constraint, args: tuple, match: str) 
 def test_validate_radius_of_callable() -> None:
     Ball([0.0, 0.0], lambda t: 2.0 - t).validate(1.5)
     with pytest.raises(ConfigurationError, match=r"radius must be positive.*t = 2 s"):
-        Ball([0.0, 0.0], lambda t: 2.0 - t).validate(4.0, n=5)
+        Ball([0.0, 0.0], lambda t: 2.0 - t).validate(4.0, samples=5)
     with pytest.raises(
         ConfigurationError,
         match=r"NormBound: radius must be positive and the centre finite; at t = 2 s",
     ):
-        NormBound(lambda t: 2.0 - t).validate(4.0, n=5)
+        NormBound(lambda t: 2.0 - t).validate(4.0, samples=5)
 
 
 def test_polytope_contains() -> None:

@@ -218,8 +218,8 @@ VALUES: dict[type, dict[str, Any]] = {
     NormBound: {"radius": scale(2.0, 3.0), "center": st.sampled_from([0.0, [0.1, 0.0]])},
     Ball: {"center": st.floats(-0.1, 0.2).map(lambda v: [v]), "radius": scale(0.9, 1.5)},
     Box: {
-        "lower": st.floats(-3.5, -2.0).map(lambda v: [v, v]),
-        "upper": st.floats(2.0, 3.5).map(lambda v: [v, v]),
+        "lower": st.one_of(st.floats(-3.5, -2.0), st.just([-2.5, -3.0])),
+        "upper": st.one_of(st.floats(2.0, 3.5), st.just(lambda t: 2.5 + 0.0 * t)),
     },
     fc.LogBarrier: {
         "c0": scale(3.0, 30.0),
@@ -326,10 +326,7 @@ def test_a_reassignment_after_a_run_acts_like_a_fresh_build(data: st.DataObject)
     target = objects[role]
     name = data.draw(st.sampled_from(target.parameters()))
     strategy = VALUES[type(target)][name]
-    if strategy == REUSE:
-        value = target._init_args[1].arguments[name]
-    else:
-        value = data.draw(strategy)
+    value = target._init_args[1].arguments[name] if strategy == REUSE else data.draw(strategy)
     _run(objects, x0)
     version = target.version
     try:
@@ -341,7 +338,11 @@ def test_a_reassignment_after_a_run_acts_like_a_fresh_build(data: st.DataObject)
             factory({role: {name: value}})
         return
     after = _run(objects, x0)
-    fresh, _ = factory({role: {name: value}}) if strategy != REUSE else factory({})
+    try:
+        fresh, _ = factory({role: {name: value}} if strategy != REUSE else {})
+    except FlatctlError as exc:  # the plant and the cascade are checked together when built
+        _same(after, exc)
+        return
     _same(after, _run(fresh, x0))
 
 
