@@ -9,24 +9,18 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
-from ..errors import ConfigurationError, InfeasibleStartError
+from ..errors import ConfigurationError
 from ..model.barrier import LogBarrier
-from ..model.jit import NumericFunction
 from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
 from .base import BuildContext, Layer, resolve_scale
+from .input_initial import InitialState
+from .output_weight import AUTO_OUTPUT_WEIGHT, GATE_BAND, OutputWeight
 from .regularity import RegularityGuard
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
 
-#: ``beta`` of ``output_weight="auto"`` where an upstream output layer provides its barrier
-#: curvature (docs/saturation.md: the campaign measurements behind it).
-AUTO_OUTPUT_WEIGHT = 1.0
-#: Band of the saturation gate of ``"auto"``: the weight rises from 0 to its full value while a
-#: limit's value at the request goes from ``-GATE_BAND`` (box: times its width) to 0.
-GATE_BAND = 0.1
 
-
-class InputTVO(Layer):
+class InputTVO(InitialState, OutputWeight, Layer):
     """Track a requested input ``ur`` with a state ``ub`` kept strictly inside ``l_i(ub, x, t)<0``.
 
     With ``L(ub, ur, t) = l0(ub, ur) - (1/c_u(t)) sum_i log(-l_i(ub, x, t))`` (M2),
@@ -280,19 +274,6 @@ class InputTVO(Layer):
         """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
         return ("barrier_curvature",) if self.output_weight == "auto" else ()
 
-    def beta(self, has_curvature: bool) -> float:
-        """The output weight in effect: a number as given; ``"auto"``:
-        :data:`AUTO_OUTPUT_WEIGHT` with the barrier curvature wired, else 0.
-
-        Parameters
-        ----------
-        has_curvature : bool
-            Whether the ``barrier_curvature`` port is wired.
-        """
-        if self.output_weight == "auto":
-            return AUTO_OUTPUT_WEIGHT if has_curvature else 0.0
-        return float(self.output_weight)
-
     def weight(self, system: Any) -> np.ndarray:
         """The base weight ``W`` of ``l0``, shape (m, m) (the identity by default).
 
@@ -412,79 +393,6 @@ class InputTVO(Layer):
             return widths[0] if len(widths) == 1 else ca.mmin(ca.vertcat(*widths))
         return float(scale)
 
-    def saturation_gate(self, system: Any, ur: Any, t: Any, x: Any) -> Any:
-        """``g(ur, t, x)`` in [0, 1]: 0 while the request is well inside every input limit, 1 once
-        it reaches one; the ``"auto"`` output weight is ``g`` :data:`AUTO_OUTPUT_WEIGHT`.
-
-        Each limit's value at the request, ``l_i(ur)`` (divided by the box width for a box), is
-        passed through a quintic smooth step from 0 at ``-GATE_BAND`` to 1 at 0 (C^2);
-        ``g = 1 - prod_i (1 - step_i)``.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        ur : casadi.SX, shape (m, 1)
-            Requested input.
-        t : casadi.SX
-            Time (s).
-        x : casadi.SX, shape (n, 1)
-            Plant state.
-        """
-        rows = []
-        for c in self.all_constraints(system):
-            value = c(ur, t, x if c.uses_state else None)
-            box = c.bounds()
-            if box is not None:
-                width = box[1](t) - box[0](t)
-                value = value / ca.vertcat(width, width)
-            rows.append(value)
-        if not rows:
-            return ca.SX(0)
-        z = ca.fmin(ca.fmax(1 + ca.vertcat(*rows) / GATE_BAND, 0), 1)
-        step = z**3 * (10 - 15 * z + 6 * z**2)
-        free = 1
-        for i in range(step.numel()):
-            free = free * (1 - step[i])
-        return 1 - free
-
-    def deviation_weight(
-        self, system: Any, ur: Any, x: Any, curvature: Any = None, t: Any = None
-    ) -> Any:
-        """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        ur : casadi.SX, shape (m, 1)
-            Requested input (``J = dv/du`` is taken there).
-        x : casadi.SX, shape (n, 1)
-            Plant state.
-        curvature : casadi.SX, shape (m, m), optional
-            ``Bhat``, the upstream output layer's barrier curvature (its ``barrier_curvature``
-            port, wired to this layer's input port of the same name).
-        t : casadi.SX, optional
-            Time (s): with ``"auto"``, ``beta`` is gated by :meth:`saturation_gate` (without
-            ``t``, ungated).
-        """
-        weight = ca.DM(self.weight(system))
-        beta = self.beta(curvature is not None)
-        if not beta:
-            return weight
-        if curvature is None:
-            raise ConfigurationError(
-                f"{self.name}: output_weight = {self.output_weight:g} needs the upstream output "
-                "layer's barrier curvature on its input port 'barrier_curvature'"
-            )
-        m = system.n_inputs
-        u_sym = ca.SX.sym("u", m)
-        _, v = system.forward(x, u_sym)
-        jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
-        if self.output_weight == "auto" and t is not None:
-            beta = beta * self.saturation_gate(system, ur, t, x)
-        return weight + beta * ca.mtimes([jac.T, curvature, jac])
-
     def declare(self, ctx: BuildContext) -> None:
         """The state ``ub``, one entry per plant input."""
         m = ctx.system.n_inputs
@@ -533,172 +441,6 @@ class InputTVO(Layer):
             ctx.monitor(self.name, "rate_limit", r)
         ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur), diagnostic=True)
         ctx.set_rate(ub, rate)
-
-    # ------------------------------------------------------------ initial state
-    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
-        """``ub(0)`` from ``ur(0)``: the projection and Newton functions built once per build
-        (a subclass that overrides :meth:`initial_state` gets that instead)."""
-        if type(self).initial_state is not InputTVO.initial_state:
-            return super().initializer(ctx, inputs)
-        system = ctx.system
-        built: dict[str, Any] = {}
-
-        wired = "barrier_curvature" in inputs
-
-        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
-            if not built:  # on the first run: a build that is never run compiles nothing
-                built.update(self.initial_functions(system, wired))
-            return self._initial(system, built, values, t0)
-
-        return initial
-
-    def initial_functions(self, system: Any, wired: bool) -> dict[str, Any]:
-        """The compiled functions of the initial state, built once per build: ``newton``
-        (``(ub, ur, t, x, curvature) -> (L, sigma, Lam, l_max)``), ``values`` (the limits at
-        ``ub``) and the projections onto a general input set (SQP, IPOPT). The exported C
-        controller generates its initialiser from ``newton``.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        wired : bool
-            Whether the ``barrier_curvature`` port is wired (the output weight then enters).
-
-        Returns
-        -------
-        dict of str to casadi.Function or NumericFunction
-        """
-        m, n = system.n_inputs, system.n_states
-        ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
-        curvature = ca.SX.sym("curvature", m, m) if self.beta(wired) else None
-        surrogate = self.surrogate(system, ub, ur, t, x, curvature)
-        sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
-        values = self.constraint_values(ub, t, x, system)
-        extra = [ca.vec(curvature)] if curvature is not None else [ca.SX(0, 1)]
-        args, names = [ub, ur, t, x, *extra], ["ub", "ur", "t", "x", "curvature"]
-        # The nearest point of a general input set, parametrised by (ur, t, x): built once.
-        nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
-        ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
-        sqp = {
-            "print_time": False,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "qpsol": "qrqp",
-            "qpsol_options": {
-                "print_iter": False,
-                "print_header": False,
-                "print_info": False,
-                "error_on_fail": False,
-            },
-            "error_on_fail": False,
-        }
-        newton_f = ca.Function(
-            "input_newton",
-            args,
-            [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
-            names,
-            ["L", "sigma", "Lam", "l_max"],
-        )
-        return {
-            "newton": NumericFunction(newton_f),
-            "values": NumericFunction(
-                ca.Function("input_values", [ub, ur, t, x], [values], names[:4], ["l"])
-            ),
-            "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
-            "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
-        }
-
-    def _strictly_inside(
-        self, system: Any, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
-    ) -> np.ndarray:
-        values = functions["values"]
-        # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
-        # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
-        ub = ur0.copy()
-        boxes = [c.bounds() for c in self.constraints if c.bounds() is not None]
-        for lower, upper in boxes:
-            lo, hi = lower.numeric(t0), upper.numeric(t0)
-            pad = self.margin * (hi - lo)
-            ub = np.clip(ub, lo + pad, hi - pad)
-        if np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
-            return ub
-        # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
-        # SQP with qrqp is fast for the usual (linear) limits; ipopt is the fallback.
-        for solver in ("projection", "projection_ipopt"):
-            sol = functions[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
-            candidate = np.asarray(sol["x"]).reshape(-1)
-            if np.all(np.asarray(values(candidate, ur0, t0, x0)) < 0):
-                break
-        ub = candidate
-        if not np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
-            lv = np.asarray(values(ub, ur0, t0, x0)).reshape(-1)
-            i = int(np.argmax(lv))
-            raise InfeasibleStartError(
-                f"{self.name}: no input strictly inside the input constraints at t = {t0:g} s: "
-                f"{self.constraint_labels(system)[i]} = {lv[i]:.3g} at the nearest point "
-                f"{np.round(ub, 6).tolist()} (requested {np.round(ur0, 6).tolist()})"
-            )
-        return ub
-
-    def initial_state(self, system: Any, inputs: dict[str, np.ndarray], t0: float) -> np.ndarray:
-        """``ub(0)``: ``ur(0)`` moved strictly inside, then (``initial="optimal"``) damped Newton
-        on ``sigma = 0`` with a feasibility-keeping line search.
-
-        Builds its functions on every call; a closed loop uses :meth:`initializer`, which builds
-        them once per build.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        inputs : dict of str to numpy.ndarray
-            ``x`` (plant state), ``u`` (requested input) and, with an ``output_weight``,
-            ``barrier_curvature`` (flattened), at ``t0``.
-        t0 : float
-            Initial time (s).
-
-        Returns
-        -------
-        numpy.ndarray, shape (m,)
-        """
-        functions = self.initial_functions(system, "barrier_curvature" in inputs)
-        return self._initial(system, functions, inputs, t0)
-
-    def _initial(
-        self, system: Any, functions: dict[str, Any], inputs: dict[str, np.ndarray], t0: float
-    ) -> np.ndarray:
-        x0, ur0 = np.asarray(inputs["x"], float), np.asarray(inputs["u"], float)
-        curvature = np.asarray(inputs.get("barrier_curvature", np.zeros(0)), float).reshape(-1)
-        ub = self._strictly_inside(system, functions, ur0, t0, x0)
-        if self.initial == "projected":
-            return ub
-        newton = functions["newton"]
-        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0, curvature))
-        for _ in range(100):
-            sigma = sigma.reshape(-1)
-            if np.linalg.norm(sigma) < 1e-12:
-                break
-            step = -np.linalg.solve(lam, sigma)
-            decrease = 1e-4 * float(sigma @ step)
-            s = 1.0
-            while s > 1e-12:
-                trial = ub + s * step
-                L1, sigma1, lam1, l_max = (
-                    np.asarray(a, float) for a in newton(trial, ur0, t0, x0, curvature)
-                )
-                # Armijo on L, or (once L is flat to rounding) a decrease of |sigma|.
-                better = L1.item() <= L.item() + s * decrease or np.linalg.norm(sigma1) < (
-                    1.0 - 1e-4 * s
-                ) * np.linalg.norm(sigma)
-                if l_max.item() < 0 and better:
-                    break
-                s *= 0.5
-            else:
-                break
-            ub, L, sigma, lam = trial, L1, sigma1, lam1
-        return ub
 
     def __repr__(self) -> str:
         return (
