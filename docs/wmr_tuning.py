@@ -143,7 +143,7 @@ def run_starts(text: str, count: int) -> list[str]:
         try:
             fc.simulate(scenario.cascade, x0, scenario.t_final, **scenario.simulation)
         except fc.FlatctlError as exc:
-            when = getattr(exc, "time", float("nan"))
+            when = float("nan") if exc.time is None else exc.time
             failures.append(
                 f"start {i} {np.round(x0, 4).tolist()}: {type(exc).__name__} at {when:.3f} s"
             )
@@ -181,7 +181,7 @@ def main(argv: list[str]) -> int:
             rmse.append(run(perturbed(text, f, fp, fr, dt)).rmse())
         except fc.FlatctlError as exc:
             rmse.append(np.nan)
-            when = getattr(exc, "time", float("nan"))
+            when = float("nan") if exc.time is None else exc.time
             print(
                 f"c x{f} poles x{fp} reach x{fr} shift {dt:+.1f} s: {type(exc).__name__} "
                 f"at t = {when:.3f} s"
