@@ -74,6 +74,7 @@ class OutputTVO(Layer):
 
     input_ports = ("x",)
     output_ports = ("u", "v", "y", "barrier_curvature", "target_rate")
+    role = "output"
 
     def __init__(
         self,
@@ -121,7 +122,7 @@ class OutputTVO(Layer):
         -------
         float
         """
-        declared = getattr(system, "output_scale", None)
+        declared = system.output_scale
         values = resolve_scale(self.name, self.scale, declared, system.n_inputs, "output")
         if values is None:
             return 1.0
@@ -322,7 +323,7 @@ class OutputTVO(Layer):
         y_sym = ca.SX.sym("y", m)
         curvature = ca.hessian(self.barrier_term(y_sym, t, system), y_sym)[0]
         curvature = ca.substitute(curvature, y_sym, y)
-        ctx.monitor(self.name, "eta", eta)
+        ctx.monitor(self.name, "eta", eta, diagnostic=True)
         ctx.monitor(self.name, "c", barrier.penalty(t))
         ctx.monitor(self.name, "constraints", values)
         if self.cost.reference is not None:
