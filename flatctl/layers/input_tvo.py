@@ -11,13 +11,8 @@ import numpy as np
 from ..constraint import Constraint
 from ..errors import ConfigurationError
 from ..model.barrier import LogBarrier
-<<<<<<< HEAD
-from ..model.jit import NumericFunction
-from ..timevarying import TimeVarying, as_time_function
-from . import defaults
-=======
 from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
->>>>>>> house-params
+from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 from .input_initial import InitialState
 from .output_weight import AUTO_OUTPUT_WEIGHT, GATE_BAND, OutputWeight
@@ -293,8 +288,7 @@ class InputTVO(InitialState, OutputWeight, Layer):
         return ports + (("target_rate",) if self.gain is None else ())
 
     @property
-<<<<<<< HEAD
-    def optional_input_ports(self) -> tuple[str, ...]:
+    def optional_input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
         """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``,
         ``target_rate`` with the default gain."""
         ports = ("barrier_curvature",) if self.output_weight == "auto" else ()
@@ -313,11 +307,6 @@ class InputTVO(InitialState, OutputWeight, Layer):
             return self.gain
         rate = None if target_rate is None else float(ca.evalf(target_rate))
         return defaults.input_gain(rate)
-=======
-    def optional_input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
-        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
-        return ("barrier_curvature",) if self.output_weight == "auto" else ()
->>>>>>> house-params
 
     def weight(self, system: Any) -> np.ndarray:
         """The base weight ``W`` of ``l0``, shape (m, m) (the identity by default).
@@ -341,13 +330,9 @@ class InputTVO(InitialState, OutputWeight, Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-<<<<<<< HEAD
-        declared = getattr(system, "input_scale", None)
+        declared = system.input_scale
         if declared is None and self.barrier is None:
             declared = defaults.input_scale(self.constraints, m)
-=======
-        declared = system.input_scale
->>>>>>> house-params
         values = resolve_scale(self.name, self.scale, declared, m, "input")
         return w if values is None else w / np.outer(values, values)
 
@@ -465,13 +450,8 @@ class InputTVO(InitialState, OutputWeight, Layer):
             where=f"the input of {type(ctx.system).__name__}",
         )
         ctx.monitor(self.name, "constraints", values)
-<<<<<<< HEAD
         ctx.monitor(self.name, "c", self.barrier_in_effect.penalty(t))
-        ctx.monitor(self.name, "requested", inputs["u"])
-=======
-        ctx.monitor(self.name, "c", self.barrier.penalty(t))
         ctx.monitor(self.name, "requested", inputs["u"], diagnostic=True)
->>>>>>> house-params
         return {"u": ub}
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
