@@ -424,7 +424,11 @@ def _walls(offsets: list[float]) -> fc.Cascade:
         HalfSpace(normal=[np.cos(a), np.sin(a)], offset=o)
         for a, o in zip(np.linspace(0, 2 * np.pi, 16, endpoint=False), offsets, strict=True)
     ]
-    output = fc.OutputTVO(fc.Tracking(fc.ConstantReference([0.2, 0.0])), walls, poles=[-3, -3])
+    # An explicit barrier: the stacked sums are cached on it (a default one is made per build).
+    barrier = fc.LogBarrier(5.0, 0.5)
+    output = fc.OutputTVO(
+        fc.Tracking(fc.ConstantReference([0.2, 0.0])), walls, barrier, poles=[-3, -3]
+    )
     return fc.Cascade(system, [output, fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])])])
 
 
