@@ -18,6 +18,7 @@ __all__ = [
     "FlatnessError",
     "InfeasibleStartError",
     "IntegrationError",
+    "MissingExtraError",
     "NonConvexConstraintError",
     "ReferenceSmoothnessError",
     "ScenarioError",
@@ -55,6 +56,30 @@ class UnknownPluginError(ConfigurationError, KeyError):
 
     def __str__(self) -> str:  # KeyError would print the repr of the message
         return str(self.args[0]) if self.args else ""
+
+
+class MissingExtraError(FlatctlError, ImportError):
+    """A feature needs an optional dependency that is not installed; the message names the extra.
+
+    Parameters
+    ----------
+    module : str
+        The module that could not be imported (``"distributed"``, ``"optuna"``, ...); also kept
+        as ``name`` (as :class:`ImportError` does) and ``module``.
+    extra : str
+        The optional-dependency group that brings it (``"sweep"``, ``"tune"``); also kept as
+        ``extra``.
+    purpose : str
+        What needed it (``"flatctl campaign --workers 2"``, ``"flatctl tune"``).
+    """
+
+    def __init__(self, module: str, extra: str, purpose: str) -> None:
+        super().__init__(
+            f"{purpose} needs the Python package {module!r}, which is not installed: it comes "
+            f"with the optional dependencies flatctl[{extra}] (pip install 'flatctl[{extra}]')",
+            name=module,
+        )
+        self.module, self.extra, self.purpose = module, extra, purpose
 
 
 class FlatnessError(FlatctlError):

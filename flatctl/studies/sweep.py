@@ -1,4 +1,4 @@
-"""One executor for every sweep: independent runs as Dask tasks, streamed to a JSON-lines file.
+"""One executor for every sweep: independent runs as Dask tasks, each record streamed to a file.
 
 A *sweep* is a list of small, picklable task descriptions (a seed and an index, a scenario file's
 text and a draw number, ...) and a function ``run(task) -> record`` (a JSON-ready dict) that a
@@ -9,14 +9,16 @@ to the output file as soon as its task finishes:
   processes (one thread each; default one per core) and prints its dashboard address;
   ``workers=1`` runs every task in this process, with no cluster (for debugging);
   ``scheduler="tcp://host:8786"`` connects to a running Dask scheduler (a real cluster) instead;
-  ``client=`` uses a :class:`distributed.Client` you already hold.
+  ``client=`` uses a :class:`distributed.Client` you already hold (the clusters and scheduler
+  connections are :mod:`flatctl.studies.cluster`'s; Dask is the optional ``flatctl[sweep]``, needed
+  only off this process).
 - **What travels.** Only the task and the (importable, module-level) ``run`` function are pickled;
   never a CasADi object. Each worker process builds what it needs; to build once per worker and
   problem, cache the builder in ``run``'s module (``functools.lru_cache`` keyed by the scenario
   text): a worker is a long-lived process, so the cache lives as long as it does.
-- **Nothing lost.** Each record is one JSON line, appended with a single ``write`` of the full
-  line, then flushed and ``fsync``-ed, so an interrupted sweep keeps every record it finished and a
-  crash can at worst leave a partial *last* line. ``resume=True`` ignores (and truncates) such a
+- **Nothing lost.** Each record is one JSON line (:mod:`flatctl.studies.records`), appended
+  with a single ``write`` of the full line, then flushed and ``fsync``-ed, so an interrupted
+  sweep keeps every record it finished and a crash can at worst leave a partial *last* line. ``resume=True`` ignores (and truncates) such a
   line, skips every task whose record is in the file and runs the rest: the file then holds the
   same records as an uninterrupted sweep (order aside; a record's own timings, such as a
   ``wall_s`` field, are measured again for the tasks that run again). A worker that dies in a task
@@ -28,7 +30,7 @@ to the output file as soon as its task finishes:
 - **Same answers.** A record depends on its task only (seed a run by its task, never by worker or
   order), so 1, 2 or N workers give the same records.
 - **Progress.** A tqdm bar on standard error with the counts by outcome so far (shown when
-  standard error is a terminal, or with ``progress=True``).
+  standard error is a terminal and tqdm is installed, or with ``progress=True``).
 
 Examples
 --------
@@ -41,12 +43,8 @@ with ``def square(task): return {"status": "ok", "y": task["x"] ** 2}`` in an im
 from __future__ import annotations
 
 import contextlib
-import hashlib
+import importlib.util
 import itertools
-import json
-import os
-import re
-import socket
 import sys
 import time
 from collections import Counter
@@ -54,11 +52,21 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit
 
-from ..errors import ConfigurationError, FlatctlError
-from ..jsonfile import json_default
+from ..errors import ConfigurationError
+from ..extras import import_extra
+from .cluster import available_workers, connect, local_cluster, parse_workers, worker_count
+from .records import (
+    Record,
+    RecordFile,
+    default_key,
+    error_record,
+    iter_records,
+    message_of,
+    normalized,
+)
 
+# The record file's and the cluster's names are re-exported: they were this module's.
 __all__ = [
     "RecordFile",
     "available_workers",
@@ -72,56 +80,6 @@ __all__ = [
     "parse_workers",
     "sweep",
 ]
-
-Record = dict[str, Any]
-
-
-def available_workers() -> int:
-    """The number of cores this process may run on (the default number of local workers)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def default_key(task: Any) -> str:
-    """A task's identity in the output file: its canonical JSON, hashed when long.
-
-    Two tasks with the same key are the same run. A key longer than 200 characters (a scenario's
-    whole text) is replaced by ``"sha256:"`` and the first 24 hex digits of its digest.
-    """
-    try:
-        text = json.dumps(task, sort_keys=True, separators=(",", ":"), default=str)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(
-            f"sweep: task {task!r} is not JSON-like; pass key= to name tasks"
-        ) from exc
-    if len(text) <= 200:
-        return text
-    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:24]
-
-
-_ADDRESS = re.compile(r"\s*\(0x[0-9a-fA-F]+\)|\bat 0x[0-9a-fA-F]+")
-
-
-def message_of(exc: BaseException, limit: int = 300) -> str:
-    """The first line of an exception's message, without memory addresses, at most ``limit``.
-
-    Addresses (``Function f (0x55d0...)``, ``<... at 0x7f...>``) differ between processes; a
-    record must not, so they are removed.
-    """
-    text = _ADDRESS.sub("", str(exc)).strip()
-    return text.splitlines()[0][:limit] if text else ""
-
-
-def error_record(exc: BaseException) -> Record:
-    """The record of a run that raised: ``status``, ``error`` (class), ``flatctl``, ``message``."""
-    return {
-        "status": "error",
-        "error": type(exc).__name__,
-        "flatctl": isinstance(exc, FlatctlError),
-        "message": message_of(exc),
-    }
 
 
 def _execute(run: Callable[[Any], Record], task: Any, key: str) -> Record:
@@ -143,112 +101,25 @@ def _execute_batch(run: Callable[[Any], Record], items: list[tuple[str, Any]]) -
     return [_execute(run, task, k) for k, task in items]
 
 
-def normalized(record: Record) -> Record:
-    """``record`` as it reads back from a JSON line (tuples as lists, numpy scalars as numbers).
-
-    Non-finite floats are kept (as ``Infinity``/``NaN``, which Python's json reads back), so a
-    record from the file and one just computed compare equal.
-    """
-    return json.loads(json.dumps(record, default=json_default))
-
-
-class RecordFile:
-    """A JSON-lines file of records, appended one whole line at a time (write, flush, fsync).
-
-    Parameters
-    ----------
-    path : str or Path
-        The file; created (with its folder) if missing.
-    resume : bool
-        Keep the records already there; otherwise the file must be missing or empty.
-
-    Raises
-    ------
-    ConfigurationError
-        A non-empty file without ``resume``, or a complete line that is not a JSON record with a
-        ``"key"`` (naming the file and line).
-    """
-
-    def __init__(self, path: str | Path, *, resume: bool) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.records: dict[str, Record] = {}
-        self.dropped_partial = False
-        if self.path.exists() and self.path.stat().st_size:
-            if not resume:
-                raise ConfigurationError(
-                    f"sweep: {self.path} already holds records; resume the sweep (--resume / "
-                    "resume=True) or remove the file"
-                )
-            self._load()
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-
-    def _load(self) -> None:
-        data = self.path.read_bytes()
-        complete = data.rfind(b"\n") + 1  # everything after the last newline is a partial line
-        if complete < len(data):
-            self.dropped_partial = True
-            with open(self.path, "r+b") as handle:
-                handle.truncate(complete)
-                handle.flush()
-                os.fsync(handle.fileno())
-        for number, line in enumerate(data[:complete].splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ConfigurationError(
-                    f"sweep: {self.path}:{number} is not a JSON record ({exc.msg}); the file is "
-                    "not a sweep's output"
-                ) from None
-            if not isinstance(record, dict) or "key" not in record:
-                raise ConfigurationError(f"sweep: {self.path}:{number} has no task key")
-            if record["key"] in self.records:
-                raise ConfigurationError(
-                    f"sweep: {self.path}:{number} repeats the record of task {record['key']}"
-                )
-            self.records[record["key"]] = record
-
-    def append(self, record: Record) -> None:
-        """Write ``record`` as one line: a single ``os.write`` of the whole line, then fsync."""
-        line = json.dumps(record, default=json_default) + "\n"
-        data = line.encode()
-        written = os.write(self._fd, data)
-        while written < len(data):  # a short write on a regular file is rare; finish it
-            written += os.write(self._fd, data[written:])
-        os.fsync(self._fd)
-        self.records[record["key"]] = record
-
-    def close(self) -> None:
-        """Close the file descriptor."""
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
-
-    def __enter__(self) -> RecordFile:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-
 class _Progress:
     """A tqdm bar with the counts by outcome in its postfix; a no-op when disabled."""
 
     def __init__(
         self, total: int, initial: Counter[str], enabled: bool | None, description: str
     ) -> None:
-        from tqdm import tqdm
-
         self.counts = Counter(initial)
+        self.bar: Any = None
+        if enabled is None:  # a terminal's bar where tqdm is installed, no bar otherwise
+            enabled = sys.stderr.isatty() and importlib.util.find_spec("tqdm") is not None
+        if not enabled:
+            return
+        tqdm = import_extra("tqdm", "sweep", f"the progress bar of {description}").tqdm
         self.bar = tqdm(
             total=total,
             initial=sum(initial.values()),
             desc=description,
             unit="run",
             file=sys.stderr,
-            disable=(not sys.stderr.isatty()) if enabled is None else not enabled,
             dynamic_ncols=True,
         )
         self._show()
@@ -260,88 +131,18 @@ class _Progress:
 
     def update(self, outcome: str) -> None:
         self.counts[outcome] += 1
-        self._show()
-        self.bar.update(1)
+        if self.bar is not None:
+            self._show()
+            self.bar.update(1)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _outcome(record: Record) -> str:
     """Default outcome of a record: its error class, else its status."""
     return str(record.get("error") or record.get("status") or "done")
-
-
-def _check_reachable(address: str, timeout: float) -> None:
-    """Fail at once, naming the address, if nothing listens at a TCP scheduler address."""
-    parts = urlsplit(address if "://" in address else f"tcp://{address}")
-    if parts.scheme not in ("tcp", "tls", "ws", "wss", "inproc", "ucx"):
-        raise ConfigurationError(
-            f"sweep: {address!r} is not a Dask scheduler address (expected tcp://host:port)"
-        )
-    if parts.scheme == "inproc":
-        return
-    try:
-        host, port = parts.hostname, parts.port
-    except ValueError:
-        host, port = None, None
-    if not host or port is None:
-        raise ConfigurationError(
-            f"sweep: {address!r} is not a Dask scheduler address (expected tcp://host:port)"
-        )
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            pass
-    except OSError as exc:
-        raise ConfigurationError(
-            f"sweep: no Dask scheduler reachable at {address} within {timeout:g} s "
-            f"({exc.strerror or exc}); start one (dask scheduler) or check the address"
-        ) from None
-
-
-def _connect(address: str, timeout: float) -> Any:
-    from distributed import Client
-
-    _check_reachable(address, timeout)
-    try:
-        return Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise ConfigurationError(
-            f"sweep: could not connect to the Dask scheduler at {address} within {timeout:g} s: "
-            f"{exc}"
-        ) from None
-
-
-def _local_client(workers: int, retries: int, quiet: bool) -> tuple[Any, Any]:
-    import logging
-
-    import dask
-    from distributed import Client, LocalCluster
-
-    with dask.config.set({"distributed.scheduler.allowed-failures": max(int(retries), 0)}):
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            silence_logs=logging.ERROR,
-        )
-    client = Client(cluster, set_as_default=False)
-    if not quiet:
-        print(
-            f"dask: local cluster of {workers} worker processes, dashboard {client.dashboard_link}",
-            file=sys.stderr,
-            flush=True,
-        )
-    return cluster, client
-
-
-def _worker_count(client: Any) -> int:
-    try:
-        info = client.scheduler_info()
-        return max(sum(w.get("nthreads", 1) for w in info["workers"].values()), 1)
-    except Exception:  # a count for the window size only
-        return 1
 
 
 def sweep(
@@ -418,6 +219,9 @@ def sweep(
 
     Raises
     ------
+    MissingExtraError
+        A local cluster or a scheduler asked for without Dask distributed installed
+        (``pip install 'flatctl[sweep]'``), or ``progress=True`` without tqdm.
     ConfigurationError
         Two tasks with one key, ``out`` not resumable (see :class:`RecordFile`), records in ``out``
         of tasks that are not in this sweep, bad ``workers``, or an unreachable ``scheduler``
@@ -469,13 +273,16 @@ def sweep(
                     finish(_execute(run, t, k))
             else:
                 if client is None and scheduler is not None:
-                    client = stack.enter_context(_connect(scheduler, timeout))
+                    client = stack.enter_context(connect(scheduler, timeout, description))
                 elif client is None:
-                    cluster, client = _local_client(
-                        int(workers or available_workers()), retries, quiet
+                    client = stack.enter_context(
+                        local_cluster(
+                            int(workers or available_workers()),
+                            retries=int(retries),
+                            quiet=quiet,
+                            purpose=f"{description} on {workers or 'one per core'} workers",
+                        )
                     )
-                    stack.enter_context(cluster)
-                    stack.enter_context(client)
                 _run_distributed(client, run, pending, finish, retries, window, int(batch))
     return [records[k] for k in keys]
 
@@ -499,7 +306,7 @@ def _run_distributed(
     """Submit ``pending`` through ``client`` a window at a time; ``finish`` each as it completes."""
     from distributed import as_completed
 
-    size = window or max(32, 8 * _worker_count(client))
+    size = window or max(32, 8 * worker_count(client))
     # Import run's module on every worker now, not inside the first task of each (an
     # optimisation: the tasks import it anyway).
     with contextlib.suppress(Exception):
@@ -533,27 +340,6 @@ def _run_distributed(
             futures.add(submit(items))
 
 
-def parse_workers(value: str | int | None) -> int | None:
-    """``--workers`` as given on a command line: a positive integer, or ``None`` (per core)."""
-    if value is None:
-        return None
-    try:
-        n = int(value)
-    except (TypeError, ValueError):
-        raise ConfigurationError(f"--workers must be a positive integer, got {value!r}") from None
-    if n < 1:
-        raise ConfigurationError(f"--workers must be a positive integer, got {value!r}")
-    return n
-
-
-def iter_records(path: str | Path) -> Iterator[Record]:
-    """The complete records of a sweep's JSON-lines file (a partial last line is skipped)."""
-    data = Path(path).read_bytes()
-    for line in data[: data.rfind(b"\n") + 1].splitlines():
-        if line.strip():
-            yield json.loads(line)
-
-
 def noop(task: Any) -> Record:
     """A task that does nothing: what :func:`measure_overhead` times (the executor alone)."""
     return {"status": "ok"}
@@ -580,7 +366,7 @@ def measure_overhead(
         ``ms_per_task`` (wall time times workers over tasks: the worker time a task costs beyond
         its own run, scheduling, pickling, transfer and writing included).
     """
-    workers = 1 if client is None else _worker_count(client)
+    workers = 1 if client is None else worker_count(client)
     start = time.perf_counter()
     sweep(
         [{"noop": i} for i in range(int(n))],
