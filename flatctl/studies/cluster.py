@@ -142,5 +142,3 @@ def parse_workers(value: str | int | None) -> int | None:
     if n < 1:
         raise ConfigurationError(f"--workers must be a positive integer, got {value!r}")
     return n
-
-

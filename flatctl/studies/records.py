@@ -169,5 +169,3 @@ def iter_records(path: str | Path) -> Iterator[Record]:
     for line in data[: data.rfind(b"\n") + 1].splitlines():
         if line.strip():
             yield json.loads(line)
-
-

@@ -16,17 +16,17 @@ to the output file as soon as its task finishes:
   never a CasADi object. Each worker process builds what it needs; to build once per worker and
   problem, cache the builder in ``run``'s module (``functools.lru_cache`` keyed by the scenario
   text): a worker is a long-lived process, so the cache lives as long as it does.
-- **Nothing lost.** Each record is one JSON line (:mod:`flatctl.studies.records`), appended
-  with a single ``write`` of the full line, then flushed and ``fsync``-ed, so an interrupted
-  sweep keeps every record it finished and a crash can at worst leave a partial *last* line. ``resume=True`` ignores (and truncates) such a
-  line, skips every task whose record is in the file and runs the rest: the file then holds the
-  same records as an uninterrupted sweep (order aside; a record's own timings, such as a
-  ``wall_s`` field, are measured again for the tasks that run again). A worker that dies in a task
-  (killed, out of memory) has the task rescheduled on another worker (the scheduler's
-  ``allowed-failures``, set from ``retries`` for a local cluster) and its record is written once,
-  by this process, when the task finally finishes. A ``run`` that raises is a record too (its
-  error class, message, and whether it is a :class:`~flatctl.errors.FlatctlError`), never a lost
-  task.
+- **Nothing lost.** Each record is one JSON line (:mod:`flatctl.studies.records`), appended with a
+  single ``write`` of the full line, then flushed and ``fsync``-ed, so an interrupted sweep keeps
+  every record it finished and a crash can at worst leave a partial *last* line. ``resume=True``
+  ignores (and truncates) such a line, skips every task whose record is in the file and runs the
+  rest: the file then holds the same records as an uninterrupted sweep (order aside; a record's own
+  timings, such as a ``wall_s`` field, are measured again for the tasks that run again). A worker
+  that dies in a task (killed, out of memory) has the task rescheduled on another worker (the
+  scheduler's ``allowed-failures``, set from ``retries`` for a local cluster) and its record is
+  written once, by this process, when the task finally finishes. A ``run`` that raises is a record
+  too (its error class, message, and whether it is a :class:`~flatctl.errors.FlatctlError`), never
+  a lost task.
 - **Same answers.** A record depends on its task only (seed a run by its task, never by worker or
   order), so 1, 2 or N workers give the same records.
 - **Progress.** A tqdm bar on standard error with the counts by outcome so far (shown when
