@@ -320,7 +320,7 @@ def test_each_plugin_draws_its_own_part_and_binds_its_state_limits(
 
 
 def test_a_system_without_a_hook_is_not_drawn(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = campaign.plugin_class
+    real = campaign.generate.plugin_class
 
     class Plain:  # a registered system that offers no campaign_draw
         pass
@@ -328,7 +328,7 @@ def test_a_system_without_a_hook_is_not_drawn(monkeypatch: pytest.MonkeyPatch) -
     def fake(group: str, name: str) -> Any:
         return Plain if name == "wmr" else real(group, name)
 
-    monkeypatch.setattr(campaign, "plugin_class", fake)
+    monkeypatch.setattr(campaign.generate, "plugin_class", fake)
     assert campaign.campaign_systems() == ["double_integrator", "planar_quadrotor"]
 
 

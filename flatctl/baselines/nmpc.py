@@ -33,6 +33,7 @@ from ..model.cost import Cost
 from ..model.fields import ConstraintField
 from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..model.jit import compiling
+from ..model.weights import weight_matrix
 from ..system import FlatSystem
 from ..timevarying import TimeVarying
 
@@ -52,27 +53,6 @@ _QP_QUIET: dict[str, dict[str, Any]] = {
     "osqp": {"osqp": {"verbose": False}, "error_on_fail": False},
     "hpipm": {"error_on_fail": False},
 }
-
-
-def _weight_matrix(value: Any, m: int, name: str, *, definite: bool) -> np.ndarray:
-    """A weight given as a scalar, a diagonal (m,) or a matrix (m, m), checked and symmetric."""
-    w = np.asarray(value, dtype=float)
-    if w.ndim == 0:
-        w = float(w) * np.eye(m)
-    elif w.ndim == 1 and w.size == m:
-        w = np.diag(w)
-    if w.shape != (m, m) or not np.all(np.isfinite(w)):
-        raise ConfigurationError(
-            f"NMPC: {name} must be finite, a scalar, shape ({m},) or ({m}, {m}); "
-            f"got {np.shape(value)}"
-        )
-    if not np.allclose(w, w.T):
-        raise ConfigurationError(f"NMPC: {name} must be symmetric, got {w.tolist()}")
-    eig = np.linalg.eigvalsh(w)
-    if (definite and eig[0] <= 0) or eig[0] < -1e-12 * max(1.0, abs(eig[-1])):
-        need = "positive definite" if definite else "positive semidefinite"
-        raise ConfigurationError(f"NMPC: {name} must be {need}; smallest eigenvalue {eig[0]:.3g}")
-    return w
 
 
 def _is_box(c: Constraint, m: int) -> bool:
@@ -249,13 +229,13 @@ class NMPC:
             c.check_dimension(m, "the input")
         self._reference = getattr(cost, "reference", None)
         default_w = getattr(cost, "weight", 1.0) if weight is None else weight
-        self.weight = _weight_matrix(default_w, m, "weight", definite=False)
+        self.weight = weight_matrix(default_w, m, "NMPC", "weight", definite=False)
         self.terminal_weight = (
             self.weight.copy()
             if terminal_weight is None
-            else _weight_matrix(terminal_weight, m, "terminal_weight", definite=False)
+            else weight_matrix(terminal_weight, m, "NMPC", "terminal_weight", definite=False)
         )
-        self.input_weight = _weight_matrix(input_weight, m, "input_weight", definite=False)
+        self.input_weight = weight_matrix(input_weight, m, "NMPC", "input_weight", definite=False)
         self._boxes = [c for c in self.input_constraints if _is_box(c, m)]
         self._general_inputs = [c for c in self.input_constraints if not _is_box(c, m)]
         self._build_functions()

@@ -16,7 +16,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     """Run the campaign; print the table; exit 1 when a silent violation was found."""
     from ..errors import ConfigurationError
     from ..studies.campaign import format_report, run_campaign
-    from ..studies.sweep import parse_workers
+    from ..studies.cluster import parse_workers
 
     if args.n < 0:
         print("flatctl campaign: --n must be >= 0", file=sys.stderr)

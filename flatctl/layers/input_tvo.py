@@ -12,6 +12,7 @@ from ..constraint import Constraint
 from ..errors import ConfigurationError, InfeasibleStartError
 from ..model.barrier import LogBarrier
 from ..model.jit import NumericFunction
+from ..model.weights import weight_matrix
 from ..timevarying import TimeVarying, as_time_function
 from .base import BuildContext, Layer, resolve_scale
 from .regularity import RegularityGuard
@@ -306,14 +307,7 @@ class InputTVO(Layer):
             ``W`` not symmetric positive definite of the input's size.
         """
         m = system.n_inputs
-        w = np.eye(m) if self.cost is None else np.asarray(self.cost, dtype=float)
-        if w.ndim == 0:
-            w = float(w) * np.eye(m)
-        if w.shape != (m, m) or not np.allclose(w, w.T) or np.linalg.eigvalsh(w)[0] <= 0:
-            raise ConfigurationError(
-                f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
-                f"got {w.tolist()}"
-            )
+        w = weight_matrix(1.0 if self.cost is None else self.cost, m, self.name, "cost weight")
         declared = getattr(system, "input_scale", None)
         values = resolve_scale(self.name, self.scale, declared, m, "input")
         return w if values is None else w / np.outer(values, values)

@@ -6,11 +6,10 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 import casadi as ca
-import numpy as np
 
 from ..configurable import Configurable
-from ..errors import ConfigurationError
 from .reference import ConstantReference, Reference
+from .weights import weight_matrix
 
 __all__ = ["Cost", "Tracking"]
 
@@ -72,28 +71,7 @@ class Tracking(Cost):
             reference = ConstantReference(reference)
         self.reference = reference
         self.smoothness = reference.smoothness
-        w = np.asarray(weight, dtype=float)
-        m = reference.dim
-        if not np.all(np.isfinite(w)):
-            raise ConfigurationError(f"Tracking: weight must be finite, got {w.tolist()}")
-        if w.ndim == 0:
-            w = w * np.eye(m)
-        elif w.ndim == 1:
-            w = np.diag(w)
-        if w.shape != (m, m) or not np.all(np.isfinite(w)):
-            raise ConfigurationError(
-                f"Tracking: weight must be finite, scalar, (m,) or (m, m) with m = {m}; "
-                f"got shape {w.shape}"
-            )
-        if not np.allclose(w, w.T):
-            raise ConfigurationError(f"Tracking: weight must be symmetric, got {w.tolist()}")
-        eig = np.linalg.eigvalsh(w)
-        if eig[0] <= 0:
-            raise ConfigurationError(
-                f"Tracking: weight must be positive definite (strong convexity); smallest "
-                f"eigenvalue {eig[0]:.3g}"
-            )
-        self.weight = w
+        self.weight = weight_matrix(weight, reference.dim, "Tracking")
 
     def f0(self, y: Any, t: Any) -> Any:
         """Tracking cost ``(y - r(t))^T W (y - r(t))``.

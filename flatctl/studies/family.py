@@ -49,6 +49,7 @@ import numpy as np
 
 from ..errors import FlatctlError, ScenarioError
 from ..scenario.builder import FAMILY_KEYS, Scenario, build_scenario
+from .feasibility import FEASIBLE_TOL as FEASIBLE_TOLERANCE  # the one tolerance of "feasible"
 
 __all__ = [
     "FAMILY_KEYS",
@@ -62,7 +63,6 @@ __all__ = [
     "summarize",
 ]
 
-FEASIBLE_TOLERANCE = 1e-3  # "the NMPC completed within 1e-3 of every constraint"
 _ATTEMPTS = 100
 _T = re.compile(r"\bt\b")
 

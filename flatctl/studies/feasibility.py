@@ -29,7 +29,7 @@ import numpy as np
 from ..engine.simulate import simulate
 from ..errors import FlatctlError
 from ..model.cost import Tracking
-from .sweep import message_of
+from .records import message_of
 
 __all__ = ["FEASIBLE_TOL", "certificate", "classify", "nmpc_settings", "run_nmpc"]
 

@@ -37,6 +37,7 @@ tuned keys replaced (:func:`tuned_tables`), which :func:`flatctl.load_scenario` 
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import hashlib
@@ -55,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigurationError, ScenarioError
+from ..extras import import_extra
 from ..jsonfile import write_json
 from ..scenario.builder import Scenario, build_scenario
 from .family import FEASIBLE_TOLERANCE, draw_data
@@ -471,8 +473,7 @@ def _scenario_text(
     edited = _edited_text(text, tables, tuning, note)
     if edited:
         return comment + edited
-    import tomli_w
-
+    tomli_w = import_extra("tomli_w", "tune", "flatctl tune (writing a tuned scenario)")
     return comment + "\n" + tomli_w.dumps(tables)
 
 
@@ -535,8 +536,8 @@ def tune(
     ScenarioError
         A malformed scenario or ``[family]``.
     """
-    import optuna
-    from tqdm import tqdm
+    optuna = import_extra("optuna", "tune", "flatctl tune")
+    tqdm = import_extra("tqdm", "tune", "flatctl tune").tqdm
 
     start = time.perf_counter()
     path = Path(scenario)
@@ -700,23 +701,15 @@ class _Executor:
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
-        self._cluster: Any = None
+        self._stack = contextlib.ExitStack()
         self._client: Any = None
 
     def __enter__(self) -> Callable[[list[dict[str, Any]], Callable], list[dict[str, Any]]]:
         if self.workers > 1:
-            import logging
+            from .cluster import local_cluster
 
-            from distributed import Client, LocalCluster
-
-            self._cluster = LocalCluster(
-                n_workers=self.workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                silence_logs=logging.ERROR,
-            )
-            self._client = Client(self._cluster, set_as_default=False)
+            purpose = f"flatctl tune --workers {self.workers}"
+            self._client = self._stack.enter_context(local_cluster(self.workers, purpose=purpose))
         return self.run
 
     def run(self, tasks: list[dict[str, Any]], fn: Callable) -> list[dict[str, Any]]:
@@ -740,10 +733,7 @@ class _Executor:
         ]
 
     def __exit__(self, *exc: Any) -> None:
-        if self._client is not None:
-            self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        self._stack.close()
 
 
 def _task_key(task: dict[str, Any]) -> str:

@@ -1,0 +1,236 @@
+"""Campaign, step 2: run each drawn scenario (and the NMPC on it, if asked), as sweep tasks.
+
+:func:`run_one` draws, simulates with :func:`flatctl.simulate` (catching the library's errors by
+class) and checks run ``index``; with ``against_nmpc`` the NMPC baseline gets the same problem and
+each IC-TVO failure is classified as one on a feasible or a likely infeasible problem
+(:mod:`flatctl.studies.feasibility`). :func:`run_campaign` gives the runs to
+:func:`flatctl.studies.sweep.sweep` (in process, on a local Dask cluster or on a running
+scheduler), each built from its ``(seed, index)`` on the worker, so the records are the same on any
+number of workers.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ...engine.simulate import simulate
+from ...errors import ConfigurationError, FlatctlError
+from ..records import message_of
+from .check import check_result
+from .generate import CampaignScenario, generate_scenario, system_of
+from .report import summarize
+
+__all__ = ["NMPC_MODES", "campaign_task", "campaign_tasks", "run_campaign", "run_one"]
+
+
+#: ``against_nmpc`` modes: run the NMPC on every run (RMSE ratios) or on IC-TVO's failures only.
+NMPC_MODES = ("all", "failures")
+
+
+def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario | None, Any]:
+    """Generate, simulate and check run ``index``: its record, scenario and result (or None)."""
+    start = _time.perf_counter()
+    record: dict[str, Any] = {"index": int(index), "system": None, "status": "ok"}
+    stage = "build"
+    scenario, result = None, None
+    try:
+        scenario = generate_scenario(seed, index)
+        record["system"] = scenario.system_name
+        stage = "simulate"
+        result = simulate(
+            scenario.cascade,
+            scenario.x0,
+            scenario.t_final,
+            check=False,
+            # each generated problem runs once: compiling it to C would cost more than it saves
+            **{"jit": False, **scenario.simulation},
+        )
+    except Exception as exc:  # counted by class; non-flatctl classes are library bugs
+        record.update(
+            status="error",
+            error=type(exc).__name__,
+            flatctl=isinstance(exc, FlatctlError),
+            stage=stage,
+            message=message_of(exc),
+            time=getattr(exc, "time", None),
+        )
+        if record["system"] is None:
+            record["system"] = system_of(seed, index)
+        result = None
+    else:
+        problems, relaxed_max = check_result(scenario, result)
+        record["max_violation"] = result.max_violation()
+        if relaxed_max >= 0:
+            record["relaxed_exceedance"] = relaxed_max
+        if problems:
+            record.update(status="violation", problems=problems)
+            record["scenario"] = scenario.description
+    record["wall_s"] = _time.perf_counter() - start
+    return record, scenario, result
+
+
+def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str, Any]:
+    """Generate, simulate and check run ``index``; returns a JSON-ready record.
+
+    Parameters
+    ----------
+    seed, index : int
+        The run (drawn from ``default_rng([seed, index])``).
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline on the same problem: on every run, or only where IC-TVO raised.
+
+    Returns
+    -------
+    dict
+        ``index``, ``system``, ``status`` (``"ok"``, ``"error"`` or ``"violation"``), ``error``
+        (class name), ``flatctl``, ``stage``, ``time`` and ``message`` for an error, ``problems``
+        and ``scenario`` for a violation, ``max_violation`` and ``wall_s``. With ``against_nmpc``
+        also ``rmse`` (a completed IC-TVO run), ``nmpc`` (see
+        :func:`flatctl.studies.feasibility.run_nmpc`), ``certificate`` (a proof of infeasibility, or
+        ``None``) and ``class`` (of an IC-TVO failure: ``"feasible"``, ``"infeasible"`` or
+        ``"unclassified"``, see :func:`flatctl.studies.feasibility.classify`).
+    """
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
+    record, scenario, result = _run_ictvo(seed, index)
+    if against_nmpc is None:
+        return record
+    from ..feasibility import certificate, classify, run_nmpc
+
+    if result is not None:
+        record["rmse"] = result.rmse()
+    failed = record["status"] == "error"
+    nmpc, proof = None, None
+    if scenario is None and failed:
+        # The scenario could not even be built: regenerate it for the NMPC if the draw itself
+        # worked (it raised while building the cascade).
+        try:
+            scenario = generate_scenario(seed, index)
+        except Exception:  # no problem objects, nothing to compare
+            scenario = None
+    if scenario is not None and (failed or against_nmpc == "all"):
+        nmpc, _ = run_nmpc(scenario)
+        proof = certificate(scenario) if failed else None
+    record["nmpc"] = nmpc
+    record["certificate"] = proof
+    record["class"] = classify(record, nmpc, proof)
+    return record
+
+
+def campaign_task(task: dict[str, Any]) -> dict[str, Any]:
+    """A sweep task's run: ``{"seed", "index"[, "nmpc"]}`` -> :func:`run_one`'s record.
+
+    Module-level so that Dask workers import it; the task is two integers (and the NMPC mode),
+    the scenario is drawn on the worker.
+    """
+    return run_one(int(task["seed"]), int(task["index"]), task.get("nmpc"))
+
+
+def campaign_tasks(n: int, seed: int, against_nmpc: str | None = None) -> list[dict[str, Any]]:
+    """The ``n`` tasks of the campaign seeded by ``seed`` (the NMPC mode is part of each task)."""
+    base: dict[str, Any] = {"seed": int(seed)}
+    if against_nmpc is not None:
+        base["nmpc"] = against_nmpc
+    return [{**base, "index": i} for i in range(int(n))]
+
+
+def run_campaign(
+    n: int,
+    seed: int = 0,
+    *,
+    progress: Callable[[int, dict[str, Any]], None] | None = None,
+    workers: int | None = 1,
+    scheduler: str | None = None,
+    client: Any = None,
+    records: str | Path | None = None,
+    resume: bool = False,
+    against_nmpc: str | None = None,
+    show_progress: bool | None = False,
+    quiet: bool = True,
+    batch: int = 1,
+) -> dict[str, Any]:
+    """Run ``n`` generated scenarios and count silent violations and errors by class.
+
+    The runs are independent tasks of :func:`flatctl.studies.sweep.sweep`: in this process
+    (``workers=1``, the default here), on a local Dask cluster (``workers=N``, ``None`` for one
+    per core), or on a running scheduler (``scheduler="tcp://host:8786"``). Records are the same
+    in every case (run ``i`` draws from ``default_rng([seed, i])``).
+
+    Parameters
+    ----------
+    n : int
+        Number of runs, ``>= 0``.
+    seed : int
+        Seed of the generator.
+    progress : callable, optional
+        Called after each new run with ``(i, record)``, ``i`` counting the runs finished so far.
+    workers, scheduler, client : optional
+        Where the runs execute (see :func:`flatctl.studies.sweep.sweep`).
+    records : str or Path, optional
+        JSON-lines file receiving one record per run as it finishes.
+    resume : bool
+        Keep the records already in ``records`` and run only the missing ones.
+    against_nmpc : {None, "all", "failures"}
+        Also run the NMPC baseline (see :func:`run_one`); adds the top-level fields
+        ``failures_feasible``, ``failures_infeasible``, ``failures_unclassified``,
+        ``rmse_ratio_median``, ``rmse_ratio_p90`` and ``against_nmpc`` (counts per plug-in and
+        error class) to the report.
+    show_progress : bool, optional
+        The sweep's progress bar (``None``: when standard error is a terminal).
+    quiet : bool
+        Do not print the local cluster's dashboard address.
+    batch : int
+        Runs per Dask task (see :func:`flatctl.studies.sweep.sweep`).
+
+    Returns
+    -------
+    dict
+        ``{"runs": int, "violations": int, "errors": {class_name: count}}`` plus ``seed``,
+        ``wall_s``, ``ok``, ``relaxed_exceedances`` (runs where a constraint under a relaxed
+        barrier reached or crossed zero, reported by ``max_violation()``), ``relaxed_worst``
+        (the largest such value, with its run), ``by_system``
+        (per system: runs, ok, violations, errors), ``unexpected`` (errors that are not
+        :class:`FlatctlError`: library bugs), ``violation_details`` and ``failures`` (the first
+        50 records of each kind), ``workers`` (where it ran).
+    """
+    from ..sweep import sweep
+
+    n, seed = int(n), int(seed)
+    if n < 0:
+        raise ValueError(f"run_campaign: n must be >= 0, got {n}")
+    if against_nmpc not in (None, *NMPC_MODES):
+        raise ConfigurationError(
+            f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
+        )
+    start = _time.perf_counter()
+    count = 0
+
+    def on_record(record: dict[str, Any]) -> None:
+        nonlocal count
+        if progress is not None:
+            progress(count, record)
+        count += 1
+
+    done = sweep(
+        campaign_tasks(n, seed, against_nmpc),
+        campaign_task,
+        out=records,
+        resume=resume,
+        workers=workers,
+        scheduler=scheduler,
+        client=client,
+        on_record=on_record,
+        progress=show_progress,
+        description="campaign",
+        quiet=quiet,
+        batch=batch,
+    )
+    report = summarize(done, seed)
+    report["wall_s"] = _time.perf_counter() - start
+    report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
+    return report
