@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
+from ..engine.integrator import RUN_DEFAULTS
 from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, IntegrationError
 from ..model.cost import Cost
@@ -181,8 +182,8 @@ class NMPC:
         regular_margin: float = 1e-3,
         solver_options: dict[str, Any] | None = None,
         output_dt: float = _OUTPUT_DT,
-        plant_rtol: float = 1e-8,
-        plant_atol: float = 1e-10,
+        plant_rtol: float = RUN_DEFAULTS.rtol,
+        plant_atol: float = RUN_DEFAULTS.atol,
         jit: bool = False,
         hold_constraints: str | bool = "all",
     ) -> None:
@@ -485,7 +486,11 @@ class NMPC:
         if plant is None:
             x, u = ca.SX.sym("x", self._n), ca.SX.sym("u", self._m)
             dae = {"x": x, "p": u, "ode": self.system.functions["dynamics"](x, u)}
-            opts = {"abstol": self.plant_atol, "reltol": self.plant_rtol, "max_num_steps": 20000}
+            opts = {
+                "abstol": self.plant_atol,
+                "reltol": self.plant_rtol,
+                "max_num_steps": RUN_DEFAULTS.max_num_steps,
+            }
             with compiling(self.jit):
                 plant = ca.integrator("nmpc_plant", "cvodes", dae, 0.0, list(grid), opts)
             if len(self._plants) < _MAX_PLANTS:

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from ..engine.compiled import use_compiled
-from ..engine.integrator import IntegratorOptions
+from ..engine.integrator import RUN_DEFAULTS, IntegratorOptions
 from ..engine.loop_functions import dae_function, loop_functions
 from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import Buffered
@@ -71,11 +71,11 @@ class SampledController:
         cascade: Any,
         x0: Any,
         t0: float = 0.0,
-        rtol: float = 1e-8,
-        atol: float = 1e-10,
+        rtol: float = RUN_DEFAULTS.rtol,
+        atol: float = RUN_DEFAULTS.atol,
         window: float = 1.0,
-        jit: bool | None = None,
-        method: str = "cvodes",
+        jit: bool | None = RUN_DEFAULTS.jit,
+        method: str = RUN_DEFAULTS.method,
         max_step: float = 5e-4,
     ) -> None:
         if method not in ("cvodes", "rk4"):

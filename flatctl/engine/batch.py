@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import JIT_OPTIONS, compiling
-from .integrator import IntegratorOptions
+from .integrator import RUN_DEFAULTS, IntegratorOptions
 from .result import grid_steps
 
 __all__ = ["BatchRun", "BatchSimulator", "check_batch", "perturbed_starts"]
@@ -108,8 +108,8 @@ class BatchSimulator:
         t_final: float,
         *,
         dt: float | None = None,
-        rtol: float = 1e-8,
-        atol: float = 1e-10,
+        rtol: float = RUN_DEFAULTS.rtol,
+        atol: float = RUN_DEFAULTS.atol,
         jit: bool = False,
         reference: Any = None,
     ) -> None:
@@ -119,7 +119,7 @@ class BatchSimulator:
         loop = cascade.closed_loop
         self.loop = loop
         nX = loop.n_states
-        h = float(dt or 1e-3)
+        h = float(dt or RUN_DEFAULTS.dt)
         n_out = grid_steps(0.0, float(t_final), h, "BatchSimulator")
         self.times = h * np.arange(n_out + 1)
         X = ca.SX.sym("X", nX * self.robots)
@@ -127,7 +127,9 @@ class BatchSimulator:
         ode = ca.vertcat(
             *[loop.guarded_rhs(X[i * nX : (i + 1) * nX], t) for i in range(self.robots)]
         )
-        opts: dict[str, Any] = IntegratorOptions(rtol, atol, 200000).cvodes()
+        # a stacked fleet takes more steps per output interval than one robot
+        budget = 10 * RUN_DEFAULTS.max_num_steps
+        opts: dict[str, Any] = IntegratorOptions(rtol, atol, budget).cvodes()
         if jit:
             opts.update(JIT_OPTIONS)
         with compiling(jit):

@@ -1,4 +1,10 @@
-"""The CVODES options of every adaptive integration of a closed loop, in one place."""
+"""The defaults of a run and the CVODES options of every adaptive integration, in one place.
+
+:data:`RUN_DEFAULTS` is the one copy of a run's settings (method, output spacing, tolerances, step
+budget, RK4 refinement, compilation) that :func:`~flatctl.simulate`, its ``Simulator``, a scenario
+file's ``[simulation]`` table, the sampled-data controller, the fleet and the NMPC's plant read;
+:class:`IntegratorOptions` turns the tolerances into CVODES options.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,40 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["IntegratorOptions"]
+__all__ = ["RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+
+
+@dataclass(frozen=True)
+class RunDefaults:
+    """The default settings of a closed-loop run (read-only; :data:`RUN_DEFAULTS` is the one copy).
+
+    Attributes
+    ----------
+    method : str
+        ``"cvodes"`` (adaptive BDF with AD Jacobians) or ``"rk4"``.
+    dt : float
+        Output sample spacing for CVODES, step for RK4 (s): 1 kHz.
+    rtol, atol : float
+        CVODES relative and absolute tolerances.
+    max_num_steps : int
+        CVODES step budget per integrator call.
+    rk4_refine : int
+        RK4: the most times a step that would leave a strict set is halved.
+    jit : bool or None
+        Compiled closed loop: ``None`` where a C compiler exists.
+    """
+
+    method: str = "cvodes"
+    dt: float = 1e-3
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_num_steps: int = 20000
+    rk4_refine: int = 10
+    jit: bool | None = None
+
+
+#: The one copy of a run's defaults.
+RUN_DEFAULTS = RunDefaults()
 
 
 @dataclass(frozen=True)
@@ -33,9 +72,9 @@ class IntegratorOptions:
         A tolerance that is not positive and finite, a step budget below 1.
     """
 
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_num_steps: int = 20000
+    rtol: float = RUN_DEFAULTS.rtol
+    atol: float = RUN_DEFAULTS.atol
+    max_num_steps: int = RUN_DEFAULTS.max_num_steps
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol"):

@@ -32,7 +32,7 @@ from ..model.jit import Buffered
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
-from .integrator import IntegratorOptions
+from .integrator import RUN_DEFAULTS, IntegratorOptions
 from .loop_functions import dae_function, is_diagnostic, loop_functions
 from .result import Deferred, Result, grid_steps
 from .rk4 import rk4_step
@@ -92,19 +92,19 @@ class Simulator:
     def __init__(
         self,
         cascade: Cascade,
-        method: str = "cvodes",
+        method: str = RUN_DEFAULTS.method,
         dt: float | None = None,
-        rtol: float = 1e-8,
-        atol: float = 1e-10,
-        max_num_steps: int = 20000,
+        rtol: float = RUN_DEFAULTS.rtol,
+        atol: float = RUN_DEFAULTS.atol,
+        max_num_steps: int = RUN_DEFAULTS.max_num_steps,
         chunk: float = 0.1,
-        jit: bool | None = None,
-        rk4_refine: int = 10,
+        jit: bool | None = RUN_DEFAULTS.jit,
+        rk4_refine: int = RUN_DEFAULTS.rk4_refine,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
         self.cascade, self.method = cascade, method
-        self.dt = 1e-3 if dt is None else float(dt)
+        self.dt = RUN_DEFAULTS.dt if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
         self.options = IntegratorOptions(rtol, atol, max_num_steps)
@@ -618,13 +618,13 @@ def simulate(
     t_final: float,
     *,
     t0: float = 0.0,
-    method: str = "cvodes",
+    method: str = RUN_DEFAULTS.method,
     dt: float | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    max_num_steps: int = 20000,
-    rk4_refine: int = 10,
-    jit: bool | None = None,
+    rtol: float = RUN_DEFAULTS.rtol,
+    atol: float = RUN_DEFAULTS.atol,
+    max_num_steps: int = RUN_DEFAULTS.max_num_steps,
+    rk4_refine: int = RUN_DEFAULTS.rk4_refine,
+    jit: bool | None = RUN_DEFAULTS.jit,
     progress: Any = None,
     check: bool = True,
     verify: bool = True,
@@ -692,15 +692,15 @@ def simulate(
             )
         ignored = {
             name: value
-            for name, value, default in (
-                ("method", method, "cvodes"),
-                ("rtol", rtol, 1e-8),
-                ("atol", atol, 1e-10),
-                ("max_num_steps", max_num_steps, 20000),
-                ("rk4_refine", rk4_refine, 10),
-                ("jit", jit, None),
+            for name, value in (
+                ("method", method),
+                ("rtol", rtol),
+                ("atol", atol),
+                ("max_num_steps", max_num_steps),
+                ("rk4_refine", rk4_refine),
+                ("jit", jit),
             )
-            if value != default
+            if value != getattr(RUN_DEFAULTS, name)
         }
         if ignored:
             raise ConfigurationError(

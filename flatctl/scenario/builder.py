@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..engine.cascade import Cascade
+from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError, ScenarioError
 from ..layers import InputTVO, OutputTVO
 from ..layers.hurwitz import hurwitz_coefficients
@@ -414,18 +415,18 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             "simulation",
             "method",
             str,
-            "cvodes",
+            RUN_DEFAULTS.method,
             lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'",
         ),
         "dt": reader.get(sim, "simulation", "dt", float, None),
-        "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
-        "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+        "rtol": reader.get(sim, "simulation", "rtol", float, RUN_DEFAULTS.rtol),
+        "atol": reader.get(sim, "simulation", "atol", float, RUN_DEFAULTS.atol),
         "max_num_steps": reader.get(
             sim,
             "simulation",
             "max_num_steps",
             int,
-            20000,
+            RUN_DEFAULTS.max_num_steps,
             lambda v: None if v > 0 else "must be > 0",
         ),
         "jit": reader.get(

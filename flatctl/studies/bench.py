@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..engine.batch import BatchSimulator, perturbed_starts
+from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError
 from ..scenario.builder import Scenario, build_scenario, bundled_scenario, load_scenario
 from .compare import NMPCRuns, finite, side_by_side, simulation_settings
@@ -207,8 +208,8 @@ def batch_case(
         robots,
         t_final,
         dt=sim.get("dt"),
-        rtol=sim.get("rtol", 1e-10),
-        atol=sim.get("atol", 1e-10),
+        rtol=sim.get("rtol", RUN_DEFAULTS.rtol),
+        atol=sim.get("atol", RUN_DEFAULTS.atol),
         jit=bool(sim.get("jit")),
         reference=scenario.cost.reference,
     )

@@ -15,6 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ...engine.integrator import RUN_DEFAULTS
 from ...engine.result import Result
 from .generate import CampaignScenario
 
@@ -49,7 +50,7 @@ def check_result(scenario: CampaignScenario, result: Result) -> tuple[list[str],
     problems: list[str] = []
     system, times = scenario.system, np.asarray(result.times, float)
     n = times.size
-    dt = scenario.simulation.get("dt") or 1e-3
+    dt = scenario.simulation.get("dt") or RUN_DEFAULTS.dt
     expected = round(scenario.t_final / dt) + 1
     if n != expected or abs(times[-1] - scenario.t_final) > 1e-9 * max(1.0, scenario.t_final):
         problems.append(
