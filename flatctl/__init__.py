@@ -9,6 +9,7 @@ are ODEs built symbolically with CasADi; no solver runs at deployment.
 import sys
 
 from . import _moved
+from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
 from .engine.result import Result

@@ -15,7 +15,7 @@ barrier is reassigned, the next run rebuilds it (:mod:`flatctl.configurable`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +29,43 @@ from ..layers.base import BuildContext, Guard, Layer
 from ..model.jit import NumericFunction
 from ..system import FlatSystem
 
-__all__ = ["Cascade", "CascadeBuilder", "ClosedLoop"]
+__all__ = ["Cascade", "CascadeBuilder", "ClosedLoop", "register_deployment"]
+
+# What runs on a robot (``controller``, ``generate_c``, ``export_c``), filled by flatctl.deploy
+# when it is imported (``import flatctl`` imports it): the engine sits below deployment and
+# never imports it, yet a cascade keeps its deployment methods.
+_DEPLOYMENT: dict[str, Callable[..., Any]] = {}
+
+
+def register_deployment(
+    *,
+    controller: Callable[..., Any],
+    generate_c: Callable[..., Any],
+    export_c: Callable[..., Any],
+) -> None:
+    """Give :class:`Cascade` its deployment methods (called by :mod:`flatctl.deploy` on import).
+
+    Parameters
+    ----------
+    controller : callable
+        ``controller(cascade, x0, t0, **options)``: the sampled-data controller.
+    generate_c : callable
+        ``generate_c(cascade, path)``: C source of the closed loop and the controller.
+    export_c : callable
+        ``export_c(cascade, folder, **options)``: the self-contained C controller library.
+    """
+    _DEPLOYMENT.update(controller=controller, generate_c=generate_c, export_c=export_c)
+
+
+def _deployment(name: str) -> Callable[..., Any]:
+    try:
+        return _DEPLOYMENT[name]
+    except KeyError:
+        raise ConfigurationError(
+            f"Cascade.{name}: no deployment registered; import flatctl (or flatctl.deploy), "
+            "which registers it"
+        ) from None
+
 
 PLANT = "plant"
 EXTERNAL = "input"  # a nested cascade's own input ports, "input.<port>"
@@ -639,9 +675,7 @@ class Cascade(Layer):
         SingularityError
             ``x0`` lies where the flatness maps are undefined.
         """
-        from ..deploy.controller import SampledController
-
-        return SampledController(self, x0, t0, **options)
+        return _deployment("controller")(self, x0, t0, **options)
 
     def generate_c(self, path: Any) -> Any:
         """Write C source of the closed loop and the controller
@@ -658,9 +692,7 @@ class Cascade(Layer):
         pathlib.Path
             The ``.c`` file written.
         """
-        from ..deploy.controller import generate_c
-
-        return generate_c(self, path)
+        return _deployment("generate_c")(self, path)
 
     def export_c(self, folder: Any, **options: Any) -> Any:
         """Write a self-contained C controller library (header, sources, Makefile, example)
@@ -673,9 +705,7 @@ class Cascade(Layer):
         **options
             ``x0``, ``t_final``, ``name``, ``max_step`` of :func:`flatctl.deploy.export.export_c`.
         """
-        from ..deploy.export import export_c
-
-        return export_c(self, folder, **options)
+        return _deployment("export_c")(self, folder, **options)
 
     # ------------------------------------------------------------ inspection
     def connection_table(self) -> str:
