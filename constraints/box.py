@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import casadi as ca
@@ -168,6 +168,28 @@ class Box(Constraint):
         m = int(self.dim or 0)
         return tuple(f"Box.lower[{i}]" for i in range(m)) + tuple(
             f"Box.upper[{i}]" for i in range(m)
+        )
+
+    def describe(self, signal_labels: Sequence[str], t: float = 0.0) -> tuple[str, ...]:
+        """``"a >= -2"`` for each lower bound, then ``"a <= 2"`` for each upper one, at ``t``.
+
+        Parameters
+        ----------
+        signal_labels : sequence of str
+            The labels of the signal's ``m`` entries (e.g. the plant's inputs).
+        t : float
+            Time (s) of a time-varying bound.
+
+        Returns
+        -------
+        tuple of str
+        """
+        m = int(self.dim or 0)
+        names = list(signal_labels) if len(signal_labels) == m else [f"s[{i}]" for i in range(m)]
+        lo, hi = self.lower.numeric(float(t)), self.upper.numeric(float(t))
+        at = "" if self.lower.is_constant and self.upper.is_constant else f" at t = {t:.3f} s"
+        return tuple(f"{names[i]} >= {lo[i]:.4g}{at}" for i in range(m)) + tuple(
+            f"{names[i]} <= {hi[i]:.4g}{at}" for i in range(m)
         )
 
     def __repr__(self) -> str:

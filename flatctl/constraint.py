@@ -7,6 +7,7 @@ optionally also to the plant state ``x`` (state-dependent actuator limits, theor
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
@@ -147,6 +148,27 @@ class Constraint(Configurable, ABC):
         """A name for each inequality, used in results and error messages."""
         base = type(self).__name__
         return tuple(f"{base}[{i}]" for i in range(self.size))
+
+    def describe(self, signal_labels: Sequence[str], t: float = 0.0) -> tuple[str, ...]:
+        """Each inequality in words over the signal's own labels at time ``t`` (``"a >= -2"``).
+
+        What a message a person reads names; :meth:`labels` stay the machine names of results.
+        Default: :meth:`labels`.
+
+        Parameters
+        ----------
+        signal_labels : sequence of str
+            The labels of the constrained signal's entries (a plant's ``inputs`` or
+            ``outputs``), in order.
+        t : float
+            Time (s) at which time-varying parameters are evaluated.
+
+        Returns
+        -------
+        tuple of str
+            One description per inequality, in the order of :meth:`labels`.
+        """
+        return self.labels()
 
     @staticmethod
     def column(value: Any) -> Any:

@@ -37,9 +37,14 @@ def _print_metrics(m: dict[str, Any]) -> None:
         f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "
         f"{1e3 * m['total_s']:.2f} ms whole simulate() call, medians of 3"
     )
+    first = (
+        "builds the integrator and compiles the closed loop to C, or loads it from the disk cache"
+        if m.get("compiled")
+        else "builds the integrator; the closed loop runs on CasADi's virtual machine, jit = false"
+    )
     print(
         f"build           {1e3 * m['build_s']:.0f} ms symbolic, {m['first_run_s']:.2f} s first run "
-        "(compiles the closed loop), both once"
+        f"({first}), both once"
     )
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"

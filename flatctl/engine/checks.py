@@ -41,15 +41,21 @@ class Finding:
     layer : str
         The layer whose limit or reference it is.
     label : str
-        The limit's label (e.g. ``"Box.upper[w]"``), or the regular quantity.
+        The limit's label (e.g. ``"Box.upper[1]"``), or the regular quantity.
     t_start, t_end : float
-        The interval where it holds (s).
+        The interval where it holds that contains the worst value (s).
     t_worst : float
         Where it is worst (s).
     value : float
         The worst value: a constraint value ``> 0`` (its units), or the regular quantity.
     reference_input : tuple of float
         ``u_r(t_worst)`` for an input limit, else empty.
+    bound : str
+        The limit in words over the signal's labels at ``t_worst`` (``"w >= -2"``, from
+        :meth:`Constraint.describe`); the message names it. Empty: the message names ``label``.
+    intervals : tuple of (float, float)
+        Every interval where it holds (s), in time order: one finding per limit, not per
+        interval.
     """
 
     kind: str
@@ -60,27 +66,32 @@ class Finding:
     t_worst: float
     value: float
     reference_input: tuple[float, ...] = ()
+    bound: str = ""
+    intervals: tuple[tuple[float, float], ...] = ()
 
     def __str__(self) -> str:
+        spans = self.intervals or ((self.t_start, self.t_end),)
         where = (
-            f"t = {self.t_start:.3f}-{self.t_end:.3f} s "
-            f"(worst {self.value:.3g} at {self.t_worst:.3f} s)"
+            "t = "
+            + ", ".join(f"{a:.3f}-{b:.3f}" for a, b in spans)
+            + f" s (worst {self.value:.3g} at {self.t_worst:.3f} s)"
         )
+        limit = self.bound or self.label
         if self.kind == "input limit":
             u = ", ".join(f"{v:.3g}" for v in self.reference_input)
             return (
-                f"{self.layer}: the reference needs an input beyond the limit {self.label} over "
-                f"{where}; exact tracking needs u = ({u}) there, so the input will saturate and "
-                "tracking will lag"
+                f"{self.layer}: the reference needs an input beyond the limit {limit} over "
+                f"{where}; exact tracking needs u = ({u}) at worst, so the input will saturate "
+                "and tracking will lag"
             )
         if self.kind == "state limit":
             return (
-                f"{self.layer}: the reference's state is beyond {self.label} over {where}; "
+                f"{self.layer}: the reference's state is beyond {limit} over {where}; "
                 "the input layer keeps the limit, so tracking will lag there"
             )
         if self.kind == "output constraint":
             return (
-                f"{self.layer}: the reference leaves the output constraint {self.label} over "
+                f"{self.layer}: the reference leaves the output constraint {limit} over "
                 f"{where}; the barrier keeps the constraint, so tracking is cut short there"
             )
         if self.kind == "singular":
@@ -184,7 +195,7 @@ def check_cascade(cascade: Any, t0: float, t_final: float, dt: float = 1e-3) -> 
         finite = np.isfinite(us).all(axis=1) & np.isfinite(xs).all(axis=1)
         for inp in ins:
             u_s, x_s = ca.SX.sym("u", system.n_inputs), ca.SX.sym("x", system.n_states)
-            rows, labels, kinds = [], [], []
+            rows, labels, kinds, words = [], [], [], []
             for c in inp.all_constraints(system):
                 limits = c.state_limits(x_s, t_sym)
                 if limits is not None and limits.numel():
@@ -192,10 +203,14 @@ def check_cascade(cascade: Any, t0: float, t_final: float, dt: float = 1e-3) -> 
                     rows.append(limits)
                     labels += list(c.state_limit_labels())
                     kinds += ["state limit"] * limits.numel()
+                    words += [None] * limits.numel()
                 else:
                     rows.append(c(u_s, t_sym, x_s if c.uses_state else None))
                     labels += list(c.labels())
                     kinds += ["input limit"] * c.size
+                    words += [
+                        lambda t, c=c, i=i: c.describe(system.inputs, t)[i] for i in range(c.size)
+                    ]
             if not rows:
                 continue
             f = ca.Function("ref_limits", [u_s, t_sym, x_s], [ca.vertcat(*rows)]).map(n)
@@ -208,7 +223,13 @@ def check_cascade(cascade: Any, t0: float, t_final: float, dt: float = 1e-3) -> 
             for kind in ("input limit", "state limit"):
                 cols = [j for j, k in enumerate(kinds) if k == kind]
                 findings += _exceedances(
-                    kind, inp.name, tuple(labels[j] for j in cols), times, vals[:, cols], us
+                    kind,
+                    inp.name,
+                    tuple(labels[j] for j in cols),
+                    times,
+                    vals[:, cols],
+                    us,
+                    [words[j] for j in cols],
                 )
     return findings
 
@@ -220,23 +241,31 @@ def _exceedances(
     times: np.ndarray,
     values: np.ndarray,
     inputs: np.ndarray | None,
+    words: list[Any] | None = None,
 ) -> list[Finding]:
+    """One finding per limit exceeded, with every interval where it is and its worst point."""
     found = []
     for j, label in enumerate(labels):
-        for a, b in _intervals(values[:, j] > 0):
-            i = a + int(np.argmax(values[a : b + 1, j]))
-            found.append(
-                Finding(
-                    kind,
-                    layer,
-                    label,
-                    float(times[a]),
-                    float(times[b]),
-                    float(times[i]),
-                    float(values[i, j]),
-                    tuple(float(v) for v in inputs[i]) if inputs is not None else (),
-                )
+        spans = _intervals(values[:, j] > 0)
+        if not spans:
+            continue
+        i = int(np.argmax(np.where(values[:, j] > 0, values[:, j], -np.inf)))
+        a, b = next((a, b) for a, b in spans if a <= i <= b)
+        describe = words[j] if words is not None else None
+        found.append(
+            Finding(
+                kind,
+                layer,
+                label,
+                float(times[a]),
+                float(times[b]),
+                float(times[i]),
+                float(values[i, j]),
+                tuple(float(v) for v in inputs[i]) if inputs is not None else (),
+                bound=describe(float(times[i])) if describe is not None else "",
+                intervals=tuple((float(times[p]), float(times[q])) for p, q in spans),
             )
+        )
     return found
 
 

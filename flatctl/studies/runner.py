@@ -56,7 +56,10 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
     walls, totals = [], []
     for _ in range(3):
         start = time.perf_counter()
-        timed = simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+        # check=False: the findings are reported once, by the metrics, not warned on every run
+        timed = simulate(
+            scenario.cascade, scenario.x0, scenario.t_final, check=False, **scenario.simulation
+        )
         totals.append(time.perf_counter() - start)
         walls.append(timed.meta["wall_s"])
     out.mkdir(parents=True, exist_ok=True)
@@ -78,6 +81,7 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         "total_s": float(np.median(totals)),
         "build_s": build_s,
         "first_run_s": first_run_s,
+        "compiled": bool(result.meta.get("jit")),
         "closed_loop_states": loop.n_states,
         "nominal_input_crosses_bounds": nominal_crosses,
         "figures": [str(f.saved_path) for f in figs],
