@@ -411,6 +411,14 @@ class FlatSystem(Configurable, ABC):
         chain = ca.Function("chain", [x, u], [ca.jtimes(zx, x, xdot), ca.jacobian(xdot, u)])
         rng = np.random.default_rng(seed)
         name = type(self).__name__
+        flag = self._flag_labels()
+        states = ("states", tuple(self.states))
+        inputs = ("inputs", tuple(self.inputs))
+        z_block = ("flat state z", flag[: _k * m])
+        v_block = ("flat input v", flag[_k * m :])
+        chain_labels = tuple(f"d({z})/dt" for z in flag[: _k * m])
+        # np.asarray of the (n, m) Jacobian, flattened row by row: state-major
+        gain_labels = tuple(f"d({s}')/d({i})" for s in self.states for i in self.inputs)
         checked, attempts = 0, 0
         while checked < n_samples:
             attempts += 1
@@ -427,18 +435,28 @@ class FlatSystem(Configurable, ABC):
             reg = np.asarray(f["regular"](x0)).reshape(-1)
             if reg.size and np.any(reg <= 1e-6):
                 continue
-            sample = (
-                f"sample {checked} (x = {np.round(x0, 6).tolist()}, u = {np.round(u0, 6).tolist()})"
-            )
+            x_text = ", ".join(f"{s} = {v:.6g}" for s, v in zip(self.states, x0, strict=False))
+            u_text = ", ".join(f"{s} = {v:.6g}" for s, v in zip(self.inputs, u0, strict=False))
+            sample = f"sample {checked} (x: {x_text}; u: {u_text})"
             zf = np.asarray(f["flat_state"](x0)).reshape(-1)
             vf = np.asarray(f["flat_input"](x0, u0)).reshape(-1)
             self._expect(
-                "forward(reverse(z, v)) == (z, v)", np.r_[zf, vf], np.r_[z0, v0], sample, tol
+                "forward(reverse(z, v)) == (z, v)",
+                np.r_[zf, vf],
+                np.r_[z0, v0],
+                sample,
+                tol,
+                [z_block, v_block],
             )
             xr = np.asarray(f["state_from_flat"](zf)).reshape(-1)
             ur = np.asarray(f["input_from_flat"](zf, vf)).reshape(-1)
             self._expect(
-                "reverse(forward(x, u)) == (x, u)", np.r_[xr, ur], np.r_[x0, u0], sample, tol
+                "reverse(forward(x, u)) == (x, u)",
+                np.r_[xr, ur],
+                np.r_[x0, u0],
+                sample,
+                tol,
+                [states, inputs],
             )
             zdot, g0 = (np.asarray(a) for a in chain(x0, u0))
             brunovsky = np.r_[z0[m:], v0]
@@ -448,6 +466,7 @@ class FlatSystem(Configurable, ABC):
                 brunovsky,
                 sample,
                 1e3 * tol,
+                [("Brunovsky chain", chain_labels)],
             )
             u1 = u0 + rng.normal(size=m)
             g1 = np.asarray(chain(x0, u1)[1])
@@ -457,18 +476,52 @@ class FlatSystem(Configurable, ABC):
                 g0.reshape(-1),
                 sample,
                 tol,
+                [("input gain dxdot/du", gain_labels)],
             )
             checked += 1
 
-    @staticmethod
-    def _expect(check: str, got: np.ndarray, want: np.ndarray, sample: str, tol: float) -> None:
+    def _flag_labels(self) -> tuple[str, ...]:
+        """Labels of the flat flag ``(z, v)``: ``y``, ``y'``, ``y''``, ``y^(3)``, ... per output."""
+        m, k = self.n_inputs, self.order
+        outputs = tuple(self.outputs)
+        if len(outputs) != m:
+            outputs = tuple(f"y{i}" for i in range(m))
+
+        def derivative(name: str, j: int) -> str:
+            return name + "'" * j if j <= 2 else f"{name}^({j})"
+
+        return tuple(derivative(y, j) for j in range(k + 1) for y in outputs)
+
+    def _expect(
+        self,
+        check: str,
+        got: np.ndarray,
+        want: np.ndarray,
+        sample: str,
+        tol: float,
+        blocks: list[tuple[str, tuple[str, ...]]],
+    ) -> None:
+        """Raise a FlatnessError naming the block (and its entries) where ``got != want``."""
         residual = np.abs(got - want) / (1.0 + np.abs(want))
-        if not np.all(np.isfinite(got)) or np.max(residual, initial=0.0) > tol:
-            worst = float(np.nanmax(residual)) if np.any(np.isfinite(residual)) else float("nan")
-            raise FlatnessError(
-                f"verify failed: {check} at {sample}: relative residual {worst:.3g} > {tol:g} "
-                f"(got {np.round(got, 8).tolist()}, expected {np.round(want, 8).tolist()})"
-            )
+        wrong = ~np.isfinite(got) | (residual > tol)
+        if not np.any(wrong):
+            return
+        names, entries, start = [], [], 0
+        for block, labels in blocks:
+            size = len(labels)
+            bad = np.flatnonzero(wrong[start : start + size])
+            if bad.size:
+                names.append(block)
+                entries += [
+                    f"{labels[i]} = {got[start + i]:.6g}, expected {want[start + i]:.6g}"
+                    for i in bad[:4]
+                ]
+            start += size
+        worst = float(np.nanmax(residual)) if np.any(np.isfinite(residual)) else float("nan")
+        raise FlatnessError(
+            f"{type(self).__name__}.verify failed: {check}: wrong {' and '.join(names)} at "
+            f"{sample}: {'; '.join(entries)} (largest relative residual {worst:.3g} > {tol:g})"
+        )
 
     def __repr__(self) -> str:
         return (
