@@ -71,7 +71,7 @@ def test_simulate_warns_with_the_findings_and_a_fitting_reference_is_quiet() -> 
             ],
         )
 
-    with pytest.warns(ReferenceWarning, match=r"Box.(upper|lower)\[0\] over t = "):
+    with pytest.warns(ReferenceWarning, match=r"beyond the limit a0 (<=|>=) -?2 over t = "):
         fc.simulate(cascade(2.0), [0.0, 2.0], 1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", ReferenceWarning)
@@ -232,3 +232,28 @@ def test_declared_scales_make_one_tuning_serve_any_units(
     except fc.FlatctlError:
         return
     assert np.abs(plain.states / 100.0 - metres.states).max() > 1e-3
+
+
+def test_a_limit_is_named_by_label_and_bound_and_warned_once_over_many_intervals() -> None:
+    """u_r = -4 sin(2 t) leaves |a0| < 2 twice per period each side: one warning per bound."""
+    cascade = fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(fc.Tracking(Sine(1.0, 2.0)), poles=[-3, -3]),
+            fc.InputTVO([Box([-2.0], [2.0])]),
+        ],
+    )
+    t_final = 9.0  # almost three periods: each bound is exceeded in three intervals
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fc.simulate(cascade, [0.0, 2.0], t_final, method="rk4", jit=False)
+    messages = [str(w.message) for w in caught if issubclass(w.category, ReferenceWarning)]
+    lower = [m for m in messages if "beyond the limit a0 >= -2 over t = " in m]
+    upper = [m for m in messages if "beyond the limit a0 <= 2 over t = " in m]
+    assert len(lower) == 1 and len(upper) == 1, messages
+    assert "Box.lower" not in lower[0]
+    spans = lower[0].split(" over t = ")[1].split(" s (worst")[0].split(", ")
+    assert len(spans) == 3
+    finding = next(f for f in cascade.check([0.0, 2.0], t_final) if f.label == "Box.lower[0]")
+    assert finding.bound == "a0 >= -2" and len(finding.intervals) == 3
+    assert finding.t_start <= finding.t_worst <= finding.t_end

@@ -119,3 +119,27 @@ def test_missing_extra_error_is_an_import_error_naming_the_extra() -> None:
     with pytest.raises(ValueError, match="not a module of flatctl"):
         import_extra("numpy", "tune", "a test")
     assert import_extra("tqdm", "sweep", "a test").__name__ == "tqdm"  # installed here
+
+
+def test_the_build_line_says_what_the_first_run_does(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatctl.cli import _print_metrics
+
+    metrics = {
+        "scenario": "s",
+        "system": "S",
+        "rmse": 0.1,
+        "rmse_units": "m",
+        "max_violation": -0.1,
+        "wall_s": 0.01,
+        "total_s": 0.02,
+        "build_s": 0.1,
+        "first_run_s": 0.5,
+        "nominal_input_crosses_bounds": False,
+        "figures": [],
+        "metrics_file": "m.json",
+    }
+    _print_metrics({**metrics, "compiled": False})
+    out = capsys.readouterr().out
+    assert "runs on CasADi's virtual machine, jit = false" in out and "compiles" not in out
+    _print_metrics({**metrics, "compiled": True})
+    assert "compiles the closed loop to C" in capsys.readouterr().out

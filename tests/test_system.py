@@ -135,6 +135,19 @@ def test_verify_catches_a_wrong_sign_in_reverse() -> None:
         WrongSignReverse().verify()
 
 
+def test_a_flatness_error_names_the_block_and_the_labels_that_disagree() -> None:
+    with pytest.raises(
+        FlatnessError,
+        match=r"WrongSignReverse\.verify failed: .*: wrong flat input v at sample 0 "
+        r"\(x: p = .*, v = .*; u: a = .*\): y0'' = (\S+), expected ",
+    ):
+        WrongSignReverse().verify()
+    with pytest.raises(FlatnessError, match=r"wrong Brunovsky chain at .*: d\(y0\)/dt = "):
+        NotBrunovsky().verify()
+    with pytest.raises(FlatnessError, match=r"wrong input gain dxdot/du at .*: d\(v'\)/d\(a\) = "):
+        NotControlAffine().verify()
+
+
 def test_verify_catches_a_flat_state_that_depends_on_the_input() -> None:
     with pytest.raises(FlatnessError, match="flat state z depends on the input u"):
         FlatStateDependsOnInput().verify()
