@@ -99,7 +99,8 @@ def test_a_missing_extra_is_named(core_only: subprocess.CompletedProcess[str]) -
         in core_only.stderr
     )
     assert "flatctl[tune]" in core_only.stderr
-    assert "campaign on 2 workers needs the Python package 'dask'" in core_only.stderr
+    needs = "campaign on 2 workers (1 runs in this process) needs the Python package 'dask'"
+    assert needs in core_only.stderr
 
 
 def test_the_run_report_warns_once(core_only: subprocess.CompletedProcess[str]) -> None:

@@ -48,7 +48,7 @@ def weight_matrix(
         w = np.diag(w)
     if w.shape != (m, m):
         raise ConfigurationError(
-            f"{owner}: {name} must be symmetric {need} ({m}x{m}), a scalar or a diagonal of size "
+            f"{owner}: {name} must be symmetric {need} ({m}x{m}), a scalar or a diagonal, with "
             f"m = {m}; got shape {w.shape}"
         )
     if not np.allclose(w, w.T):

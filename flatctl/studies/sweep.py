@@ -275,13 +275,10 @@ def sweep(
                 if client is None and scheduler is not None:
                     client = stack.enter_context(connect(scheduler, timeout, description))
                 elif client is None:
+                    n_workers = int(workers or available_workers())
+                    purpose = f"{description} on {n_workers} workers (1 runs in this process)"
                     client = stack.enter_context(
-                        local_cluster(
-                            int(workers or available_workers()),
-                            retries=int(retries),
-                            quiet=quiet,
-                            purpose=f"{description} on {workers or 'one per core'} workers",
-                        )
+                        local_cluster(n_workers, retries=int(retries), quiet=quiet, purpose=purpose)
                     )
                 _run_distributed(client, run, pending, finish, retries, window, int(batch))
     return [records[k] for k in keys]
