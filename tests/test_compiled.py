@@ -115,7 +115,8 @@ def test_the_controller_refuses_a_non_finite_measurement_and_time() -> None:
 
 
 def test_deployment_modules_do_not_import_the_cascade() -> None:
-    # One-way dependency: cascade -> deploy/export (its controller() and export_c()), never back.
+    # Deployment works on the closed loop, not the Cascade class (deploy/__init__ registers
+    # cascade.controller() and export_c() with the engine; the engine never imports deploy).
     import ast
     from pathlib import Path
 

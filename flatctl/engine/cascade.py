@@ -11,6 +11,10 @@ reads the output layer's ``barrier_curvature`` port); nothing travels beside the
 symbolic closed loop (:class:`ClosedLoop`) is built from a cascade on first use and belongs to
 the cascade, not to its layers; when any parameter of the plant, a layer, a constraint or a
 barrier is reassigned, the next run rebuilds it (:mod:`flatctl.configurable`).
+
+A cascade's deployment methods (``controller``, ``generate_c``, ``export_c``) call what
+:mod:`flatctl.deploy` registers here when it is imported (:func:`register_deployment`): the
+engine sits below deployment and never imports it.
 """
 
 from __future__ import annotations
