@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 from unittest import mock
 
-from flatctl import scenario as scenario_module
+from flatctl.scenario import builder as scenario_module
 from flatctl.scenario.builder import bundled_scenario, bundled_scenarios
 
 
@@ -421,7 +421,7 @@ def accepted_keys() -> set[tuple[str, str]]:
 def _family_rows() -> dict[str, tuple[str, str, str]]:
     """``key -> (type, default, meaning)`` from :mod:`flatctl.studies.family`'s docstring, whose
     definition list documents every key of ``FAMILY_KEYS`` (a key missing there is drift)."""
-    from flatctl import family
+    from flatctl.studies import family
 
     out = {}
     entries = re.findall(r"^``(\w+) = ([^`]+)``\n((?:    .+\n?)+)", family.__doc__ or "", re.M)
