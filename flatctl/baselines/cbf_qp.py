@@ -265,7 +265,7 @@ class CBFQP:
         plant_atol: float = 1e-10,
     ) -> None:
         self.system, self.cost = system, cost
-        self._reference = getattr(cost, "reference", None)
+        self._reference = cost.reference
         if self._reference is None:
             raise ConfigurationError(
                 f"CBFQP: the cost must track a reference (fc.Tracking), got {cost!r}"

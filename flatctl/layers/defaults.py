@@ -256,14 +256,15 @@ def input_scale(constraints: Any, size: int) -> np.ndarray | None:
     Parameters
     ----------
     constraints : sequence of Constraint
-        The input layer's constraints (a box has ``lower`` and ``upper``).
+        The input layer's constraints (a box declares :meth:`~flatctl.Constraint.bounds`).
     size : int
         ``m``.
     """
     for c in constraints:
-        lower, upper = getattr(c, "lower", None), getattr(c, "upper", None)
-        if lower is None or upper is None:
+        box = c.bounds()
+        if box is None:
             continue
+        lower, upper = box
         half = 0.5 * (np.asarray(upper.numeric(0.0), float) - np.asarray(lower.numeric(0.0), float))
         half = half.reshape(-1)
         if half.size not in (1, size):  # a box of the wrong size: setup names it

@@ -11,6 +11,7 @@ import numpy as np
 from ..constraint import Constraint
 from ..errors import ConfigurationError
 from ..model.barrier import LogBarrier
+from ..model.weights import weight_matrix
 from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
 from . import defaults
 from .base import BuildContext, Layer, resolve_scale
@@ -322,14 +323,7 @@ class InputTVO(InitialState, OutputWeight, Layer):
             ``W`` not symmetric positive definite of the input's size.
         """
         m = system.n_inputs
-        w = np.eye(m) if self.cost is None else np.asarray(self.cost, dtype=float)
-        if w.ndim == 0:
-            w = float(w) * np.eye(m)
-        if w.shape != (m, m) or not np.allclose(w, w.T) or np.linalg.eigvalsh(w)[0] <= 0:
-            raise ConfigurationError(
-                f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
-                f"got {w.tolist()}"
-            )
+        w = weight_matrix(1.0 if self.cost is None else self.cost, m, self.name, "cost weight")
         declared = system.input_scale
         if declared is None and self.barrier is None:
             declared = defaults.input_scale(self.constraints, m)
