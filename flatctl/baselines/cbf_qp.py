@@ -52,8 +52,9 @@ from ..errors import ConfigurationError, InfeasibleQPError, IntegrationError, Si
 from ..model.bandwidth import reference_bandwidth
 from ..model.cost import Cost
 from ..model.fields import ConstraintField
+from ..model.weights import weight_matrix
 from ..system import FlatSystem
-from .nmpc import _is_box, _weight_matrix
+from .nmpc import _is_box
 
 __all__ = [
     "CBFQP",
@@ -331,7 +332,7 @@ class CBFQP:
         if input_weight is None:
             scale = system.input_scale
             input_weight = np.ones(m) if scale is None else 1.0 / np.asarray(scale, float) ** 2
-        self.input_weight = _weight_matrix(input_weight, m, "input_weight", definite=True)
+        self.input_weight = weight_matrix(input_weight, m, "CBFQP", "input_weight", definite=True)
         self.qp_solver = default_qp_solver() if qp_solver is None else str(qp_solver)
         if self.qp_solver not in _QP_SOLVERS or not ca.has_conic(self.qp_solver):
             raise ConfigurationError(
