@@ -142,3 +142,20 @@ def test_one_integrator_options_object_checks_its_values() -> None:
             IntegratorOptions(**bad)
     with pytest.raises(ConfigurationError, match="rtol must be positive"):
         fc.simulate(_cascade(), [0.0, 0.0], 0.1, rtol=-1.0, jit=False)
+
+
+def test_the_stacked_barrier_follows_a_moved_wall(monkeypatch) -> None:
+    # A stacked sum built before a wall moved must not be reused after: the next build sees the
+    # new offset, as a fresh cascade does.
+    monkeypatch.setattr(barrier_module, "STACK_MIN", 4)
+    cascade = _cascade(walls=16)
+    X = np.array([0.5, 0.2, 1.0])
+    before = np.asarray(cascade.closed_loop.rhs(X, 0.0), float)
+    wall = cascade.layers[0].constraints[3]
+    wall.offset = HalfSpace.parameter(-0.6, "HalfSpace.offset")
+    moved = np.asarray(cascade.closed_loop.rhs(X, 0.0), float)
+    fresh = _cascade(walls=16)
+    fresh.layers[0].constraints[3].offset = HalfSpace.parameter(-0.6, "HalfSpace.offset")
+    expected = np.asarray(fresh.closed_loop.rhs(X, 0.0), float)
+    assert not np.allclose(moved, before)
+    np.testing.assert_allclose(moved, expected, rtol=1e-12, atol=1e-12)

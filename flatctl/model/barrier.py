@@ -7,7 +7,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..configurable import Configurable
+from ..configurable import Configurable, stamp
 from ..errors import ConfigurationError
 from ..timevarying import TimeLike, TimeVarying, as_time_function
 
@@ -159,7 +159,9 @@ class LogBarrier(Configurable):
         """``(s, t) -> sum_j B(-kernel(s, P(t)[:, j]))``, never inlined; ``P(t)`` is evaluated
         inside, so every call site passes ``s`` and ``t`` only (not ``n`` parameters)."""
         cache = self.__dict__.setdefault("_stacked_sums", {})
-        key = (kernel.name(), tuple(id(c) for c in members))
+        # Keyed by the versions of the barrier and of every member (flatctl.configurable): a
+        # moved wall or a changed reach builds a new sum, never reuses the stale one.
+        key = (kernel.name(), stamp(self, list(members)))
         if key not in cache:
             n = params.size2()
             name = f"{kernel.name()}_barrier{len(cache)}_{n}"
