@@ -576,7 +576,10 @@ class Cascade(Layer):
         -------
         numpy.ndarray, shape (n_states,)
         """
-        loop = self.closed_loop
+        return self._initial_state(self.closed_loop, x0, t0)
+
+    def _initial_state(self, loop: ClosedLoop, x0: Any, t0: float) -> np.ndarray:
+        """:meth:`initial_state` of an already built ``loop`` (no second parameter stamp)."""
         X0 = np.zeros(loop.n_states)
         X0[: loop.n_plant] = np.asarray(x0, dtype=float).reshape(-1)
         for _, f, where, initial in loop.initializers:

@@ -122,6 +122,7 @@ class Simulator:
         self._steppers: dict[tuple[int, bool], Buffered] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()
+        self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}  # of the last run
 
     # ------------------------------------------------------------ integrators
     def _stepper(self, n_steps: int, guarded: bool = True) -> Buffered:
@@ -157,23 +158,44 @@ class Simulator:
         self._steppers[(n_steps, guarded)] = stepper
         return stepper
 
-    def _advance(self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True) -> np.ndarray:
+    def _advance(
+        self,
+        X0: np.ndarray,
+        t0: float,
+        n_steps: int,
+        guarded: bool = True,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
 
-        SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
-        RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
+        ``out``: a C-contiguous array of shape (n, nX) the states are written into (the result
+        is its transpose). The integrator's counts are added to :attr:`counts`. SUNDIALS prints
+        its own failure text on the C stderr; it is captured and put into the RuntimeError's
+        message instead (with times shifted from the chunk's clock to the run's).
         """
         stepper = self._stepper(n_steps, guarded)
         p = np.array([t0, 1.0]) if self.method == "cvodes" else np.array([t0])
         with _CapturedStderr() as captured:
             try:
-                (out,) = stepper(X0, p)
+                (result,) = stepper(X0, p, out=None if out is None else [out])
             except RuntimeError as exc:
                 said = captured.text()
+                self._count(stepper, n_steps)
                 raise RuntimeError(
                     f"{exc}\nCVODES: {_shift_times(said, t0)}" if said else str(exc)
                 ) from exc
-        return out.T
+        self._count(stepper, n_steps)
+        return result.T
+
+    def _count(self, stepper: Buffered, n_steps: int) -> None:
+        """Add one integrator call's steps, field and Jacobian evaluations to :attr:`counts`."""
+        if self.method == "cvodes":
+            stats = stepper.stats()
+            done = (stats.get("nsteps", 0), stats.get("nfevals", 0), stats.get("nlinsetups", 0))
+        else:  # RK4: fixed steps (refined halvings not counted), 4 stages each
+            done = (n_steps, 4 * n_steps, 0)
+        for key, value in zip(("steps", "rhs", "jacobians"), done, strict=True):
+            self.counts[key] += int(value)
 
     # ------------------------------------------------------------ run
     def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
@@ -193,20 +215,21 @@ class Simulator:
             np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output", "state")
         )
         start = _time.perf_counter()
-        X0 = cascade.initial_state(x0, t0)
+        X0 = cascade._initial_state(loop, x0, t0)
         init_s = _time.perf_counter() - start
         if not np.all(np.isfinite(X0)):
             raise InfeasibleStartError(
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
-        blocks, failure = self._integrate(X0, t0, n_total, progress)
-        states = np.hstack(blocks).T
+        self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}
+        states, failure = self._integrate(X0, t0, n_total, progress)
         times = t0 + self.dt * np.arange(states.shape[0])
         integrate_s = _time.perf_counter() - start
         result = self._result(times, states, integrate_s)
         self._check_run(result)
         result.meta["init_s"] = init_s
+        result.meta["integrator"] = dict(self.counts)
         result.meta["total_s"] = _time.perf_counter() - start
         if failure is not None:
             tf, Xf, message, t_good = failure
@@ -220,13 +243,16 @@ class Simulator:
 
     def _integrate(
         self, X0: np.ndarray, t0: float, n_total: int, progress: Any
-    ) -> tuple[list, Any]:
-        """All samples in one integrator call; after a failure, again in chunks up to it."""
+    ) -> tuple[np.ndarray, Any]:
+        """The states at every sample, shape (N, nX), and the failure (or None): all samples in
+        one integrator call, written in place; after a failure, again in chunks up to it."""
         if progress is None:
+            states = np.empty((n_total + 1, self.loop.n_states))
+            states[0] = X0
             try:
-                chunk = self._advance(X0, t0, n_total)
-                if np.all(np.isfinite(chunk)):
-                    return [np.asarray(X0)[:, None], chunk], None
+                self._advance(X0, t0, n_total, out=states[1:])
+                if np.isfinite(states).all():
+                    return states, None
             except RuntimeError:
                 pass
         blocks = [np.asarray(X0)[:, None]]
@@ -265,7 +291,7 @@ class Simulator:
             done += n
             if progress is not None:
                 progress(done / n_total)
-        return blocks, failure
+        return np.hstack(blocks).T, failure
 
     def _unguarded_step(self, X: np.ndarray, t: float) -> np.ndarray | None:
         """The state one sample after ``(X, t)`` under the plain (unguarded) vector field, shape
@@ -327,8 +353,15 @@ class Simulator:
     def _check_start(
         self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input", "state")
     ) -> None:
-        sig = self.loop.signals.call({"X": X0, "t": t0})
-        g = np.asarray(sig["guards"]).reshape(-1)
+        if not self.loop.guards:
+            return
+        # The compiled (or virtual-machine) outputs function, through its buffer: one C call.
+        if "outputs" not in self._maps:
+            self._maps["outputs"] = Buffered(self.functions.outputs, (0, 1), (1,))
+        (g,) = self._maps["outputs"](np.asarray(X0, float), np.array([t0]))
+        g = g.reshape(-1)
+        if np.all(g < 0):
+            return
         labels = self.loop.guard_labels()
         for i, value in enumerate(g):
             if labels[i][0] in kinds and not value < 0:
@@ -565,8 +598,9 @@ class _CapturedStderr:
             _STDERR_FILES.append(tempfile.TemporaryFile(mode="w+b"))
             atexit.register(_STDERR_FILES[0].close)
         self._file = _STDERR_FILES[0]
-        self._file.seek(0)
-        self._file.truncate()
+        if self._file.tell() or os.fstat(self._file.fileno()).st_size:
+            self._file.seek(0)
+            self._file.truncate()
         sys.stderr.flush()
         self._saved = os.dup(2)
         os.dup2(self._file.fileno(), 2)

@@ -58,15 +58,22 @@ class Buffered:
         self._buffer, self._eval = f.buffer()
         self._shapes = [(f.size2_out(i), f.size1_out(i)) for i in outputs]
 
-    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+    def __call__(self, *args: np.ndarray, out: list[np.ndarray] | None = None) -> list[np.ndarray]:
+        """The outputs for ``args``; ``out``: C-contiguous arrays of the outputs' sizes to write
+        them into (no allocation), returned as given."""
         keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in args]
         for i, a in zip(self.inputs, keep, strict=True):
             self._buffer.set_arg(i, memoryview(a))
-        results = [np.empty(shape) for shape in self._shapes]
+        results = [np.empty(shape) for shape in self._shapes] if out is None else out
         for i, r in zip(self.outputs, results, strict=True):
             self._buffer.set_res(i, memoryview(r.reshape(-1)))
         self._eval()
         return results
+
+    def stats(self) -> dict:
+        """The Function's statistics of the last evaluation through this buffer (e.g. CVODES'
+        ``nsteps``, ``nfevals``, ``nlinsetups``)."""
+        return dict(self._buffer.stats())
 
 
 class NumericFunction:
