@@ -52,9 +52,17 @@ def _case_record(
         "ictvo_wall_s": ic["wall_s"] if ic else None,
         "nmpc_wall_s": nm["wall_s"] if nm else None,
         "ratio": (nm["wall_s"] / ic["wall_s"]) if ic and nm else None,
+        # min and median of the timed runs (the medians are the keys above), same run
+        "ictvo_wall_min_s": ic["wall_min_s"] if ic else None,
+        "nmpc_wall_min_s": nm["wall_min_s"] if nm else None,
+        "ratio_min": (nm["wall_min_s"] / ic["wall_min_s"]) if ic and nm else None,
+        "ictvo_runs": len(ic["walls"]) if ic else None,
     }
     if ic:
         r = ic["result"]
+        counts = getattr(r, "meta", {}).get("integrator")
+        if counts:  # CVODES steps, RHS and Jacobian evaluations of the last timed run
+            record.update({f"ictvo_{k}": v for k, v in counts.items()})
         record["ictvo_rmse"] = finite(r.rmse() if callable(r.rmse) else r.rmse)
         record["ictvo_max_violation"] = finite(
             r.max_violation() if callable(r.max_violation) else r.max_violation
@@ -118,7 +126,8 @@ def scenario_case(
         "ictvo": run_ictvo,
         "nmpc": (lambda: nmpc.run(scenario.x0, t_final)) if with_nmpc else None,
     }
-    timing = side_by_side(runs, repeats)
+    # IC-TVO runs in bursts between the NMPC's runs, for a min and median of many samples
+    timing = side_by_side(runs, repeats, burst={"ictvo": 0.3})
     return _case_record(name, timing, nmpc.results, t_final=t_final, **extra)
 
 

@@ -70,13 +70,21 @@ class NMPCRuns:
 
 
 def side_by_side(
-    runs: dict[str, Callable[[], Any] | None], repeats: int
+    runs: dict[str, Callable[[], Any] | None],
+    repeats: int,
+    burst: dict[str, float] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """One warm-up run each, then ``repeats`` alternating timed runs; medians of whole runs.
+    """One warm-up run each, then ``repeats`` alternating rounds of timed runs; medians of whole
+    runs.
 
-    Returns, per name: ``result`` (the last run's), ``wall_s`` (median), ``walls`` and
-    ``first_s`` (the warm-up, including any build).
+    ``burst``: a time budget per round (s) of a name: after its first timed run, it runs as
+    many times a round as fit in the budget (1 to 20), so a fast controller is timed many times
+    between the slow one's runs, under the same load (default: once a round).
+
+    Returns, per name: ``result`` (the last run's), ``wall_s`` (median), ``wall_min_s``,
+    ``walls`` and ``first_s`` (the warm-up, including any build).
     """
+    burst = burst or {}
     out: dict[str, dict[str, Any]] = {}
     for name, run in runs.items():
         if run is not None:
@@ -85,11 +93,16 @@ def side_by_side(
     for _ in range(max(0, repeats)):
         for name, run in runs.items():
             if run is not None:
-                out[name]["result"], wall = timed(run)
-                out[name]["walls"].append(wall)
+                count = 1
+                if name in burst and out[name]["walls"]:
+                    count = int(max(1, min(20, burst[name] // max(out[name]["walls"][0], 1e-6))))
+                for _ in range(count):
+                    out[name]["result"], wall = timed(run)
+                    out[name]["walls"].append(wall)
     for entry in out.values():
         walls = entry["walls"] or [entry["first_s"]]
         entry["wall_s"] = statistics.median(walls)
+        entry["wall_min_s"] = min(walls)
     return out
 
 

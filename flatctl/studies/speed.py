@@ -44,22 +44,27 @@ __all__ = [
 ]
 
 
-def eval_us(cascade: Any, x0: Any, samples: int = 20000, repeats: int = 5) -> float:
-    """Microseconds per compiled evaluation of the closed-loop vector field (best of
-    ``repeats`` mapped evaluations over ``samples`` copies of the initial state at ``x0``)."""
+def eval_us(
+    cascade: Any, x0: Any, samples: int = 20000, repeats: int = 9, median: bool = False
+) -> float:
+    """Microseconds per compiled evaluation of the closed-loop vector field: the best (or with
+    ``median``, the median) of ``repeats`` mapped evaluations over ``samples`` copies of the
+    initial state at ``x0``, through prebuilt buffers (no conversion to CasADi matrices)."""
     from ..engine.loop_functions import loop_functions
+    from ..model.jit import Buffered
 
     loop = cascade.closed_loop
-    rhs = loop_functions(loop, True).rhs.map(samples)
-    X0 = np.tile(cascade.initial_state(x0, 0.0)[:, None], (1, samples))
-    t = np.zeros((1, samples))
-    rhs(X0, t)
+    rhs = Buffered(loop_functions(loop, True).rhs.map(samples), (0, 1), (0,))
+    X0 = np.ascontiguousarray(np.tile(cascade.initial_state(x0, 0.0), (samples, 1)))
+    t = np.zeros(samples)
+    out = [np.empty((samples, loop.n_states))]
+    rhs(X0, t, out=out)
     walls = []
     for _ in range(repeats):
         start = time.perf_counter()
-        rhs(X0, t)
+        rhs(X0, t, out=out)
         walls.append(time.perf_counter() - start)
-    return 1e6 * min(walls) / samples
+    return 1e6 * (statistics.median(walls) if median else min(walls)) / samples
 
 
 def update_us(
@@ -68,12 +73,13 @@ def update_us(
     t_final: float = 2.0,
     period: float = 0.01,
     prediction: str = "cvodes",
+    best: bool = False,
     **sim: Any,
 ) -> float:
-    """Median microseconds of one Python ``update()`` per sample of ``period`` s, fed the states
-    of a simulated run (compiled path; ``prediction``: the controller's ``method``, see
-    :class:`~flatctl.deploy.controller.SampledController`; ``sim``: options of the simulated
-    run)."""
+    """Median (``best``: least) microseconds of one Python ``update()`` per sample of ``period``
+    s, fed the states of a simulated run (compiled path; ``prediction``: the controller's
+    ``method``, see :class:`~flatctl.deploy.controller.SampledController`; ``sim``: options of
+    the simulated run)."""
     from ..engine.simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
@@ -85,7 +91,7 @@ def update_us(
         start = time.perf_counter()
         ctrl.update(measured, t)
         walls.append(time.perf_counter() - start)
-    return 1e6 * statistics.median(walls)
+    return 1e6 * (min(walls) if best else statistics.median(walls))
 
 
 def c_update_us(
@@ -219,8 +225,9 @@ def warm_first_s(scenario_text: str) -> float:
 def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
-    ``eval_us``, ``update_us`` (CVODES prediction), ``update_rk4_us`` (RK4, 0.5 ms steps) and
-    ``c_update_us``; ``None`` where no C compiler exists or the measurement fails (the reason in
+    ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
+    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
+    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the reason in
     ``speed_error``).
 
     Parameters
@@ -243,16 +250,15 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
     try:
         fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
-        fields["update_us"] = update_us(
-            scenario.cascade, scenario.x0, 0.5 if quick else min(2.0, scenario.t_final), **sim
-        )
-        fields["update_rk4_us"] = update_us(
-            scenario.cascade,
-            scenario.x0,
-            0.5 if quick else min(2.0, scenario.t_final),
-            prediction="rk4",
-            **sim,
-        )
+        fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
+        span = 0.5 if quick else min(2.0, scenario.t_final)
+        for key, method in (("update", "cvodes"), ("update_rk4", "rk4")):
+            fields[f"{key}_us"] = update_us(
+                scenario.cascade, scenario.x0, span, prediction=method, **sim
+            )
+            fields[f"{key}_min_us"] = update_us(
+                scenario.cascade, scenario.x0, span, prediction=method, best=True, **sim
+            )
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
         )
