@@ -182,6 +182,8 @@ def _case_line(entry: dict[str, Any]) -> str:
         )
     ic, nm, ratio = entry["ictvo_wall_s"], entry["nmpc_wall_s"], entry["ratio"]
     parts = [f"{entry['name']:<24}", f"IC-TVO {1e3 * ic:9.2f} ms"]
+    if entry.get("ictvo_wall_min_s") is not None:
+        parts.append(f"(min {1e3 * entry['ictvo_wall_min_s']:.2f})")
     parts.append(f"NMPC {1e3 * nm:9.1f} ms" if nm is not None else f"NMPC {'-':>9}   ")
     parts.append(f"ratio {ratio:7.1f}x" if ratio is not None else f"ratio {'-':>7} ")
     rm_ic, rm_nm = entry.get("ictvo_rmse"), entry.get("nmpc_rmse")
@@ -189,6 +191,10 @@ def _case_line(entry: dict[str, Any]) -> str:
     parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} {unit}".rstrip())
     if entry.get("nmpc_failures"):
         parts.append(f"NMPC failures {entry['nmpc_failures']}")
+    if entry.get("ictvo_steps"):
+        parts.append(
+            f"steps/RHS/Jac {entry['ictvo_steps']}/{entry['ictvo_rhs']}/{entry['ictvo_jacobians']}"
+        )
     if "ictvo_loop_wall_s" in entry:
         loop_ms = 1e3 * entry["ictvo_loop_wall_s"]
         parts.append(f"(IC-TVO as {entry['robots']} separate runs: {loop_ms:.1f} ms)")
@@ -197,7 +203,7 @@ def _case_line(entry: dict[str, Any]) -> str:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """``flatctl bench``: see :func:`flatctl.studies.bench.run_bench`."""
-    print("case                      times: median whole runs after a warm-up, one process")
+    print("case                      times: median (min) whole runs after a warm-up, one process")
     from ..studies.bench import run_bench
 
     payload = run_bench(
