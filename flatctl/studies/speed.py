@@ -227,8 +227,8 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
     ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
-    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the reason in
-    ``speed_error``).
+    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the
+    reason in ``speed_error``).
 
     Parameters
     ----------
