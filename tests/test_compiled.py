@@ -164,3 +164,15 @@ def test_the_stacked_barrier_follows_a_moved_wall(monkeypatch) -> None:
     expected = np.asarray(fresh.closed_loop.rhs(X, 0.0), float)
     assert not np.allclose(moved, before)
     np.testing.assert_allclose(moved, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_adams_and_bdf_agree_and_a_bad_family_is_refused() -> None:
+    cascade = _cascade()
+    bdf = fc.simulate(cascade, [0.0, 0.0], 1.0, jit=False, rtol=1e-10, atol=1e-12)
+    adams = fc.simulate(
+        cascade, [0.0, 0.0], 1.0, jit=False, rtol=1e-10, atol=1e-12, multistep="adams"
+    )
+    np.testing.assert_allclose(adams.states, bdf.states, rtol=1e-5, atol=1e-6)
+    assert adams.meta["integrator"]["steps"] > 0
+    with pytest.raises(ConfigurationError, match="multistep must be one of"):
+        fc.simulate(cascade, [0.0, 0.0], 0.1, jit=False, multistep="rk45")

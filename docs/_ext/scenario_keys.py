@@ -125,6 +125,12 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "",
         "Compile the closed loop to C with the system compiler (seconds once, faster runs).",
     ),
+    ("simulation", "multistep"): (
+        "",
+        "",
+        'CVODES\' multistep family: ``"bdf"`` (the default, for stiff problems) or ``"adams"`` '
+        "(fewer steps where they are set by accuracy).",
+    ),
     ("reference", "type"): ("", "", '``"spline"`` or ``"circle"``.'),
     ("reference", "center"): ("", "the flat output's", "Circle: centre ``c``, shape ``(2,)``."),
     ("reference", "radius"): ("", "the flat output's", "Circle: radius ``R > 0``."),

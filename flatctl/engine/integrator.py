@@ -9,12 +9,14 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["IntegratorOptions"]
+__all__ = ["MULTISTEP", "IntegratorOptions"]
+
+MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOptions.multistep)
 
 
 @dataclass(frozen=True)
 class IntegratorOptions:
-    """Tolerances and step budget of CVODES (adaptive BDF with AD Jacobians).
+    """Tolerances, step budget and multistep family of CVODES (with AD Jacobians).
 
     Used by :func:`~flatctl.engine.simulate.simulate`, the sampled-data controller's prediction and
     the
@@ -26,16 +28,22 @@ class IntegratorOptions:
         Relative and absolute tolerances (> 0; ``atol`` in the units of each state).
     max_num_steps : int
         Step budget per integrator call (> 0).
+    multistep : {"bdf", "adams"}
+        CVODES' linear multistep family: variable-order BDF (orders 1-5, for stiff problems;
+        the default) or Adams-Moulton (orders 1-12), both with Newton iterations on the AD
+        Jacobian. On the WMR paper scenario Adams takes about a fifth fewer steps (the steps are
+        set by accuracy there, not by stability); near a sharp barrier BDF is the safe choice.
 
     Raises
     ------
     ConfigurationError
-        A tolerance that is not positive and finite, a step budget below 1.
+        A tolerance that is not positive and finite, a step budget below 1, another family.
     """
 
     rtol: float = 1e-8
     atol: float = 1e-10
     max_num_steps: int = 20000
+    multistep: str = "bdf"
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol"):
@@ -46,6 +54,10 @@ class IntegratorOptions:
             raise ConfigurationError(
                 f"max_num_steps must be a positive integer, got {self.max_num_steps!r}"
             )
+        if self.multistep not in MULTISTEP:
+            raise ConfigurationError(
+                f"multistep must be one of {MULTISTEP}, got {self.multistep!r}"
+            )
 
     def cvodes(self) -> dict[str, Any]:
         """The options dictionary of ``casadi.integrator(..., "cvodes", ...)``."""
@@ -53,6 +65,7 @@ class IntegratorOptions:
             "abstol": float(self.atol),
             "reltol": float(self.rtol),
             "max_num_steps": int(self.max_num_steps),
+            "linear_multistep_method": self.multistep,
             "disable_internal_warnings": True,
             "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
         }

@@ -75,6 +75,8 @@ class Simulator:
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per output chunk.
+    multistep : {"bdf", "adams"}
+        CVODES' multistep family (:class:`~flatctl.engine.integrator.IntegratorOptions`).
     chunk : float
         After a failure the run is repeated in chunks of this length (s), so the partial result
         keeps everything up to the chunk that fails.
@@ -100,6 +102,7 @@ class Simulator:
         chunk: float = 0.1,
         jit: bool | None = None,
         rk4_refine: int = 10,
+        multistep: str = "bdf",
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
@@ -107,7 +110,7 @@ class Simulator:
         self.dt = 1e-3 if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
-        self.options = IntegratorOptions(rtol, atol, max_num_steps)
+        self.options = IntegratorOptions(rtol, atol, max_num_steps, multistep)
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.chunk_steps = max(1, round(chunk / self.dt))
         if not (isinstance(rk4_refine, int | np.integer) and 0 <= rk4_refine <= 30):
@@ -662,6 +665,7 @@ def simulate(
     progress: Any = None,
     check: bool = True,
     verify: bool = True,
+    multistep: str = "bdf",
 ) -> Result:
     """Simulate a controller in closed loop with its plant.
 
@@ -685,6 +689,10 @@ def simulate(
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
+    multistep : {"bdf", "adams"}
+        CVODES' linear multistep family: BDF (default) or Adams
+        (:class:`~flatctl.engine.integrator.IntegratorOptions`; scenario key
+        ``simulation.multistep``).
     rk4_refine : int
         RK4: a step whose stages or end point would leave a strict set is halved, up to this
         many times (default 10: down to ``dt / 1024``), as CVODES retries a shorter step there;
@@ -732,6 +740,7 @@ def simulate(
                 ("atol", atol, 1e-10),
                 ("max_num_steps", max_num_steps, 20000),
                 ("rk4_refine", rk4_refine, 10),
+                ("multistep", multistep, "bdf"),
                 ("jit", jit, None),
             )
             if value != default
@@ -747,10 +756,18 @@ def simulate(
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
     cache = loop.cache.setdefault("simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine)
+    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
     if key not in cache:  # validates the options
         cache[key] = Simulator(
-            controller, method, dt, rtol, atol, max_num_steps, jit=jit, rk4_refine=rk4_refine
+            controller,
+            method,
+            dt,
+            rtol,
+            atol,
+            max_num_steps,
+            jit=jit,
+            rk4_refine=rk4_refine,
+            multistep=multistep,
         )
     checked = loop.cache.setdefault("checked", set())
     if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:

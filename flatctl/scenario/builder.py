@@ -49,7 +49,7 @@ _SECTIONS = {
     "description": None,
     "system": {"name", "params"},
     "initial": {"state"},
-    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit"},
+    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit", "multistep"},
     "reference": {"type", "times", "points", "degree", "center", "radius", "rate", "phase"},
     "cost": {"weight"},
     "output_layer": {
@@ -435,6 +435,15 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             None,
             False,
             lambda v: None if isinstance(v, bool) else "must be true or false",
+        ),
+        # the integrator's multistep family (flatctl.engine.integrator.MULTISTEP)
+        "multistep": reader.get(
+            sim,
+            "simulation",
+            "multistep",
+            str,
+            "bdf",
+            lambda v: None if v in ("bdf", "adams") else "must be 'bdf' or 'adams'",
         ),
     }
     ref_data = reader.get(data, "", "reference", dict)
