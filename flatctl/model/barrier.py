@@ -8,6 +8,7 @@ import casadi as ca
 import numpy as np
 
 from ..configurable import Configurable, stamp
+from ..constraint import affine_kernel
 from ..errors import ConfigurationError
 from ..timevarying import TimeLike, TimeVarying, as_time_function
 
@@ -165,17 +166,24 @@ class LogBarrier(Configurable):
         if key not in cache:
             n = params.size2()
             name = f"{kernel.name()}_barrier{len(cache)}_{n}"
-            s = ca.MX.sym("s", kernel.size1_in(0))
-            p = ca.MX.sym("p", kernel.size1_in(1))
-            term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
-            mapped = term.map(f"{name}_map", "serial", n, [0], [0])
-            S, T = ca.MX.sym("s", s.numel()), ca.MX.sym("t")
+            dim = kernel.size1_in(0)
+            S, T = ca.MX.sym("s", dim), ca.MX.sym("t")
             if ca.depends_on(params, tau):
                 P = ca.Function(f"{name}_params", [tau], [params])(T)
             else:  # fixed parameters: one constant table in the generated code, no derivatives
                 P = ca.DM(ca.evalf(params))
+            if kernel is affine_kernel(dim):
+                # Same-kind affine inequalities as one matrix form A s + b: every derivative of
+                # the sum is a few whole-vector operations (one matrix product, elementwise
+                # barrier derivatives), not n kernel calls nested per derivative order.
+                values = ca.mtimes(P[:dim, :].T, S) + P[dim, :].T
+                total = ca.sum1(self.slack_barrier(-values))
+            else:
+                s, p = ca.MX.sym("s", dim), ca.MX.sym("p", kernel.size1_in(1))
+                term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
+                total = term.map(f"{name}_map", "serial", n, [0], [0])(S, P)
             cache[key] = ca.Function(
-                name, [S, T], [mapped(S, P)], ["s", "t"], ["B"], {"never_inline": True}
+                name, [S, T], [total], ["s", "t"], ["B"], {"never_inline": True}
             )
         return cache[key]
 
