@@ -13,9 +13,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..engine.compiled import use_compiled
+from ..engine.compiled import compile_functions, use_compiled
 from ..engine.integrator import IntegratorOptions
-from ..engine.loop_functions import dae_function, loop_functions
+from ..engine.loop_functions import (
+    dae_function,
+    loop_functions,
+    outputs_function,
+    rhs_function,
+)
 from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import Buffered
 
@@ -117,7 +122,7 @@ class SampledController:
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
         self._rhs = functions.rhs
-        self._rolls: dict[int, Buffered] = {}
+        self._rolls: dict[int, tuple[Buffered, Buffered]] = {}
         self._n = loop.n_plant
         self._system = cascade.system
 
@@ -140,6 +145,15 @@ class SampledController:
         self._checked_until = end
 
     def _predict(self, t: float) -> np.ndarray:
+        if not self._ahead(t):
+            return self._X.copy()
+        if self.method == "rk4":
+            return self._rk4(t)
+        return self._cvodes(t)
+
+    def _ahead(self, t: float) -> bool:
+        """Check a prediction's end time ``t`` (and the parameters up to it); False when it is
+        the last update's time (nothing to integrate)."""
         if not np.isfinite(t):
             raise ConfigurationError(f"controller: time must be finite, got {t!r}")
         if t < self._t - 1e-12:
@@ -148,10 +162,15 @@ class SampledController:
             )
         if t > self._checked_until:
             self._check_ahead(t)
-        if t - self._t <= 0:
-            return self._X.copy()
-        if self.method == "rk4":
-            return self._rk4(t)
+        return t - self._t > 0
+
+    def _cvodes(self, t: float) -> np.ndarray:
+        """CVODES from the last update to ``t``: one integrator call, restarted at every sample.
+
+        A restart is required, not an overhead to remove: each update replaces the plant part
+        of the state by the measurement, a jump that invalidates the multistep history (the
+        Nordsieck array of past derivatives) a continued BDF or Adams solve would carry on with.
+        """
         try:
             (out,) = self._flow(self._X, np.array([self._t, t - self._t]))
         except RuntimeError as exc:
@@ -165,35 +184,76 @@ class SampledController:
             ) from exc
         return out.reshape(-1)
 
-    def _rk4(self, t: float) -> np.ndarray:
+    def _rk4_functions(self, n: int) -> tuple[Buffered, Buffered]:
+        """The RK4 prediction over ``n`` equal steps and the whole update, each one call:
+        ``(X, p) -> (X_pred, u, guards, regular)`` at the predicted state and
+        ``(X, p, x) -> (X_new, u, guards, regular)`` with the plant part replaced by the
+        measurement ``x``; ``p = (t_last, h)``. Compiled (with ``jit``) into one C library per
+        ``n`` (cached on disk, :mod:`flatctl.engine.compiled`): the steps are a C loop."""
+        if n in self._rolls:
+            return self._rolls[n]
+        loop, nX, n_plant = self._loop, self._loop.n_states, self._loop.n_plant
+        rhs = rhs_function(loop) if self.compiled else self._rhs
+        outputs = outputs_function(loop) if self.compiled else self._outputs.f
+        Xt, h = ca.MX.sym("Xt", nX + 1), ca.MX.sym("h")
+        X, tk = Xt[:nX], Xt[nX]
+        k1 = rhs(X, tk)
+        k2 = rhs(X + h / 2 * k1, tk + h / 2)
+        k3 = rhs(X + h / 2 * k2, tk + h / 2)
+        k4 = rhs(X + h * k3, tk + h)
+        step = ca.Function(
+            "rk4_step", [Xt, h], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tk + h)]
+        )
+        x0, p, x = ca.MX.sym("x0", nX), ca.MX.sym("p", 2), ca.MX.sym("x", n_plant)
+        roll = step.mapaccum(f"rk4_prediction_{n}", n, [0], [0])
+        ends = roll(ca.vertcat(x0, p[0]), p[1])[:, -1]
+        predicted, t_end = ends[:nX], ends[nX]
+        measured = ca.vertcat(x, predicted[n_plant:])
+        names = ["u", "guards", "regular"]
+        predict = ca.Function(
+            f"controller_rk4_predict_{n}",
+            [x0, p],
+            [predicted, *outputs(predicted, t_end)],
+            ["X", "p"],
+            ["X_next", *names],
+        )
+        update = ca.Function(
+            f"controller_rk4_update_{n}",
+            [x0, p, x],
+            [measured, *outputs(measured, t_end)],
+            ["X", "p", "x"],
+            ["X_next", *names],
+        )
+        if self.compiled:
+            library = compile_functions([predict, update], "flatctl_controller")
+            predict, update = library[predict.name()], library[update.name()]
+        self._rolls[n] = (
+            Buffered(predict, (0, 1), (0, 1, 2, 3)),
+            Buffered(update, (0, 1, 2), (0, 1, 2, 3)),
+        )
+        return self._rolls[n]
+
+    def _rk4_call(self, t: float, x: np.ndarray | None) -> list[np.ndarray]:
         """RK4 from the last update to ``t``: ``n = ceil(span / max_step)`` equal steps, as the
-        exported C controller takes them (one buffered call, no Python per step)."""
+        exported C controller takes them, and the outputs after it (one buffered call, no
+        Python per step); with a measurement ``x``, the update's outputs."""
         span = t - self._t
         n = max(1, int(np.ceil(span / self.max_step - 1e-9)))
-        if n not in self._rolls:
-            nX = self._loop.n_states
-            Xt, h = ca.MX.sym("Xt", nX + 1), ca.MX.sym("h")
-            X, tk, rhs = Xt[:nX], Xt[nX], self._rhs
-            k1 = rhs(X, tk)
-            k2 = rhs(X + h / 2 * k1, tk + h / 2)
-            k3 = rhs(X + h / 2 * k2, tk + h / 2)
-            k4 = rhs(X + h * k3, tk + h)
-            step = ca.Function(
-                "rk4_step", [Xt, h], [ca.vertcat(X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tk + h)]
-            )
-            x0, p = ca.MX.sym("x0", nX), ca.MX.sym("p", 2)
-            roll = step.mapaccum("rk4_prediction", n, [0], [0])
-            f = ca.Function("controller_rk4", [x0, p], [roll(ca.vertcat(x0, p[0]), p[1])[:nX, -1]])
-            self._rolls[n] = Buffered(f, (0, 1), (0,))
-        (out,) = self._rolls[n](self._X, np.array([self._t, span / n]))
-        X = out.reshape(-1)
+        predict, update = self._rk4_functions(n)
+        p = np.array([self._t, span / n])
+        outs = predict(self._X, p) if x is None else update(self._X, p, x)
+        X = outs[0].reshape(-1)
         if not np.all(np.isfinite(X)):
             raise IntegrationError(
                 f"controller RK4 prediction from t = {self._t:g} s to {t:g} s is not finite",
                 time=self._t,
                 state=self._X,
             )
-        return X
+        return [X, *outs[1:]]
+
+    def _rk4(self, t: float) -> np.ndarray:
+        """The RK4 prediction to ``t`` (see :meth:`_rk4_call`)."""
+        return self._rk4_call(t, None)[0]
 
     def _check_crossing(self, t: float) -> None:
         """Raise :class:`ConstraintViolation` if the unguarded prediction to ``t`` succeeds and
@@ -216,8 +276,11 @@ class SampledController:
             A strict constraint is not strictly negative at ``t``.
         """
         t = float(t)
-        X = self._predict(t)
-        u, guards, _ = self._outputs(X, np.array([t]))
+        if self.method == "rk4" and self._ahead(t):
+            _, u, guards, _ = self._rk4_call(t, None)
+        else:
+            X = self._predict(t)
+            u, guards, _ = self._outputs(X, np.array([t]))
         self._check(guards.reshape(-1), t)
         return u.reshape(-1)
 
@@ -237,9 +300,12 @@ class SampledController:
         if x.size != self._n or not np.all(np.isfinite(x)):
             # The full check names the wrong size or the non-finite entries.
             self._system.check_state(x, t, "measured state")
-        X = self._predict(t)
-        X[: self._n] = x
-        _, guards, regular = self._outputs(X, np.array([t]))
+        if self.method == "rk4" and self._ahead(t):  # prediction and outputs in one call
+            X, _, guards, regular = self._rk4_call(t, x)
+        else:
+            X = self._predict(t)
+            X[: self._n] = x
+            _, guards, regular = self._outputs(X, np.array([t]))
         if regular.size and not np.all(regular > 0):
             self._system.check_state(x, t, "measured state")  # raises SingularityError
         self._check(guards.reshape(-1), t)
