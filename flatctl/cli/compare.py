@@ -210,6 +210,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         quick=args.quick,
         repeats=args.repeats,
         solver=args.solver,
+        only=args.only,
         on_case=lambda entry: print(_case_line(entry), flush=True),
     )
     if args.json:
@@ -289,4 +290,12 @@ def add_commands(subparsers: Any) -> None:
     b.add_argument("--quick", action="store_true", help="short runs and small sizes (tests)")
     b.add_argument("--repeats", type=int, default=None, help="timed runs per case (default 3)")
     b.add_argument("--solver", choices=_SOLVERS, default="ipopt", help="NMPC solver")
+    b.add_argument(
+        "--only",
+        nargs="+",
+        metavar="CASE",
+        default=None,
+        help="run only these cases (e.g. wmr_paper wmr_horizon_50s); the build table only "
+        "with build_table",
+    )
     b.set_defaults(func=cmd_bench)

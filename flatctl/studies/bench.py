@@ -350,6 +350,7 @@ def run_bench(
     repeats: int | None = None,
     solver: str = "ipopt",
     on_case: Callable[[dict[str, Any]], Any] | None = None,
+    only: Any = None,
 ) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
@@ -368,6 +369,8 @@ def run_bench(
         NMPC solver for every case.
     on_case : callable, optional
         Receives each case's record when it is finished.
+    only : collection of str, optional
+        Run only the cases of these names (``"build_table"``: the build table); default all.
     """
     reps = (1 if quick else 3) if repeats is None else int(repeats)
     jit = False if quick else None
@@ -380,6 +383,8 @@ def run_bench(
             on_case(entry)
 
     def guarded(name: str, build: Callable[[], dict[str, Any]]) -> None:
+        if only is not None and name not in only:
+            return
         try:
             record(build())
         except FlatctlError as exc:
@@ -471,4 +476,6 @@ def run_bench(
     )
     from .speed import build_table  # build + first run against 1..1000 half-spaces, cold cache
 
+    if only is not None and "build_table" not in only:
+        return {"cases": cases}
     return {"cases": cases, "build_table": build_table()}
