@@ -176,3 +176,17 @@ def test_adams_and_bdf_agree_and_a_bad_family_is_refused() -> None:
     assert adams.meta["integrator"]["steps"] > 0
     with pytest.raises(ConfigurationError, match="multistep must be one of"):
         fc.simulate(cascade, [0.0, 0.0], 0.1, jit=False, multistep="rk45")
+
+
+@needs_cc
+def test_the_compiled_rk4_update_is_the_virtual_machine_one() -> None:
+    # One compiled call per update (steps, measurement, outputs) gives the VM's numbers.
+    cascade = _cascade()
+    compiled = cascade.controller([0.0, 0.0], jit=True, method="rk4")
+    machine = cascade.controller([0.0, 0.0], jit=False, method="rk4")
+    for k in range(1, 6):
+        t, x = 0.01 * k, [0.01 * k, 0.1]
+        np.testing.assert_allclose(compiled.input(t - 0.004), machine.input(t - 0.004), atol=1e-12)
+        compiled.update(x, t)
+        machine.update(x, t)
+        np.testing.assert_allclose(compiled.state, machine.state, rtol=1e-12, atol=1e-12)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 from unittest import mock
 
-from flatctl import scenario as scenario_module
+from flatctl.scenario import builder as scenario_module
 from flatctl.scenario.builder import bundled_scenario, bundled_scenarios
 
 
