@@ -190,3 +190,26 @@ def test_the_compiled_rk4_update_is_the_virtual_machine_one() -> None:
         compiled.update(x, t)
         machine.update(x, t)
         np.testing.assert_allclose(compiled.state, machine.state, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "barrier",
+    [fc.LogBarrier(5.0, 0.5, reach=0.5), fc.RelaxedLogBarrier(5.0, 0.5, delta=0.05)],
+    ids=["reach", "relaxed"],
+)
+def test_the_matrix_form_equals_the_inlined_sum_for_every_barrier(monkeypatch, barrier) -> None:
+    # The stacked affine sum A s + b goes through the barrier's own slack function.
+    y, t = ca.SX.sym("y", 2), ca.SX.sym("t")
+    walls = [
+        HalfSpace(normal=[np.cos(a), np.sin(a)], offset=(lambda t, a=a: -2.0 - 0.1 * ca.sin(a + t)))
+        for a in np.linspace(0.0, 6.0, 8)
+    ]
+    sums = []
+    for stack_min in (4, 10**9):
+        monkeypatch.setattr(barrier_module, "STACK_MIN", stack_min)
+        barrier.__dict__.pop("_stacked_sums", None)
+        term = barrier.of_constraints(walls, y, t)
+        f = ca.Function("f", [y, t], [term, ca.gradient(term, y), ca.hessian(term, y)[0]])
+        sums.append([np.asarray(v, float) for v in f([0.3, -0.2], 0.7)])
+    for stacked, inlined in zip(*sums, strict=True):
+        np.testing.assert_allclose(stacked, inlined, rtol=1e-12, atol=1e-12)
