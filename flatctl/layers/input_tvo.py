@@ -9,24 +9,19 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
-from ..errors import ConfigurationError, InfeasibleStartError
+from ..errors import ConfigurationError
 from ..model.barrier import LogBarrier
-from ..model.jit import NumericFunction
-from ..timevarying import TimeVarying, as_time_function
+from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
+from . import defaults
 from .base import BuildContext, Layer, resolve_scale
+from .input_initial import InitialState
+from .output_weight import AUTO_OUTPUT_WEIGHT, GATE_BAND, OutputWeight
 from .regularity import RegularityGuard
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
 
-#: ``beta`` of ``output_weight="auto"`` where an upstream output layer provides its barrier
-#: curvature (docs/saturation.md: the campaign measurements behind it).
-AUTO_OUTPUT_WEIGHT = 1.0
-#: Band of the saturation gate of ``"auto"``: the weight rises from 0 to its full value while a
-#: limit's value at the request goes from ``-GATE_BAND`` (box: times its width) to 0.
-GATE_BAND = 0.1
 
-
-class InputTVO(Layer):
+class InputTVO(InitialState, OutputWeight, Layer):
     """Track a requested input ``ur`` with a state ``ub`` kept strictly inside ``l_i(ub, x, t)<0``.
 
     With ``L(ub, ur, t) = l0(ub, ur) - (1/c_u(t)) sum_i log(-l_i(ub, x, t))`` (M2),
@@ -41,10 +36,15 @@ class InputTVO(Layer):
     constraints : sequence of Constraint
         Input constraints ``l_i(ub, t[, x]) <= 0``, convex in ``ub``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c_u(t)`` (default ``LogBarrier(c0=20, rate=0.5)``).
-    gain : float
+        Barrier and schedule ``c_u(t)``. Default (None):
+        :func:`~flatctl.layers.defaults.input_barrier`, ``c_u = 1 / (2 eps^2)`` constant, a
+        standoff ``eps`` = :data:`~flatctl.layers.defaults.INPUT_STANDOFF` of each input's scale.
+    gain : float, optional
         ``b > 0`` (1/s): the rate at which ``sigma`` decays; should be several times the output
-        layer's poles (small-gain, theory §6).
+        layer's poles (small-gain, theory §6). Default (None): ``rho lambda``
+        (:func:`~flatctl.layers.defaults.input_gain`), ``lambda`` read on the ``target_rate``
+        port from the output layer upstream (nothing upstream: ``rho`` times
+        :data:`~flatctl.layers.defaults.FALLBACK_RATE`).
     cost : array_like, shape (m, m), optional
         Weight ``W`` of ``l0 = (ub - ur)^T W (ub - ur)``; default the identity.
     output_weight : float or "auto"
@@ -87,7 +87,9 @@ class InputTVO(Layer):
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each input (its units): the deviation weight is
         ``W / (L_i L_j)``, so one barrier penalty ``c_u`` suits the same problem in any units.
-        ``"auto"`` (default) uses the plug-in's ``input_scale`` (none declared: 1).
+        ``"auto"`` (default) uses the plug-in's ``input_scale``; none declared, the input box's
+        half-widths when the barrier is the default one (its ``c_u`` is set in those units,
+        :func:`~flatctl.layers.defaults.input_scale`), else 1.
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -122,12 +124,13 @@ class InputTVO(Layer):
     """
 
     output_ports = ("u",)
+    role = "input"
 
     def __init__(
         self,
         constraints: Sequence[Constraint] = (),
         barrier: LogBarrier | None = None,
-        gain: float = 20.0,
+        gain: float | None = None,
         cost: Any = None,
         initial: str = "optimal",
         margin: float = 1e-3,
@@ -145,10 +148,13 @@ class InputTVO(Layer):
         for c in self.constraints:
             if not isinstance(c, Constraint):
                 raise ConfigurationError(f"InputTVO: {c!r} is not a flatctl Constraint")
-        self.barrier = barrier or LogBarrier(c0=20.0, rate=0.5)
-        gain = float(gain)
-        if not (gain > 0 and np.isfinite(gain)):
-            raise ConfigurationError(f"InputTVO: gain b must be positive and finite, got {gain}")
+        self.barrier = barrier
+        if gain is not None:
+            gain = float(gain)
+            if not (gain > 0 and np.isfinite(gain)):
+                raise ConfigurationError(
+                    f"InputTVO: gain b must be positive and finite, got {gain}"
+                )
         self.gain = gain
         if initial not in ("optimal", "projected"):
             raise ConfigurationError(
@@ -190,6 +196,11 @@ class InputTVO(Layer):
             )
         self.deviation_scale = deviation_scale
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
+
+    @property
+    def barrier_in_effect(self) -> LogBarrier:
+        """The barrier given, or (None) :func:`~flatctl.layers.defaults.input_barrier`."""
+        return defaults.input_barrier() if self.barrier is None else self.barrier
 
     def rate_limit_of(self, system: Any) -> TimeVarying | None:
         """``r(t)`` as a :class:`~flatctl.timevarying.TimeVarying` of 1 or ``m`` entries, or None.
@@ -254,7 +265,7 @@ class InputTVO(Layer):
         """
         margin = self.regular_margin
         if isinstance(margin, str):  # "auto": the plug-in's own margin, if it declares one
-            margin = getattr(system, "regular_margin", None)
+            margin = system.regular_margin
         if margin is None or not system.regular_labels():
             return ()
         return (RegularityGuard(system, margin, self.regular_gain),)
@@ -271,26 +282,31 @@ class InputTVO(Layer):
 
     @property
     def input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
-        """``x``, ``u`` and, with an ``output_weight``, ``barrier_curvature``."""
-        return ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+        """``x``, ``u``, with an ``output_weight`` ``barrier_curvature``, with the default gain
+        ``target_rate``."""
+        ports = ("x", "u", "barrier_curvature") if self.output_weight else ("x", "u")
+        return ports + (("target_rate",) if self.gain is None else ())
 
     @property
-    def optional_input_ports(self) -> tuple[str, ...]:
-        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``."""
-        return ("barrier_curvature",) if self.output_weight == "auto" else ()
+    def optional_input_ports(self) -> tuple[str, ...]:  # type: ignore[override]
+        """Input ports a cascade may leave unwired: ``barrier_curvature`` with ``"auto"``,
+        ``target_rate`` with the default gain."""
+        ports = ("barrier_curvature",) if self.output_weight == "auto" else ()
+        return ports + (("target_rate",) if self.gain is None else ())
 
-    def beta(self, has_curvature: bool) -> float:
-        """The output weight in effect: a number as given; ``"auto"``:
-        :data:`AUTO_OUTPUT_WEIGHT` with the barrier curvature wired, else 0.
+    def gain_of(self, target_rate: Any = None) -> Any:
+        """``b`` (1/s): as given, or :func:`~flatctl.layers.defaults.input_gain` of the
+        upstream target rate ``lambda`` (a number or a constant CasADi expression).
 
         Parameters
         ----------
-        has_curvature : bool
-            Whether the ``barrier_curvature`` port is wired.
+        target_rate : float or casadi.SX, optional
+            ``lambda`` (1/s) read on the ``target_rate`` port.
         """
-        if self.output_weight == "auto":
-            return AUTO_OUTPUT_WEIGHT if has_curvature else 0.0
-        return float(self.output_weight)
+        if self.gain is not None:
+            return self.gain
+        rate = None if target_rate is None else float(ca.evalf(target_rate))
+        return defaults.input_gain(rate)
 
     def weight(self, system: Any) -> np.ndarray:
         """The base weight ``W`` of ``l0``, shape (m, m) (the identity by default).
@@ -314,7 +330,9 @@ class InputTVO(Layer):
                 f"{self.name}: cost weight must be symmetric positive definite ({m}x{m}), "
                 f"got {w.tolist()}"
             )
-        declared = getattr(system, "input_scale", None)
+        declared = system.input_scale
+        if declared is None and self.barrier is None:
+            declared = defaults.input_scale(self.constraints, m)
         values = resolve_scale(self.name, self.scale, declared, m, "input")
         return w if values is None else w / np.outer(values, values)
 
@@ -390,7 +408,7 @@ class InputTVO(Layer):
         scale = self.deviation_scale_at(t)
         if scale is not None:  # pseudo-Huber: q near e = 0, linear growth beyond the scale
             q = 2 * scale**2 * (ca.sqrt(1 + q / scale**2) - 1)
-        return q + self.barrier(values, t)
+        return q + self.barrier_in_effect(values, t)
 
     def deviation_scale_at(self, t: Any) -> Any:
         """``delta(t)`` of the pseudo-Huber deviation, or None for the quadratic one.
@@ -404,87 +422,12 @@ class InputTVO(Layer):
         if scale is None:
             return None
         if isinstance(scale, str):  # "box": the narrowest width of the box limits
-            widths = [
-                ca.mmin(c.upper(t) - c.lower(t))
-                for c in self.constraints
-                if hasattr(c, "lower") and hasattr(c, "upper")
-            ]
+            boxes = [c.bounds() for c in self.constraints if c.bounds() is not None]
+            widths = [ca.mmin(upper(t) - lower(t)) for lower, upper in boxes]
             if not widths:
                 return None
             return widths[0] if len(widths) == 1 else ca.mmin(ca.vertcat(*widths))
         return float(scale)
-
-    def saturation_gate(self, system: Any, ur: Any, t: Any, x: Any) -> Any:
-        """``g(ur, t, x)`` in [0, 1]: 0 while the request is well inside every input limit, 1 once
-        it reaches one; the ``"auto"`` output weight is ``g`` :data:`AUTO_OUTPUT_WEIGHT`.
-
-        Each limit's value at the request, ``l_i(ur)`` (divided by the box width for a box), is
-        passed through a quintic smooth step from 0 at ``-GATE_BAND`` to 1 at 0 (C^2);
-        ``g = 1 - prod_i (1 - step_i)``.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        ur : casadi.SX, shape (m, 1)
-            Requested input.
-        t : casadi.SX
-            Time (s).
-        x : casadi.SX, shape (n, 1)
-            Plant state.
-        """
-        rows = []
-        for c in self.all_constraints(system):
-            value = c(ur, t, x if c.uses_state else None)
-            if hasattr(c, "lower") and hasattr(c, "upper"):
-                width = c.upper(t) - c.lower(t)
-                value = value / ca.vertcat(width, width)
-            rows.append(value)
-        if not rows:
-            return ca.SX(0)
-        z = ca.fmin(ca.fmax(1 + ca.vertcat(*rows) / GATE_BAND, 0), 1)
-        step = z**3 * (10 - 15 * z + 6 * z**2)
-        free = 1
-        for i in range(step.numel()):
-            free = free * (1 - step[i])
-        return 1 - free
-
-    def deviation_weight(
-        self, system: Any, ur: Any, x: Any, curvature: Any = None, t: Any = None
-    ) -> Any:
-        """The weight of ``l0``: ``W``, plus ``beta J^T Bhat J`` with an ``output_weight``.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        ur : casadi.SX, shape (m, 1)
-            Requested input (``J = dv/du`` is taken there).
-        x : casadi.SX, shape (n, 1)
-            Plant state.
-        curvature : casadi.SX, shape (m, m), optional
-            ``Bhat``, the upstream output layer's barrier curvature (its ``barrier_curvature``
-            port, wired to this layer's input port of the same name).
-        t : casadi.SX, optional
-            Time (s): with ``"auto"``, ``beta`` is gated by :meth:`saturation_gate` (without
-            ``t``, ungated).
-        """
-        weight = ca.DM(self.weight(system))
-        beta = self.beta(curvature is not None)
-        if not beta:
-            return weight
-        if curvature is None:
-            raise ConfigurationError(
-                f"{self.name}: output_weight = {self.output_weight:g} needs the upstream output "
-                "layer's barrier curvature on its input port 'barrier_curvature'"
-            )
-        m = system.n_inputs
-        u_sym = ca.SX.sym("u", m)
-        _, v = system.forward(x, u_sym)
-        jac = ca.substitute(ca.jacobian(v, u_sym), u_sym, ur)
-        if self.output_weight == "auto" and t is not None:
-            beta = beta * self.saturation_gate(system, ur, t, x)
-        return weight + beta * ca.mtimes([jac.T, curvature, jac])
 
     def declare(self, ctx: BuildContext) -> None:
         """The state ``ub``, one entry per plant input."""
@@ -501,14 +444,14 @@ class InputTVO(Layer):
             self.all_constraints(ctx.system),
             ub,
             kind="input",
-            barrier=self.barrier,
+            barrier=self.barrier_in_effect,
             x=x,
             check_convexity=False,
             where=f"the input of {type(ctx.system).__name__}",
         )
         ctx.monitor(self.name, "constraints", values)
-        ctx.monitor(self.name, "c", self.barrier.penalty(t))
-        ctx.monitor(self.name, "requested", inputs["u"])
+        ctx.monitor(self.name, "c", self.barrier_in_effect.penalty(t))
+        ctx.monitor(self.name, "requested", inputs["u"], diagnostic=True)
         return {"u": ub}
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
@@ -523,7 +466,8 @@ class InputTVO(Layer):
         # output weight's curvature) only.
         dsigma_dt = ctx.ddt(sigma, f"sigma of {self.name}", hold=(ub,))
         ur_dot = ctx.ddt(ur, f"the requested input of {self.name}")
-        rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + self.gain * sigma)
+        gain = self.gain_of(inputs.get("target_rate"))
+        rate = -ca.solve(lam_u, dsigma_dt + ca.mtimes(lam_r, ur_dot) + gain * sigma)
         rate = ca.substitute(rate, ur_sym, ur)
         limit = self.rate_limit_of(ctx.system)
         if limit is not None:
@@ -532,163 +476,14 @@ class InputTVO(Layer):
             rate = rate / (1 + (rate / r) ** 4) ** 0.25
             ctx.validators.append(_PositiveRate(limit, self.name))
             ctx.monitor(self.name, "rate_limit", r)
-        ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur))
+        ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur), diagnostic=True)
         ctx.set_rate(ub, rate)
-
-    # ------------------------------------------------------------ initial state
-    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
-        """``ub(0)`` from ``ur(0)``: the projection and Newton functions built once per build
-        (a subclass that overrides :meth:`initial_state` gets that instead)."""
-        if type(self).initial_state is not InputTVO.initial_state:
-            return super().initializer(ctx, inputs)
-        system = ctx.system
-        built: dict[str, Any] = {}
-
-        wired = "barrier_curvature" in inputs
-
-        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
-            if not built:  # on the first run: a build that is never run compiles nothing
-                built.update(self._functions(system, wired))
-            return self._initial(system, built, values, t0)
-
-        return initial
-
-    def _functions(self, system: Any, wired: bool) -> dict[str, Any]:
-        m, n = system.n_inputs, system.n_states
-        ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
-        curvature = ca.SX.sym("curvature", m, m) if self.beta(wired) else None
-        surrogate = self.surrogate(system, ub, ur, t, x, curvature)
-        sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
-        values = self.constraint_values(ub, t, x, system)
-        extra = [ca.vec(curvature)] if curvature is not None else [ca.SX(0, 1)]
-        args, names = [ub, ur, t, x, *extra], ["ub", "ur", "t", "x", "curvature"]
-        # The nearest point of a general input set, parametrised by (ur, t, x): built once.
-        nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
-        ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
-        sqp = {
-            "print_time": False,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "qpsol": "qrqp",
-            "qpsol_options": {
-                "print_iter": False,
-                "print_header": False,
-                "print_info": False,
-                "error_on_fail": False,
-            },
-            "error_on_fail": False,
-        }
-        newton_f = ca.Function(
-            "input_newton",
-            args,
-            [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
-            names,
-            ["L", "sigma", "Lam", "l_max"],
-        )
-        return {
-            "newton": NumericFunction(newton_f),
-            "values": NumericFunction(
-                ca.Function("input_values", [ub, ur, t, x], [values], names[:4], ["l"])
-            ),
-            "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
-            "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
-        }
-
-    def _strictly_inside(
-        self, system: Any, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
-    ) -> np.ndarray:
-        values = functions["values"]
-        # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
-        # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
-        ub = ur0.copy()
-        boxes = [c for c in self.constraints if hasattr(c, "lower") and hasattr(c, "upper")]
-        for box in boxes:
-            lo, hi = box.lower.numeric(t0), box.upper.numeric(t0)
-            pad = self.margin * (hi - lo)
-            ub = np.clip(ub, lo + pad, hi - pad)
-        if np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
-            return ub
-        # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
-        # SQP with qrqp is fast for the usual (linear) limits; ipopt is the fallback.
-        for solver in ("projection", "projection_ipopt"):
-            sol = functions[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
-            candidate = np.asarray(sol["x"]).reshape(-1)
-            if np.all(np.asarray(values(candidate, ur0, t0, x0)) < 0):
-                break
-        ub = candidate
-        if not np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
-            lv = np.asarray(values(ub, ur0, t0, x0)).reshape(-1)
-            i = int(np.argmax(lv))
-            raise InfeasibleStartError(
-                f"{self.name}: no input strictly inside the input constraints at t = {t0:g} s: "
-                f"{self.constraint_labels(system)[i]} = {lv[i]:.3g} at the nearest point "
-                f"{np.round(ub, 6).tolist()} (requested {np.round(ur0, 6).tolist()})"
-            )
-        return ub
-
-    def initial_state(self, system: Any, inputs: dict[str, np.ndarray], t0: float) -> np.ndarray:
-        """``ub(0)``: ``ur(0)`` moved strictly inside, then (``initial="optimal"``) damped Newton
-        on ``sigma = 0`` with a feasibility-keeping line search.
-
-        Builds its functions on every call; a closed loop uses :meth:`initializer`, which builds
-        them once per build.
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        inputs : dict of str to numpy.ndarray
-            ``x`` (plant state), ``u`` (requested input) and, with an ``output_weight``,
-            ``barrier_curvature`` (flattened), at ``t0``.
-        t0 : float
-            Initial time (s).
-
-        Returns
-        -------
-        numpy.ndarray, shape (m,)
-        """
-        functions = self._functions(system, "barrier_curvature" in inputs)
-        return self._initial(system, functions, inputs, t0)
-
-    def _initial(
-        self, system: Any, functions: dict[str, Any], inputs: dict[str, np.ndarray], t0: float
-    ) -> np.ndarray:
-        x0, ur0 = np.asarray(inputs["x"], float), np.asarray(inputs["u"], float)
-        curvature = np.asarray(inputs.get("barrier_curvature", np.zeros(0)), float).reshape(-1)
-        ub = self._strictly_inside(system, functions, ur0, t0, x0)
-        if self.initial == "projected":
-            return ub
-        newton = functions["newton"]
-        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0, curvature))
-        for _ in range(100):
-            sigma = sigma.reshape(-1)
-            if np.linalg.norm(sigma) < 1e-12:
-                break
-            step = -np.linalg.solve(lam, sigma)
-            decrease = 1e-4 * float(sigma @ step)
-            s = 1.0
-            while s > 1e-12:
-                trial = ub + s * step
-                L1, sigma1, lam1, l_max = (
-                    np.asarray(a, float) for a in newton(trial, ur0, t0, x0, curvature)
-                )
-                # Armijo on L, or (once L is flat to rounding) a decrease of |sigma|.
-                better = L1.item() <= L.item() + s * decrease or np.linalg.norm(sigma1) < (
-                    1.0 - 1e-4 * s
-                ) * np.linalg.norm(sigma)
-                if l_max.item() < 0 and better:
-                    break
-                s *= 0.5
-            else:
-                break
-            ub, L, sigma, lam = trial, L1, sigma1, lam1
-        return ub
 
     def __repr__(self) -> str:
         return (
             f"InputTVO(name={self.name!r}, constraints={len(self.constraints)}, "
-            f"barrier={self.barrier!r}, gain={self.gain:g}"
+            f"barrier={self.barrier_in_effect!r}, "
+            f"gain={'default' if self.gain is None else self.gain}"
             + (f", output_weight={self.output_weight!r})" if self.output_weight else ")")
         )
 
@@ -699,7 +494,7 @@ class _PositiveRate:
     def __init__(self, limit: TimeVarying, owner: str) -> None:
         self.limit, self.owner = limit, owner
 
-    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
         """Raise :class:`~flatctl.errors.ConfigurationError` at the first time ``r(t) <= 0``.
 
         Parameters
