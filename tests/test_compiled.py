@@ -148,3 +148,69 @@ def test_one_integrator_options_object_checks_its_values() -> None:
             IntegratorOptions(**bad)
     with pytest.raises(ConfigurationError, match="rtol must be positive"):
         fc.simulate(_cascade(), [0.0, 0.0], 0.1, rtol=-1.0, jit=False)
+
+
+def test_the_stacked_barrier_follows_a_moved_wall(monkeypatch) -> None:
+    # A stacked sum built before a wall moved must not be reused after: the next build sees the
+    # new offset, as a fresh cascade does.
+    monkeypatch.setattr(barrier_module, "STACK_MIN", 4)
+    cascade = _cascade(walls=16)
+    X = np.array([0.5, 0.2, 1.0])
+    before = np.asarray(cascade.closed_loop.rhs(X, 0.0), float)
+    wall = cascade.layers[0].constraints[3]
+    wall.offset = HalfSpace.parameter(-0.6, "HalfSpace.offset")
+    moved = np.asarray(cascade.closed_loop.rhs(X, 0.0), float)
+    fresh = _cascade(walls=16)
+    fresh.layers[0].constraints[3].offset = HalfSpace.parameter(-0.6, "HalfSpace.offset")
+    expected = np.asarray(fresh.closed_loop.rhs(X, 0.0), float)
+    assert not np.allclose(moved, before)
+    np.testing.assert_allclose(moved, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_adams_and_bdf_agree_and_a_bad_family_is_refused() -> None:
+    cascade = _cascade()
+    bdf = fc.simulate(cascade, [0.0, 0.0], 1.0, jit=False, rtol=1e-10, atol=1e-12)
+    adams = fc.simulate(
+        cascade, [0.0, 0.0], 1.0, jit=False, rtol=1e-10, atol=1e-12, multistep="adams"
+    )
+    np.testing.assert_allclose(adams.states, bdf.states, rtol=1e-5, atol=1e-6)
+    assert adams.meta["integrator"]["steps"] > 0
+    with pytest.raises(ConfigurationError, match="multistep must be one of"):
+        fc.simulate(cascade, [0.0, 0.0], 0.1, jit=False, multistep="rk45")
+
+
+@needs_cc
+def test_the_compiled_rk4_update_is_the_virtual_machine_one() -> None:
+    # One compiled call per update (steps, measurement, outputs) gives the VM's numbers.
+    cascade = _cascade()
+    compiled = cascade.controller([0.0, 0.0], jit=True, method="rk4")
+    machine = cascade.controller([0.0, 0.0], jit=False, method="rk4")
+    for k in range(1, 6):
+        t, x = 0.01 * k, [0.01 * k, 0.1]
+        np.testing.assert_allclose(compiled.input(t - 0.004), machine.input(t - 0.004), atol=1e-12)
+        compiled.update(x, t)
+        machine.update(x, t)
+        np.testing.assert_allclose(compiled.state, machine.state, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "barrier",
+    [fc.LogBarrier(5.0, 0.5, reach=0.5), fc.RelaxedLogBarrier(5.0, 0.5, delta=0.05)],
+    ids=["reach", "relaxed"],
+)
+def test_the_matrix_form_equals_the_inlined_sum_for_every_barrier(monkeypatch, barrier) -> None:
+    # The stacked affine sum A s + b goes through the barrier's own slack function.
+    y, t = ca.SX.sym("y", 2), ca.SX.sym("t")
+    walls = [
+        HalfSpace(normal=[np.cos(a), np.sin(a)], offset=(lambda t, a=a: -2.0 - 0.1 * ca.sin(a + t)))
+        for a in np.linspace(0.0, 6.0, 8)
+    ]
+    sums = []
+    for stack_min in (4, 10**9):
+        monkeypatch.setattr(barrier_module, "STACK_MIN", stack_min)
+        barrier.__dict__.pop("_stacked_sums", None)
+        term = barrier.of_constraints(walls, y, t)
+        f = ca.Function("f", [y, t], [term, ca.gradient(term, y), ca.hessian(term, y)[0]])
+        sums.append([np.asarray(v, float) for v in f([0.3, -0.2], 0.7)])
+    for stacked, inlined in zip(*sums, strict=True):
+        np.testing.assert_allclose(stacked, inlined, rtol=1e-12, atol=1e-12)

@@ -220,6 +220,8 @@ def _case_line(entry: dict[str, Any]) -> str:
         )
     ic, nm, ratio = entry["ictvo_wall_s"], entry["nmpc_wall_s"], entry["ratio"]
     parts = [f"{entry['name']:<24}", f"IC-TVO {1e3 * ic:9.2f} ms"]
+    if entry.get("ictvo_wall_min_s") is not None:
+        parts.append(f"(min {1e3 * entry['ictvo_wall_min_s']:.2f})")
     parts.append(f"NMPC {1e3 * nm:9.1f} ms" if nm is not None else f"NMPC {'-':>9}   ")
     parts.append(f"ratio {ratio:7.1f}x" if ratio is not None else f"ratio {'-':>7} ")
     rm_ic, rm_nm = entry.get("ictvo_rmse"), entry.get("nmpc_rmse")
@@ -227,6 +229,10 @@ def _case_line(entry: dict[str, Any]) -> str:
     parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} {unit}".rstrip())
     if entry.get("nmpc_failures"):
         parts.append(f"NMPC failures {entry['nmpc_failures']}")
+    if entry.get("ictvo_steps"):
+        parts.append(
+            f"steps/RHS/Jac {entry['ictvo_steps']}/{entry['ictvo_rhs']}/{entry['ictvo_jacobians']}"
+        )
     if "ictvo_loop_wall_s" in entry:
         loop_ms = 1e3 * entry["ictvo_loop_wall_s"]
         parts.append(f"(IC-TVO as {entry['robots']} separate runs: {loop_ms:.1f} ms)")
@@ -235,13 +241,14 @@ def _case_line(entry: dict[str, Any]) -> str:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """``flatctl bench``: see :func:`flatctl.studies.bench.run_bench`."""
-    print("case                      times: median whole runs after a warm-up, one process")
+    print("case                      times: median (min) whole runs after a warm-up, one process")
     from ..studies.bench import run_bench
 
     payload = run_bench(
         quick=args.quick,
         repeats=args.repeats,
         solver=args.solver,
+        only=args.only,
         on_case=lambda entry: print(_case_line(entry), flush=True),
     )
     if args.json:
@@ -325,4 +332,12 @@ def add_commands(subparsers: Any) -> None:
     b.add_argument("--quick", action="store_true", help="short runs and small sizes (tests)")
     b.add_argument("--repeats", type=int, default=None, help="timed runs per case (default 3)")
     b.add_argument("--solver", choices=_SOLVERS, default="ipopt", help="NMPC solver")
+    b.add_argument(
+        "--only",
+        nargs="+",
+        metavar="CASE",
+        default=None,
+        help="run only these cases (e.g. wmr_paper wmr_horizon_50s); the build table only "
+        "with build_table",
+    )
     b.set_defaults(func=cmd_bench)

@@ -15,7 +15,9 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+__all__ = ["MULTISTEP", "RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+
+MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOptions.multistep)
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,8 @@ class RunDefaults:
         CVODES relative and absolute tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
+    multistep : str
+        CVODES' linear multistep family: ``"bdf"`` or ``"adams"``.
     rk4_refine : int
         RK4: the most times a step that would leave a strict set is halved.
     jit : bool or None
@@ -43,6 +47,7 @@ class RunDefaults:
     rtol: float = 1e-8
     atol: float = 1e-10
     max_num_steps: int = 20000
+    multistep: str = "bdf"
     rk4_refine: int = 10
     jit: bool | None = None
 
@@ -53,7 +58,7 @@ RUN_DEFAULTS = RunDefaults()
 
 @dataclass(frozen=True)
 class IntegratorOptions:
-    """Tolerances and step budget of CVODES (adaptive BDF with AD Jacobians).
+    """Tolerances, step budget and multistep family of CVODES (with AD Jacobians).
 
     Used by :func:`~flatctl.engine.simulate.simulate`, the sampled-data controller's prediction and
     the
@@ -65,16 +70,22 @@ class IntegratorOptions:
         Relative and absolute tolerances (> 0; ``atol`` in the units of each state).
     max_num_steps : int
         Step budget per integrator call (> 0).
+    multistep : {"bdf", "adams"}
+        CVODES' linear multistep family: variable-order BDF (orders 1-5, for stiff problems;
+        the default) or Adams-Moulton (orders 1-12), both with Newton iterations on the AD
+        Jacobian. On the WMR paper scenario Adams takes about a fifth fewer steps (the steps are
+        set by accuracy there, not by stability); near a sharp barrier BDF is the safe choice.
 
     Raises
     ------
     ConfigurationError
-        A tolerance that is not positive and finite, a step budget below 1.
+        A tolerance that is not positive and finite, a step budget below 1, another family.
     """
 
     rtol: float = RUN_DEFAULTS.rtol
     atol: float = RUN_DEFAULTS.atol
     max_num_steps: int = RUN_DEFAULTS.max_num_steps
+    multistep: str = RUN_DEFAULTS.multistep
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol"):
@@ -85,6 +96,10 @@ class IntegratorOptions:
             raise ConfigurationError(
                 f"max_num_steps must be a positive integer, got {self.max_num_steps!r}"
             )
+        if self.multistep not in MULTISTEP:
+            raise ConfigurationError(
+                f"multistep must be one of {MULTISTEP}, got {self.multistep!r}"
+            )
 
     def cvodes(self) -> dict[str, Any]:
         """The options dictionary of ``casadi.integrator(..., "cvodes", ...)``."""
@@ -92,6 +107,7 @@ class IntegratorOptions:
             "abstol": float(self.atol),
             "reltol": float(self.rtol),
             "max_num_steps": int(self.max_num_steps),
+            "linear_multistep_method": self.multistep,
             "disable_internal_warnings": True,
             "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
         }
