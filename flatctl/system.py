@@ -9,6 +9,7 @@ Everything else (compiled functions, the Brunovsky check) is derived by CasADi A
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -203,6 +204,47 @@ class FlatSystem(Configurable, ABC):
     def regular_labels(self) -> tuple[str, ...]:
         """Names of the entries of :meth:`regular`, used in error messages."""
         return tuple(f"regular[{i}]" for i in range(self.functions["regular"].size1_out(0)))
+
+    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+        """Time (s) to stop the flat output's approach along ``normal`` at the input limits.
+
+        The output layer's :class:`~flatctl.layers.laws.AnticipatingBarrier` reads it (theory
+        M12): the constraint closes by about ``T (r+ + (df/dt)+) / 2`` while the plant reverses
+        its approach. It must read ``y`` and ``ydot`` only (the first ``2 m`` entries of ``z``).
+        The default, for any plug-in: the authority ``A = sum_j |u_j|max |n . dv/du_j|`` of the
+        flat input along ``n`` at the state of the flag ``(y, ydot, 0, ..., 0)``, and the
+        bang-bang time to bring the normal velocity ``v_n = n . ydot`` to 0 through ``j = k - 1``
+        integrators of ``v``, ``T = (j! 2^{j-1} v_n+ / A)^{1/j}`` (``k = 1``: 0). A plug-in with a
+        better answer overrides it (the WMR: its turn-around time at the turn-rate limit).
+
+        Parameters
+        ----------
+        z : casadi.SX, shape (k m, 1)
+            Flat state.
+        normal : casadi.SX, shape (m, 1)
+            Unit normal of a constraint, pointing out of the feasible set.
+        limits : casadi.DM, shape (m, 1)
+            The largest ``|u_j|`` the plant can apply (its input units).
+
+        Returns
+        -------
+        casadi.SX scalar
+            ``>= 0`` (s), smooth in ``z``.
+        """
+        k, m = self.order, self.n_inputs
+        if k < 2:
+            return ca.SX(0)
+        flag = ca.vertcat(z[: 2 * m], ca.DM.zeros((k - 2) * m))
+        x = self.state_from_flat(flag)
+        u = ca.SX.sym("u", m)
+        _, v = self.forward(x, u)
+        gain = ca.substitute(ca.jacobian(ca.vec(v), u), u, ca.DM.zeros(m))
+        along = ca.mtimes(normal.T, gain)  # 1 x m
+        authority = ca.mtimes(ca.sqrt(along**2 + 1e-8), limits) + 1e-9
+        vn = ca.dot(normal, z[m : 2 * m])
+        vn_plus = ca.fmax(vn, 0) + 0.05 * ca.log1p(ca.exp(-ca.fabs(vn) / 0.05))  # softplus
+        j = k - 1
+        return (float(math.factorial(j) * 2 ** (j - 1)) * vn_plus / authority) ** (1.0 / j)
 
     def sample_flat(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw a flat flag ``(z, v)`` for :meth:`verify`; override to stay in a regular region.

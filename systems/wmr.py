@@ -14,6 +14,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from flatctl.layers.laws import softplus
 from flatctl.system import FlatSystem
 
 __all__ = ["WheeledMobileRobot"]
@@ -143,6 +144,33 @@ class WheeledMobileRobot(FlatSystem):
         a = e_th[0] * v[0] + e_th[1] * v[1]
         w = (e_th[0] * v[1] - e_th[1] * v[0]) / s
         return ca.vertcat(z[0], z[1], th, s), ca.vertcat(a, w)
+
+    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+        """Turn-around time (s): the heading turn that stops the approach along ``normal``.
+
+        With ``v_n = n . ydot`` and the tangential speed ``v_t = |n x ydot|``, the velocity makes
+        the angle ``alpha = atan2(v_n, v_t)`` with the constraint's tangent; turning it away at
+        the turn-rate limit ``w_max = limits[1]`` takes ``alpha+ / w_max`` (the speed guard keeps
+        the robot from stopping instead). ``alpha+`` is a softplus of width 0.02 rad.
+
+        Parameters
+        ----------
+        z : casadi.SX, shape (4, 1)
+            Flat state ``(p, ydot)``.
+        normal : casadi.SX, shape (2, 1)
+            Unit normal of the constraint, pointing out of the feasible set.
+        limits : casadi.DM, shape (2, 1)
+            ``(|a|max, |w|max)`` (m/s², rad/s).
+
+        Returns
+        -------
+        casadi.SX scalar
+        """
+        ydot = z[2:4]
+        vn = normal[0] * ydot[0] + normal[1] * ydot[1]
+        cross = normal[0] * ydot[1] - normal[1] * ydot[0]
+        alpha = ca.atan2(vn, ca.sqrt(cross**2 + 1e-6))
+        return softplus(alpha, 0.02) / limits[1]
 
     def regular(self, x: Any) -> Any:
         """The speed ``s`` (m/s): the flatness maps are defined where it is ``> 0``.

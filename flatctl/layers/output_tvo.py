@@ -14,6 +14,7 @@ from ..cost import Cost
 from ..errors import ConfigurationError, ReferenceSmoothnessError
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
+from .laws import StatefulBarrier
 
 __all__ = ["OutputTVO"]
 
@@ -43,6 +44,11 @@ class OutputTVO(Layer):
         Layer name (default ``"output_tvo"``).
     check_convexity : bool
         Spot-check every constraint's convexity at setup (default True).
+    law : StatefulBarrier, optional
+        A barrier with a layer state per constraint (theory M11), e.g.
+        :class:`~flatctl.layers.laws.AnticipatingBarrier`: its rate enters the predictor ``D0``
+        and the law inverts ``M = d eta_{k-1} / d z_{k-1}`` (by AD), so ``eta`` still follows the
+        target system exactly. Default ``None``: the time-only barrier of M1 (no state).
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each output (its units, e.g. m or rad): ``f0`` is divided by
         ``L^2`` (:meth:`cost_scale`), so the barrier penalties and poles that suit one problem
@@ -55,7 +61,8 @@ class OutputTVO(Layer):
     (flat input), ``y`` (flat output) and ``barrier_curvature`` (``Bhat``, shape (m, m): the
     Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
     ``output_weight`` reads). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
-    (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
+    (k m), ``c``, ``constraints``, with a reference ``reference``, and with a ``law`` its state
+    ``xi``.
 
     Raises
     ------
@@ -78,6 +85,7 @@ class OutputTVO(Layer):
         name: str | None = None,
         check_convexity: bool = True,
         scale: Any = "auto",
+        law: StatefulBarrier | None = None,
     ) -> None:
         super().__init__(name or "output_tvo")
         if not isinstance(cost, Cost):
@@ -96,6 +104,15 @@ class OutputTVO(Layer):
         self.poles, self.coefficients = poles, coefficients
         self.check_convexity = check_convexity
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
+        self.law = law
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "law" and value is not None and not isinstance(value, StatefulBarrier):
+            raise ConfigurationError(
+                f"OutputTVO: law must be a StatefulBarrier (e.g. AnticipatingBarrier()) or None, "
+                f"got {value!r}"
+            )
+        super().__setattr__(name, value)
 
     def cost_scale(self, system: Any) -> float:
         """``L^2``, the square of the outputs' characteristic size, that divides ``f0``.
@@ -218,11 +235,16 @@ class OutputTVO(Layer):
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
 
+        With a ``law`` (a stateful barrier) the function is ``(z, xi, t) -> (v, eta, F, xidot,
+        curvature, M)`` (M11); see :meth:`state_law`.
+
         Parameters
         ----------
         system : FlatSystem
             The plant (its flat order ``k`` and output size ``m``).
         """
+        if self.law is not None:
+            return self.state_law(system)
         k, m = system.order, system.n_inputs
         a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
@@ -245,6 +267,130 @@ class OutputTVO(Layer):
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
         )
 
+    def state_size(self, system: Any) -> int:
+        """Entries of the layer's state (0 without a ``law``)."""
+        if self.law is None:
+            return 0
+        return int(self.law.size(len(self.constraint_labels()), system))
+
+    def state_law(self, system: Any) -> ca.Function:
+        """The law with a layer state (M11): ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)``.
+
+        ``F = f0 / L^2 + Phi(y, xi, t)`` with ``xidot = g(z, xi, t)`` from the ``law``; the
+        predictor is ``D0 e = de/dt + sum_{i<k-1} (de/dz_i) z_{i+1} + (de/dxi) g`` and
+        ``v = -M^-1 [sum_i a_i eta_i + D0 eta_{k-1}]`` with ``M = d eta_{k-1} / d z_{k-1}``
+        (for ``k = 1``, the Hessian). ``curvature`` is the Hessian of ``Phi`` in ``y``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+
+        Raises
+        ------
+        ConfigurationError
+            ``Phi`` or ``g`` make ``eta_0 .. eta_{k-2}`` depend on ``z_{k-1}`` (then no input
+            would set ``d eta_{k-1} / dt`` alone), or the rate has the wrong size.
+        """
+        k, m = system.order, system.n_inputs
+        a = self.target_coefficients(k)
+        q = self.state_size(system)
+        z, t, xi = ca.SX.sym("z", k * m), ca.SX.sym("t"), ca.SX.sym("xi", q)
+        y = z[:m]
+        phi, rate = self.law.terms(self, system, z, xi, t)
+        rate = ca.vec(ca.SX(rate))
+        if rate.numel() != q:
+            raise ConfigurationError(
+                f"{self.name}: {self.law!r} gives a rate of {rate.numel()} entries for a state "
+                f"of {q}"
+            )
+        if ca.depends_on(phi, z[m:]) if k > 1 else False:
+            raise ConfigurationError(
+                f"{self.name}: the barrier of {self.law!r} reads the flat state beyond y; "
+                "it must depend on y, its state and t only (put the rest into its state)"
+            )
+        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + phi
+        args = ca.vertcat(z, xi, t)
+        chain = z[m:] if k > 1 else ca.SX(0, 1)
+        direction = ca.vertcat(chain, ca.DM.zeros(m), rate, 1)
+
+        def d0(e: Any) -> Any:
+            return ca.jtimes(e, args, direction)
+
+        eta = [ca.gradient(surrogate, y)]
+        for _ in range(1, k):
+            eta.append(d0(eta[-1]))
+        last = z[(k - 1) * m :]
+        for i in range(k - 1):
+            if ca.depends_on(eta[i], last):
+                raise ConfigurationError(
+                    f"{self.name}: with {self.law!r}, eta_{i} depends on z_{k - 1} (the state's "
+                    f"rate reads too high a derivative of y for flat order {k}: it may read y "
+                    "and ydot only)"
+                )
+        jac = ca.jacobian(eta[-1], last) if k > 1 else ca.hessian(surrogate, y)[0]
+        correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
+        v = -ca.solve(jac, correction)
+        curvature = ca.hessian(phi, y)[0]
+        return ca.Function(
+            "output_state_law",
+            [z, xi, t],
+            [v, ca.vertcat(*eta), surrogate, rate, curvature, jac],
+            ["z", "xi", "t"],
+            ["v", "eta", "F", "xidot", "curvature", "M"],
+        )
+
+    def declare(self, ctx: BuildContext) -> None:
+        """With a ``law``: its state (one block per output inequality).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        """
+        if self.law is not None:
+            q = self.state_size(ctx.system)
+            labels = self.law.labels(len(self.constraint_labels()))
+            ctx.new_state(self.name, q, tuple(f"{self.name}.{x}" for x in labels) if labels else None)
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        """With a ``law``: ``xidot = g(z, xi, t)`` (M11).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            ``{"x": plant state}``.
+        """
+        if self.law is None:
+            return
+        xi = ctx.state_of(self.name)
+        z = ctx.system.flat_state(inputs["x"])
+        ctx.set_rate(xi, self.state_law(ctx.system)(z, xi, ctx.t)[3])
+
+    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
+        """With a ``law``: its initial state from the plant state at ``t0`` (compiled once).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            The layer's input signals.
+        """
+        if self.law is None:
+            return super().initializer(ctx, inputs)
+        system = ctx.system
+        x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
+        z = system.flat_state(x)
+        start = ca.Function("law_initial", [x, t], [self.law.initial(self, system, z, t)])
+
+        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+            return np.asarray(start(values["x"], t0), float).reshape(-1)
+
+        return initial
+
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         """``u``, ``v``, ``y`` and ``barrier_curvature`` from the plant state (M7, M8).
 
@@ -258,7 +404,12 @@ class OutputTVO(Layer):
         system, t = ctx.system, ctx.t
         x = inputs["x"]
         z = system.flat_state(x)
-        v, eta, _ = self.flat_law(system)(z, t)
+        if self.law is None:
+            v, eta, _ = self.flat_law(system)(z, t)
+        else:
+            xi = ctx.state_of(self.name)
+            v, eta, _, _, curvature, _ = self.state_law(system)(z, xi, t)
+            ctx.monitor(self.name, "xi", xi)
         u = system.input_from_flat(z, v)
         m = system.n_inputs
         y = z[:m]
@@ -272,9 +423,10 @@ class OutputTVO(Layer):
             check_convexity=False,
             where=f"the flat output of {type(system).__name__}",
         )
-        y_sym = ca.SX.sym("y", m)
-        curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
-        curvature = ca.substitute(curvature, y_sym, y)
+        if self.law is None:
+            y_sym = ca.SX.sym("y", m)
+            curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
+            curvature = ca.substitute(curvature, y_sym, y)
         ctx.monitor(self.name, "eta", eta)
         ctx.monitor(self.name, "c", self.barrier.penalty(t))
         ctx.monitor(self.name, "constraints", values)
@@ -285,5 +437,7 @@ class OutputTVO(Layer):
     def __repr__(self) -> str:
         return (
             f"OutputTVO(name={self.name!r}, cost={self.cost!r}, "
-            f"constraints={len(self.constraints)}, barrier={self.barrier!r})"
+            f"constraints={len(self.constraints)}, barrier={self.barrier!r}"
+            + ("" if self.law is None else f", law={self.law!r}")
+            + ")"
         )
