@@ -25,7 +25,7 @@ from .errors import (
     SingularityError,
     UnknownPluginError,
 )
-from .layers import InputTVO, Layer, OutputTVO
+from .layers import AnticipatingBarrier, InputTVO, Layer, OutputTVO, StatefulBarrier
 from .reference import CircleReference, ConstantReference, Reference, SplineReference
 from .registry import (
     available_constraints,
@@ -46,6 +46,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AlgebraicLoopError",
+    "AnticipatingBarrier",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -74,6 +75,7 @@ __all__ = [
     "ScheduledLogBarrier",
     "SingularityError",
     "SplineReference",
+    "StatefulBarrier",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

@@ -24,6 +24,7 @@ from .errors import ConfigurationError, FlatctlError, ScenarioError
 from .expressions import parse_time_parameter, time_expression
 from .layers import InputTVO, OutputTVO
 from .layers.hurwitz import hurwitz_coefficients
+from .layers.laws import AnticipatingBarrier
 from .reference import CircleReference, SplineReference
 from .registry import load_constraint, load_system
 
@@ -44,6 +45,8 @@ FAMILY_KEYS = (
     "input_scale",
     "start_jitter",
 )
+# The output layer's stateful barrier (flatctl.layers.laws), flat keys of [output_layer].
+LAW_KEYS = ("law", "beta", "horizon", "offset", "eps", "offset_gain")
 _SECTIONS = {
     "name": None,
     "description": None,
@@ -66,6 +69,7 @@ _SECTIONS = {
         "tolerance",
         "reach",
         "scale",
+        *LAW_KEYS,
     },
     "input_layer": {
         "c",
@@ -247,6 +251,53 @@ def _barrier(
             c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
         )
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
+
+
+def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int) -> Any:
+    """``[output_layer]``'s ``law`` and its keys: an :class:`AnticipatingBarrier` or ``None``.
+
+    Its input limits are the input layer's box (the smallest ``|bound|`` per input at t = 0).
+    """
+    section = "output_layer"
+    kind = reader.get(
+        data,
+        section,
+        "law",
+        str,
+        "none",
+        lambda v: None if v in ("none", "anticipating") else "must be 'none' or 'anticipating'",
+    )
+    if kind == "none":
+        given = [k for k in LAW_KEYS[1:] if k in data]
+        if given:
+            raise reader.fail(section, given[0], 'needs law = "anticipating"')
+        return None
+    offset = reader.get(
+        data,
+        section,
+        "offset",
+        str,
+        "none",
+        lambda v: None if v in ("none", "dual", "sharpness") else "must be none, dual or sharpness",
+    )
+    limits = None
+    boxes = [c for c in in_cons if hasattr(c, "lower") and hasattr(c.lower, "numeric")]
+    if boxes:
+        bounds = [np.abs(np.vstack([b.lower.numeric(0.0), b.upper.numeric(0.0)])) for b in boxes]
+        if all(b.shape[1] == m for b in bounds):
+            limits = np.min(np.vstack(bounds), axis=0)
+    params = {
+        "beta": reader.get(data, section, "beta", float, 1.0),
+        "horizon": reader.get(data, section, "horizon", float, 1.0),
+        "offset": None if offset == "none" else offset,
+        "eps": reader.get(data, section, "eps", float, 0.1),
+        "gain": reader.get(data, section, "offset_gain", float, 2.0),
+        "input_limits": limits,
+    }
+    try:
+        return AnticipatingBarrier(**params)
+    except FlatctlError as exc:
+        raise reader.fail(section, "law", str(exc)) from exc
 
 
 def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
@@ -513,6 +564,8 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 deviation_scale=_deviation_scale(reader, in_data),
             )
         )
+    if layers:
+        layers[0].law = _law(reader, out_data, in_cons, system.n_inputs)
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:

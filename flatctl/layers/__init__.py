@@ -2,6 +2,15 @@
 
 from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
+from .laws import AnticipatingBarrier, StatefulBarrier
 from .output_tvo import OutputTVO
 
-__all__ = ["BuildContext", "Guard", "InputTVO", "Layer", "OutputTVO"]
+__all__ = [
+    "AnticipatingBarrier",
+    "BuildContext",
+    "Guard",
+    "InputTVO",
+    "Layer",
+    "OutputTVO",
+    "StatefulBarrier",
+]

@@ -245,7 +245,18 @@ class AnticipatingBarrier(StatefulBarrier):
         return f, grad, gnorm, ft
 
     def terms(self, layer: Any, system: Any, z: Any, xi: Any, t: Any) -> tuple[Any, Any]:
-        """``(Phi, g)`` of M12–M13 (see the class)."""
+        """``(Phi, g)`` of M12–M13 (see the class).
+
+        Raises
+        ------
+        ConfigurationError
+            For flat order 1 (no velocity in the flat state: the closing rate is the input).
+        """
+        if system.order < 2:
+            raise ConfigurationError(
+                f"AnticipatingBarrier needs flat order >= 2 (the closing rate reads ydot); "
+                f"{type(system).__name__} has order {system.order}"
+            )
         m = system.n_inputs
         y, ydot = z[:m], z[m : 2 * m]
         f, grad, gnorm, ft = self._geometry(layer, y, t)

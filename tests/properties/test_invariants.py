@@ -4,6 +4,9 @@
     ``eta(t) = expm((Hhat ⊗ I_m) t) eta(0)`` to 1e-6 relative to ``max |eta(0)|``, for k = 1…4:
     every bundled plant (double integrator, WMR, planar quadrotor with a quintic reference) and
     in-test integrator chains; random Hurwitz poles, feasible constraints and references.
+(a') The same with a stateful barrier in the output layer (theory M11): an
+    :class:`~flatctl.layers.laws.AnticipatingBarrier` with random parameters and offset removal,
+    or a user barrier whose per-constraint sharpness state reads ``ydot``.
 (b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
     ``sigma(t) = exp(-b t) sigma(0)``.
 (c) Strict feasibility: on every generated run that raises no error, every output and input
@@ -196,6 +199,71 @@ def test_a_eta_follows_the_target_system(name: str, data: Any) -> None:
     scale = np.abs(E0).max()
     assert scale > 1e-3
     # (Hhat ⊗ I_m) eta is Hhat E for E = eta as (k, m); step the exact flow from sample to sample
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert result.max_violation() < 0
+
+
+class ClosingSharpness(fc.StatefulBarrier):
+    """A user law: per-constraint log-sharpness ``rho_i`` relaxing towards ``gamma`` times the
+    constraint's closing rate (reads ``ydot``), the barrier of constraint ``i`` divided by
+    ``e^{rho_i}``."""
+
+    def __init__(self, gamma: float, rate: float) -> None:
+        self.gamma, self.rate = gamma, rate
+
+    def size(self, n_constraints: int, system: Any) -> int:
+        return n_constraints
+
+    def terms(self, layer: Any, system: Any, z: Any, xi: Any, t: Any) -> Any:
+        m = system.n_inputs
+        y = z[:m]
+        f = layer.constraint_values(y, t)
+        fdot = ca.jtimes(f, ca.vertcat(y, t), ca.vertcat(z[m : 2 * m], 1)) if system.order > 1 else 0
+        phi = ca.sum1(layer.barrier.slack_barrier(-f) * ca.exp(-xi)) / layer.barrier.penalty(t)
+        return phi, self.rate * (ca.tanh(self.gamma * fdot) - xi)
+
+    def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
+        return ca.DM.zeros(len(layer.constraint_labels()))
+
+
+def stateful_law(data: Any, system: FlatSystem) -> fc.StatefulBarrier:
+    draw = data.draw
+    if system.order < 2 or draw(st.booleans(), label="user law"):
+        return ClosingSharpness(draw(st.floats(-2.0, 2.0)), draw(st.floats(0.5, 5.0)))
+    limits = draw(
+        st.lists(st.floats(0.5, 5.0), min_size=system.n_inputs, max_size=system.n_inputs),
+        label="input limits",
+    )
+    return fc.AnticipatingBarrier(
+        beta=draw(st.floats(0.0, 3.0), label="beta"),
+        horizon=draw(st.floats(0.3, 3.0), label="horizon"),
+        offset=draw(st.sampled_from([None, "dual", "sharpness"]), label="offset"),
+        eps=draw(st.floats(0.05, 1.0), label="eps"),
+        gain=draw(st.floats(0.5, 5.0), label="gain"),
+        tau=draw(st.floats(0.03, 0.3), label="tau"),
+        input_limits=limits,
+    )
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    layer.law = stateful_law(data, system)
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix(k)
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
     stride = 10
     step = sla.expm(hhat * (result.times[stride] - result.times[0]))
     want, worst = E0, 0.0
