@@ -460,3 +460,76 @@ def test_size_mismatches_and_bad_arguments_are_refused() -> None:
         fc.OutputTVO(fc.Tracking(np.zeros(2)), ["wall"])  # type: ignore[list-item]
     with pytest.raises(ConfigurationError, match="Hurwitz"):
         fc.OutputTVO(fc.Tracking(np.zeros(2)), poles=[1.0, -1.0]).target_matrix(2)
+
+
+# ----------------------------------------------------------------------------- stateful barriers
+
+
+class ReadsTooHigh(fc.StatefulBarrier):
+    """A bad user law: its state's rate reads ``yddot`` (or its barrier reads ``ydot``)."""
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+
+    def size(self, n_constraints: int, system: Any) -> int:
+        return n_constraints
+
+    def terms(self, layer: Any, system: Any, z: Any, xi: Any, t: Any) -> Any:
+        m = system.n_inputs
+        f = layer.constraint_values(z[:m], t)
+        if self.where == "barrier":
+            return ca.sum1(-ca.log(-f)) + ca.sumsqr(z[m : 2 * m]), -xi
+        return ca.sum1(-ca.log(-f) * ca.exp(-xi)), z[2 * m : 2 * m + 1] - xi
+
+    def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
+        return ca.DM.zeros(1)
+
+
+@pytest.mark.parametrize(
+    ("law", "plant", "message"),
+    [
+        (ReadsTooHigh("barrier"), DoubleIntegrator(2), "reads the flat state beyond y"),
+        (ReadsTooHigh("rate"), chain(3, 1), "eta_1 depends on z_2"),
+        ("sharp", DoubleIntegrator(2), "law must be a StatefulBarrier"),
+    ],
+)
+def test_stateful_barriers_that_break_M11_are_refused(law: Any, plant: Any, message: str) -> None:
+    m = plant.n_inputs
+    wall = HalfSpace(np.eye(m)[0], -1.0)
+    with pytest.raises(ConfigurationError, match=message):
+        layer = fc.OutputTVO(fc.Tracking(np.zeros(m)), [wall], law=law)
+        fc.Cascade(plant, [layer]).closed_loop  # noqa: B018
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("beta", -1.0, "beta must be >= 0"),
+        ("horizon", 0.0, "horizon must be > 0"),
+        ("eps", 1.5, r"eps must be in \(0, 1\]"),
+        ("offset", "lagrange", "offset must be one of"),
+        ("tau", float("nan"), "tau must be > 0"),
+        ("input_limits", [1.0, -2.0], "input_limits must be positive"),
+    ],
+)
+def test_anticipating_barrier_checks_each_parameter_on_assignment(
+    name: str, value: Any, message: str
+) -> None:
+    law = fc.AnticipatingBarrier()
+    with pytest.raises(ConfigurationError, match=message):
+        setattr(law, name, value)
+    with pytest.raises(ConfigurationError, match=message):
+        fc.AnticipatingBarrier(**{name: value})
+    version = law.version
+    law.beta = 2.0
+    assert law.version == version + 1
+
+
+def test_anticipating_barrier_needs_input_limits_and_flat_order_two() -> None:
+    wall = HalfSpace([1.0, 0.0], -1.0)
+    layer = fc.OutputTVO(fc.Tracking(np.zeros(2)), [wall], law=fc.AnticipatingBarrier())
+    with pytest.raises(ConfigurationError, match="no input limits"):
+        fc.Cascade(DoubleIntegrator(2), [layer]).closed_loop  # noqa: B018
+    layer.law.input_limits = [1.0, 1.0]
+    with pytest.raises(ConfigurationError, match="flat order >= 2"):
+        fc.Cascade(chain(1, 2), [layer]).closed_loop  # noqa: B018
