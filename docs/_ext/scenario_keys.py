@@ -207,6 +207,36 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "the flat output's",
         "Characteristic size ``L`` of each output: ``f0`` is divided by ``L^2`` (geometric mean), so one tuning serves any units (:doc:`/tutorials/tuning`); ``false``: 1.",
     ),
+    ("output_layer", "law"): (
+        "",
+        "",
+        '``"none"`` (the time-only barrier of M1) or ``"anticipating"``: the stateful :class:`~flatctl.layers.laws.AnticipatingBarrier` (theory M11–M13), its input limits from the input layer\'s box.',
+    ),
+    ("output_layer", "beta"): (
+        "",
+        "",
+        "Anticipating law: weight of the anticipation term ``beta h(d / s)`` (M12).",
+    ),
+    ("output_layer", "horizon"): (
+        "",
+        "",
+        "Anticipating law: multiplier of the plug-in's reversal time in the closing distance ``d``.",
+    ),
+    ("output_layer", "offset"): (
+        "",
+        "",
+        'Anticipating law: offset removal after the meeting, ``"none"``, ``"dual"`` or ``"sharpness"`` (M13).',
+    ),
+    ("output_layer", "eps"): (
+        "",
+        "",
+        "Anticipating law with an offset removal: the fraction of the barrier's push left at rest.",
+    ),
+    ("output_layer", "offset_gain"): (
+        "",
+        "1/s",
+        "Anticipating law with an offset removal: the rate at which its state follows its target.",
+    ),
     ("input_layer", "scale"): (
         "false, float or list of float",
         "the input's",
@@ -368,7 +398,9 @@ def _variants() -> list[dict]:
         "rate": 0.5,
         "phase": -1.5708,
     }
-    return [*base, relaxed, reach, circle]
+    law = copy.deepcopy(wmr)
+    law["output_layer"].update({"law": "anticipating", "offset": "dual", "eps": 0.1})
+    return [*base, relaxed, reach, circle, law]
 
 
 def parser_reads() -> tuple[set[tuple[str, str]], dict[tuple[str, str], set[tuple[str, str]]]]:
