@@ -253,10 +253,10 @@ def _barrier(
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
 
 
-def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int) -> Any:
+def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int, t_final: float) -> Any:
     """``[output_layer]``'s ``law`` and its keys: an :class:`AnticipatingBarrier` or ``None``.
 
-    Its input limits are the input layer's box (the smallest ``|bound|`` per input at t = 0).
+    Its input limits are the input layer's box: the smallest ``|bound|`` per input over the run.
     """
     section = "output_layer"
     kind = reader.get(
@@ -283,7 +283,11 @@ def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int) -> Any:
     limits = None
     boxes = [c for c in in_cons if hasattr(c, "lower") and hasattr(c.lower, "numeric")]
     if boxes:
-        bounds = [np.abs(np.vstack([b.lower.numeric(0.0), b.upper.numeric(0.0)])) for b in boxes]
+        times = np.linspace(0.0, t_final, 21)
+        bounds = [
+            np.abs(np.vstack([side.numeric(t) for t in times for side in (b.lower, b.upper)]))
+            for b in boxes
+        ]
         if all(b.shape[1] == m for b in bounds):
             limits = np.min(np.vstack(bounds), axis=0)
     params = {
@@ -565,7 +569,7 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             )
         )
     if layers:
-        layers[0].law = _law(reader, out_data, in_cons, system.n_inputs)
+        layers[0].law = _law(reader, out_data, in_cons, system.n_inputs, t_final)
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
