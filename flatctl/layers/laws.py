@@ -275,9 +275,7 @@ class AnticipatingBarrier(StatefulBarrier):
         fdot = ca.mtimes(grad, ydot) + ft
         normals = grad / ca.repmat(gnorm, 1, m)
         limits = ca.DM(self.limits(system))
-        target = ca.vertcat(
-            *[system.reversal_time(z, normals[i, :].T, limits) for i in range(p)]
-        )
+        target = ca.vertcat(*[system.reversal_time(z, normals[i, :].T, limits) for i in range(p)])
         w = 1.0 / self.tau
         rates = [(fdot - r) / self.tau, Td, w**2 * (target - T) - 2 * w * Td]
         terms = barrier + anticipation

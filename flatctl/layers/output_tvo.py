@@ -351,7 +351,9 @@ class OutputTVO(Layer):
         if self.law is not None:
             q = self.state_size(ctx.system)
             labels = self.law.labels(len(self.constraint_labels()))
-            ctx.new_state(self.name, q, tuple(f"{self.name}.{x}" for x in labels) if labels else None)
+            ctx.new_state(
+                self.name, q, tuple(f"{self.name}.{x}" for x in labels) if labels else None
+            )
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
         """With a ``law``: ``xidot = g(z, xi, t)`` (M11).

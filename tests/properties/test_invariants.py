@@ -224,7 +224,9 @@ class ClosingSharpness(fc.StatefulBarrier):
         m = system.n_inputs
         y = z[:m]
         f = layer.constraint_values(y, t)
-        fdot = ca.jtimes(f, ca.vertcat(y, t), ca.vertcat(z[m : 2 * m], 1)) if system.order > 1 else 0
+        fdot = (
+            ca.jtimes(f, ca.vertcat(y, t), ca.vertcat(z[m : 2 * m], 1)) if system.order > 1 else 0
+        )
         phi = ca.sum1(layer.barrier.slack_barrier(-f) * ca.exp(-xi)) / layer.barrier.penalty(t)
         return phi, self.rate * (ca.tanh(self.gamma * fdot) - xi)
 
