@@ -99,11 +99,29 @@ class StatefulBarrier(Configurable):
         raise NotImplementedError
 
     def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
-        """Initial state as an expression of the flat state and time, shape (q, 1)."""
+        """Initial state as an expression of the flat state and time, shape (q, 1).
+
+        Parameters
+        ----------
+        layer : OutputTVO
+            The layer.
+        system : FlatSystem
+            The plant.
+        z : casadi.SX, shape (k m, 1)
+            Flat state at the start.
+        t : casadi.SX
+            Start time (s).
+        """
         raise NotImplementedError
 
     def labels(self, n_constraints: int) -> tuple[str, ...] | None:
-        """One label per state entry (default: the layer's ``name[i]``)."""
+        """One label per state entry (default: the layer's ``name[i]``).
+
+        Parameters
+        ----------
+        n_constraints : int
+            ``p``, the number of output inequalities.
+        """
         return None
 
 
@@ -216,7 +234,13 @@ class AnticipatingBarrier(StatefulBarrier):
         return self.blocks() * int(n_constraints)
 
     def labels(self, n_constraints: int) -> tuple[str, ...]:
-        """``r[i]``, ``T[i]``, ``Tdot[i]`` and ``lambda[i]`` or ``rho[i]`` per inequality."""
+        """``r[i]``, ``T[i]``, ``Tdot[i]`` and ``lambda[i]`` or ``rho[i]`` per inequality.
+
+        Parameters
+        ----------
+        n_constraints : int
+            ``p``, the number of output inequalities.
+        """
         names = ["r", "T", "Tdot"] + ([] if self.offset is None else [self._offset_name()])
         return tuple(f"{n}[{i}]" for n in names for i in range(n_constraints))
 
@@ -224,7 +248,13 @@ class AnticipatingBarrier(StatefulBarrier):
         return "lambda" if self.offset == "dual" else "rho"
 
     def limits(self, system: Any) -> np.ndarray:
-        """The input limits ``|u|`` read by the reversal time, shape (m,)."""
+        """The input limits ``|u|`` read by the reversal time, shape (m,).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its ``input_scale`` when ``input_limits`` is not given).
+        """
         values = self.input_limits
         if values is None:
             values = getattr(system, "input_scale", None)
@@ -301,7 +331,19 @@ class AnticipatingBarrier(StatefulBarrier):
         return phi, ca.vertcat(*rates)
 
     def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
-        """``r = fdot``, ``T`` the reversal time, ``Tdot = 0`` and the offset state 0."""
+        """``r = fdot``, ``T`` the reversal time, ``Tdot = 0`` and the offset state 0.
+
+        Parameters
+        ----------
+        layer : OutputTVO
+            The layer.
+        system : FlatSystem
+            The plant.
+        z : casadi.SX, shape (k m, 1)
+            Flat state at the start.
+        t : casadi.SX
+            Start time (s).
+        """
         m = system.n_inputs
         y, ydot = z[:m], z[m : 2 * m]
         f, grad, gnorm, ft = self._geometry(layer, y, t)

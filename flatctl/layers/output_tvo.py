@@ -268,7 +268,13 @@ class OutputTVO(Layer):
         )
 
     def state_size(self, system: Any) -> int:
-        """Entries of the layer's state (0 without a ``law``)."""
+        """Entries of the layer's state (0 without a ``law``).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
         if self.law is None:
             return 0
         return int(self.law.size(len(self.constraint_labels()), system))
