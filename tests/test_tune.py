@@ -21,7 +21,7 @@ import flatctl as fc
 from flatctl.cli import main
 from flatctl.errors import ConfigurationError
 from flatctl.layers.hurwitz import hurwitz_coefficients
-from flatctl.scenario.builder import build_scenario
+from flatctl.scenario.builder import LAW_KEYS, build_scenario
 from flatctl.studies.tune import (
     FAIL_RATIO,
     FEASIBLE_FAILURE_PENALTY,
@@ -182,8 +182,9 @@ def test_the_bundled_tunings_are_of_the_family_tune_searches(name: str) -> None:
     keys = ("c0", "rate", "c_max", "reach", "coefficients" if "coefficients" in out else "poles")
     assert "c" not in out and set(keys) <= set(out)
     assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
+    law = tuple(k for k in LAW_KEYS if k in out)  # the output layer's law (docs/tuning.md)
     tuning = {
-        "output_layer": {k: out[k] for k in keys},
+        "output_layer": {k: out[k] for k in keys + law},
         "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight")},
     }
     expected = tuned_tables(hand, tuning)
