@@ -16,7 +16,15 @@ from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.cli import main
-from flatctl.studies.family import DrawTask, draw_data, family_tasks, run_tasks, summarize
+from flatctl.studies.family import (
+    DrawTask,
+    draw_data,
+    draw_scenario,
+    family_tasks,
+    run_family,
+    run_tasks,
+    summarize,
+)
 
 KEYS = {
     "draws",
@@ -26,6 +34,14 @@ KEYS = {
     "rmse_ratio_median",
     "rmse_ratio_p90",
     "ratio_wall",
+    "cbf_qp_failures",
+    "cbf_qp_infeasible_qp",
+    "cbf_qp_failures_where_nmpc_feasible",
+    "cbf_qp_rmse_ratio_median",
+    "cbf_qp_rmse_ratio_p90",
+    "ictvo_wall_s_median",
+    "nmpc_wall_s_median",
+    "cbf_qp_wall_s_median",
     "per_draw",
 }
 BUNDLED = ("wmr_paper", "double_integrator", "planar_quadrotor")
@@ -58,7 +74,7 @@ def test_every_bundled_scenario_has_a_family_and_its_draws_build() -> None:
     for name in BUNDLED:
         data = tomllib.loads(_text(name))
         assert data.get("family"), name
-        scenario = fc.family.draw_scenario(_text(name), 0, 0)
+        scenario = draw_scenario(_text(name), 0, 0)
         assert scenario.data["drawn"]["attempts"] >= 1
 
 
@@ -163,8 +179,17 @@ def test_compare_family_writes_the_promised_json(
     assert all(isinstance(payload[k], int) for k in counts)
     for record in payload["per_draw"]:
         assert record["seed"] == 5 and {"ictvo", "nmpc", "drawn", "rmse_ratio"} <= set(record)
+        assert {"cbf_qp", "cbf_qp_feasible", "cbf_qp_rmse_ratio"} <= set(record)
+        cbf = record["cbf_qp"]
+        if record["cbf_qp_feasible"] and record["nmpc"]["completed"]:
+            assert record["cbf_qp_rmse_ratio"] == pytest.approx(
+                cbf["rmse"] / record["nmpc"]["rmse"]
+            )
+    feasible = [r for r in payload["per_draw"] if r["cbf_qp_feasible"]]
+    assert payload["cbf_qp_failures"] == 2 - len(feasible)
     out = capsys.readouterr().out
     assert "IC-TVO failures where the NMPC completed within 1e-3 of every constraint" in out
+    assert "CBF-QP failures:" in out and "RMSE ratio CBF-QP / NMPC" in out
     assert main(["compare", str(scenario), "--family", "0"]) == 2
 
 
@@ -186,6 +211,6 @@ def test_the_sweep_executor_gives_the_same_records() -> None:
             for r in records
         ]
 
-    serial = fc.family.run_family(text, 2, seed=3)["per_draw"]
-    swept = fc.family.run_family(text, 2, seed=3, workers=1)["per_draw"]
+    serial = run_family(text, 2, seed=3)["per_draw"]
+    swept = run_family(text, 2, seed=3, workers=1)["per_draw"]
     assert untimed(swept) == untimed(serial)

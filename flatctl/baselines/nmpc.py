@@ -20,6 +20,7 @@ the end of its interval) is the default ``hold_constraints="all"``; see :class:`
 from __future__ import annotations
 
 import time as _time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -27,14 +28,15 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
+from ..engine.integrator import RUN_DEFAULTS
 from ..engine.result import Result, grid_steps
-from ..errors import ConfigurationError, IntegrationError
+from ..errors import ConfigurationError, HorizonWarning, IntegrationError
 from ..model.cost import Cost
 from ..model.fields import ConstraintField
 from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..model.jit import compiling
+from ..model.weights import weight_matrix
 from ..system import FlatSystem
-from ..timevarying import TimeVarying
 
 __all__ = ["NMPC"]
 
@@ -54,36 +56,10 @@ _QP_QUIET: dict[str, dict[str, Any]] = {
 }
 
 
-def _weight_matrix(value: Any, m: int, name: str, *, definite: bool) -> np.ndarray:
-    """A weight given as a scalar, a diagonal (m,) or a matrix (m, m), checked and symmetric."""
-    w = np.asarray(value, dtype=float)
-    if w.ndim == 0:
-        w = float(w) * np.eye(m)
-    elif w.ndim == 1 and w.size == m:
-        w = np.diag(w)
-    if w.shape != (m, m) or not np.all(np.isfinite(w)):
-        raise ConfigurationError(
-            f"NMPC: {name} must be finite, a scalar, shape ({m},) or ({m}, {m}); "
-            f"got {np.shape(value)}"
-        )
-    if not np.allclose(w, w.T):
-        raise ConfigurationError(f"NMPC: {name} must be symmetric, got {w.tolist()}")
-    eig = np.linalg.eigvalsh(w)
-    if (definite and eig[0] <= 0) or eig[0] < -1e-12 * max(1.0, abs(eig[-1])):
-        need = "positive definite" if definite else "positive semidefinite"
-        raise ConfigurationError(f"NMPC: {name} must be {need}; smallest eigenvalue {eig[0]:.3g}")
-    return w
-
-
 def _is_box(c: Constraint, m: int) -> bool:
     """A time-only elementwise bound on the whole input: handled as variable bounds."""
-    return (
-        not c.uses_state
-        and isinstance(getattr(c, "lower", None), TimeVarying)
-        and isinstance(getattr(c, "upper", None), TimeVarying)
-        and c.lower.size == m
-        and c.upper.size == m
-    )
+    box = None if c.uses_state else c.bounds()
+    return box is not None and box[0].size == m and box[1].size == m
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any] | None) -> dict[str, Any]:
@@ -201,8 +177,8 @@ class NMPC:
         regular_margin: float = 1e-3,
         solver_options: dict[str, Any] | None = None,
         output_dt: float = _OUTPUT_DT,
-        plant_rtol: float = 1e-8,
-        plant_atol: float = 1e-10,
+        plant_rtol: float = RUN_DEFAULTS.rtol,
+        plant_atol: float = RUN_DEFAULTS.atol,
         jit: bool = False,
         hold_constraints: str | bool = "all",
     ) -> None:
@@ -247,15 +223,15 @@ class NMPC:
             c.check_dimension(m, "the flat output")
         for c in self.input_constraints:
             c.check_dimension(m, "the input")
-        self._reference = getattr(cost, "reference", None)
-        default_w = getattr(cost, "weight", 1.0) if weight is None else weight
-        self.weight = _weight_matrix(default_w, m, "weight", definite=False)
+        self._reference = cost.reference
+        default_w = cost.weight if weight is None else weight
+        self.weight = weight_matrix(default_w, m, "NMPC", "weight", definite=False)
         self.terminal_weight = (
             self.weight.copy()
             if terminal_weight is None
-            else _weight_matrix(terminal_weight, m, "terminal_weight", definite=False)
+            else weight_matrix(terminal_weight, m, "NMPC", "terminal_weight", definite=False)
         )
-        self.input_weight = _weight_matrix(input_weight, m, "input_weight", definite=False)
+        self.input_weight = weight_matrix(input_weight, m, "NMPC", "input_weight", definite=False)
         self._boxes = [c for c in self.input_constraints if _is_box(c, m)]
         self._general_inputs = [c for c in self.input_constraints if not _is_box(c, m)]
         self._build_functions()
@@ -285,8 +261,8 @@ class NMPC:
         -------
         NMPC
         """
-        settings: dict[str, Any] = dict(getattr(scenario, "nmpc", {}) or {})
-        sim = dict(getattr(scenario, "simulation", {}) or {})
+        settings: dict[str, Any] = dict(scenario.nmpc or {})
+        sim = dict(scenario.simulation or {})
         if sim.get("rtol") is not None:
             settings.setdefault("plant_rtol", sim["rtol"])
         if sim.get("atol") is not None:
@@ -330,8 +306,8 @@ class NMPC:
             "input_constraints", [u, t, x], [ca.vertcat(ca.SX(0, 1), *gin)], ["u", "t", "x"], ["f"]
         )
         lower, upper = ca.SX(-np.inf * np.ones(m)), ca.SX(np.inf * np.ones(m))
-        for c in self._boxes:
-            lower, upper = ca.fmax(lower, ca.SX(c.lower(t))), ca.fmin(upper, ca.SX(c.upper(t)))
+        for lo, hi in (c.bounds() for c in self._boxes):
+            lower, upper = ca.fmax(lower, ca.SX(lo(t))), ca.fmin(upper, ca.SX(hi(t)))
         self._bounds = ca.Function("input_bounds", [t], [lower, upper], ["t"], ["lower", "upper"])
         ts = ca.SX.sym("t_s")
         nodes = ts + self.dt * ca.DM(np.arange(self.horizon + 1)).T
@@ -505,7 +481,11 @@ class NMPC:
         if plant is None:
             x, u = ca.SX.sym("x", self._n), ca.SX.sym("u", self._m)
             dae = {"x": x, "p": u, "ode": self.system.functions["dynamics"](x, u)}
-            opts = {"abstol": self.plant_atol, "reltol": self.plant_rtol, "max_num_steps": 20000}
+            opts = {
+                "abstol": self.plant_atol,
+                "reltol": self.plant_rtol,
+                "max_num_steps": RUN_DEFAULTS.max_num_steps,
+            }
             with compiling(self.jit):
                 plant = ca.integrator("nmpc_plant", "cvodes", dae, 0.0, list(grid), opts)
             if len(self._plants) < _MAX_PLANTS:
@@ -559,6 +539,12 @@ class NMPC:
             Wrong size or non-finite start, or ``t_final <= t0``.
         SingularityError
             The start lies where the flatness maps are undefined.
+
+        Warns
+        -----
+        HorizonWarning
+            A sample's horizon ends past the reference's last knot (a
+            :class:`~flatctl.model.reference.SplineReference` holds its end value there).
         """
         start = _time.perf_counter()
         n, N = self._n, self.horizon
@@ -574,6 +560,7 @@ class NMPC:
         n_out = grid_steps(t0, t_final, h, "NMPC.simulate")
         times = t0 + h * np.arange(n_out + 1)
         n_samples = int(np.ceil((times[-1] - t0) / self.dt - 1e-9))
+        self._warn_horizon(t0 + (n_samples - 1) * self.dt, t_final)
         states = np.empty((n_out + 1, n))
         states[0] = x
         tol = 1e-9 * h
@@ -674,6 +661,28 @@ class NMPC:
         result = self._result(times, states, u_out, meta)
         result.meta["wall_s"] = _time.perf_counter() - start
         return result
+
+    def _warn_horizon(self, t_last: float, t_final: float) -> None:
+        """Warn (:class:`~flatctl.errors.HorizonWarning`) when a horizon reaches past the last knot.
+
+        ``t_last`` is the last sample time (s); its horizon ends at ``t_last + horizon dt``.
+        """
+        knots = getattr(self._reference, "times", None)
+        if knots is None or np.size(knots) == 0:
+            return
+        end = float(np.asarray(knots, dtype=float).reshape(-1)[-1])
+        span = self.horizon * self.dt
+        if t_last + span <= end + 1e-9 * max(1.0, abs(end)):
+            return
+        warnings.warn(
+            f"NMPC: the horizon ({self.horizon} x {self.dt:.4g} s = {span:.4g} s) runs past the "
+            f"reference's last knot at t = {end:.4g} s from t = {max(end - span, 0.0):.4g} s on "
+            f"(run to {t_final:.4g} s, last horizon ends at {t_last + span:.4g} s): the reference "
+            "holds its end value there, so the NMPC brakes ahead of the end; extend the reference "
+            f"to t >= {t_last + span:.4g} s or shorten the horizon for a fair comparison",
+            HorizonWarning,
+            stacklevel=3,
+        )
 
     def _initial_guess(self, x: np.ndarray, t: float) -> np.ndarray:
         """The model's rollout under the input closest to zero within the bounds at ``t``."""

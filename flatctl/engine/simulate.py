@@ -14,7 +14,7 @@ import sys
 import tempfile
 import time as _time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -26,13 +26,12 @@ from ..errors import (
     IntegrationError,
     SingularityError,
 )
-from ..layers import InputTVO, OutputTVO
 from ..model.fields import ConstraintField
 from ..model.jit import Buffered
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
-from .integrator import IntegratorOptions
+from .integrator import RUN_DEFAULTS, IntegratorOptions
 from .loop_functions import dae_function, is_diagnostic, loop_functions
 from .result import Deferred, Result, grid_steps
 from .rk4 import rk4_step
@@ -92,19 +91,19 @@ class Simulator:
     def __init__(
         self,
         cascade: Cascade,
-        method: str = "cvodes",
+        method: str = RUN_DEFAULTS.method,
         dt: float | None = None,
-        rtol: float = 1e-8,
-        atol: float = 1e-10,
-        max_num_steps: int = 20000,
+        rtol: float = RUN_DEFAULTS.rtol,
+        atol: float = RUN_DEFAULTS.atol,
+        max_num_steps: int = RUN_DEFAULTS.max_num_steps,
         chunk: float = 0.1,
-        jit: bool | None = None,
-        rk4_refine: int = 10,
+        jit: bool | None = RUN_DEFAULTS.jit,
+        rk4_refine: int = RUN_DEFAULTS.rk4_refine,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
         self.cascade, self.method = cascade, method
-        self.dt = 1e-3 if dt is None else float(dt)
+        self.dt = RUN_DEFAULTS.dt if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
         self.options = IntegratorOptions(rtol, atol, max_num_steps)
@@ -343,7 +342,7 @@ class Simulator:
         loop, cascade = self.loop, self.cascade
         sig = self._evaluate_signals(times, states)
         n, m = loop.n_plant, cascade.system.n_inputs
-        outs, ins = loop.layers_of(OutputTVO), loop.layers_of(InputTVO)
+        outs, ins = loop.layers_of("output"), loop.layers_of("input")
         diagnostics: dict[str, np.ndarray] = {}
 
         def later(name: str) -> Deferred:
@@ -357,7 +356,8 @@ class Simulator:
             return Deferred(value, name)
 
         signals = {
-            name: later(name) if is_diagnostic(name) else sig[name] for name in loop.monitor_names
+            name: later(name) if is_diagnostic(loop, name) else sig[name]
+            for name in loop.monitor_names
         }
 
         def first(layers: list, key: str, width: int) -> Any:
@@ -598,9 +598,10 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     los, his = [], []
     for layer in input_layers:
         for c in layer.constraints:
-            if hasattr(c, "lower") and hasattr(c, "upper") and not c.uses_state:
-                los.append(c.lower(t))
-                his.append(c.upper(t))
+            box = None if c.uses_state else c.bounds()
+            if box is not None:
+                los.append(box[0](t))
+                his.append(box[1](t))
     if not los:
         return None
     lower, upper = los[0], his[0]
@@ -612,19 +613,29 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     return ca.Function("input_bounds", [t], [both], opts)
 
 
+@runtime_checkable
+class Baseline(Protocol):
+    """A controller that runs its own closed loop (:class:`flatctl.baselines.NMPC`): what
+    :func:`simulate` accepts besides a :class:`~flatctl.engine.cascade.Cascade`."""
+
+    def simulate(self, x0: Any, t_final: float, **options: Any) -> Result:
+        """Run from ``x0`` to ``t_final`` (s) and return the :class:`Result`."""
+        ...
+
+
 def simulate(
     controller: Any,
     x0: Any,
     t_final: float,
     *,
     t0: float = 0.0,
-    method: str = "cvodes",
+    method: str = RUN_DEFAULTS.method,
     dt: float | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    max_num_steps: int = 20000,
-    rk4_refine: int = 10,
-    jit: bool | None = None,
+    rtol: float = RUN_DEFAULTS.rtol,
+    atol: float = RUN_DEFAULTS.atol,
+    max_num_steps: int = RUN_DEFAULTS.max_num_steps,
+    rk4_refine: int = RUN_DEFAULTS.rk4_refine,
+    jit: bool | None = RUN_DEFAULTS.jit,
     progress: Any = None,
     check: bool = True,
     verify: bool = True,
@@ -686,21 +697,21 @@ def simulate(
         The integrator failed (``.time``, ``.state``, ``.partial``).
     """
     if not isinstance(controller, Cascade):
-        if not hasattr(controller, "simulate"):
+        if not isinstance(controller, Baseline):
             raise ConfigurationError(
                 f"simulate: {controller!r} is neither a Cascade nor a baseline"
             )
         ignored = {
             name: value
-            for name, value, default in (
-                ("method", method, "cvodes"),
-                ("rtol", rtol, 1e-8),
-                ("atol", atol, 1e-10),
-                ("max_num_steps", max_num_steps, 20000),
-                ("rk4_refine", rk4_refine, 10),
-                ("jit", jit, None),
+            for name, value in (
+                ("method", method),
+                ("rtol", rtol),
+                ("atol", atol),
+                ("max_num_steps", max_num_steps),
+                ("rk4_refine", rk4_refine),
+                ("jit", jit),
             )
-            if value != default
+            if value != getattr(RUN_DEFAULTS, name)
         }
         if ignored:
             raise ConfigurationError(

@@ -292,12 +292,13 @@ class AnticipatingBarrier(StatefulBarrier):
         f, grad, gnorm, ft = self._geometry(layer, y, t)
         p = int(f.numel())
         s = -f
+        barrier_of = layer.barrier_for(system) if hasattr(layer, "barrier_for") else layer.barrier
         r, T, Td = xi[:p], xi[p : 2 * p], xi[2 * p : 3 * p]
-        width = 0.05 * (1.0 if layer.barrier.reach is None else layer.barrier.reach)
+        width = 0.05 * (1.0 if barrier_of.reach is None else barrier_of.reach)
         rp = softplus(r, width)
         Tp = softplus(T, 1e-3)
         d = 0.5 * self.horizon * Tp * (rp + softplus(ft, width))
-        barrier = layer.barrier.slack_barrier(s)
+        barrier = barrier_of.slack_barrier(s)
         anticipation = self.beta * relaxed_neglog1m(d / s, self.X0)
         kappa = 0.5 * self.horizon * Tp * rp / s
         closing = kappa**2 / (1 + kappa**2)
@@ -312,7 +313,7 @@ class AnticipatingBarrier(StatefulBarrier):
         if self.offset == "dual":
             lam = xi[3 * p :]
             ssym, dsym = ca.SX.sym("s", p), ca.SX.sym("d", p)
-            both = layer.barrier.slack_barrier(ssym) + self.beta * relaxed_neglog1m(
+            both = barrier_of.slack_barrier(ssym) + self.beta * relaxed_neglog1m(
                 dsym / ssym, self.X0
             )
             push = -ca.gradient(ca.sum1(both), ssym)
@@ -327,7 +328,7 @@ class AnticipatingBarrier(StatefulBarrier):
             speed = self.gain * (1 + 9 * closing)
             rates.append(speed * (want - rho))
             terms = terms * ca.exp(-rho)
-        phi = ca.sum1(terms) / layer.barrier.penalty(t)
+        phi = ca.sum1(terms) / barrier_of.penalty(t)
         return phi, ca.vertcat(*rates)
 
     def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
