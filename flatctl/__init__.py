@@ -32,7 +32,7 @@ from .errors import (
     SingularityError,
     UnknownPluginError,
 )
-from .layers import InputTVO, Layer, OutputTVO
+from .layers import AnticipatingBarrier, InputTVO, Layer, OutputTVO, StatefulBarrier
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
 from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
@@ -55,6 +55,7 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 
 __all__ = [
     "AlgebraicLoopError",
+    "AnticipatingBarrier",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -86,6 +87,7 @@ __all__ = [
     "ScheduledLogBarrier",
     "SingularityError",
     "SplineReference",
+    "StatefulBarrier",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

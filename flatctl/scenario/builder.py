@@ -22,6 +22,7 @@ from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError, ScenarioError
 from ..layers import InputTVO, OutputTVO
 from ..layers.hurwitz import hurwitz_coefficients
+from ..layers.laws import AnticipatingBarrier
 from ..model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from ..model.cost import Tracking
 from ..model.reference import CircleReference, SplineReference
@@ -45,6 +46,8 @@ FAMILY_KEYS = (
     "input_scale",
     "start_jitter",
 )
+# The output layer's stateful barrier (flatctl.layers.laws), flat keys of [output_layer].
+LAW_KEYS = ("law", "beta", "horizon", "offset", "eps", "offset_gain")
 _SECTIONS = {
     "name": None,
     "description": None,
@@ -67,6 +70,7 @@ _SECTIONS = {
         "tolerance",
         "reach",
         "scale",
+        *LAW_KEYS,
     },
     "input_layer": {
         "c",
@@ -255,6 +259,57 @@ def _barrier(
             c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
         )
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
+
+
+def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int, t_final: float) -> Any:
+    """``[output_layer]``'s ``law`` and its keys: an :class:`AnticipatingBarrier` or ``None``.
+
+    Its input limits are the input layer's box: the smallest ``|bound|`` per input over the run.
+    """
+    section = "output_layer"
+    kind = reader.get(
+        data,
+        section,
+        "law",
+        str,
+        "none",
+        lambda v: None if v in ("none", "anticipating") else "must be 'none' or 'anticipating'",
+    )
+    if kind == "none":
+        given = [k for k in LAW_KEYS[1:] if k in data]
+        if given:
+            raise reader.fail(section, given[0], 'needs law = "anticipating"')
+        return None
+    offset = reader.get(
+        data,
+        section,
+        "offset",
+        str,
+        "none",
+        lambda v: None if v in ("none", "dual", "sharpness") else "must be none, dual or sharpness",
+    )
+    limits = None
+    boxes = [c for c in in_cons if hasattr(c, "lower") and hasattr(c.lower, "numeric")]
+    if boxes:
+        times = np.linspace(0.0, t_final, 21)
+        bounds = [
+            np.abs(np.vstack([side.numeric(t) for t in times for side in (b.lower, b.upper)]))
+            for b in boxes
+        ]
+        if all(b.shape[1] == m for b in bounds):
+            limits = np.min(np.vstack(bounds), axis=0)
+    params = {
+        "beta": reader.get(data, section, "beta", float, 1.0),
+        "horizon": reader.get(data, section, "horizon", float, 1.0),
+        "offset": None if offset == "none" else offset,
+        "eps": reader.get(data, section, "eps", float, 0.1),
+        "gain": reader.get(data, section, "offset_gain", float, 2.0),
+        "input_limits": limits,
+    }
+    try:
+        return AnticipatingBarrier(**params)
+    except FlatctlError as exc:
+        raise reader.fail(section, "law", str(exc)) from exc
 
 
 def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
@@ -530,6 +585,8 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 deviation_scale=_deviation_scale(reader, in_data),
             )
         )
+    if layers:
+        layers[0].law = _law(reader, out_data, in_cons, system.n_inputs, t_final)
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
