@@ -245,6 +245,7 @@ VALUES: dict[type, dict[str, Any]] = {
         "constraints": REUSE,
         "barrier": st.builds(fc.LogBarrier, c0=scale(3.0, 8.0), rate=st.floats(0.0, 1.0)),
         "poles": st.floats(-4.0, -2.0).map(lambda p: [p, p]),
+        "law": st.one_of(st.none(), st.builds(fc.AnticipatingBarrier, beta=st.floats(0.2, 2.0))),
         "coefficients": st.just(None),
         "name": st.sampled_from(["output_tvo", "outer"]),
         "check_convexity": st.booleans(),
@@ -432,11 +433,6 @@ def _walls(offsets: list[float]) -> fc.Cascade:
     return fc.Cascade(system, [output, fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])])])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the stacked-barrier cache (model/barrier.py) ignores the constraints' versions; "
-    "fixed with the barrier stacking work",
-)
 def test_moving_one_of_sixteen_stacked_walls_acts_like_a_fresh_build() -> None:
     offsets = [-1.0] * 16
     cascade = _walls(offsets)
