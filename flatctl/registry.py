@@ -4,25 +4,38 @@ The bundled plug-ins register exactly as a third party's would: in ``pyproject.t
 are found by name and loaded when asked, never at import time. A class defined in a session (a
 notebook, a script) registers without packaging through :func:`register_system` or
 :func:`register_constraint`; it is then found by name in that process like an installed one
-(:func:`load_system`, scenario files, ``flatctl list``).
+(:func:`load_system`, scenario files, ``flatctl list``). A class in a module of the user's is
+also named by its ``"module:Class"`` path (:func:`load_class`: ``[system] class`` in a scenario
+file, ``--plugin`` on the command line), without packaging.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import json
+import os
+import sys
+from collections.abc import Sequence
 from importlib.metadata import EntryPoint, entry_points
+from pathlib import Path
 from typing import Any
 
 from .errors import ConfigurationError, UnknownPluginError
 
 __all__ = [
     "CONSTRAINTS_GROUP",
+    "PLUGINS_ENV",
     "SYSTEMS_GROUP",
     "available_constraints",
     "available_systems",
+    "load_class",
     "load_constraint",
     "load_system",
+    "make_system",
     "plugin_class",
     "register_constraint",
+    "register_plugin",
     "register_system",
 ]
 
@@ -166,6 +179,8 @@ def plugin_class(group: str, name: str) -> type:
     if name in _REGISTERED.get(group, {}):
         return _REGISTERED[group][name]
     eps = _entry_points(group)
+    if name not in eps and _register_from_environment(group, name):
+        return _REGISTERED[group][name]
     if name not in eps:
         known = ", ".join(_names(group)) or "(none: is flatctl installed?)"
         raise UnknownPluginError(f"unknown {group} plug-in {name!r}; known: {known}")
@@ -231,3 +246,174 @@ def load_constraint(name: str, **params: Any) -> Any:
         return cls(**params)
     except TypeError as exc:
         raise ConfigurationError(f"constraint {name!r}: bad parameters {params}: {exc}") from exc
+
+
+# ----------------------------------------------------------------------------- module:Class
+#: Environment variable holding the ``--plugin`` registrations of a command, so that the worker
+#: processes it starts (a Dask cluster's) find them by name too: a JSON list of
+#: ``{"name", "spec", "folders"}``.
+PLUGINS_ENV = "FLATCTL_PLUGINS"
+
+
+def _import_module(module: str, folders: Sequence[str | Path]) -> Any:
+    """Import ``module`` from the first of ``folders`` holding it (a ``.py`` file or a package
+    folder), else as installed."""
+    top = module.split(".")[0]
+    for folder in folders:
+        base = Path(folder).resolve()
+        candidates = (base / f"{top}.py", base / top / "__init__.py")
+        target = next((c for c in candidates if c.is_file()), None)
+        if target is None:
+            continue
+        loaded = sys.modules.get(top)
+        if loaded is not None and Path(getattr(loaded, "__file__", "") or "").resolve() == target:
+            break
+        package = [str(target.parent)] if target.name == "__init__.py" else None
+        spec = importlib.util.spec_from_file_location(
+            top, target, submodule_search_locations=package
+        )
+        if spec is None or spec.loader is None:
+            continue
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[top] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except Exception as exc:  # the user's module failed: say which and why, keep the cause
+            del sys.modules[top]
+            raise ConfigurationError(
+                f"importing module {top!r} from {target} failed: {type(exc).__name__}: {exc}"
+            ) from exc
+        break
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        where = ", ".join(str(Path(f).resolve()) for f in folders)
+        raise ConfigurationError(
+            f"no module {module!r}: not in {where} and not installed ({exc})"
+        ) from exc
+
+
+def load_class(spec: str, folders: Sequence[str | Path] = ()) -> type:
+    """The class named by ``"module:Class"`` (``"package.module:Class"``).
+
+    The module is looked for in ``folders`` (in order), then in the current directory, then
+    among the installed packages; it need not be packaged or registered.
+
+    Parameters
+    ----------
+    spec : str
+        ``"module:Class"``, e.g. ``"my_robot:Car"`` for class ``Car`` of ``my_robot.py``.
+    folders : sequence of str or Path
+        Folders searched first (a scenario file's folder).
+
+    Returns
+    -------
+    type
+
+    Raises
+    ------
+    ConfigurationError
+        ``spec`` is not ``"module:Class"``, the module is not found or fails to import (the
+        message names it and why), or it has no such class.
+    """
+    if not isinstance(spec, str) or spec.count(":") != 1 or not all(spec.split(":")):
+        raise ConfigurationError(f"a plug-in class is 'module:Class', got {spec!r}")
+    module_name, class_name = spec.split(":")
+    module = _import_module(module_name, [*folders, Path.cwd()])
+    cls = getattr(module, class_name, None)
+    if not isinstance(cls, type):
+        classes = sorted(k for k, v in vars(module).items() if isinstance(v, type))
+        raise ConfigurationError(
+            f"module {module_name!r} ({getattr(module, '__file__', '?')}) has no class "
+            f"{class_name!r}; its classes: {classes}"
+        )
+    return cls
+
+
+def make_system(spec: str, folders: Sequence[str | Path] = (), **params: Any) -> Any:
+    """Make the flat system of class ``"module:Class"`` (see :func:`load_class`) with keyword
+    ``params``.
+
+    Raises
+    ------
+    ConfigurationError
+        The class is not found (:func:`load_class`), is not a
+        :class:`~flatctl.system.FlatSystem` subclass, or refuses ``params``.
+    """
+    from .system import FlatSystem
+
+    cls = load_class(spec, folders)
+    if not issubclass(cls, FlatSystem):
+        raise ConfigurationError(f"{spec}: {cls!r} is not a subclass of flatctl.FlatSystem")
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise ConfigurationError(f"system {spec!r}: bad parameters {params}: {exc}") from exc
+
+
+def register_plugin(
+    spec: str, name: str | None = None, folders: Sequence[str | Path] = ()
+) -> tuple[str, str]:
+    """Register the class ``"module:Class"`` (see :func:`load_class`) by name, as a system or a
+    constraint according to its base class: ``flatctl run/compare/tune --plugin``.
+
+    The registration also goes to :data:`PLUGINS_ENV`, so processes started afterwards (a
+    sweep's workers) find the name too.
+
+    Parameters
+    ----------
+    spec : str
+        ``"module:Class"``.
+    name : str, optional
+        The name scenario files use (``[system] name``, a constraint's ``type``); default the
+        class name in lower case.
+    folders : sequence of str or Path
+        Folders searched first for the module.
+
+    Returns
+    -------
+    (group, name) : tuple of str
+
+    Raises
+    ------
+    ConfigurationError
+        As :func:`load_class`, or the class is neither a ``FlatSystem`` nor a ``Constraint``.
+    """
+    from .constraint import Constraint
+    from .system import FlatSystem
+
+    cls = load_class(spec, folders)
+    name = name or cls.__name__.lower()
+    if issubclass(cls, FlatSystem):
+        group, kind = SYSTEMS_GROUP, "system"
+    elif issubclass(cls, Constraint):
+        group, kind = CONSTRAINTS_GROUP, "constraint"
+    else:
+        raise ConfigurationError(
+            f"--plugin {spec}: {cls!r} is neither a flatctl.FlatSystem nor a flatctl.Constraint"
+        )
+    _register(group, kind, name, cls, replace=True)
+    entries = [e for e in _environment() if e["name"] != name]
+    entries.append(
+        {"name": name, "spec": spec, "folders": [str(Path(f).resolve()) for f in folders]}
+    )
+    os.environ[PLUGINS_ENV] = json.dumps(entries)
+    return group, name
+
+
+def _environment() -> list[dict[str, Any]]:
+    try:
+        entries = json.loads(os.environ.get(PLUGINS_ENV, "[]"))
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{PLUGINS_ENV} is not JSON: {exc}") from exc
+    return entries if isinstance(entries, list) else []
+
+
+def _register_from_environment(group: str, name: str) -> bool:
+    """Register ``name`` from :data:`PLUGINS_ENV` (set by the command that started this
+    process); whether it was there."""
+    for entry in _environment():
+        if entry.get("name") == name:
+            register_plugin(entry["spec"], name, entry.get("folders", []))
+            return name in _REGISTERED[group]
+    return False

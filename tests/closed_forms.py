@@ -2,8 +2,8 @@
 ``tests`` folder is on ``pythonpath``, see ``pyproject.toml``).
 
 - :func:`chain`: the integrator chain of order ``k`` in ``m`` axes, the simplest 0-flat plant.
-- :func:`m10`: the input layer's box closed form (MATH.md M10), written out by hand in numpy so the
-  AD-built law can be checked against it.
+- :func:`m10`: the input layer's box closed form (docs/theory.md M10), written out by hand in
+  numpy so the AD-built law can be checked against it.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def m10(
     hidot: np.ndarray | None = None,
     W: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The box closed form (MATH.md M10) with cost ``(ub - ur)^T W (ub - ur)``.
+    """The box closed form (docs/theory.md M10) with cost ``(ub - ur)^T W (ub - ur)``.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Tracking cost (M1) and the barriers with their penalty schedules (M1–M3, MATH.md §4)."""
+"""Tracking cost (M1) and the barriers with their penalty schedules (M1–M3, docs/theory.md §4)."""
 
 from __future__ import annotations
 
@@ -188,7 +188,7 @@ def test_relaxed_is_c_p_at_delta(degree: int, delta: float) -> None:
 
 
 def test_relaxed_quadratic_form() -> None:
-    """p = 2: ``1/2 [((s - 2 delta)/delta)^2 - 1] - ln delta`` (MATH.md §4)."""
+    """p = 2: ``1/2 [((s - 2 delta)/delta)^2 - 1] - ln delta`` (docs/theory.md §4)."""
     delta = 0.1
     barrier = RelaxedLogBarrier(c0=1.0, delta=delta, degree=2)
     for s in [-3.0, -0.1, 0.0, 0.03, 0.1]:

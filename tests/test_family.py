@@ -16,7 +16,15 @@ from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.cli import main
-from flatctl.studies.family import DrawTask, draw_data, family_tasks, run_tasks, summarize
+from flatctl.studies.family import (
+    DrawTask,
+    draw_data,
+    draw_scenario,
+    family_tasks,
+    run_family,
+    run_tasks,
+    summarize,
+)
 
 KEYS = {
     "draws",
@@ -58,7 +66,7 @@ def test_every_bundled_scenario_has_a_family_and_its_draws_build() -> None:
     for name in BUNDLED:
         data = tomllib.loads(_text(name))
         assert data.get("family"), name
-        scenario = fc.family.draw_scenario(_text(name), 0, 0)
+        scenario = draw_scenario(_text(name), 0, 0)
         assert scenario.data["drawn"]["attempts"] >= 1
 
 
@@ -186,6 +194,6 @@ def test_the_sweep_executor_gives_the_same_records() -> None:
             for r in records
         ]
 
-    serial = fc.family.run_family(text, 2, seed=3)["per_draw"]
-    swept = fc.family.run_family(text, 2, seed=3, workers=1)["per_draw"]
+    serial = run_family(text, 2, seed=3)["per_draw"]
+    swept = run_family(text, 2, seed=3, workers=1)["per_draw"]
     assert untimed(swept) == untimed(serial)

@@ -1,4 +1,4 @@
-"""Tests of the input layer :class:`flatctl.InputTVO` (MATH.md §3, M9–M10).
+"""Tests of the input layer :class:`flatctl.InputTVO` (docs/theory.md §3, M9–M10).
 
 The oracle is the box closed form M10, written out in numpy: with ``s- = ub - lo``,
 ``s+ = hi - ub``, ``beta = -(1/c_u)(1/s- - 1/s+)``, ``sigma = 2 W (ub - ur) + beta``,

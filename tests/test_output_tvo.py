@@ -1,7 +1,7 @@
-"""Tests of the output layer :class:`flatctl.OutputTVO` (MATH.md §2, M5–M8).
+"""Tests of the output layer :class:`flatctl.OutputTVO` (docs/theory.md §2, M5–M8).
 
-The oracle for the AD law M7 is the closed form of MATH.md for k = 1 (the prediction–correction
-Newton flow ``ydot = -H^-1 (a_0 g + g_t)``) and k = 2
+The oracle for the AD law M7 is the closed form of docs/theory.md for k = 1 (the
+prediction–correction Newton flow ``ydot = -H^-1 (a_0 g + g_t)``) and k = 2
 (``yddot = -H^-1 [a_0 g + a_1 (H ydot + g_t) + D^3F[ydot, ydot] + 2 H_t ydot + g_tt]``), with
 every ingredient (``g``, ``H``, their time derivatives, ``D^3 F``) written out by hand in numpy for
 a sinusoidal reference, half-spaces with moving offsets and keep-in balls, under a log barrier with
@@ -133,7 +133,7 @@ class Problem:
         )
 
     def ingredients(self) -> dict[str, Any]:
-        """``g, H, g_t, H_t, g_tt, D^3F[ydot, ydot]`` and ``F``, by hand (MATH.md §2)."""
+        """``g, H, g_t, H_t, g_tt, D^3F[ydot, ydot]`` and ``F``, by hand (docs/theory.md §2)."""
         y, u, t, m, W = self.y, self.ydot, self.t, self.m, self.W
         q = np.exp(-self.alpha * t) / self.c0  # 1 / c(t)
         q1, q2 = -self.alpha * q, self.alpha**2 * q

@@ -1,4 +1,4 @@
-"""SplineReference: exact symbolic values and time derivatives against scipy (MATH.md §2)."""
+"""SplineReference: exact symbolic values and time derivatives against scipy (docs/theory.md §2)."""
 
 from __future__ import annotations
 

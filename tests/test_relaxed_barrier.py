@@ -1,5 +1,5 @@
-"""The relaxed log barrier (MATH.md §4): smoothness at ``delta``, the ``C^(k+2)`` requirement, and
-the trade it makes: plain fixed-step RK4 (``rk4_refine=0``) survives a step at which the exact
+"""The relaxed log barrier (docs/theory.md §4): smoothness at ``delta``, the ``C^(k+2)``
+requirement, and the trade it makes: plain fixed-step RK4 (``rk4_refine=0``) survives a step at which the exact
 barrier loses feasibility, at the price of a slight, honestly reported violation.
 
 The demonstration is the paper's WMR experiment (WMR.md, the bundled scenario without the speed

@@ -243,17 +243,17 @@ def _table(header: list[str], rows: list[list[str]], widths: str | None = None) 
 
 
 class ScenarioReference(_RstDirective):
-    """Every table and key the scenario parser accepts (see :mod:`scenario_keys`)."""
+    """Every table and key of the scenario schema (see :mod:`scenario_keys`)."""
 
     def rst(self) -> list[str]:
         from scenario_keys import documented_reference
 
         import flatctl.baselines.nmpc
-        import flatctl.scenario.builder
+        import flatctl.scenario.schema
         import flatctl.studies.family
 
-        # rebuilt when the parser, the family reader, the NMPC or a plug-in changes
-        sources = [flatctl.scenario.builder, flatctl.studies.family, flatctl.baselines.nmpc]
+        # rebuilt when the schema, the family reader, the NMPC or a plug-in changes
+        sources = [flatctl.scenario.schema, flatctl.studies.family, flatctl.baselines.nmpc]
         sources += [ep.load() for g in ("flatctl.systems", "flatctl.constraints")
                     for ep in entry_points(group=g)]  # fmt: skip
         for source in sources:

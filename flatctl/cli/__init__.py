@@ -9,6 +9,7 @@ from typing import Any
 
 from ..errors import FlatctlError
 from ..studies.runner import run_scenario
+from .plugins import add_plugin_option, register_plugins
 
 __all__ = ["main", "run_scenario"]  # run_scenario is flatctl.studies.runner's, kept importable here
 
@@ -119,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
     p = sub.add_parser("run", help="run a scenario file with IC-TVO")
     p.add_argument("scenario")
+    add_plugin_option(p)
     p.add_argument("--out", default="flatctl-out")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
@@ -148,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flatctl`` command."""
     args = _parser().parse_args(argv)
     try:
+        register_plugins(args)
         return int(args.func(args) or 0)
     except FlatctlError as exc:
         print(f"flatctl: {type(exc).__name__}: {exc}", file=sys.stderr)

@@ -14,6 +14,7 @@ from typing import Any
 
 from ..errors import ConfigurationError
 from ..jsonfile import write_json
+from .plugins import add_plugin_option
 
 __all__ = ["add_commands"]
 
@@ -224,6 +225,7 @@ def add_commands(subparsers: Any) -> None:
         "failures}, ratio_wall}.",
     )
     p.add_argument("scenario", help="scenario file (TOML)")
+    add_plugin_option(p)
     p.add_argument(
         "--family",
         type=int,

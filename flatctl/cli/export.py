@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from .plugins import add_plugin_option
+
 __all__ = ["add_commands", "cmd_export"]
 
 
@@ -30,6 +32,7 @@ def add_commands(sub: Any) -> None:
     """Register ``export`` on the ``flatctl`` parser."""
     p = sub.add_parser("export", help="write a scenario's controller as a self-contained C library")
     p.add_argument("scenario")
+    add_plugin_option(p)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--max-step", type=float, default=5e-4, help="default RK4 step of the prediction (s)"

@@ -7,6 +7,7 @@ import argparse
 from typing import Any
 
 from ..jsonfile import write_json
+from .plugins import add_plugin_option
 
 __all__ = ["add_commands", "cmd_tune"]
 
@@ -59,6 +60,7 @@ def add_commands(subparsers: Any) -> None:
         "resumed by the next call; the best tuning is written as a scenario file.",
     )
     p.add_argument("scenario", help="scenario file (TOML) with a [family] table")
+    add_plugin_option(p)
     p.add_argument("--trials", type=int, required=True, help="new trials to run in this call")
     p.add_argument("--draws", type=int, default=8, help="training draws (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the training draws (default 0)")

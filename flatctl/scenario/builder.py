@@ -24,10 +24,12 @@ from ..layers.hurwitz import hurwitz_coefficients
 from ..model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from ..model.cost import Tracking
 from ..model.reference import CircleReference, SplineReference
-from ..registry import load_constraint, load_system
+from ..registry import CONSTRAINTS_GROUP, load_constraint, load_system, make_system, plugin_class
 from .expressions import parse_time_parameter, time_expression
+from .schema import FAMILY_KEYS, SCHEMA, is_time_parameter
 
 __all__ = [
+    "FAMILY_KEYS",
     "Scenario",
     "build_scenario",
     "bundled_scenario",
@@ -35,60 +37,6 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
 ]
-
-FAMILY_KEYS = (
-    "waypoint_jitter",
-    "normal_rotation",
-    "offset_shift",
-    "speed_scale",
-    "input_scale",
-    "start_jitter",
-)
-_SECTIONS = {
-    "name": None,
-    "description": None,
-    "system": {"name", "params"},
-    "initial": {"state"},
-    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit"},
-    "reference": {"type", "times", "points", "degree", "center", "radius", "rate", "phase"},
-    "cost": {"weight"},
-    "output_layer": {
-        "c",
-        "c0",
-        "rate",
-        "c_max",
-        "poles",
-        "coefficients",
-        "constraints",
-        "barrier",
-        "delta",
-        "degree",
-        "tolerance",
-        "reach",
-        "scale",
-    },
-    "input_layer": {
-        "c",
-        "c0",
-        "rate",
-        "c_max",
-        "gain",
-        "constraints",
-        "barrier",
-        "delta",
-        "degree",
-        "tolerance",
-        "reach",
-        "initial",
-        "output_weight",
-        "scale",
-        "regular_margin",
-        "rate_limit",
-        "deviation_scale",
-    },
-    "nmpc": {"horizon", "dt", "solver", "weight", "input_weight", "terminal_weight", "max_iter"},
-    "family": set(FAMILY_KEYS),  # read by flatctl.studies.family
-}
 
 
 @dataclass
@@ -135,56 +83,80 @@ class Scenario:
     data: dict[str, Any] = field(default_factory=dict)
 
 
-def _line_of(text: str, section: str | None, key: str) -> int | None:
+def _line_of(text: str, section: str | None, key: str, entry: int = 0) -> int | None:
+    """The line of ``key`` in table ``section`` (its ``entry``-th one for an array of tables)."""
     lines = text.splitlines()
     start = 0
     if section:
         pattern = re.compile(rf"^\s*\[\[?\s*{re.escape(section)}(\.[^\]]*)?\s*\]\]?\s*$")
-        hits = [i for i, line in enumerate(lines) if pattern.match(line)]
+        exact = re.compile(rf"^\s*\[\[?\s*{re.escape(section)}\s*\]\]?\s*$")
+        hits = [i for i, line in enumerate(lines) if exact.match(line)]
+        hits = hits or [i for i, line in enumerate(lines) if pattern.match(line)]
         if hits:
-            start = hits[0]
+            start = hits[min(entry, len(hits) - 1)]
     key_re = re.compile(rf"^\s*{re.escape(key)}\s*=")
     for i in range(start, len(lines)):
+        if section and i > start and lines[i].lstrip().startswith("["):
+            break  # the next table: the key is not written out in this one
         if key_re.match(lines[i]) or (not section and lines[i].strip().startswith(f"[{key}")):
             return i + 1
     return start + 1 if section else None
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 class _Reader:
+    """Reads a scenario's tables through :data:`~flatctl.scenario.schema.SCHEMA`: each value
+    checked by its key's declaration, each refusal naming the file, line and field."""
+
     def __init__(self, text: str, path: str) -> None:
         self.text, self.path = text, path
+        self.seen: set[tuple[str, str]] = set()
 
-    def fail(self, section: str | None, key: str, message: str) -> ScenarioError:
-        line = _line_of(self.text, section, key) if self.text else None
+    def fail(self, section: str | None, key: str, message: str, entry: int = 0) -> ScenarioError:
+        line = _line_of(self.text, section, key, entry) if self.text else None
         where = f"{self.path}:{line}" if line else self.path
         field_name = f"{section}.{key}" if section else key
         return ScenarioError(f"{where}: field {field_name!r}: {message}")
 
-    def get(
-        self,
-        data: dict,
-        section: str,
-        key: str,
-        kind: Any = None,
-        default: Any = ...,
-        check: Any = None,
-    ) -> Any:
+    def table(self, data: dict, section: str) -> dict:
+        """Table ``section`` of the file (``{}`` when absent and optional)."""
+        self.seen.add(("", section))
+        if section not in data:
+            if SCHEMA[section].required:
+                raise self.fail(None, section, "is required")
+            return {}
+        value = data[section]
+        if not isinstance(value, dict):
+            raise self.fail(None, section, f"must be a table [{section}], got {value!r}")
+        return value
+
+    def get(self, data: dict, section: str, key: str) -> Any:
+        """The value of ``key`` of ``section`` (``data`` holds that table's keys), or its
+        declared default."""
+        spec = SCHEMA[section][key]
+        self.seen.add((section, key))
         if key not in data:
-            if default is ...:
+            if spec.required:
                 raise self.fail(section, key, "is required")
-            return default
+            return copy.deepcopy(spec.default)
         value = data[key]
-        if kind is float:
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not np.isfinite(value)
-            ):
-                raise self.fail(section, key, f"must be a finite number, got {value!r}")
+        if isinstance(value, str) and value in spec.literals:
+            return value
+        also = "".join(f' or "{v}"' for v in spec.literals)
+        kind = spec.kind
+        if kind == "float":
+            if not _is_number(value) or not np.isfinite(value):
+                raise self.fail(section, key, f"must be a finite number{also}, got {value!r}")
             value = float(value)
-        elif kind is int:
+        elif kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.fail(section, key, f"must be an integer, got {value!r}")
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise self.fail(section, key, "must be true or false")
         elif kind == "vector":
             try:
                 value = np.asarray(value, dtype=float).reshape(-1)
@@ -192,107 +164,138 @@ class _Reader:
                 raise self.fail(section, key, f"must be a list of numbers, got {value!r}") from None
             if not np.all(np.isfinite(value)):
                 raise self.fail(section, key, f"must be finite, got {value.tolist()}")
-        elif kind is str and not isinstance(value, str):
+        elif kind in ("str", "label", "expression") and not isinstance(value, str):
             raise self.fail(section, key, f"must be a string, got {value!r}")
-        if check is not None:
-            problem = check(value)
+        elif kind == "table" and not isinstance(value, dict):
+            raise self.fail(section, key, f"must be a table, got {value!r}")
+        elif kind == "tables" and not isinstance(value, list):
+            raise self.fail(section, key, f"must be an array of tables [[{section}.{key}]]")
+        elif kind == "time_parameter":
+            try:
+                value = parse_time_parameter(value)
+            except FlatctlError as exc:
+                raise self.fail(section, key, str(exc)) from exc
+        if spec.choices and value not in spec.choices:
+            raise self.fail(section, key, "must be " + " or ".join(map(repr, spec.choices)))
+        if spec.check is not None:
+            problem = spec.check(value)
             if problem:
-                raise self.fail(section, key, problem)
+                raise self.fail(section, key, problem + also)
         return value
 
+    def unread(self, data: dict) -> list[tuple[str, str]]:
+        """Keys present in ``data`` that were not read (and so would be silently ignored)."""
+        out = []
+        for name, value in data.items():
+            if name in SCHEMA[""]:
+                if ("", name) not in self.seen:
+                    out.append(("", name))
+            elif not SCHEMA[name].handed_to and isinstance(value, dict):
+                out += [(name, k) for k in value if (name, k) not in self.seen]
+        return out
 
-def _barrier(
-    reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
-) -> LogBarrier:
-    reach = reader.get(
-        data, section, "reach", float, None, lambda v: None if v > 0 else "must be > 0"
-    )
+
+def _check_names(reader: _Reader, data: dict) -> None:
+    """Refuse a table or key the schema does not declare."""
+    tables = [t for t in SCHEMA if t]
+    for key, value in data.items():
+        if key in SCHEMA[""]:
+            continue
+        if key not in SCHEMA:
+            known = sorted([*SCHEMA[""].names(), *tables])
+            raise reader.fail(None, key, f"unknown section; known: {known}")
+        if isinstance(value, dict):
+            for sub in value:
+                if sub not in SCHEMA[key]:
+                    known = sorted(SCHEMA[key].names())
+                    raise reader.fail(key, sub, f"unknown field; known: {known}")
+
+
+_SCHEDULE_CLASH = ("c0", "rate", "c_max", "barrier", "delta", "degree", "tolerance")
+_RELAXED_ONLY = ("delta", "degree", "tolerance")
+
+
+def _barrier(reader: _Reader, data: dict, section: str) -> LogBarrier:
+    reach = reader.get(data, section, "reach")
     if "c" in data:  # a schedule c(t) of the user's, e.g. "20 + 380 / (1 + exp(-6 (t - 4.5)))"
-        clash = [
-            k
-            for k in ("c0", "rate", "c_max", "barrier", "delta", "degree", "tolerance")
-            if k in data
-        ]
+        clash = [k for k in _SCHEDULE_CLASH if k in data]
         if clash:
             raise reader.fail(section, "c", f"give either c or {', '.join(clash)}, not both")
-        text = reader.get(data, section, "c", str)
+        text = reader.get(data, section, "c")
         try:
             return ScheduledLogBarrier(time_expression(text), label=repr(text), reach=reach)
         except FlatctlError as exc:
             raise reader.fail(section, "c", str(exc)) from exc
-    c0 = reader.get(
-        data, section, "c0", float, defaults[0], lambda v: None if v > 0 else "must be > 0"
-    )
-    rate = reader.get(
-        data, section, "rate", float, defaults[1], lambda v: None if v >= 0 else "must be >= 0"
-    )
-    c_max = reader.get(data, section, "c_max", float, None)
-    kind = reader.get(
-        data,
-        section,
-        "barrier",
-        str,
-        "log",
-        lambda v: None if v in ("log", "relaxed") else "must be 'log' or 'relaxed'",
-    )
+    c0 = reader.get(data, section, "c0")
+    rate = reader.get(data, section, "rate")
+    c_max = reader.get(data, section, "c_max")
+    kind = reader.get(data, section, "barrier")
     if kind == "relaxed":
         if reach is not None:
             raise reader.fail(section, "reach", "is for the log barrier, not the relaxed one")
-        delta = reader.get(data, section, "delta", float, 1e-2)
-        degree = reader.get(data, section, "degree", int, 4)
-        tolerance = reader.get(
-            data, section, "tolerance", float, None, lambda v: None if v >= 0 else "must be >= 0"
-        )
+        delta, degree, tolerance = (reader.get(data, section, k) for k in _RELAXED_ONLY)
         return RelaxedLogBarrier(
             c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
+        )
+    foreign = [k for k in _RELAXED_ONLY if k in data]
+    if foreign:
+        raise reader.fail(
+            section, foreign[0], 'is for the relaxed barrier (barrier = "relaxed"), not the log one'
         )
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
 
 
-def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
-    if not isinstance(items, list):
-        raise reader.fail(section, "constraints", "must be an array of tables [[...constraints]]")
+def _constraints(reader: _Reader, table: dict, section: str) -> list[Any]:
+    items = reader.get(table, section, "constraints")
+    where = f"{section}.constraints"
     out = []
-    for item in items:
+    for entry, item in enumerate(items or []):
         if not isinstance(item, dict) or "type" not in item:
             raise reader.fail(
-                f"{section}.constraints",
+                where,
                 "type",
                 "each constraint needs a 'type' (a registered constraint name)",
+                entry,
             )
-        params = {k: parse_time_parameter(v) for k, v in item.items() if k != "type"}
+        name = item["type"]
         try:
-            out.append(load_constraint(item["type"], **params))
+            cls = plugin_class(CONSTRAINTS_GROUP, name)
         except FlatctlError as exc:
-            raise reader.fail(f"{section}.constraints", "type", f"{item['type']}: {exc}") from exc
+            raise reader.fail(where, "type", f"{name}: {exc}", entry) from exc
+        params = {}
+        for key, value in item.items():
+            if key == "type":
+                continue
+            if not is_time_parameter(cls, key):  # a label (state = "v"), an index, a matrix
+                params[key] = value
+                continue
+            try:
+                params[key] = parse_time_parameter(value)
+            except FlatctlError as exc:
+                raise reader.fail(where, key, f"{name}: {exc}", entry) from exc
+        try:
+            out.append(load_constraint(name, **params))
+        except FlatctlError as exc:
+            raise reader.fail(where, "type", f"{name}: {exc}", entry) from exc
     return out
 
 
-def _deviation_scale(reader: Any, data: dict[str, Any]) -> float | str | None:
-    """``input_layer.deviation_scale``: unset (the quadratic deviation), ``"box"`` or a number
-    ``> 0`` (input units)."""
-    value = data.get("deviation_scale")
-    if value is None or value == "box":
-        return value
-    return reader.get(
-        data, "input_layer", "deviation_scale", float, None,
-        lambda v: None if v > 0 else 'must be > 0 or "box"',
-    )  # fmt: skip
-
-
-def _scale(reader: Any, section: dict[str, Any], name: str, key: str, size: int) -> Any:
+def _scale(reader: _Reader, table: dict[str, Any], section: str, key: str, size: int) -> Any:
     """A per-entry positive size: absent -> ``"auto"`` (the plug-in's), ``false`` -> None, a
     number or a list of ``size`` numbers."""
-    if key not in section:
+    reader.get(table, section, key)
+    if key not in table:
         return "auto"
-    value = section[key]
+    value = table[key]
     if value is False:
         return None
     values = np.asarray(value if isinstance(value, list) else [value], dtype=object)
-    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in values)
+    ok = all(_is_number(v) and v > 0 for v in values)
     if not ok or values.size not in (1, size):
         raise reader.fail(
-            name, key, f"must be false, a positive number or {size} positive numbers, got {value!r}"
+            section,
+            key,
+            f"must be false, a positive number or {size} positive numbers, got {value!r}",
         )
     return np.asarray(values, dtype=float)
 
@@ -321,34 +324,102 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
 
 
 def _reference(reader: _Reader, ref_data: dict, system: Any) -> Any:
-    kind = reader.get(
-        ref_data,
-        "reference",
-        "type",
-        str,
-        "spline",
-        lambda v: None if v in ("spline", "circle") else "must be 'spline' or 'circle'",
-    )
-    spline_keys, circle_keys = {"times", "points", "degree"}, {"center", "radius", "rate", "phase"}
-    foreign = sorted((circle_keys if kind == "spline" else spline_keys) & set(ref_data))
+    kind = reader.get(ref_data, "reference", "type")
+    other = {k.name for k in SCHEMA["reference"].keys if k.variant not in ("", kind)}
+    foreign = sorted(other & set(ref_data))
     if foreign:
         raise reader.fail("reference", foreign[0], f"is not a field of a {kind} reference")
     if kind == "circle":
-        center = reader.get(ref_data, "reference", "center", "vector")
-        radius = reader.get(ref_data, "reference", "radius", float)
-        rate = reader.get(ref_data, "reference", "rate", float)
-        phase = reader.get(ref_data, "reference", "phase", float, 0.0)
+        center, radius, rate, phase = (
+            reader.get(ref_data, "reference", k) for k in ("center", "radius", "rate", "phase")
+        )
         try:
             return CircleReference(center, radius, rate, phase)
         except FlatctlError as exc:
             raise reader.fail("reference", "center", str(exc)) from exc
-    times = reader.get(ref_data, "reference", "times", "vector")
-    points = ref_data.get("points")
-    degree = reader.get(ref_data, "reference", "degree", int, 3 if system.order <= 2 else 5)
+    times = reader.get(ref_data, "reference", "times")
+    points = reader.get(ref_data, "reference", "points")
+    degree = reader.get(ref_data, "reference", "degree")
+    if degree is None:  # enough derivatives for the flat law of the system's order
+        degree = 3 if system.order <= 2 else 5
     try:
         return SplineReference(times, np.asarray(points, dtype=float), degree=degree)
     except (FlatctlError, TypeError, ValueError) as exc:
         raise reader.fail("reference", "points", str(exc)) from exc
+
+
+def _system(reader: _Reader, data: dict, folder: Path | None) -> Any:
+    table = reader.table(data, "system")
+    name, spec = reader.get(table, "system", "name"), reader.get(table, "system", "class")
+    params = reader.get(table, "system", "params") or {}
+    if (name is None) == (spec is None):
+        raise reader.fail(
+            "system",
+            "name" if name is not None else "class",
+            "give either name or class"
+            + (", not both" if name is not None else " (a registered name or 'module:Class')"),
+        )
+    try:
+        if name is not None:
+            return load_system(name, **params)
+        return make_system(spec, folders=[folder] if folder else [], **params)
+    except FlatctlError as exc:
+        raise reader.fail("system", "name" if name is not None else "class", str(exc)) from exc
+
+
+def _simulation(reader: _Reader, data: dict) -> tuple[float, dict[str, Any]]:
+    sim = reader.table(data, "simulation")
+    t_final = reader.get(sim, "simulation", "t_final")
+    keys = [k for k in SCHEMA["simulation"].names() if k != "t_final"]
+    return t_final, {k: reader.get(sim, "simulation", k) for k in keys}
+
+
+def _output_layer(reader: _Reader, data: dict, system: Any, cost: Tracking) -> Any:
+    table = reader.table(data, "output_layer")
+    constraints = _constraints(reader, table, "output_layer")
+    poles = reader.get(table, "output_layer", "poles")
+    coefficients = reader.get(table, "output_layer", "coefficients")
+    poles = None if poles is None else table["poles"]  # as written: the layer checks them
+    coefficients = None if coefficients is None else table["coefficients"]
+    if poles is not None or coefficients is not None:
+        key = "poles" if poles is not None else "coefficients"
+        try:
+            hurwitz_coefficients(system.order, poles, coefficients)
+        except (FlatctlError, TypeError, ValueError) as exc:
+            raise reader.fail("output_layer", key, str(exc)) from exc
+    barrier = _barrier(reader, table, "output_layer")  # names its own field
+    scale = _scale(reader, table, "output_layer", "scale", system.n_inputs)
+    try:
+        layer = OutputTVO(
+            cost, constraints, barrier=barrier, poles=poles, coefficients=coefficients, scale=scale
+        )
+    except FlatctlError as exc:
+        raise reader.fail("output_layer", "poles", str(exc)) from exc
+    return layer, constraints
+
+
+def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> Any:
+    table = reader.table(data, "input_layer")
+    constraints = _constraints(reader, table, "input_layer")
+    rate_limit = reader.get(table, "input_layer", "rate_limit")  # number, list or f(t)
+    if rate_limit is not None:
+        try:
+            InputTVO(rate_limit=rate_limit).validate_rate_limit(system, t_final)
+        except (FlatctlError, TypeError, ValueError) as exc:
+            raise reader.fail("input_layer", "rate_limit", str(exc)) from exc
+    n_regular = len(system.regular_labels())
+    layer = InputTVO(
+        constraints,
+        barrier=_barrier(reader, table, "input_layer"),
+        gain=reader.get(table, "input_layer", "gain"),
+        initial=reader.get(table, "input_layer", "initial"),
+        output_weight=reader.get(table, "input_layer", "output_weight"),
+        scale=_scale(reader, table, "input_layer", "scale", system.n_inputs),
+        regular_margin=_scale(reader, table, "input_layer", "regular_margin", n_regular),
+        rate_limit=rate_limit,
+        deviation_scale=reader.get(table, "input_layer", "deviation_scale"),
+    )
+    return layer, constraints
 
 
 def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str = "") -> Scenario:
@@ -356,14 +427,16 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
 
     The one scenario-to-objects builder: ``flatctl run``, ``compare``, ``bench`` and the
     scenario families all build through it, so a field of a scenario file means the same
-    everywhere.
+    everywhere. Every table and key is read through its declaration in
+    :data:`flatctl.scenario.schema.SCHEMA` (type, default, check).
 
     Parameters
     ----------
     data : dict
         The tables, as ``tomllib`` gives them (see ``scenarios/*.toml``).
     path : str
-        Where the data came from, for messages.
+        Where the data came from, for messages; its folder is searched first for the module
+        of a ``[system] class``.
     text : str, optional
         The TOML text, to name lines in messages.
 
@@ -377,142 +450,34 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         An unknown section or field, a missing or ill-typed field, or objects that refuse their
         parameters.
     """
-    reader = _Reader(text, path)
-    for key, value in data.items():
-        if key not in _SECTIONS:
-            raise reader.fail(None, key, f"unknown section; known: {sorted(_SECTIONS)}")
-        allowed = _SECTIONS[key]
-        if allowed is not None and isinstance(value, dict):
-            for sub in value:
-                if sub not in allowed:
-                    raise reader.fail(key, sub, f"unknown field; known: {sorted(allowed)}")
-    sys_data = reader.get(data, "", "system", dict)
-    sys_name = reader.get(sys_data, "system", "name", str)
-    try:
-        system = load_system(sys_name, **sys_data.get("params", {}))
-    except FlatctlError as exc:
-        raise reader.fail("system", "name", str(exc)) from exc
-    init = reader.get(data, "", "initial", dict)
-    x0 = reader.get(
-        init,
-        "initial",
-        "state",
-        "vector",
-        check=lambda v: (
-            None
-            if v.size == system.n_states
-            else f"needs {system.n_states} entries {system.states}, got {v.size}"
-        ),
-    )
-    sim = data.get("simulation", {})
-    t_final = reader.get(
-        sim, "simulation", "t_final", float, check=lambda v: None if v > 0 else "must be > 0"
-    )
-    simulation = {
-        "method": reader.get(
-            sim,
-            "simulation",
-            "method",
-            str,
-            "cvodes",
-            lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'",
-        ),
-        "dt": reader.get(sim, "simulation", "dt", float, None),
-        "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
-        "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
-        "max_num_steps": reader.get(
-            sim,
-            "simulation",
-            "max_num_steps",
-            int,
-            20000,
-            lambda v: None if v > 0 else "must be > 0",
-        ),
-        "jit": reader.get(
-            sim,
-            "simulation",
-            "jit",
-            None,
-            False,
-            lambda v: None if isinstance(v, bool) else "must be true or false",
-        ),
-    }
-    ref_data = reader.get(data, "", "reference", dict)
-    reference = _reference(reader, ref_data, system)
-    weight = data.get("cost", {}).get("weight", 1.0)
+    return _build(_Reader(text, path), data)
+
+
+def _build(reader: _Reader, data: dict[str, Any]) -> Scenario:
+    path = reader.path
+    _check_names(reader, data)
+    name = str(reader.get(data, "", "name") or Path(path).stem)
+    description = reader.get(data, "", "description")
+    folder = Path(path).parent if path and not path.startswith("<") else None
+    system = _system(reader, data, folder)
+    x0 = reader.get(reader.table(data, "initial"), "initial", "state")
+    if x0.size != system.n_states:
+        raise reader.fail(
+            "initial", "state", f"needs {system.n_states} entries {system.states}, got {x0.size}"
+        )
+    t_final, simulation = _simulation(reader, data)
+    reference = _reference(reader, reader.table(data, "reference"), system)
+    weight = reader.get(reader.table(data, "cost"), "cost", "weight")
     try:
         cost = Tracking(reference, weight=weight)
     except FlatctlError as exc:
         raise reader.fail("cost", "weight", str(exc)) from exc
-    out_data = reader.get(data, "", "output_layer", dict)
-    in_data = data.get("input_layer")
-    out_cons = _constraints(reader, out_data.get("constraints", []), "output_layer")
-    layers: list[Any] = []
-    try:
-        poles = out_data.get("poles")
-        coefficients = out_data.get("coefficients")
-        if poles is not None or coefficients is not None:
-            key = "poles" if poles is not None else "coefficients"
-            try:
-                hurwitz_coefficients(system.order, poles, coefficients)
-            except (FlatctlError, TypeError, ValueError) as exc:
-                raise reader.fail("output_layer", key, str(exc)) from exc
-        barrier = _barrier(reader, out_data, "output_layer", (5.0, 0.5))  # names its own field
-        layers.append(
-            OutputTVO(
-                cost,
-                out_cons,
-                barrier=barrier,
-                poles=poles,
-                coefficients=coefficients,
-                scale=_scale(reader, out_data, "output_layer", "scale", system.n_inputs),
-            )
-        )
-    except ScenarioError:
-        raise
-    except FlatctlError as exc:
-        raise reader.fail("output_layer", "poles", str(exc)) from exc
+    out_layer, out_cons = _output_layer(reader, data, system, cost)
+    layers: list[Any] = [out_layer]
     in_cons: list[Any] = []
-    if in_data is not None:
-        in_cons = _constraints(reader, in_data.get("constraints", []), "input_layer")
-        gain = reader.get(
-            in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
-        )
-        initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
-        output_weight = (  # "auto" (the layer's default) or a number >= 0
-            "auto"
-            if in_data.get("output_weight", "auto") == "auto"
-            else reader.get(
-                in_data,
-                "input_layer",
-                "output_weight",
-                float,
-                0.0,
-                lambda v: None if v >= 0 else "must be >= 0",
-            )
-        )
-        rate_limit = in_data.get("rate_limit")  # input units per second: number, list, "f(t)"
-        if rate_limit is not None:
-            try:
-                rate_limit = parse_time_parameter(rate_limit)
-                InputTVO(rate_limit=rate_limit).validate_rate_limit(system, t_final)
-            except (FlatctlError, TypeError, ValueError) as exc:
-                raise reader.fail("input_layer", "rate_limit", str(exc)) from exc
-        layers.append(
-            InputTVO(
-                in_cons,
-                barrier=_barrier(reader, in_data, "input_layer", (20.0, 0.5)),
-                gain=gain,
-                initial=initial,
-                output_weight=output_weight,
-                scale=_scale(reader, in_data, "input_layer", "scale", system.n_inputs),
-                regular_margin=_scale(
-                    reader, in_data, "input_layer", "regular_margin", len(system.regular_labels())
-                ),
-                rate_limit=rate_limit,
-                deviation_scale=_deviation_scale(reader, in_data),
-            )
-        )
+    if "input_layer" in data:
+        in_layer, in_cons = _input_layer(reader, data, system, t_final)
+        layers.append(in_layer)
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
@@ -529,10 +494,15 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 c.validate(t_final)
             except FlatctlError as exc:
                 raise reader.fail("input_layer", "constraints", str(exc)) from exc
-    nmpc = dict(data.get("nmpc", {}))
+    reader.table(data, "nmpc")
+    reader.table(data, "family")
+    unread = reader.unread(data)
+    if unread:  # a declared key this builder forgot would otherwise be silently ignored
+        section, key = unread[0]
+        raise reader.fail(section or None, key, "is declared but not read (a flatctl bug)")
     return Scenario(
-        name=str(data.get("name", Path(path).stem)),
-        description=str(data.get("description", "")),
+        name=name,
+        description=description,
         system=system,
         cascade=cascade,
         x0=x0,
@@ -541,7 +511,7 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         cost=cost,
         output_constraints=out_cons,
         input_constraints=in_cons,
-        nmpc=nmpc,
+        nmpc=dict(data.get("nmpc", {})),
         path=path,
         data=copy.deepcopy(data),
     )

@@ -57,6 +57,7 @@ import numpy as np
 from ..errors import ConfigurationError, ScenarioError
 from ..jsonfile import write_json
 from ..scenario.builder import Scenario, build_scenario
+from ..scenario.schema import search_box, tuned_keys
 from .family import FEASIBLE_TOLERANCE, draw_data
 
 __all__ = [
@@ -77,21 +78,10 @@ FAIL_RATIO = 5.0  # the RMSE ratio a failed IC-TVO run counts as
 FEASIBLE_FAILURE_PENALTY = 1.0  # per IC-TVO failure where the NMPC kept every constraint
 OTHER_FAILURE_PENALTY = 0.2  # per other IC-TVO failure (the NMPC failed or left a constraint)
 
-# Keys the tuning replaces (a schedule, poles or a relaxed barrier of the base go with them).
-_OUTPUT_KEYS = (
-    "c",
-    "c0",
-    "rate",
-    "c_max",
-    "reach",
-    "poles",
-    "coefficients",
-    "barrier",
-    "delta",
-    "degree",
-    "tolerance",
-)
-_INPUT_KEYS = ("c", "c0", "rate", "c_max", "gain", "output_weight")
+# Keys the tuning replaces (a schedule, poles or a relaxed barrier of the base go with them):
+# declared in the scenario schema, as are the search box's variables.
+_OUTPUT_KEYS = tuned_keys("output_layer")
+_INPUT_KEYS = tuned_keys("input_layer")
 
 
 # ----------------------------------------------------------------------------- the box
@@ -158,26 +148,10 @@ def scales_of(scenario: Scenario) -> Scales:
     )
 
 
-# (name, low, high, log) of every dimensionless search variable
-_BOX: tuple[tuple[str, float, float, bool], ...] = (
-    ("out_c0", 0.3, 300.0, True),  # c0 * constraint scale
-    ("out_rate", 0.03, 10.0, True),  # rate * time scale
-    ("out_cap", 1.0, 3000.0, True),  # c_max / c0
-    ("out_reach", 0.003, 1.0, True),  # reach / constraint scale
-    ("in_c0", 1.0, 1000.0, True),  # c0 * input scale
-    ("in_rate", 0.03, 3.0, True),  # rate * time scale
-    ("in_gain", 1.0, 30.0, True),  # gain / target frequency
-    ("output_weight", 1e-3, 3.0, True),  # absolute
-)
-_SECOND_ORDER = (
-    ("omega", 1.0, 20.0, True),  # natural frequency * time scale
-    ("damping", 0.5, 3.0, False),
-)
-_OTHER_ORDER = (("pole", 1.0, 20.0, True),)  # repeated real pole speed * time scale
-
-
 def _box(scales: Scales) -> tuple[tuple[str, float, float, bool], ...]:
-    return _BOX + (_SECOND_ORDER if scales.order == 2 else _OTHER_ORDER)
+    """``(name, low, high, log)`` of every dimensionless search variable (the schema's
+    :class:`~flatctl.scenario.schema.Search` entries)."""
+    return search_box(scales.order)
 
 
 def suggest_tuning(trial: Any, scales: Scales) -> dict[str, float]:

@@ -1,4 +1,4 @@
-"""MATH.md M4: the log-barrier minimiser is within ``n_f / c`` of the constrained optimum.
+"""docs/theory.md M4: the log-barrier minimiser is within ``n_f / c`` of the constrained optimum.
 
 On random convex problems (tracking a random point in R^2 or R^3 under random half-spaces and
 keep-in balls that share a known strictly feasible point), the minimiser ``yhat*`` of

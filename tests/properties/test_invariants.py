@@ -1,4 +1,4 @@
-"""Property tests of the method's invariants (issue 3, MATH.md §2–§3), by hypothesis.
+"""Property tests of the method's invariants (issue 3, docs/theory.md §2–§3), by hypothesis.
 
 (a) With the nominal input applied (a cascade with only the output layer),
     ``eta(t) = expm((Hhat ⊗ I_m) t) eta(0)`` to 1e-6 relative to ``max |eta(0)|``, for k = 1…4:
