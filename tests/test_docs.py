@@ -7,6 +7,7 @@ subprocess, into a temporary folder; it takes 30-60 s on two cores.
 
 from __future__ import annotations
 
+import copy
 import doctest
 import html
 import importlib
@@ -16,12 +17,13 @@ import pkgutil
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
 import flatctl
-from flatctl import scenario as scenario_module
+from flatctl.scenario.builder import bundled_scenario, bundled_scenarios
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -104,26 +106,66 @@ def test_every_public_name_and_plugin_has_an_api_page(site: Path) -> None:
     assert not missing, f"no API page for {missing}"
 
 
-def test_the_parser_reads_every_key_it_accepts() -> None:
-    """The whitelist of the parser and what it reads agree (an accepted key it never reads would
-    be silently ignored); ``[nmpc]`` is handed to the NMPC, whose keywords must cover it, and
-    ``[family]`` to :mod:`flatctl.studies.family`, whose docstring must define each of its keys."""
-    from flatctl import family
-    from flatctl.baselines import NMPC
+def _variants() -> list[dict]:
+    """The bundled scenarios and variants that take the builder's other branches."""
+    base = [tomllib.loads(bundled_scenario(n).read_text()) for n in bundled_scenarios()]
+    wmr = tomllib.loads(bundled_scenario("wmr_paper").read_text())
+    relaxed = copy.deepcopy(wmr)
+    relaxed["output_layer"] = {
+        "c0": 2.0, "rate": 0.5, "c_max": 50.0, "barrier": "relaxed", "delta": 0.05,
+        "degree": 4, "tolerance": 0.5, "poles": [-4.0, -4.0],
+        "constraints": wmr["output_layer"]["constraints"],
+    }  # fmt: skip
+    relaxed["input_layer"].update(
+        {"barrier": "relaxed", "delta": 0.01, "degree": 4, "tolerance": 0.1, "initial": "projected"}
+    )
+    relaxed["simulation"].update({"method": "rk4", "dt": 0.01, "max_num_steps": 1000})
+    reach = copy.deepcopy(wmr)
+    reach["input_layer"] = {
+        "c": "20 + t", "reach": 0.5, "gain": 40.0, "rate_limit": 50.0, "deviation_scale": "box",
+        "scale": False, "regular_margin": False, "output_weight": 0.5,
+        "constraints": wmr["input_layer"]["constraints"],
+    }  # fmt: skip
+    reach["output_layer"]["coefficients"] = [9.0, 6.0]
+    reach["output_layer"].pop("poles", None)
+    reach["cost"] = {"weight": 2.0}
+    reach["description"] = "a variant"
+    circle = copy.deepcopy(wmr)
+    circle["reference"] = {
+        "type": "circle", "center": [0.0, -1.0], "radius": 2.0, "rate": 0.5, "phase": -1.5708,
+    }  # fmt: skip
+    circle["output_layer"] = {
+        "c": "5 + t", "poles": [-3.0, -3.0], "constraints": wmr["output_layer"]["constraints"]
+    }  # fmt: skip
+    own = copy.deepcopy(wmr)
+    own["system"] = {"class": "flatctl.systems.wmr:WheeledMobileRobot", "params": {}}
+    return [*base, relaxed, reach, circle, own]
 
-    reads, _ = scenario_keys.parser_reads()
-    sections = scenario_module._SECTIONS
-    whitelist = {(s, k) for s, keys in sections.items() if keys for k in keys}
-    read_in_tables = {(s, k) for s, k in reads if sections.get(s)}
-    assert read_in_tables <= whitelist, f"read but refused: {sorted(read_in_tables - whitelist)}"
-    unread = {(s, k) for s, k in whitelist - read_in_tables if s not in ("nmpc", "family")}
-    assert not unread, f"accepted but never read (silently ignored): {sorted(unread)}"
-    nmpc_keywords = set(inspect.signature(NMPC.__init__).parameters)
-    assert {k for s, k in whitelist if s == "nmpc"} <= nmpc_keywords
-    family_keys = {k for s, k in whitelist if s == "family"}
-    assert family_keys == set(family.FAMILY_KEYS)
-    for key in family_keys:
+
+def test_the_builder_reads_every_key_the_schema_declares() -> None:
+    """Every declared key is read by the builder in some scenario (a declared key it never reads
+    would be silently ignored; the builder also refuses one present but unread); ``[nmpc]`` is
+    handed to the NMPC, whose keywords must cover it, and ``[family]`` to
+    :mod:`flatctl.studies.family`, whose docstring must define each of its keys."""
+    from flatctl.baselines import NMPC
+    from flatctl.scenario.builder import _build, _Reader
+    from flatctl.scenario.schema import SCHEMA
+    from flatctl.studies import family
+
+    seen: set[tuple[str, str]] = set()
+    for data in _variants():
+        reader = _Reader("", "<variant>")
+        _build(reader, data)
+        seen |= reader.seen
+    declared = {(t.name, k.name) for t in SCHEMA.values() if not t.handed_to for k in t.keys}
+    assert not declared - seen, f"declared but never read: {sorted(declared - seen)}"
+    assert set(SCHEMA["nmpc"].names()) <= set(inspect.signature(NMPC.__init__).parameters)
+    assert set(SCHEMA["family"].names()) == set(family.FAMILY_KEYS)
+    for key in family.FAMILY_KEYS:
         assert f"``{key} = " in (family.__doc__ or ""), f"[family] {key} is not documented"
+    assert scenario_keys.accepted_keys() == {
+        (t.name, k.name) for t in SCHEMA.values() for k in t.keys
+    }
 
 
 def test_the_scenario_reference_lists_every_key_the_parser_accepts(site: Path) -> None:

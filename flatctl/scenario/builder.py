@@ -245,7 +245,7 @@ def _barrier(reader: _Reader, data: dict, section: str) -> LogBarrier:
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
 
 
-def _constraints(reader: _Reader, table: dict, section: str) -> list[Any]:
+def _constraints(reader: _Reader, table: dict, section: str, system: Any) -> list[Any]:
     items = reader.get(table, section, "constraints")
     where = f"{section}.constraints"
     out = []
@@ -274,9 +274,15 @@ def _constraints(reader: _Reader, table: dict, section: str) -> list[Any]:
             except FlatctlError as exc:
                 raise reader.fail(where, key, f"{name}: {exc}", entry) from exc
         try:
-            out.append(load_constraint(name, **params))
+            constraint = load_constraint(name, **params)
         except FlatctlError as exc:
             raise reader.fail(where, "type", f"{name}: {exc}", entry) from exc
+        try:
+            constraint.bind(system)  # its labels resolve against the plant (the layers bind again)
+        except FlatctlError as exc:
+            labels = [k for k, v in params.items() if isinstance(v, str) and repr(v) in str(exc)]
+            raise reader.fail(where, labels[0] if labels else "type", str(exc), entry) from exc
+        out.append(constraint)
     return out
 
 
@@ -376,7 +382,7 @@ def _simulation(reader: _Reader, data: dict) -> tuple[float, dict[str, Any]]:
 
 def _output_layer(reader: _Reader, data: dict, system: Any, cost: Tracking) -> Any:
     table = reader.table(data, "output_layer")
-    constraints = _constraints(reader, table, "output_layer")
+    constraints = _constraints(reader, table, "output_layer", system)
     poles = reader.get(table, "output_layer", "poles")
     coefficients = reader.get(table, "output_layer", "coefficients")
     poles = None if poles is None else table["poles"]  # as written: the layer checks them
@@ -400,7 +406,7 @@ def _output_layer(reader: _Reader, data: dict, system: Any, cost: Tracking) -> A
 
 def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> Any:
     table = reader.table(data, "input_layer")
-    constraints = _constraints(reader, table, "input_layer")
+    constraints = _constraints(reader, table, "input_layer", system)
     rate_limit = reader.get(table, "input_layer", "rate_limit")  # number, list or f(t)
     if rate_limit is not None:
         try:
