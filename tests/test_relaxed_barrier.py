@@ -1,6 +1,6 @@
 """The relaxed log barrier (docs/theory.md §4): smoothness at ``delta``, the ``C^(k+2)``
-requirement, and the trade it makes: plain fixed-step RK4 (``rk4_refine=0``) survives a step at which the exact
-barrier loses feasibility, at the price of a slight, honestly reported violation.
+requirement, and the trade it makes: plain fixed-step RK4 (``rk4_refine=0``) survives a step at
+which the exact barrier loses feasibility, at the price of a slight, honestly reported violation.
 
 The demonstration is the paper's WMR experiment (WMR.md, the bundled scenario without the speed
 limit): wall ``(1, 2) . p + 0.2 t - 0.1 <= 0``, box limits ``|a| <= 3``, ``|w| <= 2``, 5 s. With
