@@ -36,6 +36,7 @@ import flatctl as fc
 from flatctl.constraints import Ball, Box, HalfSpace
 from flatctl.errors import ConstraintViolation, IntegrationError, SingularityError
 from flatctl.layers import BuildContext, Layer
+from flatctl.studies.campaign import CampaignScenario, check_result
 from flatctl.system import FlatSystem
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
 
@@ -359,8 +360,24 @@ def test_c_runs_are_strictly_feasible_or_fail_by_name() -> None:
             return
         event("completed")
         outcomes["completed"] += 1
-        assert np.all(result.output_constraints < 0)
-        assert np.all(result.input_constraints < 0)
+        # checked independently of the simulator's guard: the campaign's check evaluates every
+        # constraint afresh on the returned states and inputs (and the run's length, finiteness,
+        # regularity), not the guard's own constraint arrays
+        independent = CampaignScenario(
+            index=0,
+            system_name=name,
+            system=system,
+            cascade=fc.Cascade(system, [out, inp]),
+            x0=scenario.x0,
+            t_final=scenario.t_final,
+            simulation={},
+            output_constraints=[*scenario.constraints, wall],
+            input_constraints=list(inp.constraints),
+            output_relaxed=False,
+            input_relaxed=False,
+        )
+        problems, _ = check_result(independent, result)
+        assert problems == [], problems
         assert result.max_violation() < 0
         assert result.output_constraints.shape[1] == len(scenario.constraints) + 1
 
