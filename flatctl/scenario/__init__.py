@@ -1,4 +1,5 @@
-"""Files <-> objects: TOML scenario files, their time expressions, and the draws of families."""
+"""Files <-> objects: the scenario schema (declared once), TOML scenario files built through it,
+their time expressions, and the draws of families."""
 
 from .builder import (
     FAMILY_KEYS,
