@@ -11,7 +11,9 @@ strictly feasible one.
 
 from __future__ import annotations
 
+import json
 import re
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -274,18 +276,30 @@ def test_auto_is_the_plain_layer_while_the_request_is_inside_the_limits(
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
 
 
-def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes() -> None:
-    """Campaign run (seed 0, index 79): a WMR whose turn rate binds. With the plain input layer
-    the nominal turn rate runs away (over 10^4 rad/s against a 2.1 rad/s box) until CVODES gives
-    up; with the default output weight the run completes strictly feasible."""
-    scenario = generate_scenario(0, 79)
+RUNAWAY_DRAWS = json.loads((Path(__file__).parent / "data" / "runaway_draws.json").read_text())
+
+
+@pytest.mark.parametrize(
+    "draw", RUNAWAY_DRAWS["draws"], ids=lambda d: f"seed{d['seed']}-{d['index']}"
+)
+def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes(
+    draw: dict[str, int],
+) -> None:
+    """Campaign draws (``tests/data/runaway_draws.json``, found by ``runaway_draws.py``) where
+    the plain input layer's nominal input runs away (over 1000 times its bound) until CVODES
+    gives up: with the default output weight each run completes, and the campaign's independent
+    check finds it strictly feasible, regular and complete."""
+    scenario = generate_scenario(draw["seed"], draw["index"])
     layer = scenario.cascade.layers[-1]
     assert layer.output_weight == "auto"
     layer.output_weight = 0.0
     with pytest.raises(IntegrationError) as info:
         fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     partial = info.value.partial
-    assert np.max(np.abs(partial.u_nominal[:, 1])) > 1e3 * np.max(np.abs(partial.input_upper[:, 1]))
+    bound = np.max(np.abs(np.concatenate([partial.input_upper, partial.input_lower])), axis=0)
+    assert np.any(np.max(np.abs(partial.u_nominal), axis=0) > 1e3 * bound), (
+        "not a runaway draw any more: regenerate tests/data/runaway_draws.json"
+    )
     layer.output_weight = "auto"
     result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     assert check_result(scenario, result)[0] == []

@@ -47,11 +47,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=100)
     args = parser.parse_args()
     warnings.simplefilter("ignore")
-    draws = [
-        {"seed": args.seed, "index": i}
-        for i in range(args.n)
-        if runaway(args.seed, i)
-    ]
+    draws = [{"seed": args.seed, "index": i} for i in range(args.n) if runaway(args.seed, i)]
     command = f"python tests/data/runaway_draws.py --seed {args.seed} --n {args.n}"
     print(json.dumps({"command": command, "draws": draws}, indent=1))
 
