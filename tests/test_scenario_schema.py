@@ -302,3 +302,19 @@ def test_a_class_in_a_package_folder(robot_folder: Path) -> None:
     assert cls.__name__ == "Cart"
     for name in [m for m in sys.modules if m == "robots" or m.startswith("robots.")]:
         del sys.modules[name]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "s.toml"],
+        ["compare", "s.toml"],
+        ["tune", "s.toml", "--trials", "1"],
+        ["export", "s.toml", "--out", "c"],
+    ],
+)
+def test_every_command_that_reads_a_scenario_takes_plugin(argv: list[str]) -> None:
+    from flatctl.cli import _parser
+
+    args = _parser().parse_args([*argv, "--plugin", "my_robot:Cart", "--plugin", "x=m:K"])
+    assert args.plugin == ["my_robot:Cart", "x=m:K"]

@@ -29,7 +29,13 @@ def runaway(seed: int, index: int) -> bool:
         return False
     layer.output_weight = 0.0
     try:
-        fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+        fc.simulate(  # as the campaign runs it: no JIT, no reference checks
+            scenario.cascade,
+            scenario.x0,
+            scenario.t_final,
+            check=False,
+            **{"jit": False, **scenario.simulation},
+        )
     except IntegrationError as exc:
         partial = exc.partial
         if partial is None or partial.u_nominal.size == 0:
