@@ -211,11 +211,18 @@ def _check_names(reader: _Reader, data: dict) -> None:
                     raise reader.fail(key, sub, f"unknown field; known: {known}")
 
 
+_BARRIER_KEYS = ("c", "c0", "rate", "c_max", "reach", "barrier", "delta", "degree", "tolerance")
 _SCHEDULE_CLASH = ("c0", "rate", "c_max", "barrier", "delta", "degree", "tolerance")
 _RELAXED_ONLY = ("delta", "degree", "tolerance")
 
 
-def _barrier(reader: _Reader, data: dict, section: str) -> LogBarrier:
+def _barrier(reader: _Reader, data: dict, section: str) -> LogBarrier | None:
+    """The section's barrier; None (the layer's derived default) when it sets no barrier key.
+    The declared defaults fill ``c0`` and ``rate`` of a barrier given in part."""
+    if not any(key in data for key in _BARRIER_KEYS):
+        for key in _BARRIER_KEYS:
+            reader.get(data, section, key)  # read (absent): the layer derives its barrier
+        return None
     reach = reader.get(data, section, "reach")
     if "c" in data:  # a schedule c(t) of the user's, e.g. "20 + 380 / (1 + exp(-6 (t - 4.5)))"
         clash = [k for k in _SCHEDULE_CLASH if k in data]

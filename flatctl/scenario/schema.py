@@ -271,7 +271,7 @@ def _barrier_keys(layer: str, c0: float, rate: float) -> tuple[Key, ...]:
             else (Search("in_c0", 1.0, 1000.0, rule="c0 * input scale"),)),
         Key("rate", "float", rate, unit="1/s", check=nonnegative, tuned=True,
             doc="Growth rate of the penalty.",
-            search=(Search("out_rate", 0.03, 10.0, rule="rate * time scale"),) if out
+            search=(Search("out_rate", 0.01, 10.0, rule="rate * time scale"),) if out
             else (Search("in_rate", 0.03, 3.0, rule="rate * time scale"),)),
         Key("c_max", "float", None, tuned=True,
             doc="Cap on the penalty (bounds the stiffness); unset: no cap.",
@@ -382,7 +382,8 @@ _TABLES = (
           "M3, M5-M8).", (
         *_barrier_keys("output_layer", 5.0, 0.5),
         Key("poles", "vector", None, unit="1/s", tuned=True,
-            shown_default="``-3`` repeated ``k`` times",
+            shown_default="``k`` poles at ``-4 omega_r``, the reference's bandwidth "
+            "(:doc:`/tuning`, Defaults)",
             doc="Real poles of the target system, ``k`` of them, all negative; e.g. "
                 "``[-6.0, -6.0]`` (complex poles: give ``coefficients``).",
             search=(Search("pole", 1.0, 20.0, rule="repeated real pole speed * time scale",
@@ -410,9 +411,10 @@ _TABLES = (
     Table("input_layer", "The input layer (:class:`flatctl.InputTVO`; :doc:`/theory`, M2, M9, "
           "M10). Optional: without it the nominal input is applied.", (
         *_barrier_keys("input_layer", 20.0, 0.5),
-        Key("gain", "float", 20.0, unit="1/s", check=positive, tuned=True,
+        Key("gain", "float", None, unit="1/s", check=positive, tuned=True,
+            shown_default="4 times the fastest target pole's magnitude",
             doc="Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's "
-                "poles.",
+                "poles (unset: the layer's derived default, :doc:`/tuning`, Defaults).",
             search=(Search("in_gain", 1.0, 30.0, rule="gain / target frequency"),)),
         Key("initial", "str", "optimal", choices=("optimal", "projected"),
             doc='``ub(0)``: ``"optimal"`` (the minimiser of the surrogate at ``t = 0``) or '
@@ -422,7 +424,8 @@ _TABLES = (
                 'layer\'s barrier curvature (:doc:`/tuning`); ``"auto"``: ``beta = 1`` while '
                 "the request saturates, 0 while it is inside its limits (:doc:`/saturation`).",
             search=(Search("output_weight", 1e-3, 3.0, rule="absolute"),)),
-        Key("scale", "scale", shown_default="the plug-in's ``input_scale`` (none: 1)",
+        Key("scale", "scale", shown_default="the plug-in's ``input_scale`` (none: the box half-widths with the "
+            "default barrier, else 1)",
             unit="the input's",
             doc="Characteristic size of each input: the deviation weight is divided by "
                 "``L_i L_j``; ``false``: 1."),
