@@ -100,9 +100,10 @@ def test_every_declared_default_is_what_the_builder_applies() -> None:
         for key in SCHEMA[table].keys:
             if key.default in (None, REQUIRED) or key.name in data[table] | {"barrier": 0}:
                 continue
-            owner = layer.barrier if key.name in ("c0", "rate") else layer
-            if key.name in vars(owner) or hasattr(type(owner), key.name):
-                assert getattr(owner, key.name) == key.default, (table, key.name)
+            if key.name in ("c0", "rate"):
+                continue  # no barrier key given: the layer derives its barrier
+            if key.name in vars(layer) or hasattr(type(layer), key.name):
+                assert getattr(layer, key.name) == key.default, (table, key.name)
                 checked += 1
     assert checked >= 2
 

@@ -424,7 +424,8 @@ _TABLES = (
                 'layer\'s barrier curvature (:doc:`/tuning`); ``"auto"``: ``beta = 1`` while '
                 "the request saturates, 0 while it is inside its limits (:doc:`/saturation`).",
             search=(Search("output_weight", 1e-3, 3.0, rule="absolute"),)),
-        Key("scale", "scale", shown_default="the plug-in's ``input_scale`` (none: the box half-widths with the "
+        Key("scale", "scale",
+            shown_default="the plug-in's ``input_scale`` (none: the box half-widths with the "
             "default barrier, else 1)",
             unit="the input's",
             doc="Characteristic size of each input: the deviation weight is divided by "
