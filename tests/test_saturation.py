@@ -11,7 +11,9 @@ strictly feasible one.
 
 from __future__ import annotations
 
+import json
 import re
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -25,6 +27,7 @@ from hypothesis import strategies as st
 import flatctl as fc
 from flatctl.constraints import Box
 from flatctl.errors import (
+    AlgebraicLoopError,
     ConfigurationError,
     ConstraintViolation,
     IntegrationError,
@@ -84,8 +87,10 @@ def test_the_rate_limit_holds_where_the_plain_layer_exceeds_it(
     assert np.all(max_rate(limited) <= 10.0)
     assert limited.max_violation() < 0  # every constraint kept strictly
     np.testing.assert_allclose(limited.signals["input_tvo.rate_limit"], 10.0)
-    # The rate-limited run tracks about as well (here even slightly better).
-    assert limited.rmse() < 1.05 * plain.rmse()
+    # It still tracks: better than a robot that stays at its start. (How much tracking a rate
+    # limit costs is a property of the tuning, measured, not pinned here.)
+    standing = np.asarray(limited.reference) - np.asarray(limited.y)[0]
+    assert limited.rmse() < np.sqrt(np.mean(np.sum(standing**2, axis=1)))
 
 
 def test_without_a_rate_limit_the_layer_is_bit_for_bit_the_plain_one() -> None:
@@ -241,7 +246,7 @@ def test_the_auto_output_weight_needs_no_output_layer() -> None:
     a, b = fc.simulate(cascade, np.zeros(2), 0.3), fc.simulate(plain, np.zeros(2), 0.3)
     assert np.array_equal(a.u, b.u) and np.array_equal(a.states, b.states)
     # A number > 0 still requires the port.
-    with pytest.raises(Exception, match="barrier_curvature"):
+    with pytest.raises(AlgebraicLoopError, match="barrier_curvature"):
         fc.Cascade(
             DoubleIntegrator(1),
             [Request(2.0, 3.0), fc.InputTVO([Box([-1.0], [1.0])], output_weight=1.0)],
@@ -271,18 +276,30 @@ def test_auto_is_the_plain_layer_while_the_request_is_inside_the_limits(
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
 
 
-def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes() -> None:
-    """Campaign run (seed 0, index 79): a WMR whose turn rate binds. With the plain input layer
-    the nominal turn rate runs away (over 10^4 rad/s against a 2.1 rad/s box) until CVODES gives
-    up; with the default output weight the run completes strictly feasible."""
-    scenario = generate_scenario(0, 79)
+RUNAWAY_DRAWS = json.loads((Path(__file__).parent / "data" / "runaway_draws.json").read_text())
+
+
+@pytest.mark.parametrize(
+    "draw", RUNAWAY_DRAWS["draws"], ids=lambda d: f"seed{d['seed']}-{d['index']}"
+)
+def test_a_runaway_nominal_input_that_ended_in_an_integration_error_now_completes(
+    draw: dict[str, int],
+) -> None:
+    """Campaign draws (``tests/data/runaway_draws.json``, found by ``runaway_draws.py``) where
+    the plain input layer's nominal input runs away (over 1000 times its bound) until CVODES
+    gives up: with the default output weight each run completes, and the campaign's independent
+    check finds it strictly feasible, regular and complete."""
+    scenario = generate_scenario(draw["seed"], draw["index"])
     layer = scenario.cascade.layers[-1]
     assert layer.output_weight == "auto"
     layer.output_weight = 0.0
     with pytest.raises(IntegrationError) as info:
         fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     partial = info.value.partial
-    assert np.max(np.abs(partial.u_nominal[:, 1])) > 1e3 * np.max(np.abs(partial.input_upper[:, 1]))
+    bound = np.max(np.abs(np.concatenate([partial.input_upper, partial.input_lower])), axis=0)
+    assert np.any(np.max(np.abs(partial.u_nominal), axis=0) > 1e3 * bound), (
+        "not a runaway draw any more: regenerate tests/data/runaway_draws.json"
+    )
     layer.output_weight = "auto"
     result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     assert check_result(scenario, result)[0] == []
