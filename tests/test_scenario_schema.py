@@ -102,7 +102,10 @@ def test_every_declared_default_is_what_the_builder_applies() -> None:
                 continue
             if key.name in ("c0", "rate"):
                 continue  # no barrier key given: the layer derives its barrier
-            if key.name in vars(layer) or hasattr(type(layer), key.name):
+            if key.name == "law":  # the file names the law's kind, the layer holds the law
+                assert (layer.law is None) == (key.default == "none")
+                checked += 1
+            elif key.name in vars(layer) or hasattr(type(layer), key.name):
                 assert getattr(layer, key.name) == key.default, (table, key.name)
                 checked += 1
     assert checked >= 2
