@@ -10,6 +10,11 @@ lower=..., upper=...)`` and a direct import give the same object.
 - :class:`Ball`: keep-in ball ``||s - c(t)||^2 <= r(t)^2``.
 - :class:`Polytope`: ``A s <= b(t)``.
 - :class:`NormBound`: ``||s - center|| <= radius(t)``.
+- :class:`KeepOutDisc`, :class:`KeepOutEllipse`: keep out of a moving obstacle through a
+  separating half-space turned towards a known signal (exact and affine in the signal).
+- :class:`Separation`, :func:`split_separation`: a minimum distance between two agents of a
+  :class:`flatctl.Fleet` (separating half-spaces from the references, or the true distance for
+  the approximate layer).
 - :class:`SpeedLimit`, :class:`ThrustLimit`: state limits as control-barrier-function input
   constraints (state-dependent; input layer only).
 """
@@ -17,16 +22,22 @@ lower=..., upper=...)`` and a direct import give the same object.
 from .ball import Ball
 from .box import Box
 from .halfspace import HalfSpace
+from .keep_out import KeepOutDisc, KeepOutEllipse
 from .norm import NormBound
 from .polytope import Polytope
+from .separation import Separation, split_separation
 from .state_limits import SpeedLimit, ThrustLimit
 
 __all__ = [
     "Ball",
     "Box",
     "HalfSpace",
+    "KeepOutDisc",
+    "KeepOutEllipse",
     "NormBound",
     "Polytope",
+    "Separation",
     "SpeedLimit",
     "ThrustLimit",
+    "split_separation",
 ]

@@ -17,6 +17,7 @@ from .errors import (
     FlatctlError,
     FlatctlWarning,
     FlatnessError,
+    GeometryError,
     InfeasibleStartError,
     IntegrationError,
     NonConvexConstraintError,
@@ -25,7 +26,8 @@ from .errors import (
     SingularityError,
     UnknownPluginError,
 )
-from .layers import InputTVO, Layer, OutputTVO
+from .fleet import Fleet, StackedReference
+from .layers import ApproximateOutputTVO, ApproximationWarning, InputTVO, Layer, OutputTVO
 from .reference import CircleReference, ConstantReference, Reference, SplineReference
 from .registry import (
     available_constraints,
@@ -46,6 +48,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AlgebraicLoopError",
+    "ApproximateOutputTVO",
+    "ApproximationWarning",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -58,6 +62,8 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "Fleet",
+    "GeometryError",
     "InfeasibleStartError",
     "InputTVO",
     "IntegrationError",
@@ -74,6 +80,7 @@ __all__ = [
     "ScheduledLogBarrier",
     "SingularityError",
     "SplineReference",
+    "StackedReference",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

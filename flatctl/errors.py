@@ -16,6 +16,7 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "GeometryError",
     "InfeasibleStartError",
     "IntegrationError",
     "NonConvexConstraintError",
@@ -48,6 +49,12 @@ class AlgebraicLoopError(ConfigurationError):
 
 class ScenarioError(ConfigurationError):
     """A scenario file is malformed; the message gives the file, line and field."""
+
+
+class GeometryError(ConfigurationError):
+    """Degenerate geometry of a keep-out or separation constraint: a reference through an
+    obstacle's centre, two agents' references crossing (the separating normal is undefined),
+    named with the obstacle or pair and the time."""
 
 
 class UnknownPluginError(ConfigurationError, KeyError):

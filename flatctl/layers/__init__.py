@@ -1,7 +1,16 @@
 """Control layers: the :class:`Layer` abstraction and the two IC-TVO layers."""
 
+from .approximate import ApproximateOutputTVO, ApproximationWarning
 from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
 from .output_tvo import OutputTVO
 
-__all__ = ["BuildContext", "Guard", "InputTVO", "Layer", "OutputTVO"]
+__all__ = [
+    "ApproximateOutputTVO",
+    "ApproximationWarning",
+    "BuildContext",
+    "Guard",
+    "InputTVO",
+    "Layer",
+    "OutputTVO",
+]
