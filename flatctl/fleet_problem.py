@@ -1,0 +1,348 @@
+"""A fleet problem: agents swapping places among moving discs, built three ways.
+
+:class:`FleetProblem` holds the data (a :class:`~flatctl.fleet.Fleet`, one reference per agent,
+a minimum distance, moving discs, per-agent input limits, the two layers' tunings) and builds:
+
+- :meth:`FleetProblem.centralized`: one stacked cascade on the fleet; the output layer carries
+  every agent's keep-out half-spaces and a :class:`~flatctl.constraints.Separation` per coupled
+  pair (``mode="reference"``: exact half-spaces, ``mode="position"``: the true distances with
+  :class:`~flatctl.layers.ApproximateOutputTVO`);
+- :meth:`FleetProblem.decentralized`: one cascade per agent on its own plant; each separation is
+  cut at the references' midpoint (:func:`~flatctl.constraints.split_separation`), so an agent
+  reads only known signals and its own state, and the cascades need no wires between them;
+- :meth:`FleetProblem.nmpc`: the NMPC on the stacked problem with the true distances.
+
+Coupled pairs are those whose references come within ``couple_within`` of each other; every
+pair is measured (:meth:`FleetProblem.margins`). Constraint plug-ins are reached through the
+registry (the core never imports ``constraints/``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .barrier import LogBarrier
+from .cascade import Cascade
+from .cost import Tracking
+from .errors import ConfigurationError
+from .fleet import Fleet
+from .layers import ApproximateOutputTVO, InputTVO, OutputTVO
+from .reference import Reference, SplineReference
+from .registry import CONSTRAINTS_GROUP, plugin_class
+
+__all__ = ["FleetProblem", "circle_swap", "square_swap", "swap_references"]
+
+
+def swap_references(
+    starts: Any, goals: Any, duration: float, bend: float = 0.0, knots: int = 9
+) -> list[SplineReference]:
+    """Straight paths from ``starts`` to ``goals`` at constant speed, each bent by
+    ``bend sin(pi s)`` to its right (a roundabout: paths through one point do not cross there).
+
+    Parameters
+    ----------
+    starts, goals : array_like, shape (N, 2)
+        Positions (m).
+    duration : float
+        Time of the motion (s).
+    bend : float
+        Largest sideways offset (m), at mid-path.
+    knots : int
+        Spline knots per path.
+
+    Returns
+    -------
+    list of SplineReference
+        Cubic splines, ``C^2`` (enough for flat order 2).
+    """
+    starts, goals = np.asarray(starts, float), np.asarray(goals, float)
+    s = np.linspace(0.0, 1.0, int(knots))
+    refs = []
+    for a, b in zip(starts, goals, strict=True):
+        d = b - a
+        right = np.array([d[1], -d[0]]) / max(np.linalg.norm(d), 1e-12)
+        pts = a + s[:, None] * d + bend * np.sin(np.pi * s)[:, None] * right
+        refs.append(SplineReference(s * duration, pts, degree=3))
+    return refs
+
+
+def circle_swap(robots: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """``robots`` positions equally spaced on a circle and their antipodes, shape (N, 2) each."""
+    a = 2 * np.pi * np.arange(int(robots)) / int(robots)
+    starts = radius * np.c_[np.cos(a), np.sin(a)]
+    return starts, -starts
+
+
+def square_swap(side: float) -> tuple[np.ndarray, np.ndarray]:
+    """Four corners of a square of ``side`` (m) centred at 0, and the diagonally opposite ones."""
+    h = 0.5 * side
+    starts = np.array([[h, h], [-h, h], [-h, -h], [h, -h]])
+    return starts, -starts
+
+
+#: Default tunings: the bundled single-robot WMR scenario's (scenarios/wmr_paper.toml), not tuned
+#: on fleets.
+OUTPUT_TUNING = {
+    "c0": 3.704,
+    "rate": 0.1202,
+    "c_max": 17.48,
+    "reach": 0.413,
+    "coefficients": [121.2, 30.72],
+}
+INPUT_TUNING = {"c0": 1.832, "rate": 0.1096, "gain": 33.63}
+
+
+def _make(kind: str, **params: Any) -> Any:
+    """The registered constraint plug-in ``kind`` made with ``params``."""
+    return plugin_class(CONSTRAINTS_GROUP, kind)(**params)
+
+
+@dataclass
+class FleetProblem:
+    """Agents tracking references among moving discs, keeping a distance from each other.
+
+    Attributes
+    ----------
+    agents : sequence of FlatSystem
+        Planar robots of one flat order (e.g. wheeled mobile robots).
+    references : sequence of Reference
+        One per agent (m).
+    distance : float
+        Minimum distance between any two agents (m).
+    t_final : float
+        Run length (s).
+    obstacles : list of dict
+        Moving discs: ``center`` (array or callable of t, m), ``radius`` (m), ``name``.
+    input_lower, input_upper : array_like, shape (m_i,)
+        Each agent's input box (its units; the WMR's ``(a, w)`` in m/s^2, rad/s).
+    speed_max : float or None
+        Each agent's speed limit (m/s), a speed-limit constraint on its state, or None.
+    couple_within : float or None
+        Pairs whose references come closer than this (m) get a separation constraint (default
+        ``3 distance``); ``inf``: every pair.
+    output, input : dict
+        Tunings: ``c0``, ``rate``, ``c_max``, ``coefficients`` of the output layer; ``c0``,
+        ``rate``, ``gain`` of the input layer.
+    starts : array_like, shape (N, 2), optional
+        Start positions (default the references' starts).
+    names : sequence of str, optional
+        Agent names.
+    """
+
+    agents: Sequence[Any]
+    references: Sequence[Reference]
+    distance: float
+    t_final: float
+    obstacles: list[dict[str, Any]] = field(default_factory=list)
+    input_lower: Any = (-3.0, -2.0)
+    input_upper: Any = (3.0, 2.0)
+    speed_max: float | None = None
+    couple_within: float | None = None
+    output: dict[str, Any] = field(default_factory=dict)
+    input: dict[str, Any] = field(default_factory=dict)
+    starts: Any = None
+    names: Sequence[str] | None = None
+
+    def __post_init__(self) -> None:
+        self.fleet = Fleet(self.agents, self.names)
+        if len(self.references) != self.fleet.n_agents:
+            raise ConfigurationError(
+                f"FleetProblem: {len(self.references)} references for {self.fleet.n_agents} agents"
+            )
+        if not (np.isfinite(self.distance) and self.distance > 0):
+            raise ConfigurationError(
+                f"FleetProblem: distance must be positive, got {self.distance}"
+            )
+
+    # ------------------------------------------------------------ geometry
+    def _ref_samples(self, n: int = 401) -> tuple[np.ndarray, np.ndarray]:
+        times = np.linspace(0.0, self.t_final, n)
+        return times, np.stack([r.numeric(times) for r in self.references])
+
+    @property
+    def pairs(self) -> list[tuple[int, int]]:
+        """The coupled pairs ``(i, j)``, ``i < j``: references closer than ``couple_within``."""
+        within = 3.0 * self.distance if self.couple_within is None else self.couple_within
+        _, r = self._ref_samples()
+        out = []
+        for i, j in itertools.combinations(range(len(r)), 2):
+            if np.min(np.linalg.norm(r[i] - r[j], axis=1)) < within:
+                out.append((i, j))
+        return out
+
+    def initial_state(self, jitter: Any = None) -> np.ndarray:
+        """The fleet's start: each agent at its start (default the reference's), moving along
+        its reference's velocity; ``jitter`` (shape (N, 2), m) moves the positions."""
+        t = ca.SX.sym("t")
+        z0 = np.zeros(self.fleet.order * self.fleet.n_inputs)
+        for i, r in enumerate(self.references):
+            f = ca.Function("jet", [t], [r(t), ca.jacobian(r(t), t)])
+            p, v = (np.asarray(a, float).ravel() for a in f(0.0))
+            if self.starts is not None:
+                p = np.asarray(self.starts, float)[i]
+            if jitter is not None:
+                p = p + np.asarray(jitter, float)[i]
+            sl = self.fleet.output_slice(i)
+            m = self.fleet.n_inputs
+            z0[sl] = p
+            z0[m + sl.start : m + sl.stop] = v
+        return np.asarray(self.fleet.state_from_flat(z0), float).ravel()
+
+    # ------------------------------------------------------------ constraints
+    def _discs(self, i: int, normal: str) -> list[Any]:
+        return [
+            _make(
+                "keep_out_disc",
+                center=o["center"],
+                radius=o["radius"],
+                towards=self.references[i] if normal == "reference" else None,
+                normal=normal,
+                name=o.get("name", f"disc{k}"),
+            )
+            for k, o in enumerate(self.obstacles)
+        ]
+
+    def _inputs(self, agent: Any) -> list[Any]:
+        out = [_make("box", lower=self.input_lower, upper=self.input_upper)]
+        if self.speed_max is not None:
+            out.append(_make("speed_limit", s_max=self.speed_max, gain=20.0).bind(agent))
+        return out
+
+    def _barriers(self) -> tuple[LogBarrier, dict[str, Any], LogBarrier, float]:
+        o = {**OUTPUT_TUNING, **self.output}
+        i = {**INPUT_TUNING, **self.input}
+        coefficients = o.pop("coefficients")
+        out = LogBarrier(c0=o["c0"], rate=o["rate"], c_max=o.get("c_max"), reach=o.get("reach"))
+        inp = LogBarrier(c0=i["c0"], rate=i["rate"], c_max=i.get("c_max"))
+        return out, {"coefficients": coefficients}, inp, float(i["gain"])
+
+    def output_constraints(self, normal: str = "reference") -> list[Any]:
+        """The fleet's output constraints: every agent's discs and every coupled pair's
+        separation (``normal="position"``: the true distances)."""
+        fleet = self.fleet
+        cons = [fleet.on(i, d) for i in range(fleet.n_agents) for d in self._discs(i, normal)]
+        for i, j in self.pairs:
+            refs = (self.references[i], self.references[j]) if normal == "reference" else None
+            cons.append(
+                _make(
+                    "separation",
+                    fleet=fleet,
+                    i=i,
+                    j=j,
+                    distance=self.distance,
+                    references=refs,
+                    normal=normal,
+                )
+            )
+        return cons
+
+    def input_constraints(self) -> list[Any]:
+        """Every agent's input box (and speed limit), on the fleet's input."""
+        fleet = self.fleet
+        return [
+            fleet.on(i, c, "input") for i, a in enumerate(fleet.agents) for c in self._inputs(a)
+        ]
+
+    # ------------------------------------------------------------ controllers
+    def centralized(self, mode: str = "reference") -> Cascade:
+        """One cascade on the whole fleet (``mode``: ``"reference"`` exact, ``"position"``
+        approximate with the true distances)."""
+        if mode not in ("reference", "position"):
+            raise ConfigurationError(f"FleetProblem: mode must be reference or position: {mode!r}")
+        out_b, law, in_b, gain = self._barriers()
+        layer = OutputTVO if mode == "reference" else ApproximateOutputTVO
+        cost = self.fleet.tracking(self.references)
+        return Cascade(
+            self.fleet,
+            [
+                layer(cost, self.output_constraints(mode), barrier=out_b, **law),
+                InputTVO(self.input_constraints(), barrier=in_b, gain=gain),
+            ],
+        )
+
+    def decentralized(self) -> list[Cascade]:
+        """One cascade per agent on its own plant, each separation split at the references'
+        midpoint (no wires between the cascades)."""
+        out_b, law, in_b, gain = self._barriers()
+        shares: dict[int, list[Any]] = {i: [] for i in range(self.fleet.n_agents)}
+        names = self.fleet.names
+        for i, j in self.pairs:
+            ri, rj = self.references[i], self.references[j]
+            for own, other, pair in ((ri, rj, (i, j)), (rj, ri, (j, i))):
+                shares[pair[0]].append(
+                    _make(
+                        "separation_share",
+                        own=own,
+                        other=other,
+                        distance=self.distance,
+                        pair=(names[pair[0]], names[pair[1]]),
+                        min_distance=1e-3,
+                    )
+                )
+        cascades = []
+        for i, agent in enumerate(self.fleet.agents):
+            cons = self._discs(i, "reference") + shares[i]
+            cascades.append(
+                Cascade(
+                    agent,
+                    [
+                        OutputTVO(Tracking(self.references[i]), cons, barrier=out_b, **law),
+                        InputTVO(self._inputs(agent), barrier=in_b, gain=gain),
+                    ],
+                    name=f"cascade_{names[i]}",
+                )
+            )
+        return cascades
+
+    def nmpc(self, **options: Any) -> Any:
+        """The NMPC on the stacked problem with the true distances and clearances."""
+        from .baselines import NMPC
+
+        return NMPC(
+            self.fleet,
+            self.fleet.tracking(self.references),
+            self.output_constraints("position"),
+            self.input_constraints(),
+            **options,
+        )
+
+    # ------------------------------------------------------------ measurement
+    def margins(self, times: Any, y: Any) -> dict[str, np.ndarray]:
+        """Smallest pairwise distance and obstacle clearance over time, against their limits.
+
+        Parameters
+        ----------
+        times : array_like, shape (S,)
+            Sample times (s).
+        y : array_like, shape (S, m)
+            Stacked flat outputs (m).
+
+        Returns
+        -------
+        dict
+            ``separation`` (S,): smallest distance over all pairs minus ``distance`` (m);
+            ``clearance`` (S,): smallest distance to a disc's boundary over agents and discs (m;
+            ``inf`` without discs).
+        """
+        times = np.asarray(times, float)
+        p = self.fleet.positions(y)  # (N, S, 2)
+        sep = np.full(times.size, np.inf)
+        for i, j in itertools.combinations(range(p.shape[0]), 2):
+            sep = np.minimum(sep, np.linalg.norm(p[i] - p[j], axis=1))
+        clear = np.full(times.size, np.inf)
+        for i in range(p.shape[0]):
+            for disc in self._discs(i, "position"):
+                clear = np.minimum(clear, disc.clearance(p[i], times))
+        return {"separation": sep - self.distance, "clearance": clear}
+
+    def rmse(self, times: Any, y: Any) -> float:
+        """Tracking error over agents and samples, ``sqrt(mean ||y_i - r_i||^2)`` (m)."""
+        r = self.fleet.reference(self.references).numeric(np.asarray(times, float))
+        p, q = self.fleet.positions(y), self.fleet.positions(r)
+        return float(np.sqrt(np.mean(np.sum((p - q) ** 2, axis=2))))
