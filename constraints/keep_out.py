@@ -50,6 +50,30 @@ def _grid(name: str, t0: float, t_final: float, n: int) -> np.ndarray:
     return np.linspace(t0, t_final, int(n))
 
 
+def closest_approach(grid: np.ndarray, gap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest ``||gap||`` on each grid interval, ``gap`` linear in between (so a crossing between
+    samples is found), and the time where it is reached.
+
+    Parameters
+    ----------
+    grid : ndarray, shape (S,)
+        Times (s).
+    gap : ndarray, shape (2, S)
+        A planar difference at those times (m).
+
+    Returns
+    -------
+    (ndarray, ndarray), shapes (S - 1,)
+        Distances (m) and times (s).
+    """
+    a, b = gap[:, :-1], gap[:, 1:]
+    d = b - a
+    dd = np.sum(d * d, axis=0)
+    s = np.clip(-np.sum(a * d, axis=0) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    closest = a + s * d
+    return np.linalg.norm(closest, axis=0), grid[:-1] + s * np.diff(grid)
+
+
 class _KeepOut(Constraint):
     """Shared machinery: centre path, the known signal the normal points to, validation."""
 
@@ -181,12 +205,12 @@ class _KeepOut(Constraint):
             )
         if self.normal != "reference":
             return
-        dist = np.linalg.norm(p - c, axis=0)
+        dist, when = closest_approach(grid, p - c)
         if np.any(dist < self.min_distance):
             j = int(np.argmax(dist < self.min_distance))
             raise GeometryError(
                 f"{self.labels()[0]}: the reference passes {dist[j]:.3g} m from the obstacle's "
-                f"centre at t = {grid[j]:.6g} s (the separating normal is undefined below "
+                f"centre at t = {when[j]:.4g} s (the separating normal is undefined below "
                 f"min_distance = {self.min_distance:g} m); move the reference off the centre"
             )
 

@@ -25,6 +25,8 @@ import numpy as np
 from flatctl.constraint import Constraint
 from flatctl.errors import ConfigurationError, GeometryError, NonConvexConstraintError
 
+from .keep_out import closest_approach
+
 __all__ = ["Separation", "SeparationShare", "split_separation"]
 
 
@@ -32,12 +34,15 @@ def _check_crossing(label: str, ri: Any, rj: Any, t0: float, t_final: float, n: 
     grid = np.linspace(t0, t_final, max(int(n), 2))
     tau = ca.SX.sym("t")
     f = ca.Function("gap", [tau], [ca.SX(ri(tau) - rj(tau))])
-    gap = np.linalg.norm(np.asarray(f.map(grid.size)(grid.reshape(1, -1)), float), axis=0)
-    bad = ~(np.isfinite(gap) & (gap >= eps))
+    diff = np.asarray(f.map(grid.size)(grid.reshape(1, -1)), float)
+    if not np.all(np.isfinite(diff)):
+        raise GeometryError(f"{label}: a reference is not finite on [{t0:g}, {t_final:g}] s")
+    gap, when = closest_approach(grid, diff)
+    bad = gap < eps
     if np.any(bad):
         j = int(np.argmax(bad))
         raise GeometryError(
-            f"{label}: the references cross at t = {grid[j]:.6g} s (they are {gap[j]:.3g} m "
+            f"{label}: the references cross at t = {when[j]:.4g} s (they are {gap[j]:.3g} m "
             f"apart; the separating normal needs at least {eps:g} m); offset one agent's path"
         )
 

@@ -18,10 +18,10 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
-from .cost import Tracking
 from ..errors import ConfigurationError
-from .reference import ConstantReference, Reference
 from ..system import FlatSystem
+from .cost import Tracking
+from .reference import ConstantReference, Reference
 
 __all__ = ["AgentConstraint", "Fleet", "StackedReference"]
 

@@ -377,6 +377,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         An unknown section or field, a missing or ill-typed field, or objects that refuse their
         parameters.
     """
+    if "fleet" in data:  # a fleet of robots swapping places (flatctl/scenario/fleet.py)
+        from .fleet import build_fleet_scenario
+
+        return build_fleet_scenario(data, path)
     reader = _Reader(text, path)
     for key, value in data.items():
         if key not in _SECTIONS:

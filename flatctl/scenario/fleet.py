@@ -1,7 +1,7 @@
 """A fleet problem: agents swapping places among moving discs, built three ways.
 
-:class:`FleetProblem` holds the data (a :class:`~flatctl.model.fleet.Fleet`, one reference per agent,
-a minimum distance, moving discs, per-agent input limits, the two layers' tunings) and builds:
+:class:`FleetProblem` holds the data (a :class:`~flatctl.model.fleet.Fleet`, one reference per
+agent, a minimum distance, moving discs, per-agent input limits, the two layers' tunings) and builds:
 
 - :meth:`FleetProblem.centralized`: one stacked cascade on the fleet; the output layer carries
   every agent's keep-out half-spaces and a :class:`~flatctl.constraints.Separation` per coupled
@@ -19,20 +19,22 @@ registry (the core never imports ``constraints/``).
 
 from __future__ import annotations
 
+import copy
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from ..model.barrier import LogBarrier
 from ..engine.cascade import Cascade
-from ..model.cost import Tracking
 from ..errors import ConfigurationError
-from ..model.fleet import Fleet
 from ..layers import ApproximateOutputTVO, InputTVO, OutputTVO
+from ..model.barrier import LogBarrier
+from ..model.cost import Tracking
+from ..model.fleet import Fleet
 from ..model.reference import Reference, SplineReference
 from ..registry import CONSTRAINTS_GROUP, plugin_class
 
@@ -346,3 +348,121 @@ class FleetProblem:
         r = self.fleet.reference(self.references).numeric(np.asarray(times, float))
         p, q = self.fleet.positions(y), self.fleet.positions(r)
         return float(np.sqrt(np.mean(np.sum((p - q) ** 2, axis=2))))
+
+
+#: Fields of a scenario's ``[fleet]`` table (``flatctl/scenario/fleet.py`` documents each).
+FLEET_KEYS = {
+    "system": "registered system name of every agent (e.g. 'wmr')",
+    "layout": "'square' (four agents at the corners swap diagonally) or 'circle'",
+    "robots": "number of agents (circle layout)",
+    "size": "square side or circle radius (m)",
+    "bend": "sideways bend of each path at mid-way (m): a roundabout",
+    "distance": "minimum distance between agents (m)",
+    "couple_within": "pairs whose references come closer than this get a separation (m)",
+    "mode": "'reference' (exact half-spaces) or 'position' (true distances, approximate layer)",
+    "input_lower": "each agent's input lower bounds",
+    "input_upper": "each agent's input upper bounds",
+    "speed_max": "each agent's speed limit (m/s)",
+    "obstacles": "array of tables: type = 'keep_out_disc', center, radius, name",
+    "output_layer": "output-layer tuning: c0, rate, c_max, reach, coefficients",
+    "input_layer": "input-layer tuning: c0, rate, gain",
+}
+
+
+def fleet_problem(table: dict[str, Any], t_final: float, path: str = "<scenario>") -> FleetProblem:
+    """A :class:`FleetProblem` from a scenario's ``[fleet]`` table (:data:`FLEET_KEYS`).
+
+    Raises
+    ------
+    ScenarioError
+        An unknown field or a bad value, naming the file and the field.
+    """
+    from ..errors import FlatctlError, ScenarioError
+    from ..registry import load_system
+    from .expressions import parse_time_parameter
+
+    def fail(key: str, why: str) -> ScenarioError:
+        return ScenarioError(f"{path}: [fleet] {key}: {why}")
+
+    for key in table:
+        if key not in FLEET_KEYS:
+            raise fail(key, f"unknown field; known: {sorted(FLEET_KEYS)}")
+    layout = table.get("layout", "circle")
+    robots = int(table.get("robots", 4))
+    size = float(table.get("size", 4.0))
+    if layout == "square":
+        starts, goals = square_swap(size)
+    elif layout == "circle":
+        if robots < 2:
+            raise fail("robots", f"need at least 2, got {robots}")
+        starts, goals = circle_swap(robots, size)
+    else:
+        raise fail("layout", f"must be 'square' or 'circle', got {layout!r}")
+    obstacles = []
+    for item in table.get("obstacles", []):
+        if item.get("type", "keep_out_disc") != "keep_out_disc":
+            raise fail("obstacles", f"only type = 'keep_out_disc' here, got {item.get('type')!r}")
+        obstacles.append(
+            {
+                "center": parse_time_parameter(item["center"]),
+                "radius": parse_time_parameter(item["radius"]),
+                "name": str(item.get("name", f"disc{len(obstacles)}")),
+            }
+        )
+    try:
+        agents = [load_system(str(table.get("system", "wmr"))) for _ in range(len(starts))]
+        refs = swap_references(starts, goals, t_final, bend=float(table.get("bend", 0.0)))
+        return FleetProblem(
+            agents,
+            refs,
+            float(table.get("distance", 0.4)),
+            t_final,
+            obstacles=obstacles,
+            input_lower=table.get("input_lower", (-3.0, -2.0)),
+            input_upper=table.get("input_upper", (3.0, 2.0)),
+            speed_max=table.get("speed_max"),
+            couple_within=table.get("couple_within"),
+            output=dict(table.get("output_layer", {})),
+            input=dict(table.get("input_layer", {})),
+        )
+    except FlatctlError as exc:
+        raise fail("system", str(exc)) from exc
+
+
+def build_fleet_scenario(data: dict[str, Any], path: str = "<scenario>") -> Any:
+    """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade,
+    the fleet's start, and for the NMPC the true distances and clearances.
+
+    Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
+    (:data:`FLEET_KEYS`), ``[nmpc]``.
+    """
+    from ..errors import ScenarioError
+    from .builder import Scenario
+
+    allowed = {"name", "description", "simulation", "fleet", "nmpc"}
+    for key in data:
+        if key not in allowed:
+            raise ScenarioError(f"{path}: unknown section {key!r} in a fleet scenario: {allowed}")
+    sim = dict(data.get("simulation", {}))
+    t_final = float(sim.pop("t_final", 10.0))
+    table = data["fleet"]
+    problem = fleet_problem(table, t_final, path)
+    mode = str(table.get("mode", "reference"))
+    cascade = problem.centralized(mode)
+    scenario = Scenario(
+        name=str(data.get("name", Path(path).stem)),
+        description=str(data.get("description", "")),
+        system=problem.fleet,
+        cascade=cascade,
+        x0=problem.initial_state(),
+        t_final=t_final,
+        simulation=sim,
+        cost=problem.fleet.tracking(problem.references),
+        output_constraints=problem.output_constraints("position"),
+        input_constraints=problem.input_constraints(),
+        nmpc=dict(data.get("nmpc", {})),
+        path=path,
+        data=copy.deepcopy(data),
+    )
+    scenario.fleet = problem
+    return scenario
