@@ -189,6 +189,11 @@ def _case_line(entry: dict[str, Any]) -> str:
     parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} {unit}".rstrip())
     if entry.get("nmpc_failures"):
         parts.append(f"NMPC failures {entry['nmpc_failures']}")
+    if "min_separation_margin" in entry:
+        parts.append(
+            f"margins sep {entry['min_separation_margin']:.3f} / clear "
+            f"{entry['min_clearance_margin']:.3f} m"
+        )
     if "ictvo_loop_wall_s" in entry:
         loop_ms = 1e3 * entry["ictvo_loop_wall_s"]
         parts.append(f"(IC-TVO as {entry['robots']} separate runs: {loop_ms:.1f} ms)")
@@ -205,6 +210,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         solver=args.solver,
         on_case=lambda entry: print(_case_line(entry), flush=True),
+        only=args.only,
+        robots=tuple(args.robots) if args.robots else None,
     )
     if args.json:
         write_json(args.json, payload, allow_nan=False)
@@ -283,4 +290,13 @@ def add_commands(subparsers: Any) -> None:
     b.add_argument("--quick", action="store_true", help="short runs and small sizes (tests)")
     b.add_argument("--repeats", type=int, default=None, help="timed runs per case (default 3)")
     b.add_argument("--solver", choices=_SOLVERS, default="ipopt", help="NMPC solver")
+    b.add_argument(
+        "--only",
+        choices=("fleet",),
+        default=None,
+        help="run only these cases (fleet: the fleet_coupled_N cases)",
+    )
+    b.add_argument(
+        "--robots", type=int, nargs="+", default=None, help="fleet sizes (default 2 4 8 16 32)"
+    )
     b.set_defaults(func=cmd_bench)

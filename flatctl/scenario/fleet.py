@@ -1,7 +1,7 @@
 """A fleet problem: agents swapping places among moving discs, built three ways.
 
 :class:`FleetProblem` holds the data (a :class:`~flatctl.model.fleet.Fleet`, one reference per
-agent, a minimum distance, moving discs, per-agent input limits, the two layers' tunings) and builds:
+agent, a minimum distance, moving discs, per-agent input limits, the layers' tunings) and builds:
 
 - :meth:`FleetProblem.centralized`: one stacked cascade on the fleet; the output layer carries
   every agent's keep-out half-spaces and a :class:`~flatctl.constraints.Separation` per coupled

@@ -341,6 +341,8 @@ def run_bench(
     repeats: int | None = None,
     solver: str = "ipopt",
     on_case: Callable[[dict[str, Any]], Any] | None = None,
+    only: str | None = None,
+    robots: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
@@ -359,7 +361,19 @@ def run_bench(
         NMPC solver for every case.
     on_case : callable, optional
         Receives each case's record when it is finished.
+    only : {"fleet"}, optional
+        Run only the ``fleet_coupled_N`` cases (:mod:`flatctl.studies.fleet_bench`).
+    robots : tuple of int, optional
+        Their fleet sizes (default 2, 4, 8, 16, 32; quick: 2).
     """
+    from .fleet_bench import fleet_cases
+
+    if only == "fleet":
+        reps = 1 if repeats is None else int(repeats)
+        cases = fleet_cases(
+            quick=quick, repeats=reps, solver=solver, on_case=on_case, robots=robots
+        )
+        return {"cases": cases}
     reps = (1 if quick else 3) if repeats is None else int(repeats)
     jit = False if quick else None
     short = 0.5 if quick else None
@@ -453,6 +467,8 @@ def run_bench(
             f"wmr_fleet_sweep_{workers}w",
             lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
         )
+    for entry in fleet_cases(quick=quick, solver=solver, robots=robots):
+        record(entry)
     if quick:
         return {"cases": cases}
     from .campaign import measure_sweep  # a 400-run campaign on 1 worker and on 2

@@ -61,6 +61,7 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         walls.append(timed.meta["wall_s"])
     out.mkdir(parents=True, exist_ok=True)
     figs = plot_result(result, out / scenario.name, title=f"{scenario.name}: IC-TVO")
+    fleet_metrics = _fleet_outputs(scenario, result, out, figs)
     nominal_crosses = _nominal_crosses_bounds(result)
     metrics = {
         "scenario": scenario.name,
@@ -83,10 +84,31 @@ def run_scenario(path: str | Path, out: Path, *, progress: Any = None) -> dict[s
         "figures": [str(f.saved_path) for f in figs],
         "result": str(result.save(out / f"{scenario.name}.npz")),
         "reference_findings": [str(f) for f in findings],
+        **fleet_metrics,
     }
     write_json(out / f"{scenario.name}_metrics.json", metrics)
     metrics["metrics_file"] = str(out / f"{scenario.name}_metrics.json")
     return metrics
+
+
+def _fleet_outputs(scenario: Any, result: Any, out: Path, figs: list[Any]) -> dict[str, Any]:
+    """For a fleet scenario: its figures and GIF (appended to ``figs``), and its margins."""
+    problem = getattr(scenario, "fleet", None)
+    if problem is None:
+        return {}
+    from ..fleet_plots import animate_fleet, plot_fleet
+
+    figs += plot_fleet(problem, result.times, result.y, result.u, out / scenario.name)
+    gif = animate_fleet(problem, result.times, result.y, out / f"{scenario.name}_fleet.gif")
+    margins = problem.margins(result.times, result.y)
+    return {
+        "robots": problem.fleet.n_agents,
+        "coupled_pairs": len(problem.pairs),
+        "min_separation_margin": float(margins["separation"].min()),
+        "min_clearance_margin": float(margins["clearance"].min()),
+        "fleet_rmse": problem.rmse(result.times, result.y),
+        "animation": str(gif),
+    }
 
 
 def _nominal_crosses_bounds(result: Any) -> bool:

@@ -1,0 +1,188 @@
+"""The ``fleet_coupled_N`` cases of ``flatctl bench``: N robots on a circle swap to their antipodes
+while a disc crosses the middle (``scenarios/fleet_circle.toml`` with ``robots = N``).
+
+IC-TVO runs decentralized: one cascade per robot, each separation split at the references'
+midpoint, so robot ``i``'s cascade carries only its own pairs and the work grows with the number
+of coupled pairs (the centralized cascade's output layer solves one ``2N x 2N`` system, built
+symbolically, whose size grows with ``N^2`` and its solve with ``N^3``; it is timed too, where it
+builds in reasonable time, as ``central_wall_s``). The NMPC solves the stacked problem with the true
+distances and clearances, through the same ``simulate``. Times are whole runs after a warm-up
+(:func:`~flatctl.studies.compare.side_by_side`); speed is measured, never asserted.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from typing import Any
+
+import numpy as np
+
+from ..scenario.builder import build_scenario, bundled_scenario
+from .compare import NMPCRuns, finite, side_by_side
+
+__all__ = ["FleetRun", "fleet_case", "fleet_scenario", "run_decentralized"]
+
+#: Sizes of the bench.
+ROBOTS = (2, 4, 8, 16, 32)
+
+
+class FleetRun:
+    """One fleet run's arrays and metrics (what a case record reads).
+
+    Attributes
+    ----------
+    times : ndarray, shape (S,)
+    y : ndarray, shape (S, 2N)
+        Stacked positions (m).
+    rmse : float
+        Tracking error over agents and samples (m).
+    min_separation_margin, min_clearance_margin : float
+        Smallest pairwise distance minus its limit, smallest disc clearance (m), over the samples.
+    max_violation : float
+        Largest constraint value of any agent's run (negative: strictly inside).
+    """
+
+    def __init__(self, problem: Any, times: Any, y: Any, max_violation: float) -> None:
+        self.times, self.y = np.asarray(times), np.asarray(y)
+        margins = problem.margins(self.times, self.y)
+        self.min_separation_margin = float(margins["separation"].min())
+        self.min_clearance_margin = float(margins["clearance"].min())
+        self.rmse = problem.rmse(self.times, self.y)
+        self.max_violation = float(max_violation)
+
+    def rmse_units(self) -> str:
+        """Units of :attr:`rmse`."""
+        return "m"
+
+
+def fleet_scenario(robots: int, quick: bool = False) -> Any:
+    """``scenarios/fleet_circle.toml`` with ``robots`` agents (and 2 s runs when ``quick``)."""
+    path = bundled_scenario("fleet_circle")
+    data = tomllib.loads(path.read_text())
+    data = copy.deepcopy(data)
+    data["fleet"]["robots"] = int(robots)
+    if quick:
+        data["simulation"]["t_final"] = 2.0
+    return build_scenario(data, f"{path} (robots = {robots})")
+
+
+def run_decentralized(cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any]) -> FleetRun:
+    """Every robot's cascade run by :func:`flatctl.simulate` from its part of ``x0``."""
+    from ..engine.simulate import simulate
+
+    ys, worst = [], -math.inf
+    for i, cascade in enumerate(cascades):
+        r = simulate(cascade, x0[problem.fleet.state_slice(i)], problem.t_final, **sim)
+        ys.append(r.y)
+        worst = max(worst, r.max_violation())
+    return FleetRun(problem, r.times, np.hstack(ys), worst)
+
+
+def fleet_case(
+    robots: int,
+    *,
+    repeats: int = 1,
+    solver: str = "ipopt",
+    with_nmpc: bool = True,
+    with_central: bool = False,
+    quick: bool = False,
+) -> dict[str, Any]:
+    """The ``fleet_coupled_<robots>`` record: IC-TVO (decentralized; centralized if asked) and
+    the NMPC side by side."""
+    from ..baselines import NMPC
+    from ..engine.simulate import simulate
+
+    sc = fleet_scenario(robots, quick)
+    problem = sc.fleet
+    sim = dict(sc.simulation)
+    cascades = problem.decentralized()
+    nmpc = NMPCRuns(lambda: NMPC.from_scenario(sc, solver=solver))
+
+    def run_nmpc() -> FleetRun:
+        r = nmpc.run(sc.x0, problem.t_final)
+        return FleetRun(problem, r.times, r.y, r.max_violation())
+
+    def run_central() -> FleetRun:
+        r = simulate(sc.cascade, sc.x0, problem.t_final, **sim)
+        return FleetRun(problem, r.times, r.y, r.max_violation())
+
+    runs = {
+        "ictvo": lambda: run_decentralized(cascades, problem, sc.x0, sim),
+        "central": run_central if with_central else None,
+        "nmpc": run_nmpc if with_nmpc else None,
+    }
+    timing = side_by_side(runs, repeats)
+    ic, nm, ce = timing.get("ictvo"), timing.get("nmpc"), timing.get("central")
+    record: dict[str, Any] = {
+        "name": f"fleet_coupled_{robots}",
+        "robots": int(robots),
+        "coupled_pairs": len(problem.pairs),
+        "t_final": problem.t_final,
+        "ictvo_wall_s": ic["wall_s"],
+        "ictvo_first_s": ic["first_s"],
+        "nmpc_wall_s": nm["wall_s"] if nm else None,
+        "ratio": nm["wall_s"] / ic["wall_s"] if nm else None,
+        "min_separation_margin": ic["result"].min_separation_margin,
+        "min_clearance_margin": ic["result"].min_clearance_margin,
+        "ictvo_rmse": ic["result"].rmse,
+        "ictvo_max_violation": finite(ic["result"].max_violation),
+        "nmpc_rmse": nm["result"].rmse if nm else None,
+        "nmpc_min_separation_margin": nm["result"].min_separation_margin if nm else None,
+        "nmpc_min_clearance_margin": nm["result"].min_clearance_margin if nm else None,
+        "central_wall_s": ce["wall_s"] if ce else None,
+        "central_first_s": ce["first_s"] if ce else None,
+        "central_min_separation_margin": ce["result"].min_separation_margin if ce else None,
+        "controller": "decentralized (one cascade per robot, separations split at midpoints)",
+    }
+    if nm:
+        record["nmpc_failures"] = max(int(x.meta["failures"]) for x in nmpc.results)
+    return record
+
+
+def fleet_cases(
+    *,
+    quick: bool = False,
+    repeats: int = 1,
+    solver: str = "ipopt",
+    nmpc_budget_s: float = 120.0,
+    on_case: Any = None,
+    robots: tuple[int, ...] | None = None,
+) -> list[dict[str, Any]]:
+    """Every ``fleet_coupled_N`` case. The NMPC runs at a size only while its previous size's run
+    took less than a quarter of ``nmpc_budget_s`` (the stacked NMPC grows at least four times
+    per doubling), so it stops where it would not finish within the budget; the record says so.
+    """
+    from ..errors import FlatctlError
+
+    sizes = robots or ((2,) if quick else ROBOTS)
+    out, nmpc_last = [], 0.0
+    for n in sizes:
+        with_nmpc = nmpc_last < nmpc_budget_s / 4.0
+        try:
+            record = fleet_case(
+                n,
+                repeats=repeats,
+                solver=solver,
+                with_nmpc=with_nmpc,
+                with_central=n <= 8,
+                quick=quick,
+            )
+        except FlatctlError as exc:
+            record = {
+                "name": f"fleet_coupled_{n}",
+                "robots": n,
+                "error": f"{type(exc).__name__}: {exc}",
+            }
+        if not with_nmpc:
+            record["nmpc_skipped"] = (
+                f"the NMPC took {nmpc_last:.0f} s at the previous size; it would not finish in "
+                f"{nmpc_budget_s:.0f} s"
+            )
+        elif record.get("nmpc_wall_s") is not None:
+            nmpc_last = float(record["nmpc_wall_s"])
+        out.append(record)
+        if on_case is not None:
+            on_case(record)
+    return out
