@@ -22,7 +22,8 @@ import matplotlib.pyplot as plt
 
 
 def main(source: str, target: str) -> None:
-    cases = [c for c in json.load(open(source))["cases"] if c["name"].startswith("fleet_coupled")]
+    with open(source) as f:
+        cases = [c for c in json.load(f)["cases"] if c["name"].startswith("fleet_coupled")]
     cases = [c for c in cases if c.get("ictvo_wall_s")]
     n = [c["robots"] for c in cases]
     fig, ax = plt.subplots(figsize=(6, 4))

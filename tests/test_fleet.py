@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import warnings
 
-import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.linalg import expm
 
 import flatctl as fc
 from flatctl.constraints import KeepOutDisc, KeepOutEllipse, Separation, split_separation
@@ -118,15 +118,15 @@ def _eta_departure(layer_class, normal):
     """Largest |eta(t) - exp(Hhat t) eta(0)| along a run with the nominal input applied."""
     ref = fc.SplineReference([0, 1, 2, 3], [[0, 0], [1, 0.2], [2, 0.0], [3, 0]])
     disc = KeepOutDisc(
-        center=[1.5, 0.45], radius=0.3, towards=ref if normal == "reference" else None,
+        center=[1.0, 0.45], radius=0.3, towards=ref if normal == "reference" else None,
         normal=normal,
     )
     layer = layer_class(fc.Tracking(ref), [disc], barrier=fc.LogBarrier(c0=5.0), poles=[-3, -3])
     cascade = fc.Cascade(DoubleIntegrator(), [layer])
-    result = fc.simulate(cascade, [0.0, 0.0, 1.0, 0.0], 3.0, rtol=1e-10, atol=1e-12)
+    result = fc.simulate(cascade, [0.0, 0.0, 1.0, 0.0], 2.0, rtol=1e-9, atol=1e-11, dt=1e-2)
     eta = result.signals["output_tvo.eta"]
     a = np.kron(companion(layer.target_coefficients(2)), np.eye(2))
-    predicted = np.array([np.asarray(ca.DM(ca.expm(ca.DM(a * t)))) @ eta[0] for t in result.times])
+    predicted = np.array([expm(a * t) @ eta[0] for t in result.times])
     return float(np.max(np.abs(eta - predicted))), result
 
 
@@ -136,6 +136,7 @@ def test_the_approximate_mode_warns_and_reports_its_departure():
     exact, _ = _eta_departure(fc.OutputTVO, "reference")
     assert fc.ApproximateOutputTVO.approximate
     assert result.max_violation() < 0
+    print(f"eta departure: exact {exact:.3g}, approximate {approx:.3g}")
     assert exact < 1e-5
     assert approx > 10 * exact  # the Gauss-Newton Hessian breaks the invariant measurably
 

@@ -198,6 +198,12 @@ class FleetProblem:
 
     # ------------------------------------------------------------ constraints
     def _discs(self, i: int, normal: str) -> list[Any]:
+        cache = self.__dict__.setdefault("_disc_cache", {})
+        if (i, normal) not in cache:
+            cache[(i, normal)] = self._make_discs(i, normal)
+        return cache[(i, normal)]
+
+    def _make_discs(self, i: int, normal: str) -> list[Any]:
         return [
             _make(
                 "keep_out_disc",
@@ -357,6 +363,8 @@ FLEET_KEYS = {
     "robots": "number of agents (circle layout)",
     "size": "square side or circle radius (m)",
     "bend": "sideways bend of each path at mid-way (m): a roundabout",
+    "spacing": "circle layout: bend chosen so that the references pass the middle spacing * "
+    "distance apart (overrides bend; the circle grows to at least twice the bend)",
     "distance": "minimum distance between agents (m)",
     "couple_within": "pairs whose references come closer than this get a separation (m)",
     "mode": "'reference' (exact half-spaces) or 'position' (true distances, approximate layer)",
@@ -390,6 +398,12 @@ def fleet_problem(table: dict[str, Any], t_final: float, path: str = "<scenario>
     layout = table.get("layout", "circle")
     robots = int(table.get("robots", 4))
     size = float(table.get("size", 4.0))
+    bend = float(table.get("bend", 0.0))
+    if "spacing" in table:
+        if layout != "circle":
+            raise fail("spacing", "only for the circle layout")
+        bend = float(table["spacing"]) * float(table.get("distance", 0.4)) * robots / (2 * np.pi)
+        size = max(size, 2.0 * bend)
     if layout == "square":
         starts, goals = square_swap(size)
     elif layout == "circle":
@@ -411,7 +425,7 @@ def fleet_problem(table: dict[str, Any], t_final: float, path: str = "<scenario>
         )
     try:
         agents = [load_system(str(table.get("system", "wmr"))) for _ in range(len(starts))]
-        refs = swap_references(starts, goals, t_final, bend=float(table.get("bend", 0.0)))
+        refs = swap_references(starts, goals, t_final, bend=bend)
         return FleetProblem(
             agents,
             refs,

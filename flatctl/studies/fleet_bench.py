@@ -68,8 +68,11 @@ def fleet_scenario(robots: int, quick: bool = False) -> Any:
     return build_scenario(data, f"{path} (robots = {robots})")
 
 
-def run_decentralized(cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any]) -> FleetRun:
-    """Every robot's cascade run by :func:`flatctl.simulate` from its part of ``x0``."""
+def run_decentralized(
+    cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any]
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Every robot's cascade run by :func:`flatctl.simulate` from its part of ``x0``: the times,
+    the stacked positions and the largest constraint value of any robot."""
     from ..engine.simulate import simulate
 
     ys, worst = [], -math.inf
@@ -77,7 +80,7 @@ def run_decentralized(cascades: list[Any], problem: Any, x0: Any, sim: dict[str,
         r = simulate(cascade, x0[problem.fleet.state_slice(i)], problem.t_final, **sim)
         ys.append(r.y)
         worst = max(worst, r.max_violation())
-    return FleetRun(problem, r.times, np.hstack(ys), worst)
+    return r.times, np.hstack(ys), worst
 
 
 def fleet_case(
@@ -100,13 +103,13 @@ def fleet_case(
     cascades = problem.decentralized()
     nmpc = NMPCRuns(lambda: NMPC.from_scenario(sc, solver=solver))
 
-    def run_nmpc() -> FleetRun:
+    def run_nmpc() -> tuple[np.ndarray, np.ndarray, float]:
         r = nmpc.run(sc.x0, problem.t_final)
-        return FleetRun(problem, r.times, r.y, r.max_violation())
+        return r.times, r.y, r.max_violation()
 
-    def run_central() -> FleetRun:
+    def run_central() -> tuple[np.ndarray, np.ndarray, float]:
         r = simulate(sc.cascade, sc.x0, problem.t_final, **sim)
-        return FleetRun(problem, r.times, r.y, r.max_violation())
+        return r.times, r.y, r.max_violation()
 
     runs = {
         "ictvo": lambda: run_decentralized(cascades, problem, sc.x0, sim),
@@ -114,6 +117,8 @@ def fleet_case(
         "nmpc": run_nmpc if with_nmpc else None,
     }
     timing = side_by_side(runs, repeats)
+    for entry in timing.values():  # metrics outside the timed runs
+        entry["result"] = FleetRun(problem, *entry["result"])
     ic, nm, ce = timing.get("ictvo"), timing.get("nmpc"), timing.get("central")
     record: dict[str, Any] = {
         "name": f"fleet_coupled_{robots}",
