@@ -118,7 +118,9 @@ def _eta_departure(layer_class, normal):
     """Largest |eta(t) - exp(Hhat t) eta(0)| along a run with the nominal input applied."""
     ref = fc.SplineReference([0, 1, 2, 3], [[0, 0], [1, 0.2], [2, 0.0], [3, 0]])
     disc = KeepOutDisc(
-        center=[1.0, 0.45], radius=0.3, towards=ref if normal == "reference" else None,
+        center=[1.0, 0.45],
+        radius=0.3,
+        towards=ref if normal == "reference" else None,
         normal=normal,
     )
     layer = layer_class(fc.Tracking(ref), [disc], barrier=fc.LogBarrier(c0=5.0), poles=[-3, -3])
@@ -166,3 +168,33 @@ def test_fleet_runs_keep_every_separation_and_clearance(jitter, lane, speed):
     margins = problem.margins(result.times, result.y)
     assert margins["separation"].min() > 0
     assert margins["clearance"].min() > 0
+
+
+def test_decentralized_cascades_keep_the_split_separation():
+    refs = swap_references([[-1.5, 0.0], [1.5, 0.0]], [[1.5, 0.0], [-1.5, 0.0]], 3.0, bend=0.15)
+    problem = FleetProblem(
+        [DoubleIntegrator(), DoubleIntegrator()],
+        refs,
+        0.5,
+        3.0,
+        input_lower=[-4.0, -4.0],
+        input_upper=[4.0, 4.0],
+    )
+    x0 = problem.initial_state()
+    ys = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fc.FlatctlWarning)  # the references come 0.3 m apart
+        for i, cascade in enumerate(problem.decentralized()):
+            r = fc.simulate(cascade, x0[problem.fleet.state_slice(i)], 3.0, method="rk4", dt=2e-3)
+            ys.append(r.y)
+    margins = problem.margins(r.times, np.hstack(ys))
+    assert margins["separation"].min() > 0
+
+
+def test_fleet_scenarios_build_and_name_a_bad_field():
+    sc = fc.load_scenario(fc.bundled_scenario("fleet_swap"))
+    assert isinstance(sc.system, fc.Fleet) and sc.system.n_agents == 4
+    assert sc.fleet.pairs and all(not getattr(c, "convex", True) for c in sc.output_constraints)
+    text = fc.bundled_scenario("fleet_swap").read_text().replace("bend = 0.6", "bent = 0.6")
+    with pytest.raises(fc.ScenarioError, match=r"\[fleet\] bent: unknown field"):
+        fc.scenario.parse_scenario(text, "x.toml")

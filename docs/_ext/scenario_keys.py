@@ -90,6 +90,14 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "Scenario name, in reports and figure file names (default: the file's stem).",
     ),
     ("", "description"): ("str", "", "One line shown by ``flatctl list``."),
+    ("", "fleet"): (
+        "table",
+        "",
+        "A fleet scenario (robots swapping places among moving discs, e.g. "
+        "``scenarios/fleet_swap.toml``): its fields are ``FLEET_KEYS`` of "
+        "``flatctl/scenario/fleet.py``; with it only ``name``, ``description``, "
+        "``[simulation]`` and ``[nmpc]`` are read.",
+    ),
     ("system", "name"): ("", "", "Registered system name (``wmr``, ``planar_quadrotor``, ...)."),
     ("system", "params"): ("table", "", "Keyword arguments of the system's class (below)."),
     ("initial", "state"): (
