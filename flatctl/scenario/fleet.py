@@ -403,6 +403,7 @@ def fleet_problem(table: dict[str, Any], t_final: float, path: str = "<scenario>
         if layout != "circle":
             raise fail("spacing", "only for the circle layout")
         bend = float(table["spacing"]) * float(table.get("distance", 0.4)) * robots / (2 * np.pi)
+        bend = max(bend, float(table.get("min_bend", 0.0)))
         size = max(size, 2.0 * bend)
     if layout == "square":
         starts, goals = square_swap(size)
