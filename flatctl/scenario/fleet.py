@@ -365,6 +365,7 @@ FLEET_KEYS = {
     "bend": "sideways bend of each path at mid-way (m): a roundabout",
     "spacing": "circle layout: bend chosen so that the references pass the middle spacing * "
     "distance apart (overrides bend; the circle grows to at least twice the bend)",
+    "min_bend": "with spacing: the smallest bend (m), to keep the references off the middle",
     "distance": "minimum distance between agents (m)",
     "couple_within": "pairs whose references come closer than this get a separation (m)",
     "mode": "'reference' (exact half-spaces) or 'position' (true distances, approximate layer)",
