@@ -211,7 +211,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         solver=args.solver,
         on_case=lambda entry: print(_case_line(entry), flush=True),
         only=args.only,
-        robots=tuple(args.robots) if args.robots else None,
+        fleet_sizes=tuple(args.robots) if args.robots else None,
     )
     if args.json:
         write_json(args.json, payload, allow_nan=False)

@@ -342,7 +342,7 @@ def run_bench(
     solver: str = "ipopt",
     on_case: Callable[[dict[str, Any]], Any] | None = None,
     only: str | None = None,
-    robots: tuple[int, ...] | None = None,
+    fleet_sizes: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
@@ -363,7 +363,7 @@ def run_bench(
         Receives each case's record when it is finished.
     only : {"fleet"}, optional
         Run only the ``fleet_coupled_N`` cases (:mod:`flatctl.studies.fleet_bench`).
-    robots : tuple of int, optional
+    fleet_sizes : tuple of int, optional
         Their fleet sizes (default 2, 4, 8, 16, 32; quick: 2).
     """
     from .fleet_bench import fleet_cases
@@ -371,7 +371,7 @@ def run_bench(
     if only == "fleet":
         reps = 1 if repeats is None else int(repeats)
         cases = fleet_cases(
-            quick=quick, repeats=reps, solver=solver, on_case=on_case, robots=robots
+            quick=quick, repeats=reps, solver=solver, on_case=on_case, robots=fleet_sizes
         )
         return {"cases": cases}
     reps = (1 if quick else 3) if repeats is None else int(repeats)
@@ -467,7 +467,7 @@ def run_bench(
             f"wmr_fleet_sweep_{workers}w",
             lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
         )
-    for entry in fleet_cases(quick=quick, solver=solver, robots=robots):
+    for entry in fleet_cases(quick=quick, solver=solver, robots=fleet_sizes):
         record(entry)
     if quick:
         return {"cases": cases}

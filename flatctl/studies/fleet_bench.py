@@ -57,19 +57,16 @@ class FleetRun:
         return "m"
 
 
-def fleet_scenario(robots: int, quick: bool = False) -> Any:
-    """``scenarios/fleet_circle.toml`` with ``robots`` agents (and 2 s runs when ``quick``)."""
+def fleet_scenario(robots: int) -> Any:
+    """``scenarios/fleet_circle.toml`` with ``robots`` agents."""
     path = bundled_scenario("fleet_circle")
-    data = tomllib.loads(path.read_text())
-    data = copy.deepcopy(data)
+    data = copy.deepcopy(tomllib.loads(path.read_text()))
     data["fleet"]["robots"] = int(robots)
-    if quick:
-        data["simulation"]["t_final"] = 2.0
     return build_scenario(data, f"{path} (robots = {robots})")
 
 
 def run_decentralized(
-    cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any]
+    cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any], t_final: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Every robot's cascade run by :func:`flatctl.simulate` from its part of ``x0``: the times,
     the stacked positions and the largest constraint value of any robot."""
@@ -77,7 +74,7 @@ def run_decentralized(
 
     ys, worst = [], -math.inf
     for i, cascade in enumerate(cascades):
-        r = simulate(cascade, x0[problem.fleet.state_slice(i)], problem.t_final, **sim)
+        r = simulate(cascade, x0[problem.fleet.state_slice(i)], t_final or problem.t_final, **sim)
         ys.append(r.y)
         worst = max(worst, r.max_violation())
     return r.times, np.hstack(ys), worst
@@ -97,22 +94,23 @@ def fleet_case(
     from ..baselines import NMPC
     from ..engine.simulate import simulate
 
-    sc = fleet_scenario(robots, quick)
+    sc = fleet_scenario(robots)
     problem = sc.fleet
+    t_run = 0.5 if quick else problem.t_final
     sim = dict(sc.simulation)
     cascades = problem.decentralized()
     nmpc = NMPCRuns(lambda: NMPC.from_scenario(sc, solver=solver))
 
     def run_nmpc() -> tuple[np.ndarray, np.ndarray, float]:
-        r = nmpc.run(sc.x0, problem.t_final)
+        r = nmpc.run(sc.x0, t_run)
         return r.times, r.y, r.max_violation()
 
     def run_central() -> tuple[np.ndarray, np.ndarray, float]:
-        r = simulate(sc.cascade, sc.x0, problem.t_final, **sim)
+        r = simulate(sc.cascade, sc.x0, t_run, **sim)
         return r.times, r.y, r.max_violation()
 
     runs = {
-        "ictvo": lambda: run_decentralized(cascades, problem, sc.x0, sim),
+        "ictvo": lambda: run_decentralized(cascades, problem, sc.x0, sim, t_run),
         "central": run_central if with_central else None,
         "nmpc": run_nmpc if with_nmpc else None,
     }
@@ -124,7 +122,7 @@ def fleet_case(
         "name": f"fleet_coupled_{robots}",
         "robots": int(robots),
         "coupled_pairs": len(problem.pairs),
-        "t_final": problem.t_final,
+        "t_final": t_run,
         "ictvo_wall_s": ic["wall_s"],
         "ictvo_first_s": ic["first_s"],
         "nmpc_wall_s": nm["wall_s"] if nm else None,
@@ -156,15 +154,16 @@ def fleet_cases(
     robots: tuple[int, ...] | None = None,
 ) -> list[dict[str, Any]]:
     """Every ``fleet_coupled_N`` case. The NMPC runs at a size only while its previous size's run
-    took less than a quarter of ``nmpc_budget_s`` (the stacked NMPC grows at least four times
-    per doubling), so it stops where it would not finish within the budget; the record says so.
+    took less than half of ``nmpc_budget_s`` (the stacked NMPC's run time at least doubles when
+    the fleet doubles), so it stops where it would not finish within the budget; the record says
+    so.
     """
     from ..errors import FlatctlError
 
     sizes = robots or ((2,) if quick else ROBOTS)
     out, nmpc_last = [], 0.0
     for n in sizes:
-        with_nmpc = nmpc_last < nmpc_budget_s / 4.0
+        with_nmpc = nmpc_last < nmpc_budget_s / 2.0
         try:
             record = fleet_case(
                 n,
