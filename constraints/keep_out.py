@@ -186,6 +186,15 @@ class _KeepOut(Constraint):
         """Check the geometry on ``n`` times in ``[t0, t_final]`` (s): finite parameters and, in
         reference mode, the signal at least ``min_distance`` from the centre.
 
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of grid times (the closest approach between them is found too).
+        t0 : float
+            Start of the checked interval (s).
+
         Raises
         ------
         GeometryError
@@ -279,11 +288,27 @@ class KeepOutDisc(_KeepOut):
             )
 
     def support(self, n: Any, t: Any) -> Any:
-        """The disc's support function: its radius (m)."""
+        """The disc's support function: its radius (m).
+
+        Parameters
+        ----------
+        n : casadi.SX, shape (2, 1)
+            Unit normal.
+        t : casadi.SX
+            Time (s).
+        """
         return self.radius(t)
 
     def gauge_clearance(self, y: Any, t: Any) -> Any:
-        """``||y - o(t)|| - r(t)`` (m)."""
+        """``||y - o(t)|| - r(t)`` (m).
+
+        Parameters
+        ----------
+        y : casadi.SX, shape (2, 1)
+            Position (m).
+        t : casadi.SX
+            Time (s).
+        """
         return ca.sqrt(ca.sumsqr(y - self.center(t))) - self.radius(t)
 
     def _validate_shape(self, grid: np.ndarray) -> None:
@@ -349,11 +374,27 @@ class KeepOutEllipse(_KeepOut):
         return np.array([[c, -s], [s, c]]) @ np.diag(self.semi_axes)
 
     def support(self, n: Any, t: Any) -> Any:
-        """``||Q^T n||`` (m)."""
+        """``||Q^T n||`` (m).
+
+        Parameters
+        ----------
+        n : casadi.SX, shape (2, 1)
+            Unit normal.
+        t : casadi.SX
+            Time (s).
+        """
         return ca.sqrt(ca.sumsqr(ca.mtimes(ca.DM(self._shape().T), n)))
 
     def gauge_clearance(self, y: Any, t: Any) -> Any:
-        """``min(a, b) (||Q^-1 (y - o)|| - 1)`` (m): zero on the boundary, positive outside."""
+        """``min(a, b) (||Q^-1 (y - o)|| - 1)`` (m): zero on the boundary, positive outside.
+
+        Parameters
+        ----------
+        y : casadi.SX, shape (2, 1)
+            Position (m).
+        t : casadi.SX
+            Time (s).
+        """
         w = ca.mtimes(ca.DM(np.linalg.inv(self._shape())), y - self.center(t))
         return float(self.semi_axes.min()) * (ca.sqrt(ca.sumsqr(w)) - 1.0)
 

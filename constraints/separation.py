@@ -135,6 +135,15 @@ class Separation(Constraint):
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
         """Refuse references that cross on ``[t0, t_final]`` (s), naming the pair and the time.
 
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of grid times (the closest approach between them is found too).
+        t0 : float
+            Start of the checked interval (s).
+
         Raises
         ------
         GeometryError
@@ -198,7 +207,17 @@ class SeparationShare(Constraint):
         self.check_dimension(self.dim if dim is None else dim)
 
     def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Refuse crossing references (see :meth:`Separation.validate`)."""
+        """Refuse crossing references (see :meth:`Separation.validate`).
+
+        Parameters
+        ----------
+        t_final : float
+            End of the checked interval (s).
+        n : int
+            Number of grid times (the closest approach between them is found too).
+        t0 : float
+            Start of the checked interval (s).
+        """
         _check_crossing(self.labels()[0], self.own, self.other, t0, t_final, n, self.min_distance)
 
     def labels(self) -> tuple[str, ...]:

@@ -618,7 +618,8 @@ def test_unknown_constraint_lists_the_known_ones() -> None:
     with pytest.raises(
         UnknownPluginError,
         match=r"unknown flatctl.constraints plug-in 'donut'; known: ball, box, halfspace, "
-        r"norm_bound, polytope, speed_limit, thrust_limit",
+        r"keep_out_disc, keep_out_ellipse, norm_bound, polytope, separation, separation_share, "
+        r"speed_limit, thrust_limit",
     ):
         fc.load_constraint("donut")
 

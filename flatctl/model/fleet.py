@@ -122,6 +122,11 @@ class Fleet(FlatSystem):
     def index(self, agent: int | str) -> int:
         """The index of an agent given by index or name.
 
+        Parameters
+        ----------
+        agent : int or str
+            Index or name.
+
         Raises
         ------
         ConfigurationError
@@ -143,15 +148,33 @@ class Fleet(FlatSystem):
         return slice(start, start + sizes[i])
 
     def state_slice(self, agent: int | str) -> slice:
-        """Entries of agent ``agent``'s state in the fleet state."""
+        """Entries of agent ``agent``'s state in the fleet state.
+
+        Parameters
+        ----------
+        agent : int or str
+            Index or name.
+        """
         return self._slice(agent, "n_states")
 
     def input_slice(self, agent: int | str) -> slice:
-        """Entries of agent ``agent``'s input in the fleet input."""
+        """Entries of agent ``agent``'s input in the fleet input.
+
+        Parameters
+        ----------
+        agent : int or str
+            Index or name.
+        """
         return self._slice(agent, "n_inputs")
 
     def output_slice(self, agent: int | str) -> slice:
-        """Entries of agent ``agent``'s flat output in the fleet flat output."""
+        """Entries of agent ``agent``'s flat output in the fleet flat output.
+
+        Parameters
+        ----------
+        agent : int or str
+            Index or name.
+        """
         return self._slice(agent, "n_inputs")
 
     def _flat_index(self, i: int) -> list[int]:
@@ -263,7 +286,13 @@ class Fleet(FlatSystem):
         return Tracking(ref, weight)
 
     def reference(self, references: Sequence[Any]) -> StackedReference:
-        """The agents' references stacked into the fleet's (see :class:`StackedReference`)."""
+        """The agents' references stacked into the fleet's (see :class:`StackedReference`).
+
+        Parameters
+        ----------
+        references : sequence of Reference or array_like
+            One per agent, each of the agent's output size.
+        """
         refs = list(references)
         if len(refs) != self.n_agents:
             raise ConfigurationError(
