@@ -37,6 +37,8 @@ def main(source: str, target: str) -> None:
     pairs = [max(c["coupled_pairs"], 1) for c in cases]
     scale = cases[0]["ictvo_wall_s"] / pairs[0]
     ax.loglog(n, [scale * p for p in pairs], ":", color="gray", label="~ coupled pairs")
+    ax.set_xticks(n, [str(k) for k in n])
+    ax.minorticks_off()
     ax.set_xlabel("robots N")
     ax.set_ylabel(f"wall time of a {cases[0]['t_final']:g} s run (s)")
     ax.set_title("fleet_coupled_N: N robots swap across a circle")
