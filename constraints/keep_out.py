@@ -5,12 +5,12 @@ The set "outside a disc" is not convex, so the constraint the output layer sees 
 tangent to (or beyond) the obstacle, turned towards a known signal ``p(t)`` (by default the robot's
 reference): with the unit normal ``n(t) = (p(t) - o(t)) / ||p(t) - o(t)||``,
 
-    ``f(y, t) = h(n(t)) - n(t) . (y - o(t)) <= 0``,
+    ``f(y, t) = h(n(t)) - n(t)·(y - o(t)) <= 0``,
 
 where ``h(n)`` is the obstacle's support function in direction ``n`` (``radius`` for a disc,
 ``||Q^T n||`` for an ellipse ``{o + Q w : ||w|| <= 1}``). ``f`` is affine in ``y`` at each ``t``
 (convex, zero Hessian) and *exact*: every ``y`` with ``f < 0`` has
-``n . (y - o) > h(n) >= n . (q - o)`` for every point ``q`` of the obstacle, so it lies outside.
+``n·(y - o) > h(n) >= n·(q - o)`` for every point ``q`` of the obstacle, so it lies outside.
 The normal is undefined where ``p(t) = o(t)``: :meth:`validate` refuses a run on which the signal
 comes within ``min_distance`` of the centre (:class:`~flatctl.errors.GeometryError` naming the
 obstacle and the time).
@@ -138,7 +138,7 @@ class _KeepOut(Constraint):
         raise NotImplementedError
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``h(n(t)) - n(t) . (y - o(t))`` (reference mode) or the true clearance's negative
+        """``h(n(t)) - n(t)·(y - o(t))`` (reference mode) or the true clearance's negative
         (position mode), shape ``(1, 1)`` (m); see :meth:`Constraint.evaluate`."""
         if self.normal == "position":
             return -self.gauge_clearance(signal, t)
@@ -245,7 +245,7 @@ class KeepOutDisc(_KeepOut):
         The known signal ``p(t)`` the normal points to (m), shape ``(2,)``: normally the robot's
         reference. Needed for ``normal="reference"``.
     normal : {"reference", "position"}
-        ``"reference"`` (default): the exact half-space ``r - n(t) . (y - o) <= 0``,
+        ``"reference"`` (default): the exact half-space ``r - n(t)·(y - o) <= 0``,
         ``n = (p - o)/||p - o||``. ``"position"``: the normal towards the robot's own position,
         i.e. the true clearance ``r - ||y - o|| <= 0`` (not convex: approximate layer only).
     name : str
@@ -338,7 +338,7 @@ class KeepOutEllipse(_KeepOut):
     angle : float
         Orientation of the ellipse's x axis (rad), constant.
     towards, normal, name, min_distance
-        As :class:`KeepOutDisc`; the half-space is ``||Q^T n|| - n . (y - o) <= 0``.
+        As :class:`KeepOutDisc`; the half-space is ``||Q^T n|| - n·(y - o) <= 0``.
 
     Examples
     --------

@@ -3,12 +3,12 @@
 ``||y_i - y_j|| >= d`` is not convex in ``(y_i, y_j)``. With a unit normal ``n(t)`` from known
 signals, the references ``n = (r_i - r_j) / ||r_i - r_j||``,
 
-    ``f(y, t) = d - n(t) . (y_i - y_j) <= 0``
+    ``f(y, t) = d - n(t)·(y_i - y_j) <= 0``
 
-is affine in the stacked flat output (convex) and exact: ``||y_i - y_j|| >= n . (y_i - y_j) > d``
+is affine in the stacked flat output (convex) and exact: ``||y_i - y_j|| >= n·(y_i - y_j) > d``
 wherever ``f < 0``. :func:`split_separation` cuts it at the references' midpoint
-``m = (r_i + r_j)/2`` into one half-space per agent, ``d/2 - n . (y_i - m) <= 0`` and
-``d/2 + n . (y_j - m) <= 0``, each on one agent's own output and known signals only, so each agent
+``m = (r_i + r_j)/2`` into one half-space per agent, ``d/2 - n·(y_i - m) <= 0`` and
+``d/2 + n·(y_j - m) <= 0``, each on one agent's own output and known signals only, so each agent
 can run its own cascade with no wire to the others (their sum is ``f``). ``normal="position"``
 is the true distance ``d - ||y_i - y_j||`` (the normal towards the other agent's current
 position), for the approximate output layer only. Crossing references (``r_i = r_j``: the normal is
@@ -116,7 +116,7 @@ class Separation(Constraint):
         return 1
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``d - n(t) . (y_i - y_j)`` (or ``d - ||y_i - y_j||``), shape ``(1, 1)`` (m)."""
+        """``d - n(t)·(y_i - y_j)`` (or ``d - ||y_i - y_j||``), shape ``(1, 1)`` (m)."""
         rel = signal[self.first] - signal[self.second]
         if self.normal == "position":
             return self.distance - ca.sqrt(ca.sumsqr(rel))
@@ -162,7 +162,7 @@ class Separation(Constraint):
 
 
 class SeparationShare(Constraint):
-    """One agent's share of a separation: ``d/2 - n(t) . (y - m(t)) <= 0`` on its own output.
+    """One agent's share of a separation: ``d/2 - n(t)·(y - m(t)) <= 0`` on its own output.
 
     ``n = (r_own - r_other)/||r_own - r_other||``, ``m = (r_own + r_other)/2``. Built in pairs by
     :func:`split_separation`; the two shares together imply ``||y_i - y_j|| > d``.
@@ -197,7 +197,7 @@ class SeparationShare(Constraint):
         return 1
 
     def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
-        """``d/2 - n(t) . (y - m(t))`` (m)."""
+        """``d/2 - n(t)·(y - m(t))`` (m)."""
         ro, rt = self.own(t), self.other(t)
         gap = ro - rt
         return 0.5 * self.distance - ca.dot(gap / ca.sqrt(ca.sumsqr(gap)), signal - 0.5 * (ro + rt))
