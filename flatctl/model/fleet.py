@@ -432,10 +432,18 @@ class AgentConstraint(Constraint):
             options["n_states"] = self.states.stop - self.states.start
         self.inner.check_convex(self.part.stop - self.part.start, **options)
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """The inner constraint's validation, if it has one."""
+    def validate(self, t_final: float, t0: float = 0.0, **options: Any) -> None:
+        """The inner constraint's validation, if it has one.
+
+        Parameters
+        ----------
+        t_final, t0 : float
+            The run's interval (s).
+        **options
+            Passed on (e.g. a grid size the inner constraint accepts).
+        """
         if hasattr(self.inner, "validate"):
-            self.inner.validate(t_final, n=n, t0=t0)
+            self.inner.validate(t_final, t0=t0, **options)
 
     def labels(self) -> tuple[str, ...]:
         """The inner labels prefixed with the agent's name (``"r0.KeepOutDisc[disc]"``)."""
