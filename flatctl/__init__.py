@@ -21,6 +21,7 @@ from .errors import (
     FlatctlError,
     FlatctlWarning,
     FlatnessError,
+    GeometryError,
     HorizonWarning,
     InfeasibleQPError,
     InfeasibleStartError,
@@ -32,9 +33,18 @@ from .errors import (
     SingularityError,
     UnknownPluginError,
 )
-from .layers import AnticipatingBarrier, InputTVO, Layer, OutputTVO, StatefulBarrier
+from .layers import (
+    AnticipatingBarrier,
+    ApproximateOutputTVO,
+    ApproximationWarning,
+    InputTVO,
+    Layer,
+    OutputTVO,
+    StatefulBarrier,
+)
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
+from .model.fleet import Fleet, StackedReference
 from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
 from .registry import (
     available_constraints,
@@ -56,6 +66,8 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 __all__ = [
     "AlgebraicLoopError",
     "AnticipatingBarrier",
+    "ApproximateOutputTVO",
+    "ApproximationWarning",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -68,6 +80,8 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "Fleet",
+    "GeometryError",
     "HorizonWarning",
     "InfeasibleQPError",
     "InfeasibleStartError",
@@ -88,6 +102,7 @@ __all__ = [
     "SingularityError",
     "SplineReference",
     "StatefulBarrier",
+    "StackedReference",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

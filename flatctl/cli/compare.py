@@ -234,6 +234,11 @@ def _case_line(entry: dict[str, Any]) -> str:
         parts.append(
             f"steps/RHS/Jac {entry['ictvo_steps']}/{entry['ictvo_rhs']}/{entry['ictvo_jacobians']}"
         )
+    if "min_separation_margin" in entry:
+        parts.append(
+            f"margins sep {entry['min_separation_margin']:.3f} / clear "
+            f"{entry['min_clearance_margin']:.3f} m"
+        )
     if "ictvo_loop_wall_s" in entry:
         loop_ms = 1e3 * entry["ictvo_loop_wall_s"]
         parts.append(f"(IC-TVO as {entry['robots']} separate runs: {loop_ms:.1f} ms)")
@@ -249,8 +254,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         quick=args.quick,
         repeats=args.repeats,
         solver=args.solver,
-        only=args.only,
         on_case=lambda entry: print(_case_line(entry), flush=True),
+        only=args.only,
+        fleet_sizes=tuple(args.robots) if args.robots else None,
     )
     if args.json:
         write_json(args.json, payload, allow_nan=False)
@@ -339,7 +345,10 @@ def add_commands(subparsers: Any) -> None:
         nargs="+",
         metavar="CASE",
         default=None,
-        help="run only these cases (e.g. wmr_paper wmr_horizon_50s); the build table only "
-        "with build_table",
+        help="run only these cases (e.g. wmr_paper wmr_horizon_50s; fleet: the fleet_coupled_N "
+        "cases); the build table only with build_table",
+    )
+    b.add_argument(
+        "--robots", type=int, nargs="+", default=None, help="fleet sizes (default 2 4 8 16 32)"
     )
     b.set_defaults(func=cmd_bench)

@@ -503,6 +503,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
         An unknown section or field, a missing or ill-typed field, or objects that refuse their
         parameters.
     """
+    if "fleet" in data:  # a fleet of robots swapping places (flatctl/scenario/fleet.py)
+        from .fleet import build_fleet_scenario
+
+        return build_fleet_scenario(data, path)
     return _build(_Reader(text, path), data)
 
 

@@ -352,6 +352,7 @@ def run_bench(
     solver: str = "ipopt",
     on_case: Callable[[dict[str, Any]], Any] | None = None,
     only: Any = None,
+    fleet_sizes: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
@@ -371,8 +372,19 @@ def run_bench(
     on_case : callable, optional
         Receives each case's record when it is finished.
     only : collection of str, optional
-        Run only the cases of these names (``"build_table"``: the build table); default all.
+        Run only the cases of these names (``"build_table"``: the build table; ``"fleet"``:
+        only the ``fleet_coupled_N`` cases of :mod:`flatctl.studies.fleet_bench`); default all.
+    fleet_sizes : tuple of int, optional
+        Their fleet sizes (default 2, 4, 8, 16, 32; quick: 2).
     """
+    from .fleet_bench import fleet_cases
+
+    if only is not None and "fleet" in only:
+        reps = 1 if repeats is None else int(repeats)
+        cases = fleet_cases(
+            quick=quick, repeats=reps, solver=solver, on_case=on_case, robots=fleet_sizes
+        )
+        return {"cases": cases}
     reps = (1 if quick else 3) if repeats is None else int(repeats)
     jit = False if quick else None
     short = 0.5 if quick else None
@@ -468,6 +480,8 @@ def run_bench(
             f"wmr_fleet_sweep_{workers}w",
             lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
         )
+    for entry in fleet_cases(quick=quick, solver=solver, robots=fleet_sizes):
+        record(entry)
     if quick:
         return {"cases": cases}
     from .campaign import measure_sweep  # a 400-run campaign on 1 worker and on 2
