@@ -196,5 +196,5 @@ def test_fleet_scenarios_build_and_name_a_bad_field():
     assert isinstance(sc.system, fc.Fleet) and sc.system.n_agents == 4
     assert sc.fleet.pairs and all(not getattr(c, "convex", True) for c in sc.output_constraints)
     text = fc.bundled_scenario("fleet_swap").read_text().replace("bend = 0.6", "bent = 0.6")
-    with pytest.raises(fc.ScenarioError, match=r"\[fleet\] bent: unknown field"):
+    with pytest.raises(fc.ScenarioError, match=r"x\.toml:\d+: field 'fleet\.bent': unknown field"):
         fc.scenario.parse_scenario(text, "x.toml")

@@ -506,7 +506,7 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
     if "fleet" in data:  # a fleet of robots swapping places (flatctl/scenario/fleet.py)
         from .fleet import build_fleet_scenario
 
-        return build_fleet_scenario(data, path)
+        return build_fleet_scenario(data, path, text)
     return _build(_Reader(text, path), data)
 
 

@@ -37,6 +37,7 @@ from ..model.cost import Tracking
 from ..model.fleet import Fleet
 from ..model.reference import Reference, SplineReference
 from ..registry import CONSTRAINTS_GROUP, plugin_class
+from .schema import SCHEMA
 
 __all__ = ["FleetProblem", "circle_swap", "square_swap", "swap_references"]
 
@@ -356,118 +357,114 @@ class FleetProblem:
         return float(np.sqrt(np.mean(np.sum((p - q) ** 2, axis=2))))
 
 
-#: Fields of a scenario's ``[fleet]`` table (``flatctl/scenario/fleet.py`` documents each).
-FLEET_KEYS = {
-    "system": "registered system name of every agent (e.g. 'wmr')",
-    "layout": "'square' (four agents at the corners swap diagonally) or 'circle'",
-    "robots": "number of agents (circle layout)",
-    "size": "square side or circle radius (m)",
-    "bend": "sideways bend of each path at mid-way (m): a roundabout",
-    "spacing": "circle layout: bend chosen so that the references pass the middle spacing * "
-    "distance apart (overrides bend; the circle grows to at least twice the bend)",
-    "min_bend": "with spacing: the smallest bend (m), to keep the references off the middle",
-    "distance": "minimum distance between agents (m)",
-    "couple_within": "pairs whose references come closer than this get a separation (m)",
-    "mode": "'reference' (exact half-spaces) or 'position' (true distances, approximate layer)",
-    "input_lower": "each agent's input lower bounds",
-    "input_upper": "each agent's input upper bounds",
-    "speed_max": "each agent's speed limit (m/s)",
-    "obstacles": "array of tables: type = 'keep_out_disc', center, radius, name",
-    "output_layer": "output-layer tuning: c0, rate, c_max, reach, coefficients",
-    "input_layer": "input-layer tuning: c0, rate, gain",
-}
+#: Fields of a scenario's ``[fleet]`` table, from its declaration in
+#: :data:`flatctl.scenario.schema.SCHEMA` (name -> meaning).
+FLEET_KEYS = {key.name: key.doc for key in SCHEMA["fleet"].keys}
 
 
-def fleet_problem(table: dict[str, Any], t_final: float, path: str = "<scenario>") -> FleetProblem:
-    """A :class:`FleetProblem` from a scenario's ``[fleet]`` table (:data:`FLEET_KEYS`).
+def fleet_problem(
+    table: dict[str, Any], t_final: float, path: str = "<scenario>", reader: Any = None
+) -> FleetProblem:
+    """A :class:`FleetProblem` from a scenario's ``[fleet]`` table, every key read through its
+    declaration in :data:`flatctl.scenario.schema.SCHEMA` (type, default, check).
+
+    ``reader``: the scenario reader of the file (it names the line in messages); default a new
+    one without the text.
 
     Raises
     ------
     ScenarioError
         An unknown field or a bad value, naming the file and the field.
     """
-    from ..errors import FlatctlError, ScenarioError
+    from ..errors import FlatctlError
     from ..registry import load_system
+    from .builder import _Reader
     from .expressions import parse_time_parameter
 
-    def fail(key: str, why: str) -> ScenarioError:
-        return ScenarioError(f"{path}: [fleet] {key}: {why}")
+    reader = _Reader("", path) if reader is None else reader
+
+    def get(key: str) -> Any:
+        return reader.get(table, "fleet", key)
 
     for key in table:
-        if key not in FLEET_KEYS:
-            raise fail(key, f"unknown field; known: {sorted(FLEET_KEYS)}")
-    layout = table.get("layout", "circle")
-    robots = int(table.get("robots", 4))
-    size = float(table.get("size", 4.0))
-    bend = float(table.get("bend", 0.0))
-    if "spacing" in table:
+        if key not in SCHEMA["fleet"]:
+            raise reader.fail("fleet", key, f"unknown field; known: {sorted(FLEET_KEYS)}")
+    layout, robots, size, bend = get("layout"), get("robots"), get("size"), get("bend")
+    distance, spacing = get("distance"), get("spacing")
+    if spacing is not None:
         if layout != "circle":
-            raise fail("spacing", "only for the circle layout")
-        bend = float(table["spacing"]) * float(table.get("distance", 0.4)) * robots / (2 * np.pi)
-        bend = max(bend, float(table.get("min_bend", 0.0)))
+            raise reader.fail("fleet", "spacing", "only for the circle layout")
+        bend = max(spacing * distance * robots / (2 * np.pi), get("min_bend"))
         size = max(size, 2.0 * bend)
+    else:
+        get("min_bend")
     if layout == "square":
         starts, goals = square_swap(size)
-    elif layout == "circle":
-        if robots < 2:
-            raise fail("robots", f"need at least 2, got {robots}")
-        starts, goals = circle_swap(robots, size)
     else:
-        raise fail("layout", f"must be 'square' or 'circle', got {layout!r}")
+        if robots < 2:
+            raise reader.fail("fleet", "robots", f"need at least 2, got {robots}")
+        starts, goals = circle_swap(robots, size)
     obstacles = []
-    for item in table.get("obstacles", []):
-        if item.get("type", "keep_out_disc") != "keep_out_disc":
-            raise fail("obstacles", f"only type = 'keep_out_disc' here, got {item.get('type')!r}")
-        obstacles.append(
-            {
-                "center": parse_time_parameter(item["center"]),
-                "radius": parse_time_parameter(item["radius"]),
-                "name": str(item.get("name", f"disc{len(obstacles)}")),
-            }
-        )
+    for entry, item in enumerate(get("obstacles")):
+        if not isinstance(item, dict) or item.get("type", "keep_out_disc") != "keep_out_disc":
+            raise reader.fail(
+                "fleet", "obstacles", f"only type = 'keep_out_disc' here, got {item!r}", entry
+            )
+        try:
+            obstacles.append(
+                {
+                    "center": parse_time_parameter(item["center"]),
+                    "radius": parse_time_parameter(item["radius"]),
+                    "name": str(item.get("name", f"disc{len(obstacles)}")),
+                }
+            )
+        except (KeyError, FlatctlError) as exc:
+            raise reader.fail("fleet", "obstacles", f"disc {entry}: {exc}", entry) from exc
+    system = get("system")
     try:
-        agents = [load_system(str(table.get("system", "wmr"))) for _ in range(len(starts))]
+        agents = [load_system(system) for _ in range(len(starts))]
         refs = swap_references(starts, goals, t_final, bend=bend)
         return FleetProblem(
             agents,
             refs,
-            float(table.get("distance", 0.4)),
+            distance,
             t_final,
             obstacles=obstacles,
-            input_lower=table.get("input_lower", (-3.0, -2.0)),
-            input_upper=table.get("input_upper", (3.0, 2.0)),
-            speed_max=table.get("speed_max"),
-            couple_within=table.get("couple_within"),
-            output=dict(table.get("output_layer", {})),
-            input=dict(table.get("input_layer", {})),
+            input_lower=get("input_lower"),
+            input_upper=get("input_upper"),
+            speed_max=get("speed_max"),
+            couple_within=get("couple_within"),
+            output=dict(get("output_layer") or {}),
+            input=dict(get("input_layer") or {}),
         )
     except FlatctlError as exc:
-        raise fail("system", str(exc)) from exc
+        raise reader.fail("fleet", "system", str(exc)) from exc
 
 
-def build_fleet_scenario(data: dict[str, Any], path: str = "<scenario>") -> Any:
+def build_fleet_scenario(data: dict[str, Any], path: str = "<scenario>", text: str = "") -> Any:
     """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade,
     the fleet's start, and for the NMPC the true distances and clearances.
 
     Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
-    (:data:`FLEET_KEYS`), ``[nmpc]``.
+    (:data:`FLEET_KEYS`), ``[nmpc]``; each key read through
+    :data:`flatctl.scenario.schema.SCHEMA`. ``text``: the TOML text, to name lines in messages.
     """
-    from ..errors import ScenarioError
-    from .builder import Scenario
+    from .builder import Scenario, _Reader, _simulation
 
+    reader = _Reader(text, path)
     allowed = {"name", "description", "simulation", "fleet", "nmpc"}
     for key in data:
         if key not in allowed:
-            raise ScenarioError(f"{path}: unknown section {key!r} in a fleet scenario: {allowed}")
-    sim = dict(data.get("simulation", {}))
-    t_final = float(sim.pop("t_final", 10.0))
-    table = data["fleet"]
-    problem = fleet_problem(table, t_final, path)
-    mode = str(table.get("mode", "reference"))
-    cascade = problem.centralized(mode)
+            raise reader.fail(None, key, f"unknown section in a fleet scenario; known: {allowed}")
+    name = str(reader.get(data, "", "name") or Path(path).stem)
+    description = reader.get(data, "", "description")
+    t_final, sim = _simulation(reader, data)
+    table = reader.table(data, "fleet")
+    problem = fleet_problem(table, t_final, path, reader)
+    cascade = problem.centralized(reader.get(table, "fleet", "mode"))
     scenario = Scenario(
-        name=str(data.get("name", Path(path).stem)),
-        description=str(data.get("description", "")),
+        name=name,
+        description=description,
         system=problem.fleet,
         cascade=cascade,
         x0=problem.initial_state(),
@@ -476,7 +473,7 @@ def build_fleet_scenario(data: dict[str, Any], path: str = "<scenario>") -> Any:
         cost=problem.fleet.tracking(problem.references),
         output_constraints=problem.output_constraints("position"),
         input_constraints=problem.input_constraints(),
-        nmpc=dict(data.get("nmpc", {})),
+        nmpc=dict(reader.table(data, "nmpc")),
         path=path,
         data=copy.deepcopy(data),
     )

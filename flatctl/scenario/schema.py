@@ -480,6 +480,54 @@ _TABLES = (
           "(``numpy.random.default_rng([seed, index])``); a draw whose start is not strictly "
           "inside its output constraints is drawn again (at most 100 times).",
           handed_to="flatctl.studies.family"),
+    Table("fleet", "A fleet of planar robots swapping places among moving discs "
+          "(:mod:`flatctl.scenario.fleet`): each keeps a distance from the others, out of the "
+          "discs and inside its input and speed limits.", (
+        Key("system", "label", "wmr", doc="Registered system name of every agent."),
+        Key("layout", "str", "circle", choices=("square", "circle"),
+            doc='``"square"``: four agents at the corners of a square swap diagonally; '
+                '``"circle"``: ``robots`` agents equally spaced on a circle swap with their '
+                "antipodes."),
+        Key("robots", "int", 4, doc="Number of agents of the circle layout (at least 2)."),
+        Key("size", "float", 4.0, unit="m", check=positive,
+            doc="Side of the square or radius of the circle."),
+        Key("bend", "float", 0.0, unit="m",
+            doc="Sideways bend of each path to its right at mid-way (a roundabout: paths "
+                "through one point do not cross there)."),
+        Key("spacing", "float", None, check=positive,
+            doc="Circle layout: the bend is chosen so that the references pass the middle "
+                "``spacing * distance`` apart (overrides ``bend``; the circle grows to at least "
+                "twice the bend)."),
+        Key("min_bend", "float", 0.0, unit="m", check=nonnegative,
+            doc="With ``spacing``: the smallest bend, to keep the references off the middle."),
+        Key("distance", "float", 0.4, unit="m", check=positive,
+            doc="Minimum distance between any two agents."),
+        Key("couple_within", "float", None, unit="m", check=positive,
+            doc="Pairs whose references come closer than this get a separation constraint "
+                "(unset: ``3 distance``)."),
+        Key("mode", "str", "reference", choices=("reference", "position"),
+            doc='``"reference"``: separations as exact half-spaces from the references; '
+                '``"position"``: the true distances, with '
+                ":class:`~flatctl.layers.ApproximateOutputTVO`."),
+        Key("input_lower", "vector", (-3.0, -2.0), unit="the agent's inputs",
+            doc="Each agent's input lower bounds (the WMR's acceleration in m/s^2 and turn "
+                "rate in rad/s)."),
+        Key("input_upper", "vector", (3.0, 2.0), unit="the agent's inputs",
+            doc="Each agent's input upper bounds."),
+        Key("speed_max", "float", None, unit="m/s", check=positive,
+            doc="Each agent's speed limit; unset: none."),
+        Key("obstacles", "tables", (), shown_default="none",
+            doc="Moving discs, ``[[fleet.obstacles]]`` entries: ``type = \"keep_out_disc\"``, "
+                "``center`` (two numbers or expressions of ``t``, m), ``radius`` (a number or "
+                "an expression of ``t``, m), ``name``."),
+        Key("output_layer", "table", None, shown_default="the bundled WMR scenario's",
+            doc="Output-layer tuning: ``c0``, ``rate``, ``c_max``, ``reach``, "
+                "``coefficients``."),
+        Key("input_layer", "table", None, shown_default="the bundled WMR scenario's",
+            doc="Input-layer tuning: ``c0``, ``rate``, ``gain``."),
+    ), blurb="A fleet scenario holds ``[fleet]`` instead of ``[system]``, ``[initial]``, "
+       "``[reference]``, ``[cost]`` and the layers' tables; besides it only the top-level keys, "
+       "``[simulation]`` and ``[nmpc]`` (the NMPC gets the true distances and clearances)."),
     Table("nmpc", "The NMPC baseline of ``flatctl compare`` and ``flatctl bench`` "
           "(:class:`flatctl.baselines.NMPC`; its keyword arguments).",
           tuple(Key(k, "any") for k in ("horizon", "dt", "solver", "weight", "input_weight",
