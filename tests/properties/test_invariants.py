@@ -280,15 +280,18 @@ def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data
 # ----------------------------------------------------------------------------- (b)
 
 
+#: The looser tolerances of the convergence check: every CVODES tolerance 1000 times ``TOL``'s.
+LOOSE = {name: 1e3 * value for name, value in TOL.items()}
+
+
 def sigma_excess(result: fc.Result, b: float, rel: float = 1e-6) -> float:
     """Largest ``|sigma(t) - exp(-b t) sigma(0)|`` beyond what integration error allows.
 
-    Allowed: ``rel`` of ``sigma(0)`` (1e-6; the quadrotor's stiff torque channel, J = 0.01 kg m^2,
-    gets 1e-4: hypothesis found 5e-7 of its sigma(0) at rtol 1e-12), plus 1e-8 of the
-    sensitivity of ``sigma`` to the state:
-    ``d sigma / d ub = Lam = 2 + (1/c_u)(1/s-^2 + 1/s+^2)`` (box) is huge when ``ub`` saturates
-    (CVODES' global error of ``ub``, ~1e-9 relative at rtol 1e-12 on a saturated run, then
-    shows in ``sigma``), ``d sigma / d ur = -2``. Refining the step shrinks the error further.
+    Allowed: ``rel`` of ``sigma(0)`` (1e-6), plus 1e-8 of the sensitivity of ``sigma`` to the
+    state: ``d sigma / d ub = Lam = 2 + (1/c_u)(1/s-^2 + 1/s+^2)`` (box) is huge when ``ub``
+    saturates (CVODES' global error of ``ub``, ~1e-9 relative at rtol 1e-12 on a saturated run,
+    then shows in ``sigma``), ``d sigma / d ur = -2``. A run past this allowance is checked by
+    :func:`assert_sigma_converges` instead.
     """
     m = result.u.shape[1]
     s_minus, s_plus = -result.input_constraints[:, :m], -result.input_constraints[:, m:]
@@ -298,6 +301,34 @@ def sigma_excess(result: fc.Result, b: float, rel: float = 1e-6) -> float:
     )
     err = np.abs(result.sigma - np.exp(-b * result.times)[:, None] * result.sigma[0])
     return float(np.max(err - allowed))
+
+
+def sigma_departure(result: fc.Result, b: float) -> float:
+    """``max_t |sigma(t) - exp(-b t) sigma(0)|`` relative to ``max |sigma(0)|``."""
+    err = np.abs(result.sigma - np.exp(-b * result.times)[:, None] * result.sigma[0])
+    return float(err.max() / np.abs(result.sigma[0]).max())
+
+
+def assert_sigma_converges(
+    tight: fc.Result, cascade: fc.Cascade, x0: Any, t_final: float, b: float
+) -> None:
+    """``sigma`` follows ``exp(-b t) sigma(0)`` up to integration error, shown by convergence.
+
+    ``tight`` is the run of ``cascade`` from ``x0`` at :data:`TOL`. A departure past
+    :func:`sigma_excess`'s allowance (a stiff channel, such as the quadrotor's torque on
+    J = 0.01 kg m^2, makes CVODES' global error a larger multiple of its tolerance) must be
+    integration error: the same case run at :data:`LOOSE` (1000 times the tolerances) must
+    depart at least 10 times more. A wrong law departs by the same amount at every tolerance
+    and fails here.
+    """
+    if sigma_excess(tight, b) <= 0:
+        return
+    loose = fc.simulate(cascade, x0, t_final, **LOOSE)
+    d_tight, d_loose = sigma_departure(tight, b), sigma_departure(loose, b)
+    assert d_tight <= 0.1 * d_loose, (
+        f"sigma departs {d_tight:.3g} of sigma(0) at rtol {TOL['rtol']:g} and {d_loose:.3g} at "
+        f"rtol {LOOSE['rtol']:g}: the departure does not shrink with the tolerance"
+    )
 
 
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x2", "planar_quadrotor"])
@@ -334,8 +365,7 @@ def test_b_sigma_decays_exponentially(name: str, data: Any) -> None:
     assert np.allclose(result.u[0], ur0, rtol=1e-12, atol=1e-12)
     beta0 = -(1.0 / c_u0) * (1.0 / below - 1.0 / (ratio * below))
     assert np.allclose(sigma0, beta0, rtol=1e-9, atol=0.0)
-    rel = 1e-4 if name == "planar_quadrotor" else 1e-6
-    assert sigma_excess(result, b, rel) <= 0, (sigma_excess(result, b, rel), sigma0)
+    assert_sigma_converges(result, cascade, scenario.x0, scenario.t_final, b)
 
 
 @given(data=st.data())
