@@ -22,7 +22,20 @@ from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.configurable import Configurable
-from flatctl.constraints import Ball, Box, HalfSpace, NormBound, Polytope, SpeedLimit, ThrustLimit
+from flatctl.constraints import (
+    Ball,
+    Box,
+    HalfSpace,
+    KeepOutDisc,
+    KeepOutEllipse,
+    NormBound,
+    Polytope,
+    Separation,
+    SpeedLimit,
+    ThrustLimit,
+    split_separation,
+)
+from flatctl.constraints.separation import SeparationShare
 from flatctl.errors import ConfigurationError, FlatctlError
 from flatctl.model.barrier import RelaxedLogBarrier, ScheduledLogBarrier
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
@@ -166,12 +179,61 @@ def quadrotor(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]
     return {"system": system, "thrust_limit": limit, "cascade": cascade}, x0
 
 
+def keep_out(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = DoubleIntegrator(dims=2)
+    reference = fc.CircleReference(center=[0.0, 0.0], radius=1.0, rate=0.8)
+    disc = _make(o, "disc", KeepOutDisc, center=[0.0, 0.0], radius=0.4, towards=reference)
+    ellipse = _make(
+        o,
+        "ellipse",
+        KeepOutEllipse,
+        center=lambda t: [0.05 * t, 0.0],
+        semi_axes=(0.3, 0.2),
+        angle=0.2,
+        towards=reference,
+    )
+    output = fc.OutputTVO(
+        fc.Tracking(reference), [disc, ellipse], fc.LogBarrier(5.0, 0.5), poles=[-3.0, -3.0]
+    )
+    inp = fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])], fc.LogBarrier(20.0, 0.5))
+    cascade = fc.Cascade(system, [output, inp])
+    return {"disc": disc, "ellipse": ellipse, "cascade": cascade}, np.array([1.0, 0.0, 0.0, 0.8])
+
+
+def separation(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    fleet = fc.Fleet([DoubleIntegrator(dims=2), DoubleIntegrator(dims=2)], names=["a", "b"])
+    ra, rb = [-1.0, 0.0], [1.0, 0.0]
+    whole = _make(o, "separation", Separation, fleet=fleet, i="a", j="b", distance=0.5,
+                  references=(ra, rb))  # fmt: skip
+    output = fc.OutputTVO(
+        fleet.tracking([ra, rb]), [whole], fc.LogBarrier(5.0, 0.5), poles=[-3.0, -3.0]
+    )
+    cascade = fc.Cascade(fleet, [output])
+    x0 = np.array([-0.8, 0.1, 0.0, 0.0, 0.8, -0.1, 0.0, 0.0])
+    return {"separation": whole, "cascade": cascade}, x0
+
+
+def separation_share(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    ra, rb = [-1.0, 0.0], [1.0, 0.0]
+    assert isinstance(split_separation(ra, rb, 0.5, ("a", "b"))[0], SeparationShare)
+    share = _make(o, "share", SeparationShare, own=ra, other=rb, distance=0.5,
+                  pair=("a", "b"), min_distance=1e-3)  # fmt: skip
+    output = fc.OutputTVO(
+        fc.Tracking(fc.ConstantReference(ra)), [share], fc.LogBarrier(5.0, 0.5), poles=[-3.0, -3.0]
+    )
+    cascade = fc.Cascade(DoubleIntegrator(dims=2), [output])
+    return {"share": share, "cascade": cascade}, np.array([-0.8, 0.1, 0.0, 0.0])
+
+
 PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], np.ndarray]]] = {
     "double_integrator": double_integrator,
     "spline_1d": spline_1d,
     "constant_1d": constant_1d,
     "wmr": wmr,
     "quadrotor": quadrotor,
+    "keep_out": keep_out,
+    "separation": separation,
+    "separation_share": separation_share,
 }
 
 # ---------------------------------------------------------------- new values, per parameter
@@ -288,6 +350,39 @@ VALUES: dict[type, dict[str, Any]] = {
         "thrust_index": st.just(None),
         "thrust_rate_index": st.just(None),
         "input_index": st.just(None),
+    },
+    KeepOutDisc: {
+        "center": st.lists(st.floats(-0.1, 0.1), min_size=2, max_size=2),
+        "radius": scale(0.3, 0.5),
+        "towards": REUSE,
+        "normal": st.just("reference"),
+        "name": st.sampled_from(["disc", "rock"]),
+        "min_distance": st.sampled_from([1e-3, 1e-2]),
+    },
+    KeepOutEllipse: {
+        "center": st.lists(st.floats(-0.1, 0.1), min_size=2, max_size=2),
+        "semi_axes": st.tuples(scale(0.2, 0.35), scale(0.15, 0.3)),
+        "angle": st.floats(-0.5, 0.5),
+        "towards": REUSE,
+        "normal": st.just("reference"),
+        "name": st.sampled_from(["ellipse", "car"]),
+        "min_distance": st.sampled_from([1e-3, 1e-2]),
+    },
+    Separation: {
+        "fleet": REUSE,
+        "i": REUSE,
+        "j": REUSE,
+        "distance": scale(0.3, 0.8),
+        "references": REUSE,
+        "normal": st.just("reference"),
+        "min_distance": st.sampled_from([1e-3, 1e-2]),
+    },
+    SeparationShare: {
+        "own": REUSE,
+        "other": REUSE,
+        "distance": scale(0.3, 0.8),
+        "pair": REUSE,
+        "min_distance": st.sampled_from([1e-3, 1e-2]),
     },
 }
 
