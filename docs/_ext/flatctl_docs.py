@@ -254,9 +254,11 @@ class ScenarioReference(_RstDirective):
         import flatctl.baselines.nmpc
         import flatctl.scenario.builder
         import flatctl.studies.family
+        import flatctl.studies.family.draw
 
         # rebuilt when the parser, the family reader, the NMPC or a plug-in changes
-        sources = [flatctl.scenario.builder, flatctl.studies.family, flatctl.baselines.nmpc]
+        sources = [flatctl.scenario.builder, flatctl.studies.family, flatctl.studies.family.draw]
+        sources += [flatctl.baselines.nmpc]
         sources += [ep.load() for g in ("flatctl.systems", "flatctl.constraints")
                     for ep in entry_points(group=g)]  # fmt: skip
         for source in sources:
