@@ -195,7 +195,7 @@ def _draw_once(
 
 
 def _state_labels(data: dict[str, Any], path: str) -> list[str]:
-    from ..registry import load_system
+    from ...registry import load_system
 
     system = data.get("system", {})
     try:

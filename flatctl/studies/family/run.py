@@ -42,7 +42,7 @@ def _run(
 ) -> dict[str, Any]:
     """One run as a record; with ``warm_up``, a first run pays for building (and compiling) the
     closed loop and the record is of a second, identical run."""
-    from ..engine.simulate import simulate
+    from ...engine.simulate import simulate
 
     start = time.perf_counter()
     if not hasattr(controller, "simulate"):  # a cascade: a sweep reports outcomes, not warnings
@@ -103,7 +103,7 @@ class DrawTask:
 
     def __call__(self) -> dict[str, Any]:
         """Draw, run both controllers, and return the record."""
-        from ..baselines import CBFQP, NMPC
+        from ...baselines import CBFQP, NMPC
 
         record: dict[str, Any] = {"index": self.index, "seed": self.seed}
         try:
@@ -234,7 +234,7 @@ def _sweep(
     process)."""
     from dataclasses import asdict
 
-    from .sweep import sweep
+    from ..sweep import sweep
 
     def strip(record: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in record.items() if k not in ("key", "status")}

@@ -37,7 +37,7 @@ class _Executor:
         return self.run
 
     def run(self, tasks: list[dict[str, Any]], fn: Callable) -> list[dict[str, Any]]:
-        from .sweep import sweep
+        from ..sweep import sweep
 
         if not tasks:
             return []

@@ -35,7 +35,7 @@ def _draw_tables(text: str, seed: int, index: int, path: str) -> dict[str, Any]:
 
 def _ictvo_task(task: dict[str, Any]) -> dict[str, Any]:
     """A sweep task: one draw run by IC-TVO with one tuning (no JIT)."""
-    from .family import _run
+    from ..family import _run
 
     start = time.perf_counter()
     tables = tuned_tables(
@@ -55,9 +55,9 @@ def _ictvo_task(task: dict[str, Any]) -> dict[str, Any]:
 
 def _nmpc_task(task: dict[str, Any]) -> dict[str, Any]:
     """A sweep task: one draw run by the NMPC (no JIT)."""
-    from ..baselines import NMPC
-    from ..errors import FlatctlError
-    from .family import _run
+    from ...baselines import NMPC
+    from ...errors import FlatctlError
+    from ..family import _run
 
     start = time.perf_counter()
     tables = _draw_tables(task["text"], task["seed"], task["index"], task["path"])

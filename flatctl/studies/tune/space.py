@@ -65,7 +65,7 @@ def _median_positive(values: list[float]) -> float:
 
 def scales_of(scenario: Scenario) -> Scales:
     """The :class:`Scales` of a built scenario (see there for each definition)."""
-    from ..model.bandwidth import reference_bandwidth
+    from ...model.bandwidth import reference_bandwidth
 
     time_scale = 1.0 / reference_bandwidth(scenario.cost.reference, 0.0, scenario.t_final)
     grid = np.linspace(0.0, scenario.t_final, 201)
