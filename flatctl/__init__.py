@@ -9,6 +9,7 @@ are ODEs built symbolically with CasADi; no solver runs at deployment.
 import sys
 
 from . import _moved
+from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
 from .engine.result import Result
@@ -20,19 +21,30 @@ from .errors import (
     FlatctlError,
     FlatctlWarning,
     FlatnessError,
+    GeometryError,
     HorizonWarning,
     InfeasibleQPError,
     InfeasibleStartError,
     IntegrationError,
+    MissingExtraError,
     NonConvexConstraintError,
     ReferenceSmoothnessError,
     ScenarioError,
     SingularityError,
     UnknownPluginError,
 )
-from .layers import InputTVO, Layer, OutputTVO
+from .layers import (
+    AnticipatingBarrier,
+    ApproximateOutputTVO,
+    ApproximationWarning,
+    InputTVO,
+    Layer,
+    OutputTVO,
+    StatefulBarrier,
+)
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
+from .model.fleet import Fleet, StackedReference
 from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
 from .registry import (
     available_constraints,
@@ -53,6 +65,9 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 
 __all__ = [
     "AlgebraicLoopError",
+    "AnticipatingBarrier",
+    "ApproximateOutputTVO",
+    "ApproximationWarning",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -65,6 +80,8 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "Fleet",
+    "GeometryError",
     "HorizonWarning",
     "InfeasibleQPError",
     "InfeasibleStartError",
@@ -72,6 +89,7 @@ __all__ = [
     "IntegrationError",
     "Layer",
     "LogBarrier",
+    "MissingExtraError",
     "NonConvexConstraintError",
     "OutputTVO",
     "Reference",
@@ -83,6 +101,8 @@ __all__ = [
     "ScheduledLogBarrier",
     "SingularityError",
     "SplineReference",
+    "StackedReference",
+    "StatefulBarrier",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

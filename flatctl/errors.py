@@ -16,10 +16,12 @@ __all__ = [
     "FlatctlError",
     "FlatctlWarning",
     "FlatnessError",
+    "GeometryError",
     "HorizonWarning",
     "InfeasibleQPError",
     "InfeasibleStartError",
     "IntegrationError",
+    "MissingExtraError",
     "NonConvexConstraintError",
     "ReferenceSmoothnessError",
     "ScenarioError",
@@ -60,11 +62,41 @@ class ScenarioError(ConfigurationError):
     """A scenario file is malformed; the message gives the file, line and field."""
 
 
+class GeometryError(ConfigurationError):
+    """Degenerate geometry of a keep-out or separation constraint: a reference through an
+    obstacle's centre, two agents' references crossing (the separating normal is undefined),
+    named with the obstacle or pair and the time."""
+
+
 class UnknownPluginError(ConfigurationError, KeyError):
     """A plug-in name is not registered; the message lists the known ones."""
 
     def __str__(self) -> str:  # KeyError would print the repr of the message
         return str(self.args[0]) if self.args else ""
+
+
+class MissingExtraError(FlatctlError, ImportError):
+    """A feature needs an optional dependency that is not installed; the message names the extra.
+
+    Parameters
+    ----------
+    module : str
+        The module that could not be imported (``"distributed"``, ``"optuna"``, ...); also kept
+        as ``name`` (as :class:`ImportError` does) and ``module``.
+    extra : str
+        The optional-dependency group that brings it (``"sweep"``, ``"tune"``); also kept as
+        ``extra``.
+    purpose : str
+        What needed it (``"flatctl campaign --workers 2"``, ``"flatctl tune"``).
+    """
+
+    def __init__(self, module: str, extra: str, purpose: str) -> None:
+        super().__init__(
+            f"{purpose} needs the Python package {module!r}, which is not installed: it comes "
+            f"with the optional dependencies flatctl[{extra}] (pip install 'flatctl[{extra}]')",
+            name=module,
+        )
+        self.module, self.extra, self.purpose = module, extra, purpose
 
 
 class FlatnessError(FlatctlError):

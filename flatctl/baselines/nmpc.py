@@ -28,12 +28,14 @@ import casadi as ca
 import numpy as np
 
 from ..constraint import Constraint
+from ..engine.integrator import RUN_DEFAULTS
 from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, HorizonWarning, IntegrationError
 from ..model.cost import Cost
 from ..model.fields import ConstraintField
 from ..model.jit import JIT_OPTIONS as _JIT_OPTIONS
 from ..model.jit import compiling
+from ..model.weights import weight_matrix
 from ..system import FlatSystem
 
 __all__ = ["NMPC"]
@@ -52,27 +54,6 @@ _QP_QUIET: dict[str, dict[str, Any]] = {
     "osqp": {"osqp": {"verbose": False}, "error_on_fail": False},
     "hpipm": {"error_on_fail": False},
 }
-
-
-def _weight_matrix(value: Any, m: int, name: str, *, definite: bool) -> np.ndarray:
-    """A weight given as a scalar, a diagonal (m,) or a matrix (m, m), checked and symmetric."""
-    w = np.asarray(value, dtype=float)
-    if w.ndim == 0:
-        w = float(w) * np.eye(m)
-    elif w.ndim == 1 and w.size == m:
-        w = np.diag(w)
-    if w.shape != (m, m) or not np.all(np.isfinite(w)):
-        raise ConfigurationError(
-            f"NMPC: {name} must be finite, a scalar, shape ({m},) or ({m}, {m}); "
-            f"got {np.shape(value)}"
-        )
-    if not np.allclose(w, w.T):
-        raise ConfigurationError(f"NMPC: {name} must be symmetric, got {w.tolist()}")
-    eig = np.linalg.eigvalsh(w)
-    if (definite and eig[0] <= 0) or eig[0] < -1e-12 * max(1.0, abs(eig[-1])):
-        need = "positive definite" if definite else "positive semidefinite"
-        raise ConfigurationError(f"NMPC: {name} must be {need}; smallest eigenvalue {eig[0]:.3g}")
-    return w
 
 
 def _is_box(c: Constraint, m: int) -> bool:
@@ -196,8 +177,8 @@ class NMPC:
         regular_margin: float = 1e-3,
         solver_options: dict[str, Any] | None = None,
         output_dt: float = _OUTPUT_DT,
-        plant_rtol: float = 1e-8,
-        plant_atol: float = 1e-10,
+        plant_rtol: float = RUN_DEFAULTS.rtol,
+        plant_atol: float = RUN_DEFAULTS.atol,
         jit: bool = False,
         hold_constraints: str | bool = "all",
     ) -> None:
@@ -244,13 +225,13 @@ class NMPC:
             c.check_dimension(m, "the input")
         self._reference = cost.reference
         default_w = cost.weight if weight is None else weight
-        self.weight = _weight_matrix(default_w, m, "weight", definite=False)
+        self.weight = weight_matrix(default_w, m, "NMPC", "weight", definite=False)
         self.terminal_weight = (
             self.weight.copy()
             if terminal_weight is None
-            else _weight_matrix(terminal_weight, m, "terminal_weight", definite=False)
+            else weight_matrix(terminal_weight, m, "NMPC", "terminal_weight", definite=False)
         )
-        self.input_weight = _weight_matrix(input_weight, m, "input_weight", definite=False)
+        self.input_weight = weight_matrix(input_weight, m, "NMPC", "input_weight", definite=False)
         self._boxes = [c for c in self.input_constraints if _is_box(c, m)]
         self._general_inputs = [c for c in self.input_constraints if not _is_box(c, m)]
         self._build_functions()
@@ -500,7 +481,11 @@ class NMPC:
         if plant is None:
             x, u = ca.SX.sym("x", self._n), ca.SX.sym("u", self._m)
             dae = {"x": x, "p": u, "ode": self.system.functions["dynamics"](x, u)}
-            opts = {"abstol": self.plant_atol, "reltol": self.plant_rtol, "max_num_steps": 20000}
+            opts = {
+                "abstol": self.plant_atol,
+                "reltol": self.plant_rtol,
+                "max_num_steps": RUN_DEFAULTS.max_num_steps,
+            }
             with compiling(self.jit):
                 plant = ca.integrator("nmpc_plant", "cvodes", dae, 0.0, list(grid), opts)
             if len(self._plants) < _MAX_PLANTS:

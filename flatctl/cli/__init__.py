@@ -9,6 +9,7 @@ from typing import Any
 
 from ..errors import FlatctlError
 from ..studies.runner import run_scenario
+from .plugins import add_plugin_option, register_plugins
 
 __all__ = ["main", "run_scenario"]  # run_scenario is flatctl.studies.runner's, kept importable here
 
@@ -37,9 +38,14 @@ def _print_metrics(m: dict[str, Any]) -> None:
         f"wall time       {1e3 * m['wall_s']:.2f} ms controller (initialisation + integration), "
         f"{1e3 * m['total_s']:.2f} ms whole simulate() call, medians of 3"
     )
+    first = (
+        "builds the integrator and compiles the closed loop to C, or loads it from the disk cache"
+        if m.get("compiled")
+        else "builds the integrator; the closed loop runs on CasADi's virtual machine, jit = false"
+    )
     print(
         f"build           {1e3 * m['build_s']:.0f} ms symbolic, {m['first_run_s']:.2f} s first run "
-        "(compiles the closed loop), both once"
+        f"({first}), both once"
     )
     print(
         f"nominal input crosses its bounds: {'yes' if m['nominal_input_crosses_bounds'] else 'no'}"
@@ -119,6 +125,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
     p = sub.add_parser("run", help="run a scenario file with IC-TVO")
     p.add_argument("scenario")
+    add_plugin_option(p)
     p.add_argument("--out", default="flatctl-out")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_run)
@@ -148,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flatctl`` command."""
     args = _parser().parse_args(argv)
     try:
+        register_plugins(args)
         return int(args.func(args) or 0)
     except FlatctlError as exc:
         print(f"flatctl: {type(exc).__name__}: {exc}", file=sys.stderr)

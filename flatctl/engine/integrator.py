@@ -1,4 +1,10 @@
-"""The CVODES options of every adaptive integration of a closed loop, in one place."""
+"""The defaults of a run and the CVODES options of every adaptive integration, in one place.
+
+:data:`RUN_DEFAULTS` is the one copy of a run's settings (method, output spacing, tolerances, step
+budget, RK4 refinement, compilation) that :func:`~flatctl.simulate`, its ``Simulator``, a scenario
+file's ``[simulation]`` table, the sampled-data controller, the fleet and the NMPC's plant read;
+:class:`IntegratorOptions` turns the tolerances into CVODES options.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +15,50 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["IntegratorOptions"]
+__all__ = ["MULTISTEP", "RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+
+MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOptions.multistep)
+
+
+@dataclass(frozen=True)
+class RunDefaults:
+    """The default settings of a closed-loop run (read-only; :data:`RUN_DEFAULTS` is the one copy).
+
+    Attributes
+    ----------
+    method : str
+        ``"cvodes"`` (adaptive BDF with AD Jacobians) or ``"rk4"``.
+    dt : float
+        Output sample spacing for CVODES, step for RK4 (s): 1 kHz.
+    rtol, atol : float
+        CVODES relative and absolute tolerances.
+    max_num_steps : int
+        CVODES step budget per integrator call.
+    multistep : str
+        CVODES' linear multistep family: ``"bdf"`` or ``"adams"``.
+    rk4_refine : int
+        RK4: the most times a step that would leave a strict set is halved.
+    jit : bool or None
+        Compiled closed loop: ``None`` where a C compiler exists.
+    """
+
+    method: str = "cvodes"
+    dt: float = 1e-3
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_num_steps: int = 20000
+    multistep: str = "bdf"
+    rk4_refine: int = 10
+    jit: bool | None = None
+
+
+#: The one copy of a run's defaults.
+RUN_DEFAULTS = RunDefaults()
 
 
 @dataclass(frozen=True)
 class IntegratorOptions:
-    """Tolerances and step budget of CVODES (adaptive BDF with AD Jacobians).
+    """Tolerances, step budget and multistep family of CVODES (with AD Jacobians).
 
     Used by :func:`~flatctl.engine.simulate.simulate`, the sampled-data controller's prediction and
     the
@@ -26,16 +70,22 @@ class IntegratorOptions:
         Relative and absolute tolerances (> 0; ``atol`` in the units of each state).
     max_num_steps : int
         Step budget per integrator call (> 0).
+    multistep : {"bdf", "adams"}
+        CVODES' linear multistep family: variable-order BDF (orders 1-5, for stiff problems;
+        the default) or Adams-Moulton (orders 1-12), both with Newton iterations on the AD
+        Jacobian. On the WMR paper scenario Adams takes about a fifth fewer steps (the steps are
+        set by accuracy there, not by stability); near a sharp barrier BDF is the safe choice.
 
     Raises
     ------
     ConfigurationError
-        A tolerance that is not positive and finite, a step budget below 1.
+        A tolerance that is not positive and finite, a step budget below 1, another family.
     """
 
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_num_steps: int = 20000
+    rtol: float = RUN_DEFAULTS.rtol
+    atol: float = RUN_DEFAULTS.atol
+    max_num_steps: int = RUN_DEFAULTS.max_num_steps
+    multistep: str = RUN_DEFAULTS.multistep
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol"):
@@ -46,6 +96,10 @@ class IntegratorOptions:
             raise ConfigurationError(
                 f"max_num_steps must be a positive integer, got {self.max_num_steps!r}"
             )
+        if self.multistep not in MULTISTEP:
+            raise ConfigurationError(
+                f"multistep must be one of {MULTISTEP}, got {self.multistep!r}"
+            )
 
     def cvodes(self) -> dict[str, Any]:
         """The options dictionary of ``casadi.integrator(..., "cvodes", ...)``."""
@@ -53,6 +107,7 @@ class IntegratorOptions:
             "abstol": float(self.atol),
             "reltol": float(self.rtol),
             "max_num_steps": int(self.max_num_steps),
+            "linear_multistep_method": self.multistep,
             "disable_internal_warnings": True,
             "show_eval_warnings": False,  # the guard's NaN is expected: CVODES retries
         }

@@ -31,7 +31,7 @@ from ..model.jit import Buffered
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
-from .integrator import IntegratorOptions
+from .integrator import RUN_DEFAULTS, IntegratorOptions
 from .loop_functions import dae_function, is_diagnostic, loop_functions
 from .result import Deferred, Result, grid_steps
 from .rk4 import rk4_step
@@ -74,6 +74,8 @@ class Simulator:
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per output chunk.
+    multistep : {"bdf", "adams"}
+        CVODES' multistep family (:class:`~flatctl.engine.integrator.IntegratorOptions`).
     chunk : float
         After a failure the run is repeated in chunks of this length (s), so the partial result
         keeps everything up to the chunk that fails.
@@ -91,22 +93,23 @@ class Simulator:
     def __init__(
         self,
         cascade: Cascade,
-        method: str = "cvodes",
+        method: str = RUN_DEFAULTS.method,
         dt: float | None = None,
-        rtol: float = 1e-8,
-        atol: float = 1e-10,
-        max_num_steps: int = 20000,
+        rtol: float = RUN_DEFAULTS.rtol,
+        atol: float = RUN_DEFAULTS.atol,
+        max_num_steps: int = RUN_DEFAULTS.max_num_steps,
         chunk: float = 0.1,
-        jit: bool | None = None,
-        rk4_refine: int = 10,
+        jit: bool | None = RUN_DEFAULTS.jit,
+        rk4_refine: int = RUN_DEFAULTS.rk4_refine,
+        multistep: str = RUN_DEFAULTS.multistep,
     ) -> None:
         if method not in ("cvodes", "rk4"):
             raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
         self.cascade, self.method = cascade, method
-        self.dt = 1e-3 if dt is None else float(dt)
+        self.dt = RUN_DEFAULTS.dt if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ConfigurationError(f"simulate: dt must be positive, got {dt}")
-        self.options = IntegratorOptions(rtol, atol, max_num_steps)
+        self.options = IntegratorOptions(rtol, atol, max_num_steps, multistep)
         self.rtol, self.atol, self.max_num_steps = float(rtol), float(atol), int(max_num_steps)
         self.chunk_steps = max(1, round(chunk / self.dt))
         if not (isinstance(rk4_refine, int | np.integer) and 0 <= rk4_refine <= 30):
@@ -121,6 +124,7 @@ class Simulator:
         self._steppers: dict[tuple[int, bool], Buffered] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()
+        self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}  # of the last run
 
     # ------------------------------------------------------------ integrators
     def _stepper(self, n_steps: int, guarded: bool = True) -> Buffered:
@@ -156,23 +160,44 @@ class Simulator:
         self._steppers[(n_steps, guarded)] = stepper
         return stepper
 
-    def _advance(self, X0: np.ndarray, t0: float, n_steps: int, guarded: bool = True) -> np.ndarray:
+    def _advance(
+        self,
+        X0: np.ndarray,
+        t0: float,
+        n_steps: int,
+        guarded: bool = True,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
         """States at ``t0 + dt, ..., t0 + n dt``, shape (nX, n); RuntimeError on a failure.
 
-        SUNDIALS prints its own failure text on the C stderr; it is captured and put into the
-        RuntimeError's message instead (with times shifted from the chunk's clock to the run's).
+        ``out``: a C-contiguous array of shape (n, nX) the states are written into (the result
+        is its transpose). The integrator's counts are added to :attr:`counts`. SUNDIALS prints
+        its own failure text on the C stderr; it is captured and put into the RuntimeError's
+        message instead (with times shifted from the chunk's clock to the run's).
         """
         stepper = self._stepper(n_steps, guarded)
         p = np.array([t0, 1.0]) if self.method == "cvodes" else np.array([t0])
         with _CapturedStderr() as captured:
             try:
-                (out,) = stepper(X0, p)
+                (result,) = stepper(X0, p, out=None if out is None else [out])
             except RuntimeError as exc:
                 said = captured.text()
+                self._count(stepper, n_steps)
                 raise RuntimeError(
                     f"{exc}\nCVODES: {_shift_times(said, t0)}" if said else str(exc)
                 ) from exc
-        return out.T
+        self._count(stepper, n_steps)
+        return result.T
+
+    def _count(self, stepper: Buffered, n_steps: int) -> None:
+        """Add one integrator call's steps, field and Jacobian evaluations to :attr:`counts`."""
+        if self.method == "cvodes":
+            stats = stepper.stats()
+            done = (stats.get("nsteps", 0), stats.get("nfevals", 0), stats.get("nlinsetups", 0))
+        else:  # RK4: fixed steps (refined halvings not counted), 4 stages each
+            done = (n_steps, 4 * n_steps, 0)
+        for key, value in zip(("steps", "rhs", "jacobians"), done, strict=True):
+            self.counts[key] += int(value)
 
     # ------------------------------------------------------------ run
     def run(self, x0: Any, t_final: float, t0: float = 0.0, progress: Any = None) -> Result:
@@ -192,20 +217,21 @@ class Simulator:
             np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output", "state")
         )
         start = _time.perf_counter()
-        X0 = cascade.initial_state(x0, t0)
+        X0 = cascade._initial_state(loop, x0, t0)
         init_s = _time.perf_counter() - start
         if not np.all(np.isfinite(X0)):
             raise InfeasibleStartError(
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
-        blocks, failure = self._integrate(X0, t0, n_total, progress)
-        states = np.hstack(blocks).T
+        self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}
+        states, failure = self._integrate(X0, t0, n_total, progress)
         times = t0 + self.dt * np.arange(states.shape[0])
         integrate_s = _time.perf_counter() - start
         result = self._result(times, states, integrate_s)
         self._check_run(result)
         result.meta["init_s"] = init_s
+        result.meta["integrator"] = dict(self.counts)
         result.meta["total_s"] = _time.perf_counter() - start
         if failure is not None:
             tf, Xf, message, t_good = failure
@@ -219,13 +245,16 @@ class Simulator:
 
     def _integrate(
         self, X0: np.ndarray, t0: float, n_total: int, progress: Any
-    ) -> tuple[list, Any]:
-        """All samples in one integrator call; after a failure, again in chunks up to it."""
+    ) -> tuple[np.ndarray, Any]:
+        """The states at every sample, shape (N, nX), and the failure (or None): all samples in
+        one integrator call, written in place; after a failure, again in chunks up to it."""
         if progress is None:
+            states = np.empty((n_total + 1, self.loop.n_states))
+            states[0] = X0
             try:
-                chunk = self._advance(X0, t0, n_total)
-                if np.all(np.isfinite(chunk)):
-                    return [np.asarray(X0)[:, None], chunk], None
+                self._advance(X0, t0, n_total, out=states[1:])
+                if np.isfinite(states).all():
+                    return states, None
             except RuntimeError:
                 pass
         blocks = [np.asarray(X0)[:, None]]
@@ -264,7 +293,7 @@ class Simulator:
             done += n
             if progress is not None:
                 progress(done / n_total)
-        return blocks, failure
+        return np.hstack(blocks).T, failure
 
     def _unguarded_step(self, X: np.ndarray, t: float) -> np.ndarray | None:
         """The state one sample after ``(X, t)`` under the plain (unguarded) vector field, shape
@@ -326,8 +355,15 @@ class Simulator:
     def _check_start(
         self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input", "state")
     ) -> None:
-        sig = self.loop.signals.call({"X": X0, "t": t0})
-        g = np.asarray(sig["guards"]).reshape(-1)
+        if not self.loop.guards:
+            return
+        # The compiled (or virtual-machine) outputs function, through its buffer: one C call.
+        if "outputs" not in self._maps:
+            self._maps["outputs"] = Buffered(self.functions.outputs, (0, 1), (1,))
+        (g,) = self._maps["outputs"](np.asarray(X0, float), np.array([t0]))
+        g = g.reshape(-1)
+        if np.all(g < 0):
+            return
         labels = self.loop.guard_labels()
         for i, value in enumerate(g):
             if labels[i][0] in kinds and not value < 0:
@@ -565,8 +601,9 @@ class _CapturedStderr:
             _STDERR_FILES.append(tempfile.TemporaryFile(mode="w+b"))
             atexit.register(_STDERR_FILES[0].close)
         self._file = _STDERR_FILES[0]
-        self._file.seek(0)
-        self._file.truncate()
+        if self._file.tell() or os.fstat(self._file.fileno()).st_size:
+            self._file.seek(0)
+            self._file.truncate()
         sys.stderr.flush()
         self._saved = os.dup(2)
         os.dup2(self._file.fileno(), 2)
@@ -629,16 +666,17 @@ def simulate(
     t_final: float,
     *,
     t0: float = 0.0,
-    method: str = "cvodes",
+    method: str = RUN_DEFAULTS.method,
     dt: float | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    max_num_steps: int = 20000,
-    rk4_refine: int = 10,
-    jit: bool | None = None,
+    rtol: float = RUN_DEFAULTS.rtol,
+    atol: float = RUN_DEFAULTS.atol,
+    max_num_steps: int = RUN_DEFAULTS.max_num_steps,
+    rk4_refine: int = RUN_DEFAULTS.rk4_refine,
+    jit: bool | None = RUN_DEFAULTS.jit,
     progress: Any = None,
     check: bool = True,
     verify: bool = True,
+    multistep: str = RUN_DEFAULTS.multistep,
 ) -> Result:
     """Simulate a controller in closed loop with its plant.
 
@@ -662,6 +700,10 @@ def simulate(
         CVODES tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
+    multistep : {"bdf", "adams"}
+        CVODES' linear multistep family: BDF (default) or Adams
+        (:class:`~flatctl.engine.integrator.IntegratorOptions`; scenario key
+        ``simulation.multistep``).
     rk4_refine : int
         RK4: a step whose stages or end point would leave a strict set is halved, up to this
         many times (default 10: down to ``dt / 1024``), as CVODES retries a shorter step there;
@@ -703,15 +745,16 @@ def simulate(
             )
         ignored = {
             name: value
-            for name, value, default in (
-                ("method", method, "cvodes"),
-                ("rtol", rtol, 1e-8),
-                ("atol", atol, 1e-10),
-                ("max_num_steps", max_num_steps, 20000),
-                ("rk4_refine", rk4_refine, 10),
-                ("jit", jit, None),
+            for name, value in (
+                ("method", method),
+                ("rtol", rtol),
+                ("atol", atol),
+                ("max_num_steps", max_num_steps),
+                ("rk4_refine", rk4_refine),
+                ("multistep", multistep),
+                ("jit", jit),
             )
-            if value != default
+            if value != getattr(RUN_DEFAULTS, name)
         }
         if ignored:
             raise ConfigurationError(
@@ -724,10 +767,18 @@ def simulate(
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
     cache = loop.cache.setdefault("simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine)
+    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
     if key not in cache:  # validates the options
         cache[key] = Simulator(
-            controller, method, dt, rtol, atol, max_num_steps, jit=jit, rk4_refine=rk4_refine
+            controller,
+            method,
+            dt,
+            rtol,
+            atol,
+            max_num_steps,
+            jit=jit,
+            rk4_refine=rk4_refine,
+            multistep=multistep,
         )
     checked = loop.cache.setdefault("checked", set())
     if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:

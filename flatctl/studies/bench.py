@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..engine.batch import BatchSimulator, perturbed_starts
+from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError
 from ..scenario.builder import Scenario, build_scenario, bundled_scenario, load_scenario
 from .compare import NMPCRuns, finite, side_by_side, simulation_settings
@@ -52,9 +53,17 @@ def _case_record(
         "ictvo_wall_s": ic["wall_s"] if ic else None,
         "nmpc_wall_s": nm["wall_s"] if nm else None,
         "ratio": (nm["wall_s"] / ic["wall_s"]) if ic and nm else None,
+        # min and median of the timed runs (the medians are the keys above), same run
+        "ictvo_wall_min_s": ic["wall_min_s"] if ic else None,
+        "nmpc_wall_min_s": nm["wall_min_s"] if nm else None,
+        "ratio_min": (nm["wall_min_s"] / ic["wall_min_s"]) if ic and nm else None,
+        "ictvo_runs": len(ic["walls"]) if ic else None,
     }
     if ic:
         r = ic["result"]
+        counts = getattr(r, "meta", {}).get("integrator")
+        if counts:  # CVODES steps, RHS and Jacobian evaluations of the last timed run
+            record.update({f"ictvo_{k}": v for k, v in counts.items()})
         record["ictvo_rmse"] = finite(r.rmse() if callable(r.rmse) else r.rmse)
         record["ictvo_max_violation"] = finite(
             r.max_violation() if callable(r.max_violation) else r.max_violation
@@ -118,7 +127,8 @@ def scenario_case(
         "ictvo": run_ictvo,
         "nmpc": (lambda: nmpc.run(scenario.x0, t_final)) if with_nmpc else None,
     }
-    timing = side_by_side(runs, repeats)
+    # IC-TVO runs in bursts between the NMPC's runs, for a min and median of many samples
+    timing = side_by_side(runs, repeats, burst={"ictvo": 0.3})
     return _case_record(name, timing, nmpc.results, t_final=t_final, **extra)
 
 
@@ -207,8 +217,8 @@ def batch_case(
         robots,
         t_final,
         dt=sim.get("dt"),
-        rtol=sim.get("rtol", 1e-10),
-        atol=sim.get("atol", 1e-10),
+        rtol=sim.get("rtol", RUN_DEFAULTS.rtol),
+        atol=sim.get("atol", RUN_DEFAULTS.atol),
         jit=bool(sim.get("jit")),
         reference=scenario.cost.reference,
     )
@@ -341,6 +351,8 @@ def run_bench(
     repeats: int | None = None,
     solver: str = "ipopt",
     on_case: Callable[[dict[str, Any]], Any] | None = None,
+    only: Any = None,
+    fleet_sizes: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """The benchmark suite; returns ``{"cases": [...]}`` (see ``flatctl bench --help``).
 
@@ -359,7 +371,20 @@ def run_bench(
         NMPC solver for every case.
     on_case : callable, optional
         Receives each case's record when it is finished.
+    only : collection of str, optional
+        Run only the cases of these names (``"build_table"``: the build table; ``"fleet"``:
+        only the ``fleet_coupled_N`` cases of :mod:`flatctl.studies.fleet_bench`); default all.
+    fleet_sizes : tuple of int, optional
+        Their fleet sizes (default 2, 4, 8, 16, 32; quick: 2).
     """
+    from .fleet_bench import fleet_cases
+
+    if only is not None and "fleet" in only:
+        reps = 1 if repeats is None else int(repeats)
+        cases = fleet_cases(
+            quick=quick, repeats=reps, solver=solver, on_case=on_case, robots=fleet_sizes
+        )
+        return {"cases": cases}
     reps = (1 if quick else 3) if repeats is None else int(repeats)
     jit = False if quick else None
     short = 0.5 if quick else None
@@ -371,6 +396,8 @@ def run_bench(
             on_case(entry)
 
     def guarded(name: str, build: Callable[[], dict[str, Any]]) -> None:
+        if only is not None and name not in only:
+            return
         try:
             record(build())
         except FlatctlError as exc:
@@ -453,6 +480,8 @@ def run_bench(
             f"wmr_fleet_sweep_{workers}w",
             lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
         )
+    for entry in fleet_cases(quick=quick, solver=solver, robots=fleet_sizes):
+        record(entry)
     if quick:
         return {"cases": cases}
     from .campaign import measure_sweep  # a 400-run campaign on 1 worker and on 2
@@ -462,4 +491,6 @@ def run_bench(
     )
     from .speed import build_table  # build + first run against 1..1000 half-spaces, cold cache
 
+    if only is not None and "build_table" not in only:
+        return {"cases": cases}
     return {"cases": cases, "build_table": build_table()}

@@ -1,9 +1,12 @@
-"""Property tests of the method's invariants (issue 3, MATH.md §2–§3), by hypothesis.
+"""Property tests of the method's invariants (issue 3, docs/theory.md §2–§3), by hypothesis.
 
 (a) With the nominal input applied (a cascade with only the output layer),
     ``eta(t) = expm((Hhat ⊗ I_m) t) eta(0)`` to 1e-6 relative to ``max |eta(0)|``, for k = 1…4:
     every bundled plant (double integrator, WMR, planar quadrotor with a quintic reference) and
     in-test integrator chains; random Hurwitz poles, feasible constraints and references.
+(a') The same with a stateful barrier in the output layer (theory M11): an
+    :class:`~flatctl.layers.laws.AnticipatingBarrier` with random parameters and offset removal,
+    or a user barrier whose per-constraint sharpness state reads ``ydot``.
 (b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
     ``sigma(t) = exp(-b t) sigma(0)``.
 (c) Strict feasibility: on every generated run that raises no error, every output and input
@@ -36,6 +39,7 @@ import flatctl as fc
 from flatctl.constraints import Ball, Box, HalfSpace
 from flatctl.errors import ConstraintViolation, IntegrationError, SingularityError
 from flatctl.layers import BuildContext, Layer
+from flatctl.studies.campaign import CampaignScenario, check_result
 from flatctl.system import FlatSystem
 from flatctl.systems import DoubleIntegrator, PlanarQuadrotor, WheeledMobileRobot
 
@@ -206,6 +210,73 @@ def test_a_eta_follows_the_target_system(name: str, data: Any) -> None:
     assert result.max_violation() < 0
 
 
+class ClosingSharpness(fc.StatefulBarrier):
+    """A user law: per-constraint log-sharpness ``rho_i`` relaxing towards ``gamma`` times the
+    constraint's closing rate (reads ``ydot``), the barrier of constraint ``i`` divided by
+    ``e^{rho_i}``."""
+
+    def __init__(self, gamma: float, rate: float) -> None:
+        self.gamma, self.rate = gamma, rate
+
+    def size(self, n_constraints: int, system: Any) -> int:
+        return n_constraints
+
+    def terms(self, layer: Any, system: Any, z: Any, xi: Any, t: Any) -> Any:
+        m = system.n_inputs
+        y = z[:m]
+        f = layer.constraint_values(y, t)
+        fdot = (
+            ca.jtimes(f, ca.vertcat(y, t), ca.vertcat(z[m : 2 * m], 1)) if system.order > 1 else 0
+        )
+        phi = ca.sum1(layer.barrier.slack_barrier(-f) * ca.exp(-xi)) / layer.barrier.penalty(t)
+        return phi, self.rate * (ca.tanh(self.gamma * fdot) - xi)
+
+    def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
+        return ca.DM.zeros(len(layer.constraint_labels()))
+
+
+def stateful_law(data: Any, system: FlatSystem) -> fc.StatefulBarrier:
+    draw = data.draw
+    if system.order < 2 or draw(st.booleans(), label="user law"):
+        return ClosingSharpness(draw(st.floats(-2.0, 2.0)), draw(st.floats(0.5, 5.0)))
+    limits = draw(
+        st.lists(st.floats(0.5, 5.0), min_size=system.n_inputs, max_size=system.n_inputs),
+        label="input limits",
+    )
+    return fc.AnticipatingBarrier(
+        beta=draw(st.floats(0.0, 3.0), label="beta"),
+        horizon=draw(st.floats(0.3, 3.0), label="horizon"),
+        offset=draw(st.sampled_from([None, "dual", "sharpness"]), label="offset"),
+        eps=draw(st.floats(0.05, 1.0), label="eps"),
+        gain=draw(st.floats(0.5, 5.0), label="gain"),
+        tau=draw(st.floats(0.03, 0.3), label="tau"),
+        input_limits=limits,
+    )
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    layer.law = stateful_law(data, system)
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix(k)
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert result.max_violation() < 0
+
+
 # ----------------------------------------------------------------------------- (b)
 
 
@@ -359,8 +430,24 @@ def test_c_runs_are_strictly_feasible_or_fail_by_name() -> None:
             return
         event("completed")
         outcomes["completed"] += 1
-        assert np.all(result.output_constraints < 0)
-        assert np.all(result.input_constraints < 0)
+        # checked independently of the simulator's guard: the campaign's check evaluates every
+        # constraint afresh on the returned states and inputs (and the run's length, finiteness,
+        # regularity), not the guard's own constraint arrays
+        independent = CampaignScenario(
+            index=0,
+            system_name=name,
+            system=system,
+            cascade=fc.Cascade(system, [out, inp]),
+            x0=scenario.x0,
+            t_final=scenario.t_final,
+            simulation={},
+            output_constraints=[*scenario.constraints, wall],
+            input_constraints=list(inp.constraints),
+            output_relaxed=False,
+            input_relaxed=False,
+        )
+        problems, _ = check_result(independent, result)
+        assert problems == [], problems
         assert result.max_violation() < 0
         assert result.output_constraints.shape[1] == len(scenario.constraints) + 1
 

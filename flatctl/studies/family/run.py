@@ -14,9 +14,8 @@ import numpy as np
 
 from ...errors import FlatctlError, ScenarioError
 from ...scenario.builder import Scenario
+from ..feasibility import FEASIBLE_TOL as FEASIBLE_TOLERANCE  # the one tolerance of "feasible"
 from .draw import _family, _parse, draw_scenario
-
-FEASIBLE_TOLERANCE = 1e-3  # "the NMPC completed within 1e-3 of every constraint"
 
 
 # ----------------------------------------------------------------------------- one task

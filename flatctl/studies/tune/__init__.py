@@ -60,9 +60,12 @@ from __future__ import annotations
 
 from ...errors import ConfigurationError as ConfigurationError
 from ...errors import ScenarioError as ScenarioError
+from ...extras import import_extra as import_extra
 from ...jsonfile import write_json as write_json
 from ...scenario.builder import Scenario as Scenario
 from ...scenario.builder import build_scenario as build_scenario
+from ...scenario.schema import search_box as search_box
+from ...scenario.schema import tuned_keys as tuned_keys
 from ..family import FEASIBLE_TOLERANCE as FEASIBLE_TOLERANCE
 from ..family import draw_data as draw_data
 from .executor import _Executor as _Executor
@@ -82,11 +85,8 @@ from .score import (
     objective,
 )
 from .search import tune
-from .space import _BOX as _BOX
 from .space import _INPUT_KEYS as _INPUT_KEYS
-from .space import _OTHER_ORDER as _OTHER_ORDER
 from .space import _OUTPUT_KEYS as _OUTPUT_KEYS
-from .space import _SECOND_ORDER as _SECOND_ORDER
 from .space import Scales, scales_of, suggest_tuning, tuning_of
 from .space import _box as _box
 from .space import _median_positive as _median_positive

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Callable
 from typing import Any
@@ -17,23 +18,15 @@ class _Executor:
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
-        self._cluster: Any = None
+        self._stack = contextlib.ExitStack()
         self._client: Any = None
 
     def __enter__(self) -> Callable[[list[dict[str, Any]], Callable], list[dict[str, Any]]]:
         if self.workers > 1:
-            import logging
+            from ..cluster import local_cluster
 
-            from distributed import Client, LocalCluster
-
-            self._cluster = LocalCluster(
-                n_workers=self.workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                silence_logs=logging.ERROR,
-            )
-            self._client = Client(self._cluster, set_as_default=False)
+            purpose = f"flatctl tune --workers {self.workers}"
+            self._client = self._stack.enter_context(local_cluster(self.workers, purpose=purpose))
         return self.run
 
     def run(self, tasks: list[dict[str, Any]], fn: Callable) -> list[dict[str, Any]]:
@@ -57,10 +50,7 @@ class _Executor:
         ]
 
     def __exit__(self, *exc: Any) -> None:
-        if self._client is not None:
-            self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        self._stack.close()
 
 
 def _task_key(task: dict[str, Any]) -> str:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import ConfigurationError, ScenarioError
+from ...extras import import_extra
 from ...scenario.builder import build_scenario
 from .executor import _Executor
 from .runs import _ictvo_task, nmpc_records
@@ -89,8 +90,8 @@ def tune(
     ScenarioError
         A malformed scenario or ``[family]``.
     """
-    import optuna
-    from tqdm import tqdm
+    optuna = import_extra("optuna", "tune", "flatctl tune")
+    tqdm = import_extra("tqdm", "tune", "flatctl tune").tqdm
 
     start = time.perf_counter()
     path = Path(scenario)

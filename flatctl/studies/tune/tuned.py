@@ -10,6 +10,7 @@ import re
 import tomllib
 from typing import Any
 
+from ...extras import import_extra
 from .space import _INPUT_KEYS, _OUTPUT_KEYS
 
 
@@ -91,6 +92,5 @@ def _scenario_text(
     edited = _edited_text(text, tables, tuning, note)
     if edited:
         return comment + edited
-    import tomli_w
-
+    tomli_w = import_extra("tomli_w", "tune", "flatctl tune (writing a tuned scenario)")
     return comment + "\n" + tomli_w.dumps(tables)
