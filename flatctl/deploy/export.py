@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ConfigurationError
-from ..layers import InputTVO
+from ..layers import InputTVO, OutputTVO
 
 __all__ = ["ExportedController", "export_c", "export_functions"]
 
@@ -66,12 +66,27 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
     layers = []
     for index, (name, f, where, _) in enumerate(loop.initializers):
         layer = by_name.get(name)
+        X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+        if isinstance(layer, OutputTVO) and layer.law is not None:
+            # the law's state from the plant state at t0, in closed form (M11)
+            outs = f.f(X, tt)
+            outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+            x = dict(zip(f.f.name_out(), outs, strict=True))["x"]
+            xi = layer.law.initial(layer, system, system.flat_state(x), tt)
+            init = ca.Function(f"law_init{index}", [X, tt], [ca.vec(xi)])
+            layers.append(
+                {
+                    "law": _dense(init, f"flatctl_law_init{index}"),
+                    "offset": where.start,
+                    "size": where.stop - where.start,
+                }
+            )
+            continue
         if not isinstance(layer, InputTVO):
             raise ConfigurationError(
                 f"export_c: the stateful layer {name!r} has no C initialiser (only input "
-                "layers are exported to C)"
+                "layers and output layers with a law are exported to C)"
             )
-        X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
         ins = dict(zip(f.f.name_out(), f.f(X, tt), strict=True))
         newton = layer.initial_functions(system, "barrier_curvature" in ins)["newton"].f
         t = ca.SX.sym("t")
@@ -126,6 +141,9 @@ def export_functions(loop: Any, system: Any) -> tuple[list[ca.Function], list[di
     ]
     layers = _stateful_inputs(loop, system)
     for entry in layers:
+        if "law" in entry:
+            functions.append(entry["law"])
+            continue
         functions += [entry["inputs"], entry["newton"]]
         if entry["boxes"] is not None:
             functions.append(entry["boxes"])
@@ -204,6 +222,13 @@ def export_c(
         strict += ", 0"
     calls = []
     for i, entry in enumerate(layers):
+        if "law" in entry:
+            calls.append(
+                f"  status = fc_init_law(c, (fc_fun)flatctl_law_init{i}, {entry['offset']}, "
+                f"{entry['size']}, t0);\n"
+                "  if (status != FLATCTL_OK) return status;"
+            )
+            continue
         boxes = f"(fc_fun)flatctl_boxes{i}" if entry["boxes"] is not None else "0"
         calls.append(
             f"  status = fc_init_layer(c, (fc_fun)flatctl_init_inputs{i}, "
@@ -223,7 +248,7 @@ def export_c(
         "NU": system.n_inputs,
         "NG": n_guards,
         "NR": len(loop.regular_labels),
-        "MAXBOX": max([1] + [e["n_boxes"] for e in layers]),
+        "MAXBOX": max([1] + [e["n_boxes"] for e in layers if "law" not in e]),
         "MAX_STEP": repr(float(max_step)),
         "SZ_ARG": int(work[0]),
         "SZ_RES": int(work[1]),
