@@ -26,6 +26,7 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",  # MathJax 3 from the package: formulas render with no network
     "numpydoc",
     "myst_parser",
     "sphinx_gallery.gen_gallery",
@@ -36,6 +37,10 @@ source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
 exclude_patterns = ["_build", "**.ipynb_checkpoints", "auto_examples/*.ipynb", "examples/*"]
 templates_path = ["_templates"]
+
+# Math: MathJax from the sphinx-mathjax-offline package, copied into _static/mathjax at build time
+# (the page never loads a script from outside the site; tests/test_docs.py checks it).
+mathjax_path = "mathjax/tex-chtml.js"
 
 # MyST: $...$ math in Markdown pages, ::: fences, heading anchors for cross-page links.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]

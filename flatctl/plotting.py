@@ -36,6 +36,7 @@ __all__ = [
     "plot_comparison",
     "plot_result",
     "trajectory_figure",
+    "trajectory_layout",
 ]
 
 _COLORS = {"IC-TVO": "tab:blue", "NMPC": "tab:orange"}
@@ -78,16 +79,84 @@ def is_planar(results: Mapping[str, Any]) -> bool:
     return bool(getattr(first, "planar_position", False)) and first.y.shape[1] == 2
 
 
+#: Largest ratio of the path's bounding-box sides drawn at equal scale; a longer, thinner path is
+#: drawn with each axis fitted to its own span (and says so), so it does not shrink to a line.
+EQUAL_ASPECT_MAX_RATIO = 4.0
+
+
+def _path_box(results: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper corners of every run's path and the reference (finite samples)."""
+    first = next(iter(results.values()))
+    parts = [np.asarray(r.y, float)[:, :2] for r in results.values()]
+    if _has(first.reference):
+        parts.append(np.asarray(first.reference, float)[:, :2])
+    points = np.concatenate(parts)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if points.size == 0:
+        return np.zeros(2), np.ones(2)
+    return points.min(axis=0), points.max(axis=0)
+
+
+def trajectory_layout(lo: np.ndarray, hi: np.ndarray) -> dict[str, Any]:
+    """Axis limits, aspect and figure size that fit a path with bounding box ``[lo, hi]``.
+
+    Parameters
+    ----------
+    lo, hi : ndarray, shape (2,)
+        Corners of the path's bounding box (plug-in units).
+
+    Returns
+    -------
+    dict
+        ``xlim``, ``ylim`` (padded by 6 % of the longer side at equal scale, of each side
+        otherwise), ``equal`` (whether both axes share one scale: when the longer side is at most
+        :data:`EQUAL_ASPECT_MAX_RATIO` times the shorter), ``stretch`` (how much the shorter axis
+        is stretched when not equal, else 1) and ``figsize`` (inches).
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    span = np.maximum(hi - lo, 0.0)
+    longest = float(span.max()) if span.max() > 0 else 1.0
+    span = np.maximum(span, 1e-3 * longest)
+    equal = longest / float(span.min()) <= EQUAL_ASPECT_MAX_RATIO
+    if equal:
+        box = span + 2 * 0.06 * longest
+        shape = box[0] / box[1]  # width / height of the plot area
+        stretch = 1.0
+    else:
+        box = span * 1.12
+        shape = 2.6 if span[0] >= span[1] else 1 / 2.6
+        data_shape = box[0] / box[1]
+        stretch = float(max(data_shape / shape, shape / data_shape))
+    # a plot area of about 7 in (wide) or 6 in (tall) on its longer side, margins for the labels,
+    # the title and the legend below
+    if shape >= 1:
+        size = (7.0 + 1.0, max(2.0, 7.0 / shape) + 1.8)
+    else:
+        size = (max(2.4, 6.0 * shape) + 1.0, 6.0 + 1.8)
+    center = (lo + hi) / 2
+    return {
+        "xlim": (float(center[0] - box[0] / 2), float(center[0] + box[0] / 2)),
+        "ylim": (float(center[1] - box[1] / 2), float(center[1] + box[1] / 2)),
+        "equal": bool(equal),
+        "stretch": stretch,
+        "figsize": (float(size[0]), float(size[1])),
+    }
+
+
 def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> Any:
     """The path in the plane ``(y_0, y_1)`` with the reference and the moving output
     constraints, each constraint's zero level at a few times fading with time (Fig. 2).
 
     For a plug-in whose flat output is a planar position (:func:`is_planar`); axes in the
-    plug-in's units.
+    plug-in's units. The window fits the paths and the reference (:func:`trajectory_layout`):
+    at equal scale unless the path is more than :data:`EQUAL_ASPECT_MAX_RATIO` times longer
+    than wide, when each axis gets its own scale and the title says by how much the narrow one
+    is stretched. The legend is below the axes, off the path.
     """
     first = next(iter(results.values()))
     names, units = _names(first, "output", first.y.shape[1])
-    fig, ax = plt.subplots(figsize=(6, 5))
+    layout = trajectory_layout(*_path_box(results))
+    fig, ax = plt.subplots(figsize=layout["figsize"], layout="constrained")
     cf = first.field()
     if cf:
         n_snap = len(cf["times"])
@@ -125,12 +194,18 @@ def trajectory_figure(results: Mapping[str, Any], title: str | None = None) -> A
         ax.plot(r.y[0, 0], r.y[0, 1], "o", color=_COLORS.get(name, "k"), ms=4)
     ax.set_xlabel(_axis_label(names[0], units[0]))
     ax.set_ylabel(_axis_label(names[1], units[1]))
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlim(first.y[:, 0].min() - 0.6, first.y[:, 0].max() + 0.6)
-    ax.set_ylim(first.y[:, 1].min() - 0.6, first.y[:, 1].max() + 0.6)
-    ax.legend(loc="best", fontsize=8)
-    fig.suptitle(title or "Flat output trajectory")
-    fig.tight_layout()
+    ax.set_xlim(*layout["xlim"])
+    ax.set_ylim(*layout["ylim"])
+    if layout["equal"]:
+        ax.set_aspect("equal", adjustable="box")
+    ax.grid(True, lw=0.4, alpha=0.4)
+    handles, _ = ax.get_legend_handles_labels()
+    fig.legend(loc="outside lower center", ncol=min(3, max(1, len(handles))), fontsize=8)
+    heading = title or "Flat output trajectory"
+    if not layout["equal"]:
+        narrow = names[1] if np.ptp(ax.get_ylim()) < np.ptp(ax.get_xlim()) else names[0]
+        heading += f"\n(not to scale: {narrow} stretched {layout['stretch']:.1f}×)"
+    fig.suptitle(heading)
     return fig
 
 

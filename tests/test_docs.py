@@ -57,6 +57,52 @@ def test_the_site_builds_with_warnings_as_errors(site: Path) -> None:
         assert re.search(rf"\\tag{{{label}}}|\({label}\)|{label}\b", theory), label
 
 
+_EXTERNAL = re.compile(r"^(?:[a-zA-Z][a-zA-Z0-9+.-]*:|//)")
+_TAG = re.compile(r"<(script|link|img|iframe)\b([^>]*)>", re.I)
+_ATTR = re.compile(r"""\b(src|href)\s*=\s*(?:"([^"]*)"|'([^']*)')""", re.I)
+
+
+def external_resources(page: str) -> list[str]:
+    """The ``src``/``href`` of every script, style sheet, icon, image or frame of ``page`` that
+    points outside the site (a scheme such as ``https:``, or ``//host``; inline ``data:`` URLs
+    are part of the page). Links a reader follows (``<a href>``) load nothing and are not
+    counted."""
+    found = []
+    for tag, attrs in _TAG.findall(page):
+        for _, dq, sq in _ATTR.findall(attrs):
+            url = dq or sq
+            if _EXTERNAL.match(url) and not url.startswith("data:"):
+                found.append(f"<{tag}> {url}")
+    return found
+
+
+def test_external_resources_are_found() -> None:
+    page = (
+        '<script src="https://cdn.example/x.js"></script><link rel="stylesheet" href="//h/x.css">'
+        '<script src="_static/mathjax/tex-chtml.js"></script><a href="https://example.org">x</a>'
+        "<img src='data:image/png;base64,AA'>"
+    )
+    assert external_resources(page) == ["<script> https://cdn.example/x.js", "<link> //h/x.css"]
+
+
+def test_no_page_loads_anything_from_outside_the_site(site: Path) -> None:
+    """A reader offline (or behind a firewall) sees the same site: MathJax and every script and
+    style come with the build (sphinx-mathjax-offline copies MathJax into ``_static``)."""
+    assert (site / "_static" / "mathjax" / "tex-chtml.js").is_file()
+    offenders = {}
+    for path in sorted(site.rglob("*.html")):
+        found = external_resources(path.read_text(errors="replace"))
+        if found:
+            offenders[str(path.relative_to(site))] = found
+    assert not offenders, f"pages loading from outside the site: {dict(list(offenders.items())[:5])}"
+    theory = (site / "theory.html").read_text()
+    assert "_static/mathjax/tex-chtml.js" in theory
+    # M10 is an aligned block with a tag: Sphinx must not wrap it in split (MathJax refuses a
+    # tag there), so it is an amsmath equation, written out as it is
+    m10 = theory[theory.rindex('<div class="math', 0, theory.index(r"\tag{M10}")) :]
+    assert r"\begin{split}" not in m10[: m10.index(r"\tag{M10}")]
+
+
 def test_every_gallery_example_ran_and_drew(site: Path) -> None:
     examples = sorted((DOCS / "examples").glob("plot_*.py"))
     assert len(examples) >= 7

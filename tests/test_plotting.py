@@ -11,10 +11,17 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from closed_forms import TwoJointArm
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import flatctl as fc
-from flatctl.constraints import Box
-from flatctl.plotting import inputs_figure
+from flatctl.constraints import Box, HalfSpace
+from flatctl.plotting import (
+    EQUAL_ASPECT_MAX_RATIO,
+    inputs_figure,
+    trajectory_figure,
+    trajectory_layout,
+)
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +120,49 @@ def test_plugin_units_are_checked() -> None:
 
     with pytest.raises(fc.ConfigurationError, match="planar_position"):
         NotPlanar()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    corner=st.tuples(st.floats(-100, 100), st.floats(-100, 100)),
+    size=st.tuples(st.floats(0.0, 200.0), st.floats(0.0, 200.0)),
+)
+def test_the_trajectory_window_holds_the_path_at_equal_scale_unless_it_is_long_and_thin(
+    corner: tuple[float, float], size: tuple[float, float]
+) -> None:
+    lo = np.array(corner)
+    hi = lo + np.array(size)
+    layout = trajectory_layout(lo, hi)
+    (x0, x1), (y0, y1) = layout["xlim"], layout["ylim"]
+    assert x0 < lo[0] <= hi[0] < x1 and y0 < lo[1] <= hi[1] < y1
+    longest = max(size)
+    thin = longest > 0 and longest > EQUAL_ASPECT_MAX_RATIO * max(min(size), 1e-3 * longest)
+    assert layout["equal"] is (not thin)
+    assert layout["stretch"] == 1.0 if layout["equal"] else layout["stretch"] >= 1.0
+    width, height = layout["figsize"]
+    assert 2.0 < width <= 9.0 and 2.0 < height <= 9.0
+
+
+def test_a_50_m_by_3_5_m_path_fills_its_figure_and_the_legend_stays_off_it() -> None:
+    """The figure an issue reported as mostly white space, with its legend over the path."""
+    from flatctl.systems import DoubleIntegrator
+
+    ref = fc.SplineReference(
+        [0.0, 2.5, 5.0, 7.5, 10.0], [(0.0, 0.0), (12.5, 0.4), (25.0, 3.5), (37.5, 3.0), (50.0, 3.5)]
+    )
+    wall = HalfSpace(normal=[0.0, 1.0], offset=-3.8)  # p_y <= 3.8 m
+    cascade = fc.Cascade(DoubleIntegrator(dims=2), [fc.OutputTVO(fc.Tracking(ref), [wall])])
+    run = fc.simulate(cascade, [0.0, 0.0, 5.0, 0.0], 10.0)
+    lo, hi = run.y.min(axis=0), run.y.max(axis=0)
+    assert hi[0] - lo[0] > 45 and 3.0 < hi[1] - lo[1] < 4.0
+    fig = trajectory_figure({"IC-TVO": run})
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    path = ax.transData.transform(run.y)
+    extent = np.ptp(path, axis=0)
+    assert extent[0] > 0.6 * fig.bbox.width and extent[1] > 0.3 * fig.bbox.height
+    assert extent[0] * extent[1] > 0.25 * fig.bbox.width * fig.bbox.height
+    legend = fig.legends[0].get_window_extent()
+    assert not legend.overlaps(ax.get_window_extent())
+    assert "not to scale" in fig._suptitle.get_text()
+    plt.close(fig)

@@ -12,6 +12,10 @@
 - ``.. flatctl-results::``: the compare, bench, family and CBF-QP baseline tables, from
   ``docs/results/*.json``.
 - ``.. flatctl-errors::``: the exception hierarchy of :mod:`flatctl.errors`.
+- ``:flatctl-value:`compare_wmr:ictvo.rmse:.3f```: one number of ``docs/results/<file>.json``
+  (a dotted key path, then a format: a Python format spec, ``ms`` for seconds shown in ms or s,
+  ``x`` for a ratio shown as ``124×``, ``pct:<key>`` for a count as a percentage of another key),
+  so that prose quoting a measurement cannot drift from it.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from typing import Any
 
 from docutils import nodes
 from docutils.statemachine import StringList
-from sphinx.util.docutils import SphinxDirective
+from sphinx.util.docutils import SphinxDirective, SphinxRole
 from sphinx.util.nodes import nested_parse_with_titles
 
 import flatctl
@@ -395,6 +399,30 @@ def _cbf_qp_table(env: Any) -> list[str]:
     return _table(head, rows, "12 6 12 8 16 14 14 18")
 
 
+def _campaign_table(env: Any) -> list[str]:
+    """The 1 000-run campaigns against the NMPC, from docs/results/campaign_against_nmpc_*.json."""
+    rows = []
+    for path in sorted((DOCS / "results").glob("campaign_against_nmpc_seed*.json")):
+        env.note_dependency(str(path))
+        d = json.loads(path.read_text())
+        runs = d["runs"]
+        rows.append(
+            [
+                str(d["seed"]),
+                str(runs),
+                str(d["ok"]),
+                f"{d['failures_feasible']} ({100 * d['failures_feasible'] / runs:.1f} %)",
+                str(d["failures_infeasible"]),
+                str(d["violations"]),
+                _pair(d, "rmse_ratio_median", "rmse_ratio_p90"),
+            ]
+        )
+    head = ["seed", "runs", "complete", "IC-TVO failures where the NMPC succeeds",
+            "failures on problems no controller solves", "silent violations",
+            "RMSE ratio IC-TVO / NMPC, median / p90"]  # fmt: skip
+    return _table(head, rows, "8 8 10 22 20 12 20")
+
+
 class Results(_RstDirective):
     """``.. flatctl-results:: compare`` or ``bench``: a table from docs/results/*.json."""
 
@@ -490,9 +518,63 @@ class Results(_RstDirective):
             return _table(head, rows, "18 8 12 12 20 16 14")
         if kind == "cbf_qp":
             return _cbf_qp_table(self.env)
+        if kind == "campaign":
+            return _campaign_table(self.env)
         raise self.error(
-            f"flatctl-results: unknown table {kind!r} (compare, bench, family, cbf_qp)"
+            f"flatctl-results: unknown table {kind!r} (compare, bench, family, cbf_qp, campaign)"
         )
+
+
+# ----------------------------------------------------------------------------- one value
+
+
+def result_value(spec: str) -> str:
+    """The text of ``:flatctl-value:`FILE:KEY.PATH[:FORMAT]``` (see the module docstring)."""
+    name, _, rest = spec.partition(":")
+    key, _, fmt = rest.partition(":")
+    path = DOCS / "results" / f"{name.removesuffix('.json')}.json"
+    if not path.is_file():
+        raise ValueError(f"no results file {path.name}")
+    data = json.loads(path.read_text())
+
+    def lookup(dotted: str) -> Any:
+        value: Any = data
+        for part in dotted.split("."):
+            if isinstance(value, list):
+                matches = [c for c in value if isinstance(c, dict) and c.get("name") == part]
+                if not matches:
+                    raise KeyError(f"{path.name}: no case named {part!r} in {dotted!r}")
+                value = matches[0]
+            elif isinstance(value, dict) and part in value:
+                value = value[part]
+            else:
+                raise KeyError(f"{path.name} has no {dotted!r}")
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise TypeError(f"{path.name}: {dotted!r} is {value!r}, not a number")
+        return value
+
+    value = lookup(key)
+    if fmt == "ms":
+        return _ms(value)
+    if fmt == "x":
+        return f"{value:.0f}×"
+    if fmt.startswith("pct:"):
+        return f"{100 * value / lookup(fmt[4:]):.1f} %"
+    return format(value, fmt or "g")
+
+
+class ResultValue(SphinxRole):
+    """``:flatctl-value:`compare_wmr:ictvo.rmse:.3f```: one measured number, read at build."""
+
+    def run(self) -> tuple[list[nodes.Node], list[nodes.system_message]]:
+        name = self.text.partition(":")[0].removesuffix(".json")
+        self.env.note_dependency(str(DOCS / "results" / f"{name}.json"))
+        try:
+            text = result_value(self.text)
+        except (ValueError, KeyError, TypeError) as exc:
+            msg = self.inliner.reporter.error(f"flatctl-value: {exc}", line=self.lineno)
+            return [nodes.problematic(self.rawtext, self.rawtext)], [msg]
+        return [nodes.inline(self.rawtext, text, classes=["flatctl-value"])], []
 
 
 # ----------------------------------------------------------------------------- errors
@@ -583,4 +665,5 @@ def setup(app: Any) -> dict[str, Any]:
     app.add_directive("flatctl-results", Results)
     app.add_directive("flatctl-errors", ErrorTaxonomy)
     app.add_directive("flatctl-modules", ModuleTable)
+    app.add_role("flatctl-value", ResultValue())
     return {"parallel_read_safe": True, "parallel_write_safe": True}
