@@ -68,7 +68,7 @@ sphinx_gallery_conf = {
     "only_warn_on_example_error": False,
     "matplotlib_animations": False,
     "image_scrapers": ("matplotlib",),
-    "within_subsection_order": "FileNameSortKey",
+    "within_subsection_order": "flatctl_docs.GalleryOrder",  # a newcomer's path, paper first
     "show_memory": False,
     "plot_gallery": "True",
     # Examples are re-run only when their source changed, unless FLATCTL_DOCS_RERUN=1 (what

@@ -115,7 +115,9 @@ def trajectory_layout(lo: np.ndarray, hi: np.ndarray) -> dict[str, Any]:
     """
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     span = np.maximum(hi - lo, 0.0)
-    longest = float(span.max()) if span.max() > 0 else 1.0
+    if not span.max() > 0:
+        span = np.ones(2)  # a single point: a unit window around it
+    longest = float(span.max())
     span = np.maximum(span, 1e-3 * longest)
     equal = longest / float(span.min()) <= EQUAL_ASPECT_MAX_RATIO
     if equal:

@@ -58,17 +58,69 @@ class FlatSystem(Configurable, ABC):
     -----
     ``forward`` and ``reverse`` are python-control's names (``control.flatsys``), restricted to
     the 0-flat case: ``z = phi(x)`` is a diffeomorphism, ``u = psi^-1(z, v)`` (theory §0).
+
+    Examples
+    --------
+    A cart on a line, pushed by an acceleration: the flat output is its position, of flat order
+    2, and the flat flag is the state itself.
+
+    >>> import casadi as ca
+    >>> import flatctl as fc
+    >>> class Cart(fc.FlatSystem):
+    ...     states = ("p", "v")
+    ...     inputs = ("a",)
+    ...     outputs = ("p",)
+    ...     output_units, input_units = ("m",), ("m/s^2",)
+    ...     order = 2
+    ...
+    ...     def dynamics(self, x, u):
+    ...         return ca.vertcat(x[1], u[0])
+    ...
+    ...     def forward(self, x, u):  # (z, v) = ((p, v), a)
+    ...         return x, u
+    ...
+    ...     def reverse(self, z, v):  # (x, u) from the flat flag
+    ...         return z, v
+    >>> cart = Cart()
+    >>> cart.n_states, cart.n_inputs
+    (2, 1)
+    >>> cart.verify()  # round trips, the Brunovsky chain, affine in u: raises if one fails
+    >>> print(cart.input_from_flat([0.5, 1.0], [2.0]))
+    2
+
+    A model with too few states for its flat order is refused, naming the fix:
+
+    >>> class Unicycle(Cart):
+    ...     states = ("px", "py", "theta")
+    ...     inputs = ("speed", "turn")
+    >>> Unicycle()
+    Traceback (most recent call last):
+    ...
+    flatctl.errors.ConfigurationError: Unicycle is not 0-flat as declared: n = 3 states but
+    order * m = 2 * 2; add a dynamic extension (theory §0)
     """
 
+    #: Labels of the state ``x``, shape ``(n,)``; ``n = order * len(inputs)`` (0-flat).
     states: tuple[str, ...] = ()
+    #: Labels of the input ``u``, shape ``(m,)``; there are as many flat outputs.
     inputs: tuple[str, ...] = ()
+    #: Labels of the flat output ``y`` (default ``y0 ... y{m-1}``), python-control's ``outputs``.
     outputs: tuple[str, ...] = ()
+    #: Unit of each flat output, e.g. ``("m", "m")``; ``""`` (the default) when unknown.
     output_units: tuple[str, ...] = ()
+    #: Unit of each input, e.g. ``("m/s^2", "rad/s")``; ``""`` (the default) when unknown.
     input_units: tuple[str, ...] = ()
+    #: True when the flat output is a position in a plane (``m = 2``): figures draw the path.
     planar_position: bool = False
+    #: Flat order ``k``: the flat input is ``v = y^(k)``, the flat state ``(y, ..., y^(k-1))``.
     order: int = 0
+    #: How far each :meth:`regular` quantity is kept from 0 by the input layer's regularity
+    #: guard, in its units (``None``: no guard by default).
     regular_margin: tuple[float, ...] | None = None
+    #: Characteristic size of each flat output (its units): the layers divide their quadratic
+    #: costs by it, so one default tuning serves robots of different sizes (``None``: 1).
     output_scale: tuple[float, ...] | None = None
+    #: Characteristic size of each input (its units), as :attr:`output_scale` (``None``: 1).
     input_scale: tuple[float, ...] | None = None
 
     def __init__(self) -> None:

@@ -94,7 +94,8 @@ def test_no_page_loads_anything_from_outside_the_site(site: Path) -> None:
         found = external_resources(path.read_text(errors="replace"))
         if found:
             offenders[str(path.relative_to(site))] = found
-    assert not offenders, f"pages loading from outside the site: {dict(list(offenders.items())[:5])}"
+    first = dict(list(offenders.items())[:5])
+    assert not offenders, f"pages loading from outside the site: {first}"
     theory = (site / "theory.html").read_text()
     assert "_static/mathjax/tex-chtml.js" in theory
     # M10 is an aligned block with a tag: Sphinx must not wrap it in split (MathJax refuses a

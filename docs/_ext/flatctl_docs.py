@@ -157,31 +157,61 @@ def _importable(dotted: str) -> bool:
         return False
 
 
+#: The sub-packages in the order data flows through them (docs/architecture.md), after the
+#: top of the package (the plug-in API and the ground).
+PACKAGES = ["model", "layers", "engine", "deploy", "baselines", "scenario", "studies"]
+
+
+def _package_of(dotted: str) -> str:
+    """``"flatctl"`` or ``"flatctl.<sub-package>"`` where the object named ``dotted`` lives."""
+    module, _, attr = dotted.rpartition(".")
+    obj = getattr(__import__(module, fromlist=[attr]), attr)
+    home = getattr(obj, "__module__", module) or module
+    parts = home.split(".")
+    if len(parts) > 2 and parts[0] == "flatctl" and parts[1] in PACKAGES:
+        return f"flatctl.{parts[1]}"
+    return "flatctl"
+
+
+def _package_title(package: str) -> str:
+    if package == "flatctl":
+        return "flatctl: the plug-in API and the ground"
+    doc = inspect.getdoc(__import__(package, fromlist=["__doc__"])) or ""
+    first = doc.split("\n\n")[0].replace("\n", " ").split(":")[0].strip()
+    return f"{package}: {first[0].lower() + first[1:]}" if first else package
+
+
 def api_names() -> dict[str, list[str]]:
-    """Section title -> fully qualified names documented in ``api.rst``."""
+    """Section title -> fully qualified names documented in ``api.rst``, one section per
+    package (``flatctl``, then ``flatctl.model`` ... ``flatctl.studies``), then the errors and
+    the plug-ins. Public names keep their short path (``flatctl.Cascade``), placed by the
+    package that defines them; within a section, the reading order of :data:`API_GROUPS`."""
     public = [n for n in flatctl.__all__ if n not in ERROR_NAMES]
-    claimed: set[str] = set()
+    reading = [n for _, _, names in API_GROUPS + API_EXTRAS for n in names]
+    rank = {n: i for i, n in enumerate(reading)}
+    dotted = [f"flatctl.{n}" for n in public]
+    dotted += [n for _, _, names in API_EXTRAS for n in names if _importable(n)]
+    by_package: dict[str, list[str]] = {}
+    for name in dotted:
+        by_package.setdefault(_package_of(name), []).append(name)
     sections: dict[str, list[str]] = {}
-    for title, _, names in API_GROUPS:
-        present = [n for n in names if n in public]
-        claimed.update(present)
-        sections[title] = [f"flatctl.{n}" for n in present]
-    other = [n for n in public if n not in claimed]
-    if other:
-        sections["Other"] = [f"flatctl.{n}" for n in other]
+    for package in ["flatctl"] + [f"flatctl.{p}" for p in PACKAGES]:
+        names = by_package.pop(package, [])
+        key = lambda n: (rank.get(n.removeprefix("flatctl."), rank.get(n, len(rank))), n)  # noqa: E731
+        if names:
+            sections[_package_title(package)] = sorted(names, key=key)
+    for package, names in by_package.items():  # a package not in PACKAGES yet
+        sections[package] = sorted(names)
     sections["Errors and warnings"] = [f"flatctl.{n}" for n in sorted(ERROR_NAMES)]
     sections["System plug-ins"] = list(plugin_targets("flatctl.systems").values())
     sections["Constraint plug-ins"] = list(plugin_targets("flatctl.constraints").values())
-    for title, _, names in API_EXTRAS:
-        sections[title] = [n for n in names if _importable(n)]
     return sections
 
 
 def write_api_index(path: Path) -> None:
     """Write the API reference page (an autosummary per section); unchanged text is not
     rewritten, so Sphinx does not rebuild it needlessly."""
-    blurbs = {title: blurb for title, blurb, _ in API_GROUPS + API_EXTRAS}
-    blurbs["Other"] = "Public names not yet placed in a group above."
+    blurbs: dict[str, str] = {}
     blurbs["Errors and warnings"] = (
         "Every error flatctl raises on purpose is a :class:`~flatctl.FlatctlError`; the "
         "hierarchy and what each one means are on :doc:`/errors`."
@@ -200,8 +230,10 @@ def write_api_index(path: Path) -> None:
         "API reference",
         "=============",
         "",
-        "Every public name of :mod:`flatctl` (``flatctl.__all__``) and every registered plug-in,",
-        "one page each, generated from the docstrings.",
+        "Every public name of :mod:`flatctl` (``flatctl.__all__``), the building blocks a plug-in",
+        "or layer author needs, and every registered plug-in, one page each, generated from the",
+        "docstrings; grouped by the package that defines them, in the order data flows",
+        "(:doc:`/architecture`). Public names are imported from the top (``flatctl.Cascade``).",
         "",
     ]
     for title, names in api_names().items():
@@ -214,6 +246,40 @@ def write_api_index(path: Path) -> None:
     text = "\n".join(lines)
     if not path.is_file() or path.read_text() != text:
         path.write_text(text)
+
+
+# ----------------------------------------------------------------------------- gallery order
+
+#: The gallery in a newcomer's order: the paper's experiment, the other bundled robots, then
+#: extending flatctl (a robot, a constraint, a graph, a layer), deploying, and the studies. An
+#: example not listed comes after these, by file name.
+GALLERY_ORDER = [
+    "plot_paper_experiment.py",
+    "plot_double_integrator.py",
+    "plot_quadrotor.py",
+    "plot_two_link_arm.py",
+    "plot_new_constraint.py",
+    "plot_cascade_graph.py",
+    "plot_filter_layer.py",
+    "plot_sampled_data.py",
+    "plot_relaxed_rk4.py",
+    "plot_campaign.py",
+]
+
+
+class GalleryOrder:
+    """``within_subsection_order`` of sphinx-gallery: :data:`GALLERY_ORDER`, then by name."""
+
+    def __init__(self, src_dir: str) -> None:
+        self.src_dir = src_dir
+
+    def __call__(self, filename: str) -> tuple[int, str]:
+        name = Path(filename).name
+        rank = GALLERY_ORDER.index(name) if name in GALLERY_ORDER else len(GALLERY_ORDER)
+        return rank, name
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__}: {', '.join(GALLERY_ORDER)}>"
 
 
 # ----------------------------------------------------------------------------- helpers

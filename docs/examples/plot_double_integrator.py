@@ -41,4 +41,5 @@ print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violati
 scenario = fc.load_scenario(fc.bundled_scenario("double_integrator"))
 again = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
 print(f"from the file: RMSE {again.rmse():.3f} m")
+# sphinx_gallery_multi_image = "single"
 figures = result.plot(title="double integrator in a moving ball")

@@ -79,4 +79,5 @@ print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violati
 # sphinx_gallery_end_use
 
 # %%
+# sphinx_gallery_multi_image = "single"
 figures = result.plot(title="double integrator in a moving ellipse")

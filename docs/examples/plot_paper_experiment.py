@@ -20,4 +20,5 @@ print(f"RMSE {result.rmse():.4f} m, largest constraint value {result.max_violati
 # %%
 # :meth:`flatctl.Result.plot` returns the figures (and writes them as PNG files when given a
 # path prefix): the path in the plane (Fig. 2), the outputs against time, the inputs (Fig. 3).
+# sphinx_gallery_multi_image = "single"
 figures = result.plot(title="wmr_paper: IC-TVO")

@@ -16,4 +16,5 @@ print("output constraints:", scenario.output_constraints)
 print("input constraints:", scenario.input_constraints)
 result = fc.simulate(scenario.cascade, scenario.x0, 2.0, **scenario.simulation)
 print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violation():.2e}")
+# sphinx_gallery_multi_image = "single"
 figures = result.plot(title="planar quadrotor, first 2 s")

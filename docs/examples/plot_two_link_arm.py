@@ -182,6 +182,7 @@ print(f"RMSE {result.rmse():.3f} m, largest constraint value {result.max_violati
 # sphinx_gallery_end_run
 
 # %%
+# sphinx_gallery_multi_image = "single"
 figures = result.plot(title="two-link arm under a ceiling")
 
 # %%

@@ -361,6 +361,36 @@ class Cascade(Layer):
 
     The closed loop is built on first use (:attr:`closed_loop`) and rebuilt after any parameter
     of the plant, a layer, a cost, a constraint or a barrier is reassigned.
+
+    Examples
+    --------
+    The bundled chain: an output layer, then an input layer that keeps ``|a| <= 2``.
+
+    >>> import flatctl as fc
+    >>> from flatctl.constraints import Box
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> cascade = fc.Cascade(
+    ...     DoubleIntegrator(dims=1),
+    ...     [
+    ...         fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0]),
+    ...         fc.InputTVO([Box(lower=[-2.0], upper=[2.0])]),
+    ...     ],
+    ... )
+    >>> [layer.name for layer in cascade.layers]
+    ['output_tvo', 'input_tvo']
+    >>> sorted(cascade.graph.nodes)
+    ['input_tvo', 'output_tvo', 'plant']
+    >>> result = fc.simulate(cascade, [0.0, 0.0], 2.0, jit=False)
+    >>> bool(result.max_violation() < 0)
+    True
+
+    A chain whose first layer reads a request nothing upstream provides takes it as an input of
+    its own, so it can be nested after an output layer:
+
+    >>> limits = fc.InputTVO([Box(lower=[-2.0], upper=[2.0])])
+    >>> limits_only = fc.Cascade(DoubleIntegrator(dims=1), [limits])
+    >>> limits_only.input_ports
+    ('x', 'u')
     """
 
     def __init__(self, system: FlatSystem, layers: Sequence[Layer], name: str = "cascade") -> None:

@@ -173,6 +173,25 @@ class Result:
     the other signals together; they are computed when first read (a :class:`Deferred` until
     then) and kept. Reading, saving or comparing a Result always gives arrays; ``==`` compares
     every array by value (NaN equal to NaN), the labels and ``meta``.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> cascade = fc.Cascade(
+    ...     DoubleIntegrator(dims=1),
+    ...     [fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0])],
+    ... )
+    >>> result = fc.simulate(cascade, [0.0, 0.0], 2.0, jit=False)
+    >>> result.times.shape, result.y.shape, result.u.shape  # 1 kHz samples
+    ((2001,), (2001, 1), (2001, 1))
+    >>> result.output_units, result.rmse_units()
+    (['m'], 'm')
+    >>> sorted(result.summary())[:4]
+    ['max_violation', 'rmse', 'rmse_units', 'samples']
+    >>> loaded = fc.Result.load(result.save("cart.npz"))  # arrays, labels and meta
+    >>> loaded == result
+    True
     """
 
     times: np.ndarray

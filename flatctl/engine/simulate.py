@@ -684,6 +684,32 @@ def simulate(
         A strict constraint reached 0 (``.time``, ``.constraint``, ``.value``, ``.partial``).
     IntegrationError
         The integrator failed (``.time``, ``.state``, ``.partial``).
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> from flatctl.constraints import Box
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> cascade = fc.Cascade(
+    ...     DoubleIntegrator(dims=1),
+    ...     [
+    ...         fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-2.0, -2.0]),
+    ...         fc.InputTVO([Box(lower=[-2.0], upper=[2.0])]),
+    ...     ],
+    ... )
+    >>> result = fc.simulate(cascade, [0.0, 0.0], 3.0, jit=False)  # CVODES, 1 kHz output
+    >>> print(f"position at 3 s: {result.y[-1, 0]:.1f} m")
+    position at 3 s: 1.0 m
+    >>> coarse = fc.simulate(cascade, [0.0, 0.0], 3.0, method="rk4", dt=0.01, jit=False)
+    >>> coarse.times.size
+    301
+
+    A state of the wrong size is refused before anything runs, naming the sizes:
+
+    >>> fc.simulate(cascade, [0.0, 0.0, 0.0], 3.0)
+    Traceback (most recent call last):
+    ...
+    flatctl.errors.ConfigurationError: ...
     """
     if not isinstance(controller, Cascade):
         if not hasattr(controller, "simulate"):

@@ -119,6 +119,21 @@ class InputTVO(Layer):
     limit that moves towards ``ub`` faster than ``r`` (a time-varying box, or a state-dependent
     limit such as a speed CBF) can reach it: the run then raises
     :class:`~flatctl.errors.ConstraintViolation` naming the limit, never a silent violation.
+
+    Examples
+    --------
+    After an output layer whose request leaves the box ``|a| <= 1``: the applied input stays
+    strictly inside it while the request does not.
+
+    >>> import flatctl as fc
+    >>> from flatctl.constraints import Box
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> output = fc.OutputTVO(fc.Tracking(fc.ConstantReference([1.0])), poles=[-4.0, -4.0])
+    >>> limits = fc.InputTVO([Box(lower=[-1.0], upper=[1.0])], gain=40.0)
+    >>> cascade = fc.Cascade(DoubleIntegrator(dims=1), [output, limits])
+    >>> result = fc.simulate(cascade, [0.0, 0.0], 3.0, jit=False, check=False)
+    >>> bool(abs(result.u_nominal).max() > 1.0), bool(abs(result.u).max() < 1.0)
+    (True, True)
     """
 
     output_ports = ("u",)

@@ -63,6 +63,25 @@ class OutputTVO(Layer):
         At setup: non-Hurwitz poles, a constraint of the wrong size or failing the convexity spot
         check (:class:`~flatctl.errors.NonConvexConstraintError`), a reference less smooth than
         the flat order (:class:`~flatctl.errors.ReferenceSmoothnessError`).
+
+    Examples
+    --------
+    A cart (flat order 2) sent to 1 m with a wall at 0.8 m in the way: the output settles just
+    inside the wall, about ``1 / c(t)`` from it (M4).
+
+    >>> import flatctl as fc
+    >>> from flatctl.constraints import Box, HalfSpace
+    >>> from flatctl.systems import DoubleIntegrator
+    >>> layer = fc.OutputTVO(
+    ...     fc.Tracking(fc.ConstantReference([1.0])),
+    ...     [HalfSpace(normal=[1.0], offset=-0.8)],  # p - 0.8 <= 0
+    ...     barrier=fc.LogBarrier(10.0, 1.0, c_max=100.0),
+    ...     poles=[-3.0, -3.0],
+    ... )
+    >>> result = fc.simulate(fc.Cascade(DoubleIntegrator(dims=1), [layer]), [0.0, 0.0], 6.0,
+    ...                      jit=False)
+    >>> bool(0.7 < result.y[-1, 0] < 0.8), bool(result.max_violation() < 0)
+    (True, True)
     """
 
     input_ports = ("x",)
