@@ -70,6 +70,7 @@ sphinx_gallery_conf = {
     "image_scrapers": ("matplotlib",),
     "within_subsection_order": "flatctl_docs.GalleryOrder",  # a newcomer's path, paper first
     "show_memory": False,
+    "write_computation_times": False,  # its page loads scripts from outside the site
     "plot_gallery": "True",
     # Examples are re-run only when their source changed, unless FLATCTL_DOCS_RERUN=1 (what
     # tests/test_docs.py sets, so a library change that breaks an example fails the suite).

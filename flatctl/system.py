@@ -104,15 +104,17 @@ class FlatSystem(Configurable, ABC):
     states: tuple[str, ...] = ()
     #: Labels of the input ``u``, shape ``(m,)``; there are as many flat outputs.
     inputs: tuple[str, ...] = ()
-    #: Labels of the flat output ``y`` (default ``y0 ... y{m-1}``), python-control's ``outputs``.
+    #: Labels of the flat output ``y`` (default ``y0``, ``y1``, and so on), python-control's
+    #: ``outputs``.
     outputs: tuple[str, ...] = ()
-    #: Unit of each flat output, e.g. ``("m", "m")``; ``""`` (the default) when unknown.
+    #: Unit of each flat output, as in ``("m", "m")``; ``""`` (the default) when unknown.
     output_units: tuple[str, ...] = ()
-    #: Unit of each input, e.g. ``("m/s^2", "rad/s")``; ``""`` (the default) when unknown.
+    #: Unit of each input, as in ``("m/s^2", "rad/s")``; ``""`` (the default) when unknown.
     input_units: tuple[str, ...] = ()
     #: True when the flat output is a position in a plane (``m = 2``): figures draw the path.
     planar_position: bool = False
-    #: Flat order ``k``: the flat input is ``v = y^(k)``, the flat state ``(y, ..., y^(k-1))``.
+    #: Flat order ``k``: the flat input is ``v = y^(k)``; the flat state stacks ``y`` and its
+    #: first ``k - 1`` derivatives.
     order: int = 0
     #: How far each :meth:`regular` quantity is kept from 0 by the input layer's regularity
     #: guard, in its units (``None``: no guard by default).

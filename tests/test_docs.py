@@ -99,9 +99,10 @@ def test_no_page_loads_anything_from_outside_the_site(site: Path) -> None:
     theory = (site / "theory.html").read_text()
     assert "_static/mathjax/tex-chtml.js" in theory
     # M10 is an aligned block with a tag: Sphinx must not wrap it in split (MathJax refuses a
-    # tag there), so it is an amsmath equation, written out as it is
-    m10 = theory[theory.rindex('<div class="math', 0, theory.index(r"\tag{M10}")) :]
-    assert r"\begin{split}" not in m10[: m10.index(r"\tag{M10}")]
+    # tag there), so it is an amsmath equation* (written out as it is, numbered by its tag only)
+    m10 = theory[theory.rindex("<div ", 0, theory.index(r"\tag{M10}")) :]
+    m10 = m10[: m10.index(r"\tag{M10}")]
+    assert r"\begin{split}" not in m10 and 'class="eqno"' not in m10
 
 
 def test_every_gallery_example_ran_and_drew(site: Path) -> None:

@@ -177,7 +177,7 @@ def _package_title(package: str) -> str:
     if package == "flatctl":
         return "flatctl: the plug-in API and the ground"
     doc = inspect.getdoc(__import__(package, fromlist=["__doc__"])) or ""
-    first = doc.split("\n\n")[0].replace("\n", " ").split(":")[0].strip()
+    first = doc.split("\n\n")[0].replace("\n", " ").split(":")[0].strip().rstrip(".")
     return f"{package}: {first[0].lower() + first[1:]}" if first else package
 
 
