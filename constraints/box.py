@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import casadi as ca
@@ -10,7 +10,7 @@ import numpy as np
 
 from flatctl.constraint import Constraint
 from flatctl.errors import ConfigurationError
-from flatctl.timevarying import TimeLike, TimeVarying
+from flatctl.timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, validation_grid
 
 __all__ = ["Box"]
 
@@ -124,17 +124,21 @@ class Box(Constraint):
                 + ("; the bounds are constant, so at every t)" if constant else ")")
             )
 
-    def validate(self, t_final: float, n: int = 201, t0: float = 0.0) -> None:
-        """Check ``lower(t) < upper(t)`` on a uniform grid of ``n`` times in ``[t0, t_final]``.
+    def bounds(self) -> tuple[TimeVarying, TimeVarying]:
+        """``(lower, upper)``: a box (see :meth:`Constraint.bounds`)."""
+        return self.lower, self.upper
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check ``lower(t) < upper(t)`` on ``samples`` equally spaced times in ``[t0, t_final]``.
 
         Parameters
         ----------
         t_final : float
             End of the interval (s), ``>= t0``.
-        n : int
-            Number of grid points, ``>= 2``.
         t0 : float
             Start of the interval (s).
+        samples : int
+            Number of grid points, ``>= 2``.
 
         Raises
         ------
@@ -142,13 +146,7 @@ class Box(Constraint):
             "crossed bounds ... at t = ..." at the first grid time where a component crosses; or
             for a bad interval.
         """
-        if not (np.isfinite(t0) and np.isfinite(t_final) and t_final >= t0):
-            raise ConfigurationError(
-                f"Box.validate: need finite t0 <= t_final, got t0 = {t0}, t_final = {t_final}"
-            )
-        if int(n) < 2:
-            raise ConfigurationError(f"Box.validate: n must be >= 2, got {n}")
-        self.check_bounds(np.linspace(t0, t_final, int(n)))
+        self.check_bounds(validation_grid("Box", t_final, t0, samples))
 
     def _numeric(self, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on a grid, each shape ``(m, len(grid))``; one CasADi map, not a Python loop."""
@@ -168,6 +166,28 @@ class Box(Constraint):
         m = int(self.dim or 0)
         return tuple(f"Box.lower[{i}]" for i in range(m)) + tuple(
             f"Box.upper[{i}]" for i in range(m)
+        )
+
+    def describe(self, signal_labels: Sequence[str], t: float = 0.0) -> tuple[str, ...]:
+        """``"a >= -2"`` for each lower bound, then ``"a <= 2"`` for each upper one, at ``t``.
+
+        Parameters
+        ----------
+        signal_labels : sequence of str
+            The labels of the signal's ``m`` entries (e.g. the plant's inputs).
+        t : float
+            Time (s) of a time-varying bound.
+
+        Returns
+        -------
+        tuple of str
+        """
+        m = int(self.dim or 0)
+        names = list(signal_labels) if len(signal_labels) == m else [f"s[{i}]" for i in range(m)]
+        lo, hi = self.lower.numeric(float(t)), self.upper.numeric(float(t))
+        at = "" if self.lower.is_constant and self.upper.is_constant else f" at t = {t:.3f} s"
+        return tuple(f"{names[i]} >= {lo[i]:.4g}{at}" for i in range(m)) + tuple(
+            f"{names[i]} <= {hi[i]:.4g}{at}" for i in range(m)
         )
 
     def __repr__(self) -> str:

@@ -9,6 +9,7 @@ are ODEs built symbolically with CasADi; no solver runs at deployment.
 import sys
 
 from . import _moved
+from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
 from .engine.result import Result
@@ -24,13 +25,14 @@ from .errors import (
     InfeasibleQPError,
     InfeasibleStartError,
     IntegrationError,
+    MissingExtraError,
     NonConvexConstraintError,
     ReferenceSmoothnessError,
     ScenarioError,
     SingularityError,
     UnknownPluginError,
 )
-from .layers import InputTVO, Layer, OutputTVO
+from .layers import AnticipatingBarrier, InputTVO, Layer, OutputTVO, StatefulBarrier
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
 from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
@@ -53,6 +55,7 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 
 __all__ = [
     "AlgebraicLoopError",
+    "AnticipatingBarrier",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -72,6 +75,7 @@ __all__ = [
     "IntegrationError",
     "Layer",
     "LogBarrier",
+    "MissingExtraError",
     "NonConvexConstraintError",
     "OutputTVO",
     "Reference",
@@ -83,6 +87,7 @@ __all__ = [
     "ScheduledLogBarrier",
     "SingularityError",
     "SplineReference",
+    "StatefulBarrier",
     "TimeVarying",
     "Tracking",
     "UnknownPluginError",

@@ -7,6 +7,7 @@ optionally also to the plant state ``x`` (state-dependent actuator limits, theor
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
@@ -14,7 +15,7 @@ import numpy as np
 
 from .configurable import Configurable
 from .errors import ConfigurationError, NonConvexConstraintError
-from .timevarying import TimeLike, TimeVarying, as_time_function
+from .timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, as_time_function
 
 __all__ = ["Constraint", "affine_kernel"]
 
@@ -101,6 +102,41 @@ class Constraint(Configurable, ABC):
         """
         return None
 
+    def bounds(self) -> tuple[TimeVarying, TimeVarying] | None:
+        """``(lower, upper)`` when the constraint is an elementwise box ``lower(t) < s <
+        upper(t)`` on the whole signal, each a :class:`~flatctl.timevarying.TimeVarying` of the
+        signal's size; ``None`` (the default) for any other set.
+
+        The input layer clips its start into a box, gates and scales by its width, the NMPC
+        turns it into variable bounds, results and the exported C carry it.
+
+        Returns
+        -------
+        (TimeVarying, TimeVarying) or None
+        """
+        return None
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check the time-varying parameters over ``[t0, t_final]`` (crossed bounds, a radius
+        that turns negative), at ``samples`` equally spaced times; every run calls it before it
+        starts. Default: nothing to check.
+
+        Parameters
+        ----------
+        t_final : float
+            End of the interval (s).
+        t0 : float
+            Its start (s).
+        samples : int
+            Number of times checked, both ends included
+            (:data:`~flatctl.timevarying.VALIDATION_SAMPLES`).
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the first time and the values where a parameter is not valid.
+        """
+
     def state_limits(self, x: Any, t: Any) -> Any | None:
         """State inequalities ``h(x, t) < 0`` that this constraint keeps through the input.
 
@@ -147,6 +183,27 @@ class Constraint(Configurable, ABC):
         """A name for each inequality, used in results and error messages."""
         base = type(self).__name__
         return tuple(f"{base}[{i}]" for i in range(self.size))
+
+    def describe(self, signal_labels: Sequence[str], t: float = 0.0) -> tuple[str, ...]:
+        """Each inequality in words over the signal's own labels at time ``t`` (``"a >= -2"``).
+
+        What a message a person reads names; :meth:`labels` stay the machine names of results.
+        Default: :meth:`labels`.
+
+        Parameters
+        ----------
+        signal_labels : sequence of str
+            The labels of the constrained signal's entries (a plant's ``inputs`` or
+            ``outputs``), in order.
+        t : float
+            Time (s) at which time-varying parameters are evaluated.
+
+        Returns
+        -------
+        tuple of str
+            One description per inequality, in the order of :meth:`labels`.
+        """
+        return self.labels()
 
     @staticmethod
     def column(value: Any) -> Any:

@@ -20,6 +20,7 @@ __all__ = [
     "InfeasibleQPError",
     "InfeasibleStartError",
     "IntegrationError",
+    "MissingExtraError",
     "NonConvexConstraintError",
     "ReferenceSmoothnessError",
     "ScenarioError",
@@ -29,7 +30,15 @@ __all__ = [
 
 
 class FlatctlError(Exception):
-    """Base class of every error flatctl raises."""
+    """Base class of every error flatctl raises.
+
+    Attributes
+    ----------
+    time : float or None
+        The time (s) of the failure, where one applies (errors raised during a run set it).
+    """
+
+    time: float | None = None
 
 
 class ConfigurationError(FlatctlError, ValueError):
@@ -57,6 +66,30 @@ class UnknownPluginError(ConfigurationError, KeyError):
 
     def __str__(self) -> str:  # KeyError would print the repr of the message
         return str(self.args[0]) if self.args else ""
+
+
+class MissingExtraError(FlatctlError, ImportError):
+    """A feature needs an optional dependency that is not installed; the message names the extra.
+
+    Parameters
+    ----------
+    module : str
+        The module that could not be imported (``"distributed"``, ``"optuna"``, ...); also kept
+        as ``name`` (as :class:`ImportError` does) and ``module``.
+    extra : str
+        The optional-dependency group that brings it (``"sweep"``, ``"tune"``); also kept as
+        ``extra``.
+    purpose : str
+        What needed it (``"flatctl campaign --workers 2"``, ``"flatctl tune"``).
+    """
+
+    def __init__(self, module: str, extra: str, purpose: str) -> None:
+        super().__init__(
+            f"{purpose} needs the Python package {module!r}, which is not installed: it comes "
+            f"with the optional dependencies flatctl[{extra}] (pip install 'flatctl[{extra}]')",
+            name=module,
+        )
+        self.module, self.extra, self.purpose = module, extra, purpose
 
 
 class FlatnessError(FlatctlError):

@@ -125,6 +125,12 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "",
         "Compile the closed loop to C with the system compiler (seconds once, faster runs).",
     ),
+    ("simulation", "multistep"): (
+        "",
+        "",
+        'CVODES\' multistep family: ``"bdf"`` (the default, for stiff problems) or ``"adams"`` '
+        "(fewer steps where they are set by accuracy).",
+    ),
     ("reference", "type"): ("", "", '``"spline"`` or ``"circle"``.'),
     ("reference", "center"): ("", "the flat output's", "Circle: centre ``c``, shape ``(2,)``."),
     ("reference", "radius"): ("", "the flat output's", "Circle: radius ``R > 0``."),
@@ -207,6 +213,36 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
         "the flat output's",
         "Characteristic size ``L`` of each output: ``f0`` is divided by ``L^2`` (geometric mean), so one tuning serves any units (:doc:`/tutorials/tuning`); ``false``: 1.",
     ),
+    ("output_layer", "law"): (
+        "",
+        "",
+        '``"none"`` (the time-only barrier of M1) or ``"anticipating"``: the stateful :class:`~flatctl.layers.laws.AnticipatingBarrier` (theory M11–M13), its input limits from the input layer\'s box.',
+    ),
+    ("output_layer", "beta"): (
+        "",
+        "",
+        "Anticipating law: weight of the anticipation term ``beta h(d / s)`` (M12).",
+    ),
+    ("output_layer", "horizon"): (
+        "",
+        "",
+        "Anticipating law: multiplier of the plug-in's reversal time in the closing distance ``d``.",
+    ),
+    ("output_layer", "offset"): (
+        "",
+        "",
+        'Anticipating law: offset removal after the meeting, ``"none"``, ``"dual"`` or ``"sharpness"`` (M13).',
+    ),
+    ("output_layer", "eps"): (
+        "",
+        "",
+        "Anticipating law with an offset removal: the fraction of the barrier's push left at rest.",
+    ),
+    ("output_layer", "offset_gain"): (
+        "",
+        "1/s",
+        "Anticipating law with an offset removal: the rate at which its state follows its target.",
+    ),
     ("input_layer", "scale"): (
         "false, float or list of float",
         "the input's",
@@ -241,7 +277,8 @@ MEANINGS: dict[tuple[str, str], tuple[str, str, str]] = {
     ("input_layer", "gain"): (
         "",
         "1/s",
-        "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles.",
+        "Rate ``b`` of ``sigmadot = -b sigma`` (M9); several times the output layer's poles "
+        "(unset: 4 times the fastest target pole's magnitude, :doc:`/tuning`, Defaults).",
     ),
     ("input_layer", "initial"): (
         "",
@@ -279,13 +316,15 @@ DEFAULTS: dict[tuple[str, str], str] = {
     ("system", "params"): "``{}``",
     ("reference", "points"): "required",
     ("cost", "weight"): "``1.0``",
-    ("output_layer", "poles"): "``-3`` repeated ``k`` times",
+    ("output_layer", "poles"): "``k`` poles at ``-4 omega_r``, the reference's bandwidth "
+    "(:doc:`/tuning`, Defaults)",
     ("output_layer", "coefficients"): "unset",
     ("output_layer", "constraints"): "none",
     ("input_layer", "constraints"): "none",
     ("output_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
     ("output_layer", "scale"): "the plug-in's ``output_scale`` (none: 1)",
-    ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: 1)",
+    ("input_layer", "scale"): "the plug-in's ``input_scale`` (none: the box half-widths with "
+    "the default barrier, else 1)",
     ("input_layer", "regular_margin"): "the plug-in's ``regular_margin`` (none: no guard)",
     ("input_layer", "c"): "unset (then ``c0``, ``rate``, ``c_max``)",
     ("input_layer", "output_weight"): '``"auto"``',
@@ -368,7 +407,9 @@ def _variants() -> list[dict]:
         "rate": 0.5,
         "phase": -1.5708,
     }
-    return [*base, relaxed, reach, circle]
+    law = copy.deepcopy(wmr)
+    law["output_layer"].update({"law": "anticipating", "offset": "dual", "eps": 0.1})
+    return [*base, relaxed, reach, circle, law]
 
 
 def parser_reads() -> tuple[set[tuple[str, str]], dict[tuple[str, str], set[tuple[str, str]]]]:

@@ -12,8 +12,10 @@ from ..constraint import Constraint
 from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
 from ..model.cost import Cost
+from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
+from .laws import StatefulBarrier
 
 __all__ = ["OutputTVO"]
 
@@ -34,15 +36,24 @@ class OutputTVO(Layer):
     constraints : sequence of Constraint
         Output constraints ``f_i(y, t) <= 0``, convex in ``y``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c(t)`` (default ``LogBarrier(c0=5, rate=0.5)``).
+        Barrier and schedule ``c(t)``. Default (None): derived at build from the reference, the
+        constraints and the output scale (:func:`~flatctl.layers.defaults.output_barrier`:
+        ``c = L^2 / (2 l^2)`` for a standoff ``l``, rising from ``c / rho`` at the target rate).
     poles : array_like, shape (k,), optional
-        Target-system poles (1/s); default ``-3`` repeated ``k`` times.
+        Target-system poles (1/s). Default (neither poles nor coefficients): ``k`` poles at
+        ``-rho omega_r``, ``omega_r`` the reference's bandwidth
+        (:func:`~flatctl.layers.defaults.target_poles`; docs/tuning.md, "Defaults").
     coefficients : array_like, shape (k,), optional
         ``(a_0, ..., a_{k-1})`` instead of poles.
     name : str, optional
         Layer name (default ``"output_tvo"``).
     check_convexity : bool
         Spot-check every constraint's convexity at setup (default True).
+    law : StatefulBarrier, optional
+        A barrier with a layer state per constraint (theory M11), e.g.
+        :class:`~flatctl.layers.laws.AnticipatingBarrier`: its rate enters the predictor ``D0``
+        and the law inverts ``M = d eta_{k-1} / d z_{k-1}`` (by AD), so ``eta`` still follows the
+        target system exactly. Default ``None``: the time-only barrier of M1 (no state).
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each output (its units, e.g. m or rad): ``f0`` is divided by
         ``L^2`` (:meth:`cost_scale`), so the barrier penalties and poles that suit one problem
@@ -52,10 +63,12 @@ class OutputTVO(Layer):
     Notes
     -----
     Ports: input ``x`` (plant state); outputs ``u`` (nominal input ``ur``, shape (m,)), ``v``
-    (flat input), ``y`` (flat output) and ``barrier_curvature`` (``Bhat``, shape (m, m): the
+    (flat input), ``y`` (flat output), ``barrier_curvature`` (``Bhat``, shape (m, m): the
     Hessian in ``y`` of the barrier term at ``y = h(x)``, which an input layer's
-    ``output_weight`` reads). Monitors (``Result.signals["output_tvo.<name>"]``): ``eta``
-    (k m), ``c``, ``constraints`` and, with a reference, ``reference``.
+    ``output_weight`` reads) and ``target_rate`` (``lambda``, 1/s, the fastest target pole's
+    magnitude, from which an input layer's default gain is derived). Monitors
+    (``Result.signals["output_tvo.<name>"]``): ``eta`` (k m), ``c``, ``constraints``, with a
+    reference ``reference``, and with a ``law`` its state ``xi``.
 
     Raises
     ------
@@ -85,7 +98,8 @@ class OutputTVO(Layer):
     """
 
     input_ports = ("x",)
-    output_ports = ("u", "v", "y", "barrier_curvature")
+    output_ports = ("u", "v", "y", "barrier_curvature", "target_rate")
+    role = "output"
 
     def __init__(
         self,
@@ -97,6 +111,7 @@ class OutputTVO(Layer):
         name: str | None = None,
         check_convexity: bool = True,
         scale: Any = "auto",
+        law: StatefulBarrier | None = None,
     ) -> None:
         super().__init__(name or "output_tvo")
         if not isinstance(cost, Cost):
@@ -111,10 +126,19 @@ class OutputTVO(Layer):
                     f"OutputTVO: {c!r} depends on the plant state; "
                     "output constraints act on y and t only"
                 )
-        self.barrier = barrier or LogBarrier(c0=5.0, rate=0.5)
+        self.barrier = barrier
         self.poles, self.coefficients = poles, coefficients
         self.check_convexity = check_convexity
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
+        self.law = law
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "law" and value is not None and not isinstance(value, StatefulBarrier):
+            raise ConfigurationError(
+                f"OutputTVO: law must be a StatefulBarrier (e.g. AnticipatingBarrier()) or None, "
+                f"got {value!r}"
+            )
+        super().__setattr__(name, value)
 
     def cost_scale(self, system: Any) -> float:
         """``L^2``, the square of the outputs' characteristic size, that divides ``f0``.
@@ -133,11 +157,44 @@ class OutputTVO(Layer):
         -------
         float
         """
-        declared = getattr(system, "output_scale", None)
+        declared = system.output_scale
         values = resolve_scale(self.name, self.scale, declared, system.n_inputs, "output")
         if values is None:
             return 1.0
         return float(np.exp(2.0 * np.mean(np.log(values))))
+
+    def barrier_for(self, system: Any) -> LogBarrier:
+        """The barrier in effect: the one given, or the default derived for ``system``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant (its flat order and output scale).
+
+        Returns
+        -------
+        LogBarrier
+        """
+        if self.barrier is not None:
+            return self.barrier
+        return defaults.output_barrier(
+            self.cost.reference,
+            self.constraints,
+            system.order,
+            float(np.sqrt(self.cost_scale(system))),
+            self.target_rate(system.order),
+        )
+
+    def target_rate(self, order: int) -> float:
+        """``lambda``: the magnitude of the fastest target pole (1/s).
+
+        Parameters
+        ----------
+        order : int
+            The flat order ``k``.
+        """
+        roots = np.roots(np.r_[1.0, self.target_coefficients(order)[::-1]])
+        return float(np.max(np.abs(roots)))
 
     def setup(self, system: Any) -> None:
         """Check the target system, the reference's smoothness and the constraints against the
@@ -162,10 +219,11 @@ class OutputTVO(Layer):
                 f"order {k} of {type(system).__name__} needs C^{k} (M7 uses d^k r/dt^k); use "
                 f"SplineReference(..., degree={k + 1 if k % 2 == 0 else k + 2}) or smoother"
             )
-        if self.barrier.relaxed and self.barrier.smoothness < k + 2:
+        barrier = self.barrier_for(system)
+        if barrier.relaxed and barrier.smoothness < k + 2:
             raise ConfigurationError(
-                f"{self.name}: RelaxedLogBarrier(degree={self.barrier.smoothness}) is only "
-                f"C^{self.barrier.smoothness} at delta; flat order {k} needs degree >= {k + 2} "
+                f"{self.name}: RelaxedLogBarrier(degree={barrier.smoothness}) is only "
+                f"C^{barrier.smoothness} at delta; flat order {k} needs degree >= {k + 2} "
                 "(theory §4), or the command jumps when a constraint crosses delta"
             )
         for c in self.constraints:
@@ -189,11 +247,13 @@ class OutputTVO(Layer):
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Default poles: -3 repeated.
+            Default poles: :func:`~flatctl.layers.defaults.target_poles` of the reference's
+            bandwidth.
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
-            poles = [-3.0] * order
+            bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
+            poles = defaults.target_poles(order, bandwidth)
         return hurwitz_coefficients(order, poles, self.coefficients)
 
     def target_matrix(self, order: int) -> np.ndarray:
@@ -222,7 +282,7 @@ class OutputTVO(Layer):
         """Labels of :meth:`constraint_values`."""
         return tuple(label for c in self.constraints for label in c.labels())
 
-    def barrier_term(self, y: Any, t: Any) -> Any:
+    def barrier_term(self, y: Any, t: Any, system: Any = None) -> Any:
         """The barrier part of the surrogate, ``(1/c(t)) sum_i B(-f_i(y, t))`` (M1).
 
         Parameters
@@ -231,22 +291,30 @@ class OutputTVO(Layer):
             Flat output.
         t : casadi.SX
             Time (s).
+        system : FlatSystem, optional
+            The plant, for the default barrier (:meth:`barrier_for`); needed when none was given.
         """
-        return self.barrier.of_constraints(self.constraints, y, t)
+        barrier = self.barrier if system is None else self.barrier_for(system)
+        return barrier.of_constraints(self.constraints, y, t)
 
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
+
+        With a ``law`` (a stateful barrier) the function is ``(z, xi, t) -> (v, eta, F, xidot,
+        curvature, M)`` (M11); see :meth:`state_law`.
 
         Parameters
         ----------
         system : FlatSystem
             The plant (its flat order ``k`` and output size ``m``).
         """
+        if self.law is not None:
+            return self.state_law(system)
         k, m = system.order, system.n_inputs
         a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
-        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t)
+        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t, system)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
         direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
@@ -264,6 +332,138 @@ class OutputTVO(Layer):
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
         )
 
+    def state_size(self, system: Any) -> int:
+        """Entries of the layer's state (0 without a ``law``).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        if self.law is None:
+            return 0
+        return int(self.law.size(len(self.constraint_labels()), system))
+
+    def state_law(self, system: Any) -> ca.Function:
+        """The law with a layer state (M11): ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)``.
+
+        ``F = f0 / L^2 + Phi(y, xi, t)`` with ``xidot = g(z, xi, t)`` from the ``law``; the
+        predictor is ``D0 e = de/dt + sum_{i<k-1} (de/dz_i) z_{i+1} + (de/dxi) g`` and
+        ``v = -M^-1 [sum_i a_i eta_i + D0 eta_{k-1}]`` with ``M = d eta_{k-1} / d z_{k-1}``
+        (for ``k = 1``, the Hessian). ``curvature`` is the Hessian of ``Phi`` in ``y``.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+
+        Raises
+        ------
+        ConfigurationError
+            ``Phi`` or ``g`` make ``eta_0 .. eta_{k-2}`` depend on ``z_{k-1}`` (then no input
+            would set ``d eta_{k-1} / dt`` alone), or the rate has the wrong size.
+        """
+        k, m = system.order, system.n_inputs
+        a = self.target_coefficients(k)
+        q = self.state_size(system)
+        z, t, xi = ca.SX.sym("z", k * m), ca.SX.sym("t"), ca.SX.sym("xi", q)
+        y = z[:m]
+        phi, rate = self.law.terms(self, system, z, xi, t)
+        rate = ca.vec(ca.SX(rate))
+        if rate.numel() != q:
+            raise ConfigurationError(
+                f"{self.name}: {self.law!r} gives a rate of {rate.numel()} entries for a state "
+                f"of {q}"
+            )
+        if ca.depends_on(phi, z[m:]) if k > 1 else False:
+            raise ConfigurationError(
+                f"{self.name}: the barrier of {self.law!r} reads the flat state beyond y; "
+                "it must depend on y, its state and t only (put the rest into its state)"
+            )
+        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + phi
+        args = ca.vertcat(z, xi, t)
+        chain = z[m:] if k > 1 else ca.SX(0, 1)
+        direction = ca.vertcat(chain, ca.DM.zeros(m), rate, 1)
+
+        def d0(e: Any) -> Any:
+            return ca.jtimes(e, args, direction)
+
+        eta = [ca.gradient(surrogate, y)]
+        for _ in range(1, k):
+            eta.append(d0(eta[-1]))
+        last = z[(k - 1) * m :]
+        for i in range(k - 1):
+            if ca.depends_on(eta[i], last):
+                raise ConfigurationError(
+                    f"{self.name}: with {self.law!r}, eta_{i} depends on z_{k - 1} (the state's "
+                    f"rate reads too high a derivative of y for flat order {k}: it may read y "
+                    "and ydot only)"
+                )
+        jac = ca.jacobian(eta[-1], last) if k > 1 else ca.hessian(surrogate, y)[0]
+        correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
+        v = -ca.solve(jac, correction)
+        curvature = ca.hessian(phi, y)[0]
+        return ca.Function(
+            "output_state_law",
+            [z, xi, t],
+            [v, ca.vertcat(*eta), surrogate, rate, curvature, jac],
+            ["z", "xi", "t"],
+            ["v", "eta", "F", "xidot", "curvature", "M"],
+        )
+
+    def declare(self, ctx: BuildContext) -> None:
+        """With a ``law``: its state (one block per output inequality).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        """
+        if self.law is not None:
+            q = self.state_size(ctx.system)
+            labels = self.law.labels(len(self.constraint_labels()))
+            ctx.new_state(
+                self.name, q, tuple(f"{self.name}.{x}" for x in labels) if labels else None
+            )
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        """With a ``law``: ``xidot = g(z, xi, t)`` (M11).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            ``{"x": plant state}``.
+        """
+        if self.law is None:
+            return
+        xi = ctx.state_of(self.name)
+        z = ctx.system.flat_state(inputs["x"])
+        ctx.set_rate(xi, self.state_law(ctx.system)(z, xi, ctx.t)[3])
+
+    def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
+        """With a ``law``: its initial state from the plant state at ``t0`` (compiled once).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            The layer's input signals.
+        """
+        if self.law is None:
+            return super().initializer(ctx, inputs)
+        system = ctx.system
+        x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
+        z = system.flat_state(x)
+        start = ca.Function("law_initial", [x, t], [self.law.initial(self, system, z, t)])
+
+        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+            return np.asarray(start(values["x"], t0), float).reshape(-1)
+
+        return initial
+
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         """``u``, ``v``, ``y`` and ``barrier_curvature`` from the plant state (M7, M8).
 
@@ -277,32 +477,43 @@ class OutputTVO(Layer):
         system, t = ctx.system, ctx.t
         x = inputs["x"]
         z = system.flat_state(x)
-        v, eta, _ = self.flat_law(system)(z, t)
+        if self.law is None:
+            v, eta, _ = self.flat_law(system)(z, t)
+        else:
+            xi = ctx.state_of(self.name)
+            v, eta, _, _, curvature, _ = self.state_law(system)(z, xi, t)
+            ctx.monitor(self.name, "xi", xi)
         u = system.input_from_flat(z, v)
         m = system.n_inputs
         y = z[:m]
         # Output constraints are checked for size and convexity at setup.
+        barrier = self.barrier_for(system)
         values = ctx.constrain(
             self.name,
             self.constraints,
             y,
             kind="output",
-            barrier=self.barrier,
+            barrier=barrier,
             check_convexity=False,
             where=f"the flat output of {type(system).__name__}",
         )
-        y_sym = ca.SX.sym("y", m)
-        curvature = ca.hessian(self.barrier_term(y_sym, t), y_sym)[0]
-        curvature = ca.substitute(curvature, y_sym, y)
-        ctx.monitor(self.name, "eta", eta)
-        ctx.monitor(self.name, "c", self.barrier.penalty(t))
+        if self.law is None:
+            y_sym = ca.SX.sym("y", m)
+            curvature = ca.hessian(self.barrier_term(y_sym, t, system), y_sym)[0]
+            curvature = ca.substitute(curvature, y_sym, y)
+        ctx.monitor(self.name, "eta", eta, diagnostic=True)
+        ctx.monitor(self.name, "c", barrier.penalty(t))
         ctx.monitor(self.name, "constraints", values)
         if self.cost.reference is not None:
             ctx.monitor(self.name, "reference", self.cost.reference(t))
-        return {"u": u, "v": v, "y": y, "barrier_curvature": curvature}
+        rate = ca.SX(self.target_rate(system.order))
+        return {"u": u, "v": v, "y": y, "barrier_curvature": curvature, "target_rate": rate}
 
     def __repr__(self) -> str:
         return (
             f"OutputTVO(name={self.name!r}, cost={self.cost!r}, "
-            f"constraints={len(self.constraints)}, barrier={self.barrier!r})"
+            f"constraints={len(self.constraints)}, "
+            f"barrier={'default' if self.barrier is None else repr(self.barrier)}"
+            + ("" if self.law is None else f", law={self.law!r}")
+            + ")"
         )

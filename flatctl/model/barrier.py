@@ -7,9 +7,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..configurable import Configurable
+from ..configurable import Configurable, stamp
+from ..constraint import affine_kernel
 from ..errors import ConfigurationError
-from ..timevarying import TimeLike, TimeVarying, as_time_function
+from ..timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, as_time_function
 
 __all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
 
@@ -51,6 +52,8 @@ class LogBarrier(Configurable):
     """
 
     relaxed = False
+    #: Largest constraint value a run accepts: 0 (exclusive) for a strict barrier.
+    tolerance: float = 0.0
 
     def __init__(
         self,
@@ -71,6 +74,18 @@ class LogBarrier(Configurable):
             raise ConfigurationError(f"LogBarrier: c_max must be positive, got {c_max}")
         self.c0, self.rate = c0, rate
         self.c_max = None if c_max is None else float(c_max)
+
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
+        """Check the penalty schedule over ``[t0, t_final]`` before a run (every layer's barrier
+        is checked so). ``c0 e^{rate t}`` is positive by construction: nothing to check.
+
+        Parameters
+        ----------
+        t_final, t0 : float
+            The run's interval (s).
+        samples : int
+            Number of equally spaced times checked, both ends included.
+        """
 
     def penalty(self, t: Any) -> Any:
         """Penalty ``c(t)`` (M3), a CasADi expression or number.
@@ -159,21 +174,30 @@ class LogBarrier(Configurable):
         """``(s, t) -> sum_j B(-kernel(s, P(t)[:, j]))``, never inlined; ``P(t)`` is evaluated
         inside, so every call site passes ``s`` and ``t`` only (not ``n`` parameters)."""
         cache = self.__dict__.setdefault("_stacked_sums", {})
-        key = (kernel.name(), tuple(id(c) for c in members))
+        # Keyed by the versions of the barrier and of every member (flatctl.configurable): a
+        # moved wall or a changed reach builds a new sum, never reuses the stale one.
+        key = (kernel.name(), stamp(self, list(members)))
         if key not in cache:
             n = params.size2()
             name = f"{kernel.name()}_barrier{len(cache)}_{n}"
-            s = ca.MX.sym("s", kernel.size1_in(0))
-            p = ca.MX.sym("p", kernel.size1_in(1))
-            term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
-            mapped = term.map(f"{name}_map", "serial", n, [0], [0])
-            S, T = ca.MX.sym("s", s.numel()), ca.MX.sym("t")
+            dim = kernel.size1_in(0)
+            S, T = ca.MX.sym("s", dim), ca.MX.sym("t")
             if ca.depends_on(params, tau):
                 P = ca.Function(f"{name}_params", [tau], [params])(T)
             else:  # fixed parameters: one constant table in the generated code, no derivatives
                 P = ca.DM(ca.evalf(params))
+            if kernel is affine_kernel(dim):
+                # Same-kind affine inequalities as one matrix form A s + b: every derivative of
+                # the sum is a few whole-vector operations (one matrix product, elementwise
+                # barrier derivatives), not n kernel calls nested per derivative order.
+                values = ca.mtimes(P[:dim, :].T, S) + P[dim, :].T
+                total = ca.sum1(self.slack_barrier(-values))
+            else:
+                s, p = ca.MX.sym("s", dim), ca.MX.sym("p", kernel.size1_in(1))
+                term = ca.Function(f"{name}_term", [s, p], [self.slack_barrier(-kernel(s, p))])
+                total = term.map(f"{name}_map", "serial", n, [0], [0])(S, P)
             cache[key] = ca.Function(
-                name, [S, T], [mapped(S, P)], ["s", "t"], ["B"], {"never_inline": True}
+                name, [S, T], [total], ["s", "t"], ["B"], {"never_inline": True}
             )
         return cache[key]
 
@@ -245,7 +269,7 @@ class ScheduledLogBarrier(LogBarrier):
         """
         return self.schedule(t)
 
-    def validate(self, t_final: float, t0: float = 0.0, samples: int = 2001) -> None:
+    def validate(self, t_final: float, t0: float = 0.0, samples: int = VALIDATION_SAMPLES) -> None:
         """Check ``c(t) > 0`` and finite on ``samples`` times over ``[t0, t_final]``.
 
         Parameters
@@ -255,7 +279,7 @@ class ScheduledLogBarrier(LogBarrier):
         t0 : float
             Its start (s, default 0).
         samples : int
-            Number of equally spaced times checked, both ends included (default 2001).
+            Number of equally spaced times checked, both ends included.
 
         Raises
         ------

@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from ..engine.cascade import Cascade
+from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError, ScenarioError
 from ..layers import InputTVO, OutputTVO
 from ..layers.hurwitz import hurwitz_coefficients
+from ..layers.laws import AnticipatingBarrier
 from ..model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from ..model.cost import Tracking
 from ..model.reference import CircleReference, SplineReference
@@ -44,12 +46,14 @@ FAMILY_KEYS = (
     "input_scale",
     "start_jitter",
 )
+# The output layer's stateful barrier (flatctl.layers.laws), flat keys of [output_layer].
+LAW_KEYS = ("law", "beta", "horizon", "offset", "eps", "offset_gain")
 _SECTIONS = {
     "name": None,
     "description": None,
     "system": {"name", "params"},
     "initial": {"state"},
-    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit"},
+    "simulation": {"t_final", "method", "dt", "rtol", "atol", "max_num_steps", "jit", "multistep"},
     "reference": {"type", "times", "points", "degree", "center", "radius", "rate", "phase"},
     "cost": {"weight"},
     "output_layer": {
@@ -66,6 +70,7 @@ _SECTIONS = {
         "tolerance",
         "reach",
         "scale",
+        *LAW_KEYS,
     },
     "input_layer": {
         "c",
@@ -201,9 +206,16 @@ class _Reader:
         return value
 
 
+_BARRIER_KEYS = ("c", "c0", "rate", "c_max", "reach", "barrier", "delta", "degree", "tolerance")
+
+
 def _barrier(
     reader: _Reader, data: dict, section: str, defaults: tuple[float, float]
-) -> LogBarrier:
+) -> LogBarrier | None:
+    """The section's barrier; None (the layer's derived default) when it sets no barrier key.
+    ``defaults`` fill ``c0`` and ``rate`` of a barrier given in part."""
+    if not any(key in data for key in _BARRIER_KEYS):
+        return None
     reach = reader.get(
         data, section, "reach", float, None, lambda v: None if v > 0 else "must be > 0"
     )
@@ -247,6 +259,57 @@ def _barrier(
             c0, rate, delta=delta, degree=degree, c_max=c_max, tolerance=tolerance
         )
     return LogBarrier(c0, rate, c_max=c_max, reach=reach)
+
+
+def _law(reader: _Reader, data: dict, in_cons: list[Any], m: int, t_final: float) -> Any:
+    """``[output_layer]``'s ``law`` and its keys: an :class:`AnticipatingBarrier` or ``None``.
+
+    Its input limits are the input layer's box: the smallest ``|bound|`` per input over the run.
+    """
+    section = "output_layer"
+    kind = reader.get(
+        data,
+        section,
+        "law",
+        str,
+        "none",
+        lambda v: None if v in ("none", "anticipating") else "must be 'none' or 'anticipating'",
+    )
+    if kind == "none":
+        given = [k for k in LAW_KEYS[1:] if k in data]
+        if given:
+            raise reader.fail(section, given[0], 'needs law = "anticipating"')
+        return None
+    offset = reader.get(
+        data,
+        section,
+        "offset",
+        str,
+        "none",
+        lambda v: None if v in ("none", "dual", "sharpness") else "must be none, dual or sharpness",
+    )
+    limits = None
+    boxes = [c for c in in_cons if hasattr(c, "lower") and hasattr(c.lower, "numeric")]
+    if boxes:
+        times = np.linspace(0.0, t_final, 21)
+        bounds = [
+            np.abs(np.vstack([side.numeric(t) for t in times for side in (b.lower, b.upper)]))
+            for b in boxes
+        ]
+        if all(b.shape[1] == m for b in bounds):
+            limits = np.min(np.vstack(bounds), axis=0)
+    params = {
+        "beta": reader.get(data, section, "beta", float, 1.0),
+        "horizon": reader.get(data, section, "horizon", float, 1.0),
+        "offset": None if offset == "none" else offset,
+        "eps": reader.get(data, section, "eps", float, 0.1),
+        "gain": reader.get(data, section, "offset_gain", float, 2.0),
+        "input_limits": limits,
+    }
+    try:
+        return AnticipatingBarrier(**params)
+    except FlatctlError as exc:
+        raise reader.fail(section, "law", str(exc)) from exc
 
 
 def _constraints(reader: _Reader, items: Any, section: str) -> list[Any]:
@@ -414,18 +477,18 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             "simulation",
             "method",
             str,
-            "cvodes",
+            RUN_DEFAULTS.method,
             lambda v: None if v in ("cvodes", "rk4") else "must be 'cvodes' or 'rk4'",
         ),
         "dt": reader.get(sim, "simulation", "dt", float, None),
-        "rtol": reader.get(sim, "simulation", "rtol", float, 1e-8),
-        "atol": reader.get(sim, "simulation", "atol", float, 1e-10),
+        "rtol": reader.get(sim, "simulation", "rtol", float, RUN_DEFAULTS.rtol),
+        "atol": reader.get(sim, "simulation", "atol", float, RUN_DEFAULTS.atol),
         "max_num_steps": reader.get(
             sim,
             "simulation",
             "max_num_steps",
             int,
-            20000,
+            RUN_DEFAULTS.max_num_steps,
             lambda v: None if v > 0 else "must be > 0",
         ),
         "jit": reader.get(
@@ -435,6 +498,15 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             None,
             False,
             lambda v: None if isinstance(v, bool) else "must be true or false",
+        ),
+        # the integrator's multistep family (flatctl.engine.integrator.MULTISTEP)
+        "multistep": reader.get(
+            sim,
+            "simulation",
+            "multistep",
+            str,
+            "bdf",
+            lambda v: None if v in ("bdf", "adams") else "must be 'bdf' or 'adams'",
         ),
     }
     ref_data = reader.get(data, "", "reference", dict)
@@ -475,8 +547,8 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
     in_cons: list[Any] = []
     if in_data is not None:
         in_cons = _constraints(reader, in_data.get("constraints", []), "input_layer")
-        gain = reader.get(
-            in_data, "input_layer", "gain", float, 20.0, lambda v: None if v > 0 else "must be > 0"
+        gain = reader.get(  # None: the layer's derived default
+            in_data, "input_layer", "gain", float, None, lambda v: None if v > 0 else "must be > 0"
         )
         initial = reader.get(in_data, "input_layer", "initial", str, "optimal")
         output_weight = (  # "auto" (the layer's default) or a number >= 0
@@ -513,6 +585,8 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
                 deviation_scale=_deviation_scale(reader, in_data),
             )
         )
+    if layers:
+        layers[0].law = _law(reader, out_data, in_cons, system.n_inputs, t_final)
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:
@@ -524,11 +598,10 @@ def build_scenario(data: dict[str, Any], path: str = "<scenario>", *, text: str 
             except FlatctlError as exc:
                 raise reader.fail(section, "c", str(exc)) from exc
     for c in in_cons:
-        if hasattr(c, "validate"):
-            try:
-                c.validate(t_final)
-            except FlatctlError as exc:
-                raise reader.fail("input_layer", "constraints", str(exc)) from exc
+        try:
+            c.validate(t_final)
+        except FlatctlError as exc:
+            raise reader.fail("input_layer", "constraints", str(exc)) from exc
     nmpc = dict(data.get("nmpc", {}))
     return Scenario(
         name=str(data.get("name", Path(path).stem)),
