@@ -115,8 +115,8 @@ def trajectory_layout(lo: np.ndarray, hi: np.ndarray) -> dict[str, Any]:
     """
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     span = np.maximum(hi - lo, 0.0)
-    if not span.max() > 0:
-        span = np.ones(2)  # a single point: a unit window around it
+    if not span.max() > 1e-9 * (1.0 + float(np.abs(lo).max())):
+        span = np.ones(2)  # a single point (to rounding): a unit window around it
     longest = float(span.max())
     span = np.maximum(span, 1e-3 * longest)
     equal = longest / float(span.min()) <= EQUAL_ASPECT_MAX_RATIO

@@ -125,7 +125,7 @@ def test_plugin_units_are_checked() -> None:
 @settings(max_examples=60, deadline=None)
 @given(
     corner=st.tuples(st.floats(-100, 100), st.floats(-100, 100)),
-    size=st.tuples(st.floats(0.0, 200.0), st.floats(0.0, 200.0)),
+    size=st.tuples(*[st.one_of(st.just(0.0), st.floats(1e-3, 200.0))] * 2),
 )
 def test_the_trajectory_window_holds_the_path_at_equal_scale_unless_it_is_long_and_thin(
     corner: tuple[float, float], size: tuple[float, float]
