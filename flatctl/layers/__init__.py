@@ -1,5 +1,6 @@
 """Control layers: the :class:`Layer` abstraction and the two IC-TVO layers."""
 
+from .approximate import ApproximateOutputTVO, ApproximationWarning
 from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
 from .laws import AnticipatingBarrier, StatefulBarrier
@@ -7,6 +8,8 @@ from .output_tvo import OutputTVO
 
 __all__ = [
     "AnticipatingBarrier",
+    "ApproximateOutputTVO",
+    "ApproximationWarning",
     "BuildContext",
     "Guard",
     "InputTVO",
