@@ -258,6 +258,7 @@ GALLERY_ORDER = [
     "plot_double_integrator.py",
     "plot_quadrotor.py",
     "plot_two_link_arm.py",
+    "plot_car.py",
     "plot_new_constraint.py",
     "plot_cascade_graph.py",
     "plot_filter_layer.py",
