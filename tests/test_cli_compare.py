@@ -98,7 +98,7 @@ def test_bench_quick_writes_every_case(tmp_path: Path) -> None:
             assert case["ratio"] == pytest.approx(case["nmpc_wall_s"] / case["ictvo_wall_s"])
         # min <= median of the same timed runs; the integrator's counts of a CVODES run
         assert 0 < case["ictvo_wall_min_s"] <= case["ictvo_wall_s"], case
-        if not case["name"].startswith("wmr_batch"):
+        if not case["name"].startswith(("wmr_batch", "fleet_coupled")):  # sums of many runs
             assert case["ictvo_steps"] > 0 and case["ictvo_rhs"] >= case["ictvo_steps"], case
     wmr = payload["cases"][0]
     assert wmr["eval_median_us"] >= wmr["eval_us"] > 0

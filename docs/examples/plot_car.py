@@ -137,6 +137,7 @@ print(f"whole run IC-TVO {result.meta['wall_s']:.2f} s, NMPC {baseline.meta['wal
 
 # %%
 # The path with the separating half-space at a few times (darker later), the outputs and the
-# inputs with their bounds. The trajectory figure is wider than tall, so its axes are not to the same scale.
+# inputs with their bounds. The trajectory figure is wider than tall, so its axes are not to the
+# same scale.
 # sphinx_gallery_multi_image = "single"
 figures = plot_comparison({"IC-TVO": result, "NMPC": baseline}, title="car")
