@@ -197,13 +197,17 @@ def test_the_builder_reads_every_key_the_schema_declares() -> None:
     :mod:`flatctl.studies.family`, whose docstring must define each of its keys."""
     from flatctl.baselines import NMPC
     from flatctl.scenario.builder import _build, _Reader
+    from flatctl.scenario.fleet import build_fleet_scenario
     from flatctl.scenario.schema import SCHEMA
     from flatctl.studies import family
 
     seen: set[tuple[str, str]] = set()
     for data in _variants():
         reader = _Reader("", "<variant>")
-        _build(reader, data)
+        if "fleet" in data:  # a fleet file has its own builder, on the same reader
+            build_fleet_scenario(data, "<variant>", reader=reader)
+        else:
+            _build(reader, data)
         seen |= reader.seen
     declared = {(t.name, k.name) for t in SCHEMA.values() if not t.handed_to for k in t.keys}
     assert not declared - seen, f"declared but never read: {sorted(declared - seen)}"

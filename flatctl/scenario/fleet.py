@@ -441,17 +441,20 @@ def fleet_problem(
         raise reader.fail("fleet", "system", str(exc)) from exc
 
 
-def build_fleet_scenario(data: dict[str, Any], path: str = "<scenario>", text: str = "") -> Any:
+def build_fleet_scenario(
+    data: dict[str, Any], path: str = "<scenario>", text: str = "", reader: Any = None
+) -> Any:
     """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade,
     the fleet's start, and for the NMPC the true distances and clearances.
 
     Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
     (:data:`FLEET_KEYS`), ``[nmpc]``; each key read through
-    :data:`flatctl.scenario.schema.SCHEMA`. ``text``: the TOML text, to name lines in messages.
+    :data:`flatctl.scenario.schema.SCHEMA`. ``text``: the TOML text, to name lines in messages;
+    ``reader``: the builder's reader to read through (a new one by default).
     """
     from .builder import Scenario, _Reader, _simulation
 
-    reader = _Reader(text, path)
+    reader = _Reader(text, path) if reader is None else reader
     allowed = {"name", "description", "simulation", "fleet", "nmpc"}
     for key in data:
         if key not in allowed:
