@@ -51,10 +51,9 @@ from ..engine.result import Result, grid_steps
 from ..errors import ConfigurationError, InfeasibleQPError, IntegrationError, SingularityError
 from ..model.bandwidth import reference_bandwidth
 from ..model.cost import Cost
-from ..model.fields import ConstraintField
 from ..model.weights import weight_matrix
 from ..system import FlatSystem
-from .nmpc import _is_box
+from .nmpc import _is_box, baseline_result
 
 __all__ = [
     "CBFQP",
@@ -896,32 +895,9 @@ class CBFQP:
         m = self._m
         if not self._boxes:
             lower, upper = np.full((size, m), np.nan), np.full((size, m), np.nan)
-        result = Result(
-            times=times,
-            states=states,
-            controller_states=np.zeros((size, 0)),
-            y=y,
-            reference=ref,
-            u=u,
-            u_nominal=u_nominal,
-            output_constraints=f_out.reshape(size, -1),
-            input_constraints=f_in.reshape(size, -1),
-            c_output=np.full(size, np.nan),
-            c_input=np.full(size, np.nan),
-            eta=np.zeros((size, 0)),
-            sigma=np.zeros((size, 0)),
-            input_lower=lower,
-            input_upper=upper,
-            output_labels=[lab for c in self.output_constraints for lab in c.labels()],
-            input_labels=[lab for c in self.input_constraints for lab in c.labels()],
-            state_labels=list(self.system.states),
-            **self.system.signal_labels(),
-            meta=meta,
+        return baseline_result(
+            self, times, states, y, ref, u, u_nominal, f_out, f_in, lower, upper, meta
         )
-        if self.output_constraints and self.system.n_inputs == 2:
-            sampler = ConstraintField(self.output_constraints)
-            result.set_field_source(lambda: sampler(result.y, result.times))
-        return result
 
     def __repr__(self) -> str:
         poles = ", ".join(f"{p:.3g}" for p in np.real(self.poles))

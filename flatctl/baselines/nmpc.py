@@ -711,35 +711,73 @@ class NMPC:
         nan_m = np.full((size, m), np.nan)
         if not self._boxes:
             lower, upper = nan_m.copy(), nan_m.copy()
-        result = Result(
-            times=times,
-            states=states,
-            controller_states=np.zeros((size, 0)),
-            y=y,
-            reference=ref,
-            u=u,
-            u_nominal=nan_m,
-            output_constraints=f_out.reshape(size, -1),
-            input_constraints=f_in.reshape(size, -1),
-            c_output=np.full(size, np.nan),
-            c_input=np.full(size, np.nan),
-            eta=np.zeros((size, 0)),
-            sigma=np.zeros((size, 0)),
-            input_lower=lower,
-            input_upper=upper,
-            output_labels=[lab for c in self.output_constraints for lab in c.labels()],
-            input_labels=[lab for c in self.input_constraints for lab in c.labels()],
-            state_labels=list(self.system.states),
-            **self.system.signal_labels(),
-            meta=meta,
+        return baseline_result(
+            self, times, states, y, ref, u, nan_m, f_out, f_in, lower, upper, meta
         )
-        if self.output_constraints and self.system.n_inputs == 2:
-            sampler = ConstraintField(self.output_constraints)
-            result.set_field_source(lambda: sampler(result.y, result.times))
-        return result
 
     def __repr__(self) -> str:
         return (
             f"NMPC({type(self.system).__name__}, horizon={self.horizon}, dt={self.dt:g}, "
             f"solver={self.solver_name!r})"
         )
+
+
+def baseline_result(
+    baseline: Any,
+    times: np.ndarray,
+    states: np.ndarray,
+    y: np.ndarray,
+    reference: np.ndarray,
+    u: np.ndarray,
+    u_nominal: np.ndarray,
+    f_out: np.ndarray,
+    f_in: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    meta: dict[str, Any],
+) -> Result:
+    """A baseline's run as a :class:`~flatctl.Result` (no controller state, no barrier), with
+    the constraint field of a planar output for the figures.
+
+    Parameters
+    ----------
+    baseline : NMPC or CBFQP
+        Its ``system``, ``output_constraints`` and ``input_constraints`` name the signals.
+    times : numpy.ndarray, shape (N,)
+        Sample times (s).
+    states, y, reference, u, u_nominal : numpy.ndarray, shape (N, .)
+        Plant state, flat output, reference, applied and nominal input per sample.
+    f_out, f_in : numpy.ndarray
+        Output and input constraint values per sample.
+    lower, upper : numpy.ndarray, shape (N, m)
+        The input box per sample (NaN where there is none).
+    meta : dict
+        The run's metadata.
+    """
+    size = times.size
+    result = Result(
+        times=times,
+        states=states,
+        controller_states=np.zeros((size, 0)),
+        y=y,
+        reference=reference,
+        u=u,
+        u_nominal=u_nominal,
+        output_constraints=f_out.reshape(size, -1),
+        input_constraints=f_in.reshape(size, -1),
+        c_output=np.full(size, np.nan),
+        c_input=np.full(size, np.nan),
+        eta=np.zeros((size, 0)),
+        sigma=np.zeros((size, 0)),
+        input_lower=lower,
+        input_upper=upper,
+        output_labels=[lab for c in baseline.output_constraints for lab in c.labels()],
+        input_labels=[lab for c in baseline.input_constraints for lab in c.labels()],
+        state_labels=list(baseline.system.states),
+        **baseline.system.signal_labels(),
+        meta=meta,
+    )
+    if baseline.output_constraints and baseline.system.n_inputs == 2:
+        sampler = ConstraintField(baseline.output_constraints)
+        result.set_field_source(lambda: sampler(result.y, result.times))
+    return result
