@@ -339,6 +339,64 @@ class PlanarQuadrotor(FlatSystem):
                     break
         return CampaignDraw(system, x0, ref, inputs, desc)
 
+    def infeasibility_certificate(
+        self,
+        x0: Any,
+        t_final: float,
+        output_constraints: Any,
+        input_constraints: Any,
+        dt: float = 1e-3,
+    ) -> str | None:
+        """Prove, when it is cheap, that the thrust reaches zero whatever the input.
+
+        The thrust is a double integrator of the input ``Tddot`` whatever the rest of the state
+        does (``T'' = u_0``). Under input boxes ``lower(t) <= u <= upper(t)`` (constraints whose
+        :meth:`~flatctl.constraint.Constraint.bounds` are a box) every admissible run has
+
+        ``T(t) <= T_max(t) = T0 + Tdot0 t + int_0^t int_0^s upper_0(r) dr ds``.
+
+        If ``T_max(t) <= 0`` at some ``t <= t_final``, every admissible input brings the thrust to
+        zero: the rotors give no lift there and the flatness maps are singular (:meth:`regular`),
+        so no controller keeps this plant regular (a start whose thrust falls faster than the
+        box can arrest, e.g. a flat start on a reference with a steep jerk).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (8,)
+            Start (the thrust ``T`` and its rate ``Tdot`` are read, N and N/s).
+        t_final : float
+            Run length (s).
+        output_constraints, input_constraints : sequence of Constraint
+            The problem's constraints; only the input boxes are used (a certificate from a subset
+            of the constraints holds for all of them).
+        dt : float
+            Grid of the double integral (s).
+
+        Returns
+        -------
+        str or None
+            The reason (when the thrust reaches zero, by how much), or ``None`` when not proven.
+        """
+        boxes = [c.bounds() for c in input_constraints if c.bounds() is not None]
+        if not boxes:
+            return None
+        x0 = np.asarray(x0, float).reshape(-1)
+        thrust, rate = float(x0[self.states.index("T")]), float(x0[self.states.index("Tdot")])
+        t = np.linspace(0.0, t_final, round(t_final / dt) + 1)
+        upper = np.min([hi.on_grid(t).T[:, 0] for _, hi in boxes], axis=0)  # (N,) of Tddot
+        speed = np.concatenate([[0.0], np.cumsum(0.5 * (upper[1:] + upper[:-1]) * np.diff(t))])
+        rise = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+        t_max = thrust + rate * t + rise
+        hit = np.flatnonzero(t_max <= 0.0)
+        if not hit.size:
+            return None
+        k = int(hit[0])
+        return (
+            f"the thrust reaches zero at t = {t[k]:.3f} s under the largest admissible Tddot "
+            f"(T <= {t_max[k]:.3g} N whatever the input, from T = {thrust:.4g} N falling at "
+            f"{rate:.4g} N/s)"
+        )
+
     def __repr__(self) -> str:
         return (
             f"PlanarQuadrotor(mass={self.mass:g}, inertia={self.inertia:g}, "

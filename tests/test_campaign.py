@@ -13,8 +13,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import flatctl as fc
 import flatctl.studies.campaign as campaign
@@ -443,3 +446,48 @@ def test_campaign_of_ten_thousand_runs_has_no_silent_violation(tmp_path: Path) -
     assert report["violations"] == 0, report["violation_details"][:5]
     assert report["unexpected"] == [], report["unexpected"][:5]
     assert code == 0
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    mass=st.floats(0.5, 2.0),
+    thrust_rate=st.floats(-40.0, 5.0),
+    upper=st.floats(2.0, 40.0),
+    t_final=st.floats(0.5, 3.0),
+    seed=st.integers(0, 2**16),
+)
+def test_quadrotor_certificate_is_sound(
+    mass: float, thrust_rate: float, upper: float, t_final: float, seed: int
+) -> None:
+    """A thrust certificate holds for every admissible input: the best case (Tddot at its upper
+    bound) and random inputs inside the box all bring the thrust to zero by the stated time; and
+    without a certificate the best case keeps it positive."""
+    from scipy.integrate import solve_ivp
+
+    from flatctl.constraints import Box
+    from flatctl.systems import PlanarQuadrotor
+
+    quad = PlanarQuadrotor(mass=mass)
+    hover = mass * quad.gravity
+    x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, hover, thrust_rate])
+    box = Box(lower=[-upper, -1.0], upper=[upper, 1.0])
+    proof = quad.infeasibility_certificate(x0, t_final, [], [box])
+    rng = np.random.default_rng(seed)
+    knots = np.linspace(0.0, t_final, 20)
+    inputs = [np.full(knots.size, upper), rng.uniform(-upper, upper, knots.size)]
+    x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
+    f = ca.Function("f", [x, u], [quad.dynamics(x, u)])
+    for u0 in inputs:
+
+        def rhs(t: float, x: np.ndarray, u0: np.ndarray = u0) -> np.ndarray:
+            return np.asarray(f(x, [np.interp(t, knots, u0), 0.0]), float).reshape(-1)
+
+        grid = np.linspace(0.0, t_final, round(t_final / 1e-3) + 1)
+        sol = solve_ivp(rhs, (0.0, t_final), x0, t_eval=grid, max_step=1e-2, rtol=1e-9, atol=1e-9)
+        thrust = sol.y[6]
+        if proof is not None:
+            when = float(proof.split("t = ")[1].split(" s")[0])
+            reached = sol.t[np.argmax(thrust <= 1e-6)] if np.any(thrust <= 1e-6) else np.inf
+            assert reached <= when + 2e-3, (proof, reached)
+        elif u0 is inputs[0]:
+            assert thrust.min() > -1e-6  # not proven: the best input keeps the thrust up
