@@ -8,7 +8,9 @@ uses them) on the same problem objects as IC-TVO, and classifies each IC-TVO fai
   every 1 kHz sample: the problem can be solved, IC-TVO lost it;
 - ``"infeasible"``: the NMPC also loses a constraint (likely infeasible), or the plug-in's own
   certificate proves that no admissible input keeps the constraints (the double integrator's
-  full-braking bound against a half-space: ``DoubleIntegrator.infeasibility_certificate``);
+  full-braking bound against a half-space, ``DoubleIntegrator.infeasibility_certificate``; the
+  planar quadrotor's thrust, a double integrator of its input ``Tddot``, reaching zero under the
+  largest admissible ``Tddot``, ``PlanarQuadrotor.infeasibility_certificate``);
 - ``"unclassified"``: the NMPC itself raised, and no certificate applies.
 
 A plug-in offers a certificate through an optional method
