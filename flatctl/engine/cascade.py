@@ -461,6 +461,7 @@ class Cascade(Layer):
             Layer.__init__(self, name)
             self.system, self.layers, self.wires = system, tuple(layers), wires
         self._graph = graph
+        _hear_downstream(self.layers)
         for layer in layers:
             layer.setup(system)
         self._setup_stamp = stamp(self.system, self.layers)
@@ -564,6 +565,7 @@ class Cascade(Layer):
             return built[1]
         if current != self._setup_stamp:
             self._rewire()
+            _hear_downstream(self.layers)
             for layer in self.layers:
                 layer.setup(self.system)
             self._setup_stamp = current
@@ -807,6 +809,15 @@ class Cascade(Layer):
     def __repr__(self) -> str:
         names = ", ".join(layer.name for layer in self.layers)
         return f"Cascade({type(self.system).__name__}, [{names}])"
+
+
+def _hear_downstream(layers: Sequence[Layer]) -> None:
+    """Let each layer that listens (``hear_downstream``) read the layers after it: an output
+    layer's default tuning reads the input limits downstream (flatctl.layers.defaults)."""
+    for i, layer in enumerate(layers):
+        hook = getattr(layer, "hear_downstream", None)
+        if hook is not None:
+            hook(layers[i + 1 :])
 
 
 def _chain(system: FlatSystem, layers: Sequence[Layer]) -> CascadeBuilder:

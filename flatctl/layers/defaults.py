@@ -244,6 +244,214 @@ def output_barrier(
     return LogBarrier(c / SEPARATION, rate=rate, c_max=c)
 
 
+def input_limits(constraints: Any, size: int, reference: Any = None) -> np.ndarray | None:
+    """The largest ``|u_j|`` the input box allows on both sides over the reference's span
+    (units of each input), shape (m,), or None without a box (or one that excludes 0).
+
+    ``min(|lower_j(t)|, |upper_j(t)|)``, the smallest over 21 times of the span (the
+    reference's knots, else ``[0, WINDOW]``): the authority the plant has in either direction.
+
+    Parameters
+    ----------
+    constraints : sequence of Constraint
+        The input layer's constraints (a box declares :meth:`~flatctl.Constraint.bounds`).
+    size : int
+        ``m``.
+    reference : Reference, optional
+        Gives the span.
+    """
+    times = np.linspace(*_span(reference), 21)
+    for c in constraints:
+        box = c.bounds()
+        if box is None:
+            continue
+        lower, upper = box
+        try:
+            lo = np.vstack([np.reshape(lower.numeric(t), -1) for t in times])
+            hi = np.vstack([np.reshape(upper.numeric(t), -1) for t in times])
+        except (TypeError, ValueError, RuntimeError):
+            return None
+        if lo.shape[1] not in (1, size) or hi.shape[1] not in (1, size):
+            return None
+        if np.any(lo >= 0) or np.any(hi <= 0):  # 0 outside the box: no symmetric authority
+            return None
+        limits = np.broadcast_to(np.min(np.minimum(-lo, hi), axis=0), (size,))
+        if np.all(np.isfinite(limits) & (limits > 0)):
+            return np.array(limits)
+    return None
+
+
+def approach_table(
+    system: Any, reference: Any, constraints: Any, limits: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """How the reference approaches each output inequality, sampled over its span.
+
+    For each inequality ``f(y, t) <= 0`` with unit normal ``n = grad_y f / |grad_y f|`` at
+    ``y = r(t)``, at :data:`_SAMPLES` times: its signed distance ``d = -f / |grad_y f|`` (output
+    units; negative where the reference is inside the constraint), the closing speed
+    ``v = (d/dt) f(r(t), t) / |grad_y f|`` (output units per s; positive while closing), the
+    plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` ``T`` (s) to stop that relative
+    approach at the input limits (its flat state the reference's flag, the normal velocity set to
+    ``v``), and the spare authority ``a = sum_j |u_j|max |n . dv/du_j| - |n . r^(k)|`` (output
+    units per s^k): the flat input the limits deliver along ``n`` beyond what the reference uses.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant (flat order ``k``, its flatness maps).
+    reference : Reference
+    constraints : sequence of Constraint
+        Output constraints.
+    limits : numpy.ndarray, shape (m,)
+        :func:`input_limits`.
+
+    Returns
+    -------
+    d, v, T, a : numpy.ndarray, each shape (p, N)
+    """
+    k, m = system.order, system.n_inputs
+    t = ca.SX.sym("t")
+    y = ca.SX.sym("y", m)
+    flag = [ca.SX(reference(t))]
+    for _ in range(k):
+        flag.append(ca.jacobian(flag[-1], t))
+    z, v_ref = ca.vertcat(*flag[:k]), flag[k]
+    x = system.state_from_flat(z)
+    u = ca.SX.sym("u", m)
+    _, v_of_u = system.forward(x, u)
+    gain = ca.substitute(ca.jacobian(ca.vec(v_of_u), u), u, system.input_from_flat(z, v_ref))
+    lim = ca.DM(np.reshape(limits, (m, 1)))
+    rows = []
+    for c in constraints:
+        if c.dim is not None and c.dim != m:
+            continue  # the layer's setup names the mismatch
+        values = c(y, t)
+        for i in range(values.numel()):
+            f = values[i]
+            grad = ca.gradient(f, y)
+            along = ca.substitute(ca.vertcat(f, grad), y, flag[0])
+            norm = ca.norm_2(along[1:]) + 1e-300
+            n = along[1:] / norm
+            closing = ca.jacobian(along[0], t) / norm
+            ydot = z[m : 2 * m] if k > 1 else ca.SX.zeros(m)
+            relative = ca.vertcat(z[:m], ydot - n * (ca.dot(n, ydot) - closing), z[2 * m :])
+            rev = system.reversal_time(relative, n, lim) if k > 1 else ca.SX(0)
+            spare = ca.dot(ca.fabs(ca.mtimes(n.T, gain)).T, lim) - ca.fabs(ca.dot(n, v_ref))
+            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare))
+    if not rows:
+        empty = np.zeros((0, _SAMPLES))
+        return empty, empty, empty, empty
+    fn = ca.Function("approach", [t], [ca.horzcat(*rows)]).map(_SAMPLES)
+    times = np.linspace(*_span(reference), _SAMPLES)
+    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(4, len(rows), _SAMPLES)
+    return table[0], table[1], table[2], table[3]
+
+
+def reversal_standoff(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> float:
+    """The smallest standoff ``l`` (output units) whose barrier optimum the plant can follow.
+
+    With ``f0 = |y - r|^2 / L^2`` and the penalty ``c = L^2 / (2 l^2)``, the optimum ``y*`` of a
+    reference at distance ``d`` from a boundary keeps the slack ``s = (d + sqrt(d^2 + 4 l^2)) / 2``;
+    as the reference closes at ``v``, ``y*`` decelerates along the normal at
+    ``v^2 s''(d) = v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (``v^2 / (4 l)`` where the reference crosses
+    the boundary). The plant sheds ``v`` in its reversal time ``T``, a mean deceleration
+    ``v / T``; the standoff is the smallest ``l`` with ``v T 2 l^2 / (d^2 + 4 l^2)^{3/2} <= 1`` at
+    every sample (``l = v T / 4`` at a crossing; 0 where the reference stays farther than
+    ``0.19 v T`` from every boundary).
+
+    Parameters
+    ----------
+    distance, closing, reversal : numpy.ndarray
+        ``d``, ``v`` and ``T`` of :func:`approach_table`.
+
+    Returns
+    -------
+    float
+    """
+    q = np.maximum(np.nan_to_num(closing * reversal, nan=0.0, posinf=0.0), 0.0).ravel()
+    d = np.abs(np.nan_to_num(distance, nan=np.inf)).ravel()
+    hit = q / 3.0**1.5 > d * (1 + 1e-12)  # max over l of v T g(d, l) = 0.19 v T / d
+    if not np.any(hit):
+        return 0.0
+    q, d = q[hit], d[hit]
+    lo, hi = d / np.sqrt(2.0), q / 4.0 + d  # violated at lo, admissible at hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        bad = q * 2.0 * mid**2 > (d**2 + 4.0 * mid**2) ** 1.5
+        lo, hi = np.where(bad, mid, lo), np.where(bad, hi, mid)
+    return float(np.max(hi))
+
+
+def output_defaults(
+    system: Any,
+    reference: Any,
+    constraints: Any,
+    output_scale: float,
+    limits: np.ndarray | None = None,
+) -> tuple[float, LogBarrier]:
+    """The output layer's target rate ``lambda`` (1/s) and barrier, derived together.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant (its flat order and flatness maps).
+    reference : Reference or None
+        The cost's reference.
+    constraints : sequence of Constraint
+        Output constraints.
+    output_scale : float
+        ``L`` (units of the output).
+    limits : numpy.ndarray, shape (m,), optional
+        :func:`input_limits` of the input layer downstream (None: not known; the entry term
+        then falls back to the target system's stopping distance ``v_e / lambda`` and the rate is
+        not capped).
+
+    Returns
+    -------
+    rate : float
+    barrier : LogBarrier
+    """
+    import os
+    order = system.order
+    bandwidth = reference_bandwidth(reference, order)
+    fast = SEPARATION * bandwidth if bandwidth > 0 else FALLBACK_RATE
+    constraints = tuple(constraints)
+    if reference is None:
+        standoff = output_scale / SEPARATION
+        c = output_scale**2 / (2.0 * standoff**2)
+        return fast, LogBarrier(c / SEPARATION, rate=fast, c_max=c)
+    _, values = _derivatives(reference, order)
+    rms_k, rms_1 = _rms(values[order]), _rms(values[1])
+    table = None
+    if limits is not None and constraints:
+        table = approach_table(system, reference, constraints, limits)
+        if table[0].size == 0:
+            table = None
+    entry = reversal_standoff(table[0], table[1], table[2]) if table is not None else 0.0
+    mode = os.environ.get("QD_MODE", "A")
+    if mode == "B":
+        table = None
+
+    def standoff_at(rate: float) -> float:
+        own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
+        reaches = entry if table is not None else enters / rate
+        return max(rms_k / rate**order, own / input_gain(rate), reaches)
+
+    rate = fast
+    standoff = standoff_at(rate)
+    if table is not None and standoff > 0 and mode != "nocap":
+        near = table[0] < 2.0 * standoff
+        spare = float(np.min(table[3][near])) if np.any(near) else np.inf
+        capped = (max(spare, 0.0) / standoff) ** (1.0 / order)
+        rate = float(np.clip(capped, fast / SEPARATION, fast))
+        standoff = standoff_at(rate)
+    if not standoff > 0:  # a set point and fixed constraints: the output's own scale
+        standoff = output_scale / SEPARATION
+    c = output_scale**2 / (2.0 * standoff**2)
+    reach = float(os.environ.get("QD_REACH", "1"))
+    return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c, reach=reach * standoff if reach > 0 else None)
+
+
 def input_barrier() -> LogBarrier:
     """``c_u = 1 / (2 INPUT_STANDOFF^2)`` (dimensionless, constant): the standoff is
     :data:`INPUT_STANDOFF` of the input's scale."""

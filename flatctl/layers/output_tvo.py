@@ -8,6 +8,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..configurable import stamp
 from ..constraint import Constraint
 from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
@@ -177,13 +178,46 @@ class OutputTVO(Layer):
         """
         if self.barrier is not None:
             return self.barrier
-        return defaults.output_barrier(
-            self.cost.reference,
-            self.constraints,
-            system.order,
-            float(np.sqrt(self.cost_scale(system))),
-            self.target_rate(system.order),
-        )
+        return self._derived(system)[1]
+
+    def hear_downstream(self, layers: Sequence[Layer]) -> None:
+        """Read the input limits of the input layers after this one (a cascade calls it before
+        :meth:`setup`): the default target rate and barrier are derived from them
+        (:func:`~flatctl.layers.defaults.output_defaults`).
+
+        Parameters
+        ----------
+        layers : sequence of Layer
+            The layers downstream, in evaluation order.
+        """
+        found = None
+        for layer in layers:
+            if getattr(layer, "role", None) == "input":
+                found = tuple(getattr(layer, "constraints", ()))
+                break
+        self.__dict__["_downstream"] = found
+
+    def _derived(self, system: Any) -> tuple[float, LogBarrier]:
+        """``(lambda, barrier)`` of :func:`~flatctl.layers.defaults.output_defaults`, kept until
+        a parameter of the layer or the plant changes."""
+        downstream = self.__dict__.get("_downstream")
+        reference = self.cost.reference
+        limits = None
+        if downstream is not None:
+            limits = defaults.input_limits(downstream, system.n_inputs, reference)
+        key = (stamp(self, system, downstream), None if limits is None else tuple(limits))
+        cached = self.__dict__.get("_derived_cache")
+        if cached is None or cached[0] != key:
+            rate, barrier = defaults.output_defaults(
+                system,
+                reference,
+                self.constraints,
+                float(np.sqrt(self.cost_scale(system))),
+                limits,
+            )
+            cached = (key, system.order, rate, barrier)
+            self.__dict__["_derived_cache"] = cached
+        return cached[2], cached[3]
 
     def target_rate(self, order: int) -> float:
         """``lambda``: the magnitude of the fastest target pole (1/s).
@@ -206,6 +240,8 @@ class OutputTVO(Layer):
             The plant.
         """
         k, m = system.order, system.n_inputs
+        if self.poles is None and self.coefficients is None or self.barrier is None:
+            self._derived(system)
         self.target_coefficients(k)
         if self.cost.smoothness is None:
             raise ReferenceSmoothnessError(
@@ -252,8 +288,12 @@ class OutputTVO(Layer):
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
-            bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
-            poles = defaults.target_poles(order, bandwidth)
+            cached = self.__dict__.get("_derived_cache")
+            if cached is not None and cached[1] == order:  # derived at setup for the plant
+                poles = np.full(order, -cached[2])
+            else:
+                bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
+                poles = defaults.target_poles(order, bandwidth)
         return hurwitz_coefficients(order, poles, self.coefficients)
 
     def target_matrix(self, order: int) -> np.ndarray:
