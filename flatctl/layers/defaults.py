@@ -1,4 +1,4 @@
-"""The layers' default tunings, derived from the problem's own scales (docs/tuning.md, "Defaults").
+"""The layers' default tunings, derived from what the robot declares (docs/tuning.md, "Defaults").
 
 Every number a layer built without tuning arguments uses comes from here, by the formulas below;
 nothing is fitted to one scenario. Three time scales are kept apart by one factor
@@ -6,15 +6,15 @@ nothing is fitted to one scenario. Three time scales are kept apart by one facto
 
 - the reference's bandwidth ``omega_r`` (1/s, :func:`reference_bandwidth`): the largest ratio
   ``rms |r^(j+1)| / rms |r^(j)|``, ``j = 1..k``, of its derivatives over its span;
-- the output layer's target system, ``k`` poles at ``-lambda``, ``lambda = rho omega_r``
-  (:func:`target_poles`): faster than the reference;
+- the output layer's target system, ``k`` poles at ``-lambda`` (:func:`output_defaults`):
+  ``lambda = rho omega_r``, capped by what the input limits deliver (below);
 - the input layer's gain ``b = rho lambda`` (:func:`input_gain`): faster than the target.
 
 The barrier's sharpness is set by a length, its *standoff* ``l`` (units of the output): with
 ``f0`` divided by ``L^2`` (the output scale), the slack the barrier keeps when the reference runs
 on a constraint's boundary is ``L / sqrt(2 c)``, so ``c = L^2 / (2 l^2)`` (dimensionless, the
-same in any units; :func:`output_barrier`). ``l`` is the largest of three distances
-(:func:`boundary_speed` measures the two speeds):
+same in any units). ``l`` is the largest of three distances (:func:`boundary_speed` measures the
+two speeds):
 
 - ``rms |r^(k)| / lambda^k``: what the reference's ``k``-th derivative moves the output within
   one target time constant;
@@ -24,8 +24,33 @@ same in any units; :func:`output_barrier`). ``l`` is the largest of three distan
 - ``v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's fastest
   normal speed where it enters a constraint (a reference that runs into a wall).
 
+The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
+``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
 The penalty starts at ``c / rho`` and rises at ``lambda`` to ``c`` (a smooth cap), so a start off
 the reference is not met by the full sharpness.
+
+**The input limits** (:func:`input_limits`: ``|u_j|max``, read from the input layer's box
+downstream, :meth:`~flatctl.layers.OutputTVO.hear_downstream`) cap the target rate. Along the
+reference, for each output inequality with unit normal ``n`` (:func:`approach_table`): its
+distance ``d`` and closing speed ``v``, the plug-in's
+:meth:`~flatctl.system.FlatSystem.reversal_time` ``T`` to stop that approach at the limits, and
+the flat input the limits spare for pushing away from the boundary,
+``a = sum_j |u_j|max |n . dv/du_j| + (n . dv/du) u_r`` (units of the output per s^k, ``u_r`` the
+reference's own input). The barrier *engages* where the reference comes within ``0.19 v T`` of a
+boundary (:func:`engaged`: there the barrier's optimum would ask a deceleration beyond the mean
+``v / T`` of the plant's reversal for some standoff). Correcting the standoff through the target
+system asks about ``lambda^k l`` of flat input, so
+
+``lambda = clip((a_min / l)^(1/k), omega_r, rho omega_r)``,
+
+``a_min`` the smallest spare flat input where the barrier engages and ``l`` the standoff at
+``rho omega_r``; the standoff is then taken again at the capped ``lambda``. With no box
+downstream, or a reference that never engages a constraint, ``lambda = rho omega_r``.
+
+Units: rates scale as 1/time, the standoff and the reach as the output, ``c`` is dimensionless,
+and ``a`` scales as output / time^k as the limits mapped through the flatness map do, so a robot
+described in other units of length and time gets the same defaults in those units
+(tests/test_defaults.py).
 
 The input layer measures each input in units of its box half-width (:func:`input_scale`, where
 the plug-in declares no ``input_scale``) and keeps a standoff :data:`INPUT_STANDOFF` of it:
@@ -46,11 +71,14 @@ __all__ = [
     "INPUT_STANDOFF",
     "SEPARATION",
     "WINDOW",
+    "approach_table",
     "boundary_speed",
+    "engaged",
     "input_barrier",
     "input_gain",
+    "input_limits",
     "input_scale",
-    "output_barrier",
+    "output_defaults",
     "reference_bandwidth",
     "target_poles",
 ]
@@ -206,44 +234,6 @@ def boundary_speed(
     return own, enters
 
 
-def output_barrier(
-    reference: Any, constraints: Any, order: int, output_scale: float, rate: float
-) -> LogBarrier:
-    """The output layer's barrier: ``c = L^2 / (2 l^2)``, from ``c / SEPARATION`` at rate
-    ``lambda`` to the cap ``c`` (module docstring).
-
-    Parameters
-    ----------
-    reference : Reference or None
-        The cost's reference.
-    constraints : sequence of Constraint
-        Output constraints.
-    order : int
-        Flat order ``k``.
-    output_scale : float
-        ``L`` (units of the output; the layer's :meth:`~flatctl.layers.OutputTVO.cost_scale`
-        is ``L^2``).
-    rate : float
-        ``lambda`` (1/s), the target system's rate.
-
-    Returns
-    -------
-    LogBarrier
-    """
-    lag = 0.0
-    speed = 0.0
-    if reference is not None:
-        _, values = _derivatives(reference, order)
-        lag = _rms(values[order]) / rate**order
-        near = _rms(values[1]) / rate
-        speed, enters = boundary_speed(constraints, reference, order, near)
-    standoff = max(lag, speed / input_gain(rate), enters / rate)
-    if not standoff > 0:  # a set point and fixed constraints: the output's own scale
-        standoff = output_scale / SEPARATION
-    c = output_scale**2 / (2.0 * standoff**2)
-    return LogBarrier(c / SEPARATION, rate=rate, c_max=c)
-
-
 def input_limits(constraints: Any, size: int, reference: Any = None) -> np.ndarray | None:
     """The largest ``|u_j|`` the input box allows on both sides over the reference's span
     (units of each input), shape (m,), or None without a box (or one that excludes 0).
@@ -319,7 +309,8 @@ def approach_table(
     x = system.state_from_flat(z)
     u = ca.SX.sym("u", m)
     _, v_of_u = system.forward(x, u)
-    gain = ca.substitute(ca.jacobian(ca.vec(v_of_u), u), u, system.input_from_flat(z, v_ref))
+    u_ref = system.input_from_flat(z, v_ref)
+    gain = ca.substitute(ca.jacobian(ca.vec(v_of_u), u), u, u_ref)
     lim = ca.DM(np.reshape(limits, (m, 1)))
     rows = []
     for c in constraints:
@@ -336,7 +327,8 @@ def approach_table(
             ydot = z[m : 2 * m] if k > 1 else ca.SX.zeros(m)
             relative = ca.vertcat(z[:m], ydot - n * (ca.dot(n, ydot) - closing), z[2 * m :])
             rev = system.reversal_time(relative, n, lim) if k > 1 else ca.SX(0)
-            spare = ca.dot(ca.fabs(ca.mtimes(n.T, gain)).T, lim) - ca.fabs(ca.dot(n, v_ref))
+            b = ca.mtimes(n.T, gain)  # 1 x m: d(n . v)/du at the reference's input
+            spare = ca.mtimes(ca.fabs(b), lim) + ca.mtimes(b, u_ref)
             rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare))
     if not rows:
         empty = np.zeros((0, _SAMPLES))
@@ -347,17 +339,16 @@ def approach_table(
     return table[0], table[1], table[2], table[3]
 
 
-def reversal_standoff(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> float:
-    """The smallest standoff ``l`` (output units) whose barrier optimum the plant can follow.
+def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> np.ndarray:
+    """Where the barrier engages: the reference within ``v T / 3^{3/2}`` (about ``0.19 v T``) of
+    a boundary while closing on it, shape of ``distance``.
 
-    With ``f0 = |y - r|^2 / L^2`` and the penalty ``c = L^2 / (2 l^2)``, the optimum ``y*`` of a
+    With ``f0 = |y - r|^2 / L^2`` and ``c = L^2 / (2 l^2)``, the barrier's optimum ``y*`` of a
     reference at distance ``d`` from a boundary keeps the slack ``s = (d + sqrt(d^2 + 4 l^2)) / 2``;
-    as the reference closes at ``v``, ``y*`` decelerates along the normal at
-    ``v^2 s''(d) = v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (``v^2 / (4 l)`` where the reference crosses
-    the boundary). The plant sheds ``v`` in its reversal time ``T``, a mean deceleration
-    ``v / T``; the standoff is the smallest ``l`` with ``v T 2 l^2 / (d^2 + 4 l^2)^{3/2} <= 1`` at
-    every sample (``l = v T / 4`` at a crossing; 0 where the reference stays farther than
-    ``0.19 v T`` from every boundary).
+    as the reference closes at ``v`` it decelerates along the normal at
+    ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}``, at most ``0.19 v^2 / |d|`` over ``l``. Where that exceeds
+    the plant's mean reversal deceleration ``v / T``, i.e. ``|d| < v T / 3^{3/2}``, some standoff
+    asks more than the plant can do: the target system must fit in what the limits spare there.
 
     Parameters
     ----------
@@ -366,20 +357,11 @@ def reversal_standoff(distance: np.ndarray, closing: np.ndarray, reversal: np.nd
 
     Returns
     -------
-    float
+    numpy.ndarray of bool
     """
-    q = np.maximum(np.nan_to_num(closing * reversal, nan=0.0, posinf=0.0), 0.0).ravel()
-    d = np.abs(np.nan_to_num(distance, nan=np.inf)).ravel()
-    hit = q / 3.0**1.5 > d * (1 + 1e-12)  # max over l of v T g(d, l) = 0.19 v T / d
-    if not np.any(hit):
-        return 0.0
-    q, d = q[hit], d[hit]
-    lo, hi = d / np.sqrt(2.0), q / 4.0 + d  # violated at lo, admissible at hi
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        bad = q * 2.0 * mid**2 > (d**2 + 4.0 * mid**2) ** 1.5
-        lo, hi = np.where(bad, mid, lo), np.where(bad, hi, mid)
-    return float(np.max(hi))
+    q = np.maximum(np.nan_to_num(closing * reversal, nan=0.0, posinf=0.0), 0.0)
+    d = np.abs(np.nan_to_num(distance, nan=np.inf))
+    return q / 3.0**1.5 > d
 
 
 def output_defaults(
@@ -389,7 +371,10 @@ def output_defaults(
     output_scale: float,
     limits: np.ndarray | None = None,
 ) -> tuple[float, LogBarrier]:
-    """The output layer's target rate ``lambda`` (1/s) and barrier, derived together.
+    """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
+    ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
+    standoff ``l`` the largest of the three distances at that ``lambda``, and
+    ``LogBarrier(c / rho, rate=lambda, c_max=c, reach=l)`` with ``c = L^2 / (2 l^2)``.
 
     Parameters
     ----------
@@ -402,54 +387,41 @@ def output_defaults(
     output_scale : float
         ``L`` (units of the output).
     limits : numpy.ndarray, shape (m,), optional
-        :func:`input_limits` of the input layer downstream (None: not known; the entry term
-        then falls back to the target system's stopping distance ``v_e / lambda`` and the rate is
-        not capped).
+        :func:`input_limits` of the input layer downstream (None: not known, the rate is not
+        capped).
 
     Returns
     -------
     rate : float
     barrier : LogBarrier
     """
-    import os
     order = system.order
     bandwidth = reference_bandwidth(reference, order)
     fast = SEPARATION * bandwidth if bandwidth > 0 else FALLBACK_RATE
     constraints = tuple(constraints)
-    if reference is None:
-        standoff = output_scale / SEPARATION
-        c = output_scale**2 / (2.0 * standoff**2)
+    if reference is None:  # a cost without a reference: the output's own scale
+        c = SEPARATION**2 / 2.0
         return fast, LogBarrier(c / SEPARATION, rate=fast, c_max=c)
     _, values = _derivatives(reference, order)
     rms_k, rms_1 = _rms(values[order]), _rms(values[1])
-    table = None
-    if limits is not None and constraints:
-        table = approach_table(system, reference, constraints, limits)
-        if table[0].size == 0:
-            table = None
-    entry = reversal_standoff(table[0], table[1], table[2]) if table is not None else 0.0
-    mode = os.environ.get("QD_MODE", "A")
-    if mode == "B":
-        table = None
 
     def standoff_at(rate: float) -> float:
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
-        reaches = entry if table is not None else enters / rate
-        return max(rms_k / rate**order, own / input_gain(rate), reaches)
+        return max(rms_k / rate**order, own / input_gain(rate), enters / rate)
 
     rate = fast
     standoff = standoff_at(rate)
-    if table is not None and standoff > 0 and mode != "nocap":
-        near = table[0] < 2.0 * standoff
-        spare = float(np.min(table[3][near])) if np.any(near) else np.inf
-        capped = (max(spare, 0.0) / standoff) ** (1.0 / order)
-        rate = float(np.clip(capped, fast / SEPARATION, fast))
-        standoff = standoff_at(rate)
+    if limits is not None and constraints and standoff > 0:
+        distance, closing, reversal, spare = approach_table(system, reference, constraints, limits)
+        where = engaged(distance, closing, reversal) & np.isfinite(spare)
+        if np.any(where):
+            capped = (max(float(np.min(spare[where])), 0.0) / standoff) ** (1.0 / order)
+            rate = float(np.clip(capped, fast / SEPARATION, fast))
+            standoff = standoff_at(rate)
     if not standoff > 0:  # a set point and fixed constraints: the output's own scale
         standoff = output_scale / SEPARATION
     c = output_scale**2 / (2.0 * standoff**2)
-    reach = float(os.environ.get("QD_REACH", "1"))
-    return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c, reach=reach * standoff if reach > 0 else None)
+    return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c, reach=standoff)
 
 
 def input_barrier() -> LogBarrier:
