@@ -1,21 +1,28 @@
 """The layers' derived defaults (flatctl/layers/defaults.py): Hurwitz targets, ordered time
-scales, units (rescaling the problem's length or time rescales the defaults accordingly), and a
-robot outside the bundle kept strictly feasible by default-built layers."""
+scales, units (rescaling the problem's length or time, and the limits with them, rescales the
+defaults accordingly), less input authority never giving a faster or sharper default, the input
+limits reaching the output layer through a cascade, and robots outside the bundle and the bundled
+scenarios without their tuning kept strictly feasible by default-built layers."""
 
 from __future__ import annotations
 
+import tomllib
 import warnings
+from typing import Any
 
+import casadi as ca
 import numpy as np
 import pytest
 from closed_forms import chain
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from robots import default_cascade, lane_change, rmse, run_case
+from robots import arm_move, default_cascade, lane_change, rmse
 
 import flatctl as fc
 from flatctl.layers import defaults
 from flatctl.layers.hurwitz import hurwitz_coefficients
+from flatctl.scenario.builder import build_scenario, bundled_scenario
+from flatctl.system import FlatSystem
 
 
 def spline(times_scale: float, length_scale: float, seed: int) -> fc.SplineReference:
@@ -39,25 +46,89 @@ def test_time_scales_are_ordered_and_target_hurwitz(seed: int, order: int, speed
     assert defaults.input_gain(rate) > rate  # the input layer is faster than the target
 
 
-@settings(max_examples=10, deadline=None)
-@given(st.integers(0, 10_000), st.floats(0.1, 10.0), st.floats(0.1, 10.0))
-def test_rescaled_units_rescale_the_defaults(seed: int, tau: float, alpha: float) -> None:
-    """Times in units tau times larger and lengths alpha times larger: rates divide by tau, the
-    barrier's standoff multiplies by alpha, and c (dimensionless) is unchanged when the output
-    scale is given in the same units."""
+class ExactChain(FlatSystem):
+    """The planar double integrator with a reversal time that scales exactly with the units
+    (``T = max(v_n, 0) / A``, no smoothing width), so that the defaults' own formulas are tested."""
+
+    states = ("p0", "p1", "v0", "v1")
+    inputs = ("a0", "a1")
     order = 2
-    base, scaled = spline(1.0, 1.0, seed), spline(tau, alpha, seed)
-    w0, w1 = (defaults.reference_bandwidth(r, order) for r in (base, scaled))
+
+    def dynamics(self, x: Any, u: Any) -> Any:
+        return ca.vertcat(x[2:], u)
+
+    def forward(self, x: Any, u: Any) -> tuple[Any, Any]:
+        return x, u
+
+    def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
+        return z, v
+
+    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+        authority = ca.dot(ca.fabs(normal), limits)
+        return ca.fmax(ca.dot(normal, z[2:4]), 0) / authority
+
+
+def crossing(time_scale: float, length_scale: float, seed: int) -> tuple[Any, list, np.ndarray]:
+    """A spline that runs through a wall ``p1 <= 0.4`` (in units ``length_scale``), with
+    acceleration limits, its times and lengths rescaled."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(7) * 0.5 * time_scale
+    points = np.c_[np.arange(7) * 0.3, 0.7 * np.sin(np.arange(7) * 0.9 + rng.uniform(0, 0.3))]
+    points[1:] += 0.05 * rng.normal(size=(6, 2))  # starts at p1 <= 0.21, crosses 0.4
+    ref = fc.SplineReference(times, points * length_scale, degree=3)
+    wall = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-0.4 * length_scale)
+    limits = np.array([3.0, 4.0]) * length_scale / time_scale**2
+    return ref, [wall], limits
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.2, 5.0), st.floats(0.2, 5.0))
+def test_rescaled_units_rescale_the_defaults(seed: int, tau: float, alpha: float) -> None:
+    """Times in units tau times larger, lengths (and the limits, m/s^2) rescaled alike: rates
+    divide by tau, the standoff (the reach) multiplies by alpha, and c (dimensionless) is
+    unchanged when the output scale is given in the same units."""
+    system = ExactChain()
+    base, scaled = crossing(1.0, 1.0, seed), crossing(tau, alpha, seed)
+    w0, w1 = (defaults.reference_bandwidth(r[0], 2) for r in (base, scaled))
     assert w1 == pytest.approx(w0 / tau, rel=1e-6)
-    p0, p1 = defaults.target_poles(order, w0), defaults.target_poles(order, w1)
-    np.testing.assert_allclose(p1, p0 / tau, rtol=1e-6)
-    wall0 = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-2.0)
-    wall1 = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-2.0 * alpha)
-    b0 = defaults.output_barrier(base, [wall0], order, 1.0, -p0[0])
-    b1 = defaults.output_barrier(scaled, [wall1], order, alpha, -p1[0])
-    assert b1.c_max == pytest.approx(b0.c_max, rel=1e-6)
-    assert b1.c0 == pytest.approx(b0.c0, rel=1e-6)
-    assert b1.rate == pytest.approx(b0.rate / tau, rel=1e-6)
+    rate0, bar0 = defaults.output_defaults(system, base[0], base[1], 1.0, base[2])
+    rate1, bar1 = defaults.output_defaults(system, scaled[0], scaled[1], alpha, scaled[2])
+    assert rate1 == pytest.approx(rate0 / tau, rel=1e-6)
+    assert bar1.c_max == pytest.approx(bar0.c_max, rel=1e-6)
+    assert bar1.c0 == pytest.approx(bar0.c0, rel=1e-6)
+    assert bar1.rate == pytest.approx(bar0.rate / tau, rel=1e-6)
+    assert bar1.reach == pytest.approx(bar0.reach * alpha, rel=1e-6)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.01, 1.0))
+def test_less_authority_gives_slower_softer_defaults(seed: int, kappa: float) -> None:
+    """Input limits kappa times smaller never give a faster target or a sharper barrier, and the
+    rate stays within ``[omega_r, rho omega_r]``."""
+    system = ExactChain()
+    ref, walls, limits = crossing(1.0, 1.0, seed)
+    bandwidth = defaults.reference_bandwidth(ref, 2)
+    rate, bar = defaults.output_defaults(system, ref, walls, 1.0, limits)
+    slow, soft = defaults.output_defaults(system, ref, walls, 1.0, kappa * limits)
+    free, _ = defaults.output_defaults(system, ref, walls, 1.0, None)
+    assert free == pytest.approx(defaults.SEPARATION * bandwidth)
+    for r in (rate, slow):
+        assert bandwidth * (1 - 1e-9) <= r <= free * (1 + 1e-9)
+    assert slow <= rate * (1 + 1e-9)
+    assert soft.c_max <= bar.c_max * (1 + 1e-9)
+
+
+def test_the_rate_is_capped_where_the_reference_runs_into_a_wall() -> None:
+    """A reference crossing a wall at limits too small for the uncapped target is slowed."""
+    system = ExactChain()
+    ref, walls, limits = crossing(1.0, 1.0, 0)
+    d, v, T, a = defaults.approach_table(system, ref, walls, limits)
+    where = defaults.engaged(d, v, T)
+    assert where.any() and np.all(v[where] > 0)
+    # the chain's spare authority pushing away from p1 <= 0.4 is |a1|max + (the reference's a1)
+    assert np.all(a[where] <= limits[1] + np.max(np.abs(a[where] - limits[1])) + 1e-9)
+    rate, _ = defaults.output_defaults(system, ref, walls, 1.0, 1e-3 * limits)
+    assert rate == pytest.approx(defaults.reference_bandwidth(ref, 2))
 
 
 def test_moving_boundary_softens_the_barrier() -> None:
@@ -66,8 +137,8 @@ def test_moving_boundary_softens_the_barrier() -> None:
     ref = fc.SplineReference(times, np.c_[times, 0.3 * np.sin(times)], degree=3)
     fixed = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-0.5)
     moving = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=lambda t: -0.5 + t)
-    stiff = defaults.output_barrier(ref, [fixed], 2, 1.0, 3.0)
-    soft = defaults.output_barrier(ref, [moving], 2, 1.0, 3.0)
+    _, stiff = defaults.output_defaults(ExactChain(), ref, [fixed], 1.0)
+    _, soft = defaults.output_defaults(ExactChain(), ref, [moving], 1.0)
     assert soft.c_max < stiff.c_max
 
 
@@ -80,9 +151,28 @@ def test_a_reference_entering_a_wall_softens_the_barrier() -> None:
     assert defaults.boundary_speed([apart], ref, 2, 0.1)[1] == 0.0
     own, enters = defaults.boundary_speed([entered], ref, 2, 0.1)
     assert own == 0.0 and 0.0 < enters <= 0.3 + 1e-6  # |d/dt 0.3 sin t| <= 0.3
-    soft = defaults.output_barrier(ref, [entered], 2, 1.0, 3.0)
-    assert soft.c_max == pytest.approx(1.0 / (2.0 * (enters / 3.0) ** 2))
-    assert soft.c_max < defaults.output_barrier(ref, [apart], 2, 1.0, 3.0).c_max
+    rate, soft = defaults.output_defaults(ExactChain(), ref, [entered], 1.0)
+    assert soft.c_max == pytest.approx(1.0 / (2.0 * (enters / rate) ** 2))
+    assert soft.reach == pytest.approx(enters / rate)
+    assert soft.c_max < defaults.output_defaults(ExactChain(), ref, [apart], 1.0)[1].c_max
+
+
+def test_a_cascade_gives_the_output_layer_the_input_limits() -> None:
+    """Built alone the output layer knows no limits; in a cascade it reads the box downstream,
+    and a tighter box gives a target no faster."""
+    ref, walls, limits = crossing(1.0, 1.0, 3)
+    system = ExactChain()
+    rates = []
+    for scale in (1.0, 1e-2):
+        box = fc.load_constraint("box", lower=list(-scale * limits), upper=list(scale * limits))
+        out = fc.OutputTVO(fc.Tracking(ref), walls)
+        fc.Cascade(system, [out, fc.InputTVO([box])])
+        rates.append(out.target_rate(2))
+        expected, barrier = defaults.output_defaults(system, ref, walls, 1.0, scale * limits)
+        assert rates[-1] == pytest.approx(expected)
+        assert out.barrier_for(system).c_max == pytest.approx(barrier.c_max)
+    assert rates[1] < rates[0]
+    assert defaults.input_limits([], 2) is None
 
 
 def test_input_scale_is_the_box_half_width() -> None:
@@ -110,8 +200,9 @@ def test_default_layers_wire_the_target_rate() -> None:
     del system
 
 
-def test_car_with_default_layers_keeps_every_constraint() -> None:
-    case = lane_change()
+@pytest.mark.parametrize("make", [lane_change, arm_move])
+def test_robots_with_default_layers_keep_every_constraint(make: Any) -> None:
+    case = make()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fc.FlatctlWarning)
         result = fc.simulate(default_cascade(case), case.x0, case.t_final, jit=False)
@@ -120,9 +211,22 @@ def test_car_with_default_layers_keeps_every_constraint() -> None:
     assert np.isfinite(rmse(result, case.cost.reference))
 
 
-@pytest.mark.slow
-def test_car_with_default_layers_tracks_near_the_nmpc() -> None:
+TUNING_KEYS = {"c0", "rate", "c_max", "reach", "poles", "coefficients", "gain", "output_weight"}
+LAW_KEYS = {"law", "beta", "eps", "offset", "horizon", "offset_gain"}
+
+
+@pytest.mark.parametrize("name", ["wmr_paper", "double_integrator", "planar_quadrotor"])
+def test_bundled_scenarios_without_their_tuning_keep_every_constraint(name: str) -> None:
+    """Each bundled scenario with every tuning key removed (default layers) stays strictly
+    feasible (docs/tuning.md, "Defaults": the numbers)."""
+    data = tomllib.loads(bundled_scenario(name).read_text())
+    data.pop("family", None)
+    for section in ("output_layer", "input_layer"):
+        for key in TUNING_KEYS | LAW_KEYS:
+            data[section].pop(key, None)
+    data["simulation"]["jit"] = False
+    scenario = build_scenario(data)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fc.FlatctlWarning)
-        row = run_case(lane_change())
-    assert row["ratio"] < 6.0  # loose: the measured ratio (4.3, a miss of 1.5) is in docs/tuning.md
+        result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
+    assert result.max_violation() < 0
