@@ -9,13 +9,19 @@ default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
 - :func:`arm_move`: the two-joint arm of :mod:`closed_forms` moving between joint targets through
   a joint-space wall, with torque limits.
 
-``python tests/robots.py`` prints IC-TVO with default-built layers against the NMPC on the
-design cases and on fresh variations (the command behind the numbers in docs/tuning.md).
+- :func:`untuned_scenario`: a bundled scenario (or one of its family draws) with every tuning
+  key removed, so that its layers take the defaults.
+
+``python tests/robots.py SET`` prints IC-TVO with default-built layers against the NMPC on the
+design cases, on fresh variations and on the untuned bundled scenarios (the command behind the
+numbers in docs/tuning.md, "Defaults").
 """
 
 from __future__ import annotations
 
+import copy
 import sys
+import tomllib
 from dataclasses import dataclass
 from typing import Any
 
@@ -238,6 +244,50 @@ def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
     return row
 
 
+#: The keys a bundled scenario's layers are tuned by; :func:`untuned_scenario` removes them.
+TUNING_KEYS = (
+    "c0", "rate", "c_max", "reach", "poles", "coefficients", "gain", "output_weight",
+    "law", "beta", "eps", "offset", "horizon", "offset_gain",
+)  # fmt: skip
+
+
+def untuned_scenario(name: str, seed: int | None = None, index: int | None = None) -> Any:
+    """The bundled scenario ``name`` (or draw ``index`` of its family of ``seed``) with every
+    tuning key removed from its layers, built without JIT."""
+    from flatctl.scenario.builder import build_scenario, bundled_scenario
+    from flatctl.studies.family.draw import draw_data
+
+    data = tomllib.loads(bundled_scenario(name).read_text())
+    if seed is not None:
+        data, _ = draw_data(data, seed, int(index or 0))
+    data = copy.deepcopy(data)
+    data.pop("family", None)
+    for section in ("output_layer", "input_layer"):
+        for key in TUNING_KEYS:
+            data.get(section, {}).pop(key, None)
+    data["simulation"]["jit"] = False
+    return build_scenario(data)
+
+
+def run_scenario(name: str, seed: int | None = None, index: int | None = None) -> dict[str, Any]:
+    """IC-TVO with default layers and the NMPC (its ``[nmpc]``) on an untuned scenario."""
+    from flatctl.baselines import NMPC
+
+    label = name if seed is None else f"{name} draw {index} of seed {seed}"
+    scenario = untuned_scenario(name, seed, index)
+    row: dict[str, Any] = {"case": f"{label} (untuned)"}
+    try:
+        sim = {**scenario.simulation, "check": False}
+        result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **sim)
+        row["ictvo"], row["ictvo_worst"] = float(result.rmse()), float(result.max_violation())
+    except fc.FlatctlError as exc:
+        row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
+    baseline = fc.simulate(NMPC.from_scenario(scenario), scenario.x0, scenario.t_final)
+    row["nmpc"] = float(baseline.rmse())
+    row["ratio"] = row["ictvo"] / row["nmpc"]
+    return row
+
+
 DESIGN = {
     "car": [{}],
     "arm": [{}],
@@ -291,19 +341,61 @@ HOLDOUT2 = {
 }
 
 
+# Written (drawn from seed 2026, in the ranges of FRESH and HOLDOUT) after the formulas of issue
+# 25's defaults were chosen on DESIGN, FRESH and the untuned scenarios' draws of seed 7; run once.
+HOLDOUT3 = {
+    "car": [
+        {"width": 3.05, "speed": 10.84, "length": 41.35, "obstacle_speed": 4.80, "meeting": 0.380},
+        {"width": 3.91, "speed": 12.43, "length": 35.55, "obstacle_speed": 5.78, "meeting": 0.372},
+        {"width": 4.15, "speed": 12.52, "length": 44.72, "obstacle_speed": 6.13, "meeting": 0.402},
+    ],
+    "arm": [
+        {"target": (0.90, 0.21), "duration": 1.84, "wall": 0.62},
+        {"target": (-0.48, 0.35), "duration": 1.93, "wall": 0.93},
+    ],
+}
+
+#: Untuned bundled scenarios: (name, family seed, draw); seed 7 was used in designing the
+#: defaults of issue 25, seed 99 only to validate them.
+SCENARIOS = {
+    "scenarios": [
+        (name, seed, index)
+        for name in ("wmr_paper", "double_integrator", "planar_quadrotor")
+        for seed, index in ((None, None), (7, 0), (7, 1))
+    ],
+    "scenarios99": [
+        (name, 99, index)
+        for name in ("wmr_paper", "double_integrator", "planar_quadrotor")
+        for index in (0, 1)
+    ],
+}
+
+
 def main(which: str = "design") -> None:
-    """Print the table for ``which`` in {"design", "fresh", "holdout", "holdout2"}."""
-    table = {"design": DESIGN, "fresh": FRESH, "holdout": HOLDOUT, "holdout2": HOLDOUT2}[which]
-    for robot, variations in table.items():
-        make = lane_change if robot == "car" else arm_move
-        for kw in variations:
-            row = run_case(make(**kw))
-            print(
-                f"{row['case']:55s} ictvo {row['ictvo']:.4f} nmpc {row.get('nmpc', np.nan):.4f} "
-                f"ratio {row.get('ratio', np.nan):.2f} worst {row.get('ictvo_worst', np.nan):.3g} "
-                f"{row.get('error', '')}",
-                flush=True,
-            )
+    """Print the table for ``which`` in {"design", "fresh", "holdout", "holdout2", "holdout3",
+    "scenarios", "scenarios99"}."""
+    if which in SCENARIOS:
+        rows: Any = (run_scenario(*spec) for spec in SCENARIOS[which])
+    else:
+        table = {
+            "design": DESIGN,
+            "fresh": FRESH,
+            "holdout": HOLDOUT,
+            "holdout2": HOLDOUT2,
+            "holdout3": HOLDOUT3,
+        }[which]
+        rows = (
+            run_case((lane_change if robot == "car" else arm_move)(**kw))
+            for robot, variations in table.items()
+            for kw in variations
+        )
+    for row in rows:
+        print(
+            f"{row['case']:55s} ictvo {row['ictvo']:.4f} nmpc {row.get('nmpc', np.nan):.4f} "
+            f"ratio {row.get('ratio', np.nan):.2f} worst {row.get('ictvo_worst', np.nan):.3g} "
+            f"{row.get('error', '')}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -6,7 +6,6 @@ scenarios without their tuning kept strictly feasible by default-built layers.""
 
 from __future__ import annotations
 
-import tomllib
 import warnings
 from typing import Any
 
@@ -16,12 +15,11 @@ import pytest
 from closed_forms import chain
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from robots import arm_move, default_cascade, lane_change, rmse
+from robots import arm_move, default_cascade, lane_change, rmse, untuned_scenario
 
 import flatctl as fc
 from flatctl.layers import defaults
 from flatctl.layers.hurwitz import hurwitz_coefficients
-from flatctl.scenario.builder import build_scenario, bundled_scenario
 from flatctl.system import FlatSystem
 
 
@@ -211,21 +209,11 @@ def test_robots_with_default_layers_keep_every_constraint(make: Any) -> None:
     assert np.isfinite(rmse(result, case.cost.reference))
 
 
-TUNING_KEYS = {"c0", "rate", "c_max", "reach", "poles", "coefficients", "gain", "output_weight"}
-LAW_KEYS = {"law", "beta", "eps", "offset", "horizon", "offset_gain"}
-
-
 @pytest.mark.parametrize("name", ["wmr_paper", "double_integrator", "planar_quadrotor"])
 def test_bundled_scenarios_without_their_tuning_keep_every_constraint(name: str) -> None:
     """Each bundled scenario with every tuning key removed (default layers) stays strictly
     feasible (docs/tuning.md, "Defaults": the numbers)."""
-    data = tomllib.loads(bundled_scenario(name).read_text())
-    data.pop("family", None)
-    for section in ("output_layer", "input_layer"):
-        for key in TUNING_KEYS | LAW_KEYS:
-            data[section].pop(key, None)
-    data["simulation"]["jit"] = False
-    scenario = build_scenario(data)
+    scenario = untuned_scenario(name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fc.FlatctlWarning)
         result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)

@@ -240,7 +240,7 @@ class OutputTVO(Layer):
             The plant.
         """
         k, m = system.order, system.n_inputs
-        if self.poles is None and self.coefficients is None or self.barrier is None:
+        if (self.poles is None and self.coefficients is None) or self.barrier is None:
             self._derived(system)
         self.target_coefficients(k)
         if self.cost.smoothness is None:
