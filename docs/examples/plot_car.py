@@ -14,8 +14,8 @@ through ``tan(delta)``, not affinely. Two changes make it a :class:`flatctl.Flat
 The car changes lane (3.5 m over 40 m at 10 m/s) to pass a slower car, a disc of radius 1.5 m
 moving at 5 m/s that the reference runs through, kept out by
 :class:`flatctl.constraints.KeepOutDisc`. The layers are built with no tuning argument (their
-defaults come from the problem), and the NMPC runs on the same problem objects. See
-:doc:`/tutorials/car`.
+defaults come from the problem: the reference, the constraints and the input limits), and the
+NMPC runs on the same problem objects. See :doc:`/tutorials/car`.
 """
 
 # sphinx_gallery_start_car

@@ -37,13 +37,17 @@ class OutputTVO(Layer):
     constraints : sequence of Constraint
         Output constraints ``f_i(y, t) <= 0``, convex in ``y``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c(t)``. Default (None): derived at build from the reference, the
-        constraints and the output scale (:func:`~flatctl.layers.defaults.output_barrier`:
-        ``c = L^2 / (2 l^2)`` for a standoff ``l``, rising from ``c / rho`` at the target rate).
+        Barrier and schedule ``c(t)``. Default (None): derived at setup from the reference, the
+        constraints, the output scale and the input limits downstream
+        (:func:`~flatctl.layers.defaults.output_defaults`: ``c = L^2 / (2 l^2)`` for a standoff
+        ``l``, rising from ``c / rho`` at the target rate, reach ``l``).
     poles : array_like, shape (k,), optional
         Target-system poles (1/s). Default (neither poles nor coefficients): ``k`` poles at
-        ``-rho omega_r``, ``omega_r`` the reference's bandwidth
-        (:func:`~flatctl.layers.defaults.target_poles`; docs/tuning.md, "Defaults").
+        ``-lambda``, ``lambda = rho omega_r`` (``omega_r`` the reference's bandwidth) capped by
+        the flat input the input limits downstream spare where the barrier engages
+        (:func:`~flatctl.layers.defaults.output_defaults`; docs/tuning.md, "Defaults"). A
+        cascade hands the limits to the layer (:meth:`hear_downstream`); built alone it knows
+        none and the rate is ``rho omega_r``.
     coefficients : array_like, shape (k,), optional
         ``(a_0, ..., a_{k-1})`` instead of poles.
     name : str, optional
@@ -283,8 +287,9 @@ class OutputTVO(Layer):
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Default poles: :func:`~flatctl.layers.defaults.target_poles` of the reference's
-            bandwidth.
+            Default poles: those of :func:`~flatctl.layers.defaults.output_defaults`, derived at
+            setup; before any setup, :func:`~flatctl.layers.defaults.target_poles` of the
+            reference's bandwidth.
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
