@@ -210,7 +210,14 @@ def test_a_wall_faster_than_the_robot_is_a_constraint_violation(data: Any, metho
     cascade = fc.Cascade(
         DoubleIntegrator(2),
         [
-            fc.OutputTVO(fc.Tracking([0.0, 0.0]), [wall], poles=[-2.0, -2.0]),
+            # the barrier given (the engine's report is tested, not the defaults: with the
+            # default reach, RK4's fixed step meets a NaN stage first, an IntegrationError)
+            fc.OutputTVO(
+                fc.Tracking([0.0, 0.0]),
+                [wall],
+                barrier=fc.LogBarrier(0.5, rate=2.0, c_max=2.0),
+                poles=[-2.0, -2.0],
+            ),
             fc.InputTVO([Box([-0.5, -0.5], [0.5, 0.5])], gain=20.0, output_weight=0),
         ],
     )

@@ -370,6 +370,7 @@ def output_defaults(
     constraints: Any,
     output_scale: float,
     limits: np.ndarray | None = None,
+    rate: float | None = None,
 ) -> tuple[float, LogBarrier]:
     """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
     ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
@@ -389,6 +390,9 @@ def output_defaults(
     limits : numpy.ndarray, shape (m,), optional
         :func:`input_limits` of the input layer downstream (None: not known, the rate is not
         capped).
+    rate : float, optional
+        ``lambda`` (1/s) of target poles the user gave: the barrier is derived for it, and
+        returned with it (no cap).
 
     Returns
     -------
@@ -401,7 +405,8 @@ def output_defaults(
     constraints = tuple(constraints)
     if reference is None:  # a cost without a reference: the output's own scale
         c = SEPARATION**2 / 2.0
-        return fast, LogBarrier(c / SEPARATION, rate=fast, c_max=c)
+        rate = float(rate) if rate is not None and rate > 0 else fast
+        return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c)
     _, values = _derivatives(reference, order)
     rms_k, rms_1 = _rms(values[order]), _rms(values[1])
 
@@ -409,9 +414,10 @@ def output_defaults(
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
         return max(rms_k / rate**order, own / input_gain(rate), enters / rate)
 
-    rate = fast
+    given = rate is not None and rate > 0
+    rate = float(rate) if given else fast
     standoff = standoff_at(rate)
-    if limits is not None and constraints and standoff > 0:
+    if not given and limits is not None and constraints and standoff > 0:
         distance, closing, reversal, spare = approach_table(system, reference, constraints, limits)
         where = engaged(distance, closing, reversal) & np.isfinite(spare)
         if np.any(where):

@@ -212,12 +212,17 @@ class OutputTVO(Layer):
         key = (stamp(self, system, downstream), None if limits is None else tuple(limits))
         cached = self.__dict__.get("_derived_cache")
         if cached is None or cached[0] != key:
+            given = None
+            if self.poles is not None or self.coefficients is not None:
+                roots = np.roots(np.r_[1.0, self.target_coefficients(system.order)[::-1]])
+                given = float(np.max(np.abs(roots)))
             rate, barrier = defaults.output_defaults(
                 system,
                 reference,
                 self.constraints,
                 float(np.sqrt(self.cost_scale(system))),
                 limits,
+                given,
             )
             cached = (key, system.order, rate, barrier)
             self.__dict__["_derived_cache"] = cached
