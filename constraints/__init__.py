@@ -14,7 +14,8 @@ lower=..., upper=...)`` and a direct import give the same object.
   separating half-space turned towards a known signal (exact and affine in the signal).
 - :class:`Separation`, :func:`split_separation`: a minimum distance between two agents of a
   :class:`flatctl.Fleet` (separating half-spaces from the references, or the true distance for
-  the approximate layer).
+  the approximate layer); :class:`LiveSeparation`: one agent's keep-away from a peer's live
+  position read on a port (:class:`flatctl.layers.PeerOutputTVO`).
 - :class:`SpeedLimit`, :class:`ThrustLimit`: state limits as control-barrier-function input
   constraints (state-dependent; input layer only).
 """
@@ -25,7 +26,7 @@ from .halfspace import HalfSpace
 from .keep_out import KeepOutDisc, KeepOutEllipse
 from .norm import NormBound
 from .polytope import Polytope
-from .separation import Separation, split_separation
+from .separation import LiveSeparation, Separation, split_separation
 from .state_limits import SpeedLimit, ThrustLimit
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "HalfSpace",
     "KeepOutDisc",
     "KeepOutEllipse",
+    "LiveSeparation",
     "NormBound",
     "Polytope",
     "Separation",

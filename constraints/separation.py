@@ -13,6 +13,13 @@ can run its own cascade with no wire to the others (their sum is ``f``). ``norma
 is the true distance ``d - ||y_i - y_j||`` (the normal towards the other agent's current
 position), for the approximate output layer only. Crossing references (``r_i = r_j``: the normal is
 undefined) are refused by :meth:`Separation.validate` with the pair and the time.
+
+:class:`LiveSeparation` is one agent's keep-away from a peer's *live* position ``p(t)``, read on
+an input port of its output layer (:class:`~flatctl.layers.PeerOutputTVO`): with
+``n = (r(t) - p) / ||r(t) - p||`` (from the peer towards the agent's own reference),
+``f(y, t) = d - n·(y - p) <= 0``, affine in the agent's ``y`` and exact on its own:
+``||y - p|| >= n·(y - p) > d`` wherever ``f < 0``, whatever ``n`` (no split is needed; the peer
+need not keep anything).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from flatctl.errors import ConfigurationError, GeometryError, NonConvexConstrain
 
 from .keep_out import closest_approach
 
-__all__ = ["Separation", "SeparationShare", "split_separation"]
+__all__ = ["LiveSeparation", "Separation", "SeparationShare", "split_separation"]
 
 
 def _check_crossing(label: str, ri: Any, rj: Any, t0: float, t_final: float, n: int, eps: float):
@@ -263,3 +270,105 @@ def split_separation(
         SeparationShare(ref_i, ref_j, distance, (a, b), min_distance),
         SeparationShare(ref_j, ref_i, distance, (b, a), min_distance),
     )
+
+
+class LiveSeparation(Constraint):
+    """One agent's keep-away from a peer's live position: ``d - n·(y - p) <= 0``.
+
+    ``p`` is the peer's flat output, a signal the output layer reads on its input port
+    ``peer_<peer>`` (:class:`~flatctl.layers.PeerOutputTVO` substitutes it for
+    :attr:`peer_position`); ``n = (r(t) - p) / ||r(t) - p||`` points from the peer to the agent's
+    own reference ``r``, so the half-space turns with the peer's actual position. Affine in ``y``
+    (convex, zero Hessian) and exact: every ``y`` it allows has ``||y - p|| > d``.
+
+    Parameters
+    ----------
+    own : Reference or callable
+        The agent's own reference ``r(t)`` (m), a known signal.
+    peer : str
+        The peer's name (the port ``peer_<peer>``).
+    distance : float
+        The minimum distance ``d > 0`` (m).
+    agent : str
+        This agent's name (labels).
+    min_distance : float
+        Smallest accepted ``||r(t) - p||`` (m; the normal is undefined at 0): the layer guards
+        ``min_distance - ||r - p|| < 0`` along the run (:meth:`normal_guard`).
+
+    Attributes
+    ----------
+    peer_position : casadi.SX, shape (m, 1)
+        The placeholder of ``p`` in :meth:`evaluate`'s expression.
+
+    Raises
+    ------
+    ConfigurationError
+        A non-positive distance, or an empty peer name.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> sep = LiveSeparation([0.0, 0.0], "b", 0.5, agent="a")
+    >>> sym = ca.SX.sym("y", 2)
+    >>> g = ca.Function("g", [sym], [ca.substitute(sep(sym, 0.0), sep.peer_position,
+    ...                                            ca.DM([1.0, 0.0]))])
+    >>> float(g([0.0, 0.0]))  # 1 m from the peer, 0.5 m needed: 0.5 m inside
+    -0.5
+    """
+
+    def __init__(
+        self,
+        own: Any,
+        peer: str,
+        distance: float,
+        *,
+        agent: str = "i",
+        min_distance: float = 1e-3,
+    ) -> None:
+        if not (np.isfinite(distance) and distance > 0):
+            raise ConfigurationError(f"LiveSeparation: distance must be positive, got {distance}")
+        if not str(peer):
+            raise ConfigurationError("LiveSeparation: the peer needs a name")
+        self.own = self.parameter(own, "LiveSeparation.own")
+        self.peer, self.agent = str(peer), str(agent)
+        self.distance, self.min_distance = float(distance), float(min_distance)
+        self.dim = self.own.size
+        self.convex = True
+        self._position = ca.SX.sym(f"p_{self.peer}", self.dim)
+
+    @property
+    def peer_position(self) -> Any:
+        """The placeholder of the peer's position, shape (m, 1)."""
+        return self._position
+
+    @property
+    def size(self) -> int:
+        """One inequality."""
+        return 1
+
+    def evaluate(self, signal: Any, t: Any, x: Any = None) -> Any:
+        """``d - n·(y - p)`` with ``p`` the placeholder :attr:`peer_position` (m)."""
+        p = self._position
+        gap = self.own(t) - p
+        return self.distance - ca.dot(gap / ca.sqrt(ca.sumsqr(gap)), signal - p)
+
+    def normal_guard(self, t: Any) -> Any:
+        """``min_distance - ||r(t) - p||`` (m): negative while the normal is defined.
+
+        Parameters
+        ----------
+        t : casadi.SX
+            Time (s).
+        """
+        return self.min_distance - ca.sqrt(ca.sumsqr(self.own(t) - self._position))
+
+    def check_convex(self, dim: int | None = None, **options: Any) -> None:
+        """Affine in ``y``: only the size is checked."""
+        self.check_dimension(self.dim if dim is None else dim)
+
+    def labels(self) -> tuple[str, ...]:
+        """``("LiveSeparation[<agent>,<peer>]",)``."""
+        return (f"LiveSeparation[{self.agent},{self.peer}]",)
+
+    def __repr__(self) -> str:
+        return f"LiveSeparation({self.agent} from {self.peer}, d={self.distance:g})"

@@ -12,6 +12,7 @@ from . import _moved
 from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
+from .engine.network import FleetCascade
 from .engine.result import Result
 from .engine.simulate import simulate
 from .errors import (
@@ -40,6 +41,7 @@ from .layers import (
     InputTVO,
     Layer,
     OutputTVO,
+    PeerOutputTVO,
     StatefulBarrier,
 )
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
@@ -78,6 +80,7 @@ __all__ = [
     "Cost",
     "FlatSystem",
     "FlatctlError",
+    "FleetCascade",
     "FlatctlWarning",
     "FlatnessError",
     "Fleet",
@@ -92,6 +95,7 @@ __all__ = [
     "MissingExtraError",
     "NonConvexConstraintError",
     "OutputTVO",
+    "PeerOutputTVO",
     "Reference",
     "ReferenceSmoothnessError",
     "RelaxedLogBarrier",

@@ -5,6 +5,7 @@ from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
 from .laws import AnticipatingBarrier, StatefulBarrier
 from .output_tvo import OutputTVO
+from .peers import PeerOutputTVO
 
 __all__ = [
     "AnticipatingBarrier",
@@ -15,5 +16,6 @@ __all__ = [
     "InputTVO",
     "Layer",
     "OutputTVO",
+    "PeerOutputTVO",
     "StatefulBarrier",
 ]
