@@ -177,10 +177,10 @@ class FleetCascade(Cascade):
         except nx.NetworkXNoCycle:
             cycle = None
         if cycle:
-            hops = [
-                f"{b}.{graph.edges[a, b]['ports'][0][1]} reads {a}.{graph.edges[a, b]['ports'][0][0]}"
-                for a, b, *_ in cycle
-            ]
+            hops = []
+            for a, b, *_ in cycle:
+                sport, dport = graph.edges[a, b]["ports"][0]
+                hops.append(f"{b}.{dport} reads {a}.{sport}")
             path = " -> ".join([cycle[0][0], *[edge[1] for edge in cycle]])
             raise AlgebraicLoopError(
                 f"the agents' cascades form an algebraic loop {path} ({'; '.join(hops)}): a "

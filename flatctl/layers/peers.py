@@ -41,7 +41,7 @@ from .approximate import ApproximationWarning
 from .base import BuildContext, Guard
 from .output_tvo import OutputTVO
 
-__all__ = ["PeerOutputTVO", "peer_port", "peer_input_port"]
+__all__ = ["PeerOutputTVO", "peer_input_port", "peer_port"]
 
 
 def peer_port(peer: str) -> str:
@@ -187,9 +187,7 @@ class PeerOutputTVO(OutputTVO):
 
     def _bound(self, positions: dict[str, Any]) -> list[Any]:
         """The constraints with each peer's placeholder replaced by ``positions[peer]``."""
-        return [
-            _OnPeers(c, positions[c.peer]) if _reads_peer(c) else c for c in self.constraints
-        ]
+        return [_OnPeers(c, positions[c.peer]) if _reads_peer(c) else c for c in self.constraints]
 
     def flat_law(self, system: Any) -> ca.Function:
         """Refused: this layer's law also reads the peers (:meth:`peer_law`)."""
@@ -304,7 +302,10 @@ class PeerOutputTVO(OutputTVO):
             where=f"the flat output of {type(system).__name__}",
         )
         normals = [
-            (c.labels()[0] + ".normal", ca.substitute(c.normal_guard(t), c.peer_position, w[c.peer][: sizes[c.peer]]))
+            (
+                c.labels()[0] + ".normal",
+                ca.substitute(c.normal_guard(t), c.peer_position, w[c.peer][: sizes[c.peer]]),
+            )
             for c in self.constraints
             if _reads_peer(c) and hasattr(c, "normal_guard")
         ]

@@ -10,6 +10,11 @@ agent, a minimum distance, moving discs, per-agent input limits, the layers' tun
 - :meth:`FleetProblem.decentralized`: one cascade per agent on its own plant; each separation is
   cut at the references' midpoint (:func:`~flatctl.constraints.split_separation`), so an agent
   reads only known signals and its own state, and the cascades need no wires between them;
+- :meth:`FleetProblem.ports`: one cascade per agent wired to its peers' live signals by ports
+  (:class:`~flatctl.engine.network.FleetCascade`): each keeps a
+  :class:`~flatctl.constraints.LiveSeparation` from each peer it yields to, a half-space whose
+  normal follows the peer's actual position, and the peers' flat inputs are read in a priority
+  order (exact predictor) or dropped (approximate);
 - :meth:`FleetProblem.nmpc`: the NMPC on the stacked problem with the true distances.
 
 Coupled pairs are those whose references come within ``couple_within`` of each other; every
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +36,9 @@ import casadi as ca
 import numpy as np
 
 from ..engine.cascade import Cascade
+from ..engine.network import FleetCascade
 from ..errors import ConfigurationError
-from ..layers import ApproximateOutputTVO, InputTVO, OutputTVO
+from ..layers import ApproximateOutputTVO, ApproximationWarning, InputTVO, OutputTVO, PeerOutputTVO
 from ..model.barrier import LogBarrier
 from ..model.cost import Tracking
 from ..model.fleet import Fleet
@@ -309,6 +316,77 @@ class FleetProblem:
             )
         return cascades
 
+    def ports(self, peer_inputs: str = "priority") -> FleetCascade:
+        """One cascade per agent wired to its peers' live positions by ports, one closed loop.
+
+        Agent ``i``'s output layer (:class:`~flatctl.layers.PeerOutputTVO`) reads each coupled
+        peer's flat state on a port and keeps a :class:`~flatctl.constraints.LiveSeparation`
+        from it: ``d - n·(y_i - p_j) <= 0`` with ``n`` from the peer's actual position ``p_j``
+        towards ``i``'s reference, exact on its own (``||y_i - p_j|| > d`` wherever it holds).
+
+        Parameters
+        ----------
+        peer_inputs : {"priority", "drop"}
+            How the algebraic loop between two agents' flat inputs is broken. ``"priority"``
+            (default): of each coupled pair, the agent of larger index yields: it keeps the
+            half-space and reads the other's flat input ``v`` on a port (exact predictor,
+            acyclic wiring), the other ignores the pair. ``"drop"``: both keep the half-space
+            and the predictor drops the peer's flat input (the invariant holds only
+            approximately; each layer reports ``peer_residual``).
+
+        Returns
+        -------
+        FleetCascade
+        """
+        if peer_inputs not in ("priority", "drop"):
+            raise ConfigurationError(
+                f"FleetProblem.ports: peer_inputs must be 'priority' or 'drop', got {peer_inputs!r}"
+            )
+        out_b, law, in_b, gain = self._barriers()
+        names = self.fleet.names
+        peers: dict[int, list[int]] = {i: [] for i in range(self.fleet.n_agents)}
+        for i, j in self.pairs:
+            peers[j].append(i)
+            if peer_inputs == "drop":
+                peers[i].append(j)
+        parts = []
+        for i, agent in enumerate(self.fleet.agents):
+            seps = [
+                _make(
+                    "live_separation",
+                    own=self.references[i],
+                    peer=names[j],
+                    distance=self.distance,
+                    agent=names[i],
+                )
+                for j in sorted(peers[i])
+            ]
+            exact = [names[j] for j in peers[i]] if peer_inputs == "priority" else []
+            with warnings.catch_warnings():
+                # FleetCascade reports the departure; the mode's doc says it is approximate
+                warnings.simplefilter("ignore", ApproximationWarning)
+                layer = PeerOutputTVO(
+                    Tracking(self.references[i]),
+                    self._discs(i, "reference") + seps,
+                    barrier=out_b,
+                    name=f"{names[i]}_output",
+                    exact_peers=exact,
+                    **law,
+                )
+            parts.append(
+                Cascade(
+                    agent,
+                    [
+                        layer,
+                        InputTVO(
+                            self._inputs(agent), barrier=in_b, gain=gain, name=f"{names[i]}_input"
+                        ),
+                    ],
+                    name=f"cascade_{names[i]}",
+                )
+            )
+        return FleetCascade(self.fleet, parts, name=f"ports_{peer_inputs}")
+
     def nmpc(self, **options: Any) -> Any:
         """The NMPC on the stacked problem with the true distances and clearances."""
         from ..baselines import NMPC
@@ -444,8 +522,9 @@ def fleet_problem(
 def build_fleet_scenario(
     data: dict[str, Any], path: str = "<scenario>", text: str = "", reader: Any = None
 ) -> Any:
-    """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade,
-    the fleet's start, and for the NMPC the true distances and clearances.
+    """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade
+    (``mode = "ports"``: the per-robot cascades wired by ports, a
+    :class:`~flatctl.engine.network.FleetCascade`), the fleet's start, and for the NMPC the true distances and clearances.
 
     Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
     (:data:`FLEET_KEYS`), ``[nmpc]``; each key read through
@@ -464,7 +543,11 @@ def build_fleet_scenario(
     t_final, sim = _simulation(reader, data)
     table = reader.table(data, "fleet")
     problem = fleet_problem(table, t_final, path, reader)
-    cascade = problem.centralized(reader.get(table, "fleet", "mode"))
+    mode = reader.get(table, "fleet", "mode")
+    peer_inputs = reader.get(table, "fleet", "peer_inputs")
+    if "peer_inputs" in table and mode != "ports":
+        raise reader.fail("fleet", "peer_inputs", 'only with mode = "ports"')
+    cascade = problem.ports(peer_inputs) if mode == "ports" else problem.centralized(mode)
     scenario = Scenario(
         name=name,
         description=description,

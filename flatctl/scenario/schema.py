@@ -505,10 +505,18 @@ _TABLES = (
         Key("couple_within", "float", None, unit="m", check=positive,
             doc="Pairs whose references come closer than this get a separation constraint "
                 "(unset: ``3 distance``)."),
-        Key("mode", "str", "reference", choices=("reference", "position"),
-            doc='``"reference"``: separations as exact half-spaces from the references; '
-                '``"position"``: the true distances, with '
-                ":class:`~flatctl.layers.ApproximateOutputTVO`."),
+        Key("mode", "str", "reference", choices=("reference", "position", "ports"),
+            doc='``"reference"``: one stacked cascade, separations as exact half-spaces from '
+                'the references; ``"position"``: the true distances, with '
+                ":class:`~flatctl.layers.ApproximateOutputTVO`; ``\"ports\"``: one cascade "
+                "per robot wired to its peers' live positions by ports "
+                "(:meth:`~flatctl.scenario.fleet.FleetProblem.ports`, exact half-spaces whose "
+                "normals follow the peers)."),
+        Key("peer_inputs", "str", "priority", choices=("priority", "drop"),
+            doc='With ``mode = "ports"``: ``"priority"``, of each coupled pair the robot of '
+                "larger index yields, reading the other's flat input (exact predictor, no "
+                'loop); ``"drop"``, both yield and the predictor drops the peer\'s flat input '
+                "(the invariant then holds only approximately)."),
         Key("input_lower", "vector", (-3.0, -2.0), unit="the agent's inputs",
             doc="Each agent's input lower bounds (the WMR's acceleration in m/s^2 and turn "
                 "rate in rad/s)."),
