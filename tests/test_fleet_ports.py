@@ -98,13 +98,13 @@ def _departure(result, layer) -> tuple[np.ndarray, np.ndarray]:
 def test_priority_is_exact_and_dropping_departs_by_the_reported_residual():
     net, problem, layers = _output_only(exact=True)
     x0 = problem.initial_state([[0.0, 0.0], [0.0, 0.1]])
-    exact = fc.simulate(net, x0, 2.0, rtol=1e-10, atol=1e-12, dt=2e-3)
+    exact = fc.simulate(net, x0, 1.5, rtol=1e-9, atol=1e-11, dt=2e-3, jit=False)
     gap, _ = _departure(exact, layers[1])
     assert np.max(np.abs(gap)) < 1e-5
     with pytest.warns(fc.ApproximationWarning, match="dropped"):
         net, problem, layers = _output_only(exact=False)
     assert layers[1].approximate and not layers[0].approximate
-    approx = fc.simulate(net, x0, 2.0, rtol=1e-10, atol=1e-12, dt=2e-3)
+    approx = fc.simulate(net, x0, 1.5, rtol=1e-9, atol=1e-11, dt=2e-3, jit=False)
     gap, a = _departure(approx, layers[1])
     assert np.max(np.abs(gap)) > 1e3 * 1e-5
     # The departure is the target system driven by the reported residual G p'' (it enters

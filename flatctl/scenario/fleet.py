@@ -524,7 +524,8 @@ def build_fleet_scenario(
 ) -> Any:
     """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade
     (``mode = "ports"``: the per-robot cascades wired by ports, a
-    :class:`~flatctl.engine.network.FleetCascade`), the fleet's start, and for the NMPC the true distances and clearances.
+    :class:`~flatctl.engine.network.FleetCascade`), the fleet's start, and for the NMPC the
+    true distances and clearances.
 
     Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
     (:data:`FLEET_KEYS`), ``[nmpc]``; each key read through
