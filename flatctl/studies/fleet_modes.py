@@ -116,7 +116,7 @@ def mode_record(name: str, robots: int, mode: str, repeats: int = 2) -> dict[str
         warm_wall_min_s=min(walls) if walls else None,
         load=os.getloadavg()[0],
     )
-    if result is not None:
+    if mode == "ports_drop":
         residual = [
             float(np.max(np.abs(result.signals[key])))
             for key in result.signals
