@@ -15,9 +15,9 @@ agent's layers are built in a context of its own plant and state slice that shar
 rates, guards and monitors of the whole loop, so every total time derivative a layer takes
 (the input layer's ``urdot``) follows the other agents' actual motion. A :class:`FleetCascade`
 runs with :func:`flatctl.simulate` like any cascade; its result's ``y`` and ``u`` are the fleet's,
-its guards every agent's, and its signals every agent's layers' (named by their unique layer
-names). The per-agent reference checks of :meth:`Cascade.check` are not made on a fleet (its
-layers belong to the agents' plants).
+its guards every agent's, its ``reference`` the agents' references stacked (checked against the
+fleet's flatness maps before a run), and its signals every agent's layers' (named by their
+unique layer names).
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ import networkx as nx
 from ..configurable import constructing, stamp
 from ..errors import AlgebraicLoopError, ConfigurationError
 from ..layers.base import BuildContext, Layer
+from ..layers.output_tvo import OutputTVO
+from ..model.cost import Tracking
+from ..model.fleet import StackedReference
 from .cascade import Cascade, ClosedLoop
 
 __all__ = ["FleetCascade"]
@@ -271,7 +274,22 @@ class FleetCascade(Cascade):
         if all(n is not None for n in nominals):
             ctx.nominal = ca.vertcat(*[ca.vec(n) for n in nominals])
         self._report_residuals(ctx, states, outs, u)
+        self._report_reference(ctx, subs)
         return {"u": u}
+
+    def _report_reference(self, ctx: BuildContext, subs: list[BuildContext]) -> None:
+        """The agents' references stacked, as the fleet's tracking (a result's ``reference``,
+        the reference checks before a run): an output-role stand-in without constraints."""
+        refs = []
+        for sub in subs:
+            outs = [layer for layer in sub.layers if layer.role == "output"]
+            ref = outs[0].cost.reference if outs else None
+            if ref is None:
+                return
+            refs.append(ref)
+        stand_in = OutputTVO(Tracking(StackedReference(refs)), name=self.name)
+        ctx.layers.append(stand_in)
+        ctx.monitor(self.name, "reference", stand_in.cost.reference(ctx.t))
 
     def _report_residuals(
         self, ctx: BuildContext, states: list[Any], outs: dict[int, dict[str, Any]], u: Any
