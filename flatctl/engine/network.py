@@ -212,7 +212,13 @@ class FleetCascade(Cascade):
         return ("u",)
 
     def setup(self, system: Any) -> None:
-        """Refused: a fleet cascade is not nested in another cascade."""
+        """Refused: a fleet cascade is not nested in another cascade.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            Must be the fleet.
+        """
         if system is not self.system:
             raise ConfigurationError(f"the fleet cascade {self.name!r} runs only on its fleet")
 
@@ -238,7 +244,13 @@ class FleetCascade(Cascade):
         return loop
 
     def declare(self, ctx: BuildContext) -> None:
-        """Every agent's layer states, each in its agent's context."""
+        """Every agent's layer states, each in its agent's context.
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        """
         fleet = self.system
         ctx._agents = [  # type: ignore[attr-defined]
             _agent_context(ctx, agent, ctx.x[fleet.state_slice(i)])
@@ -248,7 +260,15 @@ class FleetCascade(Cascade):
             part.declare(sub)
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
-        """Every agent's cascade, in the wiring's order; returns the stacked applied ``u``."""
+        """Every agent's cascade, in the wiring's order; returns the stacked applied ``u``.
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            ``{"x": the fleet's state}``.
+        """
         fleet, x = self.system, inputs["x"]
         names, subs = list(fleet.names), ctx._agents  # type: ignore[attr-defined]
         states = [x[fleet.state_slice(i)] for i in range(fleet.n_agents)]
@@ -311,7 +331,15 @@ class FleetCascade(Cascade):
                     ctx.monitor(layer.name, "peer_residual", ca.mtimes(gain, a))
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
-        """Every agent's layer state rates, in the wiring's order (the plant's rate is known)."""
+        """Every agent's layer state rates, in the wiring's order (the plant's rate is known).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress.
+        inputs : dict
+            ``{"x": the fleet's state}``.
+        """
         subs, ins_of = ctx._agents, ctx._agent_inputs  # type: ignore[attr-defined]
         for i in self._order:
             self.layers[i].state_rate(subs[i], ins_of[i])
