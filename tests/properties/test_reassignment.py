@@ -28,6 +28,7 @@ from flatctl.constraints import (
     HalfSpace,
     KeepOutDisc,
     KeepOutEllipse,
+    LiveSeparation,
     NormBound,
     Polytope,
     Separation,
@@ -225,6 +226,23 @@ def separation_share(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.n
     return {"share": share, "cascade": cascade}, np.array([-0.8, 0.1, 0.0, 0.0])
 
 
+def live_separation(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    fleet = fc.Fleet([DoubleIntegrator(dims=2), DoubleIntegrator(dims=2)], names=["a", "b"])
+    ra, rb = [-1.0, 0.0], [1.0, 0.0]
+    live = _make(o, "live", LiveSeparation, own=rb, peer="a", distance=0.5, agent="b",
+                 min_distance=1e-3)  # fmt: skip
+    layers = [
+        fc.PeerOutputTVO(fc.Tracking(fc.ConstantReference(ra)), [], fc.LogBarrier(5.0, 0.5),
+                         poles=[-3.0, -3.0], name="a_out"),
+        fc.PeerOutputTVO(fc.Tracking(fc.ConstantReference(rb)), [live], fc.LogBarrier(5.0, 0.5),
+                         poles=[-3.0, -3.0], name="b_out", exact_peers=["a"]),
+    ]  # fmt: skip
+    parts = [fc.Cascade(a, [layer]) for a, layer in zip(fleet.agents, layers, strict=True)]
+    cascade = _make(o, "cascade", fc.FleetCascade, fleet=fleet, cascades=parts)
+    x0 = np.array([-0.8, 0.1, 0.0, 0.0, 0.8, -0.1, 0.0, 0.0])
+    return {"live": live, "cascade": cascade}, x0
+
+
 PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], np.ndarray]]] = {
     "double_integrator": double_integrator,
     "spline_1d": spline_1d,
@@ -234,6 +252,7 @@ PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], 
     "keep_out": keep_out,
     "separation": separation,
     "separation_share": separation_share,
+    "live_separation": live_separation,
 }
 
 # ---------------------------------------------------------------- new values, per parameter
@@ -376,6 +395,19 @@ VALUES: dict[type, dict[str, Any]] = {
         "references": REUSE,
         "normal": st.just("reference"),
         "min_distance": st.sampled_from([1e-3, 1e-2]),
+    },
+    LiveSeparation: {
+        "own": REUSE,
+        "peer": REUSE,
+        "distance": scale(0.3, 0.8),
+        "agent": st.sampled_from(["b", "robot"]),
+        "min_distance": st.sampled_from([1e-3, 1e-2]),
+    },
+    fc.FleetCascade: {
+        "fleet": REUSE,
+        "cascades": REUSE,
+        "connections": st.sampled_from([None, {"b.peer_a": "a.z", "b.peer_a_v": "a.v"}]),
+        "name": st.sampled_from(["fleet", "pair"]),
     },
     SeparationShare: {
         "own": REUSE,
