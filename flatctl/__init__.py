@@ -12,6 +12,7 @@ from . import _moved
 from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
+from .engine.network import FleetCascade
 from .engine.result import Result
 from .engine.simulate import simulate
 from .errors import (
@@ -40,6 +41,7 @@ from .layers import (
     InputTVO,
     Layer,
     OutputTVO,
+    PeerOutputTVO,
     StatefulBarrier,
 )
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
@@ -81,6 +83,7 @@ __all__ = [
     "FlatctlWarning",
     "FlatnessError",
     "Fleet",
+    "FleetCascade",
     "GeometryError",
     "HorizonWarning",
     "InfeasibleQPError",
@@ -92,6 +95,7 @@ __all__ = [
     "MissingExtraError",
     "NonConvexConstraintError",
     "OutputTVO",
+    "PeerOutputTVO",
     "Reference",
     "ReferenceSmoothnessError",
     "RelaxedLogBarrier",
