@@ -24,6 +24,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.resume and not args.records:
         raise ConfigurationError("flatctl campaign: --resume needs --records FILE")
     workers = parse_workers(args.workers)
+    if args.fleet:
+        return _fleet(args, workers)
+    if args.tuning is not None:
+        raise ConfigurationError("flatctl campaign: --tuning is for --fleet campaigns only")
     if args.measure:
         return _measure(args, workers or 2)
     progress = None
@@ -61,6 +65,73 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         write_json(Path(args.json), report)
         print(f"report          {args.json}")
     return 0 if report["violations"] == 0 else 1
+
+
+def _fleet(args: argparse.Namespace, workers: int | None) -> int:
+    """``--fleet``: the fleet campaign; exit 1 when a silent violation was found."""
+    from ..errors import ConfigurationError
+    from ..studies.campaign.fleet import format_fleet_report, run_fleet_campaign
+
+    for flag, given in (("--against-nmpc", args.against_nmpc), ("--measure", args.measure)):
+        if given:
+            raise ConfigurationError(
+                f"flatctl campaign: {flag} is not available with --fleet (the stacked NMPC takes "
+                "a minute per fleet run: flatctl compare and flatctl bench --only fleet run it)"
+            )
+    progress = None
+    if args.verbose:
+
+        def progress(i: int, record: dict[str, Any]) -> None:
+            if record["status"] == "ok":
+                what = (
+                    f"ok, margins {record['min_separation_margin']:.3f} / "
+                    f"{record.get('min_clearance_margin') or float('nan'):.3f} m, RMSE "
+                    f"{record['rmse']:.4f} m"
+                )
+            elif record["status"] == "violation":
+                what = "; ".join(record["problems"])
+            else:
+                what = f"{record['error']} ({record.get('agent')}, t = {record.get('time')})"
+            print(
+                f"run {record['index']:>6} {record['system']:<10} "
+                f"{str(record.get('controller')):<14}{record['wall_s'] * 1e3:7.0f} ms  {what}",
+                flush=True,
+            )
+
+    report = run_fleet_campaign(
+        args.n,
+        args.seed,
+        tuning=args.tuning or "defaults",
+        progress=progress,
+        workers=workers,
+        scheduler=args.scheduler,
+        records=args.records,
+        resume=args.resume,
+        show_progress=None if not args.verbose else False,
+        quiet=False,
+        batch=args.batch,
+    )
+    report["command"] = _fleet_command(args)
+    print(format_fleet_report(report))
+    if args.records:
+        print(f"records         {args.records}")
+    if args.json:
+        write_json(Path(args.json), report)
+        print(f"report          {args.json}")
+    return 0 if report["violations"] == 0 else 1
+
+
+def _fleet_command(args: argparse.Namespace) -> str:
+    """The command line that reruns this fleet campaign (its results, not its wall times)."""
+    parts = ["flatctl campaign --fleet", f"--n {args.n}", f"--seed {args.seed}"]
+    if args.tuning:
+        parts.append(f"--tuning {args.tuning}")
+    for flag, value in (("--workers", args.workers), ("--records", args.records)):
+        if value:
+            parts.append(f"{flag} {value}")
+    if args.json:
+        parts.append(f"--json {args.json}")
+    return " ".join(parts)
 
 
 def _measure(args: argparse.Namespace, workers: int) -> int:
@@ -102,7 +173,13 @@ def add_commands(subparsers: Any) -> None:
             "violation. Exit status 1 if there is any. The runs are Dask tasks: a local "
             "cluster of one worker process per core by default, in this process with "
             "--workers 1, or a running scheduler with --scheduler; each record is appended to "
-            "--records as its run finishes, and --resume continues an interrupted campaign."
+            "--records as its run finishes, and --resume continues an interrupted campaign. "
+            "With --fleet: random fleet problems instead (2 to 4 wheeled robots swapping across "
+            "a circle or a square, jittered starts and paths, 0 to 2 moving discs of random "
+            "radius and path, random input and speed limits, the centralized or the "
+            "decentralized cascade; docs/fleets.md), each checked for every constraint of "
+            "every cascade and for the true pairwise distances and disc clearances at every "
+            "1 kHz sample; the same executor, records, --resume and exit status."
         ),
     )
     p.add_argument("--n", type=int, default=100, help="number of runs (default 100)")
@@ -158,6 +235,23 @@ def add_commands(subparsers: Any) -> None:
         help=(
             "time the campaign on 1 worker and on --workers N (default 2): wall times, "
             "speed-up and the executor's per-task overhead"
+        ),
+    )
+    p.add_argument(
+        "--fleet",
+        action="store_true",
+        help=(
+            "run the fleet campaign (flatctl.studies.campaign.fleet): random fleet swaps among "
+            "moving discs; the report's table is by layout"
+        ),
+    )
+    p.add_argument(
+        "--tuning",
+        choices=("defaults", "wmr"),
+        default=None,
+        help=(
+            "with --fleet: the layers' tuning, their own defaults (default, what the fleet "
+            "scenarios use) or the single-robot WMR scenario's (for comparison)"
         ),
     )
     p.add_argument("--verbose", action="store_true", help="one line per run")

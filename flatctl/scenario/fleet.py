@@ -39,7 +39,7 @@ from ..model.reference import Reference, SplineReference
 from ..registry import CONSTRAINTS_GROUP, plugin_class
 from .schema import SCHEMA
 
-__all__ = ["FleetProblem", "circle_swap", "square_swap", "swap_references"]
+__all__ = ["WMR_TUNING", "FleetProblem", "circle_swap", "square_swap", "swap_references"]
 
 
 def swap_references(
@@ -89,16 +89,21 @@ def square_swap(side: float) -> tuple[np.ndarray, np.ndarray]:
     return starts, -starts
 
 
-#: Default tunings: the bundled single-robot WMR scenario's (scenarios/wmr_paper.toml), not tuned
-#: on fleets.
-OUTPUT_TUNING = {
-    "c0": 3.704,
-    "rate": 0.1202,
-    "c_max": 17.48,
-    "reach": 0.413,
-    "coefficients": [121.2, 30.72],
+#: The bundled single-robot WMR scenario's tunings (scenarios/wmr_paper.toml): what the fleet
+#: scenarios used before they took the layers' own defaults (docs/fleets.md, "Tuning"); give them
+#: as ``output`` / ``input`` (``[fleet.output_layer]`` / ``[fleet.input_layer]``) to run so.
+WMR_TUNING: dict[str, dict[str, Any]] = {
+    "output": {
+        "c0": 3.704,
+        "rate": 0.1202,
+        "c_max": 17.48,
+        "reach": 0.413,
+        "coefficients": [121.2, 30.72],
+    },
+    "input": {"c0": 1.832, "rate": 0.1096, "gain": 33.63},
 }
-INPUT_TUNING = {"c0": 1.832, "rate": 0.1096, "gain": 33.63}
+_OUTPUT_KEYS = {"c0", "rate", "c_max", "reach", "coefficients", "poles"}
+_INPUT_KEYS = {"c0", "rate", "c_max", "gain"}
 
 
 def _make(kind: str, **params: Any) -> Any:
@@ -130,8 +135,10 @@ class FleetProblem:
         Pairs whose references come closer than this (m) get a separation constraint (default
         ``3 distance``); ``inf``: every pair.
     output, input : dict
-        Tunings: ``c0``, ``rate``, ``c_max``, ``coefficients`` of the output layer; ``c0``,
-        ``rate``, ``gain`` of the input layer.
+        Tunings: ``c0``, ``rate``, ``c_max``, ``reach``, ``coefficients`` (or ``poles``) of the
+        output layer; ``c0``, ``rate``, ``c_max``, ``gain`` of the input layer. What is not given
+        is the layer's own default (:mod:`flatctl.layers.defaults`, derived from each problem's
+        scales); :data:`WMR_TUNING` is the single-robot WMR scenario's.
     starts : array_like, shape (N, 2), optional
         Start positions (default the references' starts).
     names : sequence of str, optional
@@ -223,13 +230,33 @@ class FleetProblem:
             out.append(_make("speed_limit", s_max=self.speed_max, gain=20.0).bind(agent))
         return out
 
-    def _barriers(self) -> tuple[LogBarrier, dict[str, Any], LogBarrier, float]:
-        o = {**OUTPUT_TUNING, **self.output}
-        i = {**INPUT_TUNING, **self.input}
-        coefficients = o.pop("coefficients")
-        out = LogBarrier(c0=o["c0"], rate=o["rate"], c_max=o.get("c_max"), reach=o.get("reach"))
-        inp = LogBarrier(c0=i["c0"], rate=i["rate"], c_max=i.get("c_max"))
-        return out, {"coefficients": coefficients}, inp, float(i["gain"])
+    def _layer_args(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Keyword arguments of the output and input layers: the tunings given, the layers' own
+        defaults (:mod:`flatctl.layers.defaults`) for what is not given."""
+        for table, known, which in (
+            (self.output, _OUTPUT_KEYS, "output"),
+            (self.input, _INPUT_KEYS, "input"),
+        ):
+            unknown = set(table) - known
+            if unknown:
+                raise ConfigurationError(
+                    f"FleetProblem: unknown {which}-layer tuning keys {sorted(unknown)}; known: "
+                    f"{sorted(known)}"
+                )
+            if "c0" not in table and set(table) & {"rate", "c_max", "reach"}:
+                raise ConfigurationError(
+                    f"FleetProblem: the {which}-layer barrier keys need c0, got {sorted(table)}"
+                )
+        o, i = dict(self.output), dict(self.input)
+        out: dict[str, Any] = {k: o[k] for k in ("coefficients", "poles") if k in o}
+        if "c0" in o:
+            out["barrier"] = LogBarrier(
+                c0=o["c0"], rate=o.get("rate", 0.0), c_max=o.get("c_max"), reach=o.get("reach")
+            )
+        inp: dict[str, Any] = {"gain": float(i["gain"])} if "gain" in i else {}
+        if "c0" in i:
+            inp["barrier"] = LogBarrier(c0=i["c0"], rate=i.get("rate", 0.0), c_max=i.get("c_max"))
+        return out, inp
 
     def output_constraints(self, normal: str = "reference") -> list[Any]:
         """The fleet's output constraints: every agent's discs and every coupled pair's
@@ -264,21 +291,21 @@ class FleetProblem:
         approximate with the true distances)."""
         if mode not in ("reference", "position"):
             raise ConfigurationError(f"FleetProblem: mode must be reference or position: {mode!r}")
-        out_b, law, in_b, gain = self._barriers()
+        out_args, in_args = self._layer_args()
         layer = OutputTVO if mode == "reference" else ApproximateOutputTVO
         cost = self.fleet.tracking(self.references)
         return Cascade(
             self.fleet,
             [
-                layer(cost, self.output_constraints(mode), barrier=out_b, **law),
-                InputTVO(self.input_constraints(), barrier=in_b, gain=gain),
+                layer(cost, self.output_constraints(mode), **out_args),
+                InputTVO(self.input_constraints(), **in_args),
             ],
         )
 
     def decentralized(self) -> list[Cascade]:
         """One cascade per agent on its own plant, each separation split at the references'
         midpoint (no wires between the cascades)."""
-        out_b, law, in_b, gain = self._barriers()
+        out_args, in_args = self._layer_args()
         shares: dict[int, list[Any]] = {i: [] for i in range(self.fleet.n_agents)}
         names = self.fleet.names
         for i, j in self.pairs:
@@ -301,8 +328,8 @@ class FleetProblem:
                 Cascade(
                     agent,
                     [
-                        OutputTVO(Tracking(self.references[i]), cons, barrier=out_b, **law),
-                        InputTVO(self._inputs(agent), barrier=in_b, gain=gain),
+                        OutputTVO(Tracking(self.references[i]), cons, **out_args),
+                        InputTVO(self._inputs(agent), **in_args),
                     ],
                     name=f"cascade_{names[i]}",
                 )

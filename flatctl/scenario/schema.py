@@ -520,10 +520,10 @@ _TABLES = (
             doc="Moving discs, ``[[fleet.obstacles]]`` entries: ``type = \"keep_out_disc\"``, "
                 "``center`` (two numbers or expressions of ``t``, m), ``radius`` (a number or "
                 "an expression of ``t``, m), ``name``."),
-        Key("output_layer", "table", None, shown_default="the bundled WMR scenario's",
+        Key("output_layer", "table", None, shown_default="the layer's own defaults",
             doc="Output-layer tuning: ``c0``, ``rate``, ``c_max``, ``reach``, "
                 "``coefficients``."),
-        Key("input_layer", "table", None, shown_default="the bundled WMR scenario's",
+        Key("input_layer", "table", None, shown_default="the layer's own defaults",
             doc="Input-layer tuning: ``c0``, ``rate``, ``gain``."),
     ), blurb="A fleet scenario holds ``[fleet]`` instead of ``[system]``, ``[initial]``, "
        "``[reference]``, ``[cost]`` and the layers' tables; besides it only the top-level keys, "
