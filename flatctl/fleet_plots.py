@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["animate_fleet", "plot_fleet"]
+__all__ = ["animate_fleet", "plot_fleet", "plot_fleet_margins"]
 
 
 def _discs(problem: Any, t: float) -> list[tuple[np.ndarray, float]]:
@@ -123,6 +123,49 @@ def _save(fig: Any, prefix: Path, what: str) -> Any:
     fig.saved_path = path
     plt.close(fig)
     return fig
+
+
+def plot_fleet_margins(problem: Any, runs: dict[str, Any], path: Path | str) -> Path:
+    """Several runs' smallest pairwise distance and disc clearance against their limits, one
+    figure (solid: distance; dashed: clearance; one colour per run).
+
+    Parameters
+    ----------
+    problem : FleetProblem
+    runs : dict
+        Label -> ``(times (S,), y (S, m))`` of each run (s, m).
+    path : path
+        The ``.png`` to write.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for c, (label, (times, y)) in enumerate(runs.items()):
+        m = problem.margins(np.asarray(times, float), np.asarray(y, float))
+        axes[0].plot(times, m["separation"] + problem.distance, color=f"C{c}", label=label)
+        if np.isfinite(m["clearance"]).any():
+            axes[1].plot(times, m["clearance"], color=f"C{c}", label=label)
+    axes[0].axhline(problem.distance, color="k", ls="--", label=f"limit d = {problem.distance:g} m")
+    axes[1].axhline(0.0, color="k", ls="--", label="limit 0")
+    axes[0].set_ylabel("smallest distance (m)")
+    axes[1].set_ylabel("smallest disc clearance (m)")
+    axes[1].set_xlabel("t (s)")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    axes[0].set_title("smallest pairwise distance and disc clearance against their limits")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def animate_fleet(

@@ -124,3 +124,38 @@ def test_bench_records_an_errored_case_instead_of_hiding_it(
     (batch,) = [c for c in cases if c["name"] == "wmr_batch_2"]
     assert batch["error"].startswith("IntegrationError: CVODES gave up")
     assert batch["ictvo_wall_s"] is None and batch["ratio"] is None
+
+
+def test_compare_on_a_fleet_writes_the_fleet_figures_and_ratios(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two robots of scenarios/fleet_circle.toml, 0.3 s, a short NMPC horizon: the fleet figures
+    of both controllers, the margins of both against their limits, and the fleet ratios."""
+    text = fc.bundled_scenario("fleet_circle").read_text()
+    text, count = re.subn(r"(?m)^robots\s*=.*$", "robots = 2", text)
+    assert count == 1
+    text, count = re.subn(r"(?m)^horizon\s*=.*$", "horizon = 5", text)
+    assert count == 1
+    path = tmp_path / "fleet2.toml"
+    path.write_text(text)
+    out, target = tmp_path / "figs", tmp_path / "compare.json"
+    argv = ["compare", str(path), "--json", str(target), "--out", str(out), "--repeats", "1"]
+    assert main([*argv, "--t-final", "0.3"]) == 0
+    payload = json.loads(target.read_text())
+    fleet = payload["fleet"]
+    assert fleet["robots"] == 2 and fleet["coupled_pairs"] == 1
+    for side in ("ictvo", "nmpc"):
+        assert set(fleet[side]) == {"min_separation_margin", "min_clearance_margin", "rmse"}
+        assert fleet[side]["min_separation_margin"] > 0 and fleet[side]["min_clearance_margin"] > 0
+    assert fleet["rmse_ratio"] == pytest.approx(fleet["ictvo"]["rmse"] / fleet["nmpc"]["rmse"])
+    assert sorted(p.name for p in out.iterdir()) == [
+        "fleet_circle_compare_fleet_margins.png",
+        *(
+            f"fleet_circle_compare_{side}_fleet_{kind}.png"
+            for side in ("ictvo", "nmpc")
+            for kind in ("inputs", "margins", "paths")
+        ),
+    ]
+    table = capsys.readouterr().out
+    assert "fleet: 2 robots, 1 coupled pairs" in table
+    assert f"ratio {fleet['rmse_ratio']:.2f}" in table

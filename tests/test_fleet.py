@@ -100,7 +100,7 @@ def test_fleet_is_a_flat_system_and_mixed_orders_are_refused():
     fleet.verify(n_samples=10)
     assert fleet.states[:4] == ("r0.px", "r0.py", "r0.th", "r0.s")
     assert fleet.n_inputs == 6 and fleet.order == 2
-    assert fleet.regular_labels() == ("r0.s", "r2.s") or len(fleet.regular_labels()) == 2
+    assert fleet.regular_labels() == ("r0.speed s", "r2.speed s")
     with pytest.raises(fc.ConfigurationError, match="flat orders differ"):
         fc.Fleet([WheeledMobileRobot(), PlanarQuadrotor()])
     with pytest.raises(fc.ConfigurationError, match="unique names"):

@@ -94,7 +94,7 @@ def _fleet(args: argparse.Namespace, workers: int | None) -> int:
                 what = f"{record['error']} ({record.get('agent')}, t = {record.get('time')})"
             print(
                 f"run {record['index']:>6} {record['system']:<10} "
-                f"{str(record.get('controller')):<14}{record['wall_s'] * 1e3:7.0f} ms  {what}",
+                f"{record.get('controller')!s:<14}{record['wall_s'] * 1e3:7.0f} ms  {what}",
                 flush=True,
             )
 

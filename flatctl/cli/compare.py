@@ -86,6 +86,20 @@ def _print_compare(payload: dict[str, Any], details: dict[str, Any]) -> None:
                 print(f"RMSE ratio CBF-QP / NMPC: {cb['rmse_ratio_nmpc']:.3f}")
         else:
             print(f"CBF-QP failed: {cb['error']}")
+    fleet = payload.get("fleet")
+    if fleet is not None:
+        ic, nm = fleet["ictvo"], fleet["nmpc"]
+        print(
+            f"fleet: {fleet['robots']} robots, {fleet['coupled_pairs']} coupled pairs; smallest "
+            f"separation margin IC-TVO {_fmt(ic['min_separation_margin'], '.3f')} / NMPC "
+            f"{_fmt(nm['min_separation_margin'], '.3f')} m, disc clearance IC-TVO "
+            f"{_fmt(ic['min_clearance_margin'], '.3f')} / NMPC "
+            f"{_fmt(nm['min_clearance_margin'], '.3f')} m (1 kHz samples)"
+        )
+        print(
+            f"fleet RMSE IC-TVO {_fmt(ic['rmse'], '.4f')} / NMPC {_fmt(nm['rmse'], '.4f')} m: "
+            f"ratio {_fmt(fleet['rmse_ratio'], '.2f')}"
+        )
     for f in details["figures"]:
         print(f"figure  {f}")
 
@@ -194,6 +208,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         out=Path(args.out),
         jit=False if args.no_jit else None,
         hold=args.hold,
+        gif=args.gif,
     )
     _print_compare(payload, details)
     if args.json:
@@ -275,7 +290,13 @@ def add_commands(subparsers: Any) -> None:
         "ictvo: {rmse, max_violation, wall_s}, nmpc: {rmse, max_violation, wall_s, per_step_ms, "
         "failures}, ratio_wall, cbf_qp: {completed, feasible, rmse, max_violation, wall_s, "
         "per_step_ms, failures, rmse_ratio_nmpc | error, error_time}}; the CBF-QP baseline "
-        "(flatctl.baselines.CBFQP) runs beside the NMPC.",
+        "(flatctl.baselines.CBFQP) runs beside the NMPC. On a fleet scenario ([fleet], "
+        "docs/fleets.md) the NMPC solves the stacked problem with the true distances, the JSON "
+        "gains fleet: {robots, coupled_pairs, ictvo: {min_separation_margin, "
+        "min_clearance_margin, rmse}, nmpc: {...}, rmse_ratio} and the figures are the fleet's: "
+        "each controller's paths fading in time with the discs and its inputs against their "
+        "bounds, both controllers' smallest distance and clearance against their limits "
+        "(--gif: each one's animation too).",
     )
     p.add_argument("scenario", help="scenario file (TOML)")
     add_plugin_option(p)
@@ -327,6 +348,11 @@ def add_commands(subparsers: Any) -> None:
         default=None,
         help="where the NMPC's held input must meet the input constraints: both ends "
         "of each hold interval (all, default), bounds only, or the samples only",
+    )
+    p.add_argument(
+        "--gif",
+        action="store_true",
+        help="on a fleet scenario: also write each controller's animation (GIF, Pillow)",
     )
     p.set_defaults(func=cmd_compare)
     b = subparsers.add_parser(

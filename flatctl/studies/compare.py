@@ -24,6 +24,8 @@ __all__ = [
     "cbf_record",
     "compare_scenario",
     "finite",
+    "fleet_figures",
+    "fleet_record",
     "nmpc_stats",
     "side_by_side",
     "simulation_settings",
@@ -187,8 +189,16 @@ def compare_scenario(
     out: Path | None = None,
     jit: bool | None = None,
     hold: str | None = None,
+    gif: bool = False,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Run IC-TVO and NMPC on one scenario; time both; optionally write the two figures.
+    """Run IC-TVO and NMPC on one scenario; time both; optionally write the figures.
+
+    On a fleet scenario (``scenario.fleet``, a :class:`~flatctl.scenario.fleet.FleetProblem`)
+    the NMPC solves the stacked problem with the true distances, the payload gains a ``fleet``
+    entry (each controller's smallest separation and clearance margins and fleet RMSE, their
+    ratio) and the figures are the fleet's (:mod:`flatctl.fleet_plots`): each controller's paths
+    fading in time with the discs, its inputs against their bounds, and one figure of both
+    controllers' smallest pairwise distance and disc clearance against their limits.
 
     Parameters
     ----------
@@ -206,6 +216,9 @@ def compare_scenario(
         Override the scenario's ``jit`` setting for both controllers.
     hold : {"all", "bounds", "none"}, optional
         The NMPC's ``hold_constraints`` (default ``"all"``).
+    gif : bool
+        On a fleet scenario with ``out``: also each controller's animation
+        (``<name>_compare_<controller>_fleet.gif``).
 
     Returns
     -------
@@ -266,8 +279,14 @@ def compare_scenario(
     }
     if payload["cbf_qp"]["rmse"] is not None and payload["nmpc"]["rmse"]:
         payload["cbf_qp"]["rmse_ratio_nmpc"] = payload["cbf_qp"]["rmse"] / payload["nmpc"]["rmse"]
+    problem = getattr(scenario, "fleet", None)
     figures: list[str] = []
-    if out is not None:
+    if problem is not None:
+        payload["fleet"] = fleet_record(problem, {"ictvo": r_ic, "nmpc": r_nm})
+        if out is not None:
+            runs = {"IC-TVO": r_ic, "NMPC": r_nm}
+            figures = fleet_figures(problem, runs, out, scenario.name, gif)
+    elif out is not None:
         from ..plotting import plot_comparison
 
         figs = plot_comparison(
@@ -291,3 +310,41 @@ def compare_scenario(
         "solver": r_nm.meta["solver"],
     }
     return payload, details
+
+
+def fleet_record(problem: Any, results: dict[str, Any]) -> dict[str, Any]:
+    """A fleet comparison's JSON entry: ``robots``, ``coupled_pairs``, per controller its
+    ``min_separation_margin``, ``min_clearance_margin`` (m, None without discs) and ``rmse``
+    (fleet RMSE, m), and ``rmse_ratio`` (IC-TVO / NMPC)."""
+    out: dict[str, Any] = {"robots": problem.fleet.n_agents, "coupled_pairs": len(problem.pairs)}
+    for name, result in results.items():
+        margins = problem.margins(result.times, result.y)
+        out[name] = {
+            "min_separation_margin": finite(margins["separation"].min()),
+            "min_clearance_margin": finite(margins["clearance"].min()),
+            "rmse": finite(problem.rmse(result.times, result.y)),
+        }
+    ic, nm = out["ictvo"]["rmse"], out["nmpc"]["rmse"]
+    out["rmse_ratio"] = ic / nm if ic is not None and nm else None
+    return out
+
+
+def fleet_figures(
+    problem: Any, results: dict[str, Any], out: Path, name: str, gif: bool = False
+) -> list[str]:
+    """Each controller's fleet figures (``<name>_compare_<label>_fleet_paths.png``, ``_inputs``,
+    ``_margins``), both controllers' margins in ``<name>_compare_fleet_margins.png``, and with
+    ``gif`` each one's animation; the paths written."""
+    from ..fleet_plots import animate_fleet, plot_fleet, plot_fleet_margins
+
+    paths: list[str] = []
+    for label, result in results.items():
+        tag = label.lower().replace("-", "")
+        prefix = out / f"{name}_compare_{tag}"
+        figs = plot_fleet(problem, result.times, result.y, result.u, prefix, title=label)
+        paths += [str(f.saved_path) for f in figs]
+        if gif:
+            paths.append(str(animate_fleet(problem, result.times, result.y, f"{prefix}_fleet.gif")))
+    runs = {label: (r.times, r.y) for label, r in results.items()}
+    paths.append(str(plot_fleet_margins(problem, runs, out / f"{name}_compare_fleet_margins.png")))
+    return paths

@@ -60,6 +60,7 @@ __all__ = [
     "generate_fleet",
     "run_fleet_campaign",
     "run_fleet_one",
+    "simulate_fleet",
 ]
 
 #: Layer tunings a fleet campaign can run: the layers' own defaults (what the fleet scenarios
@@ -197,7 +198,7 @@ def generate_fleet(seed: int, index: int, tuning: str = "defaults") -> FleetDraw
     square = rng.random() < 0.25
     robots = 4 if square else int(rng.integers(2, 5))
     scale = float(rng.uniform(1.5, 2.5))  # circle radius, half the square's side (m)
-    t_final = round(float(rng.uniform(6.0, 10.0)), 2)
+    t_final = round(float(rng.uniform(5.0, 8.0)), 2)
     angle = float(rng.uniform(0.0, 2 * np.pi))
     if square:
         base_starts, base_goals = square_swap(2.0 * scale)
@@ -275,23 +276,84 @@ def _layer_constraints(cascade: Any) -> tuple[list[Any], list[Any]]:
 
 
 def _checked_scenario(
-    index: int, system: Any, cascade: Any, x0: Any, t_final: float
+    index: int, system: Any, cascade: Any, x0: Any, t_final: float, simulation: dict[str, Any]
 ) -> CampaignScenario:
     out_cons, in_cons = _layer_constraints(cascade)
     return CampaignScenario(
         index=int(index),
-        system_name="wmr",
+        system_name=type(system).__name__,
         system=system,
         cascade=cascade,
         x0=np.asarray(x0, float),
         t_final=t_final,
-        simulation=dict(SIMULATION),
+        simulation=dict(simulation),
         output_constraints=out_cons,
         input_constraints=in_cons,
         output_relaxed=False,
         input_relaxed=False,
         state_limits=_state_limit_checks(system, in_cons),
     )
+
+
+def simulate_fleet(
+    problem: FleetProblem,
+    x0: Any,
+    controller: str = "decentralized",
+    simulation: dict[str, Any] | None = None,
+    index: int = 0,
+    where: dict[str, Any] | None = None,
+) -> tuple[list[tuple[CampaignScenario, Any]], list[str]]:
+    """Run a fleet problem with the centralized cascade or one cascade per robot.
+
+    Parameters
+    ----------
+    problem : FleetProblem
+    x0 : array_like, shape (n,)
+        The stacked start.
+    controller : {"centralized", "decentralized"}
+    simulation : dict, optional
+        :func:`flatctl.simulate` keywords (default :data:`SIMULATION`, no JIT).
+    index : int
+        Run number (for the checked scenarios).
+    where : dict, optional
+        Receives ``"agent"``: the name of the cascade being run (``"fleet"`` for the
+        centralized one), so that a caller catching an error knows whose run raised.
+
+    Returns
+    -------
+    runs : list of (CampaignScenario, Result)
+        Each cascade's checkable scenario (its constraints) and result, for :func:`check_fleet`.
+    names : list of str
+        A name per run.
+
+    Raises
+    ------
+    FlatctlError
+        Whatever a run raises (the constraint lost, the integrator's failure).
+    """
+    if controller not in ("centralized", "decentralized"):
+        raise ConfigurationError(
+            f"fleet campaign: controller must be centralized or decentralized, got {controller!r}"
+        )
+    sim = {"jit": False, **(SIMULATION if simulation is None else simulation)}
+    x0 = np.asarray(x0, float)
+    if controller == "centralized":
+        cascades, systems, starts = [problem.centralized()], [problem.fleet], [x0]
+        names = ["fleet"]
+    else:
+        cascades = problem.decentralized()
+        systems = list(problem.fleet.agents)
+        starts = [x0[problem.fleet.state_slice(i)] for i in range(len(systems))]
+        names = list(problem.fleet.names)
+    where = {} if where is None else where
+    runs = []
+    for cascade, system, start, name in zip(cascades, systems, starts, names, strict=True):
+        where["agent"] = name
+        result = simulate(cascade, start, problem.t_final, check=False, **sim)
+        checked = _checked_scenario(index, system, cascade, start, problem.t_final, sim)
+        runs.append((checked, result))
+    where["agent"] = None
+    return runs, names
 
 
 def check_fleet(
@@ -357,7 +419,7 @@ def run_fleet_one(seed: int, index: int, tuning: str = "defaults") -> dict[str, 
     """
     start = _time.perf_counter()
     record: dict[str, Any] = {"index": int(index), "system": None, "status": "ok"}
-    stage, agent = "build", None
+    stage, where = "build", {"agent": None}
     draw: FleetDraw | None = None
     try:
         draw = generate_fleet(seed, index, tuning)
@@ -368,29 +430,15 @@ def run_fleet_one(seed: int, index: int, tuning: str = "defaults") -> dict[str, 
             controller=draw.controller,
             discs=len(problem.obstacles),
         )
-        if draw.controller == "centralized":
-            cascades = [problem.centralized()]
-            systems, starts = [problem.fleet], [draw.x0]
-            names = ["fleet"]
-        else:
-            cascades = problem.decentralized()
-            systems = list(problem.fleet.agents)
-            starts = [draw.x0[problem.fleet.state_slice(i)] for i in range(len(systems))]
-            names = list(problem.fleet.names)
-        runs = []
         stage = "simulate"
-        for cascade, system, x0, name in zip(cascades, systems, starts, names, strict=True):
-            agent = name
-            result = simulate(cascade, x0, problem.t_final, check=False, jit=False, **SIMULATION)
-            runs.append((_checked_scenario(index, system, cascade, x0, problem.t_final), result))
-        agent = None
+        runs, names = simulate_fleet(problem, draw.x0, draw.controller, index=index, where=where)
     except Exception as exc:  # counted by class; non-flatctl classes are library bugs
         record.update(
             status="error",
             error=type(exc).__name__,
             flatctl=isinstance(exc, FlatctlError),
             stage=stage,
-            agent=agent,
+            agent=where["agent"],
             message=message_of(exc),
             time=exc.time if isinstance(exc, FlatctlError) else None,
         )
