@@ -31,10 +31,18 @@ The package holds one module per step: :mod:`~flatctl.studies.campaign.generate`
 :mod:`~flatctl.studies.campaign.run` (simulate, against the NMPC if asked, as sweep tasks),
 :mod:`~flatctl.studies.campaign.check` (the independent check),
 :mod:`~flatctl.studies.campaign.report` (counts and the text table) and
-:mod:`~flatctl.studies.campaign.measure` (the sweep bench); every public name is importable from
-here."""
+:mod:`~flatctl.studies.campaign.measure` (the sweep bench); :mod:`~flatctl.studies.campaign.fleet`
+is the same campaign on fleet problems (``flatctl campaign --fleet``). Every public name is
+importable from here."""
 
 from .check import check_result
+from .fleet import (
+    check_fleet,
+    format_fleet_report,
+    generate_fleet,
+    run_fleet_campaign,
+    simulate_fleet,
+)
 from .generate import CampaignScenario, campaign_systems, generate_scenario
 from .measure import measure_sweep
 from .report import format_report, summarize
@@ -46,11 +54,16 @@ __all__ = [
     "campaign_systems",
     "campaign_task",
     "campaign_tasks",
+    "check_fleet",
     "check_result",
+    "format_fleet_report",
     "format_report",
+    "generate_fleet",
     "generate_scenario",
     "measure_sweep",
     "run_campaign",
+    "run_fleet_campaign",
     "run_one",
+    "simulate_fleet",
     "summarize",
 ]
