@@ -517,7 +517,8 @@ def run_fleet_campaign(
     -------
     dict
         :func:`~flatctl.studies.campaign.summarize`'s report (``by_system`` is by layout) with
-        ``kind = "fleet"``, ``tuning``, ``min_separation_margin`` and ``min_clearance_margin``
+        ``kind = "fleet"``, ``tuning``, ``wall_s`` (the sum of the runs' own wall times),
+        ``elapsed_s`` (this call's), ``min_separation_margin`` and ``min_clearance_margin``
         (smallest over the checked runs, m), ``rmse_median``, ``rmse_p90`` (m) and
         ``by_controller``.
     """
@@ -551,7 +552,8 @@ def run_fleet_campaign(
     )
     report = {"kind": "fleet", "tuning": tuning, **summarize(done, seed)}
     report.update(_fleet_summary(done))
-    report["wall_s"] = _time.perf_counter() - start
+    # wall_s stays summarize's: the sum of the runs' own times (those resumed from the file too)
+    report["elapsed_s"] = _time.perf_counter() - start
     report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
     return report
 
