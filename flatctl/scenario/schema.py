@@ -522,9 +522,11 @@ _TABLES = (
                 "an expression of ``t``, m), ``name``."),
         Key("output_layer", "table", None, shown_default="the layer's own defaults",
             doc="Output-layer tuning: ``c0``, ``rate``, ``c_max``, ``reach``, "
-                "``coefficients``."),
+                "``coefficients`` (or ``poles``); what is not given is derived from the "
+                "problem (:mod:`flatctl.layers.defaults`)."),
         Key("input_layer", "table", None, shown_default="the layer's own defaults",
-            doc="Input-layer tuning: ``c0``, ``rate``, ``gain``."),
+            doc="Input-layer tuning: ``c0``, ``rate``, ``c_max``, ``gain``; what is not given "
+                "is derived from the problem."),
     ), blurb="A fleet scenario holds ``[fleet]`` instead of ``[system]``, ``[initial]``, "
        "``[reference]``, ``[cost]`` and the layers' tables; besides it only the top-level keys, "
        "``[simulation]`` and ``[nmpc]`` (the NMPC gets the true distances and clearances)."),
