@@ -1,4 +1,4 @@
-"""The layers' default tunings, derived from the problem's own scales (docs/tuning.md, "Defaults").
+"""The layers' default tunings, derived from what the robot declares (docs/tuning.md, "Defaults").
 
 Every number a layer built without tuning arguments uses comes from here, by the formulas below;
 nothing is fitted to one scenario. Three time scales are kept apart by one factor
@@ -6,15 +6,15 @@ nothing is fitted to one scenario. Three time scales are kept apart by one facto
 
 - the reference's bandwidth ``omega_r`` (1/s, :func:`reference_bandwidth`): the largest ratio
   ``rms |r^(j+1)| / rms |r^(j)|``, ``j = 1..k``, of its derivatives over its span;
-- the output layer's target system, ``k`` poles at ``-lambda``, ``lambda = rho omega_r``
-  (:func:`target_poles`): faster than the reference;
+- the output layer's target system, ``k`` poles at ``-lambda`` (:func:`output_defaults`):
+  ``lambda = rho omega_r``, capped by what the input limits deliver (below);
 - the input layer's gain ``b = rho lambda`` (:func:`input_gain`): faster than the target.
 
 The barrier's sharpness is set by a length, its *standoff* ``l`` (units of the output): with
 ``f0`` divided by ``L^2`` (the output scale), the slack the barrier keeps when the reference runs
 on a constraint's boundary is ``L / sqrt(2 c)``, so ``c = L^2 / (2 l^2)`` (dimensionless, the
-same in any units; :func:`output_barrier`). ``l`` is the largest of three distances
-(:func:`boundary_speed` measures the two speeds):
+same in any units). ``l`` is the largest of three distances (:func:`boundary_speed` measures the
+two speeds):
 
 - ``rms |r^(k)| / lambda^k``: what the reference's ``k``-th derivative moves the output within
   one target time constant;
@@ -24,8 +24,33 @@ same in any units; :func:`output_barrier`). ``l`` is the largest of three distan
 - ``v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's fastest
   normal speed where it enters a constraint (a reference that runs into a wall).
 
+The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
+``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
 The penalty starts at ``c / rho`` and rises at ``lambda`` to ``c`` (a smooth cap), so a start off
 the reference is not met by the full sharpness.
+
+**The input limits** (:func:`input_limits`: ``|u_j|max``, read from the input layer's box
+downstream, :meth:`~flatctl.layers.OutputTVO.hear_downstream`) cap the target rate. Along the
+reference, for each output inequality with unit normal ``n`` (:func:`approach_table`): its
+distance ``d`` and closing speed ``v``, the plug-in's
+:meth:`~flatctl.system.FlatSystem.reversal_time` ``T`` to stop that approach at the limits, and
+the flat input the limits spare for pushing away from the boundary,
+``a = sum_j |u_j|max |n . dv/du_j| + (n . dv/du) u_r`` (units of the output per s^k, ``u_r`` the
+reference's own input). The barrier *engages* where the reference comes within ``0.19 v T`` of a
+boundary (:func:`engaged`: there the barrier's optimum would ask a deceleration beyond the mean
+``v / T`` of the plant's reversal for some standoff). Correcting the standoff through the target
+system asks about ``lambda^k l`` of flat input, so
+
+``lambda = clip((a_min / l)^(1/k), omega_r, rho omega_r)``,
+
+``a_min`` the smallest spare flat input where the barrier engages and ``l`` the standoff at
+``rho omega_r``; the standoff is then taken again at the capped ``lambda``. With no box
+downstream, or a reference that never engages a constraint, ``lambda = rho omega_r``.
+
+Units: rates scale as 1/time, the standoff and the reach as the output, ``c`` is dimensionless,
+and ``a`` scales as output / time^k as the limits mapped through the flatness map do, so a robot
+described in other units of length and time gets the same defaults in those units
+(tests/test_defaults.py).
 
 The input layer measures each input in units of its box half-width (:func:`input_scale`, where
 the plug-in declares no ``input_scale``) and keeps a standoff :data:`INPUT_STANDOFF` of it:
@@ -46,11 +71,14 @@ __all__ = [
     "INPUT_STANDOFF",
     "SEPARATION",
     "WINDOW",
+    "approach_table",
     "boundary_speed",
+    "engaged",
     "input_barrier",
     "input_gain",
+    "input_limits",
     "input_scale",
-    "output_barrier",
+    "output_defaults",
     "reference_bandwidth",
     "target_poles",
 ]
@@ -206,42 +234,200 @@ def boundary_speed(
     return own, enters
 
 
-def output_barrier(
-    reference: Any, constraints: Any, order: int, output_scale: float, rate: float
-) -> LogBarrier:
-    """The output layer's barrier: ``c = L^2 / (2 l^2)``, from ``c / SEPARATION`` at rate
-    ``lambda`` to the cap ``c`` (module docstring).
+def input_limits(constraints: Any, size: int, reference: Any = None) -> np.ndarray | None:
+    """The largest ``|u_j|`` the input box allows on both sides over the reference's span
+    (units of each input), shape (m,), or None without a box (or one that excludes 0).
+
+    ``min(|lower_j(t)|, |upper_j(t)|)``, the smallest over 21 times of the span (the
+    reference's knots, else ``[0, WINDOW]``): the authority the plant has in either direction.
 
     Parameters
     ----------
+    constraints : sequence of Constraint
+        The input layer's constraints (a box declares :meth:`~flatctl.Constraint.bounds`).
+    size : int
+        ``m``.
+    reference : Reference, optional
+        Gives the span.
+    """
+    times = np.linspace(*_span(reference), 21)
+    for c in constraints:
+        box = c.bounds()
+        if box is None:
+            continue
+        lower, upper = box
+        try:
+            lo = np.vstack([np.reshape(lower.numeric(t), -1) for t in times])
+            hi = np.vstack([np.reshape(upper.numeric(t), -1) for t in times])
+        except (TypeError, ValueError, RuntimeError):
+            return None
+        if lo.shape[1] not in (1, size) or hi.shape[1] not in (1, size):
+            return None
+        if np.any(lo >= 0) or np.any(hi <= 0):  # 0 outside the box: no symmetric authority
+            return None
+        limits = np.broadcast_to(np.min(np.minimum(-lo, hi), axis=0), (size,))
+        if np.all(np.isfinite(limits) & (limits > 0)):
+            return np.array(limits)
+    return None
+
+
+def approach_table(
+    system: Any, reference: Any, constraints: Any, limits: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """How the reference approaches each output inequality, sampled over its span.
+
+    For each inequality ``f(y, t) <= 0`` with unit normal ``n = grad_y f / |grad_y f|`` at
+    ``y = r(t)``, at :data:`_SAMPLES` times: its signed distance ``d = -f / |grad_y f|`` (output
+    units; negative where the reference is inside the constraint), the closing speed
+    ``v = (d/dt) f(r(t), t) / |grad_y f|`` (output units per s; positive while closing), the
+    plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` ``T`` (s) to stop that relative
+    approach at the input limits (its flat state the reference's flag, the normal velocity set to
+    ``v``), and the spare authority ``a = sum_j |u_j|max |n . dv/du_j| - |n . r^(k)|`` (output
+    units per s^k): the flat input the limits deliver along ``n`` beyond what the reference uses.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant (flat order ``k``, its flatness maps).
+    reference : Reference
+    constraints : sequence of Constraint
+        Output constraints.
+    limits : numpy.ndarray, shape (m,)
+        :func:`input_limits`.
+
+    Returns
+    -------
+    d, v, T, a : numpy.ndarray, each shape (p, N)
+    """
+    k, m = system.order, system.n_inputs
+    t = ca.SX.sym("t")
+    y = ca.SX.sym("y", m)
+    flag = [ca.SX(reference(t))]
+    for _ in range(k):
+        flag.append(ca.jacobian(flag[-1], t))
+    z, v_ref = ca.vertcat(*flag[:k]), flag[k]
+    x = system.state_from_flat(z)
+    u = ca.SX.sym("u", m)
+    _, v_of_u = system.forward(x, u)
+    u_ref = system.input_from_flat(z, v_ref)
+    gain = ca.substitute(ca.jacobian(ca.vec(v_of_u), u), u, u_ref)
+    lim = ca.DM(np.reshape(limits, (m, 1)))
+    rows = []
+    for c in constraints:
+        if c.dim is not None and c.dim != m:
+            continue  # the layer's setup names the mismatch
+        values = c(y, t)
+        for i in range(values.numel()):
+            f = values[i]
+            grad = ca.gradient(f, y)
+            along = ca.substitute(ca.vertcat(f, grad), y, flag[0])
+            norm = ca.norm_2(along[1:]) + 1e-300
+            n = along[1:] / norm
+            closing = ca.jacobian(along[0], t) / norm
+            ydot = z[m : 2 * m] if k > 1 else ca.SX.zeros(m)
+            relative = ca.vertcat(z[:m], ydot - n * (ca.dot(n, ydot) - closing), z[2 * m :])
+            rev = system.reversal_time(relative, n, lim) if k > 1 else ca.SX(0)
+            b = ca.mtimes(n.T, gain)  # 1 x m: d(n . v)/du at the reference's input
+            spare = ca.mtimes(ca.fabs(b), lim) + ca.mtimes(b, u_ref)
+            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare))
+    if not rows:
+        empty = np.zeros((0, _SAMPLES))
+        return empty, empty, empty, empty
+    fn = ca.Function("approach", [t], [ca.horzcat(*rows)]).map(_SAMPLES)
+    times = np.linspace(*_span(reference), _SAMPLES)
+    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(4, len(rows), _SAMPLES)
+    return table[0], table[1], table[2], table[3]
+
+
+def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> np.ndarray:
+    """Where the barrier engages: the reference within ``v T / 3^{3/2}`` (about ``0.19 v T``) of
+    a boundary while closing on it, shape of ``distance``.
+
+    With ``f0 = |y - r|^2 / L^2`` and ``c = L^2 / (2 l^2)``, the barrier's optimum ``y*`` of a
+    reference at distance ``d`` from a boundary keeps the slack ``s = (d + sqrt(d^2 + 4 l^2)) / 2``;
+    as the reference closes at ``v`` it decelerates along the normal at
+    ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}``, at most ``0.19 v^2 / |d|`` over ``l``. Where that exceeds
+    the plant's mean reversal deceleration ``v / T``, i.e. ``|d| < v T / 3^{3/2}``, some standoff
+    asks more than the plant can do: the target system must fit in what the limits spare there.
+
+    Parameters
+    ----------
+    distance, closing, reversal : numpy.ndarray
+        ``d``, ``v`` and ``T`` of :func:`approach_table`.
+
+    Returns
+    -------
+    numpy.ndarray of bool
+    """
+    q = np.maximum(np.nan_to_num(closing * reversal, nan=0.0, posinf=0.0), 0.0)
+    d = np.abs(np.nan_to_num(distance, nan=np.inf))
+    return q / 3.0**1.5 > d
+
+
+def output_defaults(
+    system: Any,
+    reference: Any,
+    constraints: Any,
+    output_scale: float,
+    limits: np.ndarray | None = None,
+    rate: float | None = None,
+) -> tuple[float, LogBarrier]:
+    """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
+    ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
+    standoff ``l`` the largest of the three distances at that ``lambda``, and
+    ``LogBarrier(c / rho, rate=lambda, c_max=c, reach=l)`` with ``c = L^2 / (2 l^2)``.
+
+    Parameters
+    ----------
+    system : FlatSystem
+        The plant (its flat order and flatness maps).
     reference : Reference or None
         The cost's reference.
     constraints : sequence of Constraint
         Output constraints.
-    order : int
-        Flat order ``k``.
     output_scale : float
-        ``L`` (units of the output; the layer's :meth:`~flatctl.layers.OutputTVO.cost_scale`
-        is ``L^2``).
-    rate : float
-        ``lambda`` (1/s), the target system's rate.
+        ``L`` (units of the output).
+    limits : numpy.ndarray, shape (m,), optional
+        :func:`input_limits` of the input layer downstream (None: not known, the rate is not
+        capped).
+    rate : float, optional
+        ``lambda`` (1/s) of target poles the user gave: the barrier is derived for it, and
+        returned with it (no cap).
 
     Returns
     -------
-    LogBarrier
+    rate : float
+    barrier : LogBarrier
     """
-    lag = 0.0
-    speed = 0.0
-    if reference is not None:
-        _, values = _derivatives(reference, order)
-        lag = _rms(values[order]) / rate**order
-        near = _rms(values[1]) / rate
-        speed, enters = boundary_speed(constraints, reference, order, near)
-    standoff = max(lag, speed / input_gain(rate), enters / rate)
+    order = system.order
+    bandwidth = reference_bandwidth(reference, order)
+    fast = SEPARATION * bandwidth if bandwidth > 0 else FALLBACK_RATE
+    constraints = tuple(constraints)
+    if reference is None:  # a cost without a reference: the output's own scale
+        c = SEPARATION**2 / 2.0
+        rate = float(rate) if rate is not None and rate > 0 else fast
+        return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c)
+    _, values = _derivatives(reference, order)
+    rms_k, rms_1 = _rms(values[order]), _rms(values[1])
+
+    def standoff_at(rate: float) -> float:
+        own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
+        return max(rms_k / rate**order, own / input_gain(rate), enters / rate)
+
+    given = rate is not None and rate > 0
+    rate = float(rate) if given else fast
+    standoff = standoff_at(rate)
+    if not given and limits is not None and constraints and standoff > 0:
+        distance, closing, reversal, spare = approach_table(system, reference, constraints, limits)
+        where = engaged(distance, closing, reversal) & np.isfinite(spare)
+        if np.any(where):
+            capped = (max(float(np.min(spare[where])), 0.0) / standoff) ** (1.0 / order)
+            rate = float(np.clip(capped, fast / SEPARATION, fast))
+            standoff = standoff_at(rate)
     if not standoff > 0:  # a set point and fixed constraints: the output's own scale
         standoff = output_scale / SEPARATION
     c = output_scale**2 / (2.0 * standoff**2)
-    return LogBarrier(c / SEPARATION, rate=rate, c_max=c)
+    return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c, reach=standoff)
 
 
 def input_barrier() -> LogBarrier:
