@@ -17,7 +17,12 @@ from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 from .laws import StatefulBarrier
 
-__all__ = ["OutputTVO"]
+__all__ = ["JET_ORDER_EXTRA", "OutputTVO"]
+
+#: Derivative orders of the barrier term beyond the flat order ``k`` that the closed loop takes:
+#: the law reads ``D0^k grad B`` (order ``k + 1``), the input layer differentiates the request
+#: once more along the loop (``k + 2``) and the integrator's Jacobian once more (``k + 3``).
+JET_ORDER_EXTRA = 3
 
 
 class OutputTVO(Layer):
@@ -293,9 +298,15 @@ class OutputTVO(Layer):
             Time (s).
         system : FlatSystem, optional
             The plant, for the default barrier (:meth:`barrier_for`); needed when none was given.
+            With it, many fixed affine constraints are one Taylor polynomial exact to
+            :data:`JET_ORDER_EXTRA` orders above the flat order (see
+            :meth:`~flatctl.model.barrier.LogBarrier.of_constraints`); without, a call node exact
+            at every order.
         """
-        barrier = self.barrier if system is None else self.barrier_for(system)
-        return barrier.of_constraints(self.constraints, y, t)
+        if system is None:
+            return self.barrier.of_constraints(self.constraints, y, t)
+        order = system.order + JET_ORDER_EXTRA
+        return self.barrier_for(system).of_constraints(self.constraints, y, t, order=order)
 
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import math
 from typing import Any
 
 import casadi as ca
@@ -12,7 +14,14 @@ from ..constraint import affine_kernel
 from ..errors import ConfigurationError
 from ..timevarying import VALIDATION_SAMPLES, TimeLike, TimeVarying, as_time_function
 
-__all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"]
+__all__ = [
+    "JET_MAX",
+    "STACK_MIN",
+    "LogBarrier",
+    "RelaxedLogBarrier",
+    "ScheduledLogBarrier",
+    "frozen",
+]
 
 # Constraints of one kind are stacked into one mapped call from this many inequalities on.
 # Inlined, every inequality adds ~190 operations to the vector field and ~1 100 to its Jacobian,
@@ -23,6 +32,128 @@ __all__ = ["STACK_MIN", "LogBarrier", "RelaxedLogBarrier", "ScheduledLogBarrier"
 # virtual machine. So few constraints are inlined and many stacked (python -m
 # flatctl.studies.speed).
 STACK_MIN = 16
+# Most Taylor coefficients a stacked sum's jet may have (C(m + order, order) for a signal of size
+# m); beyond it (a large fleet's stacked outputs) the sum stays one call node with nested
+# derivative functions (LogBarrier.of_constraints).
+JET_MAX = 400
+
+
+def _constant(expr: Any, arg: Any) -> Any:
+    """``expr`` (MX) with every derivative an exact 0 of a few operations on ``arg``.
+
+    ``casadi.stop_diff`` alone would do, but CasADi's SX forward mode (3.8.2) turns the
+    structurally empty derivative of a call into NaN; ``fmin(a, a) - a`` is a 0 whose
+    derivatives AD sees (and finds 0).
+    """
+    zero = ca.sum1(ca.fmin(arg, arg) - arg)
+    return ca.stop_diff(expr, 1) + ca.repmat(zero, expr.size1(), expr.size2())
+
+
+_FROZEN: dict[int, ca.Function] = {}
+
+
+def frozen(signal: Any) -> Any:
+    """``signal`` in value, with derivatives 0 (one call node): the expansion point of a stacked
+    sum's Taylor polynomial (:meth:`LogBarrier.of_constraints`).
+
+    Parameters
+    ----------
+    signal : casadi.SX, shape (m, 1)
+    """
+    dim = int(signal.numel())
+    if dim not in _FROZEN:
+        s = ca.MX.sym("s", dim)
+        _FROZEN[dim] = ca.Function(
+            f"frozen_{dim}", [s], [_constant(s, s)], ["s"], ["s0"], {"never_inline": True}
+        )
+    return _FROZEN[dim](signal)
+
+
+_POLYNOMIALS: dict[tuple[int, int], ca.Function] = {}
+
+
+def taylor_polynomial(dim: int, order: int) -> ca.Function:
+    """``(s, s0, lam) -> sum_r sum_j lam_jr (u_r . (s - s0))^j`` (:func:`directions` ``u_r``,
+    degrees ``j <= order``, ``lam`` stacked by degree), never inlined; one per size and order.
+
+    Parameters
+    ----------
+    dim : int
+        Size ``m`` of the signal.
+    order : int
+        Degree.
+    """
+    key = (dim, order)
+    if key not in _POLYNOMIALS:
+        U = directions(dim, order)
+        R = U.shape[0]
+        s, s0 = ca.SX.sym("s", dim), ca.SX.sym("s0", dim)
+        lam = ca.SX.sym("lam", (order + 1) * R)
+        w = ca.mtimes(ca.DM(U), s - s0)
+        total: Any = 0
+        for r in range(R):
+            poly = lam[order * R + r]
+            for j in range(order - 1, -1, -1):  # Horner
+                poly = lam[j * R + r] + w[r] * poly
+            total += poly
+        _POLYNOMIALS[key] = ca.Function(
+            f"taylor_{dim}x{order}",
+            [s, s0, lam],
+            [total],
+            ["s", "s0", "lam"],
+            ["S"],
+            {"never_inline": True},
+        )
+    return _POLYNOMIALS[key]
+
+
+def directions(dim: int, order: int) -> np.ndarray:
+    """Unit directions ``u_r`` whose ``j``-th powers ``(u_r . d)^j`` span the forms of degree
+    ``j <= order`` in ``dim`` variables: the lattice points ``beta`` with ``|beta| = order``,
+    normalised; shape ``(C(dim + order - 1, order), dim)``."""
+    rows = []
+    for index in itertools.combinations_with_replacement(range(dim), order):
+        beta = np.bincount(np.asarray(index, int), minlength=dim).astype(float)
+        rows.append(beta / np.linalg.norm(beta))
+    return np.array(rows).reshape(-1, dim)
+
+
+def jet_tables(normals: np.ndarray, order: int) -> list[np.ndarray]:
+    """Per degree ``j <= order``, the table ``W_j`` (rows x directions) with
+    ``sum_i g_i (-a_i . d)^j / j! = sum_r (g W_j)_r (u_r . d)^j`` for any row weights ``g``.
+
+    Parameters
+    ----------
+    normals : numpy.ndarray, shape (m, n)
+        The rows' normals ``a_i`` as columns.
+    order : int
+        Highest degree.
+    """
+    dim, n = normals.shape
+    U = directions(dim, order)
+    tables = []
+    for j in range(order + 1):
+        indices = list(itertools.combinations_with_replacement(range(dim), j))
+        # coefficients of the monomials d^alpha: rows' forms (n x N) and directions' (N x R)
+        forms = np.empty((n, len(indices)))
+        powers = np.empty((len(indices), U.shape[0]))
+        for k, index in enumerate(indices):
+            counts = np.bincount(np.asarray(index, int), minlength=dim)
+            multinomial = math.factorial(j) / math.prod(math.factorial(c) for c in counts)
+            forms[:, k] = multinomial * np.prod((-normals) ** counts[:, None], axis=0)
+            powers[k, :] = multinomial * np.prod(U.T ** counts[:, None], axis=0)
+        tables.append(forms @ np.linalg.pinv(powers).T / math.factorial(j))
+    return tables
+
+
+def multi_indices(dim: int, order: int) -> list[tuple[int, ...]]:
+    """Every monomial of degree ``<= order`` in ``dim`` variables, as the nondecreasing tuple of
+    its variables (``()`` is 1, ``(0, 0, 1)`` is ``d_0^2 d_1``), by degree; each tuple's prefix
+    comes before it."""
+    out: list[tuple[int, ...]] = []
+    for degree in range(order + 1):
+        out.extend(itertools.combinations_with_replacement(range(dim), degree))
+    return out
 
 
 class LogBarrier(Configurable):
@@ -124,7 +255,9 @@ class LogBarrier(Configurable):
             return -ca.log(slack)
         return -ca.log(-self.reach * ca.expm1(-slack / self.reach))
 
-    def of_constraints(self, constraints: Any, signal: Any, t: Any, x: Any = None) -> Any:
+    def of_constraints(
+        self, constraints: Any, signal: Any, t: Any, x: Any = None, order: int | None = None
+    ) -> Any:
         """Barrier term ``(1/c(t)) sum_i B(-f_i(signal, t[, x]))`` of a list of constraints.
 
         Inequalities of one stackable kind (:meth:`~flatctl.constraint.Constraint.kernel`), at
@@ -134,6 +267,15 @@ class LogBarrier(Configurable):
         build cost grows linearly in the number of constraints. The others are inlined. Equal to
         ``self(values, t)`` with the stacked values.
 
+        With an ``order``, a stacked group of fixed affine inequalities (half-spaces, polytope
+        rows whose parameters do not depend on time) is its Taylor polynomial of that degree
+        about the current signal, whose coefficients (every partial derivative of the sum up to
+        ``order``) come from one call that AD treats as a constant (:meth:`_jet`): every
+        derivative of the term up to ``order``, at the point where it is evaluated, is the sum's
+        own, and no derivative re-runs the walls' kernels. Derivatives of higher order are zero,
+        so ``order`` must be the highest the caller's functions take (the output layer: ``k +
+        3``).
+
         Parameters
         ----------
         constraints : sequence of Constraint
@@ -141,6 +283,9 @@ class LogBarrier(Configurable):
         t : casadi.SX scalar (s)
         x : casadi.SX, optional
             The plant state, for constraints that use it.
+        order : int, optional
+            Highest derivative order of the term in ``signal`` that will be taken (see above);
+            default: none, every stacked group is a call node (exact at every order).
         """
         tau = ca.SX.sym("t")
         groups: dict[tuple[int, bool], tuple[ca.Function, list[Any], list[Any]]] = {}
@@ -161,6 +306,8 @@ class LogBarrier(Configurable):
             params = ca.horzcat(*blocks)
             if params.size2() < STACK_MIN:
                 inline.extend(members)
+            elif order is not None and self._jet_fits(kernel, tau, params, order):
+                total += self._taylor(self._jet(params, members, order), signal, order)
             else:
                 total += self._stacked(kernel, tau, params, members)(signal, t)
         if inline:
@@ -169,6 +316,61 @@ class LogBarrier(Configurable):
         if isinstance(total, int):
             return 0
         return total / self.penalty(t)
+
+    @staticmethod
+    def _jet_fits(kernel: ca.Function, tau: Any, params: Any, order: int) -> bool:
+        """Whether a stacked group takes the jet path: fixed affine rows, a modest jet."""
+        dim = kernel.size1_in(0)
+        return (
+            kernel is affine_kernel(dim)
+            and not ca.depends_on(params, tau)
+            and math.comb(dim + int(order), int(order)) <= JET_MAX
+        )
+
+    def _jet(self, params: Any, members: list, order: int) -> ca.Function:
+        """``s -> lam``: the weights of the sum's Taylor polynomial about the signal ``s``,
+        ``S(s + d) ~ sum_r sum_j lam_jr (u_r . d)^j`` (degrees ``j <= order``, directions
+        :func:`directions`), declared constant to AD (``casadi.stop_diff``), never inlined.
+
+        ``S(s) = sum_i B(-(A_i . s + b_i))``: its degree-``j`` Taylor part is
+        ``sum_i B^(j)(s_i) (-A_i . d)^j / j!`` with the slacks ``s_i``, one form in ``d`` per row;
+        ``lam_j`` writes their sum over the few fixed directions ``u_r`` (the minimum-norm
+        solution of the linear system of the forms' coefficients, exact: the ``j``-th powers of
+        the directions span the forms of degree ``j``). The barrier's derivatives ``B^(j)`` come
+        by AD (one scalar function mapped over the rows), the sum over the rows is one matrix
+        product per degree with a constant table: the work is linear in the rows, the generated
+        code independent of their number.
+        """
+        cache = self.__dict__.setdefault("_stacked_sums", {})
+        key = ("jet", int(order), stamp(self, list(members)))
+        if key not in cache:
+            P = np.asarray(ca.evalf(params), float)
+            dim, n = P.shape[0] - 1, P.shape[1]
+            name = f"affine_jet{len(cache)}_{n}x{order}"
+            sigma = ca.SX.sym("slack")
+            derivs = [self.slack_barrier(sigma)]
+            for _ in range(order):
+                derivs.append(ca.gradient(derivs[-1], sigma))
+            slack_jet = ca.Function(f"{name}_slack", [sigma], [ca.vertcat(*derivs)])
+            S = ca.MX.sym("s", dim)
+            A, b = ca.DM(P[:dim, :]), ca.DM(P[dim, :])
+            slacks = -(ca.mtimes(A.T, S) + b)  # (n, 1)
+            values = slack_jet.map(n, "serial")(slacks.T)  # (order + 1, n): B^(j)(s_i)
+            weights = [ca.mtimes(values[j, :], ca.DM(table)) for j, table in
+                       enumerate(jet_tables(P[:dim, :], order))]
+            jet = _constant(ca.vertcat(*[w.T for w in weights]), S)
+            cache[key] = ca.Function(name, [S], [jet], ["s"], ["lam"], {"never_inline": True})
+        return cache[key]
+
+    def _taylor(self, jet: ca.Function, signal: Any, order: int) -> Any:
+        """``sum_r sum_j lam_jr (u_r . (s - s0))^j`` with ``s0 = frozen(s)`` and ``lam =
+        jet(s)``, both ``s`` in value with derivatives 0: equal to the sum at ``s``, and so is
+        every derivative up to ``order`` there. The polynomial is one call node too
+        (:func:`taylor_polynomial`): its nested derivatives are a few hundred operations
+        whatever the number of rows, and the jet's are a few operations on ``s``."""
+        dim = int(signal.numel())
+        poly = taylor_polynomial(dim, order)
+        return poly(signal, frozen(signal), jet(signal))
 
     def _stacked(self, kernel: ca.Function, tau: Any, params: Any, members: list) -> ca.Function:
         """``(s, t) -> sum_j B(-kernel(s, P(t)[:, j]))``, never inlined; ``P(t)`` is evaluated

@@ -25,7 +25,13 @@ import numpy as np
 from ..engine.batch import BatchSimulator, perturbed_starts
 from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError
-from ..scenario.builder import Scenario, build_scenario, bundled_scenario, load_scenario
+from ..scenario.builder import (
+    LAW_KEYS,
+    Scenario,
+    build_scenario,
+    bundled_scenario,
+    load_scenario,
+)
 from .compare import NMPCRuns, finite, side_by_side, simulation_settings
 
 __all__ = [
@@ -144,10 +150,21 @@ def extra_halfspaces(count: int, center: tuple[float, float], radius: float) -> 
     return tables
 
 
+CONSTRAINTS_NOTE = (
+    "the paper scenario with count - 1 inactive half-spaces tangent to a circle of 6 m around "
+    "(2, -2.5), under the time-only output law (the scenario's stateful law keeps 4 states per "
+    "constraint)"
+)
+
+
 def constraints_scenario(base: dict[str, Any], count: int, path: str = "<bench>") -> Scenario:
     """The constraint-count case: the scenario's tables with ``count - 1`` inactive half-spaces
-    added to its output constraints (tangent to a circle of radius 6 m around ``(2, -2.5)``)."""
+    added to its output constraints (tangent to a circle of radius 6 m around ``(2, -2.5)``),
+    under the time-only output law: a stateful law (``law = "anticipating"``) keeps a state per
+    constraint, so its closed loop grows with the count whatever the barrier does."""
     data = copy.deepcopy(base)
+    for key in LAW_KEYS:
+        data["output_layer"].pop(key, None)
     data["output_layer"]["constraints"] = list(data["output_layer"].get("constraints", []))
     data["output_layer"]["constraints"] += extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
     return build_scenario(data, path)
@@ -425,7 +442,7 @@ def run_bench(
 
     wmr_path = bundled_scenario("wmr_paper")
     data = tomllib.loads(wmr_path.read_text())
-    for count in (1, 10) if quick else (1, 10, 100):
+    for count in (1, 10) if quick else (1, 10, 100, 300, 1000):
 
         def build_c(count: int = count) -> dict[str, Any]:
             sc = constraints_scenario(data, count, f"{wmr_path} + {count - 1} half-spaces")
@@ -436,7 +453,9 @@ def run_bench(
                 reps,
                 solver,
                 jit,
+                with_nmpc=count <= 100,
                 output_constraints=count,
+                note=CONSTRAINTS_NOTE + ("" if count <= 100 else "; NMPC not run"),
             )
 
         guarded(f"wmr_constraints_{count}", build_c)
