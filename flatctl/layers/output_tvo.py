@@ -19,10 +19,15 @@ from .laws import StatefulBarrier
 
 __all__ = ["JET_ORDER_EXTRA", "OutputTVO"]
 
-#: Derivative orders of the barrier term beyond the flat order ``k`` that the closed loop takes:
-#: the law reads ``D0^k grad B`` (order ``k + 1``), the input layer differentiates the request
-#: once more along the loop (``k + 2``) and the integrator's Jacobian once more (``k + 3``).
-JET_ORDER_EXTRA = 3
+#: Derivative orders of the barrier term beyond the flat order ``k`` that the closed loop takes
+#: (the law reads ``D0^k grad B``, order ``k + 1``; the input layer differentiates the request
+#: once more along the loop, ``k + 2``; the integrator's Jacobian once more, ``k + 3``): with 3,
+#: many fixed walls are one Taylor jet exact to that order
+#: (:meth:`~flatctl.model.barrier.LogBarrier.of_constraints`). ``None`` (the default): the
+#: stacked sum's call node. The jet's closed loop equals the walls' one by one
+#: (tests/properties/test_stacked_jet.py) but, on CasADi 3.8.2, its Jacobian compiles slower
+#: than the call node's (docs/speed.md, "Constraints by the hundred").
+JET_ORDER_EXTRA: int | None = None
 
 
 class OutputTVO(Layer):
@@ -303,8 +308,9 @@ class OutputTVO(Layer):
             :meth:`~flatctl.model.barrier.LogBarrier.of_constraints`); without, a call node exact
             at every order.
         """
-        if system is None:
-            return self.barrier.of_constraints(self.constraints, y, t)
+        if system is None or JET_ORDER_EXTRA is None:
+            barrier = self.barrier if system is None else self.barrier_for(system)
+            return barrier.of_constraints(self.constraints, y, t)
         order = system.order + JET_ORDER_EXTRA
         return self.barrier_for(system).of_constraints(self.constraints, y, t, order=order)
 
