@@ -46,8 +46,17 @@ CONSTRAINTS_GROUP = "flatctl.constraints"
 _REGISTERED: dict[str, dict[str, type]] = {SYSTEMS_GROUP: {}, CONSTRAINTS_GROUP: {}}
 
 
-def _entry_points(group: str) -> dict[str, EntryPoint]:
-    return {ep.name: ep for ep in entry_points(group=group)}
+# The entry points of each group as last read: reading them scans every installed distribution's
+# metadata (~0.1 s), which a scenario of 1000 constraint tables would otherwise do 2000 times.
+_ENTRY_POINTS: dict[str, dict[str, EntryPoint]] = {}
+
+
+def _entry_points(group: str, name: str | None = None) -> dict[str, EntryPoint]:
+    """The group's entry points, read once per process and again when ``name`` is not among
+    them (a plug-in installed since the last read is still found)."""
+    if group not in _ENTRY_POINTS or (name is not None and name not in _ENTRY_POINTS[group]):
+        _ENTRY_POINTS[group] = {ep.name: ep for ep in entry_points(group=group)}
+    return _ENTRY_POINTS[group]
 
 
 def _names(group: str) -> list[str]:
@@ -178,7 +187,7 @@ def plugin_class(group: str, name: str) -> type:
     """
     if name in _REGISTERED.get(group, {}):
         return _REGISTERED[group][name]
-    eps = _entry_points(group)
+    eps = _entry_points(group, name)
     if name not in eps and _register_from_environment(group, name):
         return _REGISTERED[group][name]
     if name not in eps:
