@@ -115,29 +115,55 @@ def c_update_us(
         return float(out.stdout.strip())
 
 
-def build_first(scenario_text: str, label: str = "scenario") -> dict[str, float]:
+def _cpu() -> float:
+    """CPU time of this process and of its finished children (the C compiler), s."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def build_first(scenario_text: str, label: str = "scenario", warm: int = 5) -> dict[str, float]:
     """Build a scenario's cascade and run it once, compiled; the time of each phase (s).
 
     ``symbolic_s``: the closed loop (CasADi expressions, AD); ``compile_s``: generating,
     hashing and (cache cold) compiling the library; ``first_run_s``: the first ``simulate``;
-    ``total_s``: all three, from the parsed scenario. Also ``ops_rhs``, ``ops_jacobian``
-    (operations of the vector field and of its Jacobian) and ``compiled`` (1 if this call
-    compiled).
+    ``total_s``: all three, from the parsed scenario (wall times; ``*_cpu_s`` the CPU time of
+    each, the compiler's included). Then ``warm`` more runs: ``warm_cpu_min_s`` and
+    ``warm_cpu_median_s`` (CPU), and the integrator's ``steps``, ``rhs`` and ``jacobians`` of
+    the last. Also ``ops_rhs``, ``ops_jacobian`` (operations of the vector field and of its
+    Jacobian) and ``compiled`` (1 if this call compiled).
     """
     from ..engine.loop_functions import loop_functions
     from ..engine.simulate import simulate
     from ..scenario.builder import parse_scenario
 
+    cpu = [_cpu()]
     scenario = parse_scenario(scenario_text, label)
     start = time.perf_counter()
+    cpu.append(_cpu())
     loop = scenario.cascade.closed_loop
     symbolic = time.perf_counter()
+    cpu.append(_cpu())
     functions = loop_functions(loop, True)
     compiled = time.perf_counter()
+    cpu.append(_cpu())
     sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
-    simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
+    run = simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
     done = time.perf_counter()
+    cpu.append(_cpu())
+    warm_cpu = []
+    for _ in range(warm):
+        before = time.process_time()
+        run = simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
+        warm_cpu.append(time.process_time() - before)
+    counts = run.meta.get("integrator", {})
     return {
+        "parse_cpu_s": cpu[1] - cpu[0],
+        "symbolic_cpu_s": cpu[2] - cpu[1],
+        "compile_cpu_s": cpu[3] - cpu[2],
+        "first_run_cpu_s": cpu[4] - cpu[3],
+        "warm_cpu_min_s": min(warm_cpu, default=math.nan),
+        "warm_cpu_median_s": statistics.median(warm_cpu) if warm_cpu else math.nan,
+        **{k: float(v) for k, v in counts.items()},
         "symbolic_s": symbolic - start,
         "compile_s": compiled - symbolic,
         "first_run_s": done - compiled,
@@ -159,8 +185,20 @@ def _jacobian_ops(loop: Any) -> int:
 
 def wmr_with_halfspaces(count: int) -> str:
     """The bundled WMR scenario with ``count - 1`` extra half-spaces (inactive walls tangent to a
-    circle of 6 m around the path), as TOML text."""
+    circle of 6 m around the path), as TOML text, under the time-only output law as the bench's
+    constraint-count cases (:func:`flatctl.studies.bench.constraints_scenario`)."""
+    from ..scenario.builder import LAW_KEYS
+
     text = resources.files("flatctl.scenarios").joinpath("wmr_paper.toml").read_text()
+    lines, section = [], ""
+    for line in text.splitlines(keepends=True):
+        if line.startswith("["):
+            section = line.strip()
+        key = line.split("=", 1)[0].strip()
+        if section == "[output_layer]" and "=" in line and key in LAW_KEYS:
+            continue  # the stateful law keeps 4 states per constraint
+        lines.append(line)
+    text = "".join(lines)
     blocks = []
     for i in range(count - 1):
         a = 2 * math.pi * (i + 0.5) / max(count - 1, 1)
