@@ -146,16 +146,6 @@ def jet_tables(normals: np.ndarray, order: int) -> list[np.ndarray]:
     return tables
 
 
-def multi_indices(dim: int, order: int) -> list[tuple[int, ...]]:
-    """Every monomial of degree ``<= order`` in ``dim`` variables, as the nondecreasing tuple of
-    its variables (``()`` is 1, ``(0, 0, 1)`` is ``d_0^2 d_1``), by degree; each tuple's prefix
-    comes before it."""
-    out: list[tuple[int, ...]] = []
-    for degree in range(order + 1):
-        out.extend(itertools.combinations_with_replacement(range(dim), degree))
-    return out
-
-
 class LogBarrier(Configurable):
     """Log barrier ``-(1/c(t)) sum_i log(-f_i)`` with ``c(t) = c0 exp(rate t)`` (M1–M3).
 
@@ -356,8 +346,10 @@ class LogBarrier(Configurable):
             A, b = ca.DM(P[:dim, :]), ca.DM(P[dim, :])
             slacks = -(ca.mtimes(A.T, S) + b)  # (n, 1)
             values = slack_jet.map(n, "serial")(slacks.T)  # (order + 1, n): B^(j)(s_i)
-            weights = [ca.mtimes(values[j, :], ca.DM(table)) for j, table in
-                       enumerate(jet_tables(P[:dim, :], order))]
+            weights = [
+                ca.mtimes(values[j, :], ca.DM(table))
+                for j, table in enumerate(jet_tables(P[:dim, :], order))
+            ]
             jet = _constant(ca.vertcat(*[w.T for w in weights]), S)
             cache[key] = ca.Function(name, [S], [jet], ["s"], ["lam"], {"never_inline": True})
         return cache[key]
