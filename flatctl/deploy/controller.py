@@ -111,9 +111,9 @@ class SampledController:
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
+        functions = loop_functions(loop, self.compiled)  # before the start: it compiles it too
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
-        functions = loop_functions(loop, self.compiled)
         options = self._options
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
         # start and length are parameters (loop_functions.dae_function). It integrates the

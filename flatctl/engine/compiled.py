@@ -26,6 +26,7 @@ Environment
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import os
 import shutil
@@ -116,6 +117,7 @@ class Library:
         self.path, self.compiled, self.seconds = path, compiled, seconds
         self.names = tuple(names)
         self._loaded: dict[str, ca.Function] = {}
+        self._cdll: ctypes.CDLL | None = None
 
     def __getitem__(self, name: str) -> ca.Function:
         """The Function ``name`` of the library, loaded with :func:`casadi.external`."""
@@ -123,9 +125,19 @@ class Library:
             self._loaded[name] = ca.external(name, str(self.path))
         return self._loaded[name]
 
+    def symbol(self, name: str) -> ctypes._CFuncPtr:
+        """The C function ``name`` of the library (e.g. a driver of ``extra_source``), through
+        :mod:`ctypes`; the caller sets its ``argtypes`` and ``restype``."""
+        if self._cdll is None:
+            self._cdll = ctypes.CDLL(str(self.path))
+        return getattr(self._cdll, name)
+
 
 def compile_functions(
-    functions: Sequence[ca.Function], name: str, flags: Sequence[str] = FLAGS
+    functions: Sequence[ca.Function],
+    name: str,
+    flags: Sequence[str] = FLAGS,
+    extra_source: str = "",
 ) -> Library:
     """Generate C for ``functions`` in one file, compile it (unless cached) and return the library.
 
@@ -138,6 +150,10 @@ def compile_functions(
         Stem of the file name (a C identifier).
     flags : sequence of str
         Compiler flags (part of the hash).
+    extra_source : str
+        C appended to the generated source (part of the hash), which may call the generated
+        functions: a driver such as :mod:`flatctl.engine.dopri5`'s, reached with
+        :meth:`Library.symbol`.
 
     Raises
     ------
@@ -151,7 +167,7 @@ def compile_functions(
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    source = gen.dump()
+    source = gen.dump() + (f"\n{extra_source}" if extra_source else "")
     digest = hashlib.sha256(
         "\n".join([source, compiler, *flags, ca.__version__]).encode()
     ).hexdigest()[:24]

@@ -1,6 +1,7 @@
-"""The integration drivers of a run: CVODES over the whole output grid in one call, or fixed-step
-RK4, rerun in chunks after a failure so the partial result keeps every good sample; SUNDIALS'
-own failure text captured from the C stderr.
+"""The integration drivers of a run: CVODES or the compiled Dormand-Prince pair
+(:mod:`flatctl.engine.dopri5`) over the whole output grid in one call, or fixed-step RK4; rerun
+in chunks after a failure so the partial result keeps every good sample; SUNDIALS' own failure
+text captured from the C stderr.
 
 A mixin of :class:`~flatctl.engine.simulate.Simulator`, which owns the state it reads.
 """
@@ -19,6 +20,7 @@ import numpy as np
 
 from ..model.jit import Buffered
 from .cascade import ClosedLoop
+from .dopri5 import Dopri5
 from .integrator import IntegratorOptions
 from .loop_functions import dae_function
 from .rk4 import rk4_step
@@ -35,20 +37,26 @@ class Drivers:
     rk4_refine: int
     chunk_steps: int
     counts: dict[str, int]
-    _steppers: dict[tuple[int, bool], Buffered]
+    _steppers: dict[tuple[int, bool], Buffered | Dopri5]
 
-    def _stepper(self, n_steps: int, guarded: bool = True) -> Buffered:
+    def _stepper(self, n_steps: int, guarded: bool = True) -> Buffered | Dopri5:
         """States at ``t0 + dt, ..., t0 + n dt`` from ``(X0, t0)``: a buffered call
         ``(X0, p) -> xf``, ``xf`` of shape (nX, n) (``p = (t0, 1)`` for CVODES, ``t0`` for RK4).
 
         CVODES integrates the guarded vector field (:meth:`ClosedLoop.guarded_rhs`) unless
         ``guarded`` is False (used only to name the constraint a failed run would cross), in one
         call over the whole output grid; compiled, the field and its Jacobian are the cached C
-        library's (:mod:`flatctl.engine.loop_functions`)."""
+        library's (:mod:`flatctl.engine.loop_functions`). ``"dopri5"``: the library's
+        Dormand-Prince driver on the guarded field, one C call (the unguarded step after a
+        failure is CVODES')."""
         if (n_steps, guarded) in self._steppers:
             return self._steppers[(n_steps, guarded)]
         nX, h = self.loop.n_states, self.dt
-        if self.method == "cvodes":
+        if self.method == "dopri5" and guarded:
+            stepper: Buffered | Dopri5 = Dopri5(
+                self.functions.library, nX, n_steps, h, self.options
+            )
+        elif self.method in ("cvodes", "dopri5"):
             grid = [h * (i + 1) for i in range(n_steps)]
             # The guarded field and its Jacobian come from the loop's functions (compiled or
             # not); the plain one, used only after a failure, always from the virtual machine.
@@ -83,10 +91,17 @@ class Drivers:
         ``out``: a C-contiguous array of shape (n, nX) the states are written into (the result
         is its transpose). The integrator's counts are added to :attr:`counts`. SUNDIALS prints
         its own failure text on the C stderr; it is captured and put into the RuntimeError's
-        message instead (with times shifted from the chunk's clock to the run's).
+        message instead (with times shifted from the chunk's clock to the run's). The
+        Dormand-Prince driver prints nothing and names the run's time itself.
         """
         stepper = self._stepper(n_steps, guarded)
-        p = np.array([t0, 1.0]) if self.method == "cvodes" else np.array([t0])
+        p = np.array([t0]) if self.method == "rk4" else np.array([t0, 1.0])
+        if isinstance(stepper, Dopri5):
+            try:
+                (result,) = stepper(X0, p, out=None if out is None else [out])
+            finally:
+                self._count(stepper, n_steps)
+            return result.T
         with _CapturedStderr() as captured:
             try:
                 (result,) = stepper(X0, p, out=None if out is None else [out])
@@ -99,9 +114,9 @@ class Drivers:
         self._count(stepper, n_steps)
         return result.T
 
-    def _count(self, stepper: Buffered, n_steps: int) -> None:
+    def _count(self, stepper: Buffered | Dopri5, n_steps: int) -> None:
         """Add one integrator call's steps, field and Jacobian evaluations to :attr:`counts`."""
-        if self.method == "cvodes":
+        if self.method != "rk4":
             stats = stepper.stats()
             done = (stats.get("nsteps", 0), stats.get("nfevals", 0), stats.get("nlinsetups", 0))
         else:  # RK4: fixed steps (refined halvings not counted), 4 stages each
@@ -136,10 +151,10 @@ class Drivers:
                 # lost authority): that sample is kept, and the run's check names the constraint.
                 good, X, tc = self._sample_by_sample(X, tc, n)
                 blocks.extend(good)
-                crossing = self._unguarded_step(X, tc) if self.method == "cvodes" else None
+                crossing = self._unguarded_step(X, tc) if self.method != "rk4" else None
                 if crossing is not None:
                     blocks.append(crossing)
-                said = re.search(r"CVODES: at t = ([-+0-9.eE]+) s", str(exc))
+                said = re.search(r"(?:CVODES|dopri5): at t = ([-+0-9.eE]+) s", str(exc))
                 failure = (float(said.group(1)) if said else tc, X, str(exc), tc)
                 break
             finite = np.all(np.isfinite(chunk), axis=0)

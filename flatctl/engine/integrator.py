@@ -15,9 +15,11 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["MULTISTEP", "RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+__all__ = ["METHODS", "MULTISTEP", "RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
 
 MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOptions.multistep)
+#: A run's integration methods: CVODES, fixed-step RK4, the compiled Dormand-Prince 5(4) driver.
+METHODS = ("cvodes", "rk4", "dopri5")
 
 
 @dataclass(frozen=True)
@@ -27,13 +29,14 @@ class RunDefaults:
     Attributes
     ----------
     method : str
-        ``"cvodes"`` (adaptive BDF with AD Jacobians) or ``"rk4"``.
+        ``"cvodes"`` (adaptive BDF with AD Jacobians), ``"rk4"`` or ``"dopri5"`` (the compiled
+        Dormand-Prince 5(4) driver of :mod:`flatctl.engine.dopri5`).
     dt : float
         Output sample spacing for CVODES, step for RK4 (s): 1 kHz.
     rtol, atol : float
-        CVODES relative and absolute tolerances.
+        Relative and absolute tolerances (CVODES and dopri5).
     max_num_steps : int
-        CVODES step budget per integrator call.
+        Step budget per integrator call (CVODES; dopri5: between two output samples).
     multistep : str
         CVODES' linear multistep family: ``"bdf"`` or ``"adams"``.
     rk4_refine : int

@@ -16,7 +16,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..layers.base import CompilableInitializer
 from .compiled import Library, compile_functions
+from .dopri5 import driver_source
 
 __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 
@@ -130,7 +132,8 @@ class LoopFunctions:
     signals : dict
         ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
     library : Library or None
-        The compiled library (None on the virtual machine).
+        The compiled library (None on the virtual machine), with the Dormand-Prince driver
+        of :mod:`flatctl.engine.dopri5`.
     """
 
     def __init__(self, loop: Any, compiled: bool) -> None:
@@ -141,8 +144,24 @@ class LoopFunctions:
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
         if compiled:
-            self.library = compile_functions([*functions, ode.jacobian()], "flatctl_loop")
+            # The layers' start (the input layer's clip and damped Newton) in the same library,
+            # each Function renamed after its layer's place so that two layers never collide.
+            starts = {}
+            for k, (*_, initial) in enumerate(loop.initializers):
+                if isinstance(initial, CompilableInitializer):
+                    starts[k] = {
+                        f.name(): _renamed(f, f"{f.name()}_{k}") for f in initial.functions()
+                    }
+            own = [f for named in starts.values() for f in named.values()]
+            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
+            self.library = compile_functions(
+                [*functions, ode.jacobian(), *own], "flatctl_loop", extra_source=driver_source()
+            )
             loaded = {f.name(): self.library[f.name()] for f in functions}
+            for k, named in starts.items():
+                loop.initializers[k][3].load(
+                    {name: self.library[f.name()] for name, f in named.items()}
+                )
         else:
             loaded = {f.name(): f for f in functions}
         self.ode = loaded["cl_ode"]
@@ -152,6 +171,12 @@ class LoopFunctions:
         self.signals = {
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """``f`` under another name (a call of it), for one library of distinct names."""
+    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    return ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
 
 
 def loop_functions(loop: Any, compiled: bool) -> LoopFunctions:

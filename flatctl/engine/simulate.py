@@ -23,7 +23,7 @@ from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
 from .drivers import Drivers
-from .integrator import RUN_DEFAULTS, IntegratorOptions
+from .integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
 from .loop_functions import loop_functions
 from .preflight import StartChecks
 from .result import Result, grid_steps
@@ -39,11 +39,12 @@ class Simulator(StartChecks, Drivers, Assembly):
     Parameters
     ----------
     cascade : Cascade
-    method : {"cvodes", "rk4"}
+    method : {"cvodes", "rk4", "dopri5"}
     dt : float, optional
-        RK4 step (s); default 1e-3. For CVODES, the output sample spacing (default 1e-3, 1 kHz).
+        RK4 step (s); default 1e-3. For CVODES and dopri5, the output sample spacing (default
+        1e-3, 1 kHz).
     rtol, atol : float
-        CVODES tolerances.
+        CVODES (and dopri5) tolerances.
     max_num_steps : int
         CVODES step budget per output chunk.
     multistep : {"bdf", "adams"}
@@ -75,8 +76,8 @@ class Simulator(StartChecks, Drivers, Assembly):
         rk4_refine: int = RUN_DEFAULTS.rk4_refine,
         multistep: str = RUN_DEFAULTS.multistep,
     ) -> None:
-        if method not in ("cvodes", "rk4"):
-            raise ConfigurationError(f"simulate: method must be 'cvodes' or 'rk4', got {method!r}")
+        if method not in METHODS:
+            raise ConfigurationError(f"simulate: method must be one of {METHODS}, got {method!r}")
         self.cascade, self.method = cascade, method
         self.dt = RUN_DEFAULTS.dt if dt is None else float(dt)
         if not (self.dt > 0 and np.isfinite(self.dt)):
@@ -90,7 +91,15 @@ class Simulator(StartChecks, Drivers, Assembly):
             )
         self.rk4_refine = int(rk4_refine)
         self.loop: ClosedLoop = cascade.closed_loop
-        self.compiled = use_compiled(jit)
+        if method == "dopri5":  # a generated C driver: compiled unless refused
+            self.compiled = jit is not False and use_compiled(True, "the dopri5 driver")
+            if not self.compiled:
+                raise ConfigurationError(
+                    "simulate: method='dopri5' is a generated C driver and needs the compiled "
+                    "path (a C compiler and jit=None or True), got jit=False or no compiler"
+                )
+        else:
+            self.compiled = use_compiled(jit)
         self.jit = self.compiled
         self.functions = loop_functions(self.loop, self.compiled)
         self._steppers: dict[tuple[int, bool], Buffered] = {}
@@ -185,12 +194,14 @@ def simulate(
         Final time (s).
     t0 : float
         Initial time (s).
-    method : {"cvodes", "rk4"}
-        CVODES (adaptive BDF with AD Jacobians) or fixed-step RK4.
+    method : {"cvodes", "rk4", "dopri5"}
+        CVODES (adaptive BDF with AD Jacobians), fixed-step RK4, or the compiled adaptive
+        Dormand-Prince 5(4) pair (:mod:`flatctl.engine.dopri5`: the whole run one C call; needs
+        a C compiler).
     dt : float, optional
-        Output sample spacing for CVODES, step for RK4 (s); default 1e-3 (1 kHz).
+        Output sample spacing for CVODES and dopri5, step for RK4 (s); default 1e-3 (1 kHz).
     rtol, atol : float
-        CVODES tolerances.
+        CVODES (and dopri5) tolerances.
     max_num_steps : int
         CVODES step budget per integrator call.
     multistep : {"bdf", "adams"}

@@ -17,7 +17,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -25,9 +25,28 @@ import numpy as np
 from ..configurable import Configurable
 from ..errors import AlgebraicLoopError, ConfigurationError
 
-__all__ = ["BuildContext", "Guard", "Layer", "resolve_scale"]
+__all__ = ["BuildContext", "CompilableInitializer", "Guard", "Layer", "resolve_scale"]
 
 Initializer = Callable[[dict[str, np.ndarray], float], np.ndarray]
+
+
+@runtime_checkable
+class CompilableInitializer(Protocol):
+    """An initializer whose numeric work is CasADi Functions that the engine compiles into the
+    closed loop's C library (:mod:`flatctl.engine.loop_functions`), so that a run's start is C
+    calls; until :meth:`load` is called it evaluates them on CasADi's virtual machine."""
+
+    def __call__(self, values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+        """The layer's initial state from its numeric input signals at ``t0`` (s)."""
+        ...
+
+    def functions(self) -> list[ca.Function]:
+        """The Functions to compile (built on first use; distinct names)."""
+        ...
+
+    def load(self, loaded: dict[str, ca.Function]) -> None:
+        """Evaluate with the compiled Functions from now on (``name -> Function``)."""
+        ...
 
 
 @dataclass

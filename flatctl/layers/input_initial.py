@@ -1,5 +1,13 @@
 """The input layer's initial state: ``ur(0)`` moved strictly inside the limits (a clip for
-boxes, a small projection problem otherwise), then damped Newton on ``sigma = 0``."""
+boxes, a small projection problem otherwise), then damped Newton on ``sigma = 0``.
+
+A run's start is one call of ``input_start`` (:meth:`InitialState.initial_functions`): the box
+clip, the limits there and the damped Newton iteration with its feasibility-keeping line search,
+as one CasADi Function (the iterations and the line search's trials are folds whose finished
+steps are skipped by short-circuit conditionals), compiled into a cached C library where a
+compiler exists (:mod:`flatctl.engine.compiled`). Only when the clip is not strictly inside a
+general input set does Python step in, for the projection problem and its error.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +17,116 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InfeasibleStartError
-from ..model.jit import NumericFunction
+from ..model.jit import Buffered, NumericFunction
 from .base import BuildContext
 
-__all__ = ["InitialState"]
+__all__ = [
+    "LINE_SEARCH_TRIALS",
+    "NEWTON_ITERATIONS",
+    "InitialState",
+    "StartSolver",
+    "newton_solver",
+]
+
+NEWTON_ITERATIONS = 100  # the most damped Newton steps of the start
+LINE_SEARCH_TRIALS = 40  # step lengths 1, 1/2, ..., 2**-39 (> 1e-12) tried per Newton step
+_NEWTON_TOL = 1e-12  # |sigma| below which the start is optimal
+
+
+def newton_solver(newton: ca.Function, m: int) -> ca.Function:
+    """Damped Newton on ``sigma = 0`` from a strictly feasible ``ub0`` as one Function.
+
+    Each step solves ``Lam d = -sigma`` and tries the lengths ``s = 1, 1/2, ..., 2**-39``:
+    the first that keeps every limit strictly negative and decreases ``L`` by Armijo's rule
+    (``L(ub + s d) <= L + 1e-4 s sigma.d``), or once ``L`` is flat to rounding decreases
+    ``|sigma|`` by ``1 - 1e-4 s``, is taken. The iteration stops at ``|sigma| < 1e-12``, after
+    :data:`NEWTON_ITERATIONS` steps, or when no length is accepted (``ub`` kept).
+
+    Parameters
+    ----------
+    newton : casadi.Function
+        ``(ub, ur, t, x, curvature) -> (L, sigma, Lam, l_max)`` (``input_newton``).
+    m : int
+        Input size.
+
+    Returns
+    -------
+    casadi.Function
+        ``(ub0, ur, t, x, curvature) -> ub``, shape (m, 1).
+    """
+    args = [ca.MX.sym(newton.name_in(i), newton.sparsity_in(i)) for i in range(5)]
+    ub0, ur, t, x, curvature = args
+    params = ca.vertcat(ur, t, x, curvature)
+    n_ur, n_x = ur.numel(), x.numel()
+
+    def unpack(par: ca.MX) -> list[ca.MX]:
+        at = np.cumsum([0, n_ur, 1, n_x])
+        return [par[at[0] : at[1]], par[at[1]], par[at[2] : at[3]], par[at[3] :]]
+
+    def evaluate(ub: ca.MX, par: ca.MX) -> list[ca.MX]:
+        return newton.call([ub, *unpack(par)])
+
+    # One trial of the line search on (found, s, ub, L, sigma, vec(Lam)).
+    width = 2 + m + 1 + m + m * m
+    trial_state, trial_par = ca.MX.sym("trial", width), ca.MX.sym("par", 2 * m + 3 + params.numel())
+    ub, step = trial_par[:m], trial_par[m : 2 * m]
+    L, norm, decrease = trial_par[2 * m], trial_par[2 * m + 1], trial_par[2 * m + 2]
+    s = trial_state[1]
+    trial = ub + s * step
+    L1, sigma1, lam1, l_max = evaluate(trial, trial_par[2 * m + 3 :])
+    better = ca.logic_or(L + s * decrease >= L1, ca.norm_2(sigma1) < (1.0 - 1e-4 * s) * norm)
+    accepted = ca.logic_and(l_max < 0, better)
+    taken = ca.vertcat(1, s, trial, L1, sigma1, ca.vec(lam1))
+    halved = ca.vertcat(0, 0.5 * s, trial_state[2:])
+    tried = ca.Function(
+        "input_start_trial", [trial_state, trial_par], [ca.if_else(accepted, taken, halved)]
+    )
+    skip = ca.Function("input_start_trial_done", [trial_state, trial_par], [trial_state])
+    one = ca.Function(
+        "input_start_line_search_step",
+        [trial_state, trial_par],
+        [
+            ca.Function.if_else("input_start_trial_if", skip, tried)(
+                trial_state[0], trial_state, trial_par
+            )
+        ],
+    )
+    search = one.mapaccum("input_start_line_search", LINE_SEARCH_TRIALS, [0], [0])
+
+    # One Newton step on (done, ub, L, sigma, vec(Lam)); a finished iteration is carried over.
+    size = 1 + m + 1 + m + m * m
+    state, par = ca.MX.sym("state", size), ca.MX.sym("par", params.numel())
+    ub, L = state[1 : 1 + m], state[1 + m]
+    sigma = state[2 + m : 2 + 2 * m]
+    lam = ca.reshape(state[2 + 2 * m :], m, m)
+    direction = -ca.solve(lam, sigma)
+    norm = ca.norm_2(sigma)
+    start = ca.vertcat(0, 1.0, ub, L, sigma, ca.vec(lam))
+    searched = search(
+        start, ca.vertcat(ub, direction, L, norm, 1e-4 * ca.dot(sigma, direction), par)
+    )
+    last = searched[:, -1]
+    found = last[0]
+    moved = ca.vertcat(0, last[2:])
+    work = ca.Function(
+        "input_start_newton_work",
+        [state, par],
+        [ca.if_else(found, moved, ca.vertcat(1, state[1:]))],
+    )
+    stop = ca.Function("input_start_newton_stop", [state, par], [ca.vertcat(1, state[1:])])
+    finished = ca.logic_or(state[0], norm < _NEWTON_TOL)
+    iterate = ca.Function(
+        "input_start_newton_step",
+        [state, par],
+        [ca.Function.if_else("input_start_newton_if", stop, work)(finished, state, par)],
+    )
+    steps = iterate.mapaccum("input_start_newton", NEWTON_ITERATIONS, [0], [0])
+    L0, sigma0, lam0, _ = newton.call(args)
+    first = ca.vertcat(0, ub0, L0, sigma0, ca.vec(lam0))
+    final = steps(first, params)[:, -1]
+    return ca.Function(
+        "input_start_solve", args, [final[1 : 1 + m]], newton.name_in(), ["ub_start"]
+    )
 
 
 class InitialState:
@@ -20,27 +134,20 @@ class InitialState:
     ``margin`` parameters), with the functions built once per build."""
 
     def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
-        """``ub(0)`` from ``ur(0)``: the projection and Newton functions built once per build
-        (a subclass that overrides :meth:`initial_state` gets that instead)."""
+        """``ub(0)`` from ``ur(0)``: a :class:`StartSolver`, whose functions are built on its
+        first use (a build that is never run compiles nothing) and compiled with the closed
+        loop's library (a subclass that overrides :meth:`initial_state` gets that instead)."""
         if type(self).initial_state is not InitialState.initial_state:
             return super().initializer(ctx, inputs)
-        system = ctx.system
-        built: dict[str, Any] = {}
-
-        wired = "barrier_curvature" in inputs
-
-        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
-            if not built:  # on the first run: a build that is never run compiles nothing
-                built.update(self.initial_functions(system, wired))
-            return self._initial(system, built, values, t0)
-
-        return initial
+        return StartSolver(self, ctx.system, "barrier_curvature" in inputs)
 
     def initial_functions(self, system: Any, wired: bool) -> dict[str, Any]:
-        """The compiled functions of the initial state, built once per build: ``newton``
-        (``(ub, ur, t, x, curvature) -> (L, sigma, Lam, l_max)``), ``values`` (the limits at
-        ``ub``) and the projections onto a general input set (SQP, IPOPT). The exported C
-        controller generates its initialiser from ``newton``.
+        """The functions of the initial state: ``newton`` (``(ub, ur, t, x, curvature) -> (L,
+        sigma, Lam, l_max)``), ``values`` (the limits at ``ub``), ``start`` (``(ur, t, x,
+        curvature) -> (ub, inside, clip)``: the box clip, and from it the damped Newton iteration
+        with ``initial="optimal"``; ``inside`` is 1 when the clip is strictly inside every
+        limit), ``solve`` (:func:`newton_solver`) and the projections onto a general input set
+        (SQP, IPOPT). The exported C controller generates its initialiser from ``newton``.
 
         Parameters
         ----------
@@ -53,15 +160,70 @@ class InitialState:
         -------
         dict of str to casadi.Function or NumericFunction
         """
+        return {**self._start_functions(system, wired), **self._projections(system)}
+
+    def _symbols(self, system: Any, wired: bool) -> tuple[list[ca.SX], ca.SX, ca.SX, ca.SX]:
+        """The arguments ``(ub, ur, t, x, curvature)``, the surrogate ``L``, its gradient
+        ``sigma`` and the limits ``l`` at ``ub``."""
         m, n = system.n_inputs, system.n_states
         ub, ur, t, x = ca.SX.sym("ub", m), ca.SX.sym("ur", m), ca.SX.sym("t"), ca.SX.sym("x", n)
         curvature = ca.SX.sym("curvature", m, m) if self.beta(wired) else None
         surrogate = self.surrogate(system, ub, ur, t, x, curvature)
-        sigma, lam = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
         values = self.constraint_values(ub, t, x, system)
-        extra = [ca.vec(curvature)] if curvature is not None else [ca.SX(0, 1)]
-        args, names = [ub, ur, t, x, *extra], ["ub", "ur", "t", "x", "curvature"]
-        # The nearest point of a general input set, parametrised by (ur, t, x): built once.
+        extra = ca.vec(curvature) if curvature is not None else ca.SX(0, 1)
+        return [ub, ur, t, x, extra], surrogate, ca.gradient(surrogate, ub), values
+
+    def _start_functions(self, system: Any, wired: bool) -> dict[str, Any]:
+        """``newton``, ``values``, ``start`` and ``solve`` (see :meth:`initial_functions`;
+        ``start`` also returns the clip, from which a general set is projected)."""
+        args, surrogate, sigma, values = self._symbols(system, wired)
+        ub, ur, t, x, extra = args
+        names = ["ub", "ur", "t", "x", "curvature"]
+        lam = ca.hessian(surrogate, ub)[0]
+        newton_f = ca.Function(
+            "input_newton",
+            args,
+            [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
+            names,
+            ["L", "sigma", "Lam", "l_max"],
+        )
+        values_f = ca.Function("input_values", [ub, ur, t, x], [values], names[:4], ["l"])
+        solve = newton_solver(newton_f, system.n_inputs)
+        # The box clip into the band a margin inside the bounds (also when ur is strictly inside
+        # but hugging a bound: the barrier gradient there would be ~1/(c_u slack)).
+        clip = ur
+        for lower, upper in (c.bounds() for c in self.constraints if c.bounds() is not None):
+            lo, hi = lower(t), upper(t)
+            pad = self.margin * (hi - lo)
+            clip = ca.fmin(ca.fmax(clip, lo + pad), hi - pad)
+        clip_f = ca.Function("input_clip", [ur, t, x], [clip])
+        ur_m, t_m, x_m, extra_m = (
+            ca.MX.sym(name, a.sparsity())
+            for name, a in zip(("ur", "t", "x", "curvature"), (ur, t, x, extra), strict=True)
+        )
+        ub0 = clip_f(ur_m, t_m, x_m)
+        l0 = values_f(ub0, ur_m, t_m, x_m)
+        inside = ca.mmax(l0) < 0 if l0.numel() else ca.MX(1)
+        first = solve(ub0, ur_m, t_m, x_m, extra_m) if self.initial == "optimal" else ub0
+        start = ca.Function(
+            "input_start",
+            [ur_m, t_m, x_m, extra_m],
+            [first, inside, ub0],
+            ["ur", "t", "x", "curvature"],
+            ["ub", "inside", "clip"],
+        )
+        return {
+            "newton": NumericFunction(newton_f),
+            "values": NumericFunction(values_f),
+            "start": start,
+            "solve": solve,
+        }
+
+    def _projections(self, system: Any) -> dict[str, Any]:
+        """The nearest point of a general input set, parametrised by ``(ur, t, x)``: SQP with
+        ``qrqp`` (fast for the usual linear limits) and IPOPT, its fallback."""
+        args, _, _, values = self._symbols(system, False)
+        ub, ur, t, x, _ = args
         nlp = {"x": ub, "p": ca.vertcat(ur, t, x), "f": ca.sumsqr(ub - ur), "g": values}
         ipopt = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
         sqp = {
@@ -78,38 +240,32 @@ class InitialState:
             },
             "error_on_fail": False,
         }
-        newton_f = ca.Function(
-            "input_newton",
-            args,
-            [surrogate, sigma, lam, ca.mmax(values) if values.numel() else -1],
-            names,
-            ["L", "sigma", "Lam", "l_max"],
-        )
         return {
-            "newton": NumericFunction(newton_f),
-            "values": NumericFunction(
-                ca.Function("input_values", [ub, ur, t, x], [values], names[:4], ["l"])
-            ),
             "projection": ca.nlpsol("input_projection", "sqpmethod", nlp, sqp),
             "projection_ipopt": ca.nlpsol("input_projection_ipopt", "ipopt", nlp, ipopt),
         }
 
     def _strictly_inside(
-        self, system: Any, functions: dict[str, Any], ur0: np.ndarray, t0: float, x0: np.ndarray
+        self,
+        system: Any,
+        functions: dict[str, Any],
+        ub: np.ndarray,
+        ur0: np.ndarray,
+        t0: float,
+        x0: np.ndarray,
     ) -> np.ndarray:
+        """The nearest point to ``ur0`` with every limit ``<= -margin`` (one small NLP at ``t0``
+        only), from the box clip ``ub`` that is not strictly inside a general set.
+
+        Raises
+        ------
+        InfeasibleStartError
+            No point strictly inside: names the limit, its value at the nearest point and
+            ``t0``.
+        """
         values = functions["values"]
-        # Boxes: clip into the band a margin inside the bounds, also when ur(0) is strictly
-        # inside but hugging a bound (the barrier gradient there would be ~1/(c_u slack)).
-        ub = ur0.copy()
-        boxes = [c.bounds() for c in self.constraints if c.bounds() is not None]
-        for lower, upper in boxes:
-            lo, hi = lower.numeric(t0), upper.numeric(t0)
-            pad = self.margin * (hi - lo)
-            ub = np.clip(ub, lo + pad, hi - pad)
-        if np.all(np.asarray(values(ub, ur0, t0, x0)) < 0):
-            return ub
-        # General sets: the nearest point with every l_i <= -margin (one small NLP at t0 only).
-        # SQP with qrqp is fast for the usual (linear) limits; ipopt is the fallback.
+        if "projection" not in functions:
+            functions.update(self._projections(system))
         for solver in ("projection", "projection_ipopt"):
             sol = functions[solver](x0=ub, p=np.r_[ur0, t0, x0], ubg=-self.margin)
             candidate = np.asarray(sol["x"]).reshape(-1)
@@ -155,31 +311,53 @@ class InitialState:
     ) -> np.ndarray:
         x0, ur0 = np.asarray(inputs["x"], float), np.asarray(inputs["u"], float)
         curvature = np.asarray(inputs.get("barrier_curvature", np.zeros(0)), float).reshape(-1)
-        ub = self._strictly_inside(system, functions, ur0, t0, x0)
+        if "start_call" not in functions:
+            functions["start_call"] = Buffered(functions["start"], (0, 1, 2, 3), (0, 1, 2))
+            functions["solve_call"] = Buffered(functions["solve"], (0, 1, 2, 3, 4), (0,))
+        ub, inside, clip = functions["start_call"](ur0, np.array([t0]), x0, curvature)
+        if inside.item() > 0:  # the clip is strictly inside: one call did everything
+            return ub.reshape(-1)
+        ub = self._strictly_inside(system, functions, clip.reshape(-1), ur0, t0, x0)
         if self.initial == "projected":
             return ub
-        newton = functions["newton"]
-        L, sigma, lam, _ = (np.asarray(a, float) for a in newton(ub, ur0, t0, x0, curvature))
-        for _ in range(100):
-            sigma = sigma.reshape(-1)
-            if np.linalg.norm(sigma) < 1e-12:
-                break
-            step = -np.linalg.solve(lam, sigma)
-            decrease = 1e-4 * float(sigma @ step)
-            s = 1.0
-            while s > 1e-12:
-                trial = ub + s * step
-                L1, sigma1, lam1, l_max = (
-                    np.asarray(a, float) for a in newton(trial, ur0, t0, x0, curvature)
-                )
-                # Armijo on L, or (once L is flat to rounding) a decrease of |sigma|.
-                better = L1.item() <= L.item() + s * decrease or np.linalg.norm(sigma1) < (
-                    1.0 - 1e-4 * s
-                ) * np.linalg.norm(sigma)
-                if l_max.item() < 0 and better:
-                    break
-                s *= 0.5
-            else:
-                break
-            ub, L, sigma, lam = trial, L1, sigma1, lam1
-        return ub
+        (solved,) = functions["solve_call"](ub, ur0, np.array([t0]), x0, curvature)
+        return solved.reshape(-1)
+
+
+class StartSolver:
+    """The initializer of an :class:`~flatctl.layers.input_tvo.InputTVO` in a closed loop:
+    ``(inputs, t0) -> ub(0)`` with its functions built on the first call or the first
+    :meth:`functions` (a :class:`~flatctl.layers.base.CompilableInitializer`).
+
+    Parameters
+    ----------
+    layer : InputTVO
+    system : FlatSystem
+    wired : bool
+        Whether the ``barrier_curvature`` port is wired.
+    """
+
+    def __init__(self, layer: Any, system: Any, wired: bool) -> None:
+        self.layer, self.system, self.wired = layer, system, wired
+        self._built: dict[str, Any] = {}
+
+    def _build(self) -> dict[str, Any]:
+        if not self._built:
+            self._built.update(self.layer._start_functions(self.system, self.wired))
+        return self._built
+
+    def functions(self) -> list[ca.Function]:
+        """``input_start`` and ``input_start_solve``, to compile with the loop's library."""
+        built = self._build()
+        return [built["start"], built["solve"]]
+
+    def load(self, loaded: dict[str, ca.Function]) -> None:
+        """Use the compiled ``input_start`` and ``input_start_solve`` from now on."""
+        built = self._build()
+        built["start"], built["solve"] = loaded["input_start"], loaded["input_start_solve"]
+        built.pop("start_call", None)
+        built.pop("solve_call", None)
+
+    def __call__(self, values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+        """``ub(0)`` from the layer's numeric inputs (``x``, ``u``, ``barrier_curvature``)."""
+        return self.layer._initial(self.system, self._build(), values, t0)

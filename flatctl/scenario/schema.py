@@ -38,7 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..engine.integrator import MULTISTEP, RUN_DEFAULTS
+from ..engine.integrator import METHODS, MULTISTEP, RUN_DEFAULTS
 
 __all__ = [
     "FAMILY_KEYS",
@@ -336,16 +336,18 @@ _TABLES = (
           "arguments).", (
         Key("t_final", "float", REQUIRED, unit="s", check=positive,
             doc="Run length; must be a whole number of output steps ``dt``."),
-        Key("method", "str", "cvodes", choices=("cvodes", "rk4"),
-            doc='``"cvodes"`` (adaptive) or ``"rk4"`` (fixed step ``dt``, halved where a step '
-                "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`)."),
+        Key("method", "str", RUN_DEFAULTS.method, choices=METHODS,
+            doc='``"cvodes"`` (adaptive), ``"rk4"`` (fixed step ``dt``, halved where a step '
+                "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`) or "
+                '``"dopri5"`` (the compiled adaptive Dormand-Prince 5(4) pair, the whole run one '
+                "C call: :mod:`flatctl.engine.dopri5`; needs a C compiler)."),
         Key("dt", "float", None, unit="s", check=positive,
             doc="Output grid spacing; for ``rk4`` also the step. Unset: "
                 ":func:`flatctl.simulate`'s default."),
         Key("rtol", "float", RUN_DEFAULTS.rtol, check=positive,
-            doc="CVODES relative tolerance."),
+            doc="Relative tolerance (CVODES, dopri5)."),
         Key("atol", "float", RUN_DEFAULTS.atol, check=positive,
-            doc="CVODES absolute tolerance."),
+            doc="Absolute tolerance (CVODES, dopri5)."),
         Key("max_num_steps", "int", RUN_DEFAULTS.max_num_steps, check=positive,
             doc="CVODES' limit on internal steps between two output samples."),
         Key("jit", "bool", False,
