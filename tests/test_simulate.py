@@ -127,7 +127,7 @@ def test_quadrotor_at_zero_thrust_is_singular() -> None:
 
 def test_bad_options_are_refused() -> None:
     cascade = di_cascade()
-    with pytest.raises(ConfigurationError, match="method must be 'cvodes' or 'rk4'"):
+    with pytest.raises(ConfigurationError, match="method must be one of"):
         fc.simulate(cascade, [0.0, 0.0], 1.0, method="euler")
     with pytest.raises(ConfigurationError, match="dt must be positive"):
         fc.simulate(cascade, [0.0, 0.0], 1.0, dt=-1e-3)

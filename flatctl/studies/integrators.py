@@ -1,0 +1,203 @@
+"""The integration methods of a run side by side: CVODES (BDF, Adams) against the compiled
+Dormand-Prince 5(4) driver (:mod:`flatctl.engine.dopri5`), at the same tolerances.
+
+For one scenario, each method's whole ``simulate`` run: its process CPU time and wall time
+(least and median of interleaved repeats, after a warm-up), its steps, field and Jacobian
+evaluations, and its accuracy, the largest deviation of the plant states and of the applied
+input from a tight CVODES reference (BDF at ``rtol = 1e-11, atol = 1e-13``); and the compiler's
+CPU time for the loop library with and without the driver. Speed is measured, never asserted.
+
+``python -m flatctl.studies.integrators [SCENARIO ...] [--repeats N] [--t-final T] [--json PATH]``
+prints a markdown table per scenario (bundled names or files).
+"""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..jsonfile import write_json
+
+__all__ = ["METHODS", "REFERENCE", "compare_integrators", "driver_compile_s"]
+
+#: The methods compared: label -> simulate options.
+METHODS = {
+    "cvodes_bdf": {"method": "cvodes", "multistep": "bdf"},
+    "cvodes_adams": {"method": "cvodes", "multistep": "adams"},
+    "dopri5": {"method": "dopri5"},
+}
+#: The tight reference's tolerances.
+REFERENCE = {"method": "cvodes", "multistep": "bdf", "rtol": 1e-11, "atol": 1e-13}
+
+
+def _settings(scenario: Any) -> dict[str, Any]:
+    """The scenario's run settings without the method (and jit: the compiled path)."""
+    drop = ("jit", "method", "multistep")
+    return {k: v for k, v in scenario.simulation.items() if k not in drop}
+
+
+def compare_integrators(
+    scenario: Any, repeats: int = 20, t_final: float | None = None
+) -> dict[str, Any]:
+    """Each of :data:`METHODS` on ``scenario``'s run; a record of flat keys.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    repeats : int
+        Timed runs per method, interleaved (round-robin) after one warm-up each.
+    t_final : float, optional
+        Run length (s); default the scenario's.
+
+    Returns
+    -------
+    dict
+        Per method label ``L``: ``L_cpu_ms`` / ``L_cpu_median_ms`` (process CPU time of the
+        whole run, least / median), ``L_wall_ms`` (least), ``L_steps``, ``L_rhs``,
+        ``L_jacobians``, ``L_dev_x`` and ``L_dev_u`` (largest deviation of the plant states and
+        of the applied input from the reference, in their units); ``rtol``, ``atol``,
+        ``t_final``, ``reference`` and ``samples``.
+    """
+    from ..engine.simulate import simulate
+
+    sim = _settings(scenario)
+    length = float(t_final or scenario.t_final)
+
+    def run(options: dict[str, Any]) -> Any:
+        merged = {**sim, **options}
+        return simulate(scenario.cascade, scenario.x0, length, jit=True, check=False, **merged)
+
+    reference = run(REFERENCE)
+    record: dict[str, Any] = {
+        "rtol": sim.get("rtol"),
+        "atol": sim.get("atol"),
+        "t_final": length,
+        "reference": f"CVODES BDF rtol={REFERENCE['rtol']:g} atol={REFERENCE['atol']:g}",
+        "samples": int(reference.times.size),
+    }
+    cpu: dict[str, list[float]] = {label: [] for label in METHODS}
+    wall: dict[str, list[float]] = {label: [] for label in METHODS}
+    last: dict[str, Any] = {label: run(options) for label, options in METHODS.items()}
+    for _ in range(repeats):
+        for label, options in METHODS.items():
+            c0, w0 = time.process_time(), time.perf_counter()
+            last[label] = run(options)
+            cpu[label].append(time.process_time() - c0)
+            wall[label].append(time.perf_counter() - w0)
+    for label, result in last.items():
+        counts = result.meta["integrator"]
+        record.update(
+            {
+                f"{label}_cpu_ms": 1e3 * min(cpu[label]),
+                f"{label}_cpu_median_ms": 1e3 * statistics.median(cpu[label]),
+                f"{label}_wall_ms": 1e3 * min(wall[label]),
+                f"{label}_steps": counts["steps"],
+                f"{label}_rhs": counts["rhs"],
+                f"{label}_jacobians": counts["jacobians"],
+                f"{label}_dev_x": float(np.max(np.abs(result.states - reference.states))),
+                f"{label}_dev_u": float(np.max(np.abs(result.u - reference.u))),
+            }
+        )
+    return record
+
+
+def driver_compile_s(scenario: Any) -> dict[str, float]:
+    """The compiler's CPU time (s, user + system of the child process) for the scenario's loop
+    library at ``-O3``, without and with the Dormand-Prince driver (a fresh temporary folder, so
+    nothing is cached)."""
+    from ..engine.compiled import FLAGS, find_compiler
+    from ..engine.dopri5 import driver_source
+    from ..engine.loop_functions import dae_function, outputs_function, rhs_function
+
+    compiler = find_compiler()
+    if compiler is None:
+        return {}
+    loop = scenario.cascade.closed_loop
+    ode = dae_function(loop)
+    gen = ca.CodeGenerator("flatctl_loop.c", {"with_header": False})
+    for f in (ode, ode.jacobian(), rhs_function(loop), outputs_function(loop)):
+        gen.add(f)
+    base = gen.dump()
+    times = {}
+    with tempfile.TemporaryDirectory(prefix="flatctl-cc-") as work:
+        for key, source in (("without_s", base), ("with_s", f"{base}\n{driver_source()}")):
+            path = Path(work) / f"{key}.c"
+            path.write_text(source)
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(
+                [compiler, *FLAGS, str(path), "-o", str(path.with_suffix(".so")), "-lm"],
+                check=True,
+                capture_output=True,
+            )
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            times[key] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {
+        "compile_without_driver_s": times["without_s"],
+        "compile_with_driver_s": times["with_s"],
+    }
+
+
+def _markdown(name: str, record: dict[str, Any]) -> str:
+    lines = [
+        f"{name} ({record['t_final']:g} s, rtol {record['rtol']:g}, atol {record['atol']:g}; "
+        f"reference {record['reference']})",
+        "",
+        "| method | CPU min (ms) | CPU median (ms) | steps | RHS | Jacobians | max dev x | "
+        "max dev u |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label in METHODS:
+        lines.append(
+            f"| {label} | {record[f'{label}_cpu_ms']:.2f} | {record[f'{label}_cpu_median_ms']:.2f} "
+            f"| {record[f'{label}_steps']} | {record[f'{label}_rhs']} | "
+            f"{record[f'{label}_jacobians']} | {record[f'{label}_dev_x']:.2e} | "
+            f"{record[f'{label}_dev_u']:.2e} |"
+        )
+    if "compile_with_driver_s" in record:
+        lines.append(
+            f"\ncompile (CPU, -O3): {record['compile_without_driver_s']:.2f} s without the "
+            f"driver, {record['compile_with_driver_s']:.2f} s with it"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m flatctl.studies.integrators``: the table per scenario."""
+    import argparse
+    import os
+
+    from ..scenario.builder import bundled_scenario, load_scenario
+
+    parser = argparse.ArgumentParser(prog="python -m flatctl.studies.integrators")
+    parser.add_argument("scenarios", nargs="*", default=["wmr_paper", "double_integrator"])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--t-final", type=float, default=None)
+    parser.add_argument("--no-compile-cost", action="store_true")
+    parser.add_argument("--json", help="also write the records as JSON here")
+    args = parser.parse_args(argv)
+    records = {}
+    for name in args.scenarios:
+        path = Path(name) if os.path.exists(name) else bundled_scenario(name)
+        scenario = load_scenario(path)
+        record = compare_integrators(scenario, args.repeats, args.t_final)
+        if not args.no_compile_cost:
+            record.update(driver_compile_s(scenario))
+        record["load_average"] = os.getloadavg()[0]
+        records[scenario.name] = record
+        print(_markdown(scenario.name, record), flush=True)
+        print()
+    if args.json:
+        write_json(args.json, records)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

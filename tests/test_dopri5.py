@@ -1,0 +1,127 @@
+"""The compiled Dormand-Prince 5(4) driver (``method="dopri5"``, flatctl/engine/dopri5.py).
+
+It must agree with a tight CVODES reference within its tolerance on every bundled scenario
+(short runs) and converge as the tolerance tightens, keep the run's checks, and report a
+blow-up or an exhausted step budget as an IntegrationError naming the time, with the partial
+result. Its speed is measured by ``python -m flatctl.studies.integrators`` and ``flatctl
+bench``, never asserted.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import flatctl as fc
+from flatctl.engine.compiled import find_compiler
+from flatctl.errors import ConfigurationError, IntegrationError
+from flatctl.layers import BuildContext, Layer
+from flatctl.scenario.builder import bundled_scenario, load_scenario, parse_scenario
+from flatctl.studies.integrators import REFERENCE
+from flatctl.systems import DoubleIntegrator
+
+pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+SCENARIOS = ["wmr_paper", "double_integrator", "planar_quadrotor"]
+T_FINAL = 1.0
+
+
+@pytest.fixture(scope="module", params=SCENARIOS)
+def runs(request: Any) -> dict[str, Any]:
+    """A scenario's short run by dopri5 at its tolerance and 100x tighter, and the reference
+    (the loop library compiled once per scenario, cached on disk)."""
+    scenario = load_scenario(bundled_scenario(request.param))
+    sim = {k: v for k, v in scenario.simulation.items() if k not in ("jit", "method", "multistep")}
+
+    def run(**options: Any) -> fc.Result:
+        merged = {**sim, **options}
+        return fc.simulate(scenario.cascade, scenario.x0, T_FINAL, jit=True, check=False, **merged)
+
+    rtol, atol = sim["rtol"], sim["atol"]
+    return {
+        "name": request.param,
+        "rtol": rtol,
+        "dopri5": run(method="dopri5"),
+        "tight": run(method="dopri5", rtol=rtol / 100, atol=atol / 100),
+        "reference": run(**REFERENCE),
+    }
+
+
+def _deviation(result: fc.Result, reference: fc.Result) -> float:
+    """Largest deviation of the plant states, relative to the trajectory's size."""
+    scale = 1.0 + np.max(np.abs(reference.states), axis=0)
+    return float(np.max(np.abs(result.states - reference.states) / scale))
+
+
+def test_dopri5_matches_a_tight_cvodes_run_within_its_tolerance(runs: dict[str, Any]) -> None:
+    result, reference = runs["dopri5"], runs["reference"]
+    assert result.meta["method"] == "dopri5"
+    np.testing.assert_allclose(result.times, reference.times)
+    # A tolerance-controlled method's global error over a 1 s run: within 100 x rtol.
+    assert _deviation(result, reference) < 100 * runs["rtol"]
+    counts = result.meta["integrator"]
+    assert counts["steps"] > 0 and counts["jacobians"] == 0
+    assert counts["rhs"] >= 6 * counts["steps"]  # six new stages per accepted step (FSAL)
+
+
+def test_dopri5_converges_as_the_tolerance_tightens(runs: dict[str, Any]) -> None:
+    loose = _deviation(runs["dopri5"], runs["reference"])
+    tight = _deviation(runs["tight"], runs["reference"])
+    assert tight < loose / 10 or tight < 1e-9  # 100x the tolerance: at least 10x the accuracy
+    assert runs["tight"].meta["integrator"]["steps"] > runs["dopri5"].meta["integrator"]["steps"]
+
+
+def test_dopri5_keeps_the_runs_checks(runs: dict[str, Any]) -> None:
+    result = runs["dopri5"]
+    assert np.all(np.isfinite(result.states)) and np.all(np.isfinite(result.u))
+    assert result.max_violation() < 0  # every strict constraint kept at every sample
+
+
+class Runaway(Layer):
+    """``u = 10 x^2``: the double integrator escapes in finite time (about 0.7 s from 1 m)."""
+
+    input_ports = ("x",)
+    output_ports = ("u",)
+
+    def declare(self, ctx: BuildContext) -> None:
+        pass
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        return {"u": 10.0 * inputs["x"][0] ** 2}
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def runaway() -> fc.Cascade:
+    return fc.Cascade(DoubleIntegrator(1), [Runaway("runaway")])
+
+
+def test_a_blow_up_is_an_integration_error_naming_the_time(runaway: fc.Cascade) -> None:
+    with pytest.raises(IntegrationError, match=r"dopri5 failed (?:near|at) t = 0\.\d{4} s") as info:
+        fc.simulate(runaway, [1.0, 0.0], 2.0, method="dopri5", jit=True)
+    err = info.value
+    assert 0.0 < err.time < 2.0
+    assert "step size underflow" in str(err)
+    assert isinstance(err.partial, fc.Result) and np.all(np.isfinite(err.partial.states))
+    assert err.partial.times[-1] <= err.time + 1e-12
+    assert err.partial.times.size > 1  # the samples before the blow-up are kept
+
+
+def test_an_exhausted_step_budget_is_an_integration_error(runaway: fc.Cascade) -> None:
+    with pytest.raises(IntegrationError, match=r"too many steps") as info:
+        fc.simulate(runaway, [1.0, 0.0], 0.5, method="dopri5", jit=True, max_num_steps=1, dt=0.1)
+    assert info.value.time >= 0.0
+
+
+def test_dopri5_needs_the_compiled_path(runaway: fc.Cascade) -> None:
+    with pytest.raises(ConfigurationError, match=r"dopri5.*compiled path"):
+        fc.simulate(runaway, [0.1, 0.0], 0.1, method="dopri5", jit=False)
+
+
+def test_the_scenario_key_selects_dopri5() -> None:
+    text = bundled_scenario("double_integrator").read_text()
+    scenario = parse_scenario(text.replace("[simulation]", '[simulation]\nmethod = "dopri5"'))
+    assert scenario.simulation["method"] == "dopri5"
