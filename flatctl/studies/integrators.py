@@ -26,7 +26,7 @@ import numpy as np
 
 from ..jsonfile import write_json
 
-__all__ = ["METHODS", "REFERENCE", "compare_integrators", "driver_compile_s"]
+__all__ = ["METHODS", "REFERENCE", "compare_integrators", "driver_compile_s", "family_check"]
 
 #: The methods compared: label -> simulate options.
 METHODS = {
@@ -145,6 +145,55 @@ def driver_compile_s(scenario: Any) -> dict[str, float]:
     }
 
 
+def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
+    """CVODES (the scenario's settings) against dopri5 on ``draws`` draws of a scenario's
+    ``[family]`` (:func:`flatctl.studies.family.draw.draw_scenario`): per draw, each method's
+    outcome (``"ok"`` or the error class), CPU time of a second run (ms), steps and deviation of
+    the plant states from the tight reference (relative to the trajectory's size). Each draw is
+    a new problem, so each compiles its own library first (minutes for many draws)."""
+    from ..engine.simulate import simulate
+    from ..errors import FlatctlError
+    from .family.draw import draw_scenario
+
+    text = Path(path).read_text()
+    records = []
+    for index in range(draws):
+        scenario = draw_scenario(text, seed, index, str(path))
+        sim = _settings(scenario)
+        record: dict[str, Any] = {"index": index}
+        results: dict[str, Any] = {}
+        for label, options in (("reference", REFERENCE), *METHODS.items()):
+            merged = {**sim, **options}
+
+            def run(merged: dict[str, Any] = merged, scenario: Any = scenario) -> Any:
+                return simulate(
+                    scenario.cascade,
+                    scenario.x0,
+                    scenario.t_final,
+                    jit=True,
+                    check=False,
+                    **merged,
+                )
+
+            try:
+                run()
+                start = time.process_time()
+                results[label] = run()
+                record[f"{label}_cpu_ms"] = 1e3 * (time.process_time() - start)
+                record[f"{label}_steps"] = results[label].meta["integrator"]["steps"]
+                record[f"{label}_outcome"] = "ok"
+            except FlatctlError as exc:
+                record[f"{label}_outcome"] = type(exc).__name__
+        reference = results.get("reference")
+        for label in METHODS:
+            if reference is not None and label in results:
+                scale = 1.0 + np.max(np.abs(reference.states), axis=0)
+                deviation = np.abs(results[label].states - reference.states) / scale
+                record[f"{label}_dev"] = float(np.max(deviation))
+        records.append(record)
+    return records
+
+
 def _markdown(name: str, record: dict[str, Any]) -> str:
     lines = [
         f"{name} ({record['t_final']:g} s, rtol {record['rtol']:g}, atol {record['atol']:g}; "
@@ -182,7 +231,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--t-final", type=float, default=None)
     parser.add_argument("--no-compile-cost", action="store_true")
     parser.add_argument("--json", help="also write the records as JSON here")
+    parser.add_argument(
+        "--family", type=int, default=0, help="instead: CVODES against dopri5 on N family draws"
+    )
+    parser.add_argument("--seed", type=int, default=4242, help="the family draws' seed")
     args = parser.parse_args(argv)
+    if args.family:
+        out: dict[str, Any] = {}
+        for name in args.scenarios:
+            path = Path(name) if os.path.exists(name) else bundled_scenario(name)
+            rows = family_check(path, args.seed, args.family)
+            out[name] = rows
+            for row in rows:
+                print(name, row, flush=True)
+        if args.json:
+            write_json(args.json, out)
+        return 0
     records = {}
     for name in args.scenarios:
         path = Path(name) if os.path.exists(name) else bundled_scenario(name)
