@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from ..layers.base import CompilableInitializer
+from ..model.jit import NumericFunction
 from .compiled import Library, compile_functions
 from .dopri5 import driver_source
 
@@ -144,9 +145,12 @@ class LoopFunctions:
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
         if compiled:
-            # The layers' start (the input layer's clip and damped Newton) in the same library,
-            # each Function renamed after its layer's place so that two layers never collide.
+            # The layers' start in the same library: the functions of their inputs at the start
+            # (swapped into the loop's initializers) and the compilable initializers' own (the
+            # input layer's clip and damped Newton), renamed after their layer's place so that
+            # two layers never collide.
             starts = {}
+            inputs = [f.f for _, f, _, _ in loop.initializers]  # each layer's start inputs
             for k, (*_, initial) in enumerate(loop.initializers):
                 if isinstance(initial, CompilableInitializer):
                     starts[k] = {
@@ -155,9 +159,14 @@ class LoopFunctions:
             own = [f for named in starts.values() for f in named.values()]
             # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
             self.library = compile_functions(
-                [*functions, ode.jacobian(), *own], "flatctl_loop", extra_source=driver_source()
+                [*functions, ode.jacobian(), *inputs, *own],
+                "flatctl_loop",
+                extra_source=driver_source(),
             )
             loaded = {f.name(): self.library[f.name()] for f in functions}
+            for k, (owner, f, where, initial) in enumerate(loop.initializers):
+                compiled_f = NumericFunction(self.library[f.f.name()])
+                loop.initializers[k] = (owner, compiled_f, where, initial)
             for k, named in starts.items():
                 loop.initializers[k][3].load(
                     {name: self.library[f.name()] for name, f in named.items()}

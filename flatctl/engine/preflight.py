@@ -1,5 +1,6 @@
 """The run's setup checks, before anything is integrated: the time-varying constraints validate
-themselves over the run's interval, and the start must lie strictly inside every guard.
+themselves over the run's interval, and the start must be a regular state of the flatness maps
+and lie strictly inside every guard.
 
 A mixin of :class:`~flatctl.engine.simulate.Simulator`, which owns the state it reads.
 """
@@ -19,6 +20,7 @@ class StartChecks:
     """Checks a :class:`~flatctl.engine.simulate.Simulator` runs before it integrates."""
 
     loop: ClosedLoop
+    cascade: Any
     functions: Any
     _maps: dict
     _validated: set[tuple[float, float]]
@@ -34,12 +36,16 @@ class StartChecks:
     def _check_start(
         self, X0: np.ndarray, t0: float, kinds: tuple[str, ...] = ("output", "input", "state")
     ) -> None:
+        # The compiled (or virtual-machine) outputs function, through its buffer: one C call
+        # for the guards and the regularity values of the flatness maps (a singular plant state
+        # is named by the plant's own check, before any constraint).
+        if "outputs" not in self._maps:
+            self._maps["outputs"] = Buffered(self.functions.outputs, (0, 1), (1, 2))
+        g, regular = self._maps["outputs"](np.asarray(X0, float), np.array([t0]))
+        if regular.size and not np.all(regular > 0):
+            self.cascade.system.check_state(X0[: self.loop.n_plant], t0, "initial state")
         if not self.loop.guards:
             return
-        # The compiled (or virtual-machine) outputs function, through its buffer: one C call.
-        if "outputs" not in self._maps:
-            self._maps["outputs"] = Buffered(self.functions.outputs, (0, 1), (1,))
-        (g,) = self._maps["outputs"](np.asarray(X0, float), np.array([t0]))
         g = g.reshape(-1)
         if np.all(g < 0):
             return

@@ -117,7 +117,10 @@ class Simulator(StartChecks, Drivers, Assembly):
                 f"simulate: t_final must be finite and > t0 = {t0:g}, got {t_final}"
             )
         n_total = grid_steps(t0, t_final, self.dt, "simulate")
-        x0 = cascade.system.check_state(x0, t0, "initial state")
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.size != loop.n_plant or not np.all(np.isfinite(x0)):
+            cascade.system.check_state(x0, t0, "initial state")  # names the size or the entries
+        # Regularity of the flatness maps: through the compiled outputs, with the start checks.
         self._validate_constraints(t0, t_final)
         # Output constraints and regularity first: they depend on the plant state alone, and the
         # input layer's initial state is undefined on an output boundary.

@@ -24,8 +24,16 @@ import numpy as np
 
 from ..configurable import Configurable
 from ..errors import AlgebraicLoopError, ConfigurationError
+from ..model.jit import Buffered
 
-__all__ = ["BuildContext", "CompilableInitializer", "Guard", "Layer", "resolve_scale"]
+__all__ = [
+    "BuildContext",
+    "CompilableInitializer",
+    "FunctionInitializer",
+    "Guard",
+    "Layer",
+    "resolve_scale",
+]
 
 Initializer = Callable[[dict[str, np.ndarray], float], np.ndarray]
 
@@ -47,6 +55,38 @@ class CompilableInitializer(Protocol):
     def load(self, loaded: dict[str, ca.Function]) -> None:
         """Evaluate with the compiled Functions from now on (``name -> Function``)."""
         ...
+
+
+class FunctionInitializer:
+    """A :class:`CompilableInitializer` that is one CasADi Function of the layer's numeric
+    inputs at the start and ``t0``: ``f(values[inputs[0]], ..., t0) -> initial state``.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Dense inputs: one per name of ``inputs``, then the time (s).
+    inputs : sequence of str
+        The names of the layer's input signals ``f`` takes, in order.
+    """
+
+    def __init__(self, f: ca.Function, inputs: Sequence[str]) -> None:
+        self.f, self.inputs = f, tuple(inputs)
+        self._call: Any = None
+
+    def functions(self) -> list[ca.Function]:
+        """``[f]``."""
+        return [self.f]
+
+    def load(self, loaded: dict[str, ca.Function]) -> None:
+        """Call the compiled ``f`` from now on."""
+        self.f, self._call = loaded[self.f.name()], None
+
+    def __call__(self, values: dict[str, np.ndarray], t0: float) -> np.ndarray:
+        """The initial state, shape (q,)."""
+        if self._call is None:
+            self._call = Buffered(self.f, tuple(range(self.f.n_in())), (0,))
+        (out,) = self._call(*(values[name] for name in self.inputs), np.array([float(t0)]))
+        return out.reshape(-1)
 
 
 @dataclass

@@ -13,7 +13,7 @@ from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
 from ..model.cost import Cost
 from . import defaults
-from .base import BuildContext, Layer, resolve_scale
+from .base import BuildContext, FunctionInitializer, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 from .laws import StatefulBarrier
 
@@ -458,11 +458,7 @@ class OutputTVO(Layer):
         x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
         z = system.flat_state(x)
         start = ca.Function("law_initial", [x, t], [self.law.initial(self, system, z, t)])
-
-        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
-            return np.asarray(start(values["x"], t0), float).reshape(-1)
-
-        return initial
+        return FunctionInitializer(start, ["x"])  # compiled with the loop's library
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         """``u``, ``v``, ``y`` and ``barrier_curvature`` from the plant state (M7, M8).

@@ -39,6 +39,7 @@ __all__ = [
     "c_update_us",
     "case_fields",
     "eval_us",
+    "prediction_accuracy",
     "update_us",
     "warm_first_s",
 ]
@@ -92,6 +93,46 @@ def update_us(
         ctrl.update(measured, t)
         walls.append(time.perf_counter() - start)
     return 1e6 * (min(walls) if best else statistics.median(walls))
+
+
+def prediction_accuracy(
+    cascade: Any, x0: Any, t_final: float = 2.0, period: float = 0.01, **sim: Any
+) -> dict[str, float]:
+    """How far the sampled-data controller's applied input moves with its prediction method:
+    controllers with the CVODES prediction (the run's tolerances), the RK4 prediction (0.5 ms
+    steps) and a tight CVODES prediction (``rtol = 1e-11``, the reference) are fed the states
+    of one simulated run every ``period`` s; each one's input halfway between samples and at
+    each sample is compared with the reference's.
+
+    Returns
+    -------
+    dict
+        ``cvodes_dev_u`` and ``rk4_dev_u``: the largest deviation of the input from the
+        reference's (the input's units); ``u_range``: the largest input magnitude, for scale.
+    """
+    from ..engine.simulate import simulate
+
+    run = simulate(cascade, x0, t_final, **sim)
+    tol = {k: sim[k] for k in ("rtol", "atol") if k in sim}
+    controllers = {
+        "cvodes": cascade.controller(x0, jit=True, method="cvodes", **tol),
+        "rk4": cascade.controller(x0, jit=True, method="rk4"),
+        "reference": cascade.controller(x0, jit=True, method="cvodes", rtol=1e-11, atol=1e-13),
+    }
+    inputs: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
+    for k in range(1, round(t_final / period)):
+        t = k * period
+        measured = run.states[round(t / run.meta["dt"])]
+        for name, ctrl in controllers.items():
+            inputs[name].append(ctrl.input(t - period / 2))
+            ctrl.update(measured, t)
+            inputs[name].append(ctrl.input(t))
+    ref = np.array(inputs["reference"])
+    return {
+        "cvodes_dev_u": float(np.max(np.abs(np.array(inputs["cvodes"]) - ref))),
+        "rk4_dev_u": float(np.max(np.abs(np.array(inputs["rk4"]) - ref))),
+        "u_range": float(np.max(np.abs(ref))),
+    }
 
 
 def c_update_us(
