@@ -102,6 +102,7 @@ class Configurable:
                 value.setflags(write=False)
             object.__setattr__(self, name, value)
             object.__setattr__(self, "_version", self.__dict__.get("_version", 0) + 1)
+            _EPOCH[0] += 1
             return
         params = self.parameters()
         if name not in params:
@@ -148,11 +149,22 @@ class Configurable:
         self.__dict__.clear()
         self.__dict__.update(fresh.__dict__)
         object.__setattr__(self, "_version", version)
+        _EPOCH[0] += 1
 
     @property
     def version(self) -> int:
         """Number of public attribute assignments so far (construction included)."""
         return self.__dict__.get("_version", 0)
+
+
+_EPOCH = [0]  # bumped by every version change of any Configurable in this process
+
+
+def epoch() -> int:
+    """A counter of this process's parameter assignments (any :class:`Configurable`): while it
+    stays the same, every :func:`stamp` stays the same, so a caller that checks often (each
+    sample of a controller, each run) recomputes the stamp only after it moved."""
+    return _EPOCH[0]
 
 
 def _children(value: Any) -> list[Any]:

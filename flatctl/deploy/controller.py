@@ -193,10 +193,12 @@ class SampledController:
 
     def _rk4_functions(self, n: int) -> tuple[Buffered, Buffered]:
         """The RK4 prediction over ``n`` equal steps and the whole update, each one call:
-        ``(X, p) -> (X_pred, u, guards, regular)`` at the predicted state and
-        ``(X, p, x) -> (X_new, u, guards, regular)`` with the plant part replaced by the
-        measurement ``x``; ``p = (t_last, h)``. Compiled (with ``jit``) into one C library per
-        ``n`` (cached on disk, :mod:`flatctl.engine.compiled`): the steps are a C loop."""
+        ``(X, p) -> (X_pred, u, guards, regular, ok)`` at the predicted state and
+        ``(X, p, x) -> (X_new, u, guards, regular, ok)`` with the plant part replaced by the
+        measurement ``x``; ``p = (t_last, h)``; ``ok`` is 1 when the new state is finite, the
+        flatness maps regular and every strict guard < 0 (else Python names what failed).
+        Compiled (with ``jit``) into one C library per ``n`` (cached on disk,
+        :mod:`flatctl.engine.compiled`): the steps are a C loop."""
         if n in self._rolls:
             return self._rolls[n]
         loop, nX, n_plant = self._loop, self._loop.n_states, self._loop.n_plant
@@ -216,18 +218,30 @@ class SampledController:
         ends = roll(ca.vertcat(x0, p[0]), p[1])[:, -1]
         predicted, t_end = ends[:nX], ends[nX]
         measured = ca.vertcat(x, predicted[n_plant:])
-        names = ["u", "guards", "regular"]
+        names = ["u", "guards", "regular", "ok"]
+        strict = loop.strict_indices()
+
+        def signals(X: ca.MX) -> list[ca.MX]:
+            """The outputs at ``X`` and ``ok``: 1 when ``X`` is finite, the flatness maps
+            regular and every strict guard < 0 (the common case: one flag for Python to read)."""
+            u, guards, regular = outputs(X, t_end)
+            checks = [ca.fabs(X) < ca.inf, regular > 0]
+            if strict:
+                checks.append(guards[strict] < 0)
+            ok = ca.mmin(ca.vertcat(*[ca.vec(c) for c in checks]))
+            return [u, guards, regular, ok]
+
         predict = ca.Function(
             f"controller_rk4_predict_{n}",
             [x0, p],
-            [predicted, *outputs(predicted, t_end)],
+            [predicted, *signals(predicted)],
             ["X", "p"],
             ["X_next", *names],
         )
         update = ca.Function(
             f"controller_rk4_update_{n}",
             [x0, p, x],
-            [measured, *outputs(measured, t_end)],
+            [measured, *signals(measured)],
             ["X", "p", "x"],
             ["X_next", *names],
         )
@@ -235,8 +249,8 @@ class SampledController:
             library = compile_functions([predict, update], "flatctl_controller")
             predict, update = library[predict.name()], library[update.name()]
         self._rolls[n] = (
-            Buffered(predict, (0, 1), (0, 1, 2, 3)),
-            Buffered(update, (0, 1, 2), (0, 1, 2, 3)),
+            Buffered(predict, (0, 1), (0, 1, 2, 3, 4)),
+            Buffered(update, (0, 1, 2), (0, 1, 2, 3, 4)),
         )
         return self._rolls[n]
 
@@ -250,6 +264,8 @@ class SampledController:
         p = np.array([self._t, span / n])
         outs = predict(self._X, p) if x is None else update(self._X, p, x)
         X = outs[0].reshape(-1)
+        if outs[4].item() > 0:  # finite, regular and strictly inside: nothing more to check
+            return [X, *outs[1:]]
         if not np.all(np.isfinite(X)):
             raise IntegrationError(
                 f"controller RK4 prediction from t = {self._t:g} s to {t:g} s is not finite",
@@ -284,7 +300,9 @@ class SampledController:
         """
         t = float(t)
         if self.method == "rk4" and self._ahead(t):
-            _, u, guards, _ = self._rk4_call(t, None)
+            _, u, guards, _, ok = self._rk4_call(t, None)
+            if ok.item() > 0:
+                return u.reshape(-1)
         else:
             X = self._predict(t)
             u, guards, _ = self._outputs(X, np.array([t]))
@@ -320,7 +338,10 @@ class SampledController:
             self._start(x, t)
             return
         if self.method == "rk4" and self._ahead(t):  # prediction and outputs in one call
-            X, _, guards, regular = self._rk4_call(t, x)
+            X, _, guards, regular, ok = self._rk4_call(t, x)
+            if ok.item() > 0:  # the common case: the C call checked everything
+                self._X, self._t = X, t
+                return
         else:
             X = self._predict(t)
             X[: self._n] = x

@@ -27,7 +27,7 @@ import casadi as ca
 import networkx as nx
 import numpy as np
 
-from ..configurable import constructing, stamp
+from ..configurable import constructing, epoch, stamp
 from ..errors import AlgebraicLoopError, ConfigurationError
 from ..layers.base import BuildContext, Guard, Layer
 from ..model.jit import NumericFunction
@@ -558,9 +558,13 @@ class Cascade(Layer):
         constraint or a barrier has been reassigned since (so a change takes effect on the next
         run, never silently ignored).
         """
-        current = stamp(self.system, self.layers)
         built = self.__dict__.get("_loop")
+        now = epoch()
+        if built is not None and built[2] == now:  # nothing anywhere was reassigned since
+            return built[1]
+        current = stamp(self.system, self.layers)
         if built is not None and built[0] == current:
+            self._loop = (current, built[1], now)
             return built[1]
         if current != self._setup_stamp:
             self._rewire()
@@ -568,7 +572,7 @@ class Cascade(Layer):
                 layer.setup(self.system)
             self._setup_stamp = current
         loop = self._build()
-        self._loop = (current, loop)
+        self._loop = (current, loop, now)
         return loop
 
     def _rewire(self) -> None:
