@@ -40,6 +40,7 @@ __all__ = [
     "case_fields",
     "eval_us",
     "prediction_accuracy",
+    "start_us",
     "update_us",
     "warm_first_s",
 ]
@@ -93,6 +94,23 @@ def update_us(
         ctrl.update(measured, t)
         walls.append(time.perf_counter() - start)
     return 1e6 * (min(walls) if best else statistics.median(walls))
+
+
+def start_us(cascade: Any, x0: Any, repeats: int = 300) -> float:
+    """Microseconds of process CPU time of one closed-loop initial state
+    (:meth:`~flatctl.engine.cascade.Cascade.initial_state`: every layer's start, the input
+    layer's box clip and damped Newton among them), least of ``repeats``, on the compiled
+    path (the loop library built first)."""
+    from ..engine.loop_functions import loop_functions
+
+    loop_functions(cascade.closed_loop, True)  # compiles the start with the loop
+    cascade.initial_state(x0, 0.0)
+    best = math.inf
+    for _ in range(repeats):
+        start = time.process_time()
+        cascade.initial_state(x0, 0.0)
+        best = min(best, time.process_time() - start)
+    return 1e6 * best
 
 
 def prediction_accuracy(
@@ -268,8 +286,12 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
     ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
-    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the
-    reason in ``speed_error``).
+    ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy (``prediction_cvodes_dev_u``,
+    ``prediction_rk4_dev_u``, ``prediction_u_range``: :func:`prediction_accuracy`) and the
+    whole run by each integration method (``integrator_<method>_cpu_ms``, ``_steps``,
+    ``_rhs``, ``_jacobians``, ``_dev_x``, ``_dev_u`` for ``cvodes_bdf``, ``cvodes_adams`` and
+    ``dopri5``: :func:`flatctl.studies.integrators.compare_integrators`); ``None`` where no C
+    compiler exists or the measurement fails (the reason in ``speed_error``).
 
     Parameters
     ----------
@@ -292,6 +314,7 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     try:
         fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
         fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
+        fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
         for key, method in (("update", "cvodes"), ("update_rk4", "rk4")):
             fields[f"{key}_us"] = update_us(
@@ -303,6 +326,14 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
         )
+        accuracy = prediction_accuracy(scenario.cascade, scenario.x0, span, **sim)
+        fields.update({f"prediction_{key}": value for key, value in accuracy.items()})
+        from .integrators import compare_integrators  # CVODES BDF / Adams against dopri5
+
+        integrators = compare_integrators(
+            scenario, repeats=1 if quick else 10, t_final=0.5 if quick else None
+        )
+        fields.update({f"integrator_{key}": value for key, value in integrators.items()})
     except Exception as exc:  # a measurement, not a check: report why it is missing
         fields["speed_error"] = f"{type(exc).__name__}: {exc}"
     return fields
