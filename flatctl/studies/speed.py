@@ -286,8 +286,9 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
     ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
-    ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy (``prediction_cvodes_dev_u``,
-    ``prediction_rk4_dev_u``, ``prediction_u_range``: :func:`prediction_accuracy`) and the
+    ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
+    (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
+    :func:`prediction_accuracy`) and the
     whole run by each integration method (``integrator_<method>_cpu_ms``, ``_steps``,
     ``_rhs``, ``_jacobians``, ``_dev_x``, ``_dev_u`` for ``cvodes_bdf``, ``cvodes_adams`` and
     ``dopri5``: :func:`flatctl.studies.integrators.compare_integrators`); ``None`` where no C
