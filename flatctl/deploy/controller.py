@@ -14,7 +14,8 @@ import casadi as ca
 import numpy as np
 
 from ..engine.compiled import compile_functions, use_compiled
-from ..engine.integrator import RUN_DEFAULTS, IntegratorOptions
+from ..engine.dopri5 import Dopri5
+from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
 from ..engine.loop_functions import (
     dae_function,
     loop_functions,
@@ -38,7 +39,7 @@ class SampledController:
     t0 : float
         Its time (s).
     rtol, atol : float
-        CVODES tolerances of the prediction between samples.
+        Tolerances of the adaptive prediction between samples (CVODES, dopri5).
     window : float
         Time-varying constraint parameters and barrier schedules are checked ahead over windows
         of this length (s, default 1): on creation over ``[t0, t0 + window]``, then whenever a
@@ -51,12 +52,13 @@ class SampledController:
         closed loop (:mod:`flatctl.engine.compiled`); default where a C compiler exists. Either way
         one
         integrator call per prediction, no Python per integration step.
-    method : {"cvodes", "rk4"}
-        The prediction: CVODES (adaptive, guarded; default) or fixed-step RK4 with steps of at
+    method : {"cvodes", "rk4", "dopri5"}
+        The prediction: CVODES (adaptive, guarded; default), fixed-step RK4 with steps of at
         most ``max_step``, the algorithm of the exported C controller
-        (:mod:`flatctl.deploy.export`),
-        with which it agrees to rounding. A fixed step must be short enough for the barrier
-        laws (see the exported header).
+        (:mod:`flatctl.deploy.export`), with which it agrees to rounding (a fixed step must be
+        short enough for the barrier laws: see the exported header), or the compiled
+        Dormand-Prince 5(4) driver (:mod:`flatctl.engine.dopri5`: adaptive, guarded, ``rtol``
+        and ``atol``; needs a C compiler).
     max_step : float
         Largest RK4 step (s), with ``method="rk4"``.
 
@@ -83,10 +85,8 @@ class SampledController:
         method: str = RUN_DEFAULTS.method,
         max_step: float = 5e-4,
     ) -> None:
-        if method not in ("cvodes", "rk4"):
-            raise ConfigurationError(
-                f"controller: method must be 'cvodes' or 'rk4', got {method!r}"
-            )
+        if method not in METHODS:
+            raise ConfigurationError(f"controller: method must be one of {METHODS}, got {method!r}")
         if not (max_step > 0 and np.isfinite(max_step)):
             raise ConfigurationError(f"controller: max_step must be positive, got {max_step!r}")
         self.method, self.max_step = method, float(max_step)
@@ -97,8 +97,17 @@ class SampledController:
             raise ConfigurationError(f"controller: t0 must be finite, got {t0!r}")
         self.cascade = cascade
         self._window = float(window)
-        self._options = IntegratorOptions(rtol, atol).cvodes()
-        self.compiled = use_compiled(jit, "the controller's prediction")
+        self._tolerances = IntegratorOptions(rtol, atol)
+        self._options = self._tolerances.cvodes()
+        if method == "dopri5":  # a generated C driver: compiled unless refused
+            self.compiled = jit is not False and use_compiled(True, "the dopri5 prediction")
+            if not self.compiled:
+                raise ConfigurationError(
+                    "controller: method='dopri5' is a generated C driver and needs the compiled "
+                    "path (a C compiler and jit=None or True)"
+                )
+        else:
+            self.compiled = use_compiled(jit, "the controller's prediction")
         self._start(x0, t0)
 
     def _start(self, x0: Any, t0: float) -> None:
@@ -128,6 +137,12 @@ class SampledController:
             for f in (flow, plain)
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        # dopri5: the loop library's driver over [t_last, t] as one output interval.
+        self._dopri5 = (
+            Dopri5(functions.library, loop.n_states, 1, 1.0, self._tolerances)
+            if self.method == "dopri5"
+            else None
+        )
         self._rhs = functions.rhs
         self._rolls: dict[int, tuple[Buffered, Buffered]] = {}
         self._n = loop.n_plant
@@ -156,7 +171,26 @@ class SampledController:
             return self._X.copy()
         if self.method == "rk4":
             return self._rk4(t)
+        if self.method == "dopri5":
+            return self._adaptive(t)
         return self._cvodes(t)
+
+    def _adaptive(self, t: float) -> np.ndarray:
+        """dopri5 from the last update to ``t``: one driver call, restarted at every sample
+        (its first step estimated afresh, two field evaluations), on the guarded field."""
+        stepper = self._dopri5
+        assert stepper is not None
+        stepper.dt = t - self._t
+        try:
+            (out,) = stepper(self._X, np.array([self._t, 1.0]))
+        except RuntimeError as exc:
+            self._check_crossing(t)
+            raise IntegrationError(
+                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
+                time=self._t,
+                state=self._X,
+            ) from exc
+        return out.reshape(-1)
 
     def _ahead(self, t: float) -> bool:
         """Check a prediction's end time ``t`` (and the parameters up to it); False when it is

@@ -116,17 +116,20 @@ def start_us(cascade: Any, x0: Any, repeats: int = 300) -> float:
 def prediction_accuracy(
     cascade: Any, x0: Any, t_final: float = 2.0, period: float = 0.01, **sim: Any
 ) -> dict[str, float]:
-    """How far the sampled-data controller's applied input moves with its prediction method:
-    controllers with the CVODES prediction (the run's tolerances), the RK4 prediction (0.5 ms
-    steps) and a tight CVODES prediction (``rtol = 1e-11``, the reference) are fed the states
-    of one simulated run every ``period`` s; each one's input halfway between samples and at
-    each sample is compared with the reference's.
+    """How far the sampled-data controller's applied input moves with its prediction method.
+
+    Controllers with the CVODES prediction (the run's tolerances), the RK4 prediction (0.5 ms
+    steps), the dopri5 prediction (the run's tolerances) and a tight CVODES prediction
+    (``rtol = 1e-11``, the reference) are fed the states of one simulated run every ``period``
+    s; each one's input halfway between samples and at each sample is compared with the
+    reference's.
 
     Returns
     -------
     dict
-        ``cvodes_dev_u`` and ``rk4_dev_u``: the largest deviation of the input from the
-        reference's (the input's units); ``u_range``: the largest input magnitude, for scale.
+        ``cvodes_dev_u``, ``rk4_dev_u`` and ``dopri5_dev_u``: the largest deviation of the
+        input from the reference's (the input's units); ``u_range``: the largest input
+        magnitude, for scale.
     """
     from ..engine.simulate import simulate
 
@@ -135,6 +138,7 @@ def prediction_accuracy(
     controllers = {
         "cvodes": cascade.controller(x0, jit=True, method="cvodes", **tol),
         "rk4": cascade.controller(x0, jit=True, method="rk4"),
+        "dopri5": cascade.controller(x0, jit=True, method="dopri5", **tol),
         "reference": cascade.controller(x0, jit=True, method="cvodes", rtol=1e-11, atol=1e-13),
     }
     inputs: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
@@ -149,6 +153,7 @@ def prediction_accuracy(
     return {
         "cvodes_dev_u": float(np.max(np.abs(np.array(inputs["cvodes"]) - ref))),
         "rk4_dev_u": float(np.max(np.abs(np.array(inputs["rk4"]) - ref))),
+        "dopri5_dev_u": float(np.max(np.abs(np.array(inputs["dopri5"]) - ref))),
         "u_range": float(np.max(np.abs(ref))),
     }
 
@@ -285,7 +290,8 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
-    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
+    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``),
+    ``update_dopri5_us`` (``update_dopri5_min_us``) and
     ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
     (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
     :func:`prediction_accuracy`) and the
@@ -317,7 +323,8 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
         fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
-        for key, method in (("update", "cvodes"), ("update_rk4", "rk4")):
+        methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
+        for key, method in methods:
             fields[f"{key}_us"] = update_us(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
             )
