@@ -125,3 +125,28 @@ def test_the_scenario_key_selects_dopri5() -> None:
     text = bundled_scenario("double_integrator").read_text()
     scenario = parse_scenario(text.replace("[simulation]", '[simulation]\nmethod = "dopri5"'))
     assert scenario.simulation["method"] == "dopri5"
+
+
+@pytest.mark.parametrize("name", ["double_integrator", "wmr_paper"])
+def test_the_dopri5_controller_predicts_as_a_tight_cvodes_one(name: str) -> None:
+    scenario = load_scenario(bundled_scenario(name))
+    sim = {k: v for k, v in scenario.simulation.items() if k not in ("jit", "method")}
+    run = fc.simulate(scenario.cascade, scenario.x0, 0.2, jit=True, check=False, **sim)
+    tol = {"rtol": sim["rtol"], "atol": sim["atol"]}
+    fast = scenario.cascade.controller(scenario.x0, jit=True, method="dopri5", **tol)
+    reference = scenario.cascade.controller(scenario.x0, jit=True, rtol=1e-11, atol=1e-13)
+    worst, size = 0.0, 0.0
+    for k in range(1, 20):
+        t = 0.01 * k
+        measured = run.states[round(t / run.meta["dt"])]
+        u_fast, u_ref = fast.input(t - 0.005), reference.input(t - 0.005)
+        worst, size = max(worst, np.max(np.abs(u_fast - u_ref))), max(size, np.max(np.abs(u_ref)))
+        fast.update(measured, t)
+        reference.update(measured, t)
+    assert worst < 100 * sim["rtol"] * (1.0 + size)
+    np.testing.assert_allclose(fast.state, reference.state, rtol=1e-4, atol=1e-6)
+
+
+def test_the_dopri5_controller_needs_the_compiled_path(runaway: fc.Cascade) -> None:
+    with pytest.raises(ConfigurationError, match=r"dopri5.*compiled path"):
+        runaway.controller([0.1, 0.0], jit=False, method="dopri5")
