@@ -559,7 +559,7 @@ class Cascade(Layer):
         run, never silently ignored).
         """
         built = self.__dict__.get("_loop")
-        now = epoch()
+        now = (epoch(), id(self))  # a copy of the cascade is another object: stamped afresh
         if built is not None and built[2] == now:  # nothing anywhere was reassigned since
             return built[1]
         current = stamp(self.system, self.layers)
