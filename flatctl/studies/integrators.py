@@ -8,7 +8,9 @@ input from a tight CVODES reference (BDF at ``rtol = 1e-11, atol = 1e-13``); and
 CPU time for the loop library with and without the driver. Speed is measured, never asserted.
 
 ``python -m flatctl.studies.integrators [SCENARIO ...] [--repeats N] [--t-final T] [--json PATH]``
-prints a markdown table per scenario (bundled names or files).
+prints a markdown table per scenario (bundled names or files); ``--halfspaces N`` the same for
+the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S]`` the outcomes on ``N``
+family draws (:func:`family_check`).
 """
 
 from __future__ import annotations
@@ -235,7 +237,26 @@ def main(argv: list[str] | None = None) -> int:
         "--family", type=int, default=0, help="instead: CVODES against dopri5 on N family draws"
     )
     parser.add_argument("--seed", type=int, default=4242, help="the family draws' seed")
+    parser.add_argument(
+        "--halfspaces",
+        type=int,
+        default=0,
+        help="instead: the WMR paper scenario with N half-spaces (the bench's case)",
+    )
     args = parser.parse_args(argv)
+    if args.halfspaces:
+        import tomllib
+
+        from .bench import constraints_scenario
+
+        data = tomllib.loads(bundled_scenario("wmr_paper").read_text())
+        scenario = constraints_scenario(data, args.halfspaces)
+        record = compare_integrators(scenario, args.repeats, args.t_final)
+        record["load_average"] = os.getloadavg()[0]
+        print(_markdown(f"wmr_constraints_{args.halfspaces}", record), flush=True)
+        if args.json:
+            write_json(args.json, {f"wmr_constraints_{args.halfspaces}": record})
+        return 0
     if args.family:
         out: dict[str, Any] = {}
         for name in args.scenarios:
