@@ -10,6 +10,11 @@ agent, a minimum distance, moving discs, per-agent input limits, the layers' tun
 - :meth:`FleetProblem.decentralized`: one cascade per agent on its own plant; each separation is
   cut at the references' midpoint (:func:`~flatctl.constraints.split_separation`), so an agent
   reads only known signals and its own state, and the cascades need no wires between them;
+- :meth:`FleetProblem.ports`: one cascade per agent wired to its peers' live signals by ports
+  (:class:`~flatctl.engine.network.FleetCascade`): each keeps a
+  :class:`~flatctl.constraints.LiveSeparation` from each peer it yields to, a half-space whose
+  normal follows the peer's actual position, and the peers' flat inputs are read in a priority
+  order (exact predictor) or dropped (approximate);
 - :meth:`FleetProblem.nmpc`: the NMPC on the stacked problem with the true distances.
 
 Coupled pairs are those whose references come within ``couple_within`` of each other; every
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +36,9 @@ import casadi as ca
 import numpy as np
 
 from ..engine.cascade import Cascade
+from ..engine.network import FleetCascade
 from ..errors import ConfigurationError
-from ..layers import ApproximateOutputTVO, InputTVO, OutputTVO
+from ..layers import ApproximateOutputTVO, ApproximationWarning, InputTVO, OutputTVO, PeerOutputTVO
 from ..model.barrier import LogBarrier
 from ..model.cost import Tracking
 from ..model.fleet import Fleet
@@ -39,7 +46,7 @@ from ..model.reference import Reference, SplineReference
 from ..registry import CONSTRAINTS_GROUP, plugin_class
 from .schema import SCHEMA
 
-__all__ = ["FleetProblem", "circle_swap", "square_swap", "swap_references"]
+__all__ = ["WMR_TUNING", "FleetProblem", "circle_swap", "square_swap", "swap_references"]
 
 
 def swap_references(
@@ -89,16 +96,21 @@ def square_swap(side: float) -> tuple[np.ndarray, np.ndarray]:
     return starts, -starts
 
 
-#: Default tunings: the bundled single-robot WMR scenario's (scenarios/wmr_paper.toml), not tuned
-#: on fleets.
-OUTPUT_TUNING = {
-    "c0": 3.704,
-    "rate": 0.1202,
-    "c_max": 17.48,
-    "reach": 0.413,
-    "coefficients": [121.2, 30.72],
+#: The bundled single-robot WMR scenario's tunings (scenarios/wmr_paper.toml): what the fleet
+#: scenarios used before they took the layers' own defaults (docs/fleets.md, "Tuning"); give them
+#: as ``output`` / ``input`` (``[fleet.output_layer]`` / ``[fleet.input_layer]``) to run so.
+WMR_TUNING: dict[str, dict[str, Any]] = {
+    "output": {
+        "c0": 3.704,
+        "rate": 0.1202,
+        "c_max": 17.48,
+        "reach": 0.413,
+        "coefficients": [121.2, 30.72],
+    },
+    "input": {"c0": 1.832, "rate": 0.1096, "gain": 33.63},
 }
-INPUT_TUNING = {"c0": 1.832, "rate": 0.1096, "gain": 33.63}
+_OUTPUT_KEYS = {"c0", "rate", "c_max", "reach", "coefficients", "poles"}
+_INPUT_KEYS = {"c0", "rate", "c_max", "gain"}
 
 
 def _make(kind: str, **params: Any) -> Any:
@@ -130,8 +142,10 @@ class FleetProblem:
         Pairs whose references come closer than this (m) get a separation constraint (default
         ``3 distance``); ``inf``: every pair.
     output, input : dict
-        Tunings: ``c0``, ``rate``, ``c_max``, ``coefficients`` of the output layer; ``c0``,
-        ``rate``, ``gain`` of the input layer.
+        Tunings: ``c0``, ``rate``, ``c_max``, ``reach``, ``coefficients`` (or ``poles``) of the
+        output layer; ``c0``, ``rate``, ``c_max``, ``gain`` of the input layer. What is not given
+        is the layer's own default (:mod:`flatctl.layers.defaults`, derived from each problem's
+        scales); :data:`WMR_TUNING` is the single-robot WMR scenario's.
     starts : array_like, shape (N, 2), optional
         Start positions (default the references' starts).
     names : sequence of str, optional
@@ -223,13 +237,33 @@ class FleetProblem:
             out.append(_make("speed_limit", s_max=self.speed_max, gain=20.0).bind(agent))
         return out
 
-    def _barriers(self) -> tuple[LogBarrier, dict[str, Any], LogBarrier, float]:
-        o = {**OUTPUT_TUNING, **self.output}
-        i = {**INPUT_TUNING, **self.input}
-        coefficients = o.pop("coefficients")
-        out = LogBarrier(c0=o["c0"], rate=o["rate"], c_max=o.get("c_max"), reach=o.get("reach"))
-        inp = LogBarrier(c0=i["c0"], rate=i["rate"], c_max=i.get("c_max"))
-        return out, {"coefficients": coefficients}, inp, float(i["gain"])
+    def _layer_args(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Keyword arguments of the output and input layers: the tunings given, the layers' own
+        defaults (:mod:`flatctl.layers.defaults`) for what is not given."""
+        for table, known, which in (
+            (self.output, _OUTPUT_KEYS, "output"),
+            (self.input, _INPUT_KEYS, "input"),
+        ):
+            unknown = set(table) - known
+            if unknown:
+                raise ConfigurationError(
+                    f"FleetProblem: unknown {which}-layer tuning keys {sorted(unknown)}; known: "
+                    f"{sorted(known)}"
+                )
+            if "c0" not in table and set(table) & {"rate", "c_max", "reach"}:
+                raise ConfigurationError(
+                    f"FleetProblem: the {which}-layer barrier keys need c0, got {sorted(table)}"
+                )
+        o, i = dict(self.output), dict(self.input)
+        out: dict[str, Any] = {k: o[k] for k in ("coefficients", "poles") if k in o}
+        if "c0" in o:
+            out["barrier"] = LogBarrier(
+                c0=o["c0"], rate=o.get("rate", 0.0), c_max=o.get("c_max"), reach=o.get("reach")
+            )
+        inp: dict[str, Any] = {"gain": float(i["gain"])} if "gain" in i else {}
+        if "c0" in i:
+            inp["barrier"] = LogBarrier(c0=i["c0"], rate=i.get("rate", 0.0), c_max=i.get("c_max"))
+        return out, inp
 
     def output_constraints(self, normal: str = "reference") -> list[Any]:
         """The fleet's output constraints: every agent's discs and every coupled pair's
@@ -264,21 +298,21 @@ class FleetProblem:
         approximate with the true distances)."""
         if mode not in ("reference", "position"):
             raise ConfigurationError(f"FleetProblem: mode must be reference or position: {mode!r}")
-        out_b, law, in_b, gain = self._barriers()
+        out_args, in_args = self._layer_args()
         layer = OutputTVO if mode == "reference" else ApproximateOutputTVO
         cost = self.fleet.tracking(self.references)
         return Cascade(
             self.fleet,
             [
-                layer(cost, self.output_constraints(mode), barrier=out_b, **law),
-                InputTVO(self.input_constraints(), barrier=in_b, gain=gain),
+                layer(cost, self.output_constraints(mode), **out_args),
+                InputTVO(self.input_constraints(), **in_args),
             ],
         )
 
     def decentralized(self) -> list[Cascade]:
         """One cascade per agent on its own plant, each separation split at the references'
         midpoint (no wires between the cascades)."""
-        out_b, law, in_b, gain = self._barriers()
+        out_args, in_args = self._layer_args()
         shares: dict[int, list[Any]] = {i: [] for i in range(self.fleet.n_agents)}
         names = self.fleet.names
         for i, j in self.pairs:
@@ -301,13 +335,84 @@ class FleetProblem:
                 Cascade(
                     agent,
                     [
-                        OutputTVO(Tracking(self.references[i]), cons, barrier=out_b, **law),
-                        InputTVO(self._inputs(agent), barrier=in_b, gain=gain),
+                        OutputTVO(Tracking(self.references[i]), cons, **out_args),
+                        InputTVO(self._inputs(agent), **in_args),
                     ],
                     name=f"cascade_{names[i]}",
                 )
             )
         return cascades
+
+    def ports(self, peer_inputs: str = "priority") -> FleetCascade:
+        """One cascade per agent wired to its peers' live positions by ports, one closed loop.
+
+        Agent ``i``'s output layer (:class:`~flatctl.layers.PeerOutputTVO`) reads each coupled
+        peer's flat state on a port and keeps a :class:`~flatctl.constraints.LiveSeparation`
+        from it: ``d - n·(y_i - p_j) <= 0`` with ``n`` from the peer's actual position ``p_j``
+        towards ``i``'s reference, exact on its own (``||y_i - p_j|| > d`` wherever it holds).
+
+        Parameters
+        ----------
+        peer_inputs : {"priority", "drop"}
+            How the algebraic loop between two agents' flat inputs is broken. ``"priority"``
+            (default): of each coupled pair, the agent of larger index yields: it keeps the
+            half-space and reads the other's flat input ``v`` on a port (exact predictor,
+            acyclic wiring), the other ignores the pair. ``"drop"``: both keep the half-space
+            and the predictor drops the peer's flat input (the invariant holds only
+            approximately; each layer reports ``peer_residual``).
+
+        Returns
+        -------
+        FleetCascade
+        """
+        if peer_inputs not in ("priority", "drop"):
+            raise ConfigurationError(
+                f"FleetProblem.ports: peer_inputs must be 'priority' or 'drop', got {peer_inputs!r}"
+            )
+        out_b, law, in_b, gain = self._barriers()
+        names = self.fleet.names
+        peers: dict[int, list[int]] = {i: [] for i in range(self.fleet.n_agents)}
+        for i, j in self.pairs:
+            peers[j].append(i)
+            if peer_inputs == "drop":
+                peers[i].append(j)
+        parts = []
+        for i, agent in enumerate(self.fleet.agents):
+            seps = [
+                _make(
+                    "live_separation",
+                    own=self.references[i],
+                    peer=names[j],
+                    distance=self.distance,
+                    agent=names[i],
+                )
+                for j in sorted(peers[i])
+            ]
+            exact = [names[j] for j in peers[i]] if peer_inputs == "priority" else []
+            with warnings.catch_warnings():
+                # FleetCascade reports the departure; the mode's doc says it is approximate
+                warnings.simplefilter("ignore", ApproximationWarning)
+                layer = PeerOutputTVO(
+                    Tracking(self.references[i]),
+                    self._discs(i, "reference") + seps,
+                    barrier=out_b,
+                    name=f"{names[i]}_output",
+                    exact_peers=exact,
+                    **law,
+                )
+            parts.append(
+                Cascade(
+                    agent,
+                    [
+                        layer,
+                        InputTVO(
+                            self._inputs(agent), barrier=in_b, gain=gain, name=f"{names[i]}_input"
+                        ),
+                    ],
+                    name=f"cascade_{names[i]}",
+                )
+            )
+        return FleetCascade(self.fleet, parts, name=f"ports_{peer_inputs}")
 
     def nmpc(self, **options: Any) -> Any:
         """The NMPC on the stacked problem with the true distances and clearances."""
@@ -444,8 +549,10 @@ def fleet_problem(
 def build_fleet_scenario(
     data: dict[str, Any], path: str = "<scenario>", text: str = "", reader: Any = None
 ) -> Any:
-    """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade,
-    the fleet's start, and for the NMPC the true distances and clearances.
+    """A :class:`~flatctl.scenario.builder.Scenario` for a fleet file: the centralized cascade
+    (``mode = "ports"``: the per-robot cascades wired by ports, a
+    :class:`~flatctl.engine.network.FleetCascade`), the fleet's start, and for the NMPC the
+    true distances and clearances.
 
     Sections: ``name``, ``description``, ``[simulation]`` (as any scenario), ``[fleet]``
     (:data:`FLEET_KEYS`), ``[nmpc]``; each key read through
@@ -464,7 +571,11 @@ def build_fleet_scenario(
     t_final, sim = _simulation(reader, data)
     table = reader.table(data, "fleet")
     problem = fleet_problem(table, t_final, path, reader)
-    cascade = problem.centralized(reader.get(table, "fleet", "mode"))
+    mode = reader.get(table, "fleet", "mode")
+    peer_inputs = reader.get(table, "fleet", "peer_inputs")
+    if "peer_inputs" in table and mode != "ports":
+        raise reader.fail("fleet", "peer_inputs", 'only with mode = "ports"')
+    cascade = problem.ports(peer_inputs) if mode == "ports" else problem.centralized(mode)
     scenario = Scenario(
         name=name,
         description=description,

@@ -507,10 +507,18 @@ _TABLES = (
         Key("couple_within", "float", None, unit="m", check=positive,
             doc="Pairs whose references come closer than this get a separation constraint "
                 "(unset: ``3 distance``)."),
-        Key("mode", "str", "reference", choices=("reference", "position"),
-            doc='``"reference"``: separations as exact half-spaces from the references; '
-                '``"position"``: the true distances, with '
-                ":class:`~flatctl.layers.ApproximateOutputTVO`."),
+        Key("mode", "str", "reference", choices=("reference", "position", "ports"),
+            doc='``"reference"``: one stacked cascade, separations as exact half-spaces from '
+                'the references; ``"position"``: the true distances, with '
+                ":class:`~flatctl.layers.ApproximateOutputTVO`; ``\"ports\"``: one cascade "
+                "per robot wired to its peers' live positions by ports "
+                "(:meth:`~flatctl.scenario.fleet.FleetProblem.ports`, exact half-spaces whose "
+                "normals follow the peers)."),
+        Key("peer_inputs", "str", "priority", choices=("priority", "drop"),
+            doc='With ``mode = "ports"``: ``"priority"``, of each coupled pair the robot of '
+                "larger index yields, reading the other's flat input (exact predictor, no "
+                'loop); ``"drop"``, both yield and the predictor drops the peer\'s flat input '
+                "(the invariant then holds only approximately)."),
         Key("input_lower", "vector", (-3.0, -2.0), unit="the agent's inputs",
             doc="Each agent's input lower bounds (the WMR's acceleration in m/s^2 and turn "
                 "rate in rad/s)."),
@@ -522,11 +530,13 @@ _TABLES = (
             doc="Moving discs, ``[[fleet.obstacles]]`` entries: ``type = \"keep_out_disc\"``, "
                 "``center`` (two numbers or expressions of ``t``, m), ``radius`` (a number or "
                 "an expression of ``t``, m), ``name``."),
-        Key("output_layer", "table", None, shown_default="the bundled WMR scenario's",
+        Key("output_layer", "table", None, shown_default="the layer's own defaults",
             doc="Output-layer tuning: ``c0``, ``rate``, ``c_max``, ``reach``, "
-                "``coefficients``."),
-        Key("input_layer", "table", None, shown_default="the bundled WMR scenario's",
-            doc="Input-layer tuning: ``c0``, ``rate``, ``gain``."),
+                "``coefficients`` (or ``poles``); what is not given is derived from the "
+                "problem (:mod:`flatctl.layers.defaults`)."),
+        Key("input_layer", "table", None, shown_default="the layer's own defaults",
+            doc="Input-layer tuning: ``c0``, ``rate``, ``c_max``, ``gain``; what is not given "
+                "is derived from the problem."),
     ), blurb="A fleet scenario holds ``[fleet]`` instead of ``[system]``, ``[initial]``, "
        "``[reference]``, ``[cost]`` and the layers' tables; besides it only the top-level keys, "
        "``[simulation]`` and ``[nmpc]`` (the NMPC gets the true distances and clearances)."),
