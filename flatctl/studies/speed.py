@@ -39,6 +39,8 @@ __all__ = [
     "c_update_us",
     "case_fields",
     "eval_us",
+    "prediction_accuracy",
+    "start_us",
     "update_us",
     "warm_first_s",
 ]
@@ -92,6 +94,68 @@ def update_us(
         ctrl.update(measured, t)
         walls.append(time.perf_counter() - start)
     return 1e6 * (min(walls) if best else statistics.median(walls))
+
+
+def start_us(cascade: Any, x0: Any, repeats: int = 300) -> float:
+    """Microseconds of process CPU time of one closed-loop initial state
+    (:meth:`~flatctl.engine.cascade.Cascade.initial_state`: every layer's start, the input
+    layer's box clip and damped Newton among them), least of ``repeats``, on the compiled
+    path (the loop library built first)."""
+    from ..engine.loop_functions import loop_functions
+
+    loop_functions(cascade.closed_loop, True)  # compiles the start with the loop
+    cascade.initial_state(x0, 0.0)
+    best = math.inf
+    for _ in range(repeats):
+        start = time.process_time()
+        cascade.initial_state(x0, 0.0)
+        best = min(best, time.process_time() - start)
+    return 1e6 * best
+
+
+def prediction_accuracy(
+    cascade: Any, x0: Any, t_final: float = 2.0, period: float = 0.01, **sim: Any
+) -> dict[str, float]:
+    """How far the sampled-data controller's applied input moves with its prediction method.
+
+    Controllers with the CVODES prediction (the run's tolerances), the RK4 prediction (0.5 ms
+    steps), the dopri5 prediction (the run's tolerances) and a tight CVODES prediction
+    (``rtol = 1e-11``, the reference) are fed the states of one simulated run every ``period``
+    s; each one's input halfway between samples and at each sample is compared with the
+    reference's.
+
+    Returns
+    -------
+    dict
+        ``cvodes_dev_u``, ``rk4_dev_u`` and ``dopri5_dev_u``: the largest deviation of the
+        input from the reference's (the input's units); ``u_range``: the largest input
+        magnitude, for scale.
+    """
+    from ..engine.simulate import simulate
+
+    run = simulate(cascade, x0, t_final, **sim)
+    tol = {k: sim[k] for k in ("rtol", "atol") if k in sim}
+    controllers = {
+        "cvodes": cascade.controller(x0, jit=True, method="cvodes", **tol),
+        "rk4": cascade.controller(x0, jit=True, method="rk4"),
+        "dopri5": cascade.controller(x0, jit=True, method="dopri5", **tol),
+        "reference": cascade.controller(x0, jit=True, method="cvodes", rtol=1e-11, atol=1e-13),
+    }
+    inputs: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
+    for k in range(1, round(t_final / period)):
+        t = k * period
+        measured = run.states[round(t / run.meta["dt"])]
+        for name, ctrl in controllers.items():
+            inputs[name].append(ctrl.input(t - period / 2))
+            ctrl.update(measured, t)
+            inputs[name].append(ctrl.input(t))
+    ref = np.array(inputs["reference"])
+    return {
+        "cvodes_dev_u": float(np.max(np.abs(np.array(inputs["cvodes"]) - ref))),
+        "rk4_dev_u": float(np.max(np.abs(np.array(inputs["rk4"]) - ref))),
+        "dopri5_dev_u": float(np.max(np.abs(np.array(inputs["dopri5"]) - ref))),
+        "u_range": float(np.max(np.abs(ref))),
+    }
 
 
 def c_update_us(
@@ -264,9 +328,15 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
-    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
-    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the
-    reason in ``speed_error``).
+    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``),
+    ``update_dopri5_us`` (``update_dopri5_min_us``) and
+    ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
+    (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
+    :func:`prediction_accuracy`) and the
+    whole run by each integration method (``integrator_<method>_cpu_ms``, ``_steps``,
+    ``_rhs``, ``_jacobians``, ``_dev_x``, ``_dev_u`` for ``cvodes_bdf``, ``cvodes_adams`` and
+    ``dopri5``: :func:`flatctl.studies.integrators.compare_integrators`); ``None`` where no C
+    compiler exists or the measurement fails (the reason in ``speed_error``).
 
     Parameters
     ----------
@@ -289,8 +359,10 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     try:
         fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
         fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
+        fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
-        for key, method in (("update", "cvodes"), ("update_rk4", "rk4")):
+        methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
+        for key, method in methods:
             fields[f"{key}_us"] = update_us(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
             )
@@ -300,6 +372,14 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
         )
+        accuracy = prediction_accuracy(scenario.cascade, scenario.x0, span, **sim)
+        fields.update({f"prediction_{key}": value for key, value in accuracy.items()})
+        from .integrators import compare_integrators  # CVODES BDF / Adams against dopri5
+
+        integrators = compare_integrators(
+            scenario, repeats=1 if quick else 10, t_final=0.5 if quick else None
+        )
+        fields.update({f"integrator_{key}": value for key, value in integrators.items()})
     except Exception as exc:  # a measurement, not a check: report why it is missing
         fields["speed_error"] = f"{type(exc).__name__}: {exc}"
     return fields
