@@ -45,7 +45,13 @@ from .layers import (
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
 from .model.fleet import Fleet, StackedReference
-from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
+from .model.reference import (
+    BentLineReference,
+    CircleReference,
+    ConstantReference,
+    Reference,
+    SplineReference,
+)
 from .registry import (
     available_constraints,
     available_systems,
@@ -68,6 +74,7 @@ __all__ = [
     "AnticipatingBarrier",
     "ApproximateOutputTVO",
     "ApproximationWarning",
+    "BentLineReference",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",

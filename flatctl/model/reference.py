@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import itertools
+
 import casadi as ca
 import numpy as np
 from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
@@ -11,7 +13,48 @@ from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 from ..configurable import Configurable
 from ..errors import ConfigurationError
 
-__all__ = ["CircleReference", "ConstantReference", "Reference", "SplineReference"]
+__all__ = [
+    "BentLineReference",
+    "CircleReference",
+    "ConstantReference",
+    "Reference",
+    "SplineReference",
+]
+
+
+_OPAQUE = itertools.count(1)  # never 0: x + 0 is simplified to x
+
+
+class Opaque:
+    """Numbers kept out of CasADi's value-dependent simplifications: at a time symbol ``t``,
+    number ``i`` is the node ``fmin(v_i, inf + floor(t) + n_i)``, equal to ``v_i`` at every
+    finite ``t``, with a zero derivative (``floor``'s).
+
+    CasADi simplifies as it builds: an exact 0, 1 or -1 multiplied in is dropped or turned into
+    a negation, and common-subexpression elimination merges equal numbers, so two expressions
+    that differ only in their numbers can differ in their operations. These nodes take part in
+    no such simplification, and ``n_i`` (a count fixed when the numbers are made, different for
+    every number in the process) keeps equal numbers of different owners apart, while one
+    owner's calls at the same ``t`` stay alike (merged). Expressions built on them have the same
+    operations for any values: what lets closed loops that differ only in these numbers share
+    one compiled library (:mod:`flatctl.engine.lifted`).
+
+    Parameters
+    ----------
+    values : sequence of float
+        The numbers.
+    """
+
+    def __init__(self, values: Any) -> None:
+        self.values = [float(v) for v in values]
+        self.ids = [float(next(_OPAQUE)) for _ in self.values]
+
+    def __call__(self, t: Any) -> list[Any]:
+        """The numbers at time ``t``: nodes at a CasADi SX time, the values at a number."""
+        if not isinstance(t, ca.SX):
+            return list(self.values)
+        ceiling = ca.inf + ca.floor(t)
+        return [ca.fmin(v, ceiling + n) for v, n in zip(self.values, self.ids, strict=True)]
 
 
 class Reference(Configurable):
@@ -132,6 +175,91 @@ class CircleReference(Reference):
         a = self.rate * t + self.phase
         return ca.vertcat(
             self.center[0] + self.radius * ca.cos(a), self.center[1] + self.radius * ca.sin(a)
+        )
+
+
+class BentLineReference(Reference):
+    """From ``start`` to ``goal`` in ``duration`` at constant progress, bent sideways:
+    ``r(t) = a + s (b - a) + bend sin(pi s) e``, ``s = clip(t / duration, 0, 1)``, ``e`` the unit
+    vector to the right of ``b - a``; held at ``a`` before 0 and at ``b`` after ``duration``.
+
+    One closed-form expression: a few operations per evaluation and per time derivative, where a
+    spline through its samples costs a piecewise-constant lookup per coefficient (linear in the
+    knot count) and a jump of its third derivative at every knot (where CVODES restarts its
+    order). Infinitely smooth on ``[0, duration]``; at the ends the hold is only ``C^0`` (as a
+    :class:`SplineReference`'s past its last knot), so a run should end by ``duration``.
+
+    Parameters
+    ----------
+    start, goal : array_like, shape (2,)
+        End points ``a``, ``b`` (units of the flat output, e.g. m), distinct.
+    duration : float
+        Time of the motion (s), > 0.
+    bend : float
+        Largest sideways offset at mid-path (units of the flat output); positive to the right
+        of the direction of travel.
+
+    Raises
+    ------
+    ConfigurationError
+        Non-finite values, a non-positive duration, equal or non-planar end points.
+
+    Examples
+    --------
+    >>> import flatctl as fc
+    >>> ref = fc.BentLineReference([0.0, 0.0], [2.0, 0.0], 4.0, bend=0.5)
+    >>> (ref.numeric([0.0, 2.0, 4.0, 9.0]).round(6) + 0.0).tolist()
+    [[0.0, 0.0], [1.0, -0.5], [2.0, 0.0], [2.0, 0.0]]
+    """
+
+    smoothness = float("inf")
+
+    def __init__(self, start: Any, goal: Any, duration: float, bend: float = 0.0) -> None:
+        a = np.asarray(start, dtype=float).reshape(-1)
+        b = np.asarray(goal, dtype=float).reshape(-1)
+        values = [*a, *b, duration, bend]
+        if a.size != 2 or b.size != 2 or not np.all(np.isfinite(values)):
+            raise ConfigurationError(
+                "BentLineReference: needs planar finite start and goal and finite duration and "
+                f"bend; got start={a.tolist()}, goal={b.tolist()}, duration={duration}, "
+                f"bend={bend}"
+            )
+        length = float(np.linalg.norm(b - a))
+        if not (duration > 0 and length > 0):
+            raise ConfigurationError(
+                f"BentLineReference: needs duration > 0 and start != goal; got duration="
+                f"{duration}, |goal - start| = {length:g}"
+            )
+        self.start, self.goal = a, b
+        self.duration, self.bend = float(duration), float(bend)
+        d = b - a
+        self.right = np.array([d[1], -d[0]]) / length
+        self.dim = 2
+        self._numbers = Opaque([*a, *(b - a), *(self.bend * self.right)])
+
+    @property
+    def end_time(self) -> float:
+        """``duration`` (s): past it the reference holds ``goal``."""
+        return self.duration
+
+    def __call__(self, t: Any) -> Any:
+        """Value ``r(t)``, shape ``(2, 1)`` (numbers or CasADi symbols); exact under AD.
+
+        Its numbers enter as :class:`Opaque` nodes, so the expression's operations are the same
+        for every start, goal and bend (a path along an axis has exact zeros and ones, which
+        CasADi would otherwise simplify away): the closed loops of robots that differ only in
+        their paths then share one compiled library (:mod:`flatctl.engine.lifted`).
+        """
+        # the duration stays a plain number: references of one duration share their progress s
+        a0, a1, d0, d1, w0, w1 = self._numbers(t)
+        s = ca.fmin(ca.fmax(t / self.duration, 0.0), 1.0)
+        side = ca.sin(np.pi * s)
+        return ca.vertcat(a0 + s * d0 + side * w0, a1 + s * d1 + side * w1)
+
+    def __repr__(self) -> str:
+        return (
+            f"BentLineReference(start={self.start.tolist()}, goal={self.goal.tolist()}, "
+            f"duration={self.duration:g}, bend={self.bend:g})"
         )
 
 

@@ -35,7 +35,7 @@ from ..layers import ApproximateOutputTVO, InputTVO, OutputTVO
 from ..model.barrier import LogBarrier
 from ..model.cost import Tracking
 from ..model.fleet import Fleet
-from ..model.reference import Reference, SplineReference
+from ..model.reference import BentLineReference, Reference, SplineReference
 from ..registry import CONSTRAINTS_GROUP, plugin_class
 from .schema import SCHEMA
 
@@ -43,8 +43,8 @@ __all__ = ["FleetProblem", "circle_swap", "square_swap", "swap_references"]
 
 
 def swap_references(
-    starts: Any, goals: Any, duration: float, bend: float = 0.0, knots: int = 9
-) -> list[SplineReference]:
+    starts: Any, goals: Any, duration: float, bend: float = 0.0, knots: int | None = None
+) -> list[Reference]:
     """Straight paths from ``starts`` to ``goals`` at constant speed, each bent by
     ``bend sin(pi s)`` to its right (a roundabout: paths through one point do not cross there).
 
@@ -56,17 +56,22 @@ def swap_references(
         Time of the motion (s).
     bend : float
         Largest sideways offset (m), at mid-path.
-    knots : int
-        Spline knots per path.
+    knots : int, optional
+        None (default): each path as its closed form (:class:`~flatctl.BentLineReference`, a
+        few operations per evaluation). A number: a cubic spline through that many samples of
+        it instead (``C^2``; a piecewise-constant lookup per coefficient, and a jump of the
+        third derivative at every knot).
 
     Returns
     -------
-    list of SplineReference
-        Cubic splines, ``C^2`` (enough for flat order 2).
+    list of Reference
+        One per path.
     """
     starts, goals = np.asarray(starts, float), np.asarray(goals, float)
+    if knots is None:
+        return [BentLineReference(a, b, duration, bend) for a, b in zip(starts, goals, strict=True)]
     s = np.linspace(0.0, 1.0, int(knots))
-    refs = []
+    refs: list[Reference] = []
     for a, b in zip(starts, goals, strict=True):
         d = b - a
         right = np.array([d[1], -d[0]]) / max(np.linalg.norm(d), 1e-12)
