@@ -63,14 +63,18 @@ def test_compiled_and_virtual_machine_runs_agree(name: str) -> None:
 
 
 @needs_cc
-def test_a_changed_constraint_never_reuses_a_cached_library(tmp_path, monkeypatch) -> None:
+def test_a_changed_constraint_never_runs_on_the_old_numbers(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("FLATCTL_CACHE_DIR", str(tmp_path))
     first = LoopFunctions(_cascade(-1.0).closed_loop, compiled=True)
     again = LoopFunctions(_cascade(-1.0).closed_loop, compiled=True)  # same problem: reused
-    moved = LoopFunctions(_cascade(-1.1).closed_loop, compiled=True)  # moved wall: compiled
+    moved = LoopFunctions(_cascade(-1.1).closed_loop, compiled=True)  # moved wall: new numbers
+    more = LoopFunctions(_cascade(-1.0, walls=2).closed_loop, compiled=True)  # new operations
     assert first.library.compiled and not again.library.compiled
     assert again.library.path == first.library.path
-    assert moved.library.compiled and moved.library.path != first.library.path
+    # the numbers are an input of the shared library (flatctl/engine/lifted.py): a moved wall
+    # reuses it with its own numbers; another constraint is other code, another library
+    assert moved.shared and not moved.library.compiled and moved.library.path == first.library.path
+    assert more.library.compiled and more.library.path != first.library.path
     X = np.array([0.5, 0.2, 1.0])
     assert float(first.outputs(X, 0.0)[1][0]) == pytest.approx(0.5 - 1.0)
     assert float(moved.outputs(X, 0.0)[1][0]) == pytest.approx(0.5 - 1.1)

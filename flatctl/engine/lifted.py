@@ -190,9 +190,8 @@ def bind(original: ca.Function, loaded: ca.Function, constants: np.ndarray, dae:
         call = list(args)
         ip = original.index_in("p")
         call[ip] = ca.vertcat(args[ip], numbers)
-        return ca.Function(
-            original.name(), args, loaded(*call), original.name_in(), original.name_out()
-        )
+    else:
+        call = [*args, numbers]
     return ca.Function(
-        original.name(), args, loaded(*args, numbers), original.name_in(), original.name_out()
+        original.name(), args, loaded.call(call), original.name_in(), original.name_out()
     )

@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import Library, compile_functions
+from .lifted import bind, lift, lift_dae, liftable
 
 __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 
@@ -140,7 +141,10 @@ class LoopFunctions:
         functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
-        if compiled:
+        self.shared = False
+        if compiled and all(liftable(f) for f in functions):
+            loaded = self._shared(functions)
+        elif compiled:
             self.library = compile_functions([*functions, ode.jacobian()], "flatctl_loop")
             loaded = {f.name(): self.library[f.name()] for f in functions}
         else:
@@ -151,6 +155,23 @@ class LoopFunctions:
         self.outputs = loaded["cl_outputs"]
         self.signals = {
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
+        }
+
+
+    def _shared(self, functions: list[ca.Function]) -> dict[str, ca.Function]:
+        """Compile the functions with their numbers lifted into an input
+        (:mod:`flatctl.engine.lifted`), so every loop with the same operations loads the same
+        cached library, and bind each to this loop's numbers."""
+        ode, rest = functions[0], functions[1:]
+        lifts = [lift_dae(ode), *[lift(f) for f in rest]]
+        extra = [g for item in lifts for g in item.extra]
+        self.library = compile_functions(
+            [item.function for item in lifts] + extra, "flatctl_loop_shared"
+        )
+        self.shared = True
+        return {
+            f.name(): bind(f, self.library[item.function.name()], item.constants, dae=f is ode)
+            for f, item in zip(functions, lifts, strict=True)
         }
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import copy
 import math
+import statistics
+import time
 import tomllib
 from typing import Any
 
@@ -66,18 +68,59 @@ def fleet_scenario(robots: int) -> Any:
 
 
 def run_decentralized(
-    cascades: list[Any], problem: Any, x0: Any, sim: dict[str, Any], t_final: float | None = None
+    cascades: list[Any],
+    problem: Any,
+    x0: Any,
+    sim: dict[str, Any],
+    t_final: float | None = None,
+    counts: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Every robot's cascade run by :func:`flatctl.simulate` from its part of ``x0``: the times,
-    the stacked positions and the largest constraint value of any robot."""
+    the stacked positions and the largest constraint value of any robot. ``counts``: a dict
+    the integrator's steps, right-hand-side and Jacobian evaluations summed over the robots
+    are written into."""
     from ..engine.simulate import simulate
 
     ys, worst = [], -math.inf
+    total = {"steps": 0, "rhs": 0, "jacobians": 0}
     for i, cascade in enumerate(cascades):
         r = simulate(cascade, x0[problem.fleet.state_slice(i)], t_final or problem.t_final, **sim)
         ys.append(r.y)
         worst = max(worst, r.max_violation())
+        for key in total:
+            total[key] += int(r.meta["integrator"][key])
+    if counts is not None:
+        counts.update(total)
     return r.times, np.hstack(ys), worst
+
+
+def libraries(cascades: list[Any]) -> int:
+    """How many compiled libraries the cascades' closed loops run on (0: the virtual machine;
+    cascades whose loops differ only in numbers share one, :mod:`flatctl.engine.lifted`)."""
+    paths = set()
+    for cascade in cascades:
+        for key, functions in cascade.closed_loop.cache.items():
+            if isinstance(key, tuple) and key[0] == "loop_functions" and functions.library:
+                paths.add(functions.library.path)
+    return len(paths)
+
+
+class _CPU:
+    """Process CPU time of each call of a run (s): on this shared machine less inflated by the
+    load than wall time."""
+
+    def __init__(self, run: Any) -> None:
+        self.run, self.times = run, []
+
+    def __call__(self) -> Any:
+        start = time.process_time()
+        out = self.run()
+        self.times.append(time.process_time() - start)
+        return out
+
+    def timed(self) -> list[float]:
+        """The timed runs' CPU times (the warm-up, first, left out)."""
+        return self.times[1:] or self.times
 
 
 def fleet_case(
@@ -88,9 +131,15 @@ def fleet_case(
     with_nmpc: bool = True,
     with_central: bool = False,
     quick: bool = False,
+    jit: bool | None = True,
 ) -> dict[str, Any]:
     """The ``fleet_coupled_<robots>`` record: IC-TVO (decentralized; centralized if asked) and
-    the NMPC side by side."""
+    the NMPC side by side, wall and process CPU times.
+
+    ``jit``: the decentralized cascades compiled (default: every robot's loop has the same
+    operations, so one library serves them all, :mod:`flatctl.engine.lifted`); the centralized
+    cascade runs as the scenario says (the virtual machine: its one big loop would compile for
+    minutes)."""
     from ..baselines import NMPC
     from ..engine.simulate import simulate
 
@@ -109,12 +158,16 @@ def fleet_case(
         r = simulate(sc.cascade, sc.x0, t_run, **sim)
         return r.times, r.y, r.max_violation()
 
-    runs = {
-        "ictvo": lambda: run_decentralized(cascades, problem, sc.x0, sim, t_run),
-        "central": run_central if with_central else None,
-        "nmpc": run_nmpc if with_nmpc else None,
+    counts: dict[str, int] = {}
+    own = dict(sim, jit=jit)
+    cpu = {
+        "ictvo": _CPU(lambda: run_decentralized(cascades, problem, sc.x0, own, t_run, counts)),
+        "central": _CPU(run_central) if with_central else None,
+        "nmpc": _CPU(run_nmpc) if with_nmpc else None,
     }
-    timing = side_by_side(runs, repeats)
+    timing = side_by_side(dict(cpu), repeats, burst={"ictvo": 10.0})
+    cpu_s = {k: statistics.median(c.timed()) for k, c in cpu.items() if c is not None}
+    cpu_min = {k: min(c.timed()) for k, c in cpu.items() if c is not None}
     for entry in timing.values():  # metrics outside the timed runs
         entry["result"] = FleetRun(problem, *entry["result"])
     ic, nm, ce = timing.get("ictvo"), timing.get("nmpc"), timing.get("central")
@@ -126,6 +179,15 @@ def fleet_case(
         "ictvo_wall_s": ic["wall_s"],
         "ictvo_wall_min_s": ic["wall_min_s"],
         "ictvo_first_s": ic["first_s"],
+        "ictvo_cpu_s": cpu_s["ictvo"],
+        "ictvo_cpu_min_s": cpu_min["ictvo"],
+        "ictvo_first_cpu_s": cpu["ictvo"].times[0],
+        "ictvo_steps": counts["steps"],
+        "ictvo_rhs": counts["rhs"],
+        "ictvo_jacobians": counts["jacobians"],
+        "ictvo_libraries": libraries(cascades),
+        "nmpc_cpu_s": cpu_s.get("nmpc"),
+        "ratio_cpu": cpu_s["nmpc"] / cpu_s["ictvo"] if nm else None,
         "nmpc_wall_s": nm["wall_s"] if nm else None,
         "ratio": nm["wall_s"] / ic["wall_s"] if nm else None,
         "nmpc_wall_min_s": nm["wall_min_s"] if nm else None,
@@ -139,8 +201,10 @@ def fleet_case(
         "nmpc_min_clearance_margin": nm["result"].min_clearance_margin if nm else None,
         "central_wall_s": ce["wall_s"] if ce else None,
         "central_first_s": ce["first_s"] if ce else None,
+        "central_cpu_s": cpu_s.get("central"),
         "central_min_separation_margin": ce["result"].min_separation_margin if ce else None,
-        "controller": "decentralized (one cascade per robot, separations split at midpoints)",
+        "controller": "decentralized (one cascade per robot, separations split at midpoints)"
+        + (", compiled" if jit is not False else ", virtual machine"),
     }
     if nm:
         record["nmpc_failures"] = max(int(x.meta["failures"]) for x in nmpc.results)
