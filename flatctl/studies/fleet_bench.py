@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..scenario.builder import build_scenario, bundled_scenario
-from .compare import NMPCRuns, finite, side_by_side
+from .compare import NMPCRuns, finite, side_by_side, timed
 
 __all__ = ["FleetRun", "fleet_case", "fleet_scenario", "run_decentralized"]
 
@@ -132,6 +132,7 @@ def fleet_case(
     with_central: bool = False,
     quick: bool = False,
     jit: bool | None = True,
+    ictvo_extra: int = 4,
 ) -> dict[str, Any]:
     """The ``fleet_coupled_<robots>`` record: IC-TVO (decentralized; centralized if asked) and
     the NMPC side by side, wall and process CPU times.
@@ -139,7 +140,7 @@ def fleet_case(
     ``jit``: the decentralized cascades compiled (default: every robot's loop has the same
     operations, so one library serves them all, :mod:`flatctl.engine.lifted`); the centralized
     cascade runs as the scenario says (the virtual machine: its one big loop would compile for
-    minutes)."""
+    minutes); ``ictvo_extra`` more timed IC-TVO runs after the alternating rounds."""
     from ..baselines import NMPC
     from ..engine.simulate import simulate
 
@@ -165,7 +166,12 @@ def fleet_case(
         "central": _CPU(run_central) if with_central else None,
         "nmpc": _CPU(run_nmpc) if with_nmpc else None,
     }
-    timing = side_by_side(dict(cpu), repeats, burst={"ictvo": 10.0})
+    timing = side_by_side(dict(cpu), repeats)
+    ic = timing["ictvo"]
+    for _ in range(ictvo_extra):  # IC-TVO is cheap: more timed runs, after the NMPC's
+        ic["result"], wall = timed(cpu["ictvo"])
+        ic["walls"].append(wall)
+    ic["wall_s"], ic["wall_min_s"] = statistics.median(ic["walls"]), min(ic["walls"])
     cpu_s = {k: statistics.median(c.timed()) for k, c in cpu.items() if c is not None}
     cpu_min = {k: min(c.timed()) for k, c in cpu.items() if c is not None}
     for entry in timing.values():  # metrics outside the timed runs
@@ -176,6 +182,7 @@ def fleet_case(
         "robots": int(robots),
         "coupled_pairs": len(problem.pairs),
         "t_final": t_run,
+        "ictvo_runs": len(ic["walls"]),
         "ictvo_wall_s": ic["wall_s"],
         "ictvo_wall_min_s": ic["wall_min_s"],
         "ictvo_first_s": ic["first_s"],
