@@ -147,27 +147,32 @@ def lift(f: ca.Function, name: str | None = None) -> Lifted:
 
 def lift_dae(f: ca.Function, name: str | None = None) -> Lifted:
     """A vector field in CasADi's integrator form ``(t, x, z, p, u) -> (ode, alg, quad, zero)``
-    lifted with its numbers appended to ``p``, and its Jacobian ``jac_<name>``, whose only
-    nonzero block is ``d ode / d x`` (all CVODES' Newton iteration reads: the blocks of ``t``
-    and ``p`` are declared structurally zero and must not be used for sensitivities).
+    lifted with its numbers appended to ``p``, and its Jacobian ``jac_<name>``.
+
+    The Jacobian is ``d ode / d x`` of ``f`` as it is (with its numbers, as CVODES forms it on
+    the virtual machine, so both paths take the same Newton steps), lifted in turn; its numbers
+    follow the field's in ``p``. Its blocks of ``t``, ``p`` and ``u`` are declared structurally
+    zero: CVODES' Newton iteration reads only ``d ode / d x``, and this Function must not be
+    used for sensitivities.
     """
     name = name or f"{f.name()}_lifted"
-    ip = f.index_in("p")
+    ip, ix, io = f.index_in("p"), f.index_in("x"), f.index_out("ode")
     args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-    outs, symbols, values = _rebuild(f, [_scalars(x) for x in args])
+    jx = ca.Function("jx", args, [ca.jacobian(f.call(args)[io], args[ix])])
+    scalars = [_scalars(x) for x in args]
+    outs, symbols, values = _rebuild(f, scalars)
     symbols, constants = _canonical(args, outs, symbols, values)
-    args[ip] = ca.vertcat(args[ip], *symbols)
+    (jac_x,), jsymbols, jvalues = _rebuild(jx, scalars)
+    jsymbols, jconstants = _canonical(args, [jac_x], jsymbols, jvalues)
+    p = args[ip]
+    args[ip] = ca.vertcat(p, *symbols, *jsymbols)
     lifted = ca.Function(name, args, outs, f.name_in(), f.name_out())
-    ix = f.index_in("x")
-    io = f.index_out("ode")
-    out_syms = [
-        ca.SX.sym(f"out_{f.name_out(j)}", f.sparsity_out(j)) for j in range(f.n_out())
-    ]
+    out_syms = [ca.SX.sym(f"out_{f.name_out(j)}", f.sparsity_out(j)) for j in range(f.n_out())]
     blocks, names = [], []
     for j in range(f.n_out()):
         for i in range(f.n_in()):
             if (j, i) == (io, ix):
-                blocks.append(ca.jacobian(outs[io], args[ix]))
+                blocks.append(jac_x)
             else:
                 blocks.append(ca.SX(outs[j].numel(), args[i].numel()))
             names.append(f"jac_{f.name_out(j)}_{f.name_in(i)}")
@@ -178,7 +183,7 @@ def lift_dae(f: ca.Function, name: str | None = None) -> Lifted:
         [*f.name_in(), *[f"out_{n}" for n in f.name_out()]],
         names,
     )
-    return Lifted(lifted, constants, [jac])
+    return Lifted(lifted, np.r_[constants, jconstants], [jac])
 
 
 def bind(original: ca.Function, loaded: ca.Function, constants: np.ndarray, dae: bool) -> Any:
