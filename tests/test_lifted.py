@@ -144,7 +144,5 @@ def test_cascades_differing_only_in_numbers_share_one_library(tmp_path, monkeypa
         compiled = fc.simulate(cascade, x0, 1.0, jit=True)
         machine = fc.simulate(cascade, x0, 1.0, jit=False)
         for field in ("states", "u", "y", "output_constraints"):
-            np.testing.assert_allclose(
-                getattr(compiled, field), getattr(machine, field), atol=1e-9
-            )
+            np.testing.assert_allclose(getattr(compiled, field), getattr(machine, field), atol=1e-9)
         assert compiled.rmse() < 1.0

@@ -10,6 +10,11 @@ them. :func:`bind` makes a Function of the original signature that calls the lif
 own numbers. Operations CasADi simplified away at build time because of a value (a product with
 an exact zero, a sum with 0, ``2 x`` as a doubling) stay simplified, so loops whose numbers
 differ in such values get libraries of their own: the hash of the source decides, never a guess.
+Numbers that differ from loop to loop should enter as :class:`flatctl.model.reference.Opaque`
+nodes, which no simplification touches (:class:`~flatctl.BentLineReference` does).
+
+The lifted functions evaluate the original's operations on the same values, so their results
+are the original's to the last bit; only the C compiler sees loads where it saw literals.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-__all__ = ["Lifted", "bind", "lift", "lift_dae"]
+__all__ = ["Lifted", "bind", "lift", "lift_dae", "liftable"]
 
 
 class Lifted:
@@ -87,7 +92,9 @@ def _rebuild(f: ca.Function, inputs: list[Any]) -> tuple[list[Any], list[Any], l
     return results, symbols, values
 
 
-def _canonical(args: list[Any], outs: list[Any], symbols: list[Any], values: list[float]):
+def _canonical(
+    args: list[Any], outs: list[Any], symbols: list[Any], values: list[float]
+) -> tuple[list[Any], np.ndarray]:
     """The constant symbols and values in the order the rebuilt Function first reads them, which
     depends on its operations only (not on the order of ``f``'s instructions, which follows the
     sharing of equal constants)."""

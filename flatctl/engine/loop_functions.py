@@ -157,7 +157,6 @@ class LoopFunctions:
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
 
-
     def _shared(self, functions: list[ca.Function]) -> dict[str, ca.Function]:
         """Compile the functions with their numbers lifted into an input
         (:mod:`flatctl.engine.lifted`), so every loop with the same operations loads the same
