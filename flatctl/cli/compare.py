@@ -228,6 +228,11 @@ def _case_line(entry: dict[str, Any]) -> str:
     rm_ic, rm_nm = entry.get("ictvo_rmse"), entry.get("nmpc_rmse")
     unit = entry.get("rmse_units", "")
     parts.append(f"RMSE {_fmt(rm_ic, '.4f')} / {_fmt(rm_nm, '.4f')} {unit}".rstrip())
+    if entry.get("ictvo_cpu_s") is not None:
+        cpu = f"CPU IC-TVO {1e3 * entry['ictvo_cpu_s']:.1f} ms"
+        if entry.get("nmpc_cpu_s") is not None:
+            cpu += f" / NMPC {1e3 * entry['nmpc_cpu_s']:.0f} ms ({entry['ratio_cpu']:.1f}x)"
+        parts.append(cpu)
     if entry.get("nmpc_failures"):
         parts.append(f"NMPC failures {entry['nmpc_failures']}")
     if entry.get("ictvo_steps"):
