@@ -47,6 +47,7 @@ API_GROUPS: list[tuple[str, str, list[str]]] = [
             "Reference",
             "SplineReference",
             "CircleReference",
+            "BentLineReference",
             "ConstantReference",
             "TimeVarying",
             "as_time_function",
