@@ -8,6 +8,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..configurable import stamp
 from ..constraint import Constraint
 from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
@@ -36,13 +37,17 @@ class OutputTVO(Layer):
     constraints : sequence of Constraint
         Output constraints ``f_i(y, t) <= 0``, convex in ``y``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c(t)``. Default (None): derived at build from the reference, the
-        constraints and the output scale (:func:`~flatctl.layers.defaults.output_barrier`:
-        ``c = L^2 / (2 l^2)`` for a standoff ``l``, rising from ``c / rho`` at the target rate).
+        Barrier and schedule ``c(t)``. Default (None): derived at setup from the reference, the
+        constraints, the output scale and the input limits downstream
+        (:func:`~flatctl.layers.defaults.output_defaults`: ``c = L^2 / (2 l^2)`` for a standoff
+        ``l``, rising from ``c / rho`` at the target rate, reach ``l``).
     poles : array_like, shape (k,), optional
         Target-system poles (1/s). Default (neither poles nor coefficients): ``k`` poles at
-        ``-rho omega_r``, ``omega_r`` the reference's bandwidth
-        (:func:`~flatctl.layers.defaults.target_poles`; docs/tuning.md, "Defaults").
+        ``-lambda``, ``lambda = rho omega_r`` (``omega_r`` the reference's bandwidth) capped by
+        the flat input the input limits downstream spare where the barrier engages
+        (:func:`~flatctl.layers.defaults.output_defaults`; docs/tuning.md, "Defaults"). A
+        cascade hands the limits to the layer (:meth:`hear_downstream`); built alone it knows
+        none and the rate is ``rho omega_r``.
     coefficients : array_like, shape (k,), optional
         ``(a_0, ..., a_{k-1})`` instead of poles.
     name : str, optional
@@ -177,13 +182,51 @@ class OutputTVO(Layer):
         """
         if self.barrier is not None:
             return self.barrier
-        return defaults.output_barrier(
-            self.cost.reference,
-            self.constraints,
-            system.order,
-            float(np.sqrt(self.cost_scale(system))),
-            self.target_rate(system.order),
-        )
+        return self._derived(system)[1]
+
+    def hear_downstream(self, layers: Sequence[Layer]) -> None:
+        """Read the input limits of the input layers after this one (a cascade calls it before
+        :meth:`setup`): the default target rate and barrier are derived from them
+        (:func:`~flatctl.layers.defaults.output_defaults`).
+
+        Parameters
+        ----------
+        layers : sequence of Layer
+            The layers downstream, in evaluation order.
+        """
+        found = None
+        for layer in layers:
+            if getattr(layer, "role", None) == "input":
+                found = tuple(getattr(layer, "constraints", ()))
+                break
+        self.__dict__["_downstream"] = found
+
+    def _derived(self, system: Any) -> tuple[float, LogBarrier]:
+        """``(lambda, barrier)`` of :func:`~flatctl.layers.defaults.output_defaults`, kept until
+        a parameter of the layer or the plant changes."""
+        downstream = self.__dict__.get("_downstream")
+        reference = self.cost.reference
+        limits = None
+        if downstream is not None:
+            limits = defaults.input_limits(downstream, system.n_inputs, reference)
+        key = (stamp(self, system, downstream), None if limits is None else tuple(limits))
+        cached = self.__dict__.get("_derived_cache")
+        if cached is None or cached[0] != key:
+            given = None
+            if self.poles is not None or self.coefficients is not None:
+                roots = np.roots(np.r_[1.0, self.target_coefficients(system.order)[::-1]])
+                given = float(np.max(np.abs(roots)))
+            rate, barrier = defaults.output_defaults(
+                system,
+                reference,
+                self.constraints,
+                float(np.sqrt(self.cost_scale(system))),
+                limits,
+                given,
+            )
+            cached = (key, system.order, rate, barrier)
+            self.__dict__["_derived_cache"] = cached
+        return cached[2], cached[3]
 
     def target_rate(self, order: int) -> float:
         """``lambda``: the magnitude of the fastest target pole (1/s).
@@ -206,6 +249,8 @@ class OutputTVO(Layer):
             The plant.
         """
         k, m = system.order, system.n_inputs
+        if (self.poles is None and self.coefficients is None) or self.barrier is None:
+            self._derived(system)
         self.target_coefficients(k)
         if self.cost.smoothness is None:
             raise ReferenceSmoothnessError(
@@ -247,13 +292,18 @@ class OutputTVO(Layer):
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Default poles: :func:`~flatctl.layers.defaults.target_poles` of the reference's
-            bandwidth.
+            Default poles: those of :func:`~flatctl.layers.defaults.output_defaults`, derived at
+            setup; before any setup, :func:`~flatctl.layers.defaults.target_poles` of the
+            reference's bandwidth.
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
-            bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
-            poles = defaults.target_poles(order, bandwidth)
+            cached = self.__dict__.get("_derived_cache")
+            if cached is not None and cached[1] == order:  # derived at setup for the plant
+                poles = np.full(order, -cached[2])
+            else:
+                bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
+                poles = defaults.target_poles(order, bandwidth)
         return hurwitz_coefficients(order, poles, self.coefficients)
 
     def target_matrix(self, order: int) -> np.ndarray:
