@@ -120,7 +120,8 @@ class SampledController:
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
-        functions = loop_functions(loop, self.compiled)  # before the start: it compiles it too
+        # before the start: it compiles it too; the dopri5 driver is in the loop's own library
+        functions = loop_functions(loop, self.compiled, shared=self.method != "dopri5")
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
         options = self._options
