@@ -99,7 +99,8 @@ def wmr_compiled() -> Any:
         pytest.skip("no C compiler")
     scenario = load_scenario(bundled_scenario("wmr_paper"))
     loop = scenario.cascade.closed_loop
-    loop_functions(loop, True)  # compiles the start with the loop and loads it
+    # the loop's own library (not the shared one, whose start stays on the virtual machine)
+    loop_functions(loop, True, shared=False)  # compiles the start with the loop and loads it
     return scenario
 
 

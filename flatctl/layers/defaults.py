@@ -181,6 +181,14 @@ def input_gain(target_rate: float | None) -> float:
     return SEPARATION * rate
 
 
+def _known_values(c: Any, y: Any, t: Any) -> Any:
+    """``c(y, t)``, or None when it reads a signal beyond ``y`` and ``t`` (a peer's live
+    position on a port, say): its motion is not known before the run, so it shapes no default."""
+    values = c(y, t)
+    known = {str(s) for s in ca.symvar(ca.vertcat(y, t))}
+    return None if any(str(s) not in known for s in ca.symvar(values)) else values
+
+
 def boundary_speed(
     constraints: Any, reference: Any, order: int, near: float
 ) -> tuple[float, float]:
@@ -214,7 +222,9 @@ def boundary_speed(
     for c in constraints:
         if c.dim is not None and c.dim != reference.dim:
             continue  # the layer's setup names the mismatch
-        values = c(y, t)
+        values = _known_values(c, y, t)
+        if values is None:
+            continue
         for i in range(values.numel()):
             f = values[i]
             grad = ca.norm_2(ca.gradient(f, y))
@@ -316,7 +326,9 @@ def approach_table(
     for c in constraints:
         if c.dim is not None and c.dim != m:
             continue  # the layer's setup names the mismatch
-        values = c(y, t)
+        values = _known_values(c, y, t)
+        if values is None:
+            continue
         for i in range(values.numel()):
             f = values[i]
             grad = ca.gradient(f, y)

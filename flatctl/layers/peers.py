@@ -34,11 +34,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
-import numpy as np
 
 from ..constraint import Constraint
 from ..errors import ConfigurationError
-from . import defaults
 from .approximate import ApproximationWarning
 from .base import BuildContext, Guard
 from .output_tvo import OutputTVO
@@ -190,25 +188,6 @@ class PeerOutputTVO(OutputTVO):
     def _bound(self, positions: dict[str, Any]) -> list[Any]:
         """The constraints with each peer's placeholder replaced by ``positions[peer]``."""
         return [_OnPeers(c, positions[c.peer]) if _reads_peer(c) else c for c in self.constraints]
-
-    def barrier_for(self, system: Any) -> Any:
-        """The barrier given, or the default derived from the reference and the constraints
-        that read no peer (a peer's motion is not known before the run).
-
-        Parameters
-        ----------
-        system : FlatSystem
-            The plant.
-        """
-        if self.barrier is not None or not self.peers:
-            return super().barrier_for(system)
-        return defaults.output_barrier(
-            self.cost.reference,
-            [c for c in self.constraints if not _reads_peer(c)],
-            system.order,
-            float(np.sqrt(self.cost_scale(system))),
-            self.target_rate(system.order),
-        )
 
     def flat_law(self, system: Any) -> ca.Function:
         """Refused: this layer's law also reads the peers (:meth:`peer_law`)."""

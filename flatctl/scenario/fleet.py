@@ -242,12 +242,18 @@ class FleetProblem:
             out.append(_make("speed_limit", s_max=self.speed_max, gain=20.0).bind(agent))
         return out
 
-    def _layer_args(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Keyword arguments of the output and input layers: the tunings given, the layers' own
-        defaults (:mod:`flatctl.layers.defaults`) for what is not given."""
+    def _layer_args(
+        self, fallback: dict[str, dict[str, Any]] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Keyword arguments of the output and input layers: the tunings given, else those of
+        ``fallback`` when it is given and no tuning is, else the layers' own defaults
+        (:mod:`flatctl.layers.defaults`) for what is not given."""
+        output, inp = self.output, self.input
+        if fallback is not None and not output and not inp:
+            output, inp = fallback["output"], fallback["input"]
         for table, known, which in (
-            (self.output, _OUTPUT_KEYS, "output"),
-            (self.input, _INPUT_KEYS, "input"),
+            (output, _OUTPUT_KEYS, "output"),
+            (inp, _INPUT_KEYS, "input"),
         ):
             unknown = set(table) - known
             if unknown:
@@ -259,7 +265,7 @@ class FleetProblem:
                 raise ConfigurationError(
                     f"FleetProblem: the {which}-layer barrier keys need c0, got {sorted(table)}"
                 )
-        o, i = dict(self.output), dict(self.input)
+        o, i = dict(output), dict(inp)
         out: dict[str, Any] = {k: o[k] for k in ("coefficients", "poles") if k in o}
         if "c0" in o:
             out["barrier"] = LogBarrier(
@@ -369,12 +375,16 @@ class FleetProblem:
         Returns
         -------
         FleetCascade
+            Without an output or input tuning, its layers take :data:`WMR_TUNING`: the
+            defaults are derived before the run and cannot see a peer's motion.
         """
         if peer_inputs not in ("priority", "drop"):
             raise ConfigurationError(
                 f"FleetProblem.ports: peer_inputs must be 'priority' or 'drop', got {peer_inputs!r}"
             )
-        out_b, law, in_b, gain = self._barriers()
+        # The defaults cannot see a peer's motion before the run (a live separation shapes no
+        # default), so without a tuning the ports take the single-robot WMR tuning.
+        out_args, in_args = self._layer_args(WMR_TUNING)
         names = self.fleet.names
         peers: dict[int, list[int]] = {i: [] for i in range(self.fleet.n_agents)}
         for i, j in self.pairs:
@@ -400,19 +410,16 @@ class FleetProblem:
                 layer = PeerOutputTVO(
                     Tracking(self.references[i]),
                     self._discs(i, "reference") + seps,
-                    barrier=out_b,
                     name=f"{names[i]}_output",
                     exact_peers=exact,
-                    **law,
+                    **out_args,
                 )
             parts.append(
                 Cascade(
                     agent,
                     [
                         layer,
-                        InputTVO(
-                            self._inputs(agent), barrier=in_b, gain=gain, name=f"{names[i]}_input"
-                        ),
+                        InputTVO(self._inputs(agent), name=f"{names[i]}_input", **in_args),
                     ],
                     name=f"cascade_{names[i]}",
                 )

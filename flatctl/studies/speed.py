@@ -96,14 +96,16 @@ def update_us(
     return 1e6 * (min(walls) if best else statistics.median(walls))
 
 
-def start_us(cascade: Any, x0: Any, repeats: int = 300) -> float:
+def start_us(cascade: Any, x0: Any, repeats: int = 300, shared: bool = True) -> float:
     """Microseconds of process CPU time of one closed-loop initial state
     (:meth:`~flatctl.engine.cascade.Cascade.initial_state`: every layer's start, the input
     layer's box clip and damped Newton among them), least of ``repeats``, on the compiled
-    path (the loop library built first)."""
+    path (the loop library built first). ``shared`` as the default run (a loop without call
+    nodes loads the shared library and keeps its start on the virtual machine); False: the
+    loop's own library, with the start compiled into it."""
     from ..engine.loop_functions import loop_functions
 
-    loop_functions(cascade.closed_loop, True)  # compiles the start with the loop
+    loop_functions(cascade.closed_loop, True, shared=shared)  # builds the start's path
     cascade.initial_state(x0, 0.0)
     best = math.inf
     for _ in range(repeats):
