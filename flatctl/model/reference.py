@@ -179,8 +179,9 @@ class CircleReference(Reference):
 
 class BentLineReference(Reference):
     """From ``start`` to ``goal`` in ``duration`` at constant progress, bent sideways:
-    ``r(t) = a + s (b - a) + bend sin(pi s) e``, ``s = clip(t / duration, 0, 1)``, ``e`` the unit
-    vector to the right of ``b - a``; held at ``a`` before 0 and at ``b`` after ``duration``.
+    ``r(t) = a + s (b - a) + bend sin(pi s) e``, ``s = min(t / duration, 1)``, ``e`` the unit
+    vector to the right of ``b - a``; held at ``b`` after ``duration`` (before 0 the same formula
+    goes on, so that ``t = 0``, where runs start, is no kink).
 
     One closed-form expression: a few operations per evaluation and per time derivative, where a
     spline through its samples costs a piecewise-constant lookup per coefficient (linear in the
@@ -251,7 +252,8 @@ class BentLineReference(Reference):
         """
         # the duration stays a plain number: references of one duration share their progress s
         a0, a1, d0, d1, w0, w1 = self._numbers(t)
-        s = ca.fmin(ca.fmax(t / self.duration, 0.0), 1.0)
+        # no clip at 0: a run starts at t = 0, where a kink would spoil the derivatives
+        s = ca.fmin(t / self.duration, 1.0)
         side = ca.sin(np.pi * s)
         return ca.vertcat(a0 + s * d0 + side * w0, a1 + s * d1 + side * w1)
 
