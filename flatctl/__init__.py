@@ -35,6 +35,7 @@ from .errors import (
 )
 from .layers import (
     AnticipatingBarrier,
+    AntiWindup,
     ApproximateOutputTVO,
     ApproximationWarning,
     InputTVO,
@@ -66,6 +67,7 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 __all__ = [
     "AlgebraicLoopError",
     "AnticipatingBarrier",
+    "AntiWindup",
     "ApproximateOutputTVO",
     "ApproximationWarning",
     "Cascade",

@@ -67,12 +67,12 @@ def _stateful_inputs(loop: Any, system: Any) -> list[dict[str, Any]]:
     for index, (name, f, where, _) in enumerate(loop.initializers):
         layer = by_name.get(name)
         X, tt = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
-        if isinstance(layer, OutputTVO) and layer.law is not None:
-            # the law's state from the plant state at t0, in closed form (M11)
+        if isinstance(layer, OutputTVO) and layer.stateful:
+            # the law's (and the anti-windup's) state from the plant state at t0 (M11, M14)
             outs = f.f(X, tt)
             outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
             x = dict(zip(f.f.name_out(), outs, strict=True))["x"]
-            xi = layer.law.initial(layer, system, system.flat_state(x), tt)
+            xi = layer.initial_expression(system, system.flat_state(x), tt)
             init = ca.Function(f"law_init{index}", [X, tt], [ca.vec(xi)])
             layers.append(
                 {

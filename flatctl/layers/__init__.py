@@ -1,5 +1,6 @@
 """Control layers: the :class:`Layer` abstraction and the two IC-TVO layers."""
 
+from .anti_windup import AntiWindup
 from .approximate import ApproximateOutputTVO, ApproximationWarning
 from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
@@ -8,6 +9,7 @@ from .output_tvo import OutputTVO
 
 __all__ = [
     "AnticipatingBarrier",
+    "AntiWindup",
     "ApproximateOutputTVO",
     "ApproximationWarning",
     "BuildContext",

@@ -15,6 +15,7 @@ from ..model.cost import Cost
 from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
+from .anti_windup import AntiWindup
 from .laws import StatefulBarrier
 
 __all__ = ["OutputTVO"]
@@ -54,6 +55,13 @@ class OutputTVO(Layer):
         :class:`~flatctl.layers.laws.AnticipatingBarrier`: its rate enters the predictor ``D0``
         and the law inverts ``M = d eta_{k-1} / d z_{k-1}`` (by AD), so ``eta`` still follows the
         target system exactly. Default ``None``: the time-only barrier of M1 (no state).
+    anti_windup : AntiWindup, optional
+        Slow the target system along the flat-input directions the plant is not given (M14):
+        a state ``S`` (``m x m``) that contracts while the applied flat input falls short of the
+        nominal one, read through the closed loop's vector field, and scales the target's poles
+        in the corrector, ``v = -M^-1 [sum_i a_i S^{k-i} eta_i + D0 eta_{k-1}]``. With the
+        nominal input applied, ``eta`` follows that modified target. Default ``None``: the fixed
+        target system.
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each output (its units, e.g. m or rad): ``f0`` is divided by
         ``L^2`` (:meth:`cost_scale`), so the barrier penalties and poles that suit one problem
@@ -68,7 +76,8 @@ class OutputTVO(Layer):
     ``output_weight`` reads) and ``target_rate`` (``lambda``, 1/s, the fastest target pole's
     magnitude, from which an input layer's default gain is derived). Monitors
     (``Result.signals["output_tvo.<name>"]``): ``eta`` (k m), ``c``, ``constraints``, with a
-    reference ``reference``, and with a ``law`` its state ``xi``.
+    reference ``reference``, with a ``law`` its state ``xi`` and with an ``anti_windup`` its
+    scale ``S`` (``target_scale``, m m entries, column by column).
 
     Raises
     ------
@@ -112,6 +121,7 @@ class OutputTVO(Layer):
         check_convexity: bool = True,
         scale: Any = "auto",
         law: StatefulBarrier | None = None,
+        anti_windup: AntiWindup | None = None,
     ) -> None:
         super().__init__(name or "output_tvo")
         if not isinstance(cost, Cost):
@@ -131,6 +141,7 @@ class OutputTVO(Layer):
         self.check_convexity = check_convexity
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
         self.law = law
+        self.anti_windup = anti_windup
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "law" and value is not None and not isinstance(value, StatefulBarrier):
@@ -138,7 +149,16 @@ class OutputTVO(Layer):
                 f"OutputTVO: law must be a StatefulBarrier (e.g. AnticipatingBarrier()) or None, "
                 f"got {value!r}"
             )
+        if name == "anti_windup" and value is not None and not isinstance(value, AntiWindup):
+            raise ConfigurationError(
+                f"OutputTVO: anti_windup must be an AntiWindup or None, got {value!r}"
+            )
         super().__setattr__(name, value)
+
+    @property
+    def stateful(self) -> bool:
+        """Whether the layer has a state (a ``law`` or an ``anti_windup``)."""
+        return self.law is not None or self.anti_windup is not None
 
     def cost_scale(self, system: Any) -> float:
         """``L^2``, the square of the outputs' characteristic size, that divides ``f0``.
@@ -300,15 +320,15 @@ class OutputTVO(Layer):
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
 
-        With a ``law`` (a stateful barrier) the function is ``(z, xi, t) -> (v, eta, F, xidot,
-        curvature, M)`` (M11); see :meth:`state_law`.
+        With a ``law`` (a stateful barrier) or an ``anti_windup`` the function is
+        ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)`` (M11, M14); see :meth:`state_law`.
 
         Parameters
         ----------
         system : FlatSystem
             The plant (its flat order ``k`` and output size ``m``).
         """
-        if self.law is not None:
+        if self.stateful:
             return self.state_law(system)
         k, m = system.order, system.n_inputs
         a = self.target_coefficients(k)
@@ -332,8 +352,8 @@ class OutputTVO(Layer):
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
         )
 
-    def state_size(self, system: Any) -> int:
-        """Entries of the layer's state (0 without a ``law``).
+    def law_size(self, system: Any) -> int:
+        """Entries of the ``law``'s state (0 without one).
 
         Parameters
         ----------
@@ -344,13 +364,39 @@ class OutputTVO(Layer):
             return 0
         return int(self.law.size(len(self.constraint_labels()), system))
 
-    def state_law(self, system: Any) -> ca.Function:
-        """The law with a layer state (M11): ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)``.
+    def state_size(self, system: Any) -> int:
+        """Entries of the layer's state: the ``law``'s, then the ``anti_windup``'s ``S``.
 
-        ``F = f0 / L^2 + Phi(y, xi, t)`` with ``xidot = g(z, xi, t)`` from the ``law``; the
-        predictor is ``D0 e = de/dt + sum_{i<k-1} (de/dz_i) z_{i+1} + (de/dxi) g`` and
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        extra = 0 if self.anti_windup is None else self.anti_windup.size(system)
+        return self.law_size(system) + extra
+
+    def flat_input_floor(self, system: Any) -> float:
+        """``V0`` of the anti-windup: ``1e-3 L lambda^k`` (units of the flat input).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        """
+        k = system.order
+        return 1e-3 * float(np.sqrt(self.cost_scale(system))) * self.target_rate(k) ** k
+
+    def state_law(self, system: Any) -> ca.Function:
+        """The law with a layer state (M11, M14): ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)``.
+
+        ``F = f0 / L^2 + Phi(y, xi, t)`` with ``xidot = g(z, xi, t)`` from the ``law`` (without
+        one, ``Phi`` is the time-only barrier and ``g`` empty); the predictor is
+        ``D0 e = de/dt + sum_{i<k-1} (de/dz_i) z_{i+1} + (de/dxi) g`` and
         ``v = -M^-1 [sum_i a_i eta_i + D0 eta_{k-1}]`` with ``M = d eta_{k-1} / d z_{k-1}``
-        (for ``k = 1``, the Hessian). ``curvature`` is the Hessian of ``Phi`` in ``y``.
+        (for ``k = 1``, the Hessian); with an ``anti_windup`` the sum is
+        ``sum_i a_i S^{k-i} eta_i``, ``S`` the last ``m m`` entries of ``xi``. ``xidot`` is the
+        ``law``'s rate only (``S``'s reads the applied input: :meth:`state_rate`).
+        ``curvature`` is the Hessian of ``Phi`` in ``y``.
 
         Parameters
         ----------
@@ -365,10 +411,15 @@ class OutputTVO(Layer):
         """
         k, m = system.order, system.n_inputs
         a = self.target_coefficients(k)
-        q = self.state_size(system)
-        z, t, xi = ca.SX.sym("z", k * m), ca.SX.sym("t"), ca.SX.sym("xi", q)
+        q = self.law_size(system)
+        z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
+        xi_all = ca.SX.sym("xi", self.state_size(system))
+        xi = xi_all[:q] if q else ca.SX(0, 1)
         y = z[:m]
-        phi, rate = self.law.terms(self, system, z, xi, t)
+        if self.law is None:
+            phi, rate = self.barrier_term(y, t, system), ca.SX(0, 1)
+        else:
+            phi, rate = self.law.terms(self, system, z, xi, t)
         rate = ca.vec(ca.SX(rate))
         if rate.numel() != q:
             raise ConfigurationError(
@@ -381,6 +432,7 @@ class OutputTVO(Layer):
                 "it must depend on y, its state and t only (put the rest into its state)"
             )
         surrogate = self.cost.f0(y, t) / self.cost_scale(system) + phi
+        # S enters the corrector only: the predictor holds it (no term for its rate)
         args = ca.vertcat(z, xi, t)
         chain = z[m:] if k > 1 else ca.SX(0, 1)
         direction = ca.vertcat(chain, ca.DM.zeros(m), rate, 1)
@@ -400,34 +452,50 @@ class OutputTVO(Layer):
                     "and ydot only)"
                 )
         jac = ca.jacobian(eta[-1], last) if k > 1 else ca.hessian(surrogate, y)[0]
-        correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
-        v = -ca.solve(jac, correction)
+        if self.anti_windup is None:
+            target = sum(float(a[i]) * eta[i] for i in range(k))
+        else:
+            scale = self.anti_windup.matrix(xi_all[q:], system)
+            target = self.anti_windup.correction(a, eta, scale)
+        v = -ca.solve(jac, target + d0(eta[-1]))
         curvature = ca.hessian(phi, y)[0]
         return ca.Function(
             "output_state_law",
-            [z, xi, t],
+            [z, xi_all, t],
             [v, ca.vertcat(*eta), surrogate, rate, curvature, jac],
             ["z", "xi", "t"],
             ["v", "eta", "F", "xidot", "curvature", "M"],
         )
 
     def declare(self, ctx: BuildContext) -> None:
-        """With a ``law``: its state (one block per output inequality).
+        """With a ``law``: its state (one block per output inequality); with an ``anti_windup``,
+        ``S`` after it.
 
         Parameters
         ----------
         ctx : BuildContext
             The build in progress.
         """
+        if not self.stateful:
+            return
+        system = ctx.system
+        q = self.law_size(system)
+        labels: tuple[str, ...] = ()
         if self.law is not None:
-            q = self.state_size(ctx.system)
-            labels = self.law.labels(len(self.constraint_labels()))
-            ctx.new_state(
-                self.name, q, tuple(f"{self.name}.{x}" for x in labels) if labels else None
+            named = self.law.labels(len(self.constraint_labels()))
+            labels = (
+                tuple(f"{self.name}.{x}" for x in named)
+                if named
+                else tuple(f"{self.name}[{i}]" for i in range(q))
             )
+        if self.anti_windup is not None:
+            labels = labels + self.anti_windup.labels(self.name, system)
+        ctx.new_state(self.name, self.state_size(system), labels)
 
     def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
-        """With a ``law``: ``xidot = g(z, xi, t)`` (M11).
+        """With a ``law``: ``xidot = g(z, xi, t)`` (M11); with an ``anti_windup``, ``Sdot`` from
+        the nominal flat input and the applied one, ``d z_{k-1} / dt`` along the closed loop
+        (M14; the plant's rate is known before the layers').
 
         Parameters
         ----------
@@ -436,11 +504,21 @@ class OutputTVO(Layer):
         inputs : dict
             ``{"x": plant state}``.
         """
-        if self.law is None:
+        if not self.stateful:
             return
+        system = ctx.system
         xi = ctx.state_of(self.name)
-        z = ctx.system.flat_state(inputs["x"])
-        ctx.set_rate(xi, self.state_law(ctx.system)(z, xi, ctx.t)[3])
+        z = system.flat_state(inputs["x"])
+        out = self.state_law(system)(z, xi, ctx.t)
+        rate = out[3]
+        if self.anti_windup is not None:
+            k, m = system.order, system.n_inputs
+            applied = ctx.ddt(z[(k - 1) * m :], "the applied flat input")
+            scale = self.anti_windup.rate(
+                xi[self.law_size(system) :], out[0], applied, self.flat_input_floor(system), system
+            )
+            rate = ca.vertcat(rate, scale)
+        ctx.set_rate(xi, rate)
 
     def initializer(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
         """With a ``law``: its initial state from the plant state at ``t0`` (compiled once).
@@ -452,17 +530,36 @@ class OutputTVO(Layer):
         inputs : dict
             The layer's input signals.
         """
-        if self.law is None:
+        if not self.stateful:
             return super().initializer(ctx, inputs)
         system = ctx.system
         x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
         z = system.flat_state(x)
-        start = ca.Function("law_initial", [x, t], [self.law.initial(self, system, z, t)])
+        start = ca.Function("law_initial", [x, t], [self.initial_expression(system, z, t)])
 
         def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
             return np.asarray(start(values["x"], t0), float).reshape(-1)
 
         return initial
+
+    def initial_expression(self, system: Any, z: Any, t: Any) -> Any:
+        """The layer's initial state from the flat state and time, shape (q, 1).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        z : casadi.SX, shape (k m, 1)
+            Flat state at the start.
+        t : casadi.SX
+            Start time (s).
+        """
+        parts = []
+        if self.law is not None:
+            parts.append(ca.vec(ca.SX(self.law.initial(self, system, z, t))))
+        if self.anti_windup is not None:
+            parts.append(ca.SX(self.anti_windup.initial(system)))
+        return ca.vertcat(*parts)
 
     def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
         """``u``, ``v``, ``y`` and ``barrier_curvature`` from the plant state (M7, M8).
@@ -477,12 +574,16 @@ class OutputTVO(Layer):
         system, t = ctx.system, ctx.t
         x = inputs["x"]
         z = system.flat_state(x)
-        if self.law is None:
+        if not self.stateful:
             v, eta, _ = self.flat_law(system)(z, t)
         else:
             xi = ctx.state_of(self.name)
             v, eta, _, _, curvature, _ = self.state_law(system)(z, xi, t)
-            ctx.monitor(self.name, "xi", xi)
+            q = self.law_size(system)
+            if self.law is not None:
+                ctx.monitor(self.name, "xi", xi[:q])
+            if self.anti_windup is not None:
+                ctx.monitor(self.name, "target_scale", xi[q:])
         u = system.input_from_flat(z, v)
         m = system.n_inputs
         y = z[:m]
@@ -497,7 +598,7 @@ class OutputTVO(Layer):
             check_convexity=False,
             where=f"the flat output of {type(system).__name__}",
         )
-        if self.law is None:
+        if not self.stateful:
             y_sym = ca.SX.sym("y", m)
             curvature = ca.hessian(self.barrier_term(y_sym, t, system), y_sym)[0]
             curvature = ca.substitute(curvature, y_sym, y)
@@ -515,5 +616,6 @@ class OutputTVO(Layer):
             f"constraints={len(self.constraints)}, "
             f"barrier={'default' if self.barrier is None else repr(self.barrier)}"
             + ("" if self.law is None else f", law={self.law!r}")
+            + ("" if self.anti_windup is None else f", anti_windup={self.anti_windup!r}")
             + ")"
         )

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..engine.cascade import Cascade
 from ..errors import ConfigurationError, FlatctlError, ScenarioError
-from ..layers import AnticipatingBarrier, InputTVO, OutputTVO
+from ..layers import AnticipatingBarrier, AntiWindup, InputTVO, OutputTVO
 from ..layers.hurwitz import hurwitz_coefficients
 from ..model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from ..model.cost import Tracking
@@ -451,6 +451,27 @@ def _law(reader: _Reader, table: dict, in_cons: list[Any], m: int, t_final: floa
         raise reader.fail(section, "law", str(exc)) from exc
 
 
+WINDUP_KEYS = ("anti_windup", "windup_floor", "windup_recovery", "windup_tolerance")
+
+
+def _anti_windup(reader: _Reader, table: dict) -> Any:
+    """``[output_layer]``'s ``anti_windup`` and its keys: an :class:`AntiWindup` or ``None``."""
+    section = "output_layer"
+    if not reader.get(table, section, "anti_windup"):
+        given = [k for k in WINDUP_KEYS[1:] if k in table]
+        if given:
+            raise reader.fail(section, given[0], "needs anti_windup = true")
+        return None
+    try:
+        return AntiWindup(
+            floor=reader.get(table, section, "windup_floor"),
+            recovery=reader.get(table, section, "windup_recovery"),
+            tolerance=reader.get(table, section, "windup_tolerance"),
+        )
+    except FlatctlError as exc:
+        raise reader.fail(section, "anti_windup", str(exc)) from exc
+
+
 def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> Any:
     table = reader.table(data, "input_layer")
     constraints = _constraints(reader, table, "input_layer", system)
@@ -538,6 +559,7 @@ def _build(reader: _Reader, data: dict[str, Any]) -> Scenario:
     out_layer.law = _law(
         reader, reader.table(data, "output_layer"), in_cons, system.n_inputs, t_final
     )
+    out_layer.anti_windup = _anti_windup(reader, reader.table(data, "output_layer"))
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:

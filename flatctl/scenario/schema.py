@@ -425,6 +425,17 @@ _TABLES = (
         Key("offset_gain", "float", 2.0, unit="1/s", check=positive,
             doc="Anticipating law with an offset removal: the rate at which its state follows "
                 "its target."),
+        Key("anti_windup", "bool", False,
+            doc="Slow the target system along the flat-input directions the input layer does "
+                "not deliver (:class:`~flatctl.layers.anti_windup.AntiWindup`, theory M14)."),
+        Key("windup_floor", "float", 0.3, check=positive,
+            doc="Anti-windup: the slowest scale of the target's poles, in (0, 1)."),
+        Key("windup_recovery", "float", 2.0, unit="1/s", check=positive,
+            doc="Anti-windup: the rate at which the scale returns to 1 once the input is "
+                "delivered."),
+        Key("windup_tolerance", "float", 0.2, check=positive,
+            doc="Anti-windup: the shortfall of the applied flat input, relative to the nominal "
+                "one, at which the contraction is half its limit."),
     ), blurb="The barrier is either a schedule ``c`` of your own "
        "(:class:`flatctl.ScheduledLogBarrier`) or ``c0``, ``rate``, ``c_max`` "
        "(:class:`flatctl.LogBarrier`, or :class:`flatctl.RelaxedLogBarrier` with "

@@ -7,6 +7,11 @@
 (a') The same with a stateful barrier in the output layer (theory M11): an
     :class:`~flatctl.layers.laws.AnticipatingBarrier` with random parameters and offset removal,
     or a user barrier whose per-constraint sharpness state reads ``ydot``.
+(a'') With an anti-windup (theory M14), with or without a stateful barrier: along the nominal loop
+    ``S(t) = (1 - (1 - s0) e^{-r t}) I`` and ``eta`` follows the *modified* target system
+    ``d eta_{k-1}/dt = -sum_i a_i s(t)^{k-i} eta_i`` (integrated alongside to 1e-12); with a
+    saturating input layer, ``S`` stays symmetric with its eigenvalues in ``[min(floor, s0), 1]``
+    and contracts.
 (b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
     ``sigma(t) = exp(-b t) sigma(0)``.
 (c) Strict feasibility: on every generated run that raises no error, every output and input
@@ -31,8 +36,9 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from scipy.integrate import solve_ivp
 from closed_forms import chain
-from hypothesis import event, given
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
@@ -275,6 +281,90 @@ def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data
         want = step @ want
     assert worst <= 1e-6, worst
     assert result.max_violation() < 0
+
+
+def scaled_target_flow(
+    coefficients: np.ndarray, scale: Any, E0: np.ndarray, times: np.ndarray
+) -> np.ndarray:
+    """``eta`` of the target system whose poles are scaled by ``scale(t)``, as (len(times), k, m)."""
+    k, m = E0.shape
+
+    def field(t: float, e: np.ndarray) -> np.ndarray:
+        E = e.reshape(k, m)
+        s = scale(t)
+        out = np.empty_like(E)
+        out[:-1] = E[1:]
+        out[-1] = -sum(coefficients[i] * s ** (k - i) * E[i] for i in range(k))
+        return out.reshape(-1)
+
+    sol = solve_ivp(field, (times[0], times[-1]), E0.reshape(-1), method="DOP853",
+                    t_eval=times, rtol=1e-12, atol=1e-14)
+    assert sol.success, sol.message
+    return sol.y.T.reshape(-1, k, m)
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    if data.draw(st.booleans(), label="stateful barrier"):
+        layer.law = stateful_law(data, system)
+    start = data.draw(st.floats(0.3, 1.0), label="start")
+    recovery = data.draw(st.floats(0.5, 5.0), label="recovery")
+    layer.anti_windup = fc.AntiWindup(
+        floor=data.draw(st.floats(0.1, 0.9), label="floor"),
+        recovery=recovery,
+        tolerance=data.draw(st.floats(0.05, 1.0), label="tolerance"),
+        start=start,
+    )
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    times = result.times
+    s_of_t = lambda t: 1.0 - (1.0 - start) * np.exp(-recovery * (t - times[0]))  # noqa: E731
+    S = result.signals["output_tvo.target_scale"].reshape(-1, m, m)
+    want_S = s_of_t(times)[:, None, None] * np.eye(m)
+    assert np.abs(S - want_S).max() <= 1e-8
+    E = result.eta.reshape(-1, k, m)
+    scale = np.abs(E[0]).max()
+    assert scale > 1e-3
+    want = scaled_target_flow(layer.target_coefficients(k), s_of_t, E[0], times)
+    worst = np.abs(E - want).max() / scale
+    assert worst <= 1e-6, worst
+    assert result.max_violation() < 0
+
+
+@settings(max_examples=15)
+@given(
+    floor=st.floats(0.1, 0.9),
+    recovery=st.floats(0.5, 5.0),
+    tolerance=st.floats(0.05, 0.5),
+    start=st.floats(0.2, 1.0),
+    limit=st.floats(0.2, 0.6),
+)
+def test_a_anti_windup_contracts_within_its_bounds_under_saturation(
+    floor: float, recovery: float, tolerance: float, start: float, limit: float
+) -> None:
+    system = plant("double_integrator_2")
+    out = fc.OutputTVO(
+        fc.Tracking(fc.ConstantReference([1.0, -0.5])),
+        poles=[-3.0, -3.0],
+        anti_windup=fc.AntiWindup(floor, recovery, tolerance, start),
+    )
+    box = fc.InputTVO([Box(lower=[-limit, -limit], upper=[limit, limit])], gain=30.0)
+    result = fc.simulate(fc.Cascade(system, [out, box]), [0.0, 0.0, 0.0, 0.0], 2.0, **TOL)
+    assert result.max_violation() < 0
+    m = 2
+    S = result.signals["output_tvo.target_scale"].reshape(-1, m, m)
+    assert np.abs(S - np.transpose(S, (0, 2, 1))).max() <= 1e-9
+    eig = np.linalg.eigvalsh(0.5 * (S + np.transpose(S, (0, 2, 1))))
+    assert eig.min() >= min(floor, start) - 1e-7
+    assert eig.max() <= 1.0 + 1e-9
+    # the request (|u| ~ 9 at the start) is far outside the box: along the undelivered direction
+    # S falls below the scale of the nominal loop, 1 - (1 - s0) e^{-r t}
+    free = 1.0 - (1.0 - start) * np.exp(-recovery * result.times)
+    assert np.min(eig[:, 0] - free) < -0.01
 
 
 # ----------------------------------------------------------------------------- (b)
