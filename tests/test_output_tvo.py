@@ -525,6 +525,49 @@ def test_anticipating_barrier_checks_each_parameter_on_assignment(
     assert law.version == version + 1
 
 
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("floor", 1.0, "floor must be in"),
+        ("floor", 0.0, "floor must be in"),
+        ("recovery", -1.0, "recovery must be"),
+        ("tolerance", float("inf"), "tolerance must be"),
+        ("start", 1.5, "start must be in"),
+    ],
+)
+def test_anti_windup_checks_each_parameter_on_assignment(
+    name: str, value: Any, message: str
+) -> None:
+    aw = fc.AntiWindup()
+    with pytest.raises(ConfigurationError, match=message):
+        setattr(aw, name, value)
+    with pytest.raises(ConfigurationError, match=message):
+        fc.AntiWindup(**{name: value})
+    layer = fc.OutputTVO(fc.Tracking(np.zeros(2)))
+    with pytest.raises(ConfigurationError, match="anti_windup must be an AntiWindup"):
+        layer.anti_windup = 0.5
+
+
+def test_anti_windup_is_read_from_a_scenario_and_its_keys_need_it() -> None:
+    import tomllib
+    from pathlib import Path
+
+    from flatctl.errors import ScenarioError
+    from flatctl.scenario.builder import build_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    data = tomllib.loads((root / "scenarios" / "double_integrator.toml").read_text())
+    data["output_layer"].update(anti_windup=True, windup_floor=0.4, windup_recovery=3.0)
+    layer = build_scenario(data, "di").cascade.layers[0]
+    assert (layer.anti_windup.floor, layer.anti_windup.recovery) == (0.4, 3.0)
+    del data["output_layer"]["anti_windup"]
+    with pytest.raises(ScenarioError, match="needs anti_windup = true"):
+        build_scenario(data, "di")
+    data["output_layer"].update(anti_windup=True, windup_floor=2.0)
+    with pytest.raises(ScenarioError, match="floor must be in"):
+        build_scenario(data, "di")
+
+
 def test_anticipating_barrier_needs_input_limits_and_flat_order_two() -> None:
     wall = HalfSpace([1.0, 0.0], -1.0)
     layer = fc.OutputTVO(fc.Tracking(np.zeros(2)), [wall], law=fc.AnticipatingBarrier())

@@ -308,6 +308,7 @@ VALUES: dict[type, dict[str, Any]] = {
         "barrier": st.builds(fc.LogBarrier, c0=scale(3.0, 8.0), rate=st.floats(0.0, 1.0)),
         "poles": st.floats(-4.0, -2.0).map(lambda p: [p, p]),
         "law": st.one_of(st.none(), st.builds(fc.AnticipatingBarrier, beta=st.floats(0.2, 2.0))),
+        "anti_windup": st.one_of(st.none(), st.builds(fc.AntiWindup, floor=st.floats(0.2, 0.8))),
         "coefficients": st.just(None),
         "name": st.sampled_from(["output_tvo", "outer"]),
         "check_convexity": st.booleans(),
