@@ -66,8 +66,8 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 
 __all__ = [
     "AlgebraicLoopError",
-    "AnticipatingBarrier",
     "AntiWindup",
+    "AnticipatingBarrier",
     "ApproximateOutputTVO",
     "ApproximationWarning",
     "Cascade",

@@ -8,8 +8,8 @@ from .laws import AnticipatingBarrier, StatefulBarrier
 from .output_tvo import OutputTVO
 
 __all__ = [
-    "AnticipatingBarrier",
     "AntiWindup",
+    "AnticipatingBarrier",
     "ApproximateOutputTVO",
     "ApproximationWarning",
     "BuildContext",

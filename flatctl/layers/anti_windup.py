@@ -54,6 +54,10 @@ class AntiWindup(Configurable):
         (dimensionless).
     start : float
         The initial scale, ``0 < start <= 1`` (default 1: the plain target).
+    directions : {"shortfall", "all"}
+        ``"shortfall"`` (default): ``W`` as above, the target slowed along the shortfall's
+        direction only; ``"all"``: ``W = w I`` with ``w = D^T D / (D^T D + ...)``, every
+        direction slowed alike while any is not delivered.
 
     Raises
     ------
@@ -61,11 +65,19 @@ class AntiWindup(Configurable):
         On construction or assignment, for a parameter out of its range.
     """
 
+    DIRECTIONS = ("shortfall", "all")
+
     def __init__(
-        self, floor: float = 0.3, recovery: float = 2.0, tolerance: float = 0.2, start: float = 1.0
+        self,
+        floor: float = 0.3,
+        recovery: float = 2.0,
+        tolerance: float = 0.2,
+        start: float = 1.0,
+        directions: str = "shortfall",
     ) -> None:
         self.floor, self.recovery = floor, recovery
         self.tolerance, self.start = tolerance, start
+        self.directions = directions
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in ("floor", "recovery", "tolerance", "start"):
@@ -84,6 +96,10 @@ class AntiWindup(Configurable):
                     "start": "in (0, 1]",
                 }
                 raise ConfigurationError(f"AntiWindup: {name} must be {ranges[name]}, got {value}")
+        if name == "directions" and value not in self.DIRECTIONS:
+            raise ConfigurationError(
+                f"AntiWindup: directions must be one of {self.DIRECTIONS}, got {value!r}"
+            )
         super().__setattr__(name, value)
 
     def size(self, system: Any) -> int:
@@ -160,7 +176,10 @@ class AntiWindup(Configurable):
         S = self.matrix(state, system)
         D = nominal - applied
         denom = ca.sumsqr(D) + self.tolerance**2 * ca.sumsqr(nominal) + floor_scale**2
-        W = ca.mtimes(D, D.T) / denom
+        if self.directions == "all":
+            W = ca.sumsqr(D) / denom * ca.DM.eye(m)
+        else:
+            W = ca.mtimes(D, D.T) / denom
         q = self.recovery * (1.0 - self.floor) / self.floor
         Sdot = self.recovery * (ca.DM.eye(m) - S) - 0.5 * q * (ca.mtimes(W, S) + ca.mtimes(S, W))
         return ca.vec(Sdot)
@@ -178,5 +197,5 @@ class AntiWindup(Configurable):
     def __repr__(self) -> str:
         return (
             f"AntiWindup(floor={self.floor:g}, recovery={self.recovery:g}, "
-            f"tolerance={self.tolerance:g}, start={self.start:g})"
+            f"tolerance={self.tolerance:g}, start={self.start:g}, directions={self.directions!r})"
         )

@@ -13,9 +13,9 @@ from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
 from ..model.cost import Cost
 from . import defaults
+from .anti_windup import AntiWindup
 from .base import BuildContext, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
-from .anti_windup import AntiWindup
 from .laws import StatefulBarrier
 
 __all__ = ["OutputTVO"]
@@ -387,7 +387,7 @@ class OutputTVO(Layer):
         return 1e-3 * float(np.sqrt(self.cost_scale(system))) * self.target_rate(k) ** k
 
     def state_law(self, system: Any) -> ca.Function:
-        """The law with a layer state (M11, M14): ``(z, xi, t) -> (v, eta, F, xidot, curvature, M)``.
+        """The law with a layer state (M11, M14): ``(z, xi, t) -> (v, eta, F, xidot, curv., M)``.
 
         ``F = f0 / L^2 + Phi(y, xi, t)`` with ``xidot = g(z, xi, t)`` from the ``law`` (without
         one, ``Phi`` is the time-only barrier and ``g`` empty); the predictor is

@@ -451,7 +451,13 @@ def _law(reader: _Reader, table: dict, in_cons: list[Any], m: int, t_final: floa
         raise reader.fail(section, "law", str(exc)) from exc
 
 
-WINDUP_KEYS = ("anti_windup", "windup_floor", "windup_recovery", "windup_tolerance")
+WINDUP_KEYS = (
+    "anti_windup",
+    "windup_floor",
+    "windup_recovery",
+    "windup_tolerance",
+    "windup_directions",
+)
 
 
 def _anti_windup(reader: _Reader, table: dict) -> Any:
@@ -467,6 +473,7 @@ def _anti_windup(reader: _Reader, table: dict) -> Any:
             floor=reader.get(table, section, "windup_floor"),
             recovery=reader.get(table, section, "windup_recovery"),
             tolerance=reader.get(table, section, "windup_tolerance"),
+            directions=reader.get(table, section, "windup_directions"),
         )
     except FlatctlError as exc:
         raise reader.fail(section, "anti_windup", str(exc)) from exc

@@ -433,6 +433,9 @@ _TABLES = (
         Key("windup_recovery", "float", 2.0, unit="1/s", check=positive,
             doc="Anti-windup: the rate at which the scale returns to 1 once the input is "
                 "delivered."),
+        Key("windup_directions", "str", "shortfall", choices=("shortfall", "all"),
+            doc='Anti-windup: ``"shortfall"`` slows the target along the undelivered flat-input '
+                'direction only, ``"all"`` along every direction alike.'),
         Key("windup_tolerance", "float", 0.2, check=positive,
             doc="Anti-windup: the shortfall of the applied flat input, relative to the nominal "
                 "one, at which the contraction is half its limit."),

@@ -36,10 +36,10 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from scipy.integrate import solve_ivp
 from closed_forms import chain
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
 
 import flatctl as fc
 from flatctl.constraints import Ball, Box, HalfSpace
@@ -286,7 +286,7 @@ def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data
 def scaled_target_flow(
     coefficients: np.ndarray, scale: Any, E0: np.ndarray, times: np.ndarray
 ) -> np.ndarray:
-    """``eta`` of the target system whose poles are scaled by ``scale(t)``, as (len(times), k, m)."""
+    """``eta`` of the target whose poles are scaled by ``scale(t)``, shape (len(times), k, m)."""
     k, m = E0.shape
 
     def field(t: float, e: np.ndarray) -> np.ndarray:
@@ -297,8 +297,15 @@ def scaled_target_flow(
         out[-1] = -sum(coefficients[i] * s ** (k - i) * E[i] for i in range(k))
         return out.reshape(-1)
 
-    sol = solve_ivp(field, (times[0], times[-1]), E0.reshape(-1), method="DOP853",
-                    t_eval=times, rtol=1e-12, atol=1e-14)
+    sol = solve_ivp(
+        field,
+        (times[0], times[-1]),
+        E0.reshape(-1),
+        method="DOP853",
+        t_eval=times,
+        rtol=1e-12,
+        atol=1e-14,
+    )
     assert sol.success, sol.message
     return sol.y.T.reshape(-1, k, m)
 
@@ -318,6 +325,7 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
         recovery=recovery,
         tolerance=data.draw(st.floats(0.05, 1.0), label="tolerance"),
         start=start,
+        directions=data.draw(st.sampled_from(fc.AntiWindup.DIRECTIONS), label="directions"),
     )
     result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
     k, m = system.order, system.n_inputs
@@ -342,15 +350,16 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
     tolerance=st.floats(0.05, 0.5),
     start=st.floats(0.2, 1.0),
     limit=st.floats(0.2, 0.6),
+    directions=st.sampled_from(fc.AntiWindup.DIRECTIONS),
 )
 def test_a_anti_windup_contracts_within_its_bounds_under_saturation(
-    floor: float, recovery: float, tolerance: float, start: float, limit: float
+    floor: float, recovery: float, tolerance: float, start: float, limit: float, directions: str
 ) -> None:
     system = plant("double_integrator_2")
     out = fc.OutputTVO(
         fc.Tracking(fc.ConstantReference([1.0, -0.5])),
         poles=[-3.0, -3.0],
-        anti_windup=fc.AntiWindup(floor, recovery, tolerance, start),
+        anti_windup=fc.AntiWindup(floor, recovery, tolerance, start, directions),
     )
     box = fc.InputTVO([Box(lower=[-limit, -limit], upper=[limit, limit])], gain=30.0)
     result = fc.simulate(fc.Cascade(system, [out, box]), [0.0, 0.0, 0.0, 0.0], 2.0, **TOL)
