@@ -22,7 +22,7 @@ from flatctl.cli import main
 from flatctl.errors import ConfigurationError
 from flatctl.layers.hurwitz import hurwitz_coefficients
 from flatctl.model.bandwidth import reference_bandwidth
-from flatctl.scenario.builder import LAW_KEYS, build_scenario
+from flatctl.scenario.builder import LAW_KEYS, WINDUP_KEYS, build_scenario
 from flatctl.studies.tune import (
     FAIL_RATIO,
     FEASIBLE_FAILURE_PENALTY,
@@ -243,7 +243,7 @@ def test_the_bundled_tunings_are_of_the_family_tune_searches(name: str) -> None:
     keys = ("c0", "rate", "c_max", "reach", "coefficients" if "coefficients" in out else "poles")
     assert "c" not in out and set(keys) <= set(out)
     assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
-    law = tuple(k for k in LAW_KEYS if k in out)  # the output layer's law (docs/tuning.md)
+    law = tuple(k for k in LAW_KEYS + WINDUP_KEYS if k in out)  # its law (docs/tuning.md)
     tuning = {
         "output_layer": {k: out[k] for k in keys + law},
         "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight")},
