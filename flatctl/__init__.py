@@ -12,6 +12,7 @@ from . import _moved
 from . import deploy as deploy  # gives Cascade its controller / generate_c / export_c methods
 from .constraint import Constraint
 from .engine.cascade import Cascade, CascadeBuilder
+from .engine.network import FleetCascade
 from .engine.result import Result
 from .engine.simulate import simulate
 from .errors import (
@@ -41,12 +42,19 @@ from .layers import (
     InputTVO,
     Layer,
     OutputTVO,
+    PeerOutputTVO,
     StatefulBarrier,
 )
 from .model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from .model.cost import Cost, Tracking
 from .model.fleet import Fleet, StackedReference
-from .model.reference import CircleReference, ConstantReference, Reference, SplineReference
+from .model.reference import (
+    BentLineReference,
+    CircleReference,
+    ConstantReference,
+    Reference,
+    SplineReference,
+)
 from .registry import (
     available_constraints,
     available_systems,
@@ -70,6 +78,7 @@ __all__ = [
     "AnticipatingBarrier",
     "ApproximateOutputTVO",
     "ApproximationWarning",
+    "BentLineReference",
     "Cascade",
     "CascadeBuilder",
     "CircleReference",
@@ -83,6 +92,7 @@ __all__ = [
     "FlatctlWarning",
     "FlatnessError",
     "Fleet",
+    "FleetCascade",
     "GeometryError",
     "HorizonWarning",
     "InfeasibleQPError",
@@ -94,6 +104,7 @@ __all__ = [
     "MissingExtraError",
     "NonConvexConstraintError",
     "OutputTVO",
+    "PeerOutputTVO",
     "Reference",
     "ReferenceSmoothnessError",
     "RelaxedLogBarrier",

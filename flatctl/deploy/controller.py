@@ -14,7 +14,8 @@ import casadi as ca
 import numpy as np
 
 from ..engine.compiled import compile_functions, use_compiled
-from ..engine.integrator import RUN_DEFAULTS, IntegratorOptions
+from ..engine.dopri5 import Dopri5
+from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
 from ..engine.loop_functions import (
     dae_function,
     loop_functions,
@@ -38,7 +39,7 @@ class SampledController:
     t0 : float
         Its time (s).
     rtol, atol : float
-        CVODES tolerances of the prediction between samples.
+        Tolerances of the adaptive prediction between samples (CVODES, dopri5).
     window : float
         Time-varying constraint parameters and barrier schedules are checked ahead over windows
         of this length (s, default 1): on creation over ``[t0, t0 + window]``, then whenever a
@@ -51,12 +52,13 @@ class SampledController:
         closed loop (:mod:`flatctl.engine.compiled`); default where a C compiler exists. Either way
         one
         integrator call per prediction, no Python per integration step.
-    method : {"cvodes", "rk4"}
-        The prediction: CVODES (adaptive, guarded; default) or fixed-step RK4 with steps of at
+    method : {"cvodes", "rk4", "dopri5"}
+        The prediction: CVODES (adaptive, guarded; default), fixed-step RK4 with steps of at
         most ``max_step``, the algorithm of the exported C controller
-        (:mod:`flatctl.deploy.export`),
-        with which it agrees to rounding. A fixed step must be short enough for the barrier
-        laws (see the exported header).
+        (:mod:`flatctl.deploy.export`), with which it agrees to rounding (a fixed step must be
+        short enough for the barrier laws: see the exported header), or the compiled
+        Dormand-Prince 5(4) driver (:mod:`flatctl.engine.dopri5`: adaptive, guarded, ``rtol``
+        and ``atol``; needs a C compiler).
     max_step : float
         Largest RK4 step (s), with ``method="rk4"``.
 
@@ -83,10 +85,8 @@ class SampledController:
         method: str = RUN_DEFAULTS.method,
         max_step: float = 5e-4,
     ) -> None:
-        if method not in ("cvodes", "rk4"):
-            raise ConfigurationError(
-                f"controller: method must be 'cvodes' or 'rk4', got {method!r}"
-            )
+        if method not in METHODS:
+            raise ConfigurationError(f"controller: method must be one of {METHODS}, got {method!r}")
         if not (max_step > 0 and np.isfinite(max_step)):
             raise ConfigurationError(f"controller: max_step must be positive, got {max_step!r}")
         self.method, self.max_step = method, float(max_step)
@@ -97,8 +97,17 @@ class SampledController:
             raise ConfigurationError(f"controller: t0 must be finite, got {t0!r}")
         self.cascade = cascade
         self._window = float(window)
-        self._options = IntegratorOptions(rtol, atol).cvodes()
-        self.compiled = use_compiled(jit, "the controller's prediction")
+        self._tolerances = IntegratorOptions(rtol, atol)
+        self._options = self._tolerances.cvodes()
+        if method == "dopri5":  # a generated C driver: compiled unless refused
+            self.compiled = jit is not False and use_compiled(True, "the dopri5 prediction")
+            if not self.compiled:
+                raise ConfigurationError(
+                    "controller: method='dopri5' is a generated C driver and needs the compiled "
+                    "path (a C compiler and jit=None or True)"
+                )
+        else:
+            self.compiled = use_compiled(jit, "the controller's prediction")
         self._start(x0, t0)
 
     def _start(self, x0: Any, t0: float) -> None:
@@ -111,9 +120,10 @@ class SampledController:
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
+        # before the start: it compiles it too; the dopri5 driver is in the loop's own library
+        functions = loop_functions(loop, self.compiled, shared=self.method != "dopri5")
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
-        functions = loop_functions(loop, self.compiled)
         options = self._options
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
         # start and length are parameters (loop_functions.dae_function). It integrates the
@@ -128,6 +138,12 @@ class SampledController:
             for f in (flow, plain)
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        # dopri5: the loop library's driver over [t_last, t] as one output interval.
+        self._dopri5 = (
+            Dopri5(functions.library, loop.n_states, 1, 1.0, self._tolerances)
+            if self.method == "dopri5"
+            else None
+        )
         self._rhs = functions.rhs
         self._rolls: dict[int, tuple[Buffered, Buffered]] = {}
         self._n = loop.n_plant
@@ -156,7 +172,26 @@ class SampledController:
             return self._X.copy()
         if self.method == "rk4":
             return self._rk4(t)
+        if self.method == "dopri5":
+            return self._adaptive(t)
         return self._cvodes(t)
+
+    def _adaptive(self, t: float) -> np.ndarray:
+        """dopri5 from the last update to ``t``: one driver call, restarted at every sample
+        (its first step estimated afresh, two field evaluations), on the guarded field."""
+        stepper = self._dopri5
+        assert stepper is not None
+        stepper.dt = t - self._t
+        try:
+            (out,) = stepper(self._X, np.array([self._t, 1.0]))
+        except RuntimeError as exc:
+            self._check_crossing(t)
+            raise IntegrationError(
+                f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
+                time=self._t,
+                state=self._X,
+            ) from exc
+        return out.reshape(-1)
 
     def _ahead(self, t: float) -> bool:
         """Check a prediction's end time ``t`` (and the parameters up to it); False when it is
@@ -193,10 +228,12 @@ class SampledController:
 
     def _rk4_functions(self, n: int) -> tuple[Buffered, Buffered]:
         """The RK4 prediction over ``n`` equal steps and the whole update, each one call:
-        ``(X, p) -> (X_pred, u, guards, regular)`` at the predicted state and
-        ``(X, p, x) -> (X_new, u, guards, regular)`` with the plant part replaced by the
-        measurement ``x``; ``p = (t_last, h)``. Compiled (with ``jit``) into one C library per
-        ``n`` (cached on disk, :mod:`flatctl.engine.compiled`): the steps are a C loop."""
+        ``(X, p) -> (X_pred, u, guards, regular, ok)`` at the predicted state and
+        ``(X, p, x) -> (X_new, u, guards, regular, ok)`` with the plant part replaced by the
+        measurement ``x``; ``p = (t_last, h)``; ``ok`` is 1 when the new state is finite, the
+        flatness maps regular and every strict guard < 0 (else Python names what failed).
+        Compiled (with ``jit``) into one C library per ``n`` (cached on disk,
+        :mod:`flatctl.engine.compiled`): the steps are a C loop."""
         if n in self._rolls:
             return self._rolls[n]
         loop, nX, n_plant = self._loop, self._loop.n_states, self._loop.n_plant
@@ -216,18 +253,30 @@ class SampledController:
         ends = roll(ca.vertcat(x0, p[0]), p[1])[:, -1]
         predicted, t_end = ends[:nX], ends[nX]
         measured = ca.vertcat(x, predicted[n_plant:])
-        names = ["u", "guards", "regular"]
+        names = ["u", "guards", "regular", "ok"]
+        strict = loop.strict_indices()
+
+        def signals(X: ca.MX) -> list[ca.MX]:
+            """The outputs at ``X`` and ``ok``: 1 when ``X`` is finite, the flatness maps
+            regular and every strict guard < 0 (the common case: one flag for Python to read)."""
+            u, guards, regular = outputs(X, t_end)
+            checks = [ca.fabs(X) < ca.inf, regular > 0]
+            if strict:
+                checks.append(guards[strict] < 0)
+            ok = ca.mmin(ca.vertcat(*[ca.vec(c) for c in checks]))
+            return [u, guards, regular, ok]
+
         predict = ca.Function(
             f"controller_rk4_predict_{n}",
             [x0, p],
-            [predicted, *outputs(predicted, t_end)],
+            [predicted, *signals(predicted)],
             ["X", "p"],
             ["X_next", *names],
         )
         update = ca.Function(
             f"controller_rk4_update_{n}",
             [x0, p, x],
-            [measured, *outputs(measured, t_end)],
+            [measured, *signals(measured)],
             ["X", "p", "x"],
             ["X_next", *names],
         )
@@ -235,8 +284,8 @@ class SampledController:
             library = compile_functions([predict, update], "flatctl_controller")
             predict, update = library[predict.name()], library[update.name()]
         self._rolls[n] = (
-            Buffered(predict, (0, 1), (0, 1, 2, 3)),
-            Buffered(update, (0, 1, 2), (0, 1, 2, 3)),
+            Buffered(predict, (0, 1), (0, 1, 2, 3, 4)),
+            Buffered(update, (0, 1, 2), (0, 1, 2, 3, 4)),
         )
         return self._rolls[n]
 
@@ -250,6 +299,8 @@ class SampledController:
         p = np.array([self._t, span / n])
         outs = predict(self._X, p) if x is None else update(self._X, p, x)
         X = outs[0].reshape(-1)
+        if outs[4].item() > 0:  # finite, regular and strictly inside: nothing more to check
+            return [X, *outs[1:]]
         if not np.all(np.isfinite(X)):
             raise IntegrationError(
                 f"controller RK4 prediction from t = {self._t:g} s to {t:g} s is not finite",
@@ -284,7 +335,9 @@ class SampledController:
         """
         t = float(t)
         if self.method == "rk4" and self._ahead(t):
-            _, u, guards, _ = self._rk4_call(t, None)
+            _, u, guards, _, ok = self._rk4_call(t, None)
+            if ok.item() > 0:
+                return u.reshape(-1)
         else:
             X = self._predict(t)
             u, guards, _ = self._outputs(X, np.array([t]))
@@ -320,7 +373,10 @@ class SampledController:
             self._start(x, t)
             return
         if self.method == "rk4" and self._ahead(t):  # prediction and outputs in one call
-            X, _, guards, regular = self._rk4_call(t, x)
+            X, _, guards, regular, ok = self._rk4_call(t, x)
+            if ok.item() > 0:  # the common case: the C call checked everything
+                self._X, self._t = X, t
+                return
         else:
             X = self._predict(t)
             X[: self._n] = x

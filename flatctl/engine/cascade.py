@@ -27,7 +27,7 @@ import casadi as ca
 import networkx as nx
 import numpy as np
 
-from ..configurable import constructing, stamp
+from ..configurable import constructing, epoch, stamp
 from ..errors import AlgebraicLoopError, ConfigurationError
 from ..layers.base import BuildContext, Guard, Layer
 from ..model.jit import NumericFunction
@@ -461,6 +461,7 @@ class Cascade(Layer):
             Layer.__init__(self, name)
             self.system, self.layers, self.wires = system, tuple(layers), wires
         self._graph = graph
+        _hear_downstream(self.layers)
         for layer in layers:
             layer.setup(system)
         self._setup_stamp = stamp(self.system, self.layers)
@@ -558,17 +559,22 @@ class Cascade(Layer):
         constraint or a barrier has been reassigned since (so a change takes effect on the next
         run, never silently ignored).
         """
-        current = stamp(self.system, self.layers)
         built = self.__dict__.get("_loop")
+        now = (epoch(), id(self))  # a copy of the cascade is another object: stamped afresh
+        if built is not None and built[2] == now:  # nothing anywhere was reassigned since
+            return built[1]
+        current = stamp(self.system, self.layers)
         if built is not None and built[0] == current:
+            self._loop = (current, built[1], now)
             return built[1]
         if current != self._setup_stamp:
             self._rewire()
+            _hear_downstream(self.layers)
             for layer in self.layers:
                 layer.setup(self.system)
             self._setup_stamp = current
         loop = self._build()
-        self._loop = (current, loop)
+        self._loop = (current, loop, now)
         return loop
 
     def _rewire(self) -> None:
@@ -807,6 +813,15 @@ class Cascade(Layer):
     def __repr__(self) -> str:
         names = ", ".join(layer.name for layer in self.layers)
         return f"Cascade({type(self.system).__name__}, [{names}])"
+
+
+def _hear_downstream(layers: Sequence[Layer]) -> None:
+    """Let each layer that listens (``hear_downstream``) read the layers after it: an output
+    layer's default tuning reads the input limits downstream (flatctl.layers.defaults)."""
+    for i, layer in enumerate(layers):
+        hook = getattr(layer, "hear_downstream", None)
+        if hook is not None:
+            hook(layers[i + 1 :])
 
 
 def _chain(system: FlatSystem, layers: Sequence[Layer]) -> CascadeBuilder:

@@ -16,7 +16,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..layers.base import CompilableInitializer
+from ..model.jit import NumericFunction
 from .compiled import Library, compile_functions
+from .dopri5 import driver_source
+from .lifted import bind, lift, lift_dae, liftable
 
 __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 
@@ -116,6 +120,11 @@ class LoopFunctions:
     loop : ClosedLoop
     compiled : bool
         Generate C, compile at ``-O3`` (cached) and load; else CasADi's virtual machine.
+    shared : bool
+        With ``compiled``: lift the numbers of loops without call nodes into an input, so loops
+        that differ only in numbers load one cached library (:mod:`flatctl.engine.lifted`);
+        False keeps the loop's own library, which also holds the compiled start and the
+        Dormand-Prince driver.
 
     Attributes
     ----------
@@ -130,19 +139,49 @@ class LoopFunctions:
     signals : dict
         ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
     library : Library or None
-        The compiled library (None on the virtual machine).
+        The compiled library (None on the virtual machine), with the Dormand-Prince driver
+        of :mod:`flatctl.engine.dopri5`.
     """
 
-    def __init__(self, loop: Any, compiled: bool) -> None:
+    def __init__(self, loop: Any, compiled: bool, shared: bool = True) -> None:
         self.compiled = compiled
         ode = dae_function(loop)
         stacks = {group: signal_stack(loop, group) for group in GROUPS}
         functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
-        if compiled:
-            self.library = compile_functions([*functions, ode.jacobian()], "flatctl_loop")
+        self.shared = False
+        if compiled and shared and all(liftable(f) for f in functions):
+            # Numbers lifted into an input: loops that differ only in numbers share one library.
+            # The layers' start stays on the virtual machine here (its numbers are the loop's).
+            loaded = self._shared(functions)
+        elif compiled:
+            # The layers' start in the same library: the functions of their inputs at the start
+            # (swapped into the loop's initializers) and the compilable initializers' own (the
+            # input layer's clip and damped Newton), renamed after their layer's place so that
+            # two layers never collide.
+            starts = {}
+            inputs = [f.f for _, f, _, _ in loop.initializers]  # each layer's start inputs
+            for k, (*_, initial) in enumerate(loop.initializers):
+                if isinstance(initial, CompilableInitializer):
+                    starts[k] = {
+                        f.name(): _renamed(f, f"{f.name()}_{k}") for f in initial.functions()
+                    }
+            own = [f for named in starts.values() for f in named.values()]
+            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
+            self.library = compile_functions(
+                [*functions, ode.jacobian(), *inputs, *own],
+                "flatctl_loop",
+                extra_source=driver_source(),
+            )
             loaded = {f.name(): self.library[f.name()] for f in functions}
+            for k, (owner, f, where, initial) in enumerate(loop.initializers):
+                compiled_f = NumericFunction(self.library[f.f.name()])
+                loop.initializers[k] = (owner, compiled_f, where, initial)
+            for k, named in starts.items():
+                loop.initializers[k][3].load(
+                    {name: self.library[f.name()] for name, f in named.items()}
+                )
         else:
             loaded = {f.name(): f for f in functions}
         self.ode = loaded["cl_ode"]
@@ -153,11 +192,34 @@ class LoopFunctions:
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
 
+    def _shared(self, functions: list[ca.Function]) -> dict[str, ca.Function]:
+        """Compile the functions with their numbers lifted into an input
+        (:mod:`flatctl.engine.lifted`), so every loop with the same operations loads the same
+        cached library, and bind each to this loop's numbers."""
+        ode, rest = functions[0], functions[1:]
+        lifts = [lift_dae(ode), *[lift(f) for f in rest]]
+        extra = [g for item in lifts for g in item.extra]
+        self.library = compile_functions(
+            [item.function for item in lifts] + extra, "flatctl_loop_shared"
+        )
+        self.shared = True
+        return {
+            f.name(): bind(f, self.library[item.function.name()], item.constants, dae=f is ode)
+            for f, item in zip(functions, lifts, strict=True)
+        }
 
-def loop_functions(loop: Any, compiled: bool) -> LoopFunctions:
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """``f`` under another name (a call of it), for one library of distinct names."""
+    args = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    return ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
+
+
+def loop_functions(loop: Any, compiled: bool, shared: bool = True) -> LoopFunctions:
     """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop (kept in its
-    ``cache``, so a rebuilt loop gets new ones)."""
-    key = ("loop_functions", bool(compiled))
+    ``cache``, so a rebuilt loop gets new ones). ``shared=False`` keeps the loop's own library
+    (the Dormand-Prince driver and the compiled start are in it), never the shared one."""
+    key = ("loop_functions", bool(compiled), bool(shared))
     if key not in loop.cache:
-        loop.cache[key] = LoopFunctions(loop, bool(compiled))
+        loop.cache[key] = LoopFunctions(loop, bool(compiled), bool(shared))
     return loop.cache[key]

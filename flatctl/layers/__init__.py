@@ -6,6 +6,7 @@ from .base import BuildContext, Guard, Layer
 from .input_tvo import InputTVO
 from .laws import AnticipatingBarrier, StatefulBarrier
 from .output_tvo import OutputTVO
+from .peers import PeerOutputTVO
 
 __all__ = [
     "AntiWindup",
@@ -17,5 +18,6 @@ __all__ = [
     "InputTVO",
     "Layer",
     "OutputTVO",
+    "PeerOutputTVO",
     "StatefulBarrier",
 ]

@@ -8,17 +8,28 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ..configurable import stamp
 from ..constraint import Constraint
 from ..errors import ConfigurationError, ReferenceSmoothnessError
 from ..model.barrier import LogBarrier
 from ..model.cost import Cost
 from . import defaults
 from .anti_windup import AntiWindup
-from .base import BuildContext, Layer, resolve_scale
+from .base import BuildContext, FunctionInitializer, Layer, resolve_scale
 from .hurwitz import companion, hurwitz_coefficients
 from .laws import StatefulBarrier
 
-__all__ = ["OutputTVO"]
+__all__ = ["JET_ORDER_EXTRA", "OutputTVO"]
+
+#: Derivative orders of the barrier term beyond the flat order ``k`` that the closed loop takes
+#: (the law reads ``D0^k grad B``, order ``k + 1``; the input layer differentiates the request
+#: once more along the loop, ``k + 2``; the integrator's Jacobian once more, ``k + 3``): with 3,
+#: many fixed walls are one Taylor jet exact to that order
+#: (:meth:`~flatctl.model.barrier.LogBarrier.of_constraints`). ``None`` (the default): the
+#: stacked sum's call node. The jet's closed loop equals the walls' one by one
+#: (tests/properties/test_stacked_jet.py) but, on CasADi 3.8.2, its Jacobian compiles slower
+#: than the call node's (docs/speed.md, "Constraints by the hundred").
+JET_ORDER_EXTRA: int | None = None
 
 
 class OutputTVO(Layer):
@@ -37,13 +48,17 @@ class OutputTVO(Layer):
     constraints : sequence of Constraint
         Output constraints ``f_i(y, t) <= 0``, convex in ``y``.
     barrier : LogBarrier, optional
-        Barrier and schedule ``c(t)``. Default (None): derived at build from the reference, the
-        constraints and the output scale (:func:`~flatctl.layers.defaults.output_barrier`:
-        ``c = L^2 / (2 l^2)`` for a standoff ``l``, rising from ``c / rho`` at the target rate).
+        Barrier and schedule ``c(t)``. Default (None): derived at setup from the reference, the
+        constraints, the output scale and the input limits downstream
+        (:func:`~flatctl.layers.defaults.output_defaults`: ``c = L^2 / (2 l^2)`` for a standoff
+        ``l``, rising from ``c / rho`` at the target rate, reach ``l``).
     poles : array_like, shape (k,), optional
         Target-system poles (1/s). Default (neither poles nor coefficients): ``k`` poles at
-        ``-rho omega_r``, ``omega_r`` the reference's bandwidth
-        (:func:`~flatctl.layers.defaults.target_poles`; docs/tuning.md, "Defaults").
+        ``-lambda``, ``lambda = rho omega_r`` (``omega_r`` the reference's bandwidth) capped by
+        the flat input the input limits downstream spare where the barrier engages
+        (:func:`~flatctl.layers.defaults.output_defaults`; docs/tuning.md, "Defaults"). A
+        cascade hands the limits to the layer (:meth:`hear_downstream`); built alone it knows
+        none and the rate is ``rho omega_r``.
     coefficients : array_like, shape (k,), optional
         ``(a_0, ..., a_{k-1})`` instead of poles.
     name : str, optional
@@ -197,13 +212,51 @@ class OutputTVO(Layer):
         """
         if self.barrier is not None:
             return self.barrier
-        return defaults.output_barrier(
-            self.cost.reference,
-            self.constraints,
-            system.order,
-            float(np.sqrt(self.cost_scale(system))),
-            self.target_rate(system.order),
-        )
+        return self._derived(system)[1]
+
+    def hear_downstream(self, layers: Sequence[Layer]) -> None:
+        """Read the input limits of the input layers after this one (a cascade calls it before
+        :meth:`setup`): the default target rate and barrier are derived from them
+        (:func:`~flatctl.layers.defaults.output_defaults`).
+
+        Parameters
+        ----------
+        layers : sequence of Layer
+            The layers downstream, in evaluation order.
+        """
+        found = None
+        for layer in layers:
+            if getattr(layer, "role", None) == "input":
+                found = tuple(getattr(layer, "constraints", ()))
+                break
+        self.__dict__["_downstream"] = found
+
+    def _derived(self, system: Any) -> tuple[float, LogBarrier]:
+        """``(lambda, barrier)`` of :func:`~flatctl.layers.defaults.output_defaults`, kept until
+        a parameter of the layer or the plant changes."""
+        downstream = self.__dict__.get("_downstream")
+        reference = self.cost.reference
+        limits = None
+        if downstream is not None:
+            limits = defaults.input_limits(downstream, system.n_inputs, reference)
+        key = (stamp(self, system, downstream), None if limits is None else tuple(limits))
+        cached = self.__dict__.get("_derived_cache")
+        if cached is None or cached[0] != key:
+            given = None
+            if self.poles is not None or self.coefficients is not None:
+                roots = np.roots(np.r_[1.0, self.target_coefficients(system.order)[::-1]])
+                given = float(np.max(np.abs(roots)))
+            rate, barrier = defaults.output_defaults(
+                system,
+                reference,
+                self.constraints,
+                float(np.sqrt(self.cost_scale(system))),
+                limits,
+                given,
+            )
+            cached = (key, system.order, rate, barrier)
+            self.__dict__["_derived_cache"] = cached
+        return cached[2], cached[3]
 
     def target_rate(self, order: int) -> float:
         """``lambda``: the magnitude of the fastest target pole (1/s).
@@ -226,6 +279,8 @@ class OutputTVO(Layer):
             The plant.
         """
         k, m = system.order, system.n_inputs
+        if (self.poles is None and self.coefficients is None) or self.barrier is None:
+            self._derived(system)
         self.target_coefficients(k)
         if self.cost.smoothness is None:
             raise ReferenceSmoothnessError(
@@ -267,13 +322,18 @@ class OutputTVO(Layer):
         Returns
         -------
         numpy.ndarray, shape (k,)
-            Default poles: :func:`~flatctl.layers.defaults.target_poles` of the reference's
-            bandwidth.
+            Default poles: those of :func:`~flatctl.layers.defaults.output_defaults`, derived at
+            setup; before any setup, :func:`~flatctl.layers.defaults.target_poles` of the
+            reference's bandwidth.
         """
         poles = self.poles
         if poles is None and self.coefficients is None:
-            bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
-            poles = defaults.target_poles(order, bandwidth)
+            cached = self.__dict__.get("_derived_cache")
+            if cached is not None and cached[1] == order:  # derived at setup for the plant
+                poles = np.full(order, -cached[2])
+            else:
+                bandwidth = defaults.reference_bandwidth(self.cost.reference, order)
+                poles = defaults.target_poles(order, bandwidth)
         return hurwitz_coefficients(order, poles, self.coefficients)
 
     def target_matrix(self, order: int) -> np.ndarray:
@@ -313,9 +373,16 @@ class OutputTVO(Layer):
             Time (s).
         system : FlatSystem, optional
             The plant, for the default barrier (:meth:`barrier_for`); needed when none was given.
+            With it, many fixed affine constraints are one Taylor polynomial exact to
+            :data:`JET_ORDER_EXTRA` orders above the flat order (see
+            :meth:`~flatctl.model.barrier.LogBarrier.of_constraints`); without, a call node exact
+            at every order.
         """
-        barrier = self.barrier if system is None else self.barrier_for(system)
-        return barrier.of_constraints(self.constraints, y, t)
+        if system is None or JET_ORDER_EXTRA is None:
+            barrier = self.barrier if system is None else self.barrier_for(system)
+            return barrier.of_constraints(self.constraints, y, t)
+        order = system.order + JET_ORDER_EXTRA
+        return self.barrier_for(system).of_constraints(self.constraints, y, t, order=order)
 
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
@@ -536,11 +603,7 @@ class OutputTVO(Layer):
         x, t = ca.SX.sym("x", system.n_states), ca.SX.sym("t")
         z = system.flat_state(x)
         start = ca.Function("law_initial", [x, t], [self.initial_expression(system, z, t)])
-
-        def initial(values: dict[str, np.ndarray], t0: float) -> np.ndarray:
-            return np.asarray(start(values["x"], t0), float).reshape(-1)
-
-        return initial
+        return FunctionInitializer(start, ["x"])  # compiled with the loop's library
 
     def initial_expression(self, system: Any, z: Any, t: Any) -> Any:
         """The layer's initial state from the flat state and time, shape (q, 1).

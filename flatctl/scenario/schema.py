@@ -38,7 +38,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..engine.integrator import MULTISTEP, RUN_DEFAULTS
+from ..engine.integrator import METHODS, MULTISTEP, RUN_DEFAULTS
 
 __all__ = [
     "FAMILY_KEYS",
@@ -336,16 +336,18 @@ _TABLES = (
           "arguments).", (
         Key("t_final", "float", REQUIRED, unit="s", check=positive,
             doc="Run length; must be a whole number of output steps ``dt``."),
-        Key("method", "str", "cvodes", choices=("cvodes", "rk4"),
-            doc='``"cvodes"`` (adaptive) or ``"rk4"`` (fixed step ``dt``, halved where a step '
-                "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`)."),
+        Key("method", "str", RUN_DEFAULTS.method, choices=METHODS,
+            doc='``"cvodes"`` (adaptive), ``"rk4"`` (fixed step ``dt``, halved where a step '
+                "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`) or "
+                '``"dopri5"`` (the compiled adaptive Dormand-Prince 5(4) pair, the whole run one '
+                "C call: :mod:`flatctl.engine.dopri5`; needs a C compiler)."),
         Key("dt", "float", None, unit="s", check=positive,
             doc="Output grid spacing; for ``rk4`` also the step. Unset: "
                 ":func:`flatctl.simulate`'s default."),
         Key("rtol", "float", RUN_DEFAULTS.rtol, check=positive,
-            doc="CVODES relative tolerance."),
+            doc="Relative tolerance (CVODES, dopri5)."),
         Key("atol", "float", RUN_DEFAULTS.atol, check=positive,
-            doc="CVODES absolute tolerance."),
+            doc="Absolute tolerance (CVODES, dopri5)."),
         Key("max_num_steps", "int", RUN_DEFAULTS.max_num_steps, check=positive,
             doc="CVODES' limit on internal steps between two output samples."),
         Key("jit", "bool", False,
@@ -519,10 +521,18 @@ _TABLES = (
         Key("couple_within", "float", None, unit="m", check=positive,
             doc="Pairs whose references come closer than this get a separation constraint "
                 "(unset: ``3 distance``)."),
-        Key("mode", "str", "reference", choices=("reference", "position"),
-            doc='``"reference"``: separations as exact half-spaces from the references; '
-                '``"position"``: the true distances, with '
-                ":class:`~flatctl.layers.ApproximateOutputTVO`."),
+        Key("mode", "str", "reference", choices=("reference", "position", "ports"),
+            doc='``"reference"``: one stacked cascade, separations as exact half-spaces from '
+                'the references; ``"position"``: the true distances, with '
+                ":class:`~flatctl.layers.ApproximateOutputTVO`; ``\"ports\"``: one cascade "
+                "per robot wired to its peers' live positions by ports "
+                "(:meth:`~flatctl.scenario.fleet.FleetProblem.ports`, exact half-spaces whose "
+                "normals follow the peers)."),
+        Key("peer_inputs", "str", "priority", choices=("priority", "drop"),
+            doc='With ``mode = "ports"``: ``"priority"``, of each coupled pair the robot of '
+                "larger index yields, reading the other's flat input (exact predictor, no "
+                'loop); ``"drop"``, both yield and the predictor drops the peer\'s flat input '
+                "(the invariant then holds only approximately)."),
         Key("input_lower", "vector", (-3.0, -2.0), unit="the agent's inputs",
             doc="Each agent's input lower bounds (the WMR's acceleration in m/s^2 and turn "
                 "rate in rad/s)."),
@@ -534,11 +544,13 @@ _TABLES = (
             doc="Moving discs, ``[[fleet.obstacles]]`` entries: ``type = \"keep_out_disc\"``, "
                 "``center`` (two numbers or expressions of ``t``, m), ``radius`` (a number or "
                 "an expression of ``t``, m), ``name``."),
-        Key("output_layer", "table", None, shown_default="the bundled WMR scenario's",
+        Key("output_layer", "table", None, shown_default="the layer's own defaults",
             doc="Output-layer tuning: ``c0``, ``rate``, ``c_max``, ``reach``, "
-                "``coefficients``."),
-        Key("input_layer", "table", None, shown_default="the bundled WMR scenario's",
-            doc="Input-layer tuning: ``c0``, ``rate``, ``gain``."),
+                "``coefficients`` (or ``poles``); what is not given is derived from the "
+                "problem (:mod:`flatctl.layers.defaults`)."),
+        Key("input_layer", "table", None, shown_default="the layer's own defaults",
+            doc="Input-layer tuning: ``c0``, ``rate``, ``c_max``, ``gain``; what is not given "
+                "is derived from the problem."),
     ), blurb="A fleet scenario holds ``[fleet]`` instead of ``[system]``, ``[initial]``, "
        "``[reference]``, ``[cost]`` and the layers' tables; besides it only the top-level keys, "
        "``[simulation]`` and ``[nmpc]`` (the NMPC gets the true distances and clearances)."),

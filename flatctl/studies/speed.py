@@ -39,6 +39,8 @@ __all__ = [
     "c_update_us",
     "case_fields",
     "eval_us",
+    "prediction_accuracy",
+    "start_us",
     "update_us",
     "warm_first_s",
 ]
@@ -94,6 +96,68 @@ def update_us(
     return 1e6 * (min(walls) if best else statistics.median(walls))
 
 
+def start_us(cascade: Any, x0: Any, repeats: int = 300) -> float:
+    """Microseconds of process CPU time of one closed-loop initial state
+    (:meth:`~flatctl.engine.cascade.Cascade.initial_state`: every layer's start, the input
+    layer's box clip and damped Newton among them), least of ``repeats``, on the compiled
+    path (the loop library built first)."""
+    from ..engine.loop_functions import loop_functions
+
+    loop_functions(cascade.closed_loop, True)  # compiles the start with the loop
+    cascade.initial_state(x0, 0.0)
+    best = math.inf
+    for _ in range(repeats):
+        start = time.process_time()
+        cascade.initial_state(x0, 0.0)
+        best = min(best, time.process_time() - start)
+    return 1e6 * best
+
+
+def prediction_accuracy(
+    cascade: Any, x0: Any, t_final: float = 2.0, period: float = 0.01, **sim: Any
+) -> dict[str, float]:
+    """How far the sampled-data controller's applied input moves with its prediction method.
+
+    Controllers with the CVODES prediction (the run's tolerances), the RK4 prediction (0.5 ms
+    steps), the dopri5 prediction (the run's tolerances) and a tight CVODES prediction
+    (``rtol = 1e-11``, the reference) are fed the states of one simulated run every ``period``
+    s; each one's input halfway between samples and at each sample is compared with the
+    reference's.
+
+    Returns
+    -------
+    dict
+        ``cvodes_dev_u``, ``rk4_dev_u`` and ``dopri5_dev_u``: the largest deviation of the
+        input from the reference's (the input's units); ``u_range``: the largest input
+        magnitude, for scale.
+    """
+    from ..engine.simulate import simulate
+
+    run = simulate(cascade, x0, t_final, **sim)
+    tol = {k: sim[k] for k in ("rtol", "atol") if k in sim}
+    controllers = {
+        "cvodes": cascade.controller(x0, jit=True, method="cvodes", **tol),
+        "rk4": cascade.controller(x0, jit=True, method="rk4"),
+        "dopri5": cascade.controller(x0, jit=True, method="dopri5", **tol),
+        "reference": cascade.controller(x0, jit=True, method="cvodes", rtol=1e-11, atol=1e-13),
+    }
+    inputs: dict[str, list[np.ndarray]] = {name: [] for name in controllers}
+    for k in range(1, round(t_final / period)):
+        t = k * period
+        measured = run.states[round(t / run.meta["dt"])]
+        for name, ctrl in controllers.items():
+            inputs[name].append(ctrl.input(t - period / 2))
+            ctrl.update(measured, t)
+            inputs[name].append(ctrl.input(t))
+    ref = np.array(inputs["reference"])
+    return {
+        "cvodes_dev_u": float(np.max(np.abs(np.array(inputs["cvodes"]) - ref))),
+        "rk4_dev_u": float(np.max(np.abs(np.array(inputs["rk4"]) - ref))),
+        "dopri5_dev_u": float(np.max(np.abs(np.array(inputs["dopri5"]) - ref))),
+        "u_range": float(np.max(np.abs(ref))),
+    }
+
+
 def c_update_us(
     cascade: Any, x0: Any, steps: int = 5000, max_step: float = 5e-4, name: str = "bench"
 ) -> float:
@@ -115,29 +179,55 @@ def c_update_us(
         return float(out.stdout.strip())
 
 
-def build_first(scenario_text: str, label: str = "scenario") -> dict[str, float]:
+def _cpu() -> float:
+    """CPU time of this process and of its finished children (the C compiler), s."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def build_first(scenario_text: str, label: str = "scenario", warm: int = 5) -> dict[str, float]:
     """Build a scenario's cascade and run it once, compiled; the time of each phase (s).
 
     ``symbolic_s``: the closed loop (CasADi expressions, AD); ``compile_s``: generating,
     hashing and (cache cold) compiling the library; ``first_run_s``: the first ``simulate``;
-    ``total_s``: all three, from the parsed scenario. Also ``ops_rhs``, ``ops_jacobian``
-    (operations of the vector field and of its Jacobian) and ``compiled`` (1 if this call
-    compiled).
+    ``total_s``: all three, from the parsed scenario (wall times; ``*_cpu_s`` the CPU time of
+    each, the compiler's included). Then ``warm`` more runs: ``warm_cpu_min_s`` and
+    ``warm_cpu_median_s`` (CPU), and the integrator's ``steps``, ``rhs`` and ``jacobians`` of
+    the last. Also ``ops_rhs``, ``ops_jacobian`` (operations of the vector field and of its
+    Jacobian) and ``compiled`` (1 if this call compiled).
     """
     from ..engine.loop_functions import loop_functions
     from ..engine.simulate import simulate
     from ..scenario.builder import parse_scenario
 
+    cpu = [_cpu()]
     scenario = parse_scenario(scenario_text, label)
     start = time.perf_counter()
+    cpu.append(_cpu())
     loop = scenario.cascade.closed_loop
     symbolic = time.perf_counter()
+    cpu.append(_cpu())
     functions = loop_functions(loop, True)
     compiled = time.perf_counter()
+    cpu.append(_cpu())
     sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
-    simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
+    run = simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
     done = time.perf_counter()
+    cpu.append(_cpu())
+    warm_cpu = []
+    for _ in range(warm):
+        before = time.process_time()
+        run = simulate(scenario.cascade, scenario.x0, scenario.t_final, jit=True, **sim)
+        warm_cpu.append(time.process_time() - before)
+    counts = run.meta.get("integrator", {})
     return {
+        "parse_cpu_s": cpu[1] - cpu[0],
+        "symbolic_cpu_s": cpu[2] - cpu[1],
+        "compile_cpu_s": cpu[3] - cpu[2],
+        "first_run_cpu_s": cpu[4] - cpu[3],
+        "warm_cpu_min_s": min(warm_cpu, default=math.nan),
+        "warm_cpu_median_s": statistics.median(warm_cpu) if warm_cpu else math.nan,
+        **{k: float(v) for k, v in counts.items()},
         "symbolic_s": symbolic - start,
         "compile_s": compiled - symbolic,
         "first_run_s": done - compiled,
@@ -159,8 +249,20 @@ def _jacobian_ops(loop: Any) -> int:
 
 def wmr_with_halfspaces(count: int) -> str:
     """The bundled WMR scenario with ``count - 1`` extra half-spaces (inactive walls tangent to a
-    circle of 6 m around the path), as TOML text."""
+    circle of 6 m around the path), as TOML text, under the time-only output law as the bench's
+    constraint-count cases (:func:`flatctl.studies.bench.constraints_scenario`)."""
+    from ..scenario.builder import LAW_KEYS
+
     text = resources.files("flatctl.scenarios").joinpath("wmr_paper.toml").read_text()
+    lines, section = [], ""
+    for line in text.splitlines(keepends=True):
+        if line.startswith("["):
+            section = line.strip()
+        key = line.split("=", 1)[0].strip()
+        if section == "[output_layer]" and "=" in line and key in LAW_KEYS:
+            continue  # the stateful law keeps 4 states per constraint
+        lines.append(line)
+    text = "".join(lines)
     blocks = []
     for i in range(count - 1):
         a = 2 * math.pi * (i + 0.5) / max(count - 1, 1)
@@ -226,9 +328,15 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
     ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
-    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``) and
-    ``c_update_us`` (mean); ``None`` where no C compiler exists or the measurement fails (the
-    reason in ``speed_error``).
+    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``),
+    ``update_dopri5_us`` (``update_dopri5_min_us``) and
+    ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
+    (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
+    :func:`prediction_accuracy`) and the
+    whole run by each integration method (``integrator_<method>_cpu_ms``, ``_steps``,
+    ``_rhs``, ``_jacobians``, ``_dev_x``, ``_dev_u`` for ``cvodes_bdf``, ``cvodes_adams`` and
+    ``dopri5``: :func:`flatctl.studies.integrators.compare_integrators`); ``None`` where no C
+    compiler exists or the measurement fails (the reason in ``speed_error``).
 
     Parameters
     ----------
@@ -251,8 +359,10 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     try:
         fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
         fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
+        fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
-        for key, method in (("update", "cvodes"), ("update_rk4", "rk4")):
+        methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
+        for key, method in methods:
             fields[f"{key}_us"] = update_us(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
             )
@@ -262,6 +372,14 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
         )
+        accuracy = prediction_accuracy(scenario.cascade, scenario.x0, span, **sim)
+        fields.update({f"prediction_{key}": value for key, value in accuracy.items()})
+        from .integrators import compare_integrators  # CVODES BDF / Adams against dopri5
+
+        integrators = compare_integrators(
+            scenario, repeats=1 if quick else 10, t_final=0.5 if quick else None
+        )
+        fields.update({f"integrator_{key}": value for key, value in integrators.items()})
     except Exception as exc:  # a measurement, not a check: report why it is missing
         fields["speed_error"] = f"{type(exc).__name__}: {exc}"
     return fields
