@@ -36,6 +36,7 @@ from .errors import (
 )
 from .layers import (
     AnticipatingBarrier,
+    AntiWindup,
     ApproximateOutputTVO,
     ApproximationWarning,
     InputTVO,
@@ -73,6 +74,7 @@ _moved.install(sys.modules[__name__])  # old module paths (flatctl.simulate, ...
 
 __all__ = [
     "AlgebraicLoopError",
+    "AntiWindup",
     "AnticipatingBarrier",
     "ApproximateOutputTVO",
     "ApproximationWarning",
