@@ -37,7 +37,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from closed_forms import chain
-from hypothesis import event, given, settings
+from hypothesis import event, given, reject, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -327,7 +327,15 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
         start=start,
         directions=data.draw(st.sampled_from(fc.AntiWindup.DIRECTIONS), label="directions"),
     )
-    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    try:
+        result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    except fc.IntegrationError:
+        # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
+        # there). Not the anti-windup's doing if the same run without it fails as well.
+        layer.anti_windup = None
+        with pytest.raises(fc.IntegrationError):
+            fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+        reject()
     k, m = system.order, system.n_inputs
     times = result.times
     s_of_t = lambda t: 1.0 - (1.0 - start) * np.exp(-recovery * (t - times[0]))  # noqa: E731
