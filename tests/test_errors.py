@@ -620,11 +620,13 @@ def test_unknown_system_lists_the_known_ones() -> None:
 
 
 def test_unknown_constraint_lists_the_known_ones() -> None:
+    import importlib.metadata
+
+    known = sorted({e.name for e in importlib.metadata.entry_points(group="flatctl.constraints")})
+    assert {"ball", "box", "halfspace", "live_separation", "thrust_limit"} <= set(known)
     with pytest.raises(
         UnknownPluginError,
-        match=r"unknown flatctl.constraints plug-in 'donut'; known: ball, box, halfspace, "
-        r"keep_out_disc, keep_out_ellipse, norm_bound, polytope, separation, separation_share, "
-        r"speed_limit, thrust_limit",
+        match=r"unknown flatctl.constraints plug-in 'donut'; known: " + ", ".join(known) + "$",
     ):
         fc.load_constraint("donut")
 
