@@ -105,6 +105,9 @@ def test_every_declared_default_is_what_the_builder_applies() -> None:
             if key.name == "law":  # the file names the law's kind, the layer holds the law
                 assert (layer.law is None) == (key.default == "none")
                 checked += 1
+            elif key.name == "anti_windup":  # the file says whether, the layer holds one
+                assert (layer.anti_windup is None) == (not key.default)
+                checked += 1
             elif key.name in vars(layer) or hasattr(type(layer), key.name):
                 assert getattr(layer, key.name) == key.default, (table, key.name)
                 checked += 1

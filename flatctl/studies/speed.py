@@ -52,6 +52,14 @@ def eval_us(
     """Microseconds per compiled evaluation of the closed-loop vector field: the best (or with
     ``median``, the median) of ``repeats`` mapped evaluations over ``samples`` copies of the
     initial state at ``x0``, through prebuilt buffers (no conversion to CasADi matrices)."""
+    best, middle = eval_us_stats(cascade, x0, samples, repeats)
+    return middle if median else best
+
+
+def eval_us_stats(
+    cascade: Any, x0: Any, samples: int = 20000, repeats: int = 9
+) -> tuple[float, float]:
+    """``(least, median)`` of :func:`eval_us` from one set of ``repeats`` timings (us)."""
     from ..engine.loop_functions import loop_functions
     from ..model.jit import Buffered
 
@@ -66,7 +74,7 @@ def eval_us(
         start = time.perf_counter()
         rhs(X0, t, out=out)
         walls.append(time.perf_counter() - start)
-    return 1e6 * (statistics.median(walls) if median else min(walls)) / samples
+    return 1e6 * min(walls) / samples, 1e6 * statistics.median(walls) / samples
 
 
 def update_us(
@@ -82,6 +90,19 @@ def update_us(
     s, fed the states of a simulated run (compiled path; ``prediction``: the controller's
     ``method``, see :class:`~flatctl.deploy.controller.SampledController`; ``sim``: options of
     the simulated run)."""
+    middle, least = update_us_stats(cascade, x0, t_final, period, prediction, **sim)
+    return least if best else middle
+
+
+def update_us_stats(
+    cascade: Any,
+    x0: Any,
+    t_final: float = 2.0,
+    period: float = 0.01,
+    prediction: str = "cvodes",
+    **sim: Any,
+) -> tuple[float, float]:
+    """``(median, least)`` of :func:`update_us` from one run's samples (us)."""
     from ..engine.simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
@@ -93,7 +114,7 @@ def update_us(
         start = time.perf_counter()
         ctrl.update(measured, t)
         walls.append(time.perf_counter() - start)
-    return 1e6 * (min(walls) if best else statistics.median(walls))
+    return 1e6 * statistics.median(walls), 1e6 * min(walls)
 
 
 def start_us(cascade: Any, x0: Any, repeats: int = 300, shared: bool = True) -> float:
@@ -359,17 +380,13 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         return fields
     sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
     try:
-        fields["eval_us"] = eval_us(scenario.cascade, scenario.x0)
-        fields["eval_median_us"] = eval_us(scenario.cascade, scenario.x0, median=True)
+        fields["eval_us"], fields["eval_median_us"] = eval_us_stats(scenario.cascade, scenario.x0)
         fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
         methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
         for key, method in methods:
-            fields[f"{key}_us"] = update_us(
+            fields[f"{key}_us"], fields[f"{key}_min_us"] = update_us_stats(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
-            )
-            fields[f"{key}_min_us"] = update_us(
-                scenario.cascade, scenario.x0, span, prediction=method, best=True, **sim
             )
         fields["c_update_us"] = c_update_us(
             scenario.cascade, scenario.x0, 200 if quick else 5000, name=scenario.name
