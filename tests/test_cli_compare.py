@@ -106,6 +106,31 @@ def test_bench_quick_writes_every_case(tmp_path: Path) -> None:
     assert wmr["nmpc_failures"] == 0
 
 
+@pytest.mark.parametrize("count", [1, 10])
+def test_a_constraint_case_keeps_its_walls_over_the_whole_run(count: int) -> None:
+    """The bench's constraint-count case over the scenario's full length (the quick bench cuts
+    its runs to 0.5 s, before the paper's wall is met at about 4 s): it completes, every wall
+    kept (a loop whose barrier loses the wall raises ConstraintViolation here)."""
+    import tomllib
+
+    from flatctl.studies import bench
+
+    data = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    scenario = bench.constraints_scenario(data, count)
+    assert len(scenario.output_constraints) == count
+    case = bench.scenario_case(
+        f"wmr_constraints_{count}",
+        scenario,
+        scenario.t_final,
+        0,  # the warm-up run only
+        "ipopt",
+        False,
+        with_nmpc=False,
+    )
+    assert case["ictvo_max_violation"] < 0, case
+    assert math.isfinite(case["ictvo_rmse"]) and case["ictvo_steps"] > 0, case
+
+
 def test_bench_records_an_errored_case_instead_of_hiding_it(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -14,7 +14,7 @@ from hand_tunings import hand_scenario
 
 import flatctl as fc
 from flatctl.scenario.builder import build_scenario
-from flatctl.studies.bench import constraints_scenario, horizon_scenario
+from flatctl.studies.bench import TIME_ONLY_BARRIER, constraints_scenario, horizon_scenario
 
 
 def _plain(value: Any) -> Any:
@@ -113,8 +113,26 @@ def test_the_bench_cases_run_the_scenarios_input_layer(wmr_data: dict[str, Any])
         horizon_layers[0].target_coefficients(2), base_output.target_coefficients(2)
     )
     walls = constraints_scenario(wmr_data, 10)
-    assert [describe(layer) for layer in walls.cascade.layers] == scenario_layers
+    walls_layers = [describe(layer) for layer in walls.cascade.layers]
+    assert walls_layers[1] == scenario_layers[1]  # the input layer as the scenario says
     assert len(walls.output_constraints) == 10
+    # the output layer: the search's time-only barrier, the scenario's reach and target system
+    expected = {k: v for k, v in scenario_layers[0].items() if k != "barrier"}
+    assert {k: v for k, v in walls_layers[0].items() if k != "barrier"} == expected
+    walls_barrier = dict(walls_layers[0]["barrier"][1:])
+    assert {k: walls_barrier[k] for k in TIME_ONLY_BARRIER} == TIME_ONLY_BARRIER
+    assert walls_barrier["reach"] == wmr_data["output_layer"]["reach"]
+    np.testing.assert_array_equal(
+        walls.cascade.layers[0].target_coefficients(2), base_output.target_coefficients(2)
+    )
+
+
+def test_the_constraint_case_drops_the_stateful_law_of_the_bundled_scenario() -> None:
+    bundled = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    assert bundled["output_layer"].get("law") == "anticipating"  # else this test checks nothing
+    layer = constraints_scenario(bundled, 3).cascade.layers[0]
+    assert layer.law is None and layer.anti_windup is None
+    assert len(layer.constraints) == 3
 
 
 def test_a_circle_reference_in_a_scenario_file(wmr_data: dict[str, Any]) -> None:

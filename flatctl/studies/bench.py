@@ -27,6 +27,7 @@ from ..engine.integrator import RUN_DEFAULTS
 from ..errors import ConfigurationError, FlatctlError
 from ..scenario.builder import (
     LAW_KEYS,
+    WINDUP_KEYS,
     Scenario,
     build_scenario,
     bundled_scenario,
@@ -150,23 +151,52 @@ def extra_halfspaces(count: int, center: tuple[float, float], radius: float) -> 
     return tables
 
 
+#: The time-only output barrier ``flatctl tune`` found for the paper scenario (the search's
+#: tuning, docs/tuning.md "Tuning the bundled scenarios"; kept in the comments of
+#: scenarios/wmr_paper.toml): ``c(t) = 1 / (exp(-rate t) / c0 + 1 / c_max)``. The bundled
+#: scenario runs the anticipating law with the anti-windup and a barrier 16 times as sharp; a
+#: time-only barrier that sharp loses the paper's wall (t = 4.05 s), and the anticipating law keeps
+#: states per constraint, so the constraint-count case runs the search's time-only tuning, under
+#: which the paper's run keeps its wall (docs/tuning.md, the validation table).
+TIME_ONLY_BARRIER = {"c0": 3.704, "rate": 0.1202, "c_max": 17.48}
+
 CONSTRAINTS_NOTE = (
     "the paper scenario with count - 1 inactive half-spaces tangent to a circle of 6 m around "
-    "(2, -2.5), under the time-only output law (the scenario's stateful law keeps 4 states per "
-    "constraint)"
+    "(2, -2.5), under the search's time-only output barrier (c0 = 3.704, rate = 0.1202, "
+    "c_max = 17.48; no anticipating law, no anti-windup: the bundled law keeps 4 states per "
+    "constraint, and a time-only barrier as sharp as the bundled one loses the wall)"
 )
 
 
 def constraints_scenario(base: dict[str, Any], count: int, path: str = "<bench>") -> Scenario:
     """The constraint-count case: the scenario's tables with ``count - 1`` inactive half-spaces
     added to its output constraints (tangent to a circle of radius 6 m around ``(2, -2.5)``),
-    under the time-only output law: a stateful law (``law = "anticipating"``) keeps a state per
-    constraint, so its closed loop grows with the count whatever the barrier does."""
+    under the search's time-only output barrier (:data:`TIME_ONLY_BARRIER`).
+
+    The bundled law is not run here: the anticipating law (``law = "anticipating"``) keeps a
+    state per constraint, so its closed loop would grow with the count whatever the barrier
+    does; and its barrier, 16 times the search's, is sharp only because the law and the
+    anti-windup (``anti_windup = true``) ride with it: time-only, it loses the paper's wall.
+    The law's and the anti-windup's keys are dropped and the output barrier is the one the
+    search found for the time-only law, so every count runs a loop that keeps its walls; the
+    rest of the scenario (reach, target system, input layer, reference) is as bundled.
+
+    Parameters
+    ----------
+    base : dict
+        The tables of the paper scenario (``Scenario.data``).
+    count : int
+        Output constraints in all (>= 1): the scenario's wall and ``count - 1`` inactive ones.
+    path : str
+        Where the scenario is said to come from (error messages).
+    """
     data = copy.deepcopy(base)
-    for key in LAW_KEYS:
-        data["output_layer"].pop(key, None)
-    data["output_layer"]["constraints"] = list(data["output_layer"].get("constraints", []))
-    data["output_layer"]["constraints"] += extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
+    output = data["output_layer"]
+    for key in (*LAW_KEYS, *WINDUP_KEYS, "c"):
+        output.pop(key, None)
+    output.update(TIME_ONLY_BARRIER)
+    output["constraints"] = list(output.get("constraints", []))
+    output["constraints"] += extra_halfspaces(count - 1, (2.0, -2.5), 6.0)
     return build_scenario(data, path)
 
 
