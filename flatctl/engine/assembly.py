@@ -66,8 +66,13 @@ class Assembly:
     def _evaluate_signals(
         self, times: np.ndarray, states: np.ndarray, group: str = "checks"
     ) -> dict[str, np.ndarray]:
-        f, offsets = self._signals_map(times.size, group)
-        (stacked,) = f(states, times)
+        grids = self.functions.grids
+        if grids is not None:  # compiled: one C loop over the samples (engine/grid.py)
+            offsets = self.functions.signals[group][1]
+            stacked = grids[group](states, times)
+        else:
+            f, offsets = self._signals_map(times.size, group)
+            (stacked,) = f(states, times)
         return {name: stacked[:, a : a + size] for name, (a, size) in offsets.items()}
 
     def _result(self, times: np.ndarray, states: np.ndarray, integrate_s: float) -> Result:

@@ -60,7 +60,7 @@ class Drivers:
             grid = [h * (i + 1) for i in range(n_steps)]
             # The guarded field and its Jacobian come from the loop's functions (compiled or
             # not); the plain one, used only after a failure, always from the virtual machine.
-            dae = self.functions.ode if guarded else dae_function(self.loop, guarded=False)
+            dae = self.functions.ode_call()[0] if guarded else dae_function(self.loop, False)
             flow = ca.integrator(
                 "closed_loop_cvodes", "cvodes", dae, 0.0, grid, self.options.cvodes()
             )
@@ -95,7 +95,12 @@ class Drivers:
         Dormand-Prince driver prints nothing and names the run's time itself.
         """
         stepper = self._stepper(n_steps, guarded)
-        p = np.array([t0]) if self.method == "rk4" else np.array([t0, 1.0])
+        if self.method == "rk4":
+            p = np.array([t0])
+        elif guarded and not isinstance(stepper, Dopri5):  # with the lifted numbers, if any
+            p = np.r_[t0, 1.0, self.functions.ode_call()[1]]
+        else:
+            p = np.array([t0, 1.0])
         if isinstance(stepper, Dopri5):
             try:
                 (result,) = stepper(X0, p, out=None if out is None else [out])

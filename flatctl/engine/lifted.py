@@ -25,7 +25,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-__all__ = ["Lifted", "bind", "lift", "lift_dae", "liftable"]
+__all__ = [
+    "Lifted",
+    "bind",
+    "lift",
+    "lift_dae",
+    "liftable",
+    "state_jacobian",
+    "state_jacobian_function",
+]
 
 
 class Lifted:
@@ -152,28 +160,28 @@ def lift(f: ca.Function, name: str | None = None) -> Lifted:
     return Lifted(lifted, constants)
 
 
-def lift_dae(f: ca.Function, name: str | None = None) -> Lifted:
-    """A vector field in CasADi's integrator form ``(t, x, z, p, u) -> (ode, alg, quad, zero)``
-    lifted with its numbers appended to ``p``, and its Jacobian ``jac_<name>``.
+def state_jacobian(f: ca.Function, args: list[Any] | None = None, shared: bool = True) -> Any:
+    """``d ode / d x`` of a vector field in CasADi's integrator form, as an SX expression on
+    ``args`` (default: new symbols).
 
-    The Jacobian is ``d ode / d x`` of ``f`` as it is (with its numbers, as CVODES forms it on
-    the virtual machine, so both paths take the same Newton steps), lifted in turn; its numbers
-    follow the field's in ``p``. Its blocks of ``t``, ``p`` and ``u`` are declared structurally
-    zero: CVODES' Newton iteration reads only ``d ode / d x``, and this Function must not be
-    used for sensitivities.
+    ``shared``: its common subexpressions shared (:func:`casadi.cse`: the same operations on
+    the same values, evaluated once; the values are the same to the last bit). Not before a
+    lift: equal numbers would merge in one loop and not in another.
     """
-    name = name or f"{f.name()}_lifted"
-    ip, ix, io = f.index_in("p"), f.index_in("x"), f.index_out("ode")
-    args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
-    jx = ca.Function("jx", args, [ca.jacobian(f.call(args)[io], args[ix])])
-    scalars = [_scalars(x) for x in args]
-    outs, symbols, values = _rebuild(f, scalars)
-    symbols, constants = _canonical(args, outs, symbols, values)
-    (jac_x,), jsymbols, jvalues = _rebuild(jx, scalars)
-    jsymbols, jconstants = _canonical(args, [jac_x], jsymbols, jvalues)
-    p = args[ip]
-    args[ip] = ca.vertcat(p, *symbols, *jsymbols)
-    lifted = ca.Function(name, args, outs, f.name_in(), f.name_out())
+    args = args or [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    jac = ca.jacobian(f.call(args)[f.index_out("ode")], args[f.index_in("x")])
+    return ca.cse(jac) if shared else jac
+
+
+def state_jacobian_function(
+    f: ca.Function, name: str, args: list[Any], outs: list[Any], jac_x: Any
+) -> ca.Function:
+    """CVODES' Jacobian Function ``name`` (``jac_<field>``) of a vector field ``f`` in
+    integrator form: ``jac_x`` (``d ode / d x`` on ``args``) as its ``jac_ode_x`` block, every
+    other block declared structurally zero (CVODES' Newton iteration reads only ``d ode / d x``;
+    this Function must not be used for sensitivities). ``outs``: ``f``'s outputs on ``args``
+    (their sizes)."""
+    ix, io = f.index_in("x"), f.index_out("ode")
     out_syms = [ca.SX.sym(f"out_{f.name_out(j)}", f.sparsity_out(j)) for j in range(f.n_out())]
     blocks, names = [], []
     for j in range(f.n_out()):
@@ -183,13 +191,40 @@ def lift_dae(f: ca.Function, name: str | None = None) -> Lifted:
             else:
                 blocks.append(ca.SX(outs[j].numel(), args[i].numel()))
             names.append(f"jac_{f.name_out(j)}_{f.name_in(i)}")
-    jac = ca.Function(
-        f"jac_{name}",
+    return ca.Function(
+        name,
         [*args, *out_syms],
         blocks,
         [*f.name_in(), *[f"out_{n}" for n in f.name_out()]],
         names,
     )
+
+
+def lift_dae(f: ca.Function, name: str | None = None) -> Lifted:
+    """A vector field in CasADi's integrator form ``(t, x, z, p, u) -> (ode, alg, quad, zero)``
+    lifted with its numbers appended to ``p``, and its Jacobian ``jac_<name>``.
+
+    The Jacobian is ``d ode / d x`` of ``f`` as it is (:func:`state_jacobian`: with its
+    numbers, as CVODES forms it on the virtual machine, so both paths take the same Newton
+    steps), lifted in turn; its numbers follow the field's in ``p``. Its blocks of ``t``, ``p``
+    and ``u`` are declared structurally zero (:func:`state_jacobian_function`).
+    """
+    name = name or f"{f.name()}_lifted"
+    ip = f.index_in("p")
+    args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    jx = ca.Function("jx", args, [state_jacobian(f, args, shared=False)])
+    scalars = [_scalars(x) for x in args]
+    outs, symbols, values = _rebuild(f, scalars)
+    symbols, constants = _canonical(args, outs, symbols, values)
+    (jac_x,), jsymbols, jvalues = _rebuild(jx, scalars)
+    # common subexpressions shared after the lift, where every number is a symbol of its own:
+    # what is merged then depends on the operations only, never on equal values
+    jac_x = ca.cse(jac_x)
+    jsymbols, jconstants = _canonical(args, [jac_x], jsymbols, jvalues)
+    p = args[ip]
+    args[ip] = ca.vertcat(p, *symbols, *jsymbols)
+    lifted = ca.Function(name, args, outs, f.name_in(), f.name_out())
+    jac = state_jacobian_function(f, f"jac_{name}", args, outs, jac_x)
     return Lifted(lifted, np.r_[constants, jconstants], [jac])
 
 

@@ -20,7 +20,8 @@ from ..layers.base import CompilableInitializer
 from ..model.jit import NumericFunction
 from .compiled import Library, compile_functions
 from .dopri5 import driver_source
-from .lifted import bind, lift, lift_dae, liftable
+from .grid import GRID_HEADER, Grid, grid_source
+from .lifted import bind, lift, lift_dae, liftable, state_jacobian, state_jacobian_function
 
 __all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
 
@@ -58,6 +59,17 @@ def dae_function(loop: Any, guarded: bool = True) -> ca.Function:
     )
 
 
+def ode_jacobian(ode: ca.Function) -> ca.Function:
+    """``jac_<ode>``: CVODES' Jacobian of the vector field ``ode`` (:func:`dae_function`), the
+    block ``d ode / d x`` alone with its common subexpressions shared (the blocks of ``t``,
+    ``p`` and ``u``, which CVODES never reads, structurally zero), as the shared library's
+    (:func:`flatctl.engine.lifted.lift_dae`)."""
+    args = [ca.SX.sym(ode.name_in(i), ode.sparsity_in(i)) for i in range(ode.n_in())]
+    outs = ode.call(args)
+    jac_x = state_jacobian(ode, args)
+    return state_jacobian_function(ode, f"jac_{ode.name()}", args, outs, jac_x)
+
+
 def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[int, int]]]:
     """One ``group`` of signals stacked in one output, ``(X, t) -> stack``, with each signal's
     (offset, size) in the stack.
@@ -73,7 +85,7 @@ def signal_stack(loop: Any, group: str) -> tuple[ca.Function, dict[str, tuple[in
     stacked = ca.Function(
         f"cl_signals_{group}",
         [X, t],
-        [ca.cse(ca.vertcat(*[ca.vec(outs[name]) for name in names]))],
+        [ca.densify(ca.cse(ca.vertcat(*[ca.vec(outs[name]) for name in names])))],
         ["X", "t"],
         ["stack"],
     )
@@ -140,7 +152,14 @@ class LoopFunctions:
         ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
     library : Library or None
         The compiled library (None on the virtual machine), with the Dormand-Prince driver
-        of :mod:`flatctl.engine.dopri5`.
+        of :mod:`flatctl.engine.dopri5` (the loop's own library).
+    ode_lifted, ode_numbers : casadi.Function and numpy.ndarray, or None
+        The shared library's lifted vector field (its Jacobian beside it) and this loop's
+        numbers, which follow ``(start, h)`` in its ``p``: what CVODES integrates on the shared
+        library (:meth:`ode_call`); None otherwise.
+    grids : dict or None
+        ``group -> Grid``: each signal stack over a run's output grid in one C call
+        (:mod:`flatctl.engine.grid`); None on the virtual machine.
     """
 
     def __init__(self, loop: Any, compiled: bool, shared: bool = True) -> None:
@@ -151,6 +170,9 @@ class LoopFunctions:
         functions += [f for f, _ in stacks.values()]
         self.library: Library | None = None
         self.shared = False
+        self.grids: dict[str, Grid] | None = None
+        self.ode_lifted: ca.Function | None = None
+        self.ode_numbers: np.ndarray | None = None
         if compiled and shared and all(liftable(f) for f in functions):
             # Numbers lifted into an input: loops that differ only in numbers share one library.
             # The layers' start stays on the virtual machine here (its numbers are the loop's).
@@ -170,10 +192,14 @@ class LoopFunctions:
             own = [f for named in starts.values() for f in named.values()]
             # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
             self.library = compile_functions(
-                [*functions, ode.jacobian(), *inputs, *own],
+                [*functions, ode_jacobian(ode), *inputs, *own],
                 "flatctl_loop",
-                extra_source=driver_source(),
+                extra_source=driver_source() + _grid_sources(stacks, lifted=False),
             )
+            self.grids = {
+                group: Grid(self.library, f.name(), f.nnz_in(0), f.nnz_out(0))
+                for group, (f, _) in stacks.items()
+            }
             loaded = {f.name(): self.library[f.name()] for f in functions}
             for k, (owner, f, where, initial) in enumerate(loop.initializers):
                 compiled_f = NumericFunction(self.library[f.f.name()])
@@ -192,6 +218,14 @@ class LoopFunctions:
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
 
+    def ode_call(self) -> tuple[ca.Function, np.ndarray]:
+        """The vector field CVODES integrates and the numbers that follow ``(start, h)`` in its
+        ``p``: the lifted field and this loop's numbers on the shared library (the same values
+        as :attr:`ode`, without its wrapper), else :attr:`ode` and none."""
+        if self.ode_lifted is not None and self.ode_numbers is not None:
+            return self.ode_lifted, self.ode_numbers
+        return self.ode, np.zeros(0)
+
     def _shared(self, functions: list[ca.Function]) -> dict[str, ca.Function]:
         """Compile the functions with their numbers lifted into an input
         (:mod:`flatctl.engine.lifted`), so every loop with the same operations loads the same
@@ -199,14 +233,39 @@ class LoopFunctions:
         ode, rest = functions[0], functions[1:]
         lifts = [lift_dae(ode), *[lift(f) for f in rest]]
         extra = [g for item in lifts for g in item.extra]
+        stacks = {f.name(): item for f, item in zip(functions, lifts, strict=True)}
+        grids = {group: stacks[f"cl_signals_{group}"] for group in GROUPS}
         self.library = compile_functions(
-            [item.function for item in lifts] + extra, "flatctl_loop_shared"
+            [item.function for item in lifts] + extra,
+            "flatctl_loop_shared",
+            extra_source=_grid_sources(
+                {group: (item.function, None) for group, item in grids.items()}, lifted=True
+            ),
         )
         self.shared = True
+        # CVODES integrates the lifted field itself, its numbers after (start, h) in p: no
+        # bound wrapper (a virtual-machine call and a copy of the numbers) per evaluation
+        self.ode_lifted = self.library[lifts[0].function.name()]
+        self.ode_numbers = lifts[0].constants
+        self.grids = {
+            group: Grid(
+                self.library,
+                item.function.name(),
+                item.function.nnz_in(0),
+                item.function.nnz_out(0),
+                item.constants,
+            )
+            for group, item in grids.items()
+        }
         return {
             f.name(): bind(f, self.library[item.function.name()], item.constants, dae=f is ode)
             for f, item in zip(functions, lifts, strict=True)
         }
+
+
+def _grid_sources(stacks: dict[str, tuple[ca.Function, Any]], lifted: bool) -> str:
+    """C of the grid drivers of the signal stacks (:mod:`flatctl.engine.grid`)."""
+    return GRID_HEADER + "".join(grid_source(f, lifted) for f, _ in stacks.values())
 
 
 def _renamed(f: ca.Function, name: str) -> ca.Function:
