@@ -154,3 +154,16 @@ def test_a_bad_deviation_scale_names_the_field(wmr_data: dict[str, Any], bad: An
     data["input_layer"]["deviation_scale"] = bad
     with pytest.raises(fc.ScenarioError, match=r"input_layer\.deviation_scale"):
         build_scenario(data)
+
+
+def test_the_build_table_runs_the_loop_of_the_constraint_cases() -> None:
+    from flatctl.scenario.builder import parse_scenario
+    from flatctl.studies.speed import wmr_with_halfspaces
+
+    bundled = tomllib.loads(fc.bundled_scenario("wmr_paper").read_text())
+    table = parse_scenario(wmr_with_halfspaces(3), "<build table>")
+    case = constraints_scenario(bundled, 3)
+    assert [describe(layer) for layer in table.cascade.layers] == [
+        describe(layer) for layer in case.cascade.layers
+    ]
+    assert len(table.output_constraints) == len(case.output_constraints) == 3

@@ -272,18 +272,26 @@ def _jacobian_ops(loop: Any) -> int:
 
 def wmr_with_halfspaces(count: int) -> str:
     """The bundled WMR scenario with ``count - 1`` extra half-spaces (inactive walls tangent to a
-    circle of 6 m around the path), as TOML text, under the time-only output law as the bench's
-    constraint-count cases (:func:`flatctl.studies.bench.constraints_scenario`)."""
-    from ..scenario.builder import LAW_KEYS
+    circle of 6 m around the path), as TOML text, with the output layer of the bench's
+    constraint-count cases (:func:`flatctl.studies.bench.constraints_scenario`): the search's
+    time-only barrier (:data:`flatctl.studies.bench.TIME_ONLY_BARRIER`), no stateful law and no
+    anti-windup; the rest as bundled."""
+    from ..scenario.builder import LAW_KEYS, WINDUP_KEYS
+    from .bench import TIME_ONLY_BARRIER
 
     text = resources.files("flatctl.scenarios").joinpath("wmr_paper.toml").read_text()
+    dropped = {*LAW_KEYS, *WINDUP_KEYS, "c", *TIME_ONLY_BARRIER}
     lines, section = [], ""
     for line in text.splitlines(keepends=True):
         if line.startswith("["):
             section = line.strip()
+            lines.append(line)
+            if section == "[output_layer]":
+                lines += [f"{key} = {value!r}\n" for key, value in TIME_ONLY_BARRIER.items()]
+            continue
         key = line.split("=", 1)[0].strip()
-        if section == "[output_layer]" and "=" in line and key in LAW_KEYS:
-            continue  # the stateful law keeps 4 states per constraint
+        if section == "[output_layer]" and "=" in line and key in dropped:
+            continue
         lines.append(line)
     text = "".join(lines)
     blocks = []
