@@ -146,3 +146,28 @@ def test_cascades_differing_only_in_numbers_share_one_library(tmp_path, monkeypa
         for field in ("states", "u", "y", "output_constraints"):
             np.testing.assert_allclose(getattr(compiled, field), getattr(machine, field), atol=1e-9)
         assert compiled.rmse() < 1.0
+
+
+@needs_cc
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_signal_grids_equal_the_mapped_signal_functions(shared: bool) -> None:
+    """The C loop over the output grid (flatctl/engine/grid.py) evaluates the library's own
+    signal functions: the values of CasADi's map of them, to the last bit, on either library."""
+    from flatctl.engine.loop_functions import GROUPS
+
+    cascade = _cascade([0.3, -0.2], [1.7, 1.1])
+    loop = cascade.closed_loop
+    functions = LoopFunctions(loop, compiled=True, shared=shared)
+    assert functions.shared is shared and functions.grids is not None
+    rng = np.random.default_rng(3)
+    n = 7
+    states = rng.normal(scale=0.3, size=(n, loop.n_states))
+    times = np.linspace(0.0, 2.0, n)
+    for group in GROUPS:
+        f, offsets = functions.signals[group]
+        mapped = np.asarray(f.map(n)(states.T, times.reshape(1, -1))).T
+        got = functions.grids[group](states, times)
+        assert got.shape == mapped.shape == (n, sum(size for _, size in offsets.values()))
+        np.testing.assert_array_equal(got, mapped)
+    with pytest.raises(ValueError, match="states of shape"):
+        functions.grids["checks"](states[:, :-1], times)
