@@ -1,12 +1,12 @@
 """CasADi Functions compiled once to a shared library, cached on disk under a hash of the source.
 
 The closed loop's vector field, its Jacobian and the signal functions a run assembles its result
-from are generated as C by CasADi, compiled at ``-O3`` with the system's C compiler and loaded with
-:func:`casadi.external`. The library is stored in a cache folder under the SHA-256 of the generated
-source, the compiler and its flags: a rerun in a new process compiles nothing, and a changed
-problem (another constraint, another gain) generates another source, hence another library. The
-library is compiled to a temporary name in the cache folder and renamed into place (atomic on one
-file system), so processes sharing the cache never load a half-written file.
+from are generated as C by CasADi, compiled with the system's C compiler (:data:`FLAGS`) and
+loaded with :func:`casadi.external`. The library is stored in a cache folder under the SHA-256 of
+the generated source, the compiler and its flags: a rerun in a new process compiles nothing, and a
+changed problem (another constraint, another gain) generates another source, hence another
+library. The library is compiled to a temporary name in the cache folder and renamed into place
+(atomic on one file system), so processes sharing the cache never load a half-written file.
 
 Where no C compiler is found, callers fall back to CasADi's virtual machine and
 :class:`CompilerMissingWarning` says so.
@@ -51,7 +51,22 @@ __all__ = [
     "use_compiled",
 ]
 
-FLAGS = ("-O3", "-fPIC", "-shared")
+#: Compiler flags of the loop library: ``-O1`` with the inlining, interprocedural constant
+#: propagation (with cloning) and loop vectorisation of ``-O2``/``-O3``. On the generated code
+#: (straight-line functions, and the loops over the walls of a stacked barrier's call nodes)
+#: they run as fast as ``-O3`` and compile in half the time (docs/speed.md, "The optimisation
+#: level"); none of them reassociates floating-point operations, so the values are ``-O3``'s.
+#: Flags a compiler does not know (clang: ``-fipa-cp``) it ignores with a warning.
+FLAGS = (
+    "-O1",
+    "-finline-functions",
+    "-finline-small-functions",
+    "-fipa-cp",
+    "-fipa-cp-clone",
+    "-ftree-vectorize",
+    "-fPIC",
+    "-shared",
+)
 
 
 class CompilerMissingWarning(FlatctlWarning):

@@ -4,7 +4,7 @@ One :class:`LoopFunctions` per closed loop and path holds the vector field in th
 form with its Jacobian, the stacked signal groups a :class:`~flatctl.engine.result.Result` is
 assembled
 from and the controller's outputs. The compiled path generates all of them into one C library
-(:mod:`flatctl.engine.compiled`: ``-O3``, cached on disk under a hash of the source); the
+(:mod:`flatctl.engine.compiled`: cached on disk under a hash of the source and the flags); the
 virtual-machine
 path uses the same CasADi Functions as they are, so the two paths evaluate the same operations.
 """
@@ -131,7 +131,8 @@ class LoopFunctions:
     ----------
     loop : ClosedLoop
     compiled : bool
-        Generate C, compile at ``-O3`` (cached) and load; else CasADi's virtual machine.
+        Generate C, compile (:data:`~flatctl.engine.compiled.FLAGS`, cached) and load; else
+        CasADi's virtual machine.
     shared : bool
         With ``compiled``: lift the numbers of loops without call nodes into an input, so loops
         that differ only in numbers load one cached library (:mod:`flatctl.engine.lifted`);

@@ -57,10 +57,11 @@ class Simulator(StartChecks, Drivers, Assembly):
         down to ``dt / 1024``; 0: plain fixed steps; :func:`flatctl.engine.rk4.rk4_step`).
     jit : bool, optional
         Run the closed loop compiled: its vector field, Jacobian and signal functions generated
-        as C, compiled at ``-O3`` and cached on disk under a hash of the source
-        (:mod:`flatctl.engine.compiled`; a rerun in a new process compiles nothing). ``None``
-        (default): compiled where a C compiler exists, else CasADi's virtual machine with a
-        :class:`~flatctl.engine.compiled.CompilerMissingWarning`; ``False``: the virtual machine.
+        as C, compiled (:data:`~flatctl.engine.compiled.FLAGS`) and cached on disk under a hash
+        of the source (:mod:`flatctl.engine.compiled`; a rerun in a new process compiles
+        nothing). ``None`` (default): compiled where a C compiler exists, else CasADi's virtual
+        machine with a :class:`~flatctl.engine.compiled.CompilerMissingWarning`; ``False``: the
+        virtual machine.
     """
 
     def __init__(
