@@ -1,8 +1,9 @@
 """The compiled Dormand-Prince 5(4) driver (``method="dopri5"``, flatctl/engine/dopri5.py).
 
 It must agree with a tight CVODES reference within its tolerance on every bundled scenario
-(short runs) and converge as the tolerance tightens, keep the run's checks, and report a
-blow-up or an exhausted step budget as an IntegrationError naming the time, with the partial
+(short runs) and converge as the tolerance tightens, keep the run's checks, never return an
+output sample outside a strict set (its dense output between step ends is guarded), and report
+a blow-up or an exhausted step budget as an IntegrationError naming the time, with the partial
 result. Its speed is measured by ``python -m flatctl.studies.integrators`` and ``flatctl
 bench``, never asserted.
 """
@@ -11,13 +12,20 @@ from __future__ import annotations
 
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import flatctl as fc
 from flatctl.engine.compiled import find_compiler
-from flatctl.errors import ConfigurationError, IntegrationError
+from flatctl.engine.dopri5 import Dopri5
+from flatctl.engine.integrator import IntegratorOptions
+from flatctl.engine.loop_functions import loop_functions
+from flatctl.errors import ConfigurationError, ConstraintViolation, IntegrationError
 from flatctl.layers import BuildContext, Layer
+from flatctl.layers.base import Guard
 from flatctl.scenario.builder import bundled_scenario, load_scenario, parse_scenario
 from flatctl.studies.integrators import REFERENCE
 from flatctl.systems import DoubleIntegrator
@@ -150,3 +158,89 @@ def test_the_dopri5_controller_predicts_as_a_tight_cvodes_one(name: str) -> None
 def test_the_dopri5_controller_needs_the_compiled_path(runaway: fc.Cascade) -> None:
     with pytest.raises(ConfigurationError, match=r"dopri5.*compiled path"):
         runaway.controller([0.1, 0.0], jit=False, method="dopri5")
+
+
+# ----------------------------------------------------------- the guarded dense output
+W = 8.0  # rad/s: the forcing's frequency
+BOUND = 1.0 / W**2  # m: the peak of x = -sin(W t) / W^2, which u = sin(W t) drives
+
+
+class Grazing(Layer):
+    """``u = sin(W t)`` with the strict guard ``x < 1 / W^2``: from ``x0 = (-sin(W t0) / W^2 -
+    delta, -cos(W t0) / W)`` the exact trajectory grazes the bound at every peak with the margin
+    ``delta``. The peaks fall anywhere inside a step, between the stage points, where only the
+    dense output sees them."""
+
+    input_ports = ("x",)
+    output_ports = ("u",)
+
+    def declare(self, ctx: BuildContext) -> None:
+        pass
+
+    def outputs(self, ctx: BuildContext, inputs: dict[str, Any]) -> dict[str, Any]:
+        ctx.guards.append(Guard(self.name, ("x < bound",), inputs["x"][0] - BOUND, "output"))
+        return {"u": ca.sin(W * ctx.t)}
+
+    def state_rate(self, ctx: BuildContext, inputs: dict[str, Any]) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def grazing() -> fc.Cascade:
+    return fc.Cascade(DoubleIntegrator(1), [Grazing("grazing")])
+
+
+def _grazing_start(t0: float, delta: float) -> np.ndarray:
+    return np.array([-np.sin(W * t0) / W**2 - delta, -np.cos(W * t0) / W])
+
+
+def _inside_or_named_error(cascade: fc.Cascade, x0: np.ndarray, t0: float, **options: Any) -> str:
+    """Run dopri5 without the run's checks (they would turn a returned infeasible sample into
+    an error); assert that every sample it returns, completed or partial, is strictly inside."""
+    try:
+        result = fc.simulate(
+            cascade, x0, t0 + 3.0, t0=t0, method="dopri5", jit=True, check=False, **options
+        )
+        outcome = "ok"
+    except (IntegrationError, ConstraintViolation) as exc:
+        assert f"{exc.time:.4f}" in str(exc) or "t = " in str(exc)  # names the time
+        result, outcome = exc.partial, type(exc).__name__
+    assert np.all(result.states[:, 0] < BOUND), np.max(result.states[:, 0]) - BOUND
+    return outcome
+
+
+def test_the_unguarded_dense_output_leaves_the_set_and_the_guarded_one_does_not(
+    grazing: fc.Cascade,
+) -> None:
+    # At rtol 1e-3 the steps are about 0.2 s: the interpolant between step ends overshoots
+    # the bound (margin 1e-6) by about 4e-6 while every stage stays inside. The guarded
+    # driver rejects such a step; in one call its solution's own error then exceeds the
+    # margin, so no shorter step stays inside either (a step size underflow). simulate
+    # reruns in chunks after a failure, each restarted from its last good sample: there it
+    # completes, every sample inside (or it would end in a named error, never outside).
+    x0, rtol = _grazing_start(0.0, 1e-6), 1e-3
+    loop = grazing.closed_loop
+    library = loop_functions(loop, True, shared=False).library
+    options = IntegratorOptions(rtol, rtol / 100)
+    unguarded = Dopri5(library, loop.n_states, 3000, 1e-3, options, guard_dense=False)
+    (states,) = unguarded(x0, np.array([0.0, 1.0]))
+    assert np.max(states[:, 0]) > BOUND  # the case this test is about: it does cross
+    guarded = Dopri5(library, loop.n_states, 3000, 1e-3, options)
+    with pytest.raises(RuntimeError, match="step size underflow"):
+        guarded(x0, np.array([0.0, 1.0]))
+    assert guarded.stats()["ndense_rejected"] >= 1  # rejected for a sample, not a stage
+    _inside_or_named_error(grazing, x0, 0.0, rtol=rtol, atol=rtol / 100)
+
+
+@settings(suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    log_rtol=st.floats(-6.0, -2.0),
+    log_delta=st.floats(-10.0, -3.0),
+    t0=st.floats(0.0, 1.0),
+)
+def test_dopri5_never_returns_a_sample_outside_a_strict_set(
+    grazing: fc.Cascade, log_rtol: float, log_delta: float, t0: float
+) -> None:
+    rtol = 10.0**log_rtol
+    x0 = _grazing_start(t0, 10.0**log_delta)
+    _inside_or_named_error(grazing, x0, t0, rtol=rtol, atol=rtol / 100)

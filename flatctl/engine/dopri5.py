@@ -9,8 +9,12 @@ field ``cl_ode`` directly, without CasADi's call overhead per evaluation. It tak
 Prince's pair with FSAL, the standard step-size controller (Hairer, Norsett and Wanner, Solving
 ODEs I, section II.4) and the fourth-order dense output at every output sample. A stage that is
 not finite (the guarded field is NaN outside a strict set, or the state blew up) rejects the step
-and shortens it, as CVODES retries; a step below ``16 eps |t|`` is a failure that names the time,
-raised by the run as :class:`~flatctl.errors.IntegrationError`.
+and shortens it 5x, as CVODES retries; so does an output sample between the step's ends (the
+interpolant, which the stages do not see) at which the largest strict guard (``cl_margin``,
+:func:`flatctl.engine.loop_functions.margin_function`) is not strictly negative: no sample the
+driver returns leaves a strict set. A step below ``16 eps |t|`` is a failure that names the
+time, raised by the run as :class:`~flatctl.errors.IntegrationError` (after which the run names
+the crossed constraint, as for CVODES).
 """
 
 from __future__ import annotations
@@ -60,10 +64,20 @@ class Dopri5:
     options : IntegratorOptions
         ``rtol``, ``atol`` (the error test on ``atol + rtol max(|y|, |y_new|)``, RMS over the
         states) and ``max_num_steps`` (steps between two output samples).
+    guard_dense : bool
+        Check every output sample strictly inside a step against the strict guards (default
+        True). False returns the unguarded interpolant, which can leave a strict set between
+        the step's guarded stages: only for a test that shows the guard is needed.
     """
 
     def __init__(
-        self, library: Any, n_states: int, n_steps: int, dt: float, options: IntegratorOptions
+        self,
+        library: Any,
+        n_states: int,
+        n_steps: int,
+        dt: float,
+        options: IntegratorOptions,
+        guard_dense: bool = True,
     ) -> None:
         f = library.symbol(DRIVER)
         f.argtypes = [
@@ -75,13 +89,14 @@ class Dopri5:
             ctypes.c_double,
             ctypes.c_double,
             ctypes.c_longlong,
+            ctypes.c_int,
             _DOUBLES,
             _DOUBLES,
         ]
         f.restype = ctypes.c_int
         self._f, self.n_states, self.n_steps, self.dt = f, int(n_states), int(n_steps), float(dt)
-        self.options = options
-        self._info = np.zeros(6)
+        self.options, self.guard_dense = options, bool(guard_dense)
+        self._info = np.zeros(8)
 
     def __call__(
         self, X0: np.ndarray, p: np.ndarray, out: list[np.ndarray] | None = None
@@ -100,6 +115,7 @@ class Dopri5:
             float(self.options.rtol),
             float(self.options.atol),
             int(self.options.max_num_steps),
+            int(self.guard_dense),
             result.reshape(-1),
             self._info,
         )
@@ -112,12 +128,16 @@ class Dopri5:
         return [result]
 
     def stats(self) -> dict[str, int]:
-        """The last call's ``nsteps`` (accepted), ``nfevals``, ``nrejected`` and
-        ``nlinsetups`` (0: no Jacobian)."""
+        """The last call's ``nsteps`` (accepted), ``nfevals``, ``nrejected`` (every rejected
+        step), ``nlinsetups`` (0: no Jacobian), ``nguards`` (guard evaluations at output
+        samples between step ends) and ``ndense_rejected`` (steps rejected because one of
+        those samples left a strict set)."""
         info = self._info
         return {
             "nsteps": int(info[2]),
             "nfevals": int(info[3]),
             "nrejected": int(info[4]),
             "nlinsetups": 0,
+            "nguards": int(info[6]),
+            "ndense_rejected": int(info[7]),
         }

@@ -22,7 +22,7 @@ from .compiled import Library, compile_functions
 from .dopri5 import driver_source
 from .lifted import bind, lift, lift_dae, liftable
 
-__all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
+__all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions", "margin_function"]
 
 GROUPS = ("checks", "diagnostics")
 
@@ -112,6 +112,21 @@ def rhs_margin_function(loop: Any) -> ca.Function:
     return ca.Function("cl_rhs_margin", [X, t], outs, ["X", "t"], ["Xdot", "margin"])
 
 
+def margin_function(loop: Any) -> ca.Function:
+    """``(X, t) -> margin``: the largest strict guard alone (must stay < 0; ``-inf`` for a loop
+    without strict guards), the test of the guarded field (:func:`dae_function`) without the
+    field. The Dormand-Prince driver checks its output samples between step ends with it
+    (``cl_margin``, :mod:`flatctl.engine.dopri5`)."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    strict = loop.strict_indices()
+    if strict:
+        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
+        margin = ca.mmax(guards[strict])
+    else:
+        margin = ca.SX(-ca.inf)
+    return ca.Function("cl_margin", [X, t], [ca.cse(margin)], ["X", "t"], ["margin"])
+
+
 class LoopFunctions:
     """The functions a run of one closed loop calls, on one path.
 
@@ -168,9 +183,10 @@ class LoopFunctions:
                         f.name(): _renamed(f, f"{f.name()}_{k}") for f in initial.functions()
                     }
             own = [f for named in starts.values() for f in named.values()]
-            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
+            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode and,
+            # at its output samples between step ends, the strict guards' cl_margin.
             self.library = compile_functions(
-                [*functions, ode.jacobian(), *inputs, *own],
+                [*functions, ode.jacobian(), margin_function(loop), *inputs, *own],
                 "flatctl_loop",
                 extra_source=driver_source(),
             )

@@ -5,7 +5,9 @@
  * step ratio in [0.2, 10], Lund's PI stabilisation beta = 0.04) and the fourth-order dense output
  * at every output time. A stage that is not finite (the guarded field is NaN outside a strict
  * set, or the state blew up) rejects the step and shortens it by 5x, as CVODES retries a
- * shorter step; a step below 16 eps |t| is a failure. */
+ * shorter step; so does an output sample inside the step (the dense output, between the step's
+ * ends) at which the strict guards' margin cl_margin is not strictly negative, so that no
+ * returned sample leaves a strict set the stages kept. A step below 16 eps |t| is a failure. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -25,6 +27,7 @@ typedef struct {
   casadi_real tau;
   casadi_int n;
   long long nfev;
+  long long nguard;
 } fc_dp_field;
 
 /* xdot = f(x, t0 + tau); returns 1 if every entry is finite */
@@ -47,12 +50,26 @@ static int fc_dp_eval(fc_dp_field* f, casadi_real tau, const casadi_real* x, cas
   return 1;
 }
 
+/* 1 if the strict guards' largest value at (x, t) is strictly negative (NaN is outside, as in
+ * the guarded field's test) */
+static int fc_dp_inside(fc_dp_field* f, double t, const double* x) {
+  casadi_real margin = 0.0;
+  f->arg[0] = x;
+  f->arg[1] = &t;
+  f->res[0] = &margin;
+  f->nguard++;
+  if (cl_margin(f->arg, f->res, f->iw, f->w, 0)) return 0;
+  return margin < 0;
+}
+
 /* Integrate from x0 at t0 to t0 + n_out dt; out (n_out x n, C order) gets the states at
- * t0 + dt, ..., t0 + n_out dt. info: [0] time reached (s), [1] last step (s), [2] accepted
- * steps, [3] field evaluations, [4] rejected steps, [5] samples written. */
+ * t0 + dt, ..., t0 + n_out dt. guard_dense: check every output sample strictly inside a step
+ * with cl_margin (0 only to show what the unguarded dense output does). info: [0] time reached
+ * (s), [1] last step (s), [2] accepted steps, [3] field evaluations, [4] rejected steps, [5]
+ * samples written, [6] guard evaluations at output samples, [7] steps rejected for one. */
 CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, int n_out,
                                         int n, double rtol, double atol, long long max_steps,
-                                        double* out, double* info) {
+                                        int guard_dense, double* out, double* info) {
   static const double c2 = 1.0 / 5, c3 = 3.0 / 10, c4 = 4.0 / 5, c5 = 8.0 / 9;
   static const double a21 = 1.0 / 5;
   static const double a31 = 3.0 / 40, a32 = 9.0 / 40;
@@ -70,17 +87,22 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
                       d6 = -1453857185.0 / 822651844.0, d7 = 69997945.0 / 29380423.0;
   const double safe = 0.9, facc1 = 5.0, facc2 = 0.1, beta = 0.04, expo1 = 0.2 - 0.04 * 0.75;
   const double t_end = dt * n_out; /* on the clock tau = t - t0 */
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, g_arg, g_res, g_iw, g_w;
   fc_dp_field f;
   double *y, *y1, *k1, *k2, *k3, *k4, *k5, *k6, *k7, *ys, *mem;
   double t = 0.0, h, hnew, err, facold = 1e-4, fac, fac11, d0, dd1, dd2, sk, hmin;
-  long long steps = 0, rejected = 0, since_output = 0;
+  long long steps = 0, rejected = 0, since_output = 0, dense_rejected = 0;
   int k = 0, i, reject = 0, finite, status = FC_DP_OK, last = 0;
 
   info[0] = t0;
   info[1] = 0.0;
-  info[2] = info[3] = info[4] = info[5] = 0.0;
+  info[2] = info[3] = info[4] = info[5] = info[6] = info[7] = 0.0;
   cl_ode_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  cl_margin_work(&g_arg, &g_res, &g_iw, &g_w); /* one work space for both functions */
+  if (g_arg > sz_arg) sz_arg = g_arg;
+  if (g_res > sz_res) sz_res = g_res;
+  if (g_iw > sz_iw) sz_iw = g_iw;
+  if (g_w > sz_w) sz_w = g_w;
   mem = (double*)malloc(sizeof(double) * (10 * (size_t)n + (size_t)sz_w + 1));
   f.arg = (const casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_arg > 5 ? sz_arg : 5));
   f.res = (casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_res > 4 ? sz_res : 4));
@@ -107,6 +129,7 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
   f.p[1] = 1.0;
   f.n = n;
   f.nfev = 0;
+  f.nguard = 0;
   memcpy(y, x0, sizeof(double) * (size_t)n);
 
   /* the initial step (Hairer's hinit) */
@@ -214,15 +237,15 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
       h = hnew;
       continue;
     }
-    /* accepted: the dense output over [t, t + h], then advance */
-    facold = err > 1e-4 ? err : 1e-4;
-    steps++;
-    since_output++;
+    /* the dense output over [t, t + h], each sample strictly inside a step guarded: a sample
+     * outside a strict set rejects the step as a non-finite stage does (the rows written are
+     * rewritten by the shorter step) */
     {
       const double t_new = last ? t_end : t + h;
-      while (k < n_out && (last || dt * (k + 1) <= t_new)) {
-        double theta = (dt * (k + 1) - t) / h, theta1;
-        double* row = out + (size_t)k * (size_t)n;
+      int j = k, inside = 1;
+      while (j < n_out && (last || dt * (j + 1) <= t_new)) {
+        double theta = (dt * (j + 1) - t) / h, theta1;
+        double* row = out + (size_t)j * (size_t)n;
         if (theta > 1.0) theta = 1.0;
         theta1 = 1.0 - theta;
         for (i = 0; i < n; ++i) {
@@ -234,9 +257,26 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
           row[i] = theta == 1.0 ? y1[i]
                                 : y[i] + theta * (ydiff + theta1 * (bspl + theta * (r4 + theta1 * r5)));
         }
-        k++;
-        since_output = 0;
+        /* the step's end is y1, where the guarded field (k7) was finite: checked already */
+        if (guard_dense && theta < 1.0 && !fc_dp_inside(&f, t0 + dt * (j + 1), row)) {
+          inside = 0;
+          break;
+        }
+        j++;
       }
+      if (!inside) {
+        dense_rejected++;
+        rejected++;
+        since_output++;
+        reject = 1;
+        h /= facc1;
+        continue;
+      }
+      /* accepted: advance */
+      facold = err > 1e-4 ? err : 1e-4;
+      steps++;
+      since_output = j > k ? 0 : since_output + 1;
+      k = j;
       t = t_new;
     }
     memcpy(y, y1, sizeof(double) * (size_t)n);
@@ -253,6 +293,8 @@ done:
   info[3] = (double)f.nfev;
   info[4] = (double)rejected;
   info[5] = (double)k;
+  info[6] = (double)f.nguard;
+  info[7] = (double)dense_rejected;
   free(mem);
   free(f.arg);
   free(f.res);
