@@ -115,7 +115,9 @@ class Drivers:
         return result.T
 
     def _count(self, stepper: Buffered | Dopri5, n_steps: int) -> None:
-        """Add one integrator call's steps, field and Jacobian evaluations to :attr:`counts`."""
+        """Add one integrator call's steps, field and Jacobian evaluations to :attr:`counts`
+        (dopri5: also ``dense_rejected``, the steps it rejected because an output sample between
+        their ends left a strict set)."""
         if self.method != "rk4":
             stats = stepper.stats()
             done = (stats.get("nsteps", 0), stats.get("nfevals", 0), stats.get("nlinsetups", 0))
@@ -123,6 +125,9 @@ class Drivers:
             done = (n_steps, 4 * n_steps, 0)
         for key, value in zip(("steps", "rhs", "jacobians"), done, strict=True):
             self.counts[key] += int(value)
+        if isinstance(stepper, Dopri5):  # steps rejected for an output sample outside
+            rejected = self.counts.get("dense_rejected", 0) + stats["ndense_rejected"]
+            self.counts["dense_rejected"] = int(rejected)
 
     def _integrate(
         self, X0: np.ndarray, t0: float, n_total: int, progress: Any

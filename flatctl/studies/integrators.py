@@ -9,12 +9,14 @@ CPU time for the loop library with and without the driver. Speed is measured, ne
 
 ``python -m flatctl.studies.integrators [SCENARIO ...] [--repeats N] [--t-final T] [--json PATH]``
 prints a markdown table per scenario (bundled names or files); ``--halfspaces N`` the same for
-the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S]`` the outcomes on ``N``
-family draws (:func:`family_check`).
+the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S] [--repeats R]`` the
+outcomes on ``N`` family draws (:func:`family_check`; ``R`` timed runs per method, default 20
+as for the tables: use a few).
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import subprocess
@@ -147,12 +149,19 @@ def driver_compile_s(scenario: Any) -> dict[str, float]:
     }
 
 
-def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
-    """CVODES (the scenario's settings) against dopri5 on ``draws`` draws of a scenario's
-    ``[family]`` (:func:`flatctl.studies.family.draw.draw_scenario`): per draw, each method's
-    outcome (``"ok"`` or the error class), CPU time of a second run (ms), steps and deviation of
-    the plant states from the tight reference (relative to the trajectory's size). Each draw is
-    a new problem, so each compiles its own library first (minutes for many draws)."""
+def family_check(path: Path, seed: int, draws: int, repeats: int = 1) -> list[dict[str, Any]]:
+    """The tight reference, CVODES (BDF, Adams; the scenario's settings) and dopri5 on
+    ``draws`` draws of a scenario's ``[family]``
+    (:func:`flatctl.studies.family.draw.draw_scenario`).
+
+    Per draw and method: the outcome (``"ok"`` or the error class, ``L_error`` its first line),
+    the process CPU time of a whole run after a warm-up (ms; least and median of ``repeats``
+    runs, interleaved across the methods), steps, the run's largest strict constraint value
+    (``L_max_violation``, < 0: strictly feasible at every sample; the run's checks are off, so
+    a returned infeasible sample would show here), dopri5's steps rejected for an output sample
+    outside (``dopri5_dense_rejected``), and the deviation of the plant states from the tight
+    reference (relative to the trajectory's size). Each draw is a new problem, so each
+    compiles its own libraries first (minutes for many draws)."""
     from ..engine.simulate import simulate
     from ..errors import FlatctlError
     from .family.draw import draw_scenario
@@ -164,6 +173,7 @@ def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
         sim = _settings(scenario)
         record: dict[str, Any] = {"index": index}
         results: dict[str, Any] = {}
+        runs: dict[str, Any] = {}
         for label, options in (("reference", REFERENCE), *METHODS.items()):
             merged = {**sim, **options}
 
@@ -178,20 +188,35 @@ def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
                 )
 
             try:
-                run()
-                start = time.process_time()
+                run()  # compiles, warms up
                 results[label] = run()
-                record[f"{label}_cpu_ms"] = 1e3 * (time.process_time() - start)
-                record[f"{label}_steps"] = results[label].meta["integrator"]["steps"]
+                if label != "reference":
+                    runs[label] = run
+                counts = results[label].meta["integrator"]
+                record[f"{label}_steps"] = counts["steps"]
+                if "dense_rejected" in counts:
+                    record[f"{label}_dense_rejected"] = counts["dense_rejected"]
+                record[f"{label}_max_violation"] = results[label].max_violation()
                 record[f"{label}_outcome"] = "ok"
             except FlatctlError as exc:
                 record[f"{label}_outcome"] = type(exc).__name__
+                record[f"{label}_error"] = str(exc).splitlines()[0][:300]
+        cpu: dict[str, list[float]] = {label: [] for label in runs}
+        for _ in range(max(1, int(repeats))):
+            for label, run in runs.items():
+                start = time.process_time()
+                run()
+                cpu[label].append(1e3 * (time.process_time() - start))
+        for label, times in cpu.items():
+            record[f"{label}_cpu_ms"] = min(times)
+            record[f"{label}_cpu_median_ms"] = statistics.median(times)
         reference = results.get("reference")
         for label in METHODS:
             if reference is not None and label in results:
                 scale = 1.0 + np.max(np.abs(reference.states), axis=0)
                 deviation = np.abs(results[label].states - reference.states) / scale
                 record[f"{label}_dev"] = float(np.max(deviation))
+        record["load_average"] = os.getloadavg()[0]
         records.append(record)
     return records
 
@@ -223,7 +248,6 @@ def _markdown(name: str, record: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """``python -m flatctl.studies.integrators``: the table per scenario."""
     import argparse
-    import os
 
     from ..scenario.builder import bundled_scenario, load_scenario
 
@@ -261,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         out: dict[str, Any] = {}
         for name in args.scenarios:
             path = Path(name) if os.path.exists(name) else bundled_scenario(name)
-            rows = family_check(path, args.seed, args.family)
+            rows = family_check(path, args.seed, args.family, args.repeats)
             out[name] = rows
             for row in rows:
                 print(name, row, flush=True)
