@@ -120,8 +120,8 @@ class SampledController:
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
-        # before the start: it compiles it too; the dopri5 driver is in the loop's own library
-        functions = loop_functions(loop, self.compiled, shared=self.method != "dopri5")
+        # before the start: it compiles it too (the dopri5 driver is in the library)
+        functions = loop_functions(loop, self.compiled)
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
         options = self._options
@@ -138,12 +138,22 @@ class SampledController:
             for f in (flow, plain)
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
-        # dopri5: the loop library's driver over [t_last, t] as one output interval.
+        # dopri5: the loop library's driver over [t_last, t] as one output interval, and the
+        # whole update (prediction, measurement, outputs and their checks) as one C call.
         self._dopri5 = (
-            Dopri5(functions.library, loop.n_states, 1, 1.0, self._tolerances)
+            Dopri5(
+                functions.library,
+                loop.n_states,
+                1,
+                1.0,
+                self._tolerances,
+                constants=functions.constants,
+            )
             if self.method == "dopri5"
             else None
         )
+        sizes = [functions.outputs.numel_out(i) for i in range(3)]
+        self._sizes = (loop.n_plant, *sizes)
         self._rhs = functions.rhs
         self._rolls: dict[int, tuple[Buffered, Buffered]] = {}
         self._n = loop.n_plant
@@ -177,13 +187,18 @@ class SampledController:
         return self._cvodes(t)
 
     def _adaptive(self, t: float) -> np.ndarray:
-        """dopri5 from the last update to ``t``: one driver call, restarted at every sample
-        (its first step estimated afresh, two field evaluations), on the guarded field."""
+        """dopri5 from the last update to ``t`` (see :meth:`_dopri5_call`)."""
+        return self._dopri5_call(t, None)[0]
+
+    def _dopri5_call(self, t: float, x: np.ndarray | None) -> list[Any]:
+        """dopri5 from the last update to ``t`` on the guarded field, restarted at every sample
+        (its first step estimated afresh, two field evaluations), and the outputs after it, in
+        one C call (:meth:`flatctl.engine.dopri5.Dopri5.update`); with a measurement ``x``,
+        the update's outputs. ``[X, u, guards, regular, ok]``."""
         stepper = self._dopri5
         assert stepper is not None
-        stepper.dt = t - self._t
         try:
-            (out,) = stepper(self._X, np.array([self._t, 1.0]))
+            return list(stepper.update(self._X, self._t, t - self._t, x, self._sizes))
         except RuntimeError as exc:
             self._check_crossing(t)
             raise IntegrationError(
@@ -191,7 +206,6 @@ class SampledController:
                 time=self._t,
                 state=self._X,
             ) from exc
-        return out.reshape(-1)
 
     def _ahead(self, t: float) -> bool:
         """Check a prediction's end time ``t`` (and the parameters up to it); False when it is
@@ -338,6 +352,10 @@ class SampledController:
             _, u, guards, _, ok = self._rk4_call(t, None)
             if ok.item() > 0:
                 return u.reshape(-1)
+        elif self.method == "dopri5" and self._ahead(t):
+            _, u, guards, _, good = self._dopri5_call(t, None)
+            if good:
+                return u
         else:
             X = self._predict(t)
             u, guards, _ = self._outputs(X, np.array([t]))
@@ -375,6 +393,11 @@ class SampledController:
         if self.method == "rk4" and self._ahead(t):  # prediction and outputs in one call
             X, _, guards, regular, ok = self._rk4_call(t, x)
             if ok.item() > 0:  # the common case: the C call checked everything
+                self._X, self._t = X, t
+                return
+        elif self.method == "dopri5" and self._ahead(t):  # the same, one C call
+            X, _, guards, regular, good = self._dopri5_call(t, x)
+            if good:
                 self._X, self._t = X, t
                 return
         else:

@@ -53,8 +53,9 @@ class Drivers:
             return self._steppers[(n_steps, guarded)]
         nX, h = self.loop.n_states, self.dt
         if self.method == "dopri5" and guarded:
+            functions = self.functions
             stepper: Buffered | Dopri5 = Dopri5(
-                self.functions.library, nX, n_steps, h, self.options
+                functions.library, nX, n_steps, h, self.options, constants=functions.constants
             )
         elif self.method in ("cvodes", "dopri5"):
             grid = [h * (i + 1) for i in range(n_steps)]

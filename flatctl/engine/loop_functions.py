@@ -138,7 +138,7 @@ class LoopFunctions:
     shared : bool
         With ``compiled``: lift the numbers of loops without call nodes into an input, so loops
         that differ only in numbers load one cached library (:mod:`flatctl.engine.lifted`);
-        False keeps the loop's own library, which also holds the compiled start and the
+        False keeps the loop's own library, which also holds the compiled start. Both hold the
         Dormand-Prince driver.
 
     Attributes
@@ -153,9 +153,14 @@ class LoopFunctions:
         :func:`outputs_function`.
     signals : dict
         ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
+    margin : casadi.Function
+        :func:`margin_function`.
     library : Library or None
         The compiled library (None on the virtual machine), with the Dormand-Prince driver
         of :mod:`flatctl.engine.dopri5`.
+    constants : dict
+        In the shared library, the loop's numbers of the lifted ``"ode"``, ``"margin"`` and
+        ``"outputs"`` that the driver passes (empty for the loop's own library).
     """
 
     def __init__(self, loop: Any, compiled: bool, shared: bool = True) -> None:
@@ -163,9 +168,10 @@ class LoopFunctions:
         ode = dae_function(loop)
         stacks = {group: signal_stack(loop, group) for group in GROUPS}
         functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
-        functions += [f for f, _ in stacks.values()]
+        functions += [f for f, _ in stacks.values()] + [margin_function(loop)]
         self.library: Library | None = None
         self.shared = False
+        self.constants: dict[str, np.ndarray] = {}
         if compiled and shared and all(liftable(f) for f in functions):
             # Numbers lifted into an input: loops that differ only in numbers share one library.
             # The layers' start stays on the virtual machine here (its numbers are the loop's).
@@ -183,10 +189,10 @@ class LoopFunctions:
                         f.name(): _renamed(f, f"{f.name()}_{k}") for f in initial.functions()
                     }
             own = [f for named in starts.values() for f in named.values()]
-            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode and,
-            # at its output samples between step ends, the strict guards' cl_margin.
+            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode,
+            # cl_margin (at its output samples between step ends) and cl_outputs.
             self.library = compile_functions(
-                [*functions, ode.jacobian(), margin_function(loop), *inputs, *own],
+                [*functions, ode.jacobian(), *inputs, *own],
                 "flatctl_loop",
                 extra_source=driver_source(),
             )
@@ -204,6 +210,7 @@ class LoopFunctions:
         self.rhs = loaded["cl_rhs"]
         self.rhs_margin = loaded["cl_rhs_margin"]
         self.outputs = loaded["cl_outputs"]
+        self.margin = loaded["cl_margin"]
         self.signals = {
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
@@ -215,10 +222,20 @@ class LoopFunctions:
         ode, rest = functions[0], functions[1:]
         lifts = [lift_dae(ode), *[lift(f) for f in rest]]
         extra = [g for item in lifts for g in item.extra]
+        # The Dormand-Prince driver calls the lifted field, margin and outputs with the numbers
+        # of this loop (self.constants), so it needs no library of its own either.
         self.library = compile_functions(
-            [item.function for item in lifts] + extra, "flatctl_loop_shared"
+            [item.function for item in lifts] + extra,
+            "flatctl_loop_shared",
+            extra_source=driver_source(lifted=True),
         )
         self.shared = True
+        numbers = {f.name(): item.constants for f, item in zip(functions, lifts, strict=True)}
+        self.constants = {
+            "ode": numbers["cl_ode"],
+            "margin": numbers["cl_margin"],
+            "outputs": numbers["cl_outputs"],
+        }
         return {
             f.name(): bind(f, self.library[item.function.name()], item.constants, dae=f is ode)
             for f, item in zip(functions, lifts, strict=True)
@@ -234,7 +251,7 @@ def _renamed(f: ca.Function, name: str) -> ca.Function:
 def loop_functions(loop: Any, compiled: bool, shared: bool = True) -> LoopFunctions:
     """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop (kept in its
     ``cache``, so a rebuilt loop gets new ones). ``shared=False`` keeps the loop's own library
-    (the Dormand-Prince driver and the compiled start are in it), never the shared one."""
+    (the compiled start is in it), never the shared one."""
     key = ("loop_functions", bool(compiled), bool(shared))
     if key not in loop.cache:
         loop.cache[key] = LoopFunctions(loop, bool(compiled), bool(shared))

@@ -101,8 +101,8 @@ class Simulator(StartChecks, Drivers, Assembly):
         else:
             self.compiled = use_compiled(jit)
         self.jit = self.compiled
-        # the dopri5 driver lives in the loop's own library, not in the shared one
-        self.functions = loop_functions(self.loop, self.compiled, shared=method != "dopri5")
+        # the dopri5 driver is in the shared library (lifted numbers) and in the loop's own
+        self.functions = loop_functions(self.loop, self.compiled)
         self._steppers: dict[tuple[int, bool], Buffered] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()

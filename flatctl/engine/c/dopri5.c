@@ -12,6 +12,17 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* The functions it calls: the loop's own library's, or (the shared library, whose numbers are
+ * an input) their lifted versions, named by the Python side before this source. */
+#ifndef FC_DP_ODE
+#define FC_DP_ODE cl_ode
+#define FC_DP_ODE_WORK cl_ode_work
+#define FC_DP_MARGIN cl_margin
+#define FC_DP_MARGIN_WORK cl_margin_work
+#define FC_DP_OUTPUTS cl_outputs
+#define FC_DP_OUTPUTS_WORK cl_outputs_work
+#endif
+
 #define FC_DP_OK 0
 #define FC_DP_UNDERFLOW 1
 #define FC_DP_TOO_MANY_STEPS 2
@@ -23,7 +34,8 @@ typedef struct {
   casadi_real** res;
   casadi_int* iw;
   casadi_real* w;
-  casadi_real p[2];
+  casadi_real* p;              /* (t0, 1, the ode's lifted numbers...) */
+  const casadi_real* margin_c; /* the margin's lifted numbers (unused by the own library's) */
   casadi_real tau;
   casadi_int n;
   long long nfev;
@@ -44,7 +56,7 @@ static int fc_dp_eval(fc_dp_field* f, casadi_real tau, const casadi_real* x, cas
   f->res[2] = 0;
   f->res[3] = 0;
   f->nfev++;
-  if (cl_ode(f->arg, f->res, f->iw, f->w, 0)) return 0;
+  if (FC_DP_ODE(f->arg, f->res, f->iw, f->w, 0)) return 0;
   for (i = 0; i < f->n; ++i)
     if (!isfinite(xdot[i])) return 0;
   return 1;
@@ -56,20 +68,24 @@ static int fc_dp_inside(fc_dp_field* f, double t, const double* x) {
   casadi_real margin = 0.0;
   f->arg[0] = x;
   f->arg[1] = &t;
+  f->arg[2] = f->margin_c;
   f->res[0] = &margin;
   f->nguard++;
-  if (cl_margin(f->arg, f->res, f->iw, f->w, 0)) return 0;
+  if (FC_DP_MARGIN(f->arg, f->res, f->iw, f->w, 0)) return 0;
   return margin < 0;
 }
 
 /* Integrate from x0 at t0 to t0 + n_out dt; out (n_out x n, C order) gets the states at
  * t0 + dt, ..., t0 + n_out dt. guard_dense: check every output sample strictly inside a step
- * with cl_margin (0 only to show what the unguarded dense output does). info: [0] time reached
- * (s), [1] last step (s), [2] accepted steps, [3] field evaluations, [4] rejected steps, [5]
- * samples written, [6] guard evaluations at output samples, [7] steps rejected for one. */
+ * with the margin (0 only to show what the unguarded dense output does). consts: the lifted
+ * numbers of the shared library's ode (n_ode_c of them, appended to its p) and margin, NULL and
+ * 0 for the own library. info: [0] time reached (s), [1] last step (s), [2] accepted steps,
+ * [3] field evaluations, [4] rejected steps, [5] samples written, [6] guard evaluations at
+ * output samples, [7] steps rejected for one. */
 CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, int n_out,
                                         int n, double rtol, double atol, long long max_steps,
-                                        int guard_dense, double* out, double* info) {
+                                        int guard_dense, const double* ode_c, int n_ode_c,
+                                        const double* margin_c, double* out, double* info) {
   static const double c2 = 1.0 / 5, c3 = 3.0 / 10, c4 = 4.0 / 5, c5 = 8.0 / 9;
   static const double a21 = 1.0 / 5;
   static const double a31 = 3.0 / 40, a32 = 9.0 / 40;
@@ -97,13 +113,13 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
   info[0] = t0;
   info[1] = 0.0;
   info[2] = info[3] = info[4] = info[5] = info[6] = info[7] = 0.0;
-  cl_ode_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  cl_margin_work(&g_arg, &g_res, &g_iw, &g_w); /* one work space for both functions */
+  FC_DP_ODE_WORK(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  FC_DP_MARGIN_WORK(&g_arg, &g_res, &g_iw, &g_w); /* one work space for both functions */
   if (g_arg > sz_arg) sz_arg = g_arg;
   if (g_res > sz_res) sz_res = g_res;
   if (g_iw > sz_iw) sz_iw = g_iw;
   if (g_w > sz_w) sz_w = g_w;
-  mem = (double*)malloc(sizeof(double) * (10 * (size_t)n + (size_t)sz_w + 1));
+  mem = (double*)malloc(sizeof(double) * (10 * (size_t)n + (size_t)sz_w + 3 + (size_t)n_ode_c));
   f.arg = (const casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_arg > 5 ? sz_arg : 5));
   f.res = (casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_res > 4 ? sz_res : 4));
   f.iw = (casadi_int*)malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
@@ -124,9 +140,12 @@ CASADI_SYMBOL_EXPORT int flatctl_dopri5(const double* x0, double t0, double dt, 
   k6 = k5 + n;
   k7 = k6 + n;
   ys = k7 + n;
-  f.w = ys + n;
+  f.p = ys + n;
+  f.w = f.p + 2 + n_ode_c;
   f.p[0] = t0;
   f.p[1] = 1.0;
+  if (n_ode_c > 0) memcpy(f.p + 2, ode_c, sizeof(double) * (size_t)n_ode_c);
+  f.margin_c = margin_c;
   f.n = n;
   f.nfev = 0;
   f.nguard = 0;
@@ -300,4 +319,66 @@ done:
   free(f.res);
   free(f.iw);
   return status;
+}
+
+/* One update of the sampled-data controller in one call: the state from (x0, t0) over dt (one
+ * output interval, guarded as above), its first n_plant entries replaced by the measurement
+ * x_meas (if not NULL), and the outputs there, at t0 + dt: X (n), u, guards and regular
+ * (written by the outputs function) and ok[0] = 1 when X is finite, every regularity value > 0
+ * and the largest strict guard < 0 (else 0: the caller names what failed). outputs_c: the
+ * outputs' lifted numbers (shared library). Returns the driver's status (on a failure nothing
+ * after the integration is written). */
+CASADI_SYMBOL_EXPORT int flatctl_dopri5_update(const double* x0, double t0, double dt, int n,
+                                               double rtol, double atol, long long max_steps,
+                                               const double* ode_c, int n_ode_c,
+                                               const double* margin_c, const double* outputs_c,
+                                               const double* x_meas, int n_plant, double* X,
+                                               double* u, double* guards, double* regular,
+                                               int n_regular, double* ok, double* info) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, g_arg, g_res, g_iw, g_w;
+  const casadi_real** arg;
+  casadi_real** res;
+  casadi_int* iw;
+  casadi_real *w, margin = 0.0, t = t0 + dt;
+  int i, status, good;
+  status = flatctl_dopri5(x0, t0, dt, 1, n, rtol, atol, max_steps, 1, ode_c, n_ode_c, margin_c,
+                          X, info);
+  ok[0] = 0.0;
+  if (status) return status;
+  if (x_meas) memcpy(X, x_meas, sizeof(double) * (size_t)n_plant);
+  FC_DP_OUTPUTS_WORK(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  FC_DP_MARGIN_WORK(&g_arg, &g_res, &g_iw, &g_w);
+  if (g_arg > sz_arg) sz_arg = g_arg;
+  if (g_res > sz_res) sz_res = g_res;
+  if (g_iw > sz_iw) sz_iw = g_iw;
+  if (g_w > sz_w) sz_w = g_w;
+  arg = (const casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_arg > 3 ? sz_arg : 3));
+  res = (casadi_real**)malloc(sizeof(casadi_real*) * (size_t)(sz_res > 3 ? sz_res : 3));
+  iw = (casadi_int*)malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
+  w = (casadi_real*)malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
+  if (!arg || !res || !iw || !w) {
+    free(arg);
+    free(res);
+    free(iw);
+    free(w);
+    return FC_DP_MEMORY;
+  }
+  arg[0] = X;
+  arg[1] = &t;
+  arg[2] = outputs_c;
+  res[0] = u;
+  res[1] = guards;
+  res[2] = regular;
+  good = FC_DP_OUTPUTS(arg, res, iw, w, 0) == 0;
+  arg[2] = margin_c;
+  res[0] = &margin;
+  good = good && FC_DP_MARGIN(arg, res, iw, w, 0) == 0 && margin < 0;
+  for (i = 0; good && i < n; ++i) good = isfinite(X[i]);
+  for (i = 0; good && i < n_regular; ++i) good = regular[i] > 0;
+  ok[0] = good ? 1.0 : 0.0;
+  free(arg);
+  free(res);
+  free(iw);
+  free(w);
+  return FC_DP_OK;
 }
