@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import flatctl as fc
+from flatctl.constraints import Box, HalfSpace
 from flatctl.engine.compiled import find_compiler
 from flatctl.engine.dopri5 import Dopri5
 from flatctl.engine.integrator import IntegratorOptions
@@ -244,3 +245,64 @@ def test_dopri5_never_returns_a_sample_outside_a_strict_set(
     rtol = 10.0**log_rtol
     x0 = _grazing_start(t0, 10.0**log_delta)
     _inside_or_named_error(grazing, x0, t0, rtol=rtol, atol=rtol / 100)
+
+
+# ----------------------------------------------------------- the shared library and the controller
+def _walled(wall: float, box: float = 20.0) -> fc.Cascade:
+    """The double integrator tracking 3 m behind the wall ``y <= wall``."""
+    return fc.Cascade(
+        DoubleIntegrator(1),
+        [
+            fc.OutputTVO(
+                fc.Tracking(np.array([3.0])),
+                [HalfSpace(normal=[1.0], offset=-wall)],
+                barrier=fc.LogBarrier(5.0, 0.5),
+                poles=[-4, -4],
+            ),
+            fc.InputTVO(
+                [Box([-box], [box])], barrier=fc.LogBarrier(20.0, 0.5), gain=30.0, output_weight=0
+            ),
+        ],
+    )
+
+
+def test_loops_differing_only_in_numbers_share_the_driver(tmp_path: Any, monkeypatch: Any) -> None:
+    # The shared library's driver calls the lifted field with each loop's own numbers: the same
+    # trajectory as the loop's own library, and a moved wall compiles nothing.
+    monkeypatch.setenv("FLATCTL_CACHE_DIR", str(tmp_path))
+    options = IntegratorOptions(1e-8, 1e-10)
+    libraries = []
+    for wall in (1.3, 1.7):
+        loop = _walled(wall).closed_loop
+        shared = loop_functions(loop, True)
+        own = loop_functions(loop, True, shared=False)
+        assert shared.shared and not own.shared
+        libraries.append(shared.library)
+        X0 = np.r_[0.0, 0.0, np.zeros(loop.n_states - 2) + 0.1]
+        p = np.array([0.0, 1.0])
+        runs = [
+            Dopri5(f.library, loop.n_states, 500, 1e-3, options, constants=f.constants)(X0, p)[0]
+            for f in (shared, own)
+        ]
+        np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12, atol=1e-12)
+        assert np.max(runs[0][:, 0]) < wall  # the wall is this loop's
+    assert libraries[0].path == libraries[1].path and not libraries[1].compiled
+
+
+def test_the_dopri5_controller_names_a_measurement_past_the_wall() -> None:
+    ctrl = _walled(1.0).controller([0.0, 0.0], jit=True, method="dopri5")
+    ctrl.update([0.5, 0.0], 0.05)
+    with pytest.raises(ConstraintViolation, match=r"t = 0.1000 s: output constraint") as err:
+        ctrl.update([1.2, 0.0], 0.1)  # y = 1.2 > 1: outside the wall
+    assert err.value.value == pytest.approx(0.2)
+    assert ctrl.time == pytest.approx(0.05)  # the state is left as it was
+
+
+def test_the_dopri5_controller_names_the_crossing_of_a_law_that_cannot_stop() -> None:
+    # 0.5 m before the wall at 3 m/s with |a| <= 1: no guarded step stays inside; the
+    # controller names the crossed constraint, not a bare integrator failure.
+    ctrl = _walled(1.0, box=1.0).controller([0.5, 3.0], jit=True, method="dopri5")
+    with pytest.raises(ConstraintViolation, match=r"output constraint HalfSpace") as err:
+        for k in range(1, 21):
+            ctrl.input(0.1 * k)
+    assert err.value.value > 0
