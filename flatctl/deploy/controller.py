@@ -188,13 +188,14 @@ class SampledController:
 
     def _adaptive(self, t: float) -> np.ndarray:
         """dopri5 from the last update to ``t`` (see :meth:`_dopri5_call`)."""
-        return self._dopri5_call(t, None)[0]
+        return self._dopri5_call(t, None)[0].copy()
 
     def _dopri5_call(self, t: float, x: np.ndarray | None) -> list[Any]:
         """dopri5 from the last update to ``t`` on the guarded field, restarted at every sample
         (its first step estimated afresh, two field evaluations), and the outputs after it, in
         one C call (:meth:`flatctl.engine.dopri5.Dopri5.update`); with a measurement ``x``,
-        the update's outputs. ``[X, u, guards, regular, ok]``."""
+        the update's outputs. ``[X, u, guards, regular, ok]``, views into the driver's
+        workspace (the next call overwrites them)."""
         stepper = self._dopri5
         assert stepper is not None
         try:
@@ -355,7 +356,7 @@ class SampledController:
         elif self.method == "dopri5" and self._ahead(t):
             _, u, guards, _, good = self._dopri5_call(t, None)
             if good:
-                return u
+                return u.copy()
         else:
             X = self._predict(t)
             u, guards, _ = self._outputs(X, np.array([t]))
@@ -397,6 +398,7 @@ class SampledController:
                 return
         elif self.method == "dopri5" and self._ahead(t):  # the same, one C call
             X, _, guards, regular, good = self._dopri5_call(t, x)
+            X = X.copy()  # the rest are views into the driver's workspace, read at once
             if good:
                 self._X, self._t = X, t
                 return

@@ -126,7 +126,11 @@ class Dopri5:
         self._outputs_c = _address(self._c["outputs"]) if self._c["outputs"].size else None
         self._info_p = _address(self._info)
         self._tol = (float(options.rtol), float(options.atol), int(options.max_num_steps))
-        self._update: Any = None
+        self._update: Any = None  # the update's symbol and workspace, bound on first use
+        self._ws = np.zeros(0)
+        self._views: dict[str, np.ndarray] = {}
+        self._args: list[Any] = []
+        self._x_address = 0
 
     def __call__(
         self, X0: np.ndarray, p: np.ndarray, out: list[np.ndarray] | None = None
@@ -175,12 +179,13 @@ class Dopri5:
         x : numpy.ndarray or None, shape (n_plant,)
             The measured plant state; None: the prediction alone.
         sizes : tuple of int
-            ``(n_plant, n_u, n_guards, n_regular)``.
+            ``(n_plant, n_u, n_guards, n_regular)``, the same at every call.
 
         Returns
         -------
         tuple
-            ``(X, u, guards, regular, ok)``: ``ok`` is True when ``X`` is finite, every
+            ``(X, u, guards, regular, ok)``: views into a workspace that the next call
+            overwrites (copy what is kept); ``ok`` is True when ``X`` is finite, every
             regularity value > 0 and every strict guard < 0.
 
         Raises
@@ -189,42 +194,44 @@ class Dopri5:
             The integration failed (the message names the time reached).
         """
         if self._update is None:
-            g = self._library.symbol(UPDATE)
-            g.argtypes = [
-                _P,
-                _D,
-                _D,
-                _I,
-                _D,
-                _D,
-                _L,
-                _P,
-                _I,
-                _P,
-                _P,
-                _P,
-                _I,
-                _P,
-                _P,
-                _P,
-                _P,
-                _I,
-                _P,
-                _P,
-            ]
-            g.restype = ctypes.c_int
-            self._update = g
-            self._ok = np.zeros(1)
-        n_plant, n_u, n_g, n_r = sizes
-        x0 = _state(X0)
-        X, u, guards, regular = (np.empty(k) for k in (self.n_states, n_u, n_g, n_r))
-        xm = None if x is None else _state(x)
+            self._bind_update(sizes)
+        n = self.n_states
+        views, ws = self._views, self._ws
+        ws[:n] = X0
+        if x is not None:
+            views["x"][:] = x
+        args = self._args
+        args[1], args[2] = t0, dt
+        args[11] = None if x is None else self._x_address
+        status = self._update(*args)
+        if status:
+            self._raise(status)
+        return views["X"], views["u"], views["guards"], views["regular"], ws[-1] > 0
+
+    def _bind_update(self, sizes: tuple[int, ...]) -> None:
+        """The update's C symbol and its workspace ``(X0, x, X, u, guards, regular, ok)``, one
+        array whose parts' addresses are passed at every call."""
+        g = self._library.symbol(UPDATE)
+        g.argtypes = [_P, _D, _D, _I, _D, _D, _L, _P, _I, _P, _P, _P, _I, _P, _P, _P, _P, _I]
+        g.argtypes += [_P, _P]
+        g.restype = ctypes.c_int
+        n_plant, n_u, n_g, n_r = (int(k) for k in sizes)
+        n = self.n_states
+        parts = {"X0": n, "x": n_plant, "X": n, "u": n_u, "guards": n_g, "regular": n_r, "ok": 1}
+        self._ws = np.zeros(sum(parts.values()))
+        base, offset, self._views = _address(self._ws), 0, {}
+        addresses = {}
+        for name, size in parts.items():
+            self._views[name] = self._ws[offset : offset + size]
+            addresses[name] = base + 8 * offset
+            offset += size
+        self._x_address = addresses["x"]
         rtol, atol, budget = self._tol
-        status = self._update(
-            _address(x0),
-            float(t0),
-            float(dt),
-            self.n_states,
+        self._args = [
+            addresses["X0"],
+            0.0,
+            0.0,
+            n,
             rtol,
             atol,
             budget,
@@ -232,19 +239,17 @@ class Dopri5:
             self._c["ode"].size,
             self._margin_c,
             self._outputs_c,
-            None if xm is None else _address(xm),
-            int(n_plant),
-            _address(X),
-            _address(u),
-            _address(guards),
-            _address(regular),
-            int(n_r),
-            _address(self._ok),
+            None,
+            n_plant,
+            addresses["X"],
+            addresses["u"],
+            addresses["guards"],
+            addresses["regular"],
+            n_r,
+            addresses["ok"],
             self._info_p,
-        )
-        if status:
-            self._raise(status)
-        return X, u, guards, regular, bool(self._ok[0] > 0)
+        ]
+        self._update = g
 
     def _raise(self, status: int) -> None:
         t, h = self._info[0], self._info[1]
