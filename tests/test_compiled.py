@@ -52,7 +52,9 @@ def _cascade(offset: float = -1.0, walls: int = 1, moving: bool = False) -> fc.C
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_compiled_and_virtual_machine_runs_agree(name: str) -> None:
     scenario = load_scenario(resources.files("flatctl.scenarios") / f"{name}.toml")
-    sim = {k: v for k, v in scenario.simulation.items() if k != "jit"}
+    # CVODES on both paths: the same operations compiled or not (the default method, "auto",
+    # would run dopri5 on the compiled path and CVODES on the virtual machine)
+    sim = {k: v for k, v in scenario.simulation.items() if k != "jit"} | {"method": "cvodes"}
     t_final = min(scenario.t_final, 2.0)
     compiled = fc.simulate(scenario.cascade, scenario.x0, t_final, jit=True, **sim)
     machine = fc.simulate(scenario.cascade, scenario.x0, t_final, jit=False, **sim)
@@ -88,6 +90,7 @@ def test_without_a_compiler_the_virtual_machine_runs_with_a_warning(monkeypatch)
     with pytest.warns(CompilerMissingWarning, match="no C compiler found"):
         result = fc.simulate(cascade, [0.0, 0.0], 0.2)  # the default: compile where possible
     assert result.meta["jit"] is False
+    assert result.meta["method"] == "cvodes"  # "auto" on the virtual machine
     with warnings.catch_warnings():
         warnings.simplefilter("error", CompilerMissingWarning)
         fc.simulate(cascade, [0.0, 0.0], 0.3, jit=False)  # asked for the VM: no warning

@@ -130,6 +130,18 @@ def test_dopri5_needs_the_compiled_path(runaway: fc.Cascade) -> None:
         fc.simulate(runaway, [0.1, 0.0], 0.1, method="dopri5", jit=False)
 
 
+def test_the_default_is_dopri5_compiled_and_cvodes_on_the_virtual_machine() -> None:
+    cascade = fc.Cascade(DoubleIntegrator(1), [Grazing("grazing")])
+    x0 = _grazing_start(0.0, 1e-3)
+    compiled = fc.simulate(cascade, x0, 0.5, jit=True, check=False)
+    machine = fc.simulate(cascade, x0, 0.5, jit=False, check=False)
+    assert compiled.meta["method"] == "dopri5" and machine.meta["method"] == "cvodes"
+    np.testing.assert_allclose(compiled.states, machine.states, atol=1e-6)
+    ctrl = cascade.controller(x0, jit=True)
+    assert ctrl.method == "dopri5"
+    assert cascade.controller(x0, jit=False).method == "cvodes"
+
+
 def test_the_scenario_key_selects_dopri5() -> None:
     text = bundled_scenario("double_integrator").read_text()
     scenario = parse_scenario(text.replace("[simulation]", '[simulation]\nmethod = "dopri5"'))

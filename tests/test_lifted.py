@@ -141,7 +141,7 @@ def test_cascades_differing_only_in_numbers_share_one_library(tmp_path, monkeypa
     assert first.library.path == second.library.path
     for cascade in (along_axis, diagonal):
         x0 = np.zeros(4)
-        compiled = fc.simulate(cascade, x0, 1.0, jit=True)
+        compiled = fc.simulate(cascade, x0, 1.0, jit=True, method="cvodes")  # as on the VM
         machine = fc.simulate(cascade, x0, 1.0, jit=False)
         for field in ("states", "u", "y", "output_constraints"):
             np.testing.assert_allclose(getattr(compiled, field), getattr(machine, field), atol=1e-9)

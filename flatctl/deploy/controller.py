@@ -15,7 +15,7 @@ import numpy as np
 
 from ..engine.compiled import compile_functions, use_compiled
 from ..engine.dopri5 import Dopri5
-from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
+from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions, resolve_method
 from ..engine.loop_functions import (
     dae_function,
     loop_functions,
@@ -52,8 +52,9 @@ class SampledController:
         closed loop (:mod:`flatctl.engine.compiled`); default where a C compiler exists. Either way
         one
         integrator call per prediction, no Python per integration step.
-    method : {"cvodes", "rk4", "dopri5"}
-        The prediction: CVODES (adaptive, guarded; default), fixed-step RK4 with steps of at
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        The prediction: ``"auto"`` (default) is dopri5 on the compiled path and CVODES on the
+        virtual machine; CVODES (adaptive, guarded), fixed-step RK4 with steps of at
         most ``max_step``, the algorithm of the exported C controller
         (:mod:`flatctl.deploy.export`), with which it agrees to rounding (a fixed step must be
         short enough for the barrier laws: see the exported header), or the compiled
@@ -108,6 +109,7 @@ class SampledController:
                 )
         else:
             self.compiled = use_compiled(jit, "the controller's prediction")
+        self.method = resolve_method(method, self.compiled)
         self._start(x0, t0)
 
     def _start(self, x0: Any, t0: float) -> None:

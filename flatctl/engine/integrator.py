@@ -15,11 +15,29 @@ import numpy as np
 
 from ..errors import ConfigurationError
 
-__all__ = ["METHODS", "MULTISTEP", "RUN_DEFAULTS", "IntegratorOptions", "RunDefaults"]
+__all__ = [
+    "METHODS",
+    "MULTISTEP",
+    "RUN_DEFAULTS",
+    "IntegratorOptions",
+    "RunDefaults",
+    "resolve_method",
+]
 
 MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOptions.multistep)
-#: A run's integration methods: CVODES, fixed-step RK4, the compiled Dormand-Prince 5(4) driver.
-METHODS = ("cvodes", "rk4", "dopri5")
+#: A run's integration methods: ``"auto"`` (the default: the compiled Dormand-Prince driver on
+#: the compiled path, CVODES on the virtual machine), CVODES, fixed-step RK4, the compiled
+#: Dormand-Prince 5(4) driver.
+METHODS = ("auto", "cvodes", "rk4", "dopri5")
+
+
+def resolve_method(method: str, compiled: bool) -> str:
+    """The method a run integrates with: ``"auto"`` is ``"dopri5"`` on the compiled path and
+    ``"cvodes"`` on CasADi's virtual machine (``jit=False``, ``FLATCTL_COMPILE=0`` or no C
+    compiler, which warns); any other method is itself."""
+    if method == "auto":
+        return "dopri5" if compiled else "cvodes"
+    return method
 
 
 @dataclass(frozen=True)
@@ -29,8 +47,9 @@ class RunDefaults:
     Attributes
     ----------
     method : str
-        ``"cvodes"`` (adaptive BDF with AD Jacobians), ``"rk4"`` or ``"dopri5"`` (the compiled
-        Dormand-Prince 5(4) driver of :mod:`flatctl.engine.dopri5`).
+        ``"auto"`` (:func:`resolve_method`: ``"dopri5"`` compiled, ``"cvodes"`` on the virtual
+        machine), ``"cvodes"`` (adaptive BDF with AD Jacobians), ``"rk4"`` or ``"dopri5"`` (the
+        compiled Dormand-Prince 5(4) driver of :mod:`flatctl.engine.dopri5`).
     dt : float
         Output sample spacing for CVODES, step for RK4 (s): 1 kHz.
     rtol, atol : float
@@ -45,7 +64,7 @@ class RunDefaults:
         Compiled closed loop: ``None`` where a C compiler exists.
     """
 
-    method: str = "cvodes"
+    method: str = "auto"
     dt: float = 1e-3
     rtol: float = 1e-8
     atol: float = 1e-10

@@ -23,7 +23,7 @@ from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
 from .drivers import Drivers
-from .integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
+from .integrator import METHODS, RUN_DEFAULTS, IntegratorOptions, resolve_method
 from .loop_functions import loop_functions
 from .preflight import StartChecks
 from .result import Result, grid_steps
@@ -39,7 +39,8 @@ class Simulator(StartChecks, Drivers, Assembly):
     Parameters
     ----------
     cascade : Cascade
-    method : {"cvodes", "rk4", "dopri5"}
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        ``"auto"``: dopri5 on the compiled path, CVODES on the virtual machine.
     dt : float, optional
         RK4 step (s); default 1e-3. For CVODES and dopri5, the output sample spacing (default
         1e-3, 1 kHz).
@@ -100,6 +101,7 @@ class Simulator(StartChecks, Drivers, Assembly):
                 )
         else:
             self.compiled = use_compiled(jit)
+        self.method = method = resolve_method(method, self.compiled)
         self.jit = self.compiled
         # the dopri5 driver is in the shared library (lifted numbers) and in the loop's own
         self.functions = loop_functions(self.loop, self.compiled)
@@ -198,10 +200,13 @@ def simulate(
         Final time (s).
     t0 : float
         Initial time (s).
-    method : {"cvodes", "rk4", "dopri5"}
-        CVODES (adaptive BDF with AD Jacobians), fixed-step RK4, or the compiled adaptive
-        Dormand-Prince 5(4) pair (:mod:`flatctl.engine.dopri5`: the whole run one C call; needs
-        a C compiler).
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        ``"auto"`` (default): the compiled Dormand-Prince 5(4) pair on the compiled path,
+        CVODES on CasADi's virtual machine (``jit=False``, ``FLATCTL_COMPILE=0``, no C
+        compiler); ``result.meta["method"]`` says which ran. ``"cvodes"``: adaptive BDF with
+        AD Jacobians; ``"rk4"``: fixed-step RK4; ``"dopri5"``: the compiled adaptive
+        Dormand-Prince 5(4) pair (:mod:`flatctl.engine.dopri5`: the whole run one C call, its
+        output samples guarded like its stages; needs a C compiler).
     dt : float, optional
         Output sample spacing for CVODES and dopri5, step for RK4 (s); default 1e-3 (1 kHz).
     rtol, atol : float

@@ -337,7 +337,8 @@ _TABLES = (
         Key("t_final", "float", REQUIRED, unit="s", check=positive,
             doc="Run length; must be a whole number of output steps ``dt``."),
         Key("method", "str", RUN_DEFAULTS.method, choices=METHODS,
-            doc='``"cvodes"`` (adaptive), ``"rk4"`` (fixed step ``dt``, halved where a step '
+            doc='``"auto"`` (dopri5 on the compiled path, CVODES on the virtual machine), '
+                '``"cvodes"`` (adaptive), ``"rk4"`` (fixed step ``dt``, halved where a step '
                 "would cross a strict guard: :func:`flatctl.engine.rk4.rk4_step`) or "
                 '``"dopri5"`` (the compiled adaptive Dormand-Prince 5(4) pair, the whole run one '
                 "C call: :mod:`flatctl.engine.dopri5`; needs a C compiler)."),
