@@ -149,7 +149,9 @@ def driver_compile_s(scenario: Any) -> dict[str, float]:
     }
 
 
-def family_check(path: Path, seed: int, draws: int, repeats: int = 1) -> list[dict[str, Any]]:
+def family_check(
+    path: Path, seed: int, draws: int, repeats: int = 1, report: Any = None
+) -> list[dict[str, Any]]:
     """The tight reference, CVODES (BDF, Adams; the scenario's settings) and dopri5 on
     ``draws`` draws of a scenario's ``[family]``
     (:func:`flatctl.studies.family.draw.draw_scenario`).
@@ -161,7 +163,8 @@ def family_check(path: Path, seed: int, draws: int, repeats: int = 1) -> list[di
     a returned infeasible sample would show here), dopri5's steps rejected for an output sample
     outside (``dopri5_dense_rejected``), and the deviation of the plant states from the tight
     reference (relative to the trajectory's size). Each draw is a new problem, so each
-    compiles its own libraries first (minutes for many draws)."""
+    compiles its own libraries first (minutes for many draws). ``report``: called with each
+    draw's record as soon as it is done."""
     from ..engine.simulate import simulate
     from ..errors import FlatctlError
     from .family.draw import draw_scenario
@@ -218,6 +221,8 @@ def family_check(path: Path, seed: int, draws: int, repeats: int = 1) -> list[di
                 record[f"{label}_dev"] = float(np.max(deviation))
         record["load_average"] = os.getloadavg()[0]
         records.append(record)
+        if report is not None:
+            report(record)
     return records
 
 
@@ -285,10 +290,13 @@ def main(argv: list[str] | None = None) -> int:
         out: dict[str, Any] = {}
         for name in args.scenarios:
             path = Path(name) if os.path.exists(name) else bundled_scenario(name)
-            rows = family_check(path, args.seed, args.family, args.repeats)
-            out[name] = rows
-            for row in rows:
-                print(name, row, flush=True)
+            out[name] = family_check(
+                path,
+                args.seed,
+                args.family,
+                args.repeats,
+                report=lambda row, name=name: print(name, row, flush=True),
+            )
         if args.json:
             write_json(args.json, out)
         return 0
