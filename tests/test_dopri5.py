@@ -22,7 +22,7 @@ import flatctl as fc
 from flatctl.constraints import Box, HalfSpace
 from flatctl.engine.compiled import find_compiler
 from flatctl.engine.dopri5 import Dopri5
-from flatctl.engine.integrator import IntegratorOptions
+from flatctl.engine.integrator import IntegratorOptions, MethodFallbackWarning
 from flatctl.engine.loop_functions import loop_functions
 from flatctl.errors import ConfigurationError, ConstraintViolation, IntegrationError
 from flatctl.layers import BuildContext, Layer
@@ -318,3 +318,21 @@ def test_the_dopri5_controller_names_the_crossing_of_a_law_that_cannot_stop() ->
         for k in range(1, 21):
             ctrl.input(0.1 * k)
     assert err.value.value > 0
+
+
+def test_a_default_run_that_fails_under_dopri5_is_rerun_with_cvodes(monkeypatch: Any) -> None:
+    # Where dopri5's solution reaches a grazed boundary that CVODES' keeps (a quadrotor draw,
+    # docs/speed.md), the default method returns the CVODES run with a warning; dopri5 asked
+    # for by name raises its own error. The driver's failure is simulated here.
+    cascade = _walled(1.0)
+
+    def underflow(self: Dopri5, X0: Any, p: Any, out: Any = None) -> Any:
+        raise RuntimeError(f"dopri5: at t = {float(p[0]) + 0.05:.9g} s, step size underflow")
+
+    monkeypatch.setattr(Dopri5, "__call__", underflow)
+    with pytest.warns(MethodFallbackWarning, match=r"dopri5 .* failed at t = 0\.0500 s"):
+        result = fc.simulate(cascade, [0.0, 0.0], 0.2, jit=True)
+    assert result.meta["method"] == "cvodes" and "step size underflow" in result.meta["fallback"]
+    assert result.times[-1] == pytest.approx(0.2) and result.max_violation() < 0
+    with pytest.raises(IntegrationError, match="step size underflow"):
+        fc.simulate(cascade, [0.0, 0.0], 0.2, jit=True, method="dopri5")

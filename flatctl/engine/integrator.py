@@ -13,13 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigurationError
+from ..errors import ConfigurationError, FlatctlWarning
 
 __all__ = [
     "METHODS",
     "MULTISTEP",
     "RUN_DEFAULTS",
     "IntegratorOptions",
+    "MethodFallbackWarning",
     "RunDefaults",
     "resolve_method",
 ]
@@ -29,6 +30,14 @@ MULTISTEP = ("bdf", "adams")  # CVODES' linear multistep families (IntegratorOpt
 #: the compiled path, CVODES on the virtual machine), CVODES, fixed-step RK4, the compiled
 #: Dormand-Prince 5(4) driver.
 METHODS = ("auto", "cvodes", "rk4", "dopri5")
+
+
+class MethodFallbackWarning(FlatctlWarning):
+    """A run with the default method (``"auto"``) failed under dopri5 and was rerun from the
+    start with CVODES, whose result is returned (``result.meta["fallback"]`` holds dopri5's
+    error). Near a strict boundary that the trajectory grazes, the explicit pair's solution
+    can reach the boundary where CVODES' stays inside; ask for ``method="dopri5"`` to get its
+    error instead, or for ``method="cvodes"`` to skip the first attempt."""
 
 
 def resolve_method(method: str, compiled: bool) -> str:

@@ -11,19 +11,31 @@ the Result and the failure reports (:mod:`flatctl.engine.assembly`).
 from __future__ import annotations
 
 import time as _time
+import warnings
 from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from ..errors import ConfigurationError, InfeasibleStartError, IntegrationError
+from ..errors import (
+    ConfigurationError,
+    ConstraintViolation,
+    InfeasibleStartError,
+    IntegrationError,
+)
 from ..model.jit import Buffered
 from .assembly import Assembly, _integration_message
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
 from .drivers import Drivers
-from .integrator import METHODS, RUN_DEFAULTS, IntegratorOptions, resolve_method
+from .integrator import (
+    METHODS,
+    RUN_DEFAULTS,
+    IntegratorOptions,
+    MethodFallbackWarning,
+    resolve_method,
+)
 from .loop_functions import loop_functions
 from .preflight import StartChecks
 from .result import Result, grid_steps
@@ -306,21 +318,42 @@ def simulate(
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
     cache = loop.cache.setdefault("simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
-    if key not in cache:  # validates the options
-        cache[key] = Simulator(
-            controller,
-            method,
-            dt,
-            rtol,
-            atol,
-            max_num_steps,
-            jit=jit,
-            rk4_refine=rk4_refine,
-            multistep=multistep,
-        )
+
+    def simulator(method: str) -> Simulator:
+        key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
+        if key not in cache:  # validates the options
+            cache[key] = Simulator(
+                controller,
+                method,
+                dt,
+                rtol,
+                atol,
+                max_num_steps,
+                jit=jit,
+                rk4_refine=rk4_refine,
+                multistep=multistep,
+            )
+        return cache[key]
+
+    first = simulator(method)
     checked = loop.cache.setdefault("checked", set())
     if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:
         checked.add((t0, t_final))
         warn_findings(check_cascade(controller, float(t0), float(t_final)))
-    return cache[key].run(x0, t_final, t0, progress)
+    try:
+        return first.run(x0, t_final, t0, progress)
+    except (IntegrationError, ConstraintViolation) as exc:
+        # The default ("auto") ran dopri5 and it failed after the start: CVODES from the start
+        # (a run the default never made less robust than CVODES); its error if it fails too.
+        if method != "auto" or first.method != "dopri5" or not (exc.time or t0) > t0:
+            raise
+        said = str(exc).splitlines()[0]
+        warnings.warn(
+            f"simulate: dopri5 (the default method, compiled) failed at t = {exc.time:.4f} s "
+            f"({said}); rerun from the start with CVODES",
+            MethodFallbackWarning,
+            stacklevel=2,
+        )
+        result = simulator("cvodes").run(x0, t_final, t0, progress)
+        result.meta["fallback"] = said
+        return result

@@ -350,9 +350,10 @@ def warm_first_s(scenario_text: str) -> float:
 def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
-    ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
-    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``),
-    ``update_dopri5_us`` (``update_dopri5_min_us``) and
+    ``eval_us`` (least; ``eval_median_us``), ``update_us`` (the default prediction,
+    ``method="auto"``: dopri5 on this compiled path; median, ``update_min_us`` the least),
+    ``update_cvodes_us`` (CVODES; ``update_cvodes_min_us``), ``update_rk4_us`` (RK4, 0.5 ms
+    steps; ``update_rk4_min_us``) and
     ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
     (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
     :func:`prediction_accuracy`) and the
@@ -383,7 +384,7 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["eval_us"], fields["eval_median_us"] = eval_us_stats(scenario.cascade, scenario.x0)
         fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
-        methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
+        methods = (("update", "auto"), ("update_cvodes", "cvodes"), ("update_rk4", "rk4"))
         for key, method in methods:
             fields[f"{key}_us"], fields[f"{key}_min_us"] = update_us_stats(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
