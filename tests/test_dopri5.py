@@ -336,3 +336,24 @@ def test_a_default_run_that_fails_under_dopri5_is_rerun_with_cvodes(monkeypatch:
     assert result.times[-1] == pytest.approx(0.2) and result.max_violation() < 0
     with pytest.raises(IntegrationError, match="step size underflow"):
         fc.simulate(cascade, [0.0, 0.0], 0.2, jit=True, method="dopri5")
+
+
+def test_the_default_controller_predicts_an_interval_dopri5_fails_on_by_cvodes(
+    monkeypatch: Any,
+) -> None:
+    cascade = _walled(1.0)
+    reference = cascade.controller([0.0, 0.0], jit=True, method="cvodes")
+
+    def underflow(self: Dopri5, *args: Any) -> Any:
+        raise RuntimeError("dopri5: at t = 0.01 s, step size underflow")
+
+    monkeypatch.setattr(Dopri5, "update", underflow)
+    ctrl = cascade.controller([0.0, 0.0], jit=True)
+    assert ctrl.method == "dopri5"
+    with pytest.warns(MethodFallbackWarning, match="predicted by CVODES"):
+        ctrl.update([0.01, 0.1], 0.05)
+    reference.update([0.01, 0.1], 0.05)
+    np.testing.assert_allclose(ctrl.state, reference.state, rtol=1e-12, atol=1e-12)
+    named = cascade.controller([0.0, 0.0], jit=True, method="dopri5")
+    with pytest.raises(IntegrationError, match="step size underflow"):
+        named.update([0.01, 0.1], 0.05)

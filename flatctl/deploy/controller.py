@@ -7,6 +7,7 @@ layer's ``ub``, ...) are carried over, so the applied input is a continuous-time
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,13 @@ import numpy as np
 
 from ..engine.compiled import compile_functions, use_compiled
 from ..engine.dopri5 import Dopri5
-from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions, resolve_method
+from ..engine.integrator import (
+    METHODS,
+    RUN_DEFAULTS,
+    IntegratorOptions,
+    MethodFallbackWarning,
+    resolve_method,
+)
 from ..engine.loop_functions import (
     dae_function,
     loop_functions,
@@ -53,8 +60,10 @@ class SampledController:
         one
         integrator call per prediction, no Python per integration step.
     method : {"auto", "cvodes", "rk4", "dopri5"}
-        The prediction: ``"auto"`` (default) is dopri5 on the compiled path and CVODES on the
-        virtual machine; CVODES (adaptive, guarded), fixed-step RK4 with steps of at
+        The prediction: ``"auto"`` (default) is dopri5 on the compiled path (an interval it
+        fails on is predicted by CVODES, with a
+        :class:`~flatctl.engine.integrator.MethodFallbackWarning`) and CVODES on the virtual
+        machine; CVODES (adaptive, guarded), fixed-step RK4 with steps of at
         most ``max_step``, the algorithm of the exported C controller
         (:mod:`flatctl.deploy.export`), with which it agrees to rounding (a fixed step must be
         short enough for the barrier laws: see the exported header), or the compiled
@@ -110,6 +119,7 @@ class SampledController:
         else:
             self.compiled = use_compiled(jit, "the controller's prediction")
         self.method = resolve_method(method, self.compiled)
+        self._auto = method == "auto"  # a failed dopri5 prediction is then redone by CVODES
         self._start(x0, t0)
 
     def _start(self, x0: Any, t0: float) -> None:
@@ -203,6 +213,18 @@ class SampledController:
         try:
             return list(stepper.update(self._X, self._t, t - self._t, x, self._sizes))
         except RuntimeError as exc:
+            if self._auto:  # the default method: this interval by CVODES (its errors if any)
+                warnings.warn(
+                    f"controller: dopri5 (the default method, compiled) failed from t = "
+                    f"{self._t:g} s to {t:g} s ({exc}); this interval is predicted by CVODES",
+                    MethodFallbackWarning,
+                    stacklevel=3,
+                )
+                X = self._cvodes(t)
+                if x is not None:
+                    X[: self._n] = x
+                u, guards, regular = self._outputs(X, np.array([t]))
+                return [X, u.reshape(-1), guards.reshape(-1), regular.reshape(-1), False]
             self._check_crossing(t)
             raise IntegrationError(
                 f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
