@@ -11,7 +11,8 @@ CPU time for the loop library with and without the driver. Speed is measured, ne
 prints a markdown table per scenario (bundled names or files); ``--halfspaces N`` the same for
 the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S] [--repeats R]`` the
 outcomes on ``N`` family draws (:func:`family_check`; ``R`` timed runs per method, default 20
-as for the tables: use a few).
+as for the tables: use a few); ``--guard-cost`` the cost of dopri5's output-sample guard
+(:func:`dense_guard_cost`).
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ import numpy as np
 
 from ..jsonfile import write_json
 
-__all__ = ["METHODS", "REFERENCE", "compare_integrators", "driver_compile_s", "family_check"]
+__all__ = [
+    "METHODS",
+    "REFERENCE",
+    "compare_integrators",
+    "dense_guard_cost",
+    "driver_compile_s",
+    "family_check",
+]
 
 #: The methods compared: label -> simulate options.
 METHODS = {
@@ -147,6 +155,43 @@ def driver_compile_s(scenario: Any) -> dict[str, float]:
         "compile_without_driver_s": times["without_s"],
         "compile_with_driver_s": times["with_s"],
     }
+
+
+def dense_guard_cost(scenario: Any, repeats: int = 15) -> dict[str, Any]:
+    """The cost of guarding dopri5's output samples between step ends: the driver alone over
+    the scenario's run (compiled, shared library) with the guard (``dopri5_cpu_ms``, the
+    default) and without it (``unguarded_cpu_ms``; only for this measurement), least and median
+    of ``repeats`` interleaved calls of process CPU time, and the guarded call's counts
+    (``nguards``: margin evaluations, ``ndense_rejected``: steps rejected for a sample)."""
+    from ..engine.dopri5 import Dopri5
+    from ..engine.integrator import IntegratorOptions
+    from ..engine.loop_functions import loop_functions
+
+    sim = _settings(scenario)
+    loop = scenario.cascade.closed_loop
+    functions = loop_functions(loop, True)
+    X0 = scenario.cascade.initial_state(scenario.x0, 0.0)
+    dt = float(sim.get("dt") or 1e-3)
+    n = round(scenario.t_final / dt)
+    options = IntegratorOptions(sim["rtol"], sim["atol"])
+    drivers = {
+        label: Dopri5(functions.library, loop.n_states, n, dt, options, guard, functions.constants)
+        for label, guard in (("unguarded", False), ("dopri5", True))
+    }
+    cpu: dict[str, list[float]] = {label: [] for label in drivers}
+    p = np.array([0.0, 1.0])
+    for _ in range(repeats):
+        for label, driver in drivers.items():
+            start = time.process_time()
+            driver(X0, p)
+            cpu[label].append(1e3 * (time.process_time() - start))
+    record: dict[str, Any] = {}
+    for label, times in cpu.items():
+        record[f"{label}_cpu_ms"] = min(times)
+        record[f"{label}_cpu_median_ms"] = statistics.median(times)
+    record.update(drivers["dopri5"].stats())
+    record["load_average"] = os.getloadavg()[0]
+    return record
 
 
 def family_check(
@@ -267,6 +312,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=4242, help="the family draws' seed")
     parser.add_argument(
+        "--guard-cost",
+        action="store_true",
+        help="instead: dopri5's driver with and without its output-sample guard",
+    )
+    parser.add_argument(
         "--halfspaces",
         type=int,
         default=0,
@@ -285,6 +335,11 @@ def main(argv: list[str] | None = None) -> int:
         print(_markdown(f"wmr_constraints_{args.halfspaces}", record), flush=True)
         if args.json:
             write_json(args.json, {f"wmr_constraints_{args.halfspaces}": record})
+        return 0
+    if args.guard_cost:
+        for name in args.scenarios:
+            path = Path(name) if os.path.exists(name) else bundled_scenario(name)
+            print(name, dense_guard_cost(load_scenario(path)), flush=True)
         return 0
     if args.family:
         out: dict[str, Any] = {}

@@ -100,20 +100,23 @@ def update_us_stats(
     t_final: float = 2.0,
     period: float = 0.01,
     prediction: str = "cvodes",
+    cpu: bool = False,
     **sim: Any,
 ) -> tuple[float, float]:
-    """``(median, least)`` of :func:`update_us` from one run's samples (us)."""
+    """``(median, least)`` of :func:`update_us` from one run's samples (us); ``cpu``: process
+    CPU time of each update instead of wall time (less sensitive to other jobs)."""
     from ..engine.simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
     ctrl = cascade.controller(x0, jit=True, method=prediction)
+    clock = time.process_time if cpu else time.perf_counter
     walls = []
     for k in range(1, round(t_final / period)):
         t = k * period
         measured = run.states[round(t / run.meta["dt"])]
-        start = time.perf_counter()
+        start = clock()
         ctrl.update(measured, t)
-        walls.append(time.perf_counter() - start)
+        walls.append(clock() - start)
     return 1e6 * statistics.median(walls), 1e6 * min(walls)
 
 
