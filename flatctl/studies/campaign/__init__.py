@@ -29,7 +29,8 @@ problem or a likely infeasible one (:mod:`flatctl.studies.feasibility`).
 
 The package holds one module per step: :mod:`~flatctl.studies.campaign.generate` (draw),
 :mod:`~flatctl.studies.campaign.run` (simulate, against the NMPC if asked, as sweep tasks),
-:mod:`~flatctl.studies.campaign.check` (the independent check),
+:mod:`~flatctl.studies.campaign.execute` (the one runner both campaigns share: their tasks as one
+sweep, then their summary), :mod:`~flatctl.studies.campaign.check` (the independent check),
 :mod:`~flatctl.studies.campaign.report` (counts and the text table) and
 :mod:`~flatctl.studies.campaign.measure` (the sweep bench); :mod:`~flatctl.studies.campaign.fleet`
 is the same campaign on fleet problems (``flatctl campaign --fleet``). Every public name is

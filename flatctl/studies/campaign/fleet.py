@@ -47,6 +47,7 @@ from ...registry import load_system
 from ...scenario.fleet import WMR_TUNING, FleetProblem, circle_swap, square_swap, swap_references
 from ..records import message_of
 from .check import check_result
+from .execute import run_tasks
 from .generate import CampaignScenario, _state_limit_checks
 from .report import format_report, summarize
 
@@ -522,40 +523,30 @@ def run_fleet_campaign(
         (smallest over the checked runs, m), ``rmse_median``, ``rmse_p90`` (m) and
         ``by_controller``.
     """
-    from ..sweep import sweep
-
     n, seed = int(n), int(seed)
     if n < 0:
         raise ValueError(f"run_fleet_campaign: n must be >= 0, got {n}")
-    start = _time.perf_counter()
-    count = 0
 
-    def on_record(record: dict[str, Any]) -> None:
-        nonlocal count
-        if progress is not None:
-            progress(count, record)
-        count += 1
+    def summary(done: list[dict[str, Any]], elapsed_s: float) -> dict[str, Any]:
+        # wall_s stays summarize's: the sum of the runs' own times (those resumed from the file too)
+        report = {"kind": "fleet", "tuning": tuning, **summarize(done, seed)}
+        return {**report, **_fleet_summary(done), "elapsed_s": elapsed_s}
 
-    done = sweep(
+    return run_tasks(
         fleet_tasks(n, seed, tuning),
         fleet_task,
-        out=records,
-        resume=resume,
+        summary,
+        description="fleet campaign",
+        progress=progress,
         workers=workers,
         scheduler=scheduler,
         client=client,
-        on_record=on_record,
-        progress=show_progress,
-        description="fleet campaign",
+        records=records,
+        resume=resume,
+        show_progress=show_progress,
         quiet=quiet,
         batch=batch,
     )
-    report = {"kind": "fleet", "tuning": tuning, **summarize(done, seed)}
-    report.update(_fleet_summary(done))
-    # wall_s stays summarize's: the sum of the runs' own times (those resumed from the file too)
-    report["elapsed_s"] = _time.perf_counter() - start
-    report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
-    return report
 
 
 def format_fleet_report(report: dict[str, Any]) -> str:

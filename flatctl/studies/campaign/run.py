@@ -20,6 +20,7 @@ from ...engine.simulate import simulate
 from ...errors import ConfigurationError, FlatctlError
 from ..records import message_of
 from .check import check_result
+from .execute import run_tasks
 from .generate import CampaignScenario, generate_scenario, system_of
 from .report import summarize
 
@@ -198,8 +199,6 @@ def run_campaign(
         :class:`FlatctlError`: library bugs), ``violation_details`` and ``failures`` (the first
         50 records of each kind), ``workers`` (where it ran).
     """
-    from ..sweep import sweep
-
     n, seed = int(n), int(seed)
     if n < 0:
         raise ValueError(f"run_campaign: n must be >= 0, got {n}")
@@ -207,30 +206,22 @@ def run_campaign(
         raise ConfigurationError(
             f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
         )
-    start = _time.perf_counter()
-    count = 0
 
-    def on_record(record: dict[str, Any]) -> None:
-        nonlocal count
-        if progress is not None:
-            progress(count, record)
-        count += 1
+    def summary(done: list[dict[str, Any]], elapsed_s: float) -> dict[str, Any]:
+        return {**summarize(done, seed), "wall_s": elapsed_s}  # this call's, not the runs' sum
 
-    done = sweep(
+    return run_tasks(
         campaign_tasks(n, seed, against_nmpc),
         campaign_task,
-        out=records,
-        resume=resume,
+        summary,
+        description="campaign",
+        progress=progress,
         workers=workers,
         scheduler=scheduler,
         client=client,
-        on_record=on_record,
-        progress=show_progress,
-        description="campaign",
+        records=records,
+        resume=resume,
+        show_progress=show_progress,
         quiet=quiet,
         batch=batch,
     )
-    report = summarize(done, seed)
-    report["wall_s"] = _time.perf_counter() - start
-    report["workers"] = scheduler or ("client" if client is not None else (workers or "per core"))
-    return report
