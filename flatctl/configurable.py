@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import inspect
+import numbers
 from collections.abc import Iterator
 from typing import Any
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from .errors import ConfigurationError, FlatctlError
 
-__all__ = ["Configurable", "constructing", "stamp"]
+__all__ = ["Configurable", "constructing", "real", "stamp"]
 
 
 @contextlib.contextmanager
@@ -45,6 +46,39 @@ def constructing(obj: Any) -> Iterator[None]:
         yield
     finally:
         object.__setattr__(obj, "_init_depth", depth)
+
+
+def real(owner: str, name: str, value: Any) -> float:
+    """``value`` as a float, or a :class:`~flatctl.errors.ConfigurationError` naming the parameter.
+
+    The coercion a constructor applies to a real scalar parameter (and so an assignment, which
+    runs the constructor again): a real number (a NumPy scalar or 0-d array too) is accepted; a
+    string, ``None``, a sequence or a complex number is refused with the class, the parameter and
+    the value. Its range is the caller's to check.
+
+    Parameters
+    ----------
+    owner : str
+        The class's name, as the message begins.
+    name : str
+        The parameter's name.
+    value : object
+        What was given.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ConfigurationError
+        ``value`` is not a real scalar.
+    """
+    if isinstance(value, numbers.Real) or (
+        isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "biuf"
+    ):
+        return float(value)
+    raise ConfigurationError(f"{owner}: {name} must be a real number, got {value!r}")
 
 
 class Configurable:

@@ -109,11 +109,11 @@ def test_the_lifted_vector_field_and_its_jacobian_match_the_original() -> None:
 
 
 def test_a_bent_line_reference_refuses_bad_paths() -> None:
-    with pytest.raises(ConfigurationError, match="start != goal"):
+    with pytest.raises(ConfigurationError, match="goal must differ from start"):
         fc.BentLineReference([1.0, 1.0], [1.0, 1.0], 2.0)
-    with pytest.raises(ConfigurationError, match="duration > 0"):
+    with pytest.raises(ConfigurationError, match="duration must be > 0"):
         fc.BentLineReference([0.0, 0.0], [1.0, 1.0], 0.0)
-    with pytest.raises(ConfigurationError, match="planar finite"):
+    with pytest.raises(ConfigurationError, match="start must be 2 finite numbers"):
         fc.BentLineReference([0.0, 0.0, 0.0], [1.0, 1.0], 1.0)
 
 

@@ -22,7 +22,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..configurable import Configurable
+from ..configurable import Configurable, real
 from ..errors import ConfigurationError
 
 __all__ = ["AntiWindup"]
@@ -62,7 +62,8 @@ class AntiWindup(Configurable):
     Raises
     ------
     ConfigurationError
-        On construction or assignment, for a parameter out of its range.
+        On construction or assignment, for a parameter that is not a real number or out of its
+        range (the message names the parameter and the value).
     """
 
     DIRECTIONS = ("shortfall", "all")
@@ -81,7 +82,7 @@ class AntiWindup(Configurable):
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in ("floor", "recovery", "tolerance", "start"):
-            value = float(value)
+            value = real("AntiWindup", name, value)
             ok = {
                 "floor": 0 < value < 1,
                 "recovery": 0 < value < np.inf,

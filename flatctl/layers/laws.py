@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..configurable import Configurable
+from ..configurable import Configurable, real
 from ..errors import ConfigurationError
 
 __all__ = ["AnticipatingBarrier", "StatefulBarrier", "softplus"]
@@ -126,12 +126,23 @@ class StatefulBarrier(Configurable):
 
 
 def _positive(owner: str, name: str, value: Any, *, allow_zero: bool = False) -> float:
-    value = float(value)
+    value = real(owner, name, value)
     ok = value >= 0 if allow_zero else value > 0
     if not (ok and np.isfinite(value)):
         bound = ">= 0" if allow_zero else "> 0"
         raise ConfigurationError(f"{owner}: {name} must be {bound} and finite, got {value}")
     return value
+
+
+def _limits(owner: str, value: Any) -> np.ndarray:
+    """``input_limits`` as a flat float array, or a :class:`ConfigurationError` naming it."""
+    try:
+        limits = None if isinstance(value, (str, bytes)) else np.asarray(value, float).reshape(-1)
+    except (TypeError, ValueError):
+        limits = None
+    if limits is None:
+        raise ConfigurationError(f"{owner}: input_limits must be real numbers, got {value!r}")
+    return limits
 
 
 class AnticipatingBarrier(StatefulBarrier):
@@ -181,8 +192,9 @@ class AnticipatingBarrier(StatefulBarrier):
     Raises
     ------
     ConfigurationError
-        On construction or assignment, for a parameter out of its range; at build, without
-        input limits.
+        On construction or assignment, for a parameter that is not a real number (or, for
+        ``input_limits``, real numbers) or out of its range, naming the parameter and the value;
+        at build, without input limits.
     """
 
     OFFSETS = (None, "dual", "sharpness")
@@ -217,8 +229,8 @@ class AnticipatingBarrier(StatefulBarrier):
                 f"{owner}: offset must be one of {self.OFFSETS}, got {value!r}"
             )
         elif name == "input_limits" and value is not None:
-            value = np.asarray(value, float).reshape(-1)
-            if not np.all(np.isfinite(value) & (value > 0)):
+            value = _limits(owner, value)
+            if not (value.size and np.all(np.isfinite(value) & (value > 0))):
                 raise ConfigurationError(
                     f"{owner}: input_limits must be positive and finite, got {value.tolist()}"
                 )
@@ -263,8 +275,13 @@ class AnticipatingBarrier(StatefulBarrier):
                 f"AnticipatingBarrier: no input limits for {type(system).__name__}: give "
                 "input_limits=[...] (|u| per input) or declare the plug-in's input_scale"
             )
-        values = np.broadcast_to(np.asarray(values, float).reshape(-1), (system.n_inputs,))
-        return np.array(values)
+        values = np.asarray(values, float).reshape(-1)
+        if values.size not in (1, system.n_inputs):
+            raise ConfigurationError(
+                f"AnticipatingBarrier: input_limits must have 1 or {system.n_inputs} entries "
+                f"(one per input of {type(system).__name__}), got {values.tolist()}"
+            )
+        return np.array(np.broadcast_to(values, (system.n_inputs,)))
 
     # ------------------------------------------------------------------ the law
     def _geometry(self, layer: Any, y: Any, t: Any) -> tuple[Any, Any, Any, Any]:

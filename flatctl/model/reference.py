@@ -9,7 +9,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import BSpline, CubicSpline, PPoly, make_interp_spline
 
-from ..configurable import Configurable
+from ..configurable import Configurable, real
 from ..errors import ConfigurationError
 
 __all__ = [
@@ -177,6 +177,20 @@ class CircleReference(Reference):
         )
 
 
+def _planar_point(name: str, value: Any) -> np.ndarray:
+    """A :class:`BentLineReference`'s end point as a finite array of shape (2,), or a
+    :class:`~flatctl.errors.ConfigurationError` naming the parameter and the value."""
+    try:
+        point = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        point = None
+    if point is None or point.size != 2 or not np.all(np.isfinite(point)):
+        raise ConfigurationError(
+            f"BentLineReference: {name} must be 2 finite numbers (a planar point), got {value!r}"
+        )
+    return point
+
+
 class BentLineReference(Reference):
     """From ``start`` to ``goal`` in ``duration`` at constant progress, bent sideways:
     ``r(t) = a + s (b - a) + bend sin(pi s) e``, ``s = min(t / duration, 1)``, ``e`` the unit
@@ -202,7 +216,9 @@ class BentLineReference(Reference):
     Raises
     ------
     ConfigurationError
-        Non-finite values, a non-positive duration, equal or non-planar end points.
+        On construction or assignment: a non-numeric or non-finite value, a non-positive
+        duration, a non-planar end point or equal end points (naming the parameter and the
+        value).
 
     Examples
     --------
@@ -215,23 +231,22 @@ class BentLineReference(Reference):
     smoothness = float("inf")
 
     def __init__(self, start: Any, goal: Any, duration: float, bend: float = 0.0) -> None:
-        a = np.asarray(start, dtype=float).reshape(-1)
-        b = np.asarray(goal, dtype=float).reshape(-1)
-        values = [*a, *b, duration, bend]
-        if a.size != 2 or b.size != 2 or not np.all(np.isfinite(values)):
+        a, b = _planar_point("start", start), _planar_point("goal", goal)
+        duration = real("BentLineReference", "duration", duration)
+        bend = real("BentLineReference", "bend", bend)
+        if not (np.isfinite(duration) and duration > 0):
             raise ConfigurationError(
-                "BentLineReference: needs planar finite start and goal and finite duration and "
-                f"bend; got start={a.tolist()}, goal={b.tolist()}, duration={duration}, "
-                f"bend={bend}"
+                f"BentLineReference: duration must be > 0 and finite (s), got {duration}"
             )
+        if not np.isfinite(bend):
+            raise ConfigurationError(f"BentLineReference: bend must be finite, got {bend}")
         length = float(np.linalg.norm(b - a))
-        if not (duration > 0 and length > 0):
+        if not length > 0:
             raise ConfigurationError(
-                f"BentLineReference: needs duration > 0 and start != goal; got duration="
-                f"{duration}, |goal - start| = {length:g}"
+                f"BentLineReference: goal must differ from start, both are {a.tolist()}"
             )
         self.start, self.goal = a, b
-        self.duration, self.bend = float(duration), float(bend)
+        self.duration, self.bend = duration, bend
         d = b - a
         self.right = np.array([d[1], -d[0]]) / length
         self.dim = 2

@@ -243,6 +243,31 @@ def live_separation(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.nd
     return {"live": live, "cascade": cascade}, x0
 
 
+def bent_line(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]:
+    system = DoubleIntegrator(dims=2)
+    reference = _make(
+        o, "bent_line", fc.BentLineReference, start=[0.0, 0.0], goal=[1.5, 0.5], duration=2.0,
+        bend=0.3,
+    )  # fmt: skip
+    wall = HalfSpace(normal=[0.0, 1.0], offset=-1.0)
+    law = _make(o, "law", fc.AnticipatingBarrier, beta=1.0, horizon=1.0, offset="dual", eps=0.1,
+                gain=2.0, tau=0.05, input_limits=[3.0, 3.0])  # fmt: skip
+    anti_windup = _make(o, "anti_windup", fc.AntiWindup, floor=0.3, recovery=2.0, tolerance=0.2,
+                        start=1.0, directions="shortfall")  # fmt: skip
+    output = fc.OutputTVO(
+        fc.Tracking(reference),
+        [wall],
+        fc.LogBarrier(5.0, 0.5),
+        poles=[-3.0, -3.0],
+        law=law,
+        anti_windup=anti_windup,
+    )
+    inp = fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])], fc.LogBarrier(20.0, 0.5))
+    cascade = fc.Cascade(system, [output, inp])
+    objects = {"bent_line": reference, "law": law, "anti_windup": anti_windup, "cascade": cascade}
+    return objects, np.array([0.1, -0.1, 0.0, 0.2])
+
+
 PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], np.ndarray]]] = {
     "double_integrator": double_integrator,
     "spline_1d": spline_1d,
@@ -253,6 +278,7 @@ PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], 
     "separation": separation,
     "separation_share": separation_share,
     "live_separation": live_separation,
+    "bent_line": bent_line,
 }
 
 # ---------------------------------------------------------------- new values, per parameter
@@ -260,6 +286,11 @@ PROBLEMS: dict[str, Callable[[dict[str, dict[str, Any]]], tuple[dict[str, Any], 
 # parameter whose other values change the problem's structure, not a number: the plant, the
 # layers, a state label).
 REUSE = "reuse"
+# Values every real, positive or planar parameter of the classes checked on reassignment below
+# refuses (at construction and at assignment alike).
+BAD_REAL = [float("nan"), float("inf"), "0.3", None, [0.3]]
+BAD_POSITIVE = [0.0, -1.0, *BAD_REAL]
+BAD_POINTS = [[1.0, 0.5, 0.0], [float("nan"), 0.5], "x", None]
 schedules = st.sampled_from([lambda t: 3.0 + 2.0 * t, 6.0, lambda t: 5.0 - t])
 
 VALUES: dict[type, dict[str, Any]] = {
@@ -417,6 +448,30 @@ VALUES: dict[type, dict[str, Any]] = {
         "pair": REUSE,
         "min_distance": st.sampled_from([1e-3, 1e-2]),
     },
+    fc.BentLineReference: {
+        "start": st.lists(st.floats(-0.2, 0.2), min_size=2, max_size=2),
+        "goal": st.one_of(
+            st.lists(st.floats(1.2, 1.8), min_size=2, max_size=2), st.sampled_from(BAD_POINTS)
+        ),
+        "duration": st.one_of(scale(1.5, 3.0), st.sampled_from(BAD_POSITIVE)),
+        "bend": st.one_of(st.floats(-0.5, 0.5), st.sampled_from(BAD_REAL)),
+    },
+    fc.AnticipatingBarrier: {
+        "beta": st.one_of(st.floats(0.0, 2.0), st.sampled_from([-0.5, *BAD_REAL])),
+        "horizon": scale(0.5, 2.0),
+        "offset": st.sampled_from([*fc.AnticipatingBarrier.OFFSETS, "lagged"]),
+        "eps": st.one_of(scale(0.05, 1.0), st.sampled_from([1.5, *BAD_POSITIVE])),
+        "gain": scale(0.5, 5.0),
+        "tau": st.one_of(scale(0.03, 0.3), st.sampled_from(BAD_POSITIVE)),
+        "input_limits": st.sampled_from([[3.0, 3.0], [2.0, 4.0], [3.0, -1.0], "3"]),
+    },
+    fc.AntiWindup: {
+        "floor": st.one_of(scale(0.1, 0.9), st.sampled_from([1.0, *BAD_POSITIVE])),
+        "recovery": st.one_of(scale(0.5, 5.0), st.sampled_from(BAD_POSITIVE)),
+        "tolerance": st.one_of(scale(0.05, 1.0), st.sampled_from(BAD_POSITIVE)),
+        "start": st.one_of(scale(0.3, 1.0), st.sampled_from([1.2, *BAD_POSITIVE])),
+        "directions": st.sampled_from([*fc.AntiWindup.DIRECTIONS, "none"]),
+    },
 }
 
 CASES = [
@@ -493,6 +548,9 @@ def test_every_public_parameter_of_every_bundled_class_has_values() -> None:
         fc.OutputTVO,
         fc.InputTVO,
         fc.Cascade,
+        fc.BentLineReference,
+        fc.AnticipatingBarrier,
+        fc.AntiWindup,
     }
     samples = {type(obj): obj for f in PROBLEMS.values() for obj in f({})[0].values()}
     assert bundled <= set(samples), f"no problem holds {bundled - set(samples)}"
@@ -571,3 +629,71 @@ def test_moving_one_of_sixteen_stacked_walls_acts_like_a_fresh_build() -> None:
     _same(
         fc.simulate(cascade, x0, T_FINAL, **RUN), fc.simulate(_walls(offsets), x0, T_FINAL, **RUN)
     )
+
+
+# Each parameter of the classes above with a new value that runs and the values it refuses:
+# every refusal, at an assignment after a run as at construction, names the parameter and the
+# value, and leaves the object as it was.
+CHECKED: dict[str, dict[str, tuple[Any, list[Any]]]] = {
+    "bent_line": {
+        "start": ([0.1, -0.1], BAD_POINTS),
+        "goal": ([1.4, 0.7], [[0.0, 0.0], *BAD_POINTS]),  # [0, 0] is the start
+        "duration": (2.5, BAD_POSITIVE),
+        "bend": (-0.2, BAD_REAL),
+    },
+    "law": {
+        "beta": (0.5, [-0.5, *BAD_REAL]),
+        "horizon": (1.5, BAD_POSITIVE),
+        "offset": ("sharpness", ["lagged", 1.0]),
+        "eps": (0.5, [1.5, *BAD_POSITIVE]),
+        "gain": (3.0, BAD_POSITIVE),
+        "tau": (0.1, BAD_POSITIVE),
+        "input_limits": ([2.0, 4.0], [[3.0, -1.0], [3.0, float("nan")], "3", [], ["a", "b"]]),
+    },
+    "anti_windup": {
+        "floor": (0.5, [1.0, *BAD_POSITIVE]),
+        "recovery": (4.0, BAD_POSITIVE),
+        "tolerance": (0.5, BAD_POSITIVE),
+        "start": (0.6, [1.2, *BAD_POSITIVE]),
+        "directions": ("all", ["none", None]),
+    },
+}
+
+
+def _shown(value: Any) -> list[str]:
+    """How a message may show ``value``: its repr, or its numbers as the check coerced them."""
+    shown = [repr(value)]
+    if isinstance(value, list):
+        shown.append(repr([float(v) for v in value if isinstance(v, (int, float))]))
+    return shown
+
+
+def test_every_parameter_checked_on_reassignment_is_listed() -> None:
+    objects, _ = bent_line({})
+    for role, values in CHECKED.items():
+        assert set(values) == set(objects[role].parameters()), role
+
+
+@pytest.mark.filterwarnings("ignore::flatctl.FlatctlWarning")
+@pytest.mark.parametrize(
+    ("role", "name"), [(role, name) for role, values in CHECKED.items() for name in values]
+)
+def test_a_reassigned_law_anti_windup_or_bent_line_is_checked_as_when_built(
+    role: str, name: str
+) -> None:
+    good, bad = CHECKED[role][name]
+    objects, x0 = bent_line({})
+    target = objects[role]
+    _run(objects, x0)
+    for value in bad:
+        with pytest.raises(ConfigurationError) as built:
+            bent_line({role: {name: value}})
+        version, before = target.version, repr(target)
+        with pytest.raises(ConfigurationError) as assigned:
+            setattr(target, name, value)
+        assert target.version == version and repr(target) == before
+        for message in (str(built.value), str(assigned.value)):
+            assert name in message, message
+            assert any(s in message for s in _shown(value)), (value, message)
+    setattr(target, name, good)
+    _same(_run(objects, x0), _run(bent_line({role: {name: good}})[0], x0))
