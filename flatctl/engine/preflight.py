@@ -1,6 +1,7 @@
 """The run's setup checks, before anything is integrated: the time-varying constraints validate
-themselves over the run's interval, and the start must be a regular state of the flatness maps
-and lie strictly inside every guard.
+themselves over the run's interval, the start must be a regular state of the flatness maps and
+lie strictly inside every guard, and the closed loop's vector field must be finite there (a law
+that inverts a singular matrix at the start is named, not left to the integrator's first step).
 
 A mixin of :class:`~flatctl.engine.simulate.Simulator`, which owns the state it reads.
 """
@@ -11,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InfeasibleStartError
+from ..errors import InfeasibleStartError, SingularityError
+from ..layers.base import Layer
 from ..model.jit import Buffered
 from .cascade import ClosedLoop
 
@@ -58,3 +60,34 @@ class StartChecks:
                     f"t = {t0:g} s: value {value:.6g} must be < 0 "
                     f"(x0 = {np.round(X0[: self.loop.n_plant], 6).tolist()})"
                 )
+
+    def _check_field(self, X0: np.ndarray, t0: float) -> None:
+        """The closed loop's vector field at the start, finite; else a
+        :class:`~flatctl.errors.SingularityError` naming the cause (a layer's answer to
+        :meth:`~flatctl.layers.base.Layer.singular_start`), the time and the entries."""
+        if "rhs" not in self._maps:
+            self._maps["rhs"] = Buffered(self.functions.rhs, (0, 1), (0,))
+        (field,) = self._maps["rhs"](np.asarray(X0, float), np.array([t0]))
+        field = field.reshape(-1)
+        if np.all(np.isfinite(field)):
+            return
+        loop = self.loop
+        n = loop.n_plant
+        slices = {owner: where for owner, _, where, _ in loop.initializers}
+        causes = []
+        for layer in getattr(self.cascade, "layers", ()):
+            if isinstance(layer, Layer):
+                where = slices.get(layer.name)
+                state = X0[where] if where is not None else np.zeros(0)
+                cause = layer.singular_start(self.cascade.system, X0[:n], state, t0)
+                if cause:
+                    causes.append(cause)
+        bad = [f"{loop.state_labels[i]} = {field[i]}" for i in np.flatnonzero(~np.isfinite(field))]
+        shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
+        cause = "; ".join(causes) if causes else "no layer names a cause"
+        err = SingularityError(
+            f"the closed loop's law is not defined at the start t = {t0:g} s: {cause}. Its "
+            f"vector field there is not finite ({shown}; x0 = {np.round(X0[:n], 6).tolist()})"
+        )
+        err.time = t0
+        raise err

@@ -136,6 +136,7 @@ class Simulator(StartChecks, Drivers, Assembly):
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
+        self._check_field(X0, t0)
         self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}
         states, failure = self._integrate(X0, t0, n_total, progress)
         times = t0 + self.dt * np.arange(states.shape[0])

@@ -588,6 +588,32 @@ class Layer(Configurable, ABC):
         """
         return None
 
+    def singular_start(self, system: Any, x: np.ndarray, state: np.ndarray, t: float) -> str | None:
+        """Why this layer's law is undefined at the start, or None if it is not its doing.
+
+        The simulator asks every layer when the closed loop's vector field is not finite at the
+        start (a singular matrix the law inverts there), before anything is integrated, and
+        raises :class:`~flatctl.errors.SingularityError` with the answer, the time and the
+        state. The default has nothing to say.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        x : numpy.ndarray, shape (n,)
+            The plant's initial state.
+        state : numpy.ndarray, shape (q,)
+            The layer's initial state (empty for a layer without state).
+        t : float
+            Initial time (s).
+
+        Returns
+        -------
+        str or None
+            The cause, naming the layer, the quantity and its value.
+        """
+        return None
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
 

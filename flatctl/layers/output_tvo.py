@@ -384,6 +384,10 @@ class OutputTVO(Layer):
         order = system.order + JET_ORDER_EXTRA
         return self.barrier_for(system).of_constraints(self.constraints, y, t, order=order)
 
+    def _surrogate(self, y: Any, t: Any, system: Any) -> Any:
+        """``F = f0 / L^2 + Phi``: the cost over its scale and the time-only barrier (M7)."""
+        return self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t, system)
+
     def flat_law(self, system: Any) -> ca.Function:
         """The law M7 in flat coordinates: ``(z, t) -> (v, eta, F)`` (built by AD).
 
@@ -401,7 +405,7 @@ class OutputTVO(Layer):
         a = self.target_coefficients(k)
         z, t = ca.SX.sym("z", k * m), ca.SX.sym("t")
         y = z[:m]
-        surrogate = self.cost.f0(y, t) / self.cost_scale(system) + self.barrier_term(y, t, system)
+        surrogate = self._surrogate(y, t, system)
         # D0 e = de/dt + sum_i (de/dz_i) z_{i+1}: the chain without the input (M5).
         direction = ca.vertcat(z[m:] if k > 1 else ca.SX(0, 1), ca.DM.zeros(m), 1)
         zt = ca.vertcat(z, t)
@@ -532,6 +536,61 @@ class OutputTVO(Layer):
             [v, ca.vertcat(*eta), surrogate, rate, curvature, jac],
             ["z", "xi", "t"],
             ["v", "eta", "F", "xidot", "curvature", "M"],
+        )
+
+    def singular_start(self, system: Any, x: np.ndarray, state: np.ndarray, t: float) -> str | None:
+        """The matrix the law inverts, if it is singular at the start (or ``v`` not finite).
+
+        ``M = d eta_{k-1} / d z_{k-1}`` with a ``law`` or an ``anti_windup`` (M11), the
+        surrogate's Hessian in ``y`` without (M7): singular when it is not finite or its smallest
+        singular value is at most ``1e-12`` of its largest, and then ``v = -M^-1 [...]`` is not
+        defined.
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+        x : numpy.ndarray, shape (n,)
+            The plant's initial state.
+        state : numpy.ndarray, shape (q,)
+            The layer's initial state (the law's, then the anti-windup's ``S``).
+        t : float
+            Initial time (s).
+
+        Returns
+        -------
+        str or None
+            The cause (the layer, ``M``, its singular values and ``v``), or None when ``M`` is
+            regular and ``v`` finite there.
+        """
+        k, m = system.order, system.n_inputs
+        z = np.asarray(system.flat_state(np.asarray(x, float)), float).reshape(-1)
+        if self.stateful:
+            out = self.state_law(system)(z, np.asarray(state, float), t)
+            v, matrix = out[0], out[5]
+            what = f"M = d eta_{k - 1} / d z_{k - 1}" if k > 1 else "M, the surrogate's Hessian"
+        else:
+            y = ca.SX.sym("y", m)
+            hessian = ca.Function("hessian", [y], [ca.hessian(self._surrogate(y, t, system), y)[0]])
+            v, matrix = self.flat_law(system)(z, t)[0], hessian(z[:m])
+            what = "M, the surrogate's Hessian in y"
+        v = np.asarray(v, float).reshape(-1)
+        matrix = np.asarray(matrix, float).reshape(m, m)
+        finite = bool(np.all(np.isfinite(matrix)))
+        values = np.linalg.svd(matrix, compute_uv=False) if finite else np.full(m, np.nan)
+        if finite and values[-1] > 1e-12 * values[0]:
+            if np.all(np.isfinite(v)):
+                return None
+            return (
+                f"{self.name}: the flat input v is not finite ({v.tolist()}) although {what} "
+                f"is regular (singular values {np.round(values, 6).tolist()}): the gradients "
+                "eta or their predictor are not finite there"
+            )
+        law = "" if self.law is None else f" with the law {self.law!r}"
+        return (
+            f"{self.name}: {what} is singular{law} (M = {np.round(matrix, 6).tolist()}, "
+            f"singular values {np.round(values, 6).tolist()}), so v = -M^-1 [...] is not "
+            f"defined (v = {v.tolist()}); a law, cost or start where M is invertible is needed"
         )
 
     def declare(self, ctx: BuildContext) -> None:

@@ -329,11 +329,14 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
     )
     try:
         result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-    except fc.IntegrationError:
+    except SingularityError as exc:
         # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
-        # there). Not the anti-windup's doing if the same run without it fails as well.
+        # there): refused by name before the integrator starts. Not the anti-windup's doing if
+        # the same run without it is refused as well.
+        assert exc.time == 0.0
+        assert "is singular" in str(exc), exc
         layer.anti_windup = None
-        with pytest.raises(fc.IntegrationError):
+        with pytest.raises(SingularityError, match="is singular"):
             fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
         reject()
     k, m = system.order, system.n_inputs
