@@ -241,7 +241,8 @@ def simulate(
     InfeasibleStartError
         The start violates an output or input constraint.
     SingularityError
-        The start or the trajectory reaches a singular region of the flatness maps.
+        The start or the trajectory reaches a singular region of the flatness maps, or the
+        closed loop's law is not defined at the start (a layer's matrix ``M`` singular there).
     ConstraintViolation
         A strict constraint reached 0 (``.time``, ``.constraint``, ``.value``, ``.partial``).
     IntegrationError
