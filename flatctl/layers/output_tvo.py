@@ -544,7 +544,7 @@ class OutputTVO(Layer):
         ``M = d eta_{k-1} / d z_{k-1}`` with a ``law`` or an ``anti_windup`` (M11), the
         surrogate's Hessian in ``y`` without (M7): singular when it is not finite or its smallest
         singular value is at most ``1e-12`` of its largest, and then ``v = -M^-1 [...]`` is not
-        defined.
+        defined. A subclass with its own :meth:`flat_law` (and no state) is not diagnosed here.
 
         Parameters
         ----------
@@ -569,6 +569,8 @@ class OutputTVO(Layer):
             out = self.state_law(system)(z, np.asarray(state, float), t)
             v, matrix = out[0], out[5]
             what = f"M = d eta_{k - 1} / d z_{k - 1}" if k > 1 else "M, the surrogate's Hessian"
+        elif type(self).flat_law is not OutputTVO.flat_law:
+            return None  # a subclass's own law (its own matrix): not known here
         else:
             y = ca.SX.sym("y", m)
             hessian = ca.Function("hessian", [y], [ca.hessian(self._surrogate(y, t, system), y)[0]])
