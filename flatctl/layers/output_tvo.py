@@ -549,13 +549,13 @@ class OutputTVO(Layer):
         Parameters
         ----------
         system : FlatSystem
-            The plant.
+            The plant (its flat order ``k`` and output size ``m``: ``M`` is ``m x m``).
         x : numpy.ndarray, shape (n,)
-            The plant's initial state.
+            Plant state at the start, mapped to the flat state ``z``.
         state : numpy.ndarray, shape (q,)
-            The layer's initial state (the law's, then the anti-windup's ``S``).
+            The law's state, then the anti-windup's ``S`` (empty without either).
         t : float
-            Initial time (s).
+            Start time (s).
 
         Returns
         -------
