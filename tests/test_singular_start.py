@@ -119,5 +119,5 @@ def test_a_layer_without_a_cause_still_gets_a_named_error() -> None:
 
     layer = Broken(Quartic(0.5), poles=[-2.0, -2.0])
     cascade = fc.Cascade(DoubleIntegrator(dims=1), [layer])
-    with pytest.raises(fc.SingularityError, match=r"no layer names a cause.*v0 = "):
+    with pytest.raises(fc.SingularityError, match=r"no layer names a cause.*dv0/dt = "):
         fc.simulate(cascade, [0.5, 0.0], 0.1, method="rk4", jit=False)

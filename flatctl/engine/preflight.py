@@ -82,7 +82,9 @@ class StartChecks:
                 cause = layer.singular_start(self.cascade.system, X0[:n], state, t0)
                 if cause:
                     causes.append(cause)
-        bad = [f"{loop.state_labels[i]} = {field[i]}" for i in np.flatnonzero(~np.isfinite(field))]
+        bad = [
+            f"d{loop.state_labels[i]}/dt = {field[i]}" for i in np.flatnonzero(~np.isfinite(field))
+        ]
         shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
         cause = "; ".join(causes) if causes else "no layer names a cause"
         err = SingularityError(
