@@ -9,12 +9,15 @@ CPU time for the loop library with and without the driver. Speed is measured, ne
 
 ``python -m flatctl.studies.integrators [SCENARIO ...] [--repeats N] [--t-final T] [--json PATH]``
 prints a markdown table per scenario (bundled names or files); ``--halfspaces N`` the same for
-the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S]`` the outcomes on ``N``
-family draws (:func:`family_check`).
+the bench's WMR case with ``N`` half-spaces; ``--family N [--seed S] [--repeats R]`` the
+outcomes on ``N`` family draws (:func:`family_check`; ``R`` timed runs per method, default 20
+as for the tables: use a few); ``--guard-cost`` the cost of dopri5's output-sample guard
+(:func:`dense_guard_cost`).
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import subprocess
@@ -28,7 +31,14 @@ import numpy as np
 
 from ..jsonfile import write_json
 
-__all__ = ["METHODS", "REFERENCE", "compare_integrators", "driver_compile_s", "family_check"]
+__all__ = [
+    "METHODS",
+    "REFERENCE",
+    "compare_integrators",
+    "dense_guard_cost",
+    "driver_compile_s",
+    "family_check",
+]
 
 #: The methods compared: label -> simulate options.
 METHODS = {
@@ -147,12 +157,59 @@ def driver_compile_s(scenario: Any) -> dict[str, float]:
     }
 
 
-def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
-    """CVODES (the scenario's settings) against dopri5 on ``draws`` draws of a scenario's
-    ``[family]`` (:func:`flatctl.studies.family.draw.draw_scenario`): per draw, each method's
-    outcome (``"ok"`` or the error class), CPU time of a second run (ms), steps and deviation of
-    the plant states from the tight reference (relative to the trajectory's size). Each draw is
-    a new problem, so each compiles its own library first (minutes for many draws)."""
+def dense_guard_cost(scenario: Any, repeats: int = 15) -> dict[str, Any]:
+    """The cost of guarding dopri5's output samples between step ends: the driver alone over
+    the scenario's run (compiled, shared library) with the guard (``dopri5_cpu_ms``, the
+    default) and without it (``unguarded_cpu_ms``; only for this measurement), least and median
+    of ``repeats`` interleaved calls of process CPU time, and the guarded call's counts
+    (``nguards``: margin evaluations, ``ndense_rejected``: steps rejected for a sample)."""
+    from ..engine.dopri5 import Dopri5
+    from ..engine.integrator import IntegratorOptions
+    from ..engine.loop_functions import loop_functions
+
+    sim = _settings(scenario)
+    loop = scenario.cascade.closed_loop
+    functions = loop_functions(loop, True)
+    X0 = scenario.cascade.initial_state(scenario.x0, 0.0)
+    dt = float(sim.get("dt") or 1e-3)
+    n = round(scenario.t_final / dt)
+    options = IntegratorOptions(sim["rtol"], sim["atol"])
+    drivers = {
+        label: Dopri5(functions.library, loop.n_states, n, dt, options, guard, functions.constants)
+        for label, guard in (("unguarded", False), ("dopri5", True))
+    }
+    cpu: dict[str, list[float]] = {label: [] for label in drivers}
+    p = np.array([0.0, 1.0])
+    for _ in range(repeats):
+        for label, driver in drivers.items():
+            start = time.process_time()
+            driver(X0, p)
+            cpu[label].append(1e3 * (time.process_time() - start))
+    record: dict[str, Any] = {}
+    for label, times in cpu.items():
+        record[f"{label}_cpu_ms"] = min(times)
+        record[f"{label}_cpu_median_ms"] = statistics.median(times)
+    record.update(drivers["dopri5"].stats())
+    record["load_average"] = os.getloadavg()[0]
+    return record
+
+
+def family_check(
+    path: Path, seed: int, draws: int, repeats: int = 1, report: Any = None
+) -> list[dict[str, Any]]:
+    """The tight reference, CVODES (BDF, Adams; the scenario's settings) and dopri5 on
+    ``draws`` draws of a scenario's ``[family]``
+    (:func:`flatctl.studies.family.draw.draw_scenario`).
+
+    Per draw and method: the outcome (``"ok"`` or the error class, ``L_error`` its first line),
+    the process CPU time of a whole run after a warm-up (ms; least and median of ``repeats``
+    runs, interleaved across the methods), steps, the run's largest strict constraint value
+    (``L_max_violation``, < 0: strictly feasible at every sample; the run's checks are off, so
+    a returned infeasible sample would show here), dopri5's steps rejected for an output sample
+    outside (``dopri5_dense_rejected``), and the deviation of the plant states from the tight
+    reference (relative to the trajectory's size). Each draw is a new problem, so each
+    compiles its own libraries first (minutes for many draws). ``report``: called with each
+    draw's record as soon as it is done."""
     from ..engine.simulate import simulate
     from ..errors import FlatctlError
     from .family.draw import draw_scenario
@@ -164,6 +221,7 @@ def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
         sim = _settings(scenario)
         record: dict[str, Any] = {"index": index}
         results: dict[str, Any] = {}
+        runs: dict[str, Any] = {}
         for label, options in (("reference", REFERENCE), *METHODS.items()):
             merged = {**sim, **options}
 
@@ -178,21 +236,38 @@ def family_check(path: Path, seed: int, draws: int) -> list[dict[str, Any]]:
                 )
 
             try:
-                run()
-                start = time.process_time()
+                run()  # compiles, warms up
                 results[label] = run()
-                record[f"{label}_cpu_ms"] = 1e3 * (time.process_time() - start)
-                record[f"{label}_steps"] = results[label].meta["integrator"]["steps"]
+                if label != "reference":
+                    runs[label] = run
+                counts = results[label].meta["integrator"]
+                record[f"{label}_steps"] = counts["steps"]
+                if "dense_rejected" in counts:
+                    record[f"{label}_dense_rejected"] = counts["dense_rejected"]
+                record[f"{label}_max_violation"] = results[label].max_violation()
                 record[f"{label}_outcome"] = "ok"
             except FlatctlError as exc:
                 record[f"{label}_outcome"] = type(exc).__name__
+                record[f"{label}_error"] = str(exc).splitlines()[0][:300]
+        cpu: dict[str, list[float]] = {label: [] for label in runs}
+        for _ in range(max(1, int(repeats))):
+            for label, run in runs.items():
+                start = time.process_time()
+                run()
+                cpu[label].append(1e3 * (time.process_time() - start))
+        for label, times in cpu.items():
+            record[f"{label}_cpu_ms"] = min(times)
+            record[f"{label}_cpu_median_ms"] = statistics.median(times)
         reference = results.get("reference")
         for label in METHODS:
             if reference is not None and label in results:
                 scale = 1.0 + np.max(np.abs(reference.states), axis=0)
                 deviation = np.abs(results[label].states - reference.states) / scale
                 record[f"{label}_dev"] = float(np.max(deviation))
+        record["load_average"] = os.getloadavg()[0]
         records.append(record)
+        if report is not None:
+            report(record)
     return records
 
 
@@ -223,7 +298,6 @@ def _markdown(name: str, record: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     """``python -m flatctl.studies.integrators``: the table per scenario."""
     import argparse
-    import os
 
     from ..scenario.builder import bundled_scenario, load_scenario
 
@@ -237,6 +311,11 @@ def main(argv: list[str] | None = None) -> int:
         "--family", type=int, default=0, help="instead: CVODES against dopri5 on N family draws"
     )
     parser.add_argument("--seed", type=int, default=4242, help="the family draws' seed")
+    parser.add_argument(
+        "--guard-cost",
+        action="store_true",
+        help="instead: dopri5's driver with and without its output-sample guard",
+    )
     parser.add_argument(
         "--halfspaces",
         type=int,
@@ -257,14 +336,22 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             write_json(args.json, {f"wmr_constraints_{args.halfspaces}": record})
         return 0
+    if args.guard_cost:
+        for name in args.scenarios:
+            path = Path(name) if os.path.exists(name) else bundled_scenario(name)
+            print(name, dense_guard_cost(load_scenario(path)), flush=True)
+        return 0
     if args.family:
         out: dict[str, Any] = {}
         for name in args.scenarios:
             path = Path(name) if os.path.exists(name) else bundled_scenario(name)
-            rows = family_check(path, args.seed, args.family)
-            out[name] = rows
-            for row in rows:
-                print(name, row, flush=True)
+            out[name] = family_check(
+                path,
+                args.seed,
+                args.family,
+                args.repeats,
+                report=lambda row, name=name: print(name, row, flush=True),
+            )
         if args.json:
             write_json(args.json, out)
         return 0

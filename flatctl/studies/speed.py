@@ -100,20 +100,23 @@ def update_us_stats(
     t_final: float = 2.0,
     period: float = 0.01,
     prediction: str = "cvodes",
+    cpu: bool = False,
     **sim: Any,
 ) -> tuple[float, float]:
-    """``(median, least)`` of :func:`update_us` from one run's samples (us)."""
+    """``(median, least)`` of :func:`update_us` from one run's samples (us); ``cpu``: process
+    CPU time of each update instead of wall time (less sensitive to other jobs)."""
     from ..engine.simulate import simulate
 
     run = simulate(cascade, x0, t_final, **sim)
     ctrl = cascade.controller(x0, jit=True, method=prediction)
+    clock = time.process_time if cpu else time.perf_counter
     walls = []
     for k in range(1, round(t_final / period)):
         t = k * period
         measured = run.states[round(t / run.meta["dt"])]
-        start = time.perf_counter()
+        start = clock()
         ctrl.update(measured, t)
-        walls.append(time.perf_counter() - start)
+        walls.append(clock() - start)
     return 1e6 * statistics.median(walls), 1e6 * min(walls)
 
 
@@ -358,9 +361,10 @@ def warm_first_s(scenario_text: str) -> float:
 def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
     """The speed fields of a bench case for one scenario.
 
-    ``eval_us`` (least; ``eval_median_us``), ``update_us`` (CVODES prediction, median;
-    ``update_min_us``), ``update_rk4_us`` (RK4, 0.5 ms steps; ``update_rk4_min_us``),
-    ``update_dopri5_us`` (``update_dopri5_min_us``) and
+    ``eval_us`` (least; ``eval_median_us``), ``update_us`` (the default prediction,
+    ``method="auto"``: dopri5 on this compiled path; median, ``update_min_us`` the least),
+    ``update_cvodes_us`` (CVODES; ``update_cvodes_min_us``), ``update_rk4_us`` (RK4, 0.5 ms
+    steps; ``update_rk4_min_us``) and
     ``c_update_us`` (mean); ``start_us`` (:func:`start_us`); the prediction's accuracy
     (``prediction_cvodes_dev_u``, ``prediction_rk4_dev_u``, ``prediction_u_range``:
     :func:`prediction_accuracy`) and the
@@ -391,7 +395,7 @@ def case_fields(scenario: Any, quick: bool = False) -> dict[str, float | None]:
         fields["eval_us"], fields["eval_median_us"] = eval_us_stats(scenario.cascade, scenario.x0)
         fields["start_us"] = start_us(scenario.cascade, scenario.x0)
         span = 0.5 if quick else min(2.0, scenario.t_final)
-        methods = (("update", "cvodes"), ("update_rk4", "rk4"), ("update_dopri5", "dopri5"))
+        methods = (("update", "auto"), ("update_cvodes", "cvodes"), ("update_rk4", "rk4"))
         for key, method in methods:
             fields[f"{key}_us"], fields[f"{key}_min_us"] = update_us_stats(
                 scenario.cascade, scenario.x0, span, prediction=method, **sim
