@@ -529,8 +529,9 @@ def run_bench(
             f"wmr_fleet_sweep_{workers}w",
             lambda workers=workers: fleet_sweep_case(wmr_path, 2 if quick else 100, workers),
         )
-    for entry in fleet_cases(quick=quick, solver=solver, robots=fleet_sizes):
-        record(entry)
+    if only is None:  # a subset by name runs no fleet case (``only=["fleet"]``: above)
+        for entry in fleet_cases(quick=quick, solver=solver, robots=fleet_sizes):
+            record(entry)
     if quick:
         return {"cases": cases}
     from .campaign import measure_sweep  # a 400-run campaign on 1 worker and on 2
