@@ -33,7 +33,7 @@ from ..jsonfile import write_json
 from ..scenario.builder import build_scenario
 from .tune.executor import _Executor
 from .tune.runs import _draw_tables, nmpc_records
-from .tune.score import objective
+from .tune.score import FAIL_RATIO, objective
 
 __all__ = ["apply_changes", "parse_change", "score_variant", "main"]
 
@@ -240,8 +240,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     for seed, score in result["seeds"].items():
         print(_line(f"seed {seed}", score))
-        ratios = ", ".join("lost" if r == 5.0 else f"{r:.2f}" for r in score["ratios"] if r)
-        print(f"  ratios: {ratios}")
+        ratios = ", ".join(
+            "failed" if i in score["errors"] else "-" if r is None else f"{r:.2f}"
+            for i, r in enumerate(score["ratios"])
+        )
+        print(f"  ratios (capped at {FAIL_RATIO:g}): {ratios}")
         for index, error in score["errors"].items():
             print(f"  draw {index}: {error}")
     print(_line("pooled", result["pooled"]))
