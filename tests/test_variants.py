@@ -66,3 +66,13 @@ def test_a_short_variant_run_counts_failures_and_ratios(tmp_path: Path, capsys) 
     main([str(path), "--draws", "7:2", "--cache", str(cache), "--scale", "output_layer.c0=0.5"])
     printed = capsys.readouterr().out
     assert "seed 7: lost" in printed and "pooled:" in printed
+    # the NMPC's records taken from a family record instead give the same scores
+    stored = json.loads(cache.read_text())
+    per_draw = [{"seed": 7, "index": int(k.split(":")[2]), "nmpc": v} for k, v in stored.items()]
+    family = tmp_path / "family.json"
+    family.write_text(json.dumps({"per_draw": per_draw}))
+    again = score_variant(path, [(7, 2)], cache=tmp_path / "unused.json", nmpc_from=family)
+    assert again["seeds"]["7"]["ratios"] == seed["ratios"]
+    assert not (tmp_path / "unused.json").exists()
+    with pytest.raises(ConfigurationError, match="no NMPC record of draws"):
+        score_variant(path, [(7, 3)], cache=cache, nmpc_from=family)

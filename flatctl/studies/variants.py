@@ -1,19 +1,21 @@
 """Variants of a scenario's tuning scored on its family's training draws (docs/tuning.md).
 
 ``python -m flatctl.studies.variants SCENARIO [--draws SEED:N ...] [--set SECTION.KEY=VALUE ...]
-[--scale SECTION.KEY=FACTOR ...] [--cache FILE] [--workers W] [--json FILE]`` runs draws
-``0 .. N-1`` of each seed of the scenario's ``[family]`` with IC-TVO, the scenario's tables
-changed on every draw by the ``--set`` lines (``VALUE`` in TOML; ``VALUE`` ``none`` removes the
-key) and the ``--scale`` lines (a number or a list of numbers multiplied by ``FACTOR``), and
-prints per seed and pooled: the IC-TVO failures where the NMPC kept every constraint, and the
-RMSE ratio IC-TVO / NMPC (median / p90) as :func:`flatctl.studies.tune.objective` counts them.
+[--scale SECTION.KEY=FACTOR ...] [--cache FILE] [--nmpc-from FILE] [--workers W] [--json FILE]``
+runs draws ``0 .. N-1`` of each seed of the scenario's ``[family]`` with IC-TVO, the scenario's
+tables changed on every draw by the ``--set`` lines (``VALUE`` in TOML; ``none`` removes the
+key) and the ``--scale`` lines (a number or a list of numbers times ``FACTOR``), and prints per
+seed and pooled: the IC-TVO failures where the NMPC kept every constraint, and the RMSE ratio
+IC-TVO / NMPC (median / p90) over the draws IC-TVO completed (as ``flatctl compare --family``
+reports it) and with a failure counted as :func:`flatctl.studies.tune.objective` counts it.
 
 IC-TVO runs without JIT (as in ``flatctl tune``); the NMPC's run of a draw does not depend on the
 variant (it reads neither layer's tuning) and is computed once per draw and cached in the JSON
 file ``--cache`` (default ``<scenario stem>.variants.nmpc.json`` here), keyed by the scenario
 file's text, the seed and the draw, through :func:`flatctl.studies.tune.nmpc_records`: the same
-NMPC runs as ``flatctl tune``'s. Example (the planar quadrotor with the anti-windup and a barrier
-twice as sharp, on 8 draws of seeds 7 and 0)::
+NMPC runs as ``flatctl tune``'s; ``--nmpc-from`` takes them instead from a ``flatctl compare
+--family --json`` record of the same file (its seed's draws). Example (the planar quadrotor
+with the anti-windup and a barrier twice as sharp, on 8 draws of seeds 7 and 0)::
 
     python -m flatctl.studies.variants scenarios/planar_quadrotor.toml --draws 7:8 --draws 0:8 \\
         --set output_layer.anti_windup=true --scale output_layer.c0=2 --scale output_layer.c_max=2
@@ -23,10 +25,13 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import time
 import tomllib
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..errors import ConfigurationError, ScenarioError
 from ..jsonfile import write_json
@@ -35,7 +40,7 @@ from .tune.executor import _Executor
 from .tune.runs import _draw_tables, nmpc_records
 from .tune.score import FAIL_RATIO, objective
 
-__all__ = ["apply_changes", "parse_change", "score_variant", "main"]
+__all__ = ["apply_changes", "main", "parse_change", "score_variant"]
 
 
 def parse_change(text: str, scale: bool = False) -> tuple[str, str, Any]:
@@ -142,6 +147,7 @@ def score_variant(
     *,
     cache: str | Path | None = None,
     workers: int = 1,
+    nmpc_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """Score one variant of a scenario's tuning on training draws.
 
@@ -157,6 +163,10 @@ def score_variant(
         The NMPC records' JSON cache (default ``<stem>.variants.nmpc.json`` here).
     workers : int
         Tasks run on a local Dask cluster of this many processes (1: in this process).
+    nmpc_from : str or Path, optional
+        A ``flatctl compare FILE --family N --seed S --json`` record of the same scenario file:
+        the NMPC's records of the draws it holds (its seed, draws ``0 .. N-1``) are taken from it
+        instead of run (any other seed's from the cache).
 
     Returns
     -------
@@ -178,7 +188,9 @@ def score_variant(
     all_nm: list[dict[str, Any]] = []
     with _Executor(int(workers)) as run:
         for seed, n in draws:
-            nmpc = nmpc_records(text, str(path), int(seed), int(n), cache_path, run=run)
+            nmpc = _recorded(nmpc_from, int(seed), int(n))
+            if nmpc is None:
+                nmpc = nmpc_records(text, str(path), int(seed), int(n), cache_path, run=run)
             tasks = [
                 {
                     "text": text,
@@ -192,21 +204,54 @@ def score_variant(
             ]
             ictvo = run(tasks, _ictvo_task)
             score = objective(ictvo, nmpc)
-            score["errors"] = {
-                r["index"]: r.get("error") for r in ictvo if not r.get("completed")
-            }
-            out["seeds"][str(seed)] = score
+            score["errors"] = {r["index"]: r.get("error") for r in ictvo if not r.get("completed")}
+            out["seeds"][str(seed)] = _completed(score, ictvo)
             all_ic += ictvo
             all_nm += nmpc
-    out["pooled"] = objective(all_ic, all_nm)
+    out["pooled"] = _completed(objective(all_ic, all_nm), all_ic)
     out["wall_s"] = time.perf_counter() - start
     return out
 
 
+def _recorded(source: str | Path | None, seed: int, n: int) -> list[dict[str, Any]] | None:
+    """The NMPC's records of draws ``0 .. n-1`` of ``seed`` from a family record, or ``None``
+    when it holds another seed (or there is none)."""
+    if source is None:
+        return None
+    draws = {
+        int(r["index"]): r["nmpc"]
+        for r in json.loads(Path(source).read_text())["per_draw"]
+        if int(r.get("seed", -1)) == seed and "nmpc" in r
+    }
+    if not draws:
+        return None
+    missing = [i for i in range(n) if i not in draws]
+    if missing:
+        raise ConfigurationError(f"variants: {source} has no NMPC record of draws {missing}")
+    return [draws[i] for i in range(n)]
+
+
+def _completed(score: dict[str, Any], ictvo: list[dict[str, Any]]) -> dict[str, Any]:
+    """``score`` with ``completed_median`` and ``completed_p90``: the ratio's percentiles over
+    the draws IC-TVO completed (as ``flatctl compare --family`` reports them; ``median`` and
+    ``p90`` count a failure as :data:`~flatctl.studies.tune.FAIL_RATIO`, as the tuner does)."""
+    done = [
+        r for r, ic in zip(score["ratios"], ictvo, strict=True) if r is not None and ic["completed"]
+    ]
+    score["completed_median"] = float(np.percentile(done, 50)) if done else None
+    score["completed_p90"] = float(np.percentile(done, 90)) if done else None
+    return score
+
+
 def _line(name: str, score: dict[str, Any]) -> str:
+    def f(value: float | None) -> str:
+        return "-" if value is None else f"{value:.3f}"
+
     return (
         f"{name}: lost {score['failures_where_nmpc_feasible']} (failures {score['failures']}), "
-        f"median {score['median']:.3f}, p90 {score['p90']:.3f}"
+        f"completed draws: median {f(score['completed_median'])}, p90 "
+        f"{f(score['completed_p90'])}; failures as {FAIL_RATIO:g}: median {f(score['median'])}, "
+        f"p90 {f(score['p90'])}"
     )
 
 
@@ -221,6 +266,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scale", action="append", default=[], metavar="SECTION.KEY=FACTOR")
     parser.add_argument("--cache", help="the NMPC records' JSON cache")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--nmpc-from", help="a flatctl compare --family JSON: its NMPC records")
     parser.add_argument("--json", help="write the scores here")
     args = parser.parse_args(argv)
     draws = []
@@ -237,6 +283,7 @@ def main(argv: list[str] | None = None) -> None:
         [parse_change(s, scale=True) for s in args.scale],  # type: ignore[misc]
         cache=args.cache,
         workers=args.workers,
+        nmpc_from=args.nmpc_from,
     )
     for seed, score in result["seeds"].items():
         print(_line(f"seed {seed}", score))
