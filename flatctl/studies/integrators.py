@@ -123,7 +123,8 @@ def compare_integrators(
 
 def driver_compile_s(scenario: Any) -> dict[str, float]:
     """The compiler's CPU time (s, user + system of the child process) for the scenario's loop
-    library at ``-O3``, without and with the Dormand-Prince driver (a fresh temporary folder, so
+    library with the library's flags (:data:`flatctl.engine.compiled.FLAGS`), without and with
+    the Dormand-Prince driver (a fresh temporary folder, so
     nothing is cached)."""
     from ..engine.compiled import FLAGS, find_compiler
     from ..engine.dopri5 import driver_source
@@ -289,8 +290,8 @@ def _markdown(name: str, record: dict[str, Any]) -> str:
         )
     if "compile_with_driver_s" in record:
         lines.append(
-            f"\ncompile (CPU, -O3): {record['compile_without_driver_s']:.2f} s without the "
-            f"driver, {record['compile_with_driver_s']:.2f} s with it"
+            f"\ncompile (CPU, the library's flags): {record['compile_without_driver_s']:.2f} s "
+            f"without the driver, {record['compile_with_driver_s']:.2f} s with it"
         )
     return "\n".join(lines)
 
