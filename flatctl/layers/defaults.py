@@ -376,6 +376,43 @@ def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> 
     return q / 3.0**1.5 > d
 
 
+def stopping_factor(order: int) -> float:
+    """``kappa_k``: the largest excursion of the target system, ``k`` poles at ``-lambda``, from
+    ``eta = 0`` with a unit velocity ``eta' = 1`` (its higher derivatives 0), times ``lambda``.
+
+    It is the distance ``kappa_k v / lambda`` the output runs past its optimum when the optimum
+    stops at once from the normal speed ``v`` (a reference entering a wall): the homogeneous
+    target ``(d/dt + lambda)^k eta = 0`` from ``(0, v, 0, ..., 0)``. ``kappa_1 = 0`` (a first-order
+    target has no velocity state: the output stops with its optimum), ``kappa_2 = 1/e``,
+    ``kappa_3 = 0.840``, ``kappa_4 = 1.371``. Dimensionless.
+
+    Parameters
+    ----------
+    order : int
+        The flat order ``k``.
+    """
+    if order < 2:
+        return 0.0
+    # eta = v e^{-lambda t} p(lambda t), p a polynomial of degree k - 1: its peak on a fine grid
+    # of the response (the matrix exponential of the companion matrix at lambda = 1).
+    from math import comb
+
+    from scipy.linalg import expm
+
+    a = np.array([comb(order, i) for i in range(order)], float)
+    companion = np.zeros((order, order))
+    companion[:-1, 1:] = np.eye(order - 1)
+    companion[-1] = -a
+    step = expm(companion * 0.01)
+    x = np.zeros(order)
+    x[1] = 1.0
+    peak = 0.0
+    for _ in range(4000):  # 40 time constants: past the peak for any k this layer meets
+        x = step @ x
+        peak = max(peak, x[0])
+    return float(peak)
+
+
 def output_defaults(
     system: Any,
     reference: Any,
@@ -420,11 +457,12 @@ def output_defaults(
         rate = float(rate) if rate is not None and rate > 0 else fast
         return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c)
     _, values = _derivatives(reference, order)
+    kappa = stopping_factor(order)
     rms_k, rms_1 = _rms(values[order]), _rms(values[1])
 
     def standoff_at(rate: float) -> float:
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
-        return max(rms_k / rate**order, own / input_gain(rate), enters / rate)
+        return max(rms_k / rate**order, own / input_gain(rate), kappa * enters / rate)
 
     given = rate is not None and rate > 0
     rate = float(rate) if given else fast
