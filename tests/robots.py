@@ -12,7 +12,7 @@ default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
 - :func:`untuned_scenario`: a bundled scenario (or one of its family draws) with every tuning
   key removed, so that its layers take the defaults.
 
-``python tests/robots.py SET`` prints IC-TVO with default-built layers against the NMPC on the
+``python tests/robots.py SET`` (or ``family SEED [COUNT]``, :func:`car_family`) prints IC-TVO with default-built layers against the NMPC on the
 design cases, on fresh variations and on the untuned bundled scenarios (the command behind the
 numbers in docs/tuning.md, "Defaults").
 """
@@ -32,7 +32,7 @@ import flatctl as fc
 from flatctl.constraint import Constraint
 from flatctl.system import FlatSystem
 
-__all__ = ["KinematicCar", "TangentWall", "arm_move", "lane_change"]
+__all__ = ["KinematicCar", "TangentWall", "arm_move", "car_family", "lane_change"]
 
 
 class KinematicCar(FlatSystem):
@@ -355,6 +355,26 @@ HOLDOUT3 = {
     ],
 }
 
+def car_family(seed: int, count: int = 8) -> list[Case]:
+    """``count`` lane changes drawn from ``seed``: width U(2.5, 4.2) m, speed U(6, 14) m/s, length
+    U(30, 55) m, the slower car at U(0.3, 0.6) of the speed, met at U(0.3, 0.5) of the lane change
+    (the ranges of FRESH and HOLDOUT). A family no formula was chosen on, for validation."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for _ in range(count):
+        speed = float(rng.uniform(6.0, 14.0))
+        cases.append(
+            lane_change(
+                width=round(float(rng.uniform(2.5, 4.2)), 2),
+                speed=round(speed, 2),
+                length=round(float(rng.uniform(30.0, 55.0)), 2),
+                obstacle_speed=round(speed * float(rng.uniform(0.3, 0.6)), 2),
+                meeting=round(float(rng.uniform(0.3, 0.5)), 3),
+            )
+        )
+    return cases
+
+
 #: Untuned bundled scenarios: (name, family seed, draw); seed 7 was used in designing the
 #: defaults of issue 25, seed 99 only to validate them.
 SCENARIOS = {
@@ -371,10 +391,12 @@ SCENARIOS = {
 }
 
 
-def main(which: str = "design") -> None:
+def main(which: str = "design", seed: str = "1", count: str = "8") -> None:
     """Print the table for ``which`` in {"design", "fresh", "holdout", "holdout2", "holdout3",
-    "scenarios", "scenarios99"}."""
-    if which in SCENARIOS:
+    "scenarios", "scenarios99"}, or ``family SEED [COUNT]`` (:func:`car_family`)."""
+    if which == "family":
+        rows = (run_case(case) for case in car_family(int(seed), int(count)))
+    elif which in SCENARIOS:
         rows: Any = (run_scenario(*spec) for spec in SCENARIOS[which])
     else:
         table = {

@@ -376,6 +376,29 @@ def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> 
     return q / 3.0**1.5 > d
 
 
+def entry_deceleration_standoff(
+    distance: np.ndarray, closing: np.ndarray, spare: np.ndarray
+) -> float:
+    """``max v^2 / (4 a)`` over the samples where the reference enters a constraint (output units).
+
+    The barrier's optimum ``y*`` of a reference closing at ``v`` on a boundary decelerates along
+    the normal at ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (:func:`engaged`), ``v^2 / (4 l)`` where the
+    reference crosses it (``d = 0``): for that to stay within the flat input ``a`` the limits
+    spare there, ``l >= v^2 / (4 a)``. 0 where the reference enters no constraint.
+
+    Parameters
+    ----------
+    distance, closing, spare : numpy.ndarray, shape (p, N)
+        ``d``, ``v`` and ``a`` of :func:`approach_table`.
+    """
+    crossing = (distance[:, :-1] >= 0) & (distance[:, 1:] < 0)
+    v = np.maximum(np.nan_to_num(closing[:, 1:], nan=0.0), 0.0)
+    a = np.nan_to_num(spare[:, 1:], nan=0.0)
+    need = np.where(crossing & (a > 0), v**2 / (4.0 * np.where(a > 0, a, 1.0)), 0.0)
+    need = np.where(crossing & (a <= 0) & (v > 0), np.inf, need)
+    return float(np.max(need, initial=0.0))
+
+
 def stopping_factor(order: int) -> float:
     """``kappa_k``: the largest excursion of the target system, ``k`` poles at ``-lambda``, from
     ``eta = 0`` with a unit velocity ``eta' = 1`` (its higher derivatives 0), times ``lambda``.
@@ -460,15 +483,21 @@ def output_defaults(
     kappa = stopping_factor(order)
     rms_k, rms_1 = _rms(values[order]), _rms(values[1])
 
+    table = None
+    braking = 0.0
+    if limits is not None and constraints:
+        table = approach_table(system, reference, constraints, limits)
+        braking = entry_deceleration_standoff(table[0], table[1], table[3])
+
     def standoff_at(rate: float) -> float:
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
-        return max(rms_k / rate**order, own / input_gain(rate), kappa * enters / rate)
+        return max(rms_k / rate**order, own / input_gain(rate), kappa * enters / rate, braking)
 
     given = rate is not None and rate > 0
     rate = float(rate) if given else fast
     standoff = standoff_at(rate)
-    if not given and limits is not None and constraints and standoff > 0:
-        distance, closing, reversal, spare = approach_table(system, reference, constraints, limits)
+    if not given and table is not None and standoff > 0:
+        distance, closing, reversal, spare = table
         where = engaged(distance, closing, reversal) & np.isfinite(spare)
         if np.any(where):
             capped = (max(float(np.min(spare[where])), 0.0) / standoff) ** (1.0 / order)
