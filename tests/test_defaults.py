@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from closed_forms import chain
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from robots import arm_move, default_cascade, lane_change, rmse, untuned_scenario
 
@@ -141,7 +141,8 @@ def test_moving_boundary_softens_the_barrier() -> None:
 
 
 def test_a_reference_entering_a_wall_softens_the_barrier() -> None:
-    """The standoff covers the target system's stopping distance from the entry speed."""
+    """The standoff covers the target system's stopping distance ``kappa_2 v_e / lambda`` from
+    the entry speed (no limits given: no braking term)."""
     times = np.linspace(0.0, 4.0, 17)
     ref = fc.SplineReference(times, np.c_[times, 0.3 * np.sin(times)], degree=3)
     apart = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=-0.5)
@@ -150,8 +151,9 @@ def test_a_reference_entering_a_wall_softens_the_barrier() -> None:
     own, enters = defaults.boundary_speed([entered], ref, 2, 0.1)
     assert own == 0.0 and 0.0 < enters <= 0.3 + 1e-6  # |d/dt 0.3 sin t| <= 0.3
     rate, soft = defaults.output_defaults(ExactChain(), ref, [entered], 1.0)
-    assert soft.c_max == pytest.approx(1.0 / (2.0 * (enters / rate) ** 2))
-    assert soft.reach == pytest.approx(enters / rate)
+    stop = defaults.stopping_factor(2) * enters / rate
+    assert soft.c_max == pytest.approx(1.0 / (2.0 * stop**2))
+    assert soft.reach == pytest.approx(stop)
     assert soft.c_max < defaults.output_defaults(ExactChain(), ref, [apart], 1.0)[1].c_max
 
 
@@ -218,3 +220,82 @@ def test_bundled_scenarios_without_their_tuning_keep_every_constraint(name: str)
         warnings.simplefilter("ignore", fc.FlatctlWarning)
         result = fc.simulate(scenario.cascade, scenario.x0, scenario.t_final, **scenario.simulation)
     assert result.max_violation() < 0
+
+
+def scaled_loop(tau: float, alpha: float, seed: int) -> tuple[Any, Any]:
+    """The default-built cascade of :func:`crossing` in units ``tau`` (time) and ``alpha``
+    (length), the output scale given in the same units, and its run."""
+    ref, walls, limits = crossing(tau, alpha, seed)
+    box = fc.load_constraint("box", lower=list(-limits), upper=list(limits))
+    out = fc.OutputTVO(fc.Tracking(ref), walls, scale=[alpha, alpha])
+    cascade = fc.Cascade(ExactChain(), [out, fc.InputTVO([box])])
+    x0 = np.r_[ref.numeric([0.0]).reshape(-1), 0.0, 0.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fc.FlatctlWarning)
+        result = fc.simulate(
+            cascade, x0, 3.0 * tau, dt=0.001 * tau, jit=False, rtol=1e-9, atol=1e-10 * alpha
+        )
+    return ref, result
+
+
+@settings(max_examples=4, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate))
+@given(st.integers(0, 10_000), st.floats(0.2, 5.0))
+def test_a_robot_in_other_units_of_length_gets_the_same_closed_loop(
+    seed: int, alpha: float
+) -> None:
+    """Every default (target rate, standoff, reach, the braking and stopping terms, the rate cap,
+    the input layer's gain and scale) with lengths alpha times larger (the limits with them): the
+    default-built loop's output is the same trajectory, ``y' = alpha y``.
+
+    (Times ``tau`` times longer give the same defaults in those units,
+    :func:`test_rescaled_units_rescale_the_defaults`, but the closed loop differs by up to about
+    1e-3 of the output where it rides the wall: something in the loop beyond the defaults is not
+    invariant under a change of the unit of time; not tested here.)"""
+    _, base = scaled_loop(1.0, 1.0, seed)
+    _, scaled = scaled_loop(1.0, alpha, seed)
+    for j in range(2):
+        np.testing.assert_allclose(
+            scaled.y[:, j] / alpha, base.y[:, j], atol=1e-6 * (1.0 + np.max(np.abs(base.y[:, j])))
+        )
+
+
+def test_the_stopping_factor_is_the_target_systems_excursion() -> None:
+    """``kappa_k v / lambda`` is the peak of ``(d/dt + lambda)^k eta = 0`` from ``(0, v, 0, ...)``,
+    integrated here independently (scipy's ODE solver), for k = 1..4 and other lambda, v."""
+    from scipy.integrate import solve_ivp
+
+    assert defaults.stopping_factor(1) == 0.0
+    assert defaults.stopping_factor(2) == pytest.approx(np.exp(-1.0), rel=1e-6)
+    for k, rate, speed in ((2, 3.0, 0.5), (3, 0.7, 2.0), (4, 11.0, 1.3)):
+        a = hurwitz_coefficients(k, np.full(k, -rate))
+        companion = np.diag(np.ones(k - 1), 1)
+        companion[-1] = -np.asarray(a)
+        x0 = np.zeros(k)
+        x0[1] = speed
+        sol = solve_ivp(lambda t, x: companion @ x, (0, 30 / rate), x0, rtol=1e-10, atol=1e-12,
+                        dense_output=True)
+        peak = np.max(sol.sol(np.linspace(0, 30 / rate, 30001))[0])
+        assert defaults.stopping_factor(k) * speed / rate == pytest.approx(peak, rel=1e-4)
+
+
+def test_a_reference_entering_a_wall_fast_needs_the_standoff_its_optimum_brakes_in() -> None:
+    """Where the reference crosses a wall at ``v``, with ``a`` of spare flat input and the
+    plug-in's reversal time ``T``, the standoff is at least ``v^2 / (4 min(a, v / T))`` (at most
+    the output scale); limits kappa times smaller never make that term smaller (``a`` loses
+    more than a factor kappa when the reference uses some of the limits)."""
+    system = ExactChain()
+    ref, walls, limits = crossing(1.0, 1.0, 5)
+    d, v, rev, a = defaults.approach_table(system, ref, walls, limits)
+    crossing_at = (d[:, :-1] >= 0) & (d[:, 1:] < 0)
+    assert crossing_at.any()
+    authority = np.minimum(a[:, 1:], v[:, 1:] / rev[:, 1:])
+    need = np.max(np.where(crossing_at, v[:, 1:] ** 2 / (4 * authority), 0.0))
+    assert need > 0
+    assert defaults.entry_deceleration_standoff(d, v, a, rev) == pytest.approx(need)
+    assert defaults.entry_deceleration_standoff(d, v, a) <= need * (1 + 1e-9)
+    for kappa in (1.0, 0.3):
+        d, v, rev, a = defaults.approach_table(system, ref, walls, kappa * limits)
+        term = defaults.entry_deceleration_standoff(d, v, a, rev)
+        assert term >= need * (1 - 1e-9)
+        _, bar = defaults.output_defaults(system, ref, walls, 1.0, kappa * limits)
+        assert bar.reach >= min(term, 1.0) * (1 - 1e-9)

@@ -377,14 +377,16 @@ def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> 
 
 
 def entry_deceleration_standoff(
-    distance: np.ndarray, closing: np.ndarray, spare: np.ndarray
+    distance: np.ndarray, closing: np.ndarray, spare: np.ndarray, reversal: Any = None
 ) -> float:
     """``max v^2 / (4 a)`` over the samples where the reference enters a constraint (output units).
 
     The barrier's optimum ``y*`` of a reference closing at ``v`` on a boundary decelerates along
     the normal at ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (:func:`engaged`), ``v^2 / (4 l)`` where the
     reference crosses it (``d = 0``): for that to stay within the flat input ``a`` the limits
-    spare there, ``l >= v^2 / (4 a)``. 0 where the reference enters no constraint.
+    spare there, ``l >= v^2 / (4 a)``. 0 where the reference enters no constraint; ``inf`` where
+    it enters one closing with no spare flat input (``a <= 0``; :func:`output_defaults` then takes
+    the output's scale ``L``).
 
     Parameters
     ----------
@@ -394,6 +396,9 @@ def entry_deceleration_standoff(
     crossing = (distance[:, :-1] >= 0) & (distance[:, 1:] < 0)
     v = np.maximum(np.nan_to_num(closing[:, 1:], nan=0.0), 0.0)
     a = np.nan_to_num(spare[:, 1:], nan=0.0)
+    if reversal is not None:  # the plant's mean deceleration over its reversal, v / T
+        t_rev = np.nan_to_num(reversal[:, 1:], nan=np.inf)
+        a = np.minimum(a, np.where(t_rev > 0, v / np.where(t_rev > 0, t_rev, 1.0), np.inf))
     need = np.where(crossing & (a > 0), v**2 / (4.0 * np.where(a > 0, a, 1.0)), 0.0)
     need = np.where(crossing & (a <= 0) & (v > 0), np.inf, need)
     return float(np.max(need, initial=0.0))
@@ -487,7 +492,10 @@ def output_defaults(
     braking = 0.0
     if limits is not None and constraints:
         table = approach_table(system, reference, constraints, limits)
-        braking = entry_deceleration_standoff(table[0], table[1], table[3])
+        # no spare flat input at an entry (inf): no standoff is enough; the output's own scale
+        braking = min(
+            entry_deceleration_standoff(table[0], table[1], table[3], table[2]), output_scale
+        )
 
     def standoff_at(rate: float) -> float:
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
