@@ -12,7 +12,8 @@ default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
 - :func:`untuned_scenario`: a bundled scenario (or one of its family draws) with every tuning
   key removed, so that its layers take the defaults.
 
-``python tests/robots.py SET`` (or ``family SEED [COUNT]``, :func:`car_family`) prints IC-TVO with default-built layers against the NMPC on the
+``python tests/robots.py SET`` (or ``family SEED [COUNT]``: :func:`car_family`) prints IC-TVO
+with default-built layers against the NMPC on the
 design cases, on fresh variations and on the untuned bundled scenarios (the command behind the
 numbers in docs/tuning.md, "Defaults").
 """
@@ -354,6 +355,7 @@ HOLDOUT3 = {
         {"target": (-0.48, 0.35), "duration": 1.93, "wall": 0.93},
     ],
 }
+
 
 def car_family(seed: int, count: int = 8) -> list[Case]:
     """``count`` lane changes drawn from ``seed``: width U(2.5, 4.2) m, speed U(6, 14) m/s, length

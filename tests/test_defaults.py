@@ -272,8 +272,14 @@ def test_the_stopping_factor_is_the_target_systems_excursion() -> None:
         companion[-1] = -np.asarray(a)
         x0 = np.zeros(k)
         x0[1] = speed
-        sol = solve_ivp(lambda t, x: companion @ x, (0, 30 / rate), x0, rtol=1e-10, atol=1e-12,
-                        dense_output=True)
+        sol = solve_ivp(
+            lambda t, x, m=companion: m @ x,
+            (0, 30 / rate),
+            x0,
+            rtol=1e-10,
+            atol=1e-12,
+            dense_output=True,
+        )
         peak = np.max(sol.sol(np.linspace(0, 30 / rate, 30001))[0])
         assert defaults.stopping_factor(k) * speed / rate == pytest.approx(peak, rel=1e-4)
 

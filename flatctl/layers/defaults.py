@@ -13,16 +13,24 @@ nothing is fitted to one scenario. Three time scales are kept apart by one facto
 The barrier's sharpness is set by a length, its *standoff* ``l`` (units of the output): with
 ``f0`` divided by ``L^2`` (the output scale), the slack the barrier keeps when the reference runs
 on a constraint's boundary is ``L / sqrt(2 c)``, so ``c = L^2 / (2 l^2)`` (dimensionless, the
-same in any units). ``l`` is the largest of three distances (:func:`boundary_speed` measures the
-two speeds):
+same in any units). ``l`` is the largest of four distances (:func:`boundary_speed` measures the
+two speeds, :func:`approach_table` the entries):
 
 - ``rms |r^(k)| / lambda^k``: what the reference's ``k``-th derivative moves the output within
   one target time constant;
 - ``v_c / b``: what a constraint's boundary moves towards the reference within one time constant
   of the input layer (``v_c`` its fastest normal speed while the reference is within
   ``rms |rdot| / lambda`` of it): the plant corrects no faster than its input follows;
-- ``v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's fastest
-  normal speed where it enters a constraint (a reference that runs into a wall).
+- ``kappa_k v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's
+  fastest normal speed where it enters a constraint (a reference that runs into a wall): the
+  peak of ``(d/dt + lambda)^k eta = 0`` from ``eta = 0``, ``eta' = v_e``
+  (:func:`stopping_factor`: ``kappa_2 = 1/e``, ``kappa_4 = 1.37``; 0 for ``k = 1``);
+- ``v^2 / (4 min(a, v / T))`` where the reference crosses a boundary closing at ``v``
+  (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum then
+  decelerates at ``v^2 / (4 l)``, which must stay within the flat input ``a`` the limits spare
+  and the plant's mean deceleration ``v / T`` over its reversal time ``T`` (the plug-in's
+  :meth:`~flatctl.system.FlatSystem.reversal_time`: for a unicycle its turn-around); at most
+  the output scale ``L`` (no spare input at an entry: no standoff is enough).
 
 The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
 ``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
@@ -59,6 +67,7 @@ the plug-in declares no ``input_scale``) and keeps a standoff :data:`INPUT_STAND
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import casadi as ca
@@ -74,12 +83,14 @@ __all__ = [
     "approach_table",
     "boundary_speed",
     "engaged",
+    "entry_deceleration_standoff",
     "input_barrier",
     "input_gain",
     "input_limits",
     "input_scale",
     "output_defaults",
     "reference_bandwidth",
+    "stopping_factor",
     "target_poles",
 ]
 
@@ -404,6 +415,7 @@ def entry_deceleration_standoff(
     return float(np.max(need, initial=0.0))
 
 
+@functools.cache
 def stopping_factor(order: int) -> float:
     """``kappa_k``: the largest excursion of the target system, ``k`` poles at ``-lambda``, from
     ``eta = 0`` with a unit velocity ``eta' = 1`` (its higher derivatives 0), times ``lambda``.
@@ -451,7 +463,7 @@ def output_defaults(
 ) -> tuple[float, LogBarrier]:
     """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
     ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
-    standoff ``l`` the largest of the three distances at that ``lambda``, and
+    standoff ``l`` the largest of the four distances at that ``lambda``, and
     ``LogBarrier(c / rho, rate=lambda, c_max=c, reach=l)`` with ``c = L^2 / (2 l^2)``.
 
     Parameters
