@@ -109,11 +109,11 @@ def test_the_lifted_vector_field_and_its_jacobian_match_the_original() -> None:
 
 
 def test_a_bent_line_reference_refuses_bad_paths() -> None:
-    with pytest.raises(ConfigurationError, match="start != goal"):
+    with pytest.raises(ConfigurationError, match="goal must differ from start"):
         fc.BentLineReference([1.0, 1.0], [1.0, 1.0], 2.0)
-    with pytest.raises(ConfigurationError, match="duration > 0"):
+    with pytest.raises(ConfigurationError, match="duration must be > 0"):
         fc.BentLineReference([0.0, 0.0], [1.0, 1.0], 0.0)
-    with pytest.raises(ConfigurationError, match="planar finite"):
+    with pytest.raises(ConfigurationError, match="start must be 2 finite numbers"):
         fc.BentLineReference([0.0, 0.0, 0.0], [1.0, 1.0], 1.0)
 
 
@@ -141,7 +141,7 @@ def test_cascades_differing_only_in_numbers_share_one_library(tmp_path, monkeypa
     assert first.library.path == second.library.path
     for cascade in (along_axis, diagonal):
         x0 = np.zeros(4)
-        compiled = fc.simulate(cascade, x0, 1.0, jit=True)
+        compiled = fc.simulate(cascade, x0, 1.0, jit=True, method="cvodes")  # as on the VM
         machine = fc.simulate(cascade, x0, 1.0, jit=False)
         for field in ("states", "u", "y", "output_constraints"):
             np.testing.assert_allclose(getattr(compiled, field), getattr(machine, field), atol=1e-9)

@@ -7,6 +7,7 @@ layer's ``ub``, ...) are carried over, so the applied input is a continuous-time
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,13 @@ import numpy as np
 
 from ..engine.compiled import compile_functions, use_compiled
 from ..engine.dopri5 import Dopri5
-from ..engine.integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
+from ..engine.integrator import (
+    METHODS,
+    RUN_DEFAULTS,
+    IntegratorOptions,
+    MethodFallbackWarning,
+    resolve_method,
+)
 from ..engine.loop_functions import (
     dae_function,
     loop_functions,
@@ -52,8 +59,11 @@ class SampledController:
         closed loop (:mod:`flatctl.engine.compiled`); default where a C compiler exists. Either way
         one
         integrator call per prediction, no Python per integration step.
-    method : {"cvodes", "rk4", "dopri5"}
-        The prediction: CVODES (adaptive, guarded; default), fixed-step RK4 with steps of at
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        The prediction: ``"auto"`` (default) is dopri5 on the compiled path (an interval it
+        fails on is predicted by CVODES, with a
+        :class:`~flatctl.engine.integrator.MethodFallbackWarning`) and CVODES on the virtual
+        machine; CVODES (adaptive, guarded), fixed-step RK4 with steps of at
         most ``max_step``, the algorithm of the exported C controller
         (:mod:`flatctl.deploy.export`), with which it agrees to rounding (a fixed step must be
         short enough for the barrier laws: see the exported header), or the compiled
@@ -108,6 +118,8 @@ class SampledController:
                 )
         else:
             self.compiled = use_compiled(jit, "the controller's prediction")
+        self.method = resolve_method(method, self.compiled)
+        self._auto = method == "auto"  # a failed dopri5 prediction is then redone by CVODES
         self._start(x0, t0)
 
     def _start(self, x0: Any, t0: float) -> None:
@@ -120,8 +132,8 @@ class SampledController:
         self._checked_until = t0
         self._check_ahead(t0 + self._window)
         x0 = cascade.system.check_state(x0, t0, "measured state")
-        # before the start: it compiles it too; the dopri5 driver is in the loop's own library
-        functions = loop_functions(loop, self.compiled, shared=self.method != "dopri5")
+        # before the start: it compiles it too (the dopri5 driver is in the library)
+        functions = loop_functions(loop, self.compiled)
         self._X = cascade.initial_state(x0, t0)
         self._t = t0
         options = self._options
@@ -138,12 +150,22 @@ class SampledController:
             for f in (flow, plain)
         )
         self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
-        # dopri5: the loop library's driver over [t_last, t] as one output interval.
+        # dopri5: the loop library's driver over [t_last, t] as one output interval, and the
+        # whole update (prediction, measurement, outputs and their checks) as one C call.
         self._dopri5 = (
-            Dopri5(functions.library, loop.n_states, 1, 1.0, self._tolerances)
+            Dopri5(
+                functions.library,
+                loop.n_states,
+                1,
+                1.0,
+                self._tolerances,
+                constants=functions.constants,
+            )
             if self.method == "dopri5"
             else None
         )
+        sizes = [functions.outputs.numel_out(i) for i in range(3)]
+        self._sizes = (loop.n_plant, *sizes)
         self._rhs = functions.rhs
         self._rolls: dict[int, tuple[Buffered, Buffered]] = {}
         self._n = loop.n_plant
@@ -177,21 +199,38 @@ class SampledController:
         return self._cvodes(t)
 
     def _adaptive(self, t: float) -> np.ndarray:
-        """dopri5 from the last update to ``t``: one driver call, restarted at every sample
-        (its first step estimated afresh, two field evaluations), on the guarded field."""
+        """dopri5 from the last update to ``t`` (see :meth:`_dopri5_call`)."""
+        return self._dopri5_call(t, None)[0].copy()
+
+    def _dopri5_call(self, t: float, x: np.ndarray | None) -> list[Any]:
+        """dopri5 from the last update to ``t`` on the guarded field, restarted at every sample
+        (its first step estimated afresh, two field evaluations), and the outputs after it, in
+        one C call (:meth:`flatctl.engine.dopri5.Dopri5.update`); with a measurement ``x``,
+        the update's outputs. ``[X, u, guards, regular, ok]``, views into the driver's
+        workspace (the next call overwrites them)."""
         stepper = self._dopri5
         assert stepper is not None
-        stepper.dt = t - self._t
         try:
-            (out,) = stepper(self._X, np.array([self._t, 1.0]))
+            return list(stepper.update(self._X, self._t, t - self._t, x, self._sizes))
         except RuntimeError as exc:
+            if self._auto:  # the default method: this interval by CVODES (its errors if any)
+                warnings.warn(
+                    f"controller: dopri5 (the default method, compiled) failed from t = "
+                    f"{self._t:g} s to {t:g} s ({exc}); this interval is predicted by CVODES",
+                    MethodFallbackWarning,
+                    stacklevel=3,
+                )
+                X = self._cvodes(t)
+                if x is not None:
+                    X[: self._n] = x
+                u, guards, regular = self._outputs(X, np.array([t]))
+                return [X, u.reshape(-1), guards.reshape(-1), regular.reshape(-1), False]
             self._check_crossing(t)
             raise IntegrationError(
                 f"controller prediction from t = {self._t:g} s to {t:g} s failed: {exc}",
                 time=self._t,
                 state=self._X,
             ) from exc
-        return out.reshape(-1)
 
     def _ahead(self, t: float) -> bool:
         """Check a prediction's end time ``t`` (and the parameters up to it); False when it is
@@ -338,6 +377,10 @@ class SampledController:
             _, u, guards, _, ok = self._rk4_call(t, None)
             if ok.item() > 0:
                 return u.reshape(-1)
+        elif self.method == "dopri5" and self._ahead(t):
+            _, u, guards, _, good = self._dopri5_call(t, None)
+            if good:
+                return u.copy()
         else:
             X = self._predict(t)
             u, guards, _ = self._outputs(X, np.array([t]))
@@ -375,6 +418,12 @@ class SampledController:
         if self.method == "rk4" and self._ahead(t):  # prediction and outputs in one call
             X, _, guards, regular, ok = self._rk4_call(t, x)
             if ok.item() > 0:  # the common case: the C call checked everything
+                self._X, self._t = X, t
+                return
+        elif self.method == "dopri5" and self._ahead(t):  # the same, one C call
+            X, _, guards, regular, good = self._dopri5_call(t, x)
+            X = X.copy()  # the rest are views into the driver's workspace, read at once
+            if good:
                 self._X, self._t = X, t
                 return
         else:

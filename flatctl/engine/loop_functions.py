@@ -4,7 +4,7 @@ One :class:`LoopFunctions` per closed loop and path holds the vector field in th
 form with its Jacobian, the stacked signal groups a :class:`~flatctl.engine.result.Result` is
 assembled
 from and the controller's outputs. The compiled path generates all of them into one C library
-(:mod:`flatctl.engine.compiled`: ``-O3``, cached on disk under a hash of the source); the
+(:mod:`flatctl.engine.compiled`: cached on disk under a hash of the source and the flags); the
 virtual-machine
 path uses the same CasADi Functions as they are, so the two paths evaluate the same operations.
 """
@@ -23,7 +23,7 @@ from .dopri5 import driver_source
 from .grid import GRID_HEADER, Grid, grid_source
 from .lifted import bind, lift, lift_dae, liftable, state_jacobian, state_jacobian_function
 
-__all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions"]
+__all__ = ["GROUPS", "LoopFunctions", "is_diagnostic", "loop_functions", "margin_function"]
 
 GROUPS = ("checks", "diagnostics")
 
@@ -124,6 +124,21 @@ def rhs_margin_function(loop: Any) -> ca.Function:
     return ca.Function("cl_rhs_margin", [X, t], outs, ["X", "t"], ["Xdot", "margin"])
 
 
+def margin_function(loop: Any) -> ca.Function:
+    """``(X, t) -> margin``: the largest strict guard alone (must stay < 0; ``-inf`` for a loop
+    without strict guards), the test of the guarded field (:func:`dae_function`) without the
+    field. The Dormand-Prince driver checks its output samples between step ends with it
+    (``cl_margin``, :mod:`flatctl.engine.dopri5`)."""
+    X, t = ca.SX.sym("X", loop.n_states), ca.SX.sym("t")
+    strict = loop.strict_indices()
+    if strict:
+        guards = loop.signals(X, t)[loop.signals.index_out("guards")]
+        margin = ca.mmax(guards[strict])
+    else:
+        margin = ca.SX(-ca.inf)
+    return ca.Function("cl_margin", [X, t], [ca.cse(margin)], ["X", "t"], ["margin"])
+
+
 class LoopFunctions:
     """The functions a run of one closed loop calls, on one path.
 
@@ -131,11 +146,12 @@ class LoopFunctions:
     ----------
     loop : ClosedLoop
     compiled : bool
-        Generate C, compile at ``-O3`` (cached) and load; else CasADi's virtual machine.
+        Generate C, compile (:data:`~flatctl.engine.compiled.FLAGS`, cached) and load; else
+        CasADi's virtual machine.
     shared : bool
         With ``compiled``: lift the numbers of loops without call nodes into an input, so loops
         that differ only in numbers load one cached library (:mod:`flatctl.engine.lifted`);
-        False keeps the loop's own library, which also holds the compiled start and the
+        False keeps the loop's own library, which also holds the compiled start. Both hold the
         Dormand-Prince driver.
 
     Attributes
@@ -150,9 +166,14 @@ class LoopFunctions:
         :func:`outputs_function`.
     signals : dict
         ``group -> (Function (X, t) -> stack, offsets)`` for :data:`GROUPS`.
+    margin : casadi.Function
+        :func:`margin_function`.
     library : Library or None
         The compiled library (None on the virtual machine), with the Dormand-Prince driver
-        of :mod:`flatctl.engine.dopri5` (the loop's own library).
+        of :mod:`flatctl.engine.dopri5` (in either library).
+    constants : dict
+        In the shared library, the loop's numbers of the lifted ``"ode"``, ``"margin"`` and
+        ``"outputs"`` that the driver passes (empty for the loop's own library).
     ode_lifted, ode_numbers : casadi.Function and numpy.ndarray, or None
         The shared library's lifted vector field (its Jacobian beside it) and this loop's
         numbers, which follow ``(start, h)`` in its ``p``: what CVODES integrates on the shared
@@ -167,9 +188,10 @@ class LoopFunctions:
         ode = dae_function(loop)
         stacks = {group: signal_stack(loop, group) for group in GROUPS}
         functions = [ode, rhs_function(loop), rhs_margin_function(loop), outputs_function(loop)]
-        functions += [f for f, _ in stacks.values()]
+        functions += [f for f, _ in stacks.values()] + [margin_function(loop)]
         self.library: Library | None = None
         self.shared = False
+        self.constants: dict[str, np.ndarray] = {}
         self.grids: dict[str, Grid] | None = None
         self.ode_lifted: ca.Function | None = None
         self.ode_numbers: np.ndarray | None = None
@@ -190,7 +212,8 @@ class LoopFunctions:
                         f.name(): _renamed(f, f"{f.name()}_{k}") for f in initial.functions()
                     }
             own = [f for named in starts.values() for f in named.values()]
-            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode.
+            # The Dormand-Prince driver (method="dopri5") is C of its own that calls cl_ode,
+            # cl_margin (at its output samples between step ends) and cl_outputs.
             self.library = compile_functions(
                 [*functions, ode_jacobian(ode), *inputs, *own],
                 "flatctl_loop",
@@ -214,6 +237,7 @@ class LoopFunctions:
         self.rhs = loaded["cl_rhs"]
         self.rhs_margin = loaded["cl_rhs_margin"]
         self.outputs = loaded["cl_outputs"]
+        self.margin = loaded["cl_margin"]
         self.signals = {
             group: (loaded[f.name()], offsets) for group, (f, offsets) in stacks.items()
         }
@@ -235,14 +259,22 @@ class LoopFunctions:
         extra = [g for item in lifts for g in item.extra]
         stacks = {f.name(): item for f, item in zip(functions, lifts, strict=True)}
         grids = {group: stacks[f"cl_signals_{group}"] for group in GROUPS}
+        # The Dormand-Prince driver calls the lifted field, margin and outputs with the numbers
+        # of this loop (self.constants), so it needs no library of its own either.
         self.library = compile_functions(
             [item.function for item in lifts] + extra,
             "flatctl_loop_shared",
-            extra_source=_grid_sources(
+            extra_source=driver_source(lifted=True)
+            + _grid_sources(
                 {group: (item.function, None) for group, item in grids.items()}, lifted=True
             ),
         )
         self.shared = True
+        self.constants = {
+            "ode": stacks["cl_ode"].constants,
+            "margin": stacks["cl_margin"].constants,
+            "outputs": stacks["cl_outputs"].constants,
+        }
         # CVODES integrates the lifted field itself, its numbers after (start, h) in p: no
         # bound wrapper (a virtual-machine call and a copy of the numbers) per evaluation
         self.ode_lifted = self.library[lifts[0].function.name()]
@@ -277,7 +309,7 @@ def _renamed(f: ca.Function, name: str) -> ca.Function:
 def loop_functions(loop: Any, compiled: bool, shared: bool = True) -> LoopFunctions:
     """The :class:`LoopFunctions` of ``loop`` on one path, built once per loop (kept in its
     ``cache``, so a rebuilt loop gets new ones). ``shared=False`` keeps the loop's own library
-    (the Dormand-Prince driver and the compiled start are in it), never the shared one."""
+    (the compiled start is in it), never the shared one."""
     key = ("loop_functions", bool(compiled), bool(shared))
     if key not in loop.cache:
         loop.cache[key] = LoopFunctions(loop, bool(compiled), bool(shared))

@@ -11,19 +11,31 @@ the Result and the failure reports (:mod:`flatctl.engine.assembly`).
 from __future__ import annotations
 
 import time as _time
+import warnings
 from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from ..errors import ConfigurationError, InfeasibleStartError, IntegrationError
+from ..errors import (
+    ConfigurationError,
+    ConstraintViolation,
+    InfeasibleStartError,
+    IntegrationError,
+)
 from ..model.jit import Buffered
 from .assembly import Assembly, _integration_message
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
 from .compiled import use_compiled
 from .drivers import Drivers
-from .integrator import METHODS, RUN_DEFAULTS, IntegratorOptions
+from .integrator import (
+    METHODS,
+    RUN_DEFAULTS,
+    IntegratorOptions,
+    MethodFallbackWarning,
+    resolve_method,
+)
 from .loop_functions import loop_functions
 from .preflight import StartChecks
 from .result import Result, grid_steps
@@ -39,7 +51,8 @@ class Simulator(StartChecks, Drivers, Assembly):
     Parameters
     ----------
     cascade : Cascade
-    method : {"cvodes", "rk4", "dopri5"}
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        ``"auto"``: dopri5 on the compiled path, CVODES on the virtual machine.
     dt : float, optional
         RK4 step (s); default 1e-3. For CVODES and dopri5, the output sample spacing (default
         1e-3, 1 kHz).
@@ -57,10 +70,11 @@ class Simulator(StartChecks, Drivers, Assembly):
         down to ``dt / 1024``; 0: plain fixed steps; :func:`flatctl.engine.rk4.rk4_step`).
     jit : bool, optional
         Run the closed loop compiled: its vector field, Jacobian and signal functions generated
-        as C, compiled at ``-O3`` and cached on disk under a hash of the source
-        (:mod:`flatctl.engine.compiled`; a rerun in a new process compiles nothing). ``None``
-        (default): compiled where a C compiler exists, else CasADi's virtual machine with a
-        :class:`~flatctl.engine.compiled.CompilerMissingWarning`; ``False``: the virtual machine.
+        as C, compiled (:data:`~flatctl.engine.compiled.FLAGS`) and cached on disk under a hash
+        of the source (:mod:`flatctl.engine.compiled`; a rerun in a new process compiles
+        nothing). ``None`` (default): compiled where a C compiler exists, else CasADi's virtual
+        machine with a :class:`~flatctl.engine.compiled.CompilerMissingWarning`; ``False``: the
+        virtual machine.
     """
 
     def __init__(
@@ -100,9 +114,10 @@ class Simulator(StartChecks, Drivers, Assembly):
                 )
         else:
             self.compiled = use_compiled(jit)
+        self.method = method = resolve_method(method, self.compiled)
         self.jit = self.compiled
-        # the dopri5 driver lives in the loop's own library, not in the shared one
-        self.functions = loop_functions(self.loop, self.compiled, shared=method != "dopri5")
+        # the dopri5 driver is in the shared library (lifted numbers) and in the loop's own
+        self.functions = loop_functions(self.loop, self.compiled)
         self._steppers: dict[tuple[int, bool], Buffered] = {}
         self._maps: dict[int, ca.Function] = {}
         self._validated: set[tuple[float, float]] = set()
@@ -136,6 +151,7 @@ class Simulator(StartChecks, Drivers, Assembly):
                 f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
             )
         self._check_start(X0, t0)
+        self._check_field(X0, t0)
         self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}
         states, failure = self._integrate(X0, t0, n_total, progress)
         times = t0 + self.dt * np.arange(states.shape[0])
@@ -198,10 +214,13 @@ def simulate(
         Final time (s).
     t0 : float
         Initial time (s).
-    method : {"cvodes", "rk4", "dopri5"}
-        CVODES (adaptive BDF with AD Jacobians), fixed-step RK4, or the compiled adaptive
-        Dormand-Prince 5(4) pair (:mod:`flatctl.engine.dopri5`: the whole run one C call; needs
-        a C compiler).
+    method : {"auto", "cvodes", "rk4", "dopri5"}
+        ``"auto"`` (default): the compiled Dormand-Prince 5(4) pair on the compiled path,
+        CVODES on CasADi's virtual machine (``jit=False``, ``FLATCTL_COMPILE=0``, no C
+        compiler); ``result.meta["method"]`` says which ran. ``"cvodes"``: adaptive BDF with
+        AD Jacobians; ``"rk4"``: fixed-step RK4; ``"dopri5"``: the compiled adaptive
+        Dormand-Prince 5(4) pair (:mod:`flatctl.engine.dopri5`: the whole run one C call, its
+        output samples guarded like its stages; needs a C compiler).
     dt : float, optional
         Output sample spacing for CVODES and dopri5, step for RK4 (s); default 1e-3 (1 kHz).
     rtol, atol : float
@@ -240,7 +259,8 @@ def simulate(
     InfeasibleStartError
         The start violates an output or input constraint.
     SingularityError
-        The start or the trajectory reaches a singular region of the flatness maps.
+        The start or the trajectory reaches a singular region of the flatness maps, or the
+        closed loop's law is not defined at the start (a layer's matrix ``M`` singular there).
     ConstraintViolation
         A strict constraint reached 0 (``.time``, ``.constraint``, ``.value``, ``.partial``).
     IntegrationError
@@ -301,21 +321,42 @@ def simulate(
         _VERIFIED.add(type(controller.system))
     loop = controller.closed_loop  # rebuilt here if a parameter changed since the last run
     cache = loop.cache.setdefault("simulators", {})
-    key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
-    if key not in cache:  # validates the options
-        cache[key] = Simulator(
-            controller,
-            method,
-            dt,
-            rtol,
-            atol,
-            max_num_steps,
-            jit=jit,
-            rk4_refine=rk4_refine,
-            multistep=multistep,
-        )
+
+    def simulator(method: str) -> Simulator:
+        key = (method, dt, rtol, atol, max_num_steps, jit, rk4_refine, multistep)
+        if key not in cache:  # validates the options
+            cache[key] = Simulator(
+                controller,
+                method,
+                dt,
+                rtol,
+                atol,
+                max_num_steps,
+                jit=jit,
+                rk4_refine=rk4_refine,
+                multistep=multistep,
+            )
+        return cache[key]
+
+    first = simulator(method)
     checked = loop.cache.setdefault("checked", set())
     if check and (t0, t_final) not in checked and np.isfinite(t_final) and t_final > t0:
         checked.add((t0, t_final))
         warn_findings(check_cascade(controller, float(t0), float(t_final)))
-    return cache[key].run(x0, t_final, t0, progress)
+    try:
+        return first.run(x0, t_final, t0, progress)
+    except (IntegrationError, ConstraintViolation) as exc:
+        # The default ("auto") ran dopri5 and it failed after the start: CVODES from the start
+        # (a run the default never made less robust than CVODES); its error if it fails too.
+        if method != "auto" or first.method != "dopri5" or not (exc.time or t0) > t0:
+            raise
+        said = str(exc).splitlines()[0]
+        warnings.warn(
+            f"simulate: dopri5 (the default method, compiled) failed at t = {exc.time:.4f} s "
+            f"({said}); rerun from the start with CVODES",
+            MethodFallbackWarning,
+            stacklevel=2,
+        )
+        result = simulator("cvodes").run(x0, t_final, t0, progress)
+        result.meta["fallback"] = said
+        return result
