@@ -13,16 +13,24 @@ nothing is fitted to one scenario. Three time scales are kept apart by one facto
 The barrier's sharpness is set by a length, its *standoff* ``l`` (units of the output): with
 ``f0`` divided by ``L^2`` (the output scale), the slack the barrier keeps when the reference runs
 on a constraint's boundary is ``L / sqrt(2 c)``, so ``c = L^2 / (2 l^2)`` (dimensionless, the
-same in any units). ``l`` is the largest of three distances (:func:`boundary_speed` measures the
-two speeds):
+same in any units). ``l`` is the largest of four distances (:func:`boundary_speed` measures the
+two speeds, :func:`approach_table` the entries):
 
 - ``rms |r^(k)| / lambda^k``: what the reference's ``k``-th derivative moves the output within
   one target time constant;
 - ``v_c / b``: what a constraint's boundary moves towards the reference within one time constant
   of the input layer (``v_c`` its fastest normal speed while the reference is within
   ``rms |rdot| / lambda`` of it): the plant corrects no faster than its input follows;
-- ``v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's fastest
-  normal speed where it enters a constraint (a reference that runs into a wall).
+- ``kappa_k v_e / lambda``: the target system's stopping distance from ``v_e``, the reference's
+  fastest normal speed where it enters a constraint (a reference that runs into a wall): the
+  peak of ``(d/dt + lambda)^k eta = 0`` from ``eta = 0``, ``eta' = v_e``
+  (:func:`stopping_factor`: ``kappa_2 = 1/e``, ``kappa_4 = 1.37``; 0 for ``k = 1``);
+- ``v^2 / (4 min(a, v / T))`` where the reference crosses a boundary closing at ``v``
+  (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum then
+  decelerates at ``v^2 / (4 l)``, which must stay within the flat input ``a`` the limits spare
+  and the plant's mean deceleration ``v / T`` over its reversal time ``T`` (the plug-in's
+  :meth:`~flatctl.system.FlatSystem.reversal_time`: for a unicycle its turn-around); at most
+  the output scale ``L`` (no spare input at an entry: no standoff is enough).
 
 The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
 ``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
@@ -59,6 +67,7 @@ the plug-in declares no ``input_scale``) and keeps a standoff :data:`INPUT_STAND
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import casadi as ca
@@ -74,12 +83,14 @@ __all__ = [
     "approach_table",
     "boundary_speed",
     "engaged",
+    "entry_deceleration_standoff",
     "input_barrier",
     "input_gain",
     "input_limits",
     "input_scale",
     "output_defaults",
     "reference_bandwidth",
+    "stopping_factor",
     "target_poles",
 ]
 
@@ -376,6 +387,72 @@ def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> 
     return q / 3.0**1.5 > d
 
 
+def entry_deceleration_standoff(
+    distance: np.ndarray, closing: np.ndarray, spare: np.ndarray, reversal: Any = None
+) -> float:
+    """``max v^2 / (4 a)`` over the samples where the reference enters a constraint (output units).
+
+    The barrier's optimum ``y*`` of a reference closing at ``v`` on a boundary decelerates along
+    the normal at ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (:func:`engaged`), ``v^2 / (4 l)`` where the
+    reference crosses it (``d = 0``): for that to stay within the flat input ``a`` the limits
+    spare there, ``l >= v^2 / (4 a)``. 0 where the reference enters no constraint; ``inf`` where
+    it enters one closing with no spare flat input (``a <= 0``; :func:`output_defaults` then takes
+    the output's scale ``L``).
+
+    Parameters
+    ----------
+    distance, closing, spare : numpy.ndarray, shape (p, N)
+        ``d``, ``v`` and ``a`` of :func:`approach_table`.
+    """
+    crossing = (distance[:, :-1] >= 0) & (distance[:, 1:] < 0)
+    v = np.maximum(np.nan_to_num(closing[:, 1:], nan=0.0), 0.0)
+    a = np.nan_to_num(spare[:, 1:], nan=0.0)
+    if reversal is not None:  # the plant's mean deceleration over its reversal, v / T
+        t_rev = np.nan_to_num(reversal[:, 1:], nan=np.inf)
+        a = np.minimum(a, np.where(t_rev > 0, v / np.where(t_rev > 0, t_rev, 1.0), np.inf))
+    need = np.where(crossing & (a > 0), v**2 / (4.0 * np.where(a > 0, a, 1.0)), 0.0)
+    need = np.where(crossing & (a <= 0) & (v > 0), np.inf, need)
+    return float(np.max(need, initial=0.0))
+
+
+@functools.cache
+def stopping_factor(order: int) -> float:
+    """``kappa_k``: the largest excursion of the target system, ``k`` poles at ``-lambda``, from
+    ``eta = 0`` with a unit velocity ``eta' = 1`` (its higher derivatives 0), times ``lambda``.
+
+    It is the distance ``kappa_k v / lambda`` the output runs past its optimum when the optimum
+    stops at once from the normal speed ``v`` (a reference entering a wall): the homogeneous
+    target ``(d/dt + lambda)^k eta = 0`` from ``(0, v, 0, ..., 0)``. ``kappa_1 = 0`` (a first-order
+    target has no velocity state: the output stops with its optimum), ``kappa_2 = 1/e``,
+    ``kappa_3 = 0.840``, ``kappa_4 = 1.371``. Dimensionless.
+
+    Parameters
+    ----------
+    order : int
+        The flat order ``k``.
+    """
+    if order < 2:
+        return 0.0
+    # eta = v e^{-lambda t} p(lambda t), p a polynomial of degree k - 1: its peak on a fine grid
+    # of the response (the matrix exponential of the companion matrix at lambda = 1).
+    from math import comb
+
+    from scipy.linalg import expm
+
+    a = np.array([comb(order, i) for i in range(order)], float)
+    companion = np.zeros((order, order))
+    companion[:-1, 1:] = np.eye(order - 1)
+    companion[-1] = -a
+    step = expm(companion * 0.01)
+    x = np.zeros(order)
+    x[1] = 1.0
+    peak = 0.0
+    for _ in range(4000):  # 40 time constants: past the peak for any k this layer meets
+        x = step @ x
+        peak = max(peak, x[0])
+    return float(peak)
+
+
 def output_defaults(
     system: Any,
     reference: Any,
@@ -386,7 +463,7 @@ def output_defaults(
 ) -> tuple[float, LogBarrier]:
     """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
     ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
-    standoff ``l`` the largest of the three distances at that ``lambda``, and
+    standoff ``l`` the largest of the four distances at that ``lambda``, and
     ``LogBarrier(c / rho, rate=lambda, c_max=c, reach=l)`` with ``c = L^2 / (2 l^2)``.
 
     Parameters
@@ -420,17 +497,27 @@ def output_defaults(
         rate = float(rate) if rate is not None and rate > 0 else fast
         return rate, LogBarrier(c / SEPARATION, rate=rate, c_max=c)
     _, values = _derivatives(reference, order)
+    kappa = stopping_factor(order)
     rms_k, rms_1 = _rms(values[order]), _rms(values[1])
+
+    table = None
+    braking = 0.0
+    if limits is not None and constraints:
+        table = approach_table(system, reference, constraints, limits)
+        # no spare flat input at an entry (inf): no standoff is enough; the output's own scale
+        braking = min(
+            entry_deceleration_standoff(table[0], table[1], table[3], table[2]), output_scale
+        )
 
     def standoff_at(rate: float) -> float:
         own, enters = boundary_speed(constraints, reference, order, rms_1 / rate)
-        return max(rms_k / rate**order, own / input_gain(rate), enters / rate)
+        return max(rms_k / rate**order, own / input_gain(rate), kappa * enters / rate, braking)
 
     given = rate is not None and rate > 0
     rate = float(rate) if given else fast
     standoff = standoff_at(rate)
-    if not given and limits is not None and constraints and standoff > 0:
-        distance, closing, reversal, spare = approach_table(system, reference, constraints, limits)
+    if not given and table is not None and standoff > 0:
+        distance, closing, reversal, spare = table
         where = engaged(distance, closing, reversal) & np.isfinite(spare)
         if np.any(where):
             capped = (max(float(np.min(spare[where])), 0.0) / standoff) ** (1.0 / order)
