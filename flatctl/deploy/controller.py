@@ -14,7 +14,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..engine.compiled import compile_functions, use_compiled
+from ..engine.compiled import compile_functions, use_compiled_for
 from ..engine.dopri5 import Dopri5
 from ..engine.integrator import (
     METHODS,
@@ -109,15 +109,7 @@ class SampledController:
         self._window = float(window)
         self._tolerances = IntegratorOptions(rtol, atol)
         self._options = self._tolerances.cvodes()
-        if method == "dopri5":  # a generated C driver: compiled unless refused
-            self.compiled = jit is not False and use_compiled(True, "the dopri5 prediction")
-            if not self.compiled:
-                raise ConfigurationError(
-                    "controller: method='dopri5' is a generated C driver and needs the compiled "
-                    "path (a C compiler and jit=None or True)"
-                )
-        else:
-            self.compiled = use_compiled(jit, "the controller's prediction")
+        self.compiled = use_compiled_for(method, jit, "controller", "the controller's prediction")
         self.method = resolve_method(method, self.compiled)
         self._auto = method == "auto"  # a failed dopri5 prediction is then redone by CVODES
         self._start(x0, t0)

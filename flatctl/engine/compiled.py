@@ -49,6 +49,7 @@ __all__ = [
     "compile_functions",
     "find_compiler",
     "use_compiled",
+    "use_compiled_for",
 ]
 
 #: Compiler flags of the loop library: ``-O1`` with the inlining, interprocedural constant
@@ -146,6 +147,21 @@ class Library:
         if self._cdll is None:
             self._cdll = ctypes.CDLL(str(self.path))
         return getattr(self._cdll, name)
+
+
+def use_compiled_for(method: str, jit: bool | None, owner: str, what: str) -> bool:
+    """Resolve a ``jit`` option for a run of ``method``: as :func:`use_compiled`, except that
+    ``"dopri5"`` (a generated C driver) needs the compiled path and raises a
+    :class:`~flatctl.errors.ConfigurationError` naming ``owner`` without it (``jit=False`` or no
+    compiler); ``what`` names the compiled part in the warning without a compiler."""
+    if method != "dopri5":
+        return use_compiled(jit, what)
+    if jit is not False and use_compiled(True, f"the dopri5 {what.removeprefix('the ')}"):
+        return True
+    raise ConfigurationError(
+        f"{owner}: method='dopri5' is a generated C driver and needs the compiled path (a C "
+        "compiler and jit=None or True), got jit=False or no compiler"
+    )
 
 
 def compile_functions(

@@ -27,7 +27,7 @@ from ..model.jit import Buffered
 from .assembly import Assembly, _integration_message
 from .cascade import Cascade, ClosedLoop
 from .checks import check_cascade, warn_findings
-from .compiled import use_compiled
+from .compiled import use_compiled_for
 from .drivers import Drivers
 from .integrator import (
     METHODS,
@@ -105,15 +105,7 @@ class Simulator(StartChecks, Drivers, Assembly):
             )
         self.rk4_refine = int(rk4_refine)
         self.loop: ClosedLoop = cascade.closed_loop
-        if method == "dopri5":  # a generated C driver: compiled unless refused
-            self.compiled = jit is not False and use_compiled(True, "the dopri5 driver")
-            if not self.compiled:
-                raise ConfigurationError(
-                    "simulate: method='dopri5' is a generated C driver and needs the compiled "
-                    "path (a C compiler and jit=None or True), got jit=False or no compiler"
-                )
-        else:
-            self.compiled = use_compiled(jit)
+        self.compiled = use_compiled_for(method, jit, "simulate", "the closed loop")
         self.method = method = resolve_method(method, self.compiled)
         self.jit = self.compiled
         # the dopri5 driver is in the shared library (lifted numbers) and in the loop's own
