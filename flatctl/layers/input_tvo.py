@@ -16,7 +16,7 @@ from ..timevarying import VALIDATION_SAMPLES, TimeVarying, as_time_function
 from . import defaults
 from .base import BuildContext, Layer, resolve_scale
 from .input_initial import InitialState
-from .output_weight import AUTO_OUTPUT_WEIGHT, GATE_BAND, OutputWeight
+from .output_weight import AUTO_OUTPUT_WEIGHT, GATE_BAND, OutputWeight, receding_gate
 from .regularity import RegularityGuard
 
 __all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "InputTVO"]
@@ -91,6 +91,18 @@ class InputTVO(InitialState, OutputWeight, Layer):
         ``"auto"`` (default) uses the plug-in's ``input_scale``; none declared, the input box's
         half-widths when the barrier is the default one (its ``c_u`` is set in those units,
         :func:`~flatctl.layers.defaults.input_scale`), else 1.
+    receding_band : None or float
+        ``> 0`` (1/s): release the output weight while the plant recedes from the output
+        constraints. The curvature ``Bhat`` read on the port is multiplied by
+        :func:`~flatctl.layers.output_weight.receding_gate` of it and of its total time
+        derivative along the closed loop (by AD; the plant driven by the request ``ur``, so the
+        gate does not depend on ``ub`` and ``l0`` stays a convex quadratic in ``ub``): the full
+        weight while the curvature holds or grows, none once it falls at a relative rate of
+        ``receding_band`` or faster. A deficit of the applied flat input while the plant moves
+        away from a constraint is then not made up through the other inputs (the quadrotor
+        climbing off its floor with the thrust's second derivative saturated, which the full
+        weight makes up with a torque that tilts it away from its reference: docs/tuning.md).
+        Default None: the weight as given, bit for bit.
     initial : {"optimal", "projected"}
         ``ub(0)``: ``"projected"`` puts ``ur(0)`` strictly inside the set (clip with a margin for
         boxes, a small projection problem otherwise); ``"optimal"`` (default) then runs damped
@@ -158,6 +170,7 @@ class InputTVO(InitialState, OutputWeight, Layer):
         rate_limit: Any = None,
         deviation_scale: Any = None,
         scale: Any = "auto",
+        receding_band: float | None = None,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -211,6 +224,14 @@ class InputTVO(InitialState, OutputWeight, Layer):
                 f"{deviation_scale!r}"
             )
         self.deviation_scale = deviation_scale
+        if receding_band is not None:
+            receding_band = float(receding_band)
+            if not (receding_band > 0 and np.isfinite(receding_band)):
+                raise ConfigurationError(
+                    f"InputTVO: receding_band must be None or positive and finite (1/s), got "
+                    f"{receding_band}"
+                )
+        self.receding_band = receding_band
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
 
     @property
@@ -467,6 +488,10 @@ class InputTVO(InitialState, OutputWeight, Layer):
         """``ubdot = -Lam_u^-1 (dsigma/dt + Lam_r urdot + b sigma)`` by AD (M9)."""
         ub, t, x, ur = ctx.state_of(self.name), ctx.t, inputs["x"], inputs["u"]
         m = ctx.system.n_inputs
+        if self.receding_band is not None and inputs.get("barrier_curvature") is not None:
+            # The gated curvature replaces the port's on this layer's inputs, so that the start
+            # (damped Newton at t0) and the exported controller use the same weight.
+            inputs["barrier_curvature"] = self.released_curvature(ctx, inputs)
         ur_sym = ca.SX.sym("ur", m)
         surrogate = self.surrogate(ctx.system, ub, ur_sym, t, x, inputs.get("barrier_curvature"))
         sigma, lam_u = ca.gradient(surrogate, ub), ca.hessian(surrogate, ub)[0]
@@ -487,6 +512,31 @@ class InputTVO(InitialState, OutputWeight, Layer):
             ctx.monitor(self.name, "rate_limit", r)
         ctx.monitor(self.name, "sigma", ca.substitute(sigma, ur_sym, ur), diagnostic=True)
         ctx.set_rate(ub, rate)
+
+    def released_curvature(self, ctx: BuildContext, inputs: dict[str, Any]) -> Any:
+        """The port's curvature times :func:`~flatctl.layers.output_weight.receding_gate`.
+
+        The curvature's rate is its total time derivative along the closed loop with the plant
+        driven by the request ``ur`` in place of ``ub`` (the gate is a function of the plant
+        state, time and the upstream states, never of this layer's own state).
+
+        Parameters
+        ----------
+        ctx : BuildContext
+            The build in progress (the plant's and the upstream layers' rates known).
+        inputs : dict
+            This layer's inputs: ``x``, ``u`` and ``barrier_curvature``.
+
+        Returns
+        -------
+        casadi.SX, shape (m, m)
+        """
+        curvature = inputs["barrier_curvature"]
+        rate = ctx.ddt(curvature, f"the barrier curvature read by {self.name}")
+        rate = ca.substitute(rate, ctx.state_of(self.name), inputs["u"])
+        gate = receding_gate(curvature, rate, self.receding_band)
+        ctx.monitor(self.name, "receding_gate", gate, diagnostic=True)
+        return gate * curvature
 
     def __repr__(self) -> str:
         return (

@@ -9,7 +9,7 @@ import casadi as ca
 
 from ..errors import ConfigurationError
 
-__all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "OutputWeight"]
+__all__ = ["AUTO_OUTPUT_WEIGHT", "GATE_BAND", "OutputWeight", "receding_gate"]
 
 #: ``beta`` of ``output_weight="auto"`` where an upstream output layer provides its barrier
 #: curvature (docs/saturation.md: the campaign measurements behind it).
@@ -17,6 +17,39 @@ AUTO_OUTPUT_WEIGHT = 1.0
 #: Band of the saturation gate of ``"auto"``: the weight rises from 0 to its full value while a
 #: limit's value at the request goes from ``-GATE_BAND`` (box: times its width) to 0.
 GATE_BAND = 0.1
+
+
+def _smooth_step(z: Any) -> Any:
+    """The quintic smooth step: 0 for ``z <= 0``, 1 for ``z >= 1``, C^2 in between."""
+    z = ca.fmin(ca.fmax(z, 0), 1)
+    return z**3 * (10 - 15 * z + 6 * z**2)
+
+
+def receding_gate(curvature: Any, rate: Any, band: float) -> Any:
+    """``g in [0, 1]``: 1 while the barrier curvature holds or grows, 0 once it falls fast.
+
+    With ``kappa = tr(Bhat) >= 0`` and its total time derivative ``kappadot``, the relative
+    rate ``rho = kappadot / kappa`` (1/s) is ``-2 sdot / s`` for a log barrier on a slack ``s``
+    and ``-sdot / l`` for one with a reach ``l`` far from the boundary: negative while the plant
+    recedes from its constraints. ``g`` is the quintic smooth step of ``1 + rho / band``: 1 for
+    ``rho >= 0``, 0 for ``rho <= -band``. Where ``kappa = 0`` (no constraint near), ``g = 1``.
+
+    Parameters
+    ----------
+    curvature : casadi.SX, shape (m, m)
+        ``Bhat``, the output layer's barrier curvature (positive semi-definite).
+    rate : casadi.SX, shape (m, m)
+        Its total time derivative along the closed loop.
+    band : float
+        ``> 0`` (1/s): the rate of fall over which the gate goes from 1 to 0.
+
+    Returns
+    -------
+    casadi.SX, shape (1, 1)
+    """
+    kappa, kappadot = ca.trace(curvature), ca.trace(rate)
+    rho = kappadot / ca.fmax(kappa, 1e-300)
+    return ca.if_else(kappa > 0, _smooth_step(1 + rho / band), 1)
 
 
 class OutputWeight:

@@ -499,6 +499,7 @@ def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> An
         regular_margin=_scale(reader, table, "input_layer", "regular_margin", n_regular),
         rate_limit=rate_limit,
         deviation_scale=reader.get(table, "input_layer", "deviation_scale"),
+        receding_band=reader.get(table, "input_layer", "receding_band"),
     )
     return layer, constraints
 

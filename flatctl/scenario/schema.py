@@ -466,6 +466,11 @@ _TABLES = (
                 'layer\'s barrier curvature (:doc:`/tuning`); ``"auto"``: ``beta = 1`` while '
                 "the request saturates, 0 while it is inside its limits (:doc:`/saturation`).",
             search=(Search("output_weight", 1e-3, 3.0, rule="absolute"),)),
+        Key("receding_band", "float", None, unit="1/s", check=positive,
+            shown_default="unset (the weight as given)",
+            doc="Release the output weight while the plant recedes from the output constraints: "
+                "the barrier curvature's relative rate of fall (1/s) at which the weight is gone "
+                "(:class:`flatctl.InputTVO`, :doc:`/tuning`)."),
         Key("scale", "scale",
             shown_default="the plug-in's ``input_scale`` (none: the box half-widths with the "
             "default barrier, else 1)",
