@@ -253,8 +253,11 @@ def test_state_dependent_limits_follow_the_general_law(data: Any) -> None:
 # ----------------------------------------------------------------------------- output_weight
 
 
-def _wall_cascade(beta: float, reach: float | None) -> tuple[fc.Cascade, fc.InputTVO]:
-    """WMR: tracking a constant point beyond the wall ``(1, 2) . p - 1 <= 0``; a box; ``beta``."""
+def _wall_cascade(
+    beta: float, reach: float | None, receding_band: float | None = None
+) -> tuple[fc.Cascade, fc.InputTVO]:
+    """WMR: tracking a constant point beyond the wall ``(1, 2) . p - 1 <= 0``; a box; ``beta``
+    (released while receding with a ``receding_band``)."""
     out = fc.OutputTVO(
         fc.Tracking(fc.ConstantReference([2.0, 1.0])),
         [HalfSpace([1.0, 2.0], -1.0)],
@@ -269,6 +272,7 @@ def _wall_cascade(beta: float, reach: float | None) -> tuple[fc.Cascade, fc.Inpu
         gain=20.0,
         output_weight=beta,
         regular_margin=None,
+        receding_band=receding_band,
     )
     return fc.Cascade(WheeledMobileRobot(), [out, layer]), layer
 
@@ -330,6 +334,84 @@ def test_output_weight_keeps_the_general_law(data: Any) -> None:
     ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
 
     _assert_rate_is_the_general_law(loop, x, ub, t, b)
+
+
+@given(
+    kappa=st.floats(1e-6, 1e3),
+    rho=st.floats(-50.0, 50.0),
+    drho=st.floats(0.0, 10.0),
+    band=st.floats(0.1, 10.0),
+)
+def test_receding_gate_is_one_while_closing_and_zero_while_receding_fast(
+    kappa: float, rho: float, drho: float, band: float
+) -> None:
+    """``g(rho)`` in [0, 1], non-decreasing in the relative rate ``rho = kappadot / kappa``, 1 for
+    ``rho >= 0``, 0 for ``rho <= -band``; a zero curvature (nothing near) leaves the weight."""
+    from flatctl.layers.output_weight import receding_gate
+
+    def gate(r: float) -> float:
+        curvature = ca.DM(np.diag([0.25 * kappa, 0.75 * kappa]))  # trace kappa
+        return float(receding_gate(curvature, curvature * r, band))
+
+    g, g_up = gate(rho), gate(rho + drho)
+    assert 0.0 <= g <= g_up <= 1.0
+    if rho >= 0:
+        assert g == 1.0
+    if rho <= -band:
+        assert g == 0.0
+    assert float(receding_gate(ca.DM.zeros(2, 2), ca.DM.zeros(2, 2), band)) == 1.0
+
+
+@given(data=st.data())
+def test_receding_band_keeps_the_general_law(data: Any) -> None:
+    """M9 with the released output weight, against central differences: the gate moves with the
+    plant (the curvature's rate is read along its velocity), so ``d sigma / dt`` at fixed ``ub``
+    carries it, and ``ubdot = -Lam^-1 (d sigma / dt + b sigma)`` still holds."""
+    beta = data.draw(st.floats(0.01, 1.0), label="beta")
+    band = data.draw(st.floats(0.2, 5.0), label="band")
+    reach = data.draw(st.sampled_from([None, 0.3]), label="reach")
+    cascade, _ = _wall_cascade(beta, reach, band)
+    t = data.draw(st.floats(0.0, 3.0), label="t")
+    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.5))
+    px = data.draw(st.floats(-1.0, 0.5))
+    py = (1.0 - px) / 2.0 - data.draw(st.floats(0.05, 0.5), label="slack")  # near the wall
+    x = np.r_[px, py, th, s]
+    ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
+
+    _assert_rate_is_the_general_law(cascade.closed_loop, x, ub, t, 20.0)
+
+
+@given(
+    beta=st.floats(0.05, 1.0),
+    slack=st.floats(0.05, 0.5),
+    s=st.floats(0.5, 1.5),
+    closing=st.booleans(),
+    ub=st.tuples(st.floats(-2.5, 2.5), st.floats(-1.8, 1.8)),
+)
+def test_released_weight_is_the_full_one_closing_and_the_plain_one_receding(
+    beta: float, slack: float, s: float, closing: bool, ub: tuple[float, float]
+) -> None:
+    """Heading into the wall (the curvature grows) the released layer's rate is that of the full
+    output weight; heading away from it fast (the curvature falls at a relative rate beyond the
+    band) it is that of the plain layer (``beta = 0``), to rounding."""
+    # The wall's value f = px + 2 py - 1 = -slack at px = 0.4; the robot heads along (1, 2) or
+    # against it, so fdot = +-sqrt(5) s and the curvature's relative rate (log barrier: 1 / f^2,
+    # over c = 4 e^(0.3 t)) is rho = +-2 sqrt(5) s / slack - 0.3: >= 4.2 closing, <= -4.8 away.
+    th = float(np.arctan2(2.0, 1.0) + (0.0 if closing else np.pi))
+    x = np.r_[0.4, (0.6 - slack) / 2.0, th, s]
+    band = 0.5
+    released, _ = _wall_cascade(beta, None, band)
+    other, _ = _wall_cascade(beta if closing else 0.0, None)
+    X = np.r_[x, ub]
+    got = np.asarray(released.closed_loop.rhs(X, 1.0)).reshape(-1)
+    want = np.asarray(other.closed_loop.rhs(X, 1.0)).reshape(-1)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * (1 + np.abs(want).max()))
+
+
+def test_receding_band_must_be_positive() -> None:
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ConfigurationError, match="receding_band"):
+            fc.InputTVO([Box([-1.0], [1.0])], receding_band=bad)
 
 
 def test_output_weight_needs_an_output_layer_and_a_non_negative_value() -> None:

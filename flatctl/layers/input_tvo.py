@@ -73,6 +73,12 @@ class InputTVO(InitialState, OutputWeight, Layer):
         margin is refused (:class:`~flatctl.errors.InfeasibleStartError`).
     regular_gain : float
         CBF gain of the regularity guard (1/s, default 5).
+    regular_braking : None or float
+        ``kappa`` in (0, 1]: guard the regular quantities of relative degree 2 (the quadrotor's
+        thrust) by their distance to stop under a share ``kappa`` of the input boxes' recovery
+        (:class:`~flatctl.layers.regularity.RegularityGuard`'s ``braking``), so the guard and
+        the box never leave an empty set while the quantity can still be stopped. Default None:
+        the exponential CBF.
     rate_limit : None, float, array_like of shape (m,) or callable of t
         ``r(t) > 0`` (input units per second, per channel; a number applies to every channel):
         keep ``|d ub_j/dt| < r_j(t)`` by the smooth limiter
@@ -171,6 +177,7 @@ class InputTVO(InitialState, OutputWeight, Layer):
         deviation_scale: Any = None,
         scale: Any = "auto",
         receding_band: float | None = None,
+        regular_braking: float | None = None,
     ) -> None:
         super().__init__(name or "input_tvo")
         self.constraints = tuple(constraints)
@@ -213,6 +220,7 @@ class InputTVO(InitialState, OutputWeight, Layer):
             )
         self.regular_margin = regular_margin
         self.regular_gain = float(regular_gain)
+        self.regular_braking = None if regular_braking is None else float(regular_braking)
         self.rate_limit = rate_limit
         if not (
             deviation_scale is None
@@ -305,7 +313,18 @@ class InputTVO(InitialState, OutputWeight, Layer):
             margin = system.regular_margin
         if margin is None or not system.regular_labels():
             return ()
-        return (RegularityGuard(system, margin, self.regular_gain),)
+        if self.regular_braking is None:
+            return (RegularityGuard(system, margin, self.regular_gain),)
+        boxes = [c.bind(system).bounds() for c in self.constraints]
+        return (
+            RegularityGuard(
+                system,
+                margin,
+                self.regular_gain,
+                braking=self.regular_braking,
+                boxes=[b for b in boxes if b is not None],
+            ),
+        )
 
     def all_constraints(self, system: Any) -> tuple[Constraint, ...]:
         """The user's input constraints, then :meth:`guards`.

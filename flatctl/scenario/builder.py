@@ -500,6 +500,7 @@ def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> An
         rate_limit=rate_limit,
         deviation_scale=reader.get(table, "input_layer", "deviation_scale"),
         receding_band=reader.get(table, "input_layer", "receding_band"),
+        regular_braking=reader.get(table, "input_layer", "regular_braking"),
     )
     return layer, constraints
 

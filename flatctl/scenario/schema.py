@@ -481,6 +481,11 @@ _TABLES = (
             shown_default="the plug-in's ``regular_margin`` (none: no guard)",
             doc="Regularity guard: keep each ``regular(x)`` quantity of the plant at least this "
                 "far from 0 (:doc:`/tutorials/new_robot`); ``false``: no guard."),
+        Key("regular_braking", "float", None, check=positive,
+            shown_default="unset (the exponential CBF)",
+            doc="Regularity guard by the distance to stop under this share (0, 1] of the input "
+                "box's recovery, for regular quantities of relative degree 2 "
+                "(:class:`flatctl.InputTVO`, :doc:`/tuning`)."),
         Key("rate_limit", "time_parameter", unit="input units/s",
             shown_default="unset (no limit)",
             doc="Keep ``|d ub/dt| < r(t)`` per input by a smooth limiter of the rate "
