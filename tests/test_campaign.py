@@ -420,6 +420,27 @@ def test_a_feasible_wall_is_classified_feasible() -> None:
     )
 
 
+def test_the_nmpc_sees_the_reference_continued_past_its_last_knot() -> None:
+    """A generated reference ends before the NMPC's last horizon: held, it would make it brake."""
+    import warnings
+
+    from flatctl.studies.feasibility import nmpc_settings, run_nmpc
+
+    sc = campaign.generate_scenario(0, 0)
+    reference = sc.cascade.layers[0].cost.reference
+    options = nmpc_settings(sc.system_name)
+    reach = sc.t_final + options["horizon"] * options["dt"]
+    assert reference.end_time < reach  # the case the continuation is for
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", fc.HorizonWarning)
+        record, result = run_nmpc(sc)
+    assert record["status"] == "ok", record
+    # the RMSE is against the run's own reference: the continuation only starts after it
+    times = np.asarray(result.times)
+    errors = np.asarray(result.y) - reference.numeric(times)
+    assert record["rmse"] == pytest.approx(float(np.sqrt(np.mean(np.sum(errors**2, axis=1)))))
+
+
 def test_campaign_against_nmpc_report_fields(tmp_path: Path) -> None:
     out = tmp_path / "against.json"
     args = ["campaign", "--n", "3", "--seed", "0", "--workers", "1", "--against-nmpc"]

@@ -166,3 +166,33 @@ def test_constant_reference() -> None:
 def test_bad_inputs_are_refused(times: list, points: list, degree: int, match: str) -> None:
     with pytest.raises(ConfigurationError, match=match):
         SplineReference(times, points, degree=degree)
+
+
+@pytest.mark.parametrize("degree", DEGREES)
+@settings(deadline=None, max_examples=20)
+@given(data=st.data(), extra=st.floats(0.1, 3.0))
+def test_continued_reference_is_the_spline_then_its_final_velocity(
+    degree: int, data: st.DataObject, extra: float
+) -> None:
+    times, points = data.draw(spline_data(degree))
+    ref = SplineReference(times, points, degree=degree)
+    end = float(times[-1])
+    longer = ref.continued(end + extra)
+    assert longer.hold_time == pytest.approx(end + extra) and ref.hold_time == end
+    inside = _inside(times)
+    np.testing.assert_allclose(longer.numeric(inside), ref.numeric(inside), rtol=0, atol=1e-9)
+    slope = ref.ppoly.derivative(1)(end)
+    after = np.array([end + 0.25 * extra, end + extra, end + 2 * extra])
+    expected = points[-1] + np.outer(np.minimum(after, end + extra) - end, slope)
+    np.testing.assert_allclose(longer.numeric(after), expected, rtol=1e-9, atol=1e-9)
+    f = _derivatives(longer, 1)
+    np.testing.assert_allclose(
+        np.asarray(f(end + 0.5 * extra)[1]).reshape(-1), slope, rtol=1e-9, atol=1e-9
+    )
+
+
+def test_continued_reference_refuses_an_end_before_the_last_knot() -> None:
+    ref = SplineReference([0.0, 1.0, 2.0, 3.0], [[0.0], [1.0], [2.0], [3.0]])
+    for until in (2.0, 3.0, float("nan")):
+        with pytest.raises(ConfigurationError, match="after the last knot t = 3 s"):
+            ref.continued(until)

@@ -667,10 +667,12 @@ class NMPC:
 
         ``t_last`` is the last sample time (s); its horizon ends at ``t_last + horizon dt``.
         """
-        knots = getattr(self._reference, "times", None)
-        if knots is None or np.size(knots) == 0:
-            return
-        end = float(np.asarray(knots, dtype=float).reshape(-1)[-1])
+        end = getattr(self._reference, "hold_time", None)
+        if end is None:
+            knots = getattr(self._reference, "times", None)
+            if knots is None or np.size(knots) == 0:
+                return
+            end = float(np.asarray(knots, dtype=float).reshape(-1)[-1])
         span = self.horizon * self.dt
         if t_last + span <= end + 1e-9 * max(1.0, abs(end)):
             return

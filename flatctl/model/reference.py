@@ -349,12 +349,55 @@ class SplineReference(Reference):
             ]
             self.ppoly = PPoly(np.stack([p.c for p in columns], axis=-1), columns[0].x)
         self._numeric: ca.Function | None = None
+        self._continue_until: float | None = None
         self._build_pieces()
 
     @property
     def end_time(self) -> float:
         """The last knot time (s)."""
         return float(self.times[-1])
+
+    @property
+    def hold_time(self) -> float:
+        """The time (s) from which the reference holds its value: the last knot, or later when
+        :meth:`continued`."""
+        end = self.end_time
+        return end if self._continue_until is None else self._continue_until
+
+    def continued(self, until: float) -> SplineReference:
+        """This reference, continued past its last knot at its final velocity up to ``until``.
+
+        On ``[times[0], times[-1]]`` the copy is this spline exactly; on ``(times[-1], until]``
+        it is ``r(T) + r'(T) (t - T)`` (``T`` the last knot: ``C^1`` there, not ``C^(degree-1)``);
+        after ``until`` it holds. It is for a baseline that reads positions over a horizon
+        reaching past the run's end (the NMPC: held, the reference would make it brake ahead of
+        the end), never for an IC-TVO run, which must end by the last knot.
+
+        Parameters
+        ----------
+        until : float
+            End of the continuation (s), ``> times[-1]``.
+
+        Returns
+        -------
+        SplineReference
+
+        Raises
+        ------
+        ConfigurationError
+            ``until`` not finite or not after the last knot.
+        """
+        until = float(until)
+        if not np.isfinite(until) or until <= self.end_time:
+            raise ConfigurationError(
+                f"SplineReference.continued: until must be a finite time after the last knot "
+                f"t = {self.end_time:g} s, got {until!r}"
+            )
+        copy = SplineReference.__new__(SplineReference)
+        copy.__dict__.update(self.__dict__)
+        copy._numeric = None
+        copy._continue_until = until
+        return copy
 
     def _build_pieces(self) -> None:
         breaks = self.ppoly.x
@@ -391,10 +434,15 @@ class SplineReference(Reference):
                 value = value * tau + ca.pw_const(t, knots, ca.DM(c))
             # Outside the knots the value is held exactly (pw_const's summed steps leave ~1e-16
             # in the zero coefficients, which tau^degree would amplify far from the end).
+            after = self.points[-1, j]
+            if self._continue_until is not None:
+                end = self.end_time
+                slope = float(self.ppoly.derivative(1)(end)[j])
+                after = after + slope * (ca.fmin(t, self._continue_until) - end)
             value = ca.if_else(
                 t < self.times[0],
                 self.points[0, j],
-                ca.if_else(t > self._knots[-1], self.points[-1, j], value),
+                ca.if_else(t > self._knots[-1], after, value),
             )
             rows.append(value)
         return ca.vertcat(*rows)

@@ -21,6 +21,7 @@ A plug-in offers a certificate through an optional method
 from __future__ import annotations
 
 import functools
+import inspect
 import time as _time
 import tomllib
 from importlib import resources
@@ -79,6 +80,27 @@ def certificate(scenario: Any) -> str | None:
     )
 
 
+def _previewed(reference: Any, t_final: float, options: dict[str, Any]) -> Any:
+    """The reference the NMPC tracks: continued past its last knot when its horizon needs it.
+
+    A generated reference ends a little after the run (at ``t_final`` to ``1.3 t_final``), while
+    the NMPC's last horizon reaches ``t_final + horizon dt``; held there, the reference would make
+    the NMPC brake ahead of the end (:class:`~flatctl.errors.HorizonWarning`), an unfair baseline.
+    The NMPC gets the reference continued at its final velocity up to that time; on the run's span
+    it is the same reference, so both controllers' RMSE are against the same signal.
+    """
+    from ..baselines.nmpc import NMPC
+
+    defaults = inspect.signature(NMPC).parameters
+    horizon = int(options.get("horizon", defaults["horizon"].default))
+    dt = float(options.get("dt", defaults["dt"].default))
+    reach = float(t_final) + horizon * dt
+    end = getattr(reference, "end_time", None)
+    if end is None or not hasattr(reference, "continued") or reach <= end:
+        return reference
+    return reference.continued(reach)
+
+
 def run_nmpc(scenario: Any, settings: dict[str, Any] | None = None) -> tuple[dict[str, Any], Any]:
     """Run the NMPC baseline on a campaign scenario's problem objects.
 
@@ -109,7 +131,7 @@ def run_nmpc(scenario: Any, settings: dict[str, Any] | None = None) -> tuple[dic
     try:
         nmpc = NMPC(
             scenario.system,
-            Tracking(cost.reference, weight=cost.weight),
+            Tracking(_previewed(cost.reference, scenario.t_final, options), weight=cost.weight),
             scenario.output_constraints,
             scenario.input_constraints,
             **options,
