@@ -512,3 +512,52 @@ def test_quadrotor_certificate_is_sound(
             assert reached <= when + 2e-3, (proof, reached)
         elif u0 is inputs[0]:
             assert thrust.min() > -1e-6  # not proven: the best input keeps the thrust up
+
+
+# ----------------------------------------------------------------------------- tunings
+
+
+@pytest.mark.parametrize("index", [0, 3, 7])
+def test_the_defaults_tuning_poses_the_same_problem_untuned(index: int) -> None:
+    drawn_sc = generate_scenario(5, index)
+    plain = generate_scenario(5, index, tuning="defaults")
+    assert plain.system_name == drawn_sc.system_name and plain.t_final == drawn_sc.t_final
+    np.testing.assert_array_equal(plain.x0, drawn_sc.x0)
+    a, b = (sc.cascade.layers[0].cost for sc in (drawn_sc, plain))
+    np.testing.assert_array_equal(a.reference.points, b.reference.points)
+    np.testing.assert_array_equal(a.weight, b.weight)
+    for cons in ("output_constraints", "input_constraints"):
+        assert [type(c) for c in getattr(plain, cons)] == [type(c) for c in getattr(drawn_sc, cons)]
+    out = plain.cascade.layers[0]
+    assert out.poles is None and out.barrier is None  # derived at setup, from the robot
+    assert drawn_sc.cascade.layers[0].poles is not None
+    assert plain.simulation == {} and plain.description["tuning"] == "defaults"
+    with pytest.raises(fc.ConfigurationError, match="tuning must be one of"):
+        generate_scenario(5, index, tuning="hand")
+
+
+def test_nmpc_records_are_reused_by_a_campaign_of_the_same_seed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from flatctl.studies import feasibility
+
+    records = tmp_path / "drawn.jsonl"
+    first = campaign.run_campaign(2, 4, against_nmpc="all", records=records)
+    earlier = campaign.nmpc_records_of(records, 4)
+    assert sorted(earlier) == [0, 1]
+
+    def no_nmpc(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("the NMPC ran again")
+
+    monkeypatch.setattr(feasibility, "run_nmpc", no_nmpc)
+    again = tmp_path / "defaults.jsonl"
+    second = campaign.run_campaign(
+        2, 4, against_nmpc="all", records=again, tuning="defaults", nmpc_from=records
+    )
+    assert second["tuning"] == "defaults" and first["tuning"] == "drawn"
+    reused = [json.loads(line) for line in again.read_text().splitlines()]
+    for record in reused:
+        assert record["nmpc"]["reused"] is True and record["tuning"] == "defaults"
+        assert record["nmpc"]["rmse"] == earlier[record["index"]]["rmse"]
+    with pytest.raises(fc.ConfigurationError, match="of another seed"):
+        campaign.nmpc_records_of(records, 1)  # seed 1 draws a quadrotor as run 0

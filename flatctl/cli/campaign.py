@@ -25,9 +25,19 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         raise ConfigurationError("flatctl campaign: --resume needs --records FILE")
     workers = parse_workers(args.workers)
     if args.fleet:
+        if args.tuning == "drawn" or args.nmpc_from:
+            raise ConfigurationError(
+                "flatctl campaign --fleet: --tuning is defaults or wmr, and --nmpc-from is for "
+                "single-robot campaigns"
+            )
         return _fleet(args, workers)
-    if args.tuning is not None:
-        raise ConfigurationError("flatctl campaign: --tuning is for --fleet campaigns only")
+    if args.tuning == "wmr":
+        raise ConfigurationError(
+            "flatctl campaign: --tuning wmr is for --fleet campaigns only (single-robot "
+            "campaigns: drawn or defaults)"
+        )
+    if args.nmpc_from and not args.against_nmpc:
+        raise ConfigurationError("flatctl campaign: --nmpc-from needs --against-nmpc")
     if args.measure:
         return _measure(args, workers or 2)
     progress = None
@@ -57,6 +67,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         show_progress=None if not args.verbose else False,
         quiet=False,
         batch=args.batch,
+        tuning=args.tuning or "drawn",
+        nmpc_from=args.nmpc_from,
     )
     print(format_report(report))
     if args.records:
@@ -247,11 +259,24 @@ def add_commands(subparsers: Any) -> None:
     )
     p.add_argument(
         "--tuning",
-        choices=("defaults", "wmr"),
+        choices=("drawn", "defaults", "wmr"),
         default=None,
         help=(
-            "with --fleet: the layers' tuning, their own defaults (default, what the fleet "
-            "scenarios use) or the single-robot WMR scenario's (for comparison)"
+            "the layers' tuning. Single robots: drawn (default: random poles, gains, barrier "
+            "schedules and integrator settings, a stress test of the invariants) or defaults "
+            "(the same problems, the layers built with no tuning argument: what a new robot "
+            "gets). With --fleet: defaults (default, what the fleet scenarios use) or the "
+            "single-robot WMR scenario's (wmr, for comparison)"
+        ),
+    )
+    p.add_argument(
+        "--nmpc-from",
+        metavar="FILE",
+        default=None,
+        help=(
+            "with --against-nmpc: reuse the NMPC runs of an earlier --against-nmpc campaign of "
+            "the same seed (its --records file; the problems are the same whatever --tuning), "
+            "running the NMPC only where the file has none"
         ),
     )
     p.add_argument("--verbose", action="store_true", help="one line per run")

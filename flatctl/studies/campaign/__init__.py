@@ -44,13 +44,21 @@ from .fleet import (
     run_fleet_campaign,
     simulate_fleet,
 )
-from .generate import CampaignScenario, campaign_systems, generate_scenario
+from .generate import TUNINGS, CampaignScenario, campaign_systems, generate_scenario
 from .measure import measure_sweep
 from .report import format_report, summarize
-from .run import NMPC_MODES, campaign_task, campaign_tasks, run_campaign, run_one
+from .run import (
+    NMPC_MODES,
+    campaign_task,
+    campaign_tasks,
+    nmpc_records_of,
+    run_campaign,
+    run_one,
+)
 
 __all__ = [
     "NMPC_MODES",
+    "TUNINGS",
     "CampaignScenario",
     "campaign_systems",
     "campaign_task",
@@ -62,6 +70,7 @@ __all__ = [
     "generate_fleet",
     "generate_scenario",
     "measure_sweep",
+    "nmpc_records_of",
     "run_campaign",
     "run_fleet_campaign",
     "run_one",

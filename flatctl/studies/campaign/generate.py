@@ -28,7 +28,18 @@ from ...registry import SYSTEMS_GROUP, available_systems, load_constraint, plugi
 from ...scenario.draws import CampaignDraw, log_uniform, unit
 from ...system import FlatSystem
 
-__all__ = ["CampaignScenario", "campaign_systems", "generate_scenario", "system_of"]
+__all__ = [
+    "TUNINGS",
+    "CampaignScenario",
+    "campaign_systems",
+    "generate_scenario",
+    "system_of",
+]
+
+#: How a generated scenario's layers are tuned: the drawn poles, gains, barrier schedules and
+#: integrator settings (a stress test of the invariants), or none of them: the layers' own
+#: defaults from what the robot declares (docs/tuning.md, "Defaults") and the default method.
+TUNINGS = ("drawn", "defaults")
 
 
 @dataclass
@@ -204,14 +215,29 @@ def campaign_systems() -> list[str]:
     return [name for name in available_systems() if _hook(name) is not None]
 
 
-def generate_scenario(seed: int, index: int) -> CampaignScenario:
+def generate_scenario(seed: int, index: int, tuning: str = "drawn") -> CampaignScenario:
     """Draw scenario ``index`` of the campaign seeded by ``seed`` (reproducible on its own).
+
+    Parameters
+    ----------
+    seed, index : int
+        The run (drawn from ``default_rng([seed, index])``).
+    tuning : {"drawn", "defaults"}
+        ``"drawn"``: the layers take the drawn poles, gains, barrier schedules and integrator
+        settings. ``"defaults"``: the same problem (system, start, reference, tracking weight,
+        constraints; every draw is still made, so the problem is identical), the layers built
+        with no tuning argument and the default integration method.
 
     Raises
     ------
+    ConfigurationError
+        An unknown ``tuning``.
     FlatctlError
         Whatever the library raises while building the objects (counted by the campaign).
     """
+    if tuning not in TUNINGS:
+        raise ConfigurationError(f"campaign tuning must be one of {TUNINGS}, got {tuning!r}")
+    drawn_tuning = tuning == "drawn"
     rng = np.random.default_rng([int(seed), int(index)])
     names = campaign_systems()
     name = names[int(rng.integers(len(names)))]
@@ -231,19 +257,23 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
     poles = _poles(rng, k)
     out_barrier, out_bdesc = _barrier(rng, (0.5, 10.0), k, p_relaxed=0.1)
     weight = log_uniform(rng, 0.3, 3.0)
-    layers: list[Any] = [
-        OutputTVO(
-            Tracking(drawn.reference, weight=weight), out_cons, barrier=out_barrier, poles=poles
-        )
-    ]
+    cost = Tracking(drawn.reference, weight=weight)
+    if drawn_tuning:
+        layers: list[Any] = [OutputTVO(cost, out_cons, barrier=out_barrier, poles=poles)]
+    else:
+        layers = [OutputTVO(cost, out_cons)]
     in_cons = drawn.input_constraints
     use_input = bool(in_cons) or rng.random() < 0.5
     in_bdesc: dict[str, Any] | None = None
     gain = None
+    input_relaxed = False
     if use_input:
         in_barrier, in_bdesc = _barrier(rng, (5.0, 50.0), k, p_relaxed=0.05)
+        input_relaxed = drawn_tuning and bool(in_barrier.relaxed)
         gain = float(max(abs(complex(p)) for p in poles) * rng.uniform(5.0, 15.0))
-        layers.append(InputTVO(in_cons, barrier=in_barrier, gain=gain))
+        layers.append(
+            InputTVO(in_cons, barrier=in_barrier, gain=gain) if drawn_tuning else InputTVO(in_cons)
+        )
     else:
         in_cons = []
     cascade = Cascade(system, layers)
@@ -259,6 +289,8 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         }
     else:
         simulation = {"method": "rk4", "dt": float(rng.choice([1e-3, 2e-3]))}
+    if not drawn_tuning:
+        simulation = {}
     description = {
         "index": int(index),
         "system": name,
@@ -270,10 +302,13 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
             "points": drawn.reference.points.tolist(),
         },
         "tracking_weight": weight,
-        "poles": [str(p) for p in poles],
-        "output_barrier": out_bdesc,
+        "tuning": tuning,
+        "poles": [str(p) for p in poles] if drawn_tuning else None,
+        "output_barrier": out_bdesc if drawn_tuning else None,
         "output_constraints": out_desc,
-        "input_layer": None if not use_input else {"barrier": in_bdesc, "gain": gain},
+        "input_layer": None
+        if not use_input
+        else ({"barrier": in_bdesc, "gain": gain} if drawn_tuning else {}),
         "simulation": simulation,
         **drawn.description,
     }
@@ -287,8 +322,8 @@ def generate_scenario(seed: int, index: int) -> CampaignScenario:
         simulation=simulation,
         output_constraints=out_cons,
         input_constraints=in_cons,
-        output_relaxed=bool(out_barrier.relaxed),
-        input_relaxed=bool(use_input and layers[-1].barrier.relaxed),
+        output_relaxed=bool(drawn_tuning and out_barrier.relaxed),
+        input_relaxed=input_relaxed,
         state_limits=_state_limit_checks(system, in_cons),
         description=description,
     )

@@ -121,7 +121,8 @@ def format_report(report: dict[str, Any]) -> str:
     """A short text table of a campaign report."""
     lines = [
         f"campaign: {report['runs']} runs, seed {report['seed']}, {report['wall_s']:.1f} s "
-        f"({1e3 * report['wall_s'] / max(report['runs'], 1):.0f} ms per run)",
+        f"({1e3 * report['wall_s'] / max(report['runs'], 1):.0f} ms per run)"
+        + (f", tuning {report['tuning']}" if report.get("tuning", "drawn") != "drawn" else ""),
         f"{'system':<20}{'runs':>6}{'ok':>6}{'errors':>8}{'violations':>12}",
     ]
     for name, entry in report["by_system"].items():

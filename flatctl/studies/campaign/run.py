@@ -11,6 +11,7 @@ number of workers.
 
 from __future__ import annotations
 
+import json
 import time as _time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,24 +22,35 @@ from ...errors import ConfigurationError, FlatctlError
 from ..records import message_of
 from .check import check_result
 from .execute import run_tasks
-from .generate import CampaignScenario, generate_scenario, system_of
+from .generate import TUNINGS, CampaignScenario, generate_scenario, system_of
 from .report import summarize
 
-__all__ = ["NMPC_MODES", "campaign_task", "campaign_tasks", "run_campaign", "run_one"]
+__all__ = [
+    "NMPC_MODES",
+    "campaign_task",
+    "campaign_tasks",
+    "nmpc_records_of",
+    "run_campaign",
+    "run_one",
+]
 
 
 #: ``against_nmpc`` modes: run the NMPC on every run (RMSE ratios) or on IC-TVO's failures only.
 NMPC_MODES = ("all", "failures")
 
 
-def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario | None, Any]:
+def _run_ictvo(
+    seed: int, index: int, tuning: str = "drawn"
+) -> tuple[dict[str, Any], CampaignScenario | None, Any]:
     """Generate, simulate and check run ``index``: its record, scenario and result (or None)."""
     start = _time.perf_counter()
     record: dict[str, Any] = {"index": int(index), "system": None, "status": "ok"}
+    if tuning != "drawn":
+        record["tuning"] = tuning
     stage = "build"
     scenario, result = None, None
     try:
-        scenario = generate_scenario(seed, index)
+        scenario = generate_scenario(seed, index, tuning)
         record["system"] = scenario.system_name
         stage = "simulate"
         result = simulate(
@@ -73,7 +85,13 @@ def _run_ictvo(seed: int, index: int) -> tuple[dict[str, Any], CampaignScenario 
     return record, scenario, result
 
 
-def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str, Any]:
+def run_one(
+    seed: int,
+    index: int,
+    against_nmpc: str | None = None,
+    tuning: str = "drawn",
+    nmpc_record: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Generate, simulate and check run ``index``; returns a JSON-ready record.
 
     Parameters
@@ -82,6 +100,12 @@ def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str,
         The run (drawn from ``default_rng([seed, index])``).
     against_nmpc : {None, "all", "failures"}
         Also run the NMPC baseline on the same problem: on every run, or only where IC-TVO raised.
+    tuning : {"drawn", "defaults"}
+        The layers' tuning (:func:`~flatctl.studies.campaign.generate_scenario`); the problem,
+        and so the NMPC's run, is the same for both.
+    nmpc_record : dict, optional
+        The NMPC's record of this run from an earlier campaign of the same seed (its ``nmpc``
+        field), used instead of running the NMPC again; ignored when ``None``.
 
     Returns
     -------
@@ -98,7 +122,7 @@ def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str,
         raise ConfigurationError(
             f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
         )
-    record, scenario, result = _run_ictvo(seed, index)
+    record, scenario, result = _run_ictvo(seed, index, tuning)
     if against_nmpc is None:
         return record
     from ..feasibility import certificate, classify, run_nmpc
@@ -115,7 +139,10 @@ def run_one(seed: int, index: int, against_nmpc: str | None = None) -> dict[str,
         except Exception:  # no problem objects, nothing to compare
             scenario = None
     if scenario is not None and (failed or against_nmpc == "all"):
-        nmpc, _ = run_nmpc(scenario)
+        if nmpc_record is not None:
+            nmpc = dict(nmpc_record, reused=True)
+        else:
+            nmpc, _ = run_nmpc(scenario)
         proof = certificate(scenario) if failed else None
     record["nmpc"] = nmpc
     record["certificate"] = proof
@@ -129,15 +156,78 @@ def campaign_task(task: dict[str, Any]) -> dict[str, Any]:
     Module-level so that Dask workers import it; the task is two integers (and the NMPC mode),
     the scenario is drawn on the worker.
     """
-    return run_one(int(task["seed"]), int(task["index"]), task.get("nmpc"))
+    return run_one(
+        int(task["seed"]),
+        int(task["index"]),
+        task.get("nmpc"),
+        task.get("tuning", "drawn"),
+        task.get("nmpc_record"),
+    )
 
 
-def campaign_tasks(n: int, seed: int, against_nmpc: str | None = None) -> list[dict[str, Any]]:
-    """The ``n`` tasks of the campaign seeded by ``seed`` (the NMPC mode is part of each task)."""
+def campaign_tasks(
+    n: int,
+    seed: int,
+    against_nmpc: str | None = None,
+    tuning: str = "drawn",
+    nmpc_records: dict[int, dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """The ``n`` tasks of the campaign seeded by ``seed``.
+
+    The NMPC mode, the tuning and (when given) the NMPC's earlier record of each run are part
+    of its task.
+    """
     base: dict[str, Any] = {"seed": int(seed)}
     if against_nmpc is not None:
         base["nmpc"] = against_nmpc
-    return [{**base, "index": i} for i in range(int(n))]
+    if tuning != "drawn":
+        base["tuning"] = tuning
+    tasks = []
+    for i in range(int(n)):
+        task = {**base, "index": i}
+        earlier = (nmpc_records or {}).get(i)
+        if earlier is not None:
+            task["nmpc_record"] = earlier
+        tasks.append(task)
+    return tasks
+
+
+def nmpc_records_of(path: str | Path, seed: int) -> dict[int, dict[str, Any]]:
+    """The NMPC's record of each run in a campaign's records file (JSON lines), by index.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``--records`` of an earlier ``--against-nmpc`` campaign.
+    seed : int
+        The seed this campaign runs; the file's runs must be of the same seed (their NMPC runs
+        are then of the same problems; checked by the system each run draws).
+
+    Raises
+    ------
+    ConfigurationError
+        The file is missing, holds no NMPC record, or is of another seed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigurationError(f"--nmpc-from: no records file at {path}")
+    out: dict[int, dict[str, Any]] = {}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        record = json.loads(line)
+        index = int(record["index"])
+        if record.get("system") != system_of(seed, index):
+            raise ConfigurationError(
+                f"--nmpc-from: {path} line {number}: run {index} is a {record.get('system')} "
+                f"run, but run {index} of seed {seed} draws {system_of(seed, index)}: the file is "
+                "of another seed"
+            )
+        if record.get("nmpc") is not None:
+            out[int(record["index"])] = record["nmpc"]
+    if not out:
+        raise ConfigurationError(f"--nmpc-from: {path} holds no NMPC record (--against-nmpc)")
+    return out
 
 
 def run_campaign(
@@ -154,6 +244,8 @@ def run_campaign(
     show_progress: bool | None = False,
     quiet: bool = True,
     batch: int = 1,
+    tuning: str = "drawn",
+    nmpc_from: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run ``n`` generated scenarios and count silent violations and errors by class.
 
@@ -187,6 +279,12 @@ def run_campaign(
         Do not print the local cluster's dashboard address.
     batch : int
         Runs per Dask task (see :func:`flatctl.studies.sweep.sweep`).
+    tuning : {"drawn", "defaults"}
+        The layers' tuning (:func:`~flatctl.studies.campaign.generate_scenario`).
+    nmpc_from : str or Path, optional
+        With ``against_nmpc``: the records file of an earlier ``--against-nmpc`` campaign of the
+        same seed; its NMPC records are reused (the problems are the same whatever the tuning),
+        and the NMPC runs only where that file has none.
 
     Returns
     -------
@@ -207,11 +305,19 @@ def run_campaign(
             f"against_nmpc must be one of {NMPC_MODES} or None, got {against_nmpc!r}"
         )
 
+    if tuning not in TUNINGS:
+        raise ConfigurationError(f"campaign tuning must be one of {TUNINGS}, got {tuning!r}")
+    if nmpc_from is not None and against_nmpc is None:
+        raise ConfigurationError("--nmpc-from needs --against-nmpc")
+    earlier = None if nmpc_from is None else nmpc_records_of(nmpc_from, seed)
+
     def summary(done: list[dict[str, Any]], elapsed_s: float) -> dict[str, Any]:
-        return {**summarize(done, seed), "wall_s": elapsed_s}  # this call's, not the runs' sum
+        report = {**summarize(done, seed), "wall_s": elapsed_s}  # this call's, not the runs' sum
+        report["tuning"] = tuning
+        return report
 
     return run_tasks(
-        campaign_tasks(n, seed, against_nmpc),
+        campaign_tasks(n, seed, against_nmpc, tuning, earlier),
         campaign_task,
         summary,
         description="campaign",
