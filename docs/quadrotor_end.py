@@ -11,8 +11,9 @@ drift part ``-H^-1 D0 eta_3`` (the same law with the target's poles made tiny, s
 and the requested torque (the output weight's coupling) and the floor's slack.
 
 ``nmpc SEED:N ...``: the NMPC on each draw as the family runs it (the reference held past its
-last knot, so its 1 s horizon sees a stop from t = 4 s on) and with the reference's last
-polynomial piece continued past the knot; RMSE of both on [0, 5] s.
+last knot, so its 1 s horizon sees a stop from t = 4 s on), with the reference continued at its
+final velocity (``SplineReference.continued``, as the campaign's NMPC has it) and with its last
+polynomial piece continued past the knot; RMSE of the three on [0, 5] s.
 
 Usage: ``python docs/quadrotor_end.py references 7:8 0:8``, ``python docs/quadrotor_end.py split
 7 6``, ``python docs/quadrotor_end.py nmpc 7:8 0:8`` (each from the repository's root).
@@ -21,6 +22,7 @@ Usage: ``python docs/quadrotor_end.py references 7:8 0:8``, ``python docs/quadro
 from __future__ import annotations
 
 import copy
+import dataclasses
 import sys
 import warnings
 from pathlib import Path
@@ -31,6 +33,7 @@ import numpy as np
 from flatctl.baselines import NMPC
 from flatctl.engine.simulate import simulate
 from flatctl.errors import FlatctlError
+from flatctl.model.cost import Tracking
 from flatctl.scenario.builder import build_scenario
 from flatctl.studies.family import _run
 from flatctl.studies.tune.runs import _draw_tables
@@ -114,13 +117,21 @@ def split(seed: int, index: int, changes: list[str]) -> None:
 
 
 def nmpc(specs: list[str]) -> None:
-    """The NMPC with the reference held past its last knot and continued."""
+    """The NMPC with the reference held past its last knot and continued two ways."""
     for seed, i in draws(specs):
         rmse = []
-        for continued in (False, True):
+        for continued in ("held", "velocity", "polynomial"):
             scenario = build_scenario(tables(seed, i), "draw")
-            if continued:  # the last polynomial piece runs on to t = 1000 s
-                scenario.cost.reference._knots[-1] = 1e3
+            ref = scenario.cost.reference
+            if continued == "velocity":
+                scenario = dataclasses.replace(
+                    scenario,
+                    cost=Tracking(
+                        ref.continued(scenario.t_final + 2.0), weight=scenario.cost.weight
+                    ),
+                )
+            elif continued == "polynomial":  # the last polynomial piece runs on to t = 1000 s
+                ref._knots[-1] = 1e3
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 record = _run(
@@ -128,8 +139,9 @@ def nmpc(specs: list[str]) -> None:
                 )
             rmse.append(record.get("rmse", float("nan")))
         print(
-            f"seed {seed} draw {i}: NMPC RMSE held {rmse[0]:.4f} m, continued {rmse[1]:.4f} m "
-            f"({100 * (rmse[1] / rmse[0] - 1):+.1f} %)"
+            f"seed {seed} draw {i}: NMPC RMSE held {rmse[0]:.4f} m; continued at the final "
+            f"velocity {rmse[1]:.4f} m ({100 * (rmse[1] / rmse[0] - 1):+.1f} %), as a polynomial "
+            f"{rmse[2]:.4f} m ({100 * (rmse[2] / rmse[0] - 1):+.1f} %)"
         )
 
 
