@@ -244,9 +244,11 @@ def test_the_bundled_tunings_are_of_the_family_tune_searches(name: str) -> None:
     assert "c" not in out and set(keys) <= set(out)
     assert {"c0", "rate", "gain", "output_weight"} <= set(inp)
     law = tuple(k for k in LAW_KEYS + WINDUP_KEYS if k in out)  # its law (docs/tuning.md)
+    # the input layer's options chosen beside the search (docs/tuning.md, the quadrotor)
+    options = tuple(k for k in ("receding_band", "regular_braking") if k in inp)
     tuning = {
         "output_layer": {k: out[k] for k in keys + law},
-        "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight")},
+        "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight") + options},
     }
     expected = tuned_tables(hand, tuning)
     for key in ("name", "description"):
