@@ -50,7 +50,8 @@ def test_the_box_keeps_the_braking_guard_wherever_the_thrust_can_be_stopped(
     g = guard(hi, kappa)
     x = np.array([*rest[:3], *rest[3:], thrust, rate])
     w = -rate
-    p = (w + np.sqrt(w**2 + 1e-6)) / 2
+    delta = 0.1 * np.sqrt(2 * kappa * hi * EPS)
+    p = (w + np.sqrt(w**2 + delta**2)) / 2
     h_b = thrust - EPS - p**2 / (2 * kappa * hi)
     if h_b >= 0:
         assert value(g, np.array([hi, tau]), x) <= 1e-9 * (1 + abs(rate) ** 2)

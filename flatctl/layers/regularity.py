@@ -61,8 +61,11 @@ class RegularityGuard(Constraint):
     boxes : sequence of (TimeVarying, TimeVarying)
         The input boxes' ``(lower, upper)`` (their :meth:`~flatctl.constraint.Constraint.bounds`),
         needed with ``braking``.
-    smoothing : float
-        ``delta`` of the smooth positive part (units of ``hdot``; default 1e-3).
+    smoothing : float, optional
+        ``delta`` of the smooth positive part (units of ``hdot``). Default (None): a tenth of
+        ``sqrt(2 A epsilon)``, the rate whose distance to stop is the margin (0.34 N/s for the
+        bundled quadrotor); much smaller makes the closed loop all but kinked where ``hdot``
+        crosses 0, and an explicit integrator's error no longer falls with its tolerance.
 
     Raises
     ------
@@ -83,7 +86,7 @@ class RegularityGuard(Constraint):
         max_degree: int | None = None,
         braking: float | None = None,
         boxes: Any = (),
-        smoothing: float = 1e-3,
+        smoothing: float | None = None,
     ) -> None:
         labels = tuple(system.regular_labels())
         if not labels:
@@ -114,7 +117,8 @@ class RegularityGuard(Constraint):
                     "RegularityGuard: braking needs the input boxes (no Box among the input "
                     "constraints)"
                 )
-        self.braking, self.boxes, self.smoothing = braking, tuple(boxes), float(smoothing)
+        self.braking, self.boxes = braking, tuple(boxes)
+        self.smoothing = None if smoothing is None else float(smoothing)
         self.dim = system.n_inputs
         self.max_degree = int(max_degree or system.order)
         self._cbf = self._build()
@@ -145,7 +149,7 @@ class RegularityGuard(Constraint):
                 h.append(ca.jtimes(h[-1], x, drift))
             lam = self.gain
             if self.braking is not None and degree == 2:
-                rows.append(-self._braking_cbf(h, x, u, t, xdot, label))
+                rows.append(-self._braking_cbf(h, x, u, t, xdot, label, self.margin[j]))
                 continue
             cbf = sum(math.comb(degree, i) * lam ** (degree - i) * h[i] for i in range(degree + 1))
             rows.append(-cbf)
@@ -153,7 +157,9 @@ class RegularityGuard(Constraint):
             "regularity_cbf", [u, x, t], [ca.vertcat(*rows)], ["u", "x", "t"], ["c"]
         )
 
-    def _braking_cbf(self, h: list, x: Any, u: Any, t: Any, xdot: Any, label: str) -> Any:
+    def _braking_cbf(
+        self, h: list, x: Any, u: Any, t: Any, xdot: Any, label: str, margin: float
+    ) -> Any:
         """``hdot_b + lam h_b`` of the distance to stop under the boxes (module docstring)."""
         m = self.system.n_inputs
         hddot = h[2]
@@ -177,7 +183,10 @@ class RegularityGuard(Constraint):
                 best = ca.fmin(best, e) if gains[j] > 0 else ca.fmax(best, e)
             recovery = recovery + gains[j] * best
         A = self.braking * recovery
-        w, delta = -h[1], self.smoothing
+        w = -h[1]
+        delta = self.smoothing
+        if delta is None:
+            delta = 0.1 * ca.sqrt(2 * ca.fmax(A, 0) * margin)
         p = (w + ca.sqrt(w**2 + delta**2)) / 2
         h_b = h[0] - p**2 / (2 * A)
         # hdot_b along xdot = f + g u and t: affine in u (h_b has relative degree 1 in u).
