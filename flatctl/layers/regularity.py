@@ -153,9 +153,7 @@ class RegularityGuard(Constraint):
                 continue
             cbf = sum(math.comb(degree, i) * lam ** (degree - i) * h[i] for i in range(degree + 1))
             rows.append(-cbf)
-        return ca.Function(
-            "regularity_cbf", [u, x, t], [ca.vertcat(*rows)], ["u", "x", "t"], ["c"]
-        )
+        return ca.Function("regularity_cbf", [u, x, t], [ca.vertcat(*rows)], ["u", "x", "t"], ["c"])
 
     def _braking_cbf(
         self, h: list, x: Any, u: Any, t: Any, xdot: Any, label: str, margin: float
@@ -175,9 +173,11 @@ class RegularityGuard(Constraint):
         for j in range(m):
             if gains[j] == 0:
                 continue
-            ends = [upper(t)[j] for _, upper in self.boxes] if gains[j] > 0 else [
-                lower(t)[j] for lower, _ in self.boxes
-            ]
+            ends = (
+                [upper(t)[j] for _, upper in self.boxes]
+                if gains[j] > 0
+                else [lower(t)[j] for lower, _ in self.boxes]
+            )
             best = ends[0]
             for e in ends[1:]:  # the tightest box
                 best = ca.fmin(best, e) if gains[j] > 0 else ca.fmax(best, e)
