@@ -248,7 +248,7 @@ def test_the_bundled_tunings_are_of_the_family_tune_searches(name: str) -> None:
     options = tuple(k for k in ("receding_band", "regular_braking") if k in inp)
     tuning = {
         "output_layer": {k: out[k] for k in keys + law},
-        "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight") + options},
+        "input_layer": {k: inp[k] for k in ("c0", "rate", "gain", "output_weight", *options)},
     }
     expected = tuned_tables(hand, tuning)
     for key in ("name", "description"):

@@ -380,6 +380,8 @@ VALUES: dict[type, dict[str, Any]] = {
         "rate_limit": st.sampled_from([None, 50.0]),
         "deviation_scale": st.sampled_from([None, "box", 1.0]),
         "scale": st.sampled_from(["auto", None, [1.0, 2.0]]),
+        "receding_band": st.sampled_from([None, 3.0]),
+        "regular_braking": st.sampled_from([None, 0.8]),
     },
     fc.Cascade: {"system": REUSE, "layers": REUSE, "name": st.sampled_from(["cascade", "loop"])},
     SpeedLimit: {
