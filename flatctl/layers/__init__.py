@@ -3,6 +3,7 @@
 from .anti_windup import AntiWindup
 from .approximate import ApproximateOutputTVO, ApproximationWarning
 from .base import BuildContext, Guard, Layer
+from .direction import DirectionPreserving
 from .input_tvo import InputTVO
 from .laws import AnticipatingBarrier, StatefulBarrier
 from .output_tvo import OutputTVO
@@ -14,6 +15,7 @@ __all__ = [
     "ApproximateOutputTVO",
     "ApproximationWarning",
     "BuildContext",
+    "DirectionPreserving",
     "Guard",
     "InputTVO",
     "Layer",

@@ -66,7 +66,7 @@ class AntiWindup(Configurable):
         range (the message names the parameter and the value).
     """
 
-    DIRECTIONS = ("shortfall", "all")
+    DIRECTIONS = ("shortfall", "all", "request")
 
     def __init__(
         self,
@@ -179,6 +179,10 @@ class AntiWindup(Configurable):
         denom = ca.sumsqr(D) + self.tolerance**2 * ca.sumsqr(nominal) + floor_scale**2
         if self.directions == "all":
             W = ca.sumsqr(D) / denom * ca.DM.eye(m)
+        elif self.directions == "request":
+            # the request's own direction, as much as it is not delivered
+            along = ca.mtimes(nominal, nominal.T) / (ca.sumsqr(nominal) + floor_scale**2)
+            W = ca.sumsqr(D) / denom * along
         else:
             W = ca.mtimes(D, D.T) / denom
         q = self.recovery * (1.0 - self.floor) / self.floor

@@ -16,6 +16,7 @@ from ..model.cost import Cost
 from . import defaults
 from .anti_windup import AntiWindup
 from .base import BuildContext, FunctionInitializer, Layer, resolve_scale
+from .direction import DirectionPreserving
 from .hurwitz import companion, hurwitz_coefficients
 from .laws import StatefulBarrier
 
@@ -77,6 +78,12 @@ class OutputTVO(Layer):
         in the corrector, ``v = -M^-1 [sum_i a_i S^{k-i} eta_i + D0 eta_{k-1}]``. With the
         nominal input applied, ``eta`` follows that modified target. Default ``None``: the fixed
         target system.
+    preserve : DirectionPreserving, optional
+        Scale the tracking part of the request (the cost's share of the law) by one factor so
+        that the nominal input stays near the input box, the barrier's part whole (M15): the
+        input layer then cuts no input alone and the request keeps its direction. Inside half
+        the box (by default) nothing is scaled and the law is that of M7 / M11 / M14. Default
+        ``None``.
     scale : "auto", None or array_like, shape (m,)
         Characteristic size of each output (its units, e.g. m or rad): ``f0`` is divided by
         ``L^2`` (:meth:`cost_scale`), so the barrier penalties and poles that suit one problem
@@ -137,6 +144,7 @@ class OutputTVO(Layer):
         scale: Any = "auto",
         law: StatefulBarrier | None = None,
         anti_windup: AntiWindup | None = None,
+        preserve: DirectionPreserving | None = None,
     ) -> None:
         super().__init__(name or "output_tvo")
         if not isinstance(cost, Cost):
@@ -157,6 +165,7 @@ class OutputTVO(Layer):
         self.scale = scale if scale is None or isinstance(scale, str) else np.asarray(scale, float)
         self.law = law
         self.anti_windup = anti_windup
+        self.preserve = preserve
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name == "law" and value is not None and not isinstance(value, StatefulBarrier):
@@ -167,6 +176,10 @@ class OutputTVO(Layer):
         if name == "anti_windup" and value is not None and not isinstance(value, AntiWindup):
             raise ConfigurationError(
                 f"OutputTVO: anti_windup must be an AntiWindup or None, got {value!r}"
+            )
+        if name == "preserve" and value is not None and not isinstance(value, DirectionPreserving):
+            raise ConfigurationError(
+                f"OutputTVO: preserve must be a DirectionPreserving or None, got {value!r}"
             )
         super().__setattr__(name, value)
 
@@ -417,8 +430,13 @@ class OutputTVO(Layer):
         for _ in range(1, k):
             eta.append(d0(eta[-1]))
         hessian = ca.hessian(surrogate, y)[0]
-        correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
-        v = -ca.solve(hessian, correction)
+        if self.preserve is None:
+            correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
+            v = -ca.solve(hessian, correction)
+        else:
+            v = self._preserved(system, z, t, y, hessian, d0, lambda parts: sum(
+                float(a[i]) * parts[i] for i in range(k)
+            ), self.barrier_term(y, t, system))
         return ca.Function(
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
         )
@@ -528,7 +546,16 @@ class OutputTVO(Layer):
         else:
             scale = self.anti_windup.matrix(xi_all[q:], system)
             target = self.anti_windup.correction(a, eta, scale)
-        v = -ca.solve(jac, target + d0(eta[-1]))
+        if self.preserve is None:
+            v = -ca.solve(jac, target + d0(eta[-1]))
+        elif self.anti_windup is None:
+            v = self._preserved(system, z, t, y, jac, d0, lambda parts: sum(
+                float(a[i]) * parts[i] for i in range(k)
+            ), phi)
+        else:
+            v = self._preserved(system, z, t, y, jac, d0, lambda parts: (
+                self.anti_windup.correction(a, parts, scale)
+            ), phi)
         curvature = ca.hessian(phi, y)[0]
         return ca.Function(
             "output_state_law",
@@ -537,6 +564,46 @@ class OutputTVO(Layer):
             ["z", "xi", "t"],
             ["v", "eta", "F", "xidot", "curvature", "M"],
         )
+
+    def preserve_limits(self, system: Any) -> np.ndarray:
+        """The input box's ``|u_j|`` that :class:`DirectionPreserving` scales into, shape (m,).
+
+        Parameters
+        ----------
+        system : FlatSystem
+            The plant.
+
+        Raises
+        ------
+        ConfigurationError
+            No ``preserve``, or no limits given and no input box downstream.
+        """
+        if self.preserve is None:
+            raise ConfigurationError(f"{self.name}: no preserve (DirectionPreserving) is set")
+        downstream = self.__dict__.get("_downstream")
+        found = None
+        if downstream is not None:
+            found = defaults.input_limits(downstream, system.n_inputs, self.cost.reference)
+        return self.preserve.limits_for(self, system, found)
+
+    def _preserved(
+        self, system: Any, z: Any, t: Any, y: Any, matrix: Any, d0: Any, target: Any, phi: Any
+    ) -> Any:
+        """``v = v_B + alpha v_T`` (M15): the law's two parts, the cost's (``T``) and the
+        barrier's (``B``), from their own gradient stacks (the law is linear in them)."""
+        k = system.order
+
+        def part(term: Any) -> Any:
+            eta = [ca.gradient(term, y)]
+            for _ in range(1, k):
+                eta.append(d0(eta[-1]))
+            return -ca.solve(matrix, target(eta) + d0(eta[-1]))
+
+        v_track = part(self.cost.f0(y, t) / self.cost_scale(system))
+        v_barrier = part(phi)
+        limits = self.preserve_limits(system)
+        alpha = self.preserve.alpha(system, z, v_barrier, v_track, limits)
+        return v_barrier + alpha * v_track
 
     def singular_start(self, system: Any, x: np.ndarray, state: np.ndarray, t: float) -> str | None:
         """The matrix the law inverts, if it is singular at the start (or ``v`` not finite).
@@ -741,5 +808,6 @@ class OutputTVO(Layer):
             f"barrier={'default' if self.barrier is None else repr(self.barrier)}"
             + ("" if self.law is None else f", law={self.law!r}")
             + ("" if self.anti_windup is None else f", anti_windup={self.anti_windup!r}")
+            + ("" if self.preserve is None else f", preserve={self.preserve!r}")
             + ")"
         )

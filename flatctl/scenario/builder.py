@@ -19,7 +19,7 @@ import numpy as np
 
 from ..engine.cascade import Cascade
 from ..errors import ConfigurationError, FlatctlError, ScenarioError
-from ..layers import AnticipatingBarrier, AntiWindup, InputTVO, OutputTVO
+from ..layers import AnticipatingBarrier, AntiWindup, DirectionPreserving, InputTVO, OutputTVO
 from ..layers.hurwitz import hurwitz_coefficients
 from ..model.barrier import LogBarrier, RelaxedLogBarrier, ScheduledLogBarrier
 from ..model.cost import Tracking
@@ -479,6 +479,28 @@ def _anti_windup(reader: _Reader, table: dict) -> Any:
         raise reader.fail(section, "anti_windup", str(exc)) from exc
 
 
+PRESERVE_KEYS = ("preserve", "preserve_onset", "preserve_width", "preserve_reach")
+
+
+def _preserve(reader: _Reader, table: dict) -> Any:
+    """``[output_layer]``'s ``preserve`` and its keys: a :class:`DirectionPreserving` or ``None``
+    (its box is the input layer's, read at build)."""
+    section = "output_layer"
+    if not reader.get(table, section, "preserve"):
+        given = [k for k in PRESERVE_KEYS[1:] if k in table]
+        if given:
+            raise reader.fail(section, given[0], "needs preserve = true")
+        return None
+    try:
+        return DirectionPreserving(
+            onset=reader.get(table, section, "preserve_onset"),
+            width=reader.get(table, section, "preserve_width"),
+            reach=reader.get(table, section, "preserve_reach"),
+        )
+    except FlatctlError as exc:
+        raise reader.fail(section, "preserve", str(exc)) from exc
+
+
 def _input_layer(reader: _Reader, data: dict, system: Any, t_final: float) -> Any:
     table = reader.table(data, "input_layer")
     constraints = _constraints(reader, table, "input_layer", system)
@@ -567,6 +589,7 @@ def _build(reader: _Reader, data: dict[str, Any]) -> Scenario:
         reader, reader.table(data, "output_layer"), in_cons, system.n_inputs, t_final
     )
     out_layer.anti_windup = _anti_windup(reader, reader.table(data, "output_layer"))
+    out_layer.preserve = _preserve(reader, reader.table(data, "output_layer"))
     try:
         cascade = Cascade(system, layers)
     except FlatctlError as exc:

@@ -436,12 +436,23 @@ _TABLES = (
         Key("windup_recovery", "float", 2.0, unit="1/s", check=positive,
             doc="Anti-windup: the rate at which the scale returns to 1 once the input is "
                 "delivered."),
-        Key("windup_directions", "str", "shortfall", choices=("shortfall", "all"),
+        Key("windup_directions", "str", "shortfall", choices=("shortfall", "all", "request"),
             doc='Anti-windup: ``"shortfall"`` slows the target along the undelivered flat-input '
                 'direction only, ``"all"`` along every direction alike.'),
         Key("windup_tolerance", "float", 0.2, check=positive,
             doc="Anti-windup: the shortfall of the applied flat input, relative to the nominal "
                 "one, at which the contraction is half its limit."),
+        Key("preserve", "bool", False,
+            doc="Scale the tracking part of the request into the input box, the barrier's part "
+                "whole (:class:`~flatctl.layers.direction.DirectionPreserving`, theory M15)."),
+        Key("preserve_onset", "float", 0.5, check=positive,
+            doc="Direction-preserving request: the request's size, relative to the input box, "
+                "below which nothing is scaled."),
+        Key("preserve_width", "float", 1.0, check=positive,
+            doc="Direction-preserving request: the length of the blend (onset + width / 2 <= 1)."),
+        Key("preserve_reach", "float", 1.0, check=positive,
+            doc="Direction-preserving request: the request is scaled into this many times the "
+                "input box."),
     ), blurb="The barrier is either a schedule ``c`` of your own "
        "(:class:`flatctl.ScheduledLogBarrier`) or ``c0``, ``rate``, ``c_max`` "
        "(:class:`flatctl.LogBarrier`, or :class:`flatctl.RelaxedLogBarrier` with "
