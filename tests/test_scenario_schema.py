@@ -105,8 +105,8 @@ def test_every_declared_default_is_what_the_builder_applies() -> None:
             if key.name == "law":  # the file names the law's kind, the layer holds the law
                 assert (layer.law is None) == (key.default == "none")
                 checked += 1
-            elif key.name == "anti_windup":  # the file says whether, the layer holds one
-                assert (layer.anti_windup is None) == (not key.default)
+            elif key.name in ("anti_windup", "preserve"):  # the file says whether, the layer
+                assert (getattr(layer, key.name) is None) == (not key.default)  # holds one
                 checked += 1
             elif key.name in vars(layer) or hasattr(type(layer), key.name):
                 assert getattr(layer, key.name) == key.default, (table, key.name)

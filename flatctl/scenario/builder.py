@@ -457,6 +457,7 @@ WINDUP_KEYS = (
     "windup_recovery",
     "windup_tolerance",
     "windup_directions",
+    "windup_start",
 )
 
 
@@ -474,6 +475,7 @@ def _anti_windup(reader: _Reader, table: dict) -> Any:
             recovery=reader.get(table, section, "windup_recovery"),
             tolerance=reader.get(table, section, "windup_tolerance"),
             directions=reader.get(table, section, "windup_directions"),
+            start=reader.get(table, section, "windup_start"),
         )
     except FlatctlError as exc:
         raise reader.fail(section, "anti_windup", str(exc)) from exc

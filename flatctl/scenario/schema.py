@@ -442,6 +442,9 @@ _TABLES = (
         Key("windup_tolerance", "float", 0.2, check=positive,
             doc="Anti-windup: the shortfall of the applied flat input, relative to the nominal "
                 "one, at which the contraction is half its limit."),
+        Key("windup_start", "float", 1.0, check=positive,
+            doc="Anti-windup: the scale of the target's poles at the start, in (0, 1] (1: the "
+                "plain target)."),
         Key("preserve", "bool", False,
             doc="Scale the tracking part of the request into the input box, the barrier's part "
                 "whole (:class:`~flatctl.layers.direction.DirectionPreserving`, theory M15)."),

@@ -12,6 +12,8 @@
     ``d eta_{k-1}/dt = -sum_i a_i s(t)^{k-i} eta_i`` (integrated alongside to 1e-12); with a
     saturating input layer, ``S`` stays symmetric with its eigenvalues in ``[min(floor, s0), 1]``
     and contracts.
+(a''') With a direction-preserving request (theory M15) whose box is far from every request of the
+    run: the law is that of M7 / M11 exactly (``alpha = 1``), and ``eta`` follows the target.
 (b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
     ``sigma(t) = exp(-b t) sigma(0)``.
 (c) Strict feasibility: on every generated run that raises no error, every output and input
@@ -385,6 +387,44 @@ def test_a_anti_windup_contracts_within_its_bounds_under_saturation(
     # S falls below the scale of the nominal loop, 1 - (1 - s0) e^{-r t}
     free = 1.0 - (1.0 - start) * np.exp(-recovery * result.times)
     assert np.min(eig[:, 0] - free) < -0.01
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+def test_a_eta_follows_the_target_with_a_far_direction_preserving_box(
+    name: str, data: Any
+) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    if data.draw(st.booleans(), label="stateful barrier"):
+        layer.law = stateful_law(data, system)
+    # a box 100 times every nominal input of the run (the plain layer's, the same run when
+    # alpha = 1): rho stays below the onset and nothing is scaled
+    try:
+        plain = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    except SingularityError:
+        reject()
+    peak = np.abs(plain.u_nominal).max(axis=0)
+    layer.preserve = fc.DirectionPreserving(
+        limits=100.0 * (peak + 1.0),
+        onset=data.draw(st.floats(0.2, 0.9), label="onset"),
+        width=0.2,
+    )
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix(k)
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert np.abs(result.u_nominal - plain.u_nominal).max() <= 1e-6 * (1.0 + peak.max())
 
 
 # ----------------------------------------------------------------------------- (b)
