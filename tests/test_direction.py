@@ -106,8 +106,14 @@ def test_without_a_box_it_is_refused_by_name() -> None:
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"onset": 0.0}, {"onset": 0.9, "width": 1.0}, {"power": 3}, {"margin": 1.0}, {"reach": -1},
-     {"limits": [1.0, -2.0]}],
+    [
+        {"onset": 0.0},
+        {"onset": 0.9, "width": 1.0},
+        {"power": 3},
+        {"margin": 1.0},
+        {"reach": -1},
+        {"limits": [1.0, -2.0]},
+    ],
 )
 def test_bad_parameters_are_refused(kwargs: dict) -> None:
     with pytest.raises(ConfigurationError, match="DirectionPreserving"):

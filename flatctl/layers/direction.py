@@ -1,4 +1,4 @@
-"""Direction-preserving request of the output layer: the tracking part scaled into the input box (M15).
+"""Direction-preserving request of the output layer: its tracking part scaled into the box (M15).
 
 When the nominal input ``u = psi^-1(z, v)`` asks for more than the input box gives on one input
 (a turn rate at its limit), the input layer cuts that input alone and delivers the others in
@@ -32,7 +32,8 @@ __all__ = ["DirectionPreserving", "smooth_max_one"]
 
 def smooth_max_one(rho: Any, onset: float, width: float) -> Any:
     """A C^2 ``max(1, rho)``-like function: 1 for ``rho <= onset``, ``rho - onset - width / 2 + 1``
-    for ``rho >= onset + width`` (``rho`` itself when ``onset + width / 2 = 1``; never below ``rho`` when it is at most 1).
+    for ``rho >= onset + width`` (``rho`` itself when ``onset + width / 2 = 1``; never below
+    ``rho`` when ``onset + width / 2 <= 1``).
 
     With ``x = rho - onset`` in ``[0, width]``: ``1 + x^3 / w^2 - x^4 / (2 w^3)`` (value, first and
     second derivative continuous at both ends), then ``1 + w / 2 + (x - w)``.
@@ -104,6 +105,8 @@ class DirectionPreserving(Configurable):
         owner = "DirectionPreserving"
         if name == "limits" and value is not None:
             try:
+                if isinstance(value, (str, bytes)):
+                    raise TypeError
                 value = np.asarray(value, float).reshape(-1)
             except (TypeError, ValueError):
                 raise ConfigurationError(
@@ -124,8 +127,11 @@ class DirectionPreserving(Configurable):
             if not ok[name]:
                 raise ConfigurationError(f"{owner}: {name} out of range, got {value}")
         if name == "power":
-            if isinstance(value, bool) or int(value) != value or value < 2 or int(value) % 2:
-                raise ConfigurationError(f"{owner}: power must be an even integer >= 2, got {value}")
+            even = isinstance(value, (int, float, np.integer)) and not isinstance(value, bool)
+            if not (even and value == int(value) and value >= 2 and int(value) % 2 == 0):
+                raise ConfigurationError(
+                    f"{owner}: power must be an even integer >= 2, got {value!r}"
+                )
             value = int(value)
         super().__setattr__(name, value)
 

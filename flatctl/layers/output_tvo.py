@@ -434,9 +434,16 @@ class OutputTVO(Layer):
             correction = sum(float(a[i]) * eta[i] for i in range(k)) + d0(eta[-1])
             v = -ca.solve(hessian, correction)
         else:
-            v = self._preserved(system, z, t, y, hessian, d0, lambda parts: sum(
-                float(a[i]) * parts[i] for i in range(k)
-            ), self.barrier_term(y, t, system))
+            v = self._preserved(
+                system,
+                z,
+                t,
+                y,
+                hessian,
+                d0,
+                lambda parts: sum(float(a[i]) * parts[i] for i in range(k)),
+                self.barrier_term(y, t, system),
+            )
         return ca.Function(
             "output_law", [z, t], [v, ca.vertcat(*eta), surrogate], ["z", "t"], ["v", "eta", "F"]
         )
@@ -549,13 +556,27 @@ class OutputTVO(Layer):
         if self.preserve is None:
             v = -ca.solve(jac, target + d0(eta[-1]))
         elif self.anti_windup is None:
-            v = self._preserved(system, z, t, y, jac, d0, lambda parts: sum(
-                float(a[i]) * parts[i] for i in range(k)
-            ), phi)
+            v = self._preserved(
+                system,
+                z,
+                t,
+                y,
+                jac,
+                d0,
+                lambda parts: sum(float(a[i]) * parts[i] for i in range(k)),
+                phi,
+            )
         else:
-            v = self._preserved(system, z, t, y, jac, d0, lambda parts: (
-                self.anti_windup.correction(a, parts, scale)
-            ), phi)
+            v = self._preserved(
+                system,
+                z,
+                t,
+                y,
+                jac,
+                d0,
+                lambda parts: self.anti_windup.correction(a, parts, scale),
+                phi,
+            )
         curvature = ca.hessian(phi, y)[0]
         return ca.Function(
             "output_state_law",

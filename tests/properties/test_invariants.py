@@ -391,9 +391,7 @@ def test_a_anti_windup_contracts_within_its_bounds_under_saturation(
 
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
 @given(data=st.data())
-def test_a_eta_follows_the_target_with_a_far_direction_preserving_box(
-    name: str, data: Any
-) -> None:
+def test_a_eta_follows_the_target_with_a_far_direction_preserving_box(name: str, data: Any) -> None:
     system = plant(name)
     scenario = Scenario(data, system, t_final=1.5)
     layer = scenario.output_layer()

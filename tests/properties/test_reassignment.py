@@ -254,6 +254,8 @@ def bent_line(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]
                 gain=2.0, tau=0.05, input_limits=[3.0, 3.0])  # fmt: skip
     anti_windup = _make(o, "anti_windup", fc.AntiWindup, floor=0.3, recovery=2.0, tolerance=0.2,
                         start=1.0, directions="shortfall")  # fmt: skip
+    preserve = _make(o, "preserve", fc.DirectionPreserving, limits=None, onset=0.5, width=1.0,
+                     power=8, margin=0.05, reach=4.0)  # fmt: skip
     output = fc.OutputTVO(
         fc.Tracking(reference),
         [wall],
@@ -261,10 +263,17 @@ def bent_line(o: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], np.ndarray]
         poles=[-3.0, -3.0],
         law=law,
         anti_windup=anti_windup,
+        preserve=preserve,
     )
     inp = fc.InputTVO([Box(lower=[-3.0, -3.0], upper=[3.0, 3.0])], fc.LogBarrier(20.0, 0.5))
     cascade = fc.Cascade(system, [output, inp])
-    objects = {"bent_line": reference, "law": law, "anti_windup": anti_windup, "cascade": cascade}
+    objects = {
+        "bent_line": reference,
+        "law": law,
+        "anti_windup": anti_windup,
+        "preserve": preserve,
+        "cascade": cascade,
+    }
     return objects, np.array([0.1, -0.1, 0.0, 0.2])
 
 
@@ -359,6 +368,9 @@ VALUES: dict[type, dict[str, Any]] = {
         "poles": st.floats(-4.0, -2.0).map(lambda p: [p, p]),
         "law": st.one_of(st.none(), st.builds(fc.AnticipatingBarrier, beta=st.floats(0.2, 2.0))),
         "anti_windup": st.one_of(st.none(), st.builds(fc.AntiWindup, floor=st.floats(0.2, 0.8))),
+        "preserve": st.one_of(
+            st.none(), st.builds(fc.DirectionPreserving, reach=st.floats(2.0, 8.0))
+        ),
         "coefficients": st.just(None),
         "name": st.sampled_from(["output_tvo", "outer"]),
         "check_convexity": st.booleans(),
@@ -472,6 +484,14 @@ VALUES: dict[type, dict[str, Any]] = {
         "start": st.one_of(scale(0.3, 1.0), st.sampled_from([1.2, *BAD_POSITIVE])),
         "directions": st.sampled_from([*fc.AntiWindup.DIRECTIONS, "none"]),
     },
+    fc.DirectionPreserving: {
+        "limits": st.sampled_from([None, [3.0, 3.0], [2.0, 4.0], [3.0, -1.0], "3"]),
+        "onset": st.one_of(st.floats(0.3, 0.5), st.sampled_from([0.9, *BAD_POSITIVE])),
+        "width": st.one_of(st.floats(0.5, 1.0), st.sampled_from(BAD_POSITIVE)),
+        "power": st.sampled_from([4, 8, 3, True]),
+        "margin": st.one_of(st.floats(0.02, 0.2), st.sampled_from([1.0, *BAD_POSITIVE])),
+        "reach": st.one_of(scale(1.0, 8.0), st.sampled_from(BAD_POSITIVE)),
+    },
 }
 
 CASES = [
@@ -551,6 +571,7 @@ def test_every_public_parameter_of_every_bundled_class_has_values() -> None:
         fc.BentLineReference,
         fc.AnticipatingBarrier,
         fc.AntiWindup,
+        fc.DirectionPreserving,
     }
     samples = {type(obj): obj for f in PROBLEMS.values() for obj in f({})[0].values()}
     assert bundled <= set(samples), f"no problem holds {bundled - set(samples)}"
@@ -656,6 +677,14 @@ CHECKED: dict[str, dict[str, tuple[Any, list[Any]]]] = {
         "tolerance": (0.5, BAD_POSITIVE),
         "start": (0.6, [1.2, *BAD_POSITIVE]),
         "directions": ("all", ["none", None]),
+    },
+    "preserve": {
+        "limits": ([3.0, 3.0], [[3.0, -1.0], [3.0, float("nan")], "3", [], ["a", "b"]]),
+        "onset": (0.4, [0.9, *BAD_POSITIVE]),
+        "width": (0.8, BAD_POSITIVE),
+        "power": (4, [3, 1, True, "8"]),
+        "margin": (0.1, [1.0, *BAD_POSITIVE]),
+        "reach": (2.0, BAD_POSITIVE),
     },
 }
 
