@@ -54,10 +54,12 @@ class AntiWindup(Configurable):
         (dimensionless).
     start : float
         The initial scale, ``0 < start <= 1`` (default 1: the plain target).
-    directions : {"shortfall", "all"}
+    directions : {"shortfall", "all", "request"}
         ``"shortfall"`` (default): ``W`` as above, the target slowed along the shortfall's
         direction only; ``"all"``: ``W = w I`` with ``w = D^T D / (D^T D + ...)``, every
-        direction slowed alike while any is not delivered.
+        direction slowed alike while any is not delivered; ``"request"``:
+        ``W = w v v^T / (v^T v + V0^2)``, the target slowed along the nominal request's own
+        direction, as much as it is not delivered (docs/tuning.md, "The misaligned start").
 
     Raises
     ------

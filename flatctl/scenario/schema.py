@@ -438,7 +438,8 @@ _TABLES = (
                 "delivered."),
         Key("windup_directions", "str", "shortfall", choices=("shortfall", "all", "request"),
             doc='Anti-windup: ``"shortfall"`` slows the target along the undelivered flat-input '
-                'direction only, ``"all"`` along every direction alike.'),
+                'direction only, ``"all"`` along every direction alike, ``"request"`` along the '
+                "nominal request's own direction."),
         Key("windup_tolerance", "float", 0.2, check=positive,
             doc="Anti-windup: the shortfall of the applied flat input, relative to the nominal "
                 "one, at which the contraction is half its limit."),
