@@ -175,6 +175,9 @@ def _variants() -> list[dict]:
         "constraints": wmr["input_layer"]["constraints"],
     }  # fmt: skip
     reach["output_layer"]["coefficients"] = [9.0, 6.0]
+    reach["output_layer"].update(
+        {"preserve": True, "preserve_onset": 0.4, "preserve_width": 1.0, "preserve_reach": 4.0}
+    )
     reach["output_layer"].pop("poles", None)
     reach["cost"] = {"weight": 2.0}
     reach["description"] = "a variant"
