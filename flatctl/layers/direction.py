@@ -164,6 +164,19 @@ class DirectionPreserving(Configurable):
     def limits_for(self, layer: Any, system: Any, found: Any) -> np.ndarray:
         """The box's ``|u_j|``: ``limits``, else ``found`` (from the input layer downstream).
 
+        Parameters
+        ----------
+        layer : OutputTVO
+            The layer that asks (its name, for the message).
+        system : FlatSystem
+            The plant (its input size ``m``).
+        found : numpy.ndarray or None, shape (m,)
+            The input box's ``|u_j|`` read from the input layer downstream, if any.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+
         Raises
         ------
         ConfigurationError
