@@ -46,7 +46,9 @@ def test_fleet_campaign_refuses_the_nmpc_and_a_stray_tuning(
     assert main(["campaign", "--fleet", "--n", "1", "--against-nmpc"]) == 2
     assert "--against-nmpc is not available with --fleet" in capsys.readouterr().err
     assert main(["campaign", "--n", "1", "--tuning", "wmr"]) == 2
-    assert "--tuning is for --fleet" in capsys.readouterr().err
+    assert "--tuning wmr is for --fleet" in capsys.readouterr().err
+    assert main(["campaign", "--fleet", "--n", "1", "--tuning", "drawn"]) == 2
+    assert "--tuning is defaults or wmr" in capsys.readouterr().err
 
 
 def test_fleet_draws_are_reproducible_and_well_posed() -> None:
