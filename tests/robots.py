@@ -15,12 +15,15 @@ default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
 ``python tests/robots.py SET`` (or ``family SEED [COUNT]``: :func:`car_family`) prints IC-TVO
 with default-built layers against the NMPC on the
 design cases, on fresh variations and on the untuned bundled scenarios (the command behind the
-numbers in docs/tuning.md, "Defaults").
+numbers in docs/tuning.md, "Defaults"). With ``ROBOTS_NMPC_CACHE=FILE`` the NMPC's RMSE of each
+case is read from (or recorded in) that JSON file.
 """
 
 from __future__ import annotations
 
 import copy
+import json
+import os
 import sys
 import tomllib
 from dataclasses import dataclass
@@ -216,6 +219,24 @@ def rmse(result: fc.Result, reference: fc.Reference) -> float:
     return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
 
 
+#: A JSON file of NMPC RMSEs by case name (``ROBOTS_NMPC_CACHE``): the NMPC does not depend on
+#: the defaults, so reruns of a set after a change of formula reuse its runs. Unset: no cache.
+NMPC_CACHE = os.environ.get("ROBOTS_NMPC_CACHE")
+
+
+def _cached_nmpc(name: str, run: Any) -> float:
+    """The NMPC's RMSE of case ``name``: from :data:`NMPC_CACHE` if recorded, else ``run()``
+    (recorded there)."""
+    if not NMPC_CACHE:
+        return float(run())
+    table = json.loads(open(NMPC_CACHE).read()) if os.path.exists(NMPC_CACHE) else {}
+    if name not in table:
+        table[name] = float(run())
+        with open(NMPC_CACHE, "w") as handle:
+            handle.write(json.dumps(table, indent=1, sort_keys=True))
+    return float(table[name])
+
+
 def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
     """IC-TVO with default layers and (optionally) the NMPC on one case: RMSE, worst constraint."""
     from flatctl.baselines import NMPC
@@ -228,19 +249,22 @@ def run_case(case: Case, nmpc: bool = True) -> dict[str, Any]:
     except fc.FlatctlError as exc:
         row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
     if nmpc:
-        controller = NMPC(
-            case.system,
-            case.nmpc_cost,
-            case.output_constraints,
-            case.input_constraints,
-            horizon=30,
-            dt=1 / 30,
-            weight=10.0,
-            input_weight=0.01,
-            terminal_weight=10.0,
-        )
-        baseline = fc.simulate(controller, case.x0, case.t_final)
-        row["nmpc"] = rmse(baseline, case.cost.reference)
+
+        def baseline() -> float:
+            controller = NMPC(
+                case.system,
+                case.nmpc_cost,
+                case.output_constraints,
+                case.input_constraints,
+                horizon=30,
+                dt=1 / 30,
+                weight=10.0,
+                input_weight=0.01,
+                terminal_weight=10.0,
+            )
+            return rmse(fc.simulate(controller, case.x0, case.t_final), case.cost.reference)
+
+        row["nmpc"] = _cached_nmpc(case.name, baseline)
         row["ratio"] = row["ictvo"] / row["nmpc"]
     return row
 
@@ -283,8 +307,10 @@ def run_scenario(name: str, seed: int | None = None, index: int | None = None) -
         row["ictvo"], row["ictvo_worst"] = float(result.rmse()), float(result.max_violation())
     except fc.FlatctlError as exc:
         row["ictvo"], row["error"] = float("nan"), f"{type(exc).__name__}: {exc}"[:160]
-    baseline = fc.simulate(NMPC.from_scenario(scenario), scenario.x0, scenario.t_final)
-    row["nmpc"] = float(baseline.rmse())
+    row["nmpc"] = _cached_nmpc(
+        row["case"],
+        lambda: fc.simulate(NMPC.from_scenario(scenario), scenario.x0, scenario.t_final).rmse(),
+    )
     row["ratio"] = row["ictvo"] / row["nmpc"]
     return row
 
