@@ -311,17 +311,23 @@ class FlatSystem(Configurable, ABC):
         """Names of the entries of :meth:`regular`, used in error messages."""
         return tuple(f"regular[{i}]" for i in range(self.functions["regular"].size1_out(0)))
 
-    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
-        """Time (s) to stop the flat output's approach along ``normal`` at the input limits.
+    def reversal_time(self, z: Any, normal: Any, limits: Any, closing: Any = None) -> Any:
+        """Time (s) to stop the flat output's approach to a constraint at the input limits.
 
         The output layer's :class:`~flatctl.layers.laws.AnticipatingBarrier` reads it (theory
         M12): the constraint closes by about ``T (r+ + (df/dt)+) / 2`` while the plant reverses
-        its approach. It must read ``y`` and ``ydot`` only (the first ``2 m`` entries of ``z``).
-        The default, for any plug-in: the authority ``A = sum_j |u_j|max |n . dv/du_j|`` of the
-        flat input along ``n`` at the state of the flag ``(y, ydot, 0, ..., 0)``, and the
-        bang-bang time to bring the normal velocity ``v_n = n . ydot`` to 0 through ``j = k - 1``
-        integrators of ``v``, ``T = (j! 2^{j-1} v_n+ / A)^{1/j}`` (``k = 1``: 0). A plug-in with a
-        better answer overrides it (the WMR: its turn-around time at the turn-rate limit).
+        its approach; so do the layers' defaults (:mod:`flatctl.layers.defaults`). It must read
+        ``y`` and ``ydot`` only (the first ``2 m`` entries of ``z``) and ``closing``. The
+        approach is the one *relative to the boundary*: ``closing``, the constraint's total time
+        derivative along the plant over its gradient's norm, ``(grad f . ydot + df/dt) /
+        |grad f|``, counts the boundary's own motion (a wall moving towards the plant closes
+        faster than the plant's normal speed ``n . ydot``; one moving away, slower). The default,
+        for any plug-in: the authority ``A = sum_j |u_j|max |n . dv/du_j|`` of the flat input
+        along ``n`` at the state of the flag ``(y, ydot, 0, ..., 0)`` (the plant's own speed),
+        and the bang-bang time to bring the closing speed ``v_c`` to 0 through ``j = k - 1``
+        integrators of ``v``, ``T = (j! 2^{j-1} v_c+ / A)^{1/j}`` (``k = 1``: 0; ``v_c+`` a
+        softplus of width 0.05 output units per s). A plug-in with a better answer overrides it
+        (the WMR: its turn-around time at the turn-rate limit).
 
         Parameters
         ----------
@@ -331,11 +337,14 @@ class FlatSystem(Configurable, ABC):
             Unit normal of a constraint, pointing out of the feasible set.
         limits : casadi.DM, shape (m, 1)
             The largest ``|u_j|`` the plant can apply (its input units).
+        closing : casadi.SX scalar, optional
+            ``v_c`` (output units per s), positive while the constraint closes. None: the
+            boundary is taken as fixed, ``v_c = n . ydot``.
 
         Returns
         -------
         casadi.SX scalar
-            ``>= 0`` (s), smooth in ``z``.
+            ``>= 0`` (s), smooth in ``z`` and ``closing``.
         """
         k, m = self.order, self.n_inputs
         if k < 2:
@@ -347,7 +356,7 @@ class FlatSystem(Configurable, ABC):
         gain = ca.substitute(ca.jacobian(ca.vec(v), u), u, ca.DM.zeros(m))
         along = ca.mtimes(normal.T, gain)  # 1 x m
         authority = ca.mtimes(ca.sqrt(along**2 + 1e-8), limits) + 1e-9
-        vn = ca.dot(normal, z[m : 2 * m])
+        vn = ca.dot(normal, z[m : 2 * m]) if closing is None else closing
         vn_plus = ca.fmax(vn, 0) + 0.05 * ca.log1p(ca.exp(-ca.fabs(vn) / 0.05))  # softplus
         j = k - 1
         return (float(math.factorial(j) * 2 ** (j - 1)) * vn_plus / authority) ** (1.0 / j)

@@ -66,6 +66,9 @@ class WheeledMobileRobot(FlatSystem):
     order = 2
     #: The input layer's regularity guard keeps the speed at least this far from 0 (m/s).
     regular_margin = (0.02,)
+    #: :meth:`reversal_time` reads the closing speed relative to a moving boundary (True) or the
+    #: heading's own angle to it (False: the bundled scenario's law was measured so).
+    relative_reversal = False
 
     def dynamics(self, x: Any, u: Any) -> Any:
         """Plant vector field ``(s cos th, s sin th, w, a)``.
@@ -145,13 +148,19 @@ class WheeledMobileRobot(FlatSystem):
         w = (e_th[0] * v[1] - e_th[1] * v[0]) / s
         return ca.vertcat(z[0], z[1], th, s), ca.vertcat(a, w)
 
-    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+    def reversal_time(self, z: Any, normal: Any, limits: Any, closing: Any = None) -> Any:
         """Turn-around time (s): the heading turn that stops the approach along ``normal``.
 
         With ``v_n = n . ydot`` and the tangential speed ``v_t = |n x ydot|``, the velocity makes
         the angle ``alpha = atan2(v_n, v_t)`` with the constraint's tangent; turning it away at
         the turn-rate limit ``w_max = limits[1]`` takes ``alpha+ / w_max`` (the speed guard keeps
         the robot from stopping instead). ``alpha+`` is a softplus of width 0.02 rad.
+
+        With ``closing`` given (the approach relative to a moving boundary,
+        :meth:`~flatctl.system.FlatSystem.reversal_time`) the angle is that of the relative
+        velocity, ``atan2(closing, v_t)``. The anticipating law of the bundled WMR scenario was
+        tuned and measured (docs/tuning.md) with the heading's own angle, so it is kept there:
+        this hook reads ``closing`` only when :attr:`relative_reversal` is true (default False).
 
         Parameters
         ----------
@@ -168,6 +177,8 @@ class WheeledMobileRobot(FlatSystem):
         """
         ydot = z[2:4]
         vn = normal[0] * ydot[0] + normal[1] * ydot[1]
+        if closing is not None and self.relative_reversal:
+            vn = closing
         cross = normal[0] * ydot[1] - normal[1] * ydot[0]
         alpha = ca.atan2(vn, ca.sqrt(cross**2 + 1e-6))
         return softplus(alpha, 0.02) / limits[1]

@@ -15,7 +15,7 @@ import pytest
 from closed_forms import chain
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
-from robots import arm_move, default_cascade, lane_change, rmse, untuned_scenario
+from robots import KinematicCar, arm_move, default_cascade, lane_change, rmse, untuned_scenario
 
 import flatctl as fc
 from flatctl.layers import defaults
@@ -61,9 +61,10 @@ class ExactChain(FlatSystem):
     def reverse(self, z: Any, v: Any) -> tuple[Any, Any]:
         return z, v
 
-    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+    def reversal_time(self, z: Any, normal: Any, limits: Any, closing: Any = None) -> Any:
         authority = ca.dot(ca.fabs(normal), limits)
-        return ca.fmax(ca.dot(normal, z[2:4]), 0) / authority
+        speed = ca.dot(normal, z[2:4]) if closing is None else closing
+        return ca.fmax(speed, 0) / authority
 
 
 def crossing(time_scale: float, length_scale: float, seed: int) -> tuple[Any, list, np.ndarray]:
@@ -120,7 +121,7 @@ def test_the_rate_is_capped_where_the_reference_runs_into_a_wall() -> None:
     """A reference crossing a wall at limits too small for the uncapped target is slowed."""
     system = ExactChain()
     ref, walls, limits = crossing(1.0, 1.0, 0)
-    d, v, T, a = defaults.approach_table(system, ref, walls, limits)
+    d, v, T, a, _ = defaults.approach_table(system, ref, walls, limits)
     where = defaults.engaged(d, v, T)
     assert where.any() and np.all(v[where] > 0)
     # the chain's spare authority pushing away from p1 <= 0.4 is |a1|max + (the reference's a1)
@@ -291,7 +292,7 @@ def test_a_reference_entering_a_wall_fast_needs_the_standoff_its_optimum_brakes_
     more than a factor kappa when the reference uses some of the limits)."""
     system = ExactChain()
     ref, walls, limits = crossing(1.0, 1.0, 5)
-    d, v, rev, a = defaults.approach_table(system, ref, walls, limits)
+    d, v, rev, a, _ = defaults.approach_table(system, ref, walls, limits)
     crossing_at = (d[:, :-1] >= 0) & (d[:, 1:] < 0)
     assert crossing_at.any()
     authority = np.minimum(a[:, 1:], v[:, 1:] / rev[:, 1:])
@@ -300,8 +301,123 @@ def test_a_reference_entering_a_wall_fast_needs_the_standoff_its_optimum_brakes_
     assert defaults.entry_deceleration_standoff(d, v, a, rev) == pytest.approx(need)
     assert defaults.entry_deceleration_standoff(d, v, a) <= need * (1 + 1e-9)
     for kappa in (1.0, 0.3):
-        d, v, rev, a = defaults.approach_table(system, ref, walls, kappa * limits)
+        d, v, rev, a, _ = defaults.approach_table(system, ref, walls, kappa * limits)
         term = defaults.entry_deceleration_standoff(d, v, a, rev)
         assert term >= need * (1 - 1e-9)
         _, bar = defaults.output_defaults(system, ref, walls, 1.0, kappa * limits)
         assert bar.reach >= min(term, 1.0) * (1 - 1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.floats(-np.pi, np.pi),
+    st.floats(2.0, 15.0),
+    st.floats(-np.pi, np.pi),
+    st.floats(0.5, 10.0),
+)
+def test_the_reversal_time_is_on_the_closing_speed_at_the_plants_own_speed(
+    heading: float, speed: float, angle: float, closing: float
+) -> None:
+    """The base class's reversal time is the bang-bang time ``v_c / A`` of the closing speed
+    relative to the boundary ``v_c`` (given, not ``n . ydot``), at the authority ``A`` of the
+    car's own speed: ``2 |n . e| + speed^2 tan(0.5) / 3 |n . e_perp|`` (written out here)."""
+    car = KinematicCar(3.0)
+    e = np.array([np.cos(heading), np.sin(heading)])
+    n = np.array([np.cos(angle), np.sin(angle)])
+    z = ca.DM(np.r_[1.0, -2.0, speed * e])
+    limits = ca.DM([2.0, np.tan(0.5)])
+    authority = 2.0 * abs(n @ e) + speed**2 * np.tan(0.5) / 3.0 * abs(n @ [-e[1], e[0]])
+    t_rev = float(car.reversal_time(z, ca.DM(n), limits, closing=ca.DM(closing)))
+    assert t_rev == pytest.approx(closing / authority, rel=1e-3)
+    # without closing: a fixed boundary, the plant's own normal speed
+    fixed = float(car.reversal_time(z, ca.DM(n), limits))
+    assert fixed == pytest.approx(
+        float(car.reversal_time(z, ca.DM(n), limits, closing=ca.DM(speed * (n @ e)))), rel=1e-9
+    )
+
+
+def tangent_geometry(case: Any) -> tuple[np.ndarray, ...]:
+    """The lane change's tangent half-space along the reference, written out: the relative
+    velocity ``w = rdot - cdot`` to the slower car, the distance ``rho = |r - c|`` and the
+    direction ``d = (r - c) / rho``, at the approach table's samples."""
+    times, (r, rdot) = defaults._derivatives(case.cost.reference, 1)
+    r, rdot = r.T, rdot.T
+    wall = case.output_constraints[0]
+    c = np.stack([np.asarray(x, float) * np.ones_like(times) for x in wall.center(times)], 1)
+    cdot = np.gradient(c, times, axis=0)
+    rho = np.linalg.norm(r - c, axis=1)
+    return rdot - cdot, rho, (r - c) / rho[:, None], rdot
+
+
+def test_the_approach_of_a_moving_turning_boundary_is_relative_to_it() -> None:
+    """For the lane change's tangent half-space (its normal ``-d`` turning as the reference
+    passes the slower car), the approach table's closing speed is the relative normal speed
+    ``-d . w``, its reversal time is the car's bang-bang time on it at the car's own speed, and
+    the boundary's own closing acceleration is the centripetal ``-|w x d|^2 / rho`` of the
+    relative motion (the half-space turning away), all written out in closed form."""
+    case = lane_change()
+    limits = defaults.input_limits(case.input_constraints, 2, case.cost.reference)
+    d, v, rev, a, own = defaults.approach_table(
+        case.system, case.cost.reference, case.output_constraints, limits
+    )
+    w, rho, u, rdot = tangent_geometry(case)
+    near = rho < 6.0  # where the car is near the disc; edges of the span excluded
+    near[:5], near[-5:] = False, False
+    np.testing.assert_allclose(d[0, near], rho[near] - 1.5, atol=1e-6)
+    np.testing.assert_allclose(v[0, near], -np.sum(u * w, axis=1)[near], rtol=1e-3, atol=1e-3)
+    turning = -(w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0]) ** 2 / rho
+    np.testing.assert_allclose(own[0, near], turning[near], rtol=1e-2, atol=1e-2)
+    speed = np.linalg.norm(rdot, axis=1)
+    e = rdot / speed[:, None]
+    n = -u
+    authority = 2.0 * np.abs(np.sum(n * e, axis=1)) + speed**2 * np.tan(0.5) / 3.0 * np.abs(
+        n[:, 0] * -e[:, 1] + n[:, 1] * e[:, 0]
+    )
+    closing = near & (v[0] > 1.0)
+    assert closing.any()
+    np.testing.assert_allclose(rev[0, closing], v[0, closing] / authority[closing], rtol=1e-3)
+
+
+def test_a_boundary_turning_away_at_the_crossing_needs_less_braking_standoff() -> None:
+    """Where the reference crosses a boundary, the barrier's optimum ``s* = (d + sqrt(d^2 +
+    4 l^2)) / 2`` follows half the boundary's own closing acceleration ``w`` (``ds*/dd = 1/2``
+    there), so the standoff is ``v^2 / (4 (min(a, v / T) - w / 2))``: smaller for a boundary
+    turning away (``w < 0``, the lane change), the same for a fixed one (``w = 0``)."""
+    case = lane_change()
+    limits = defaults.input_limits(case.input_constraints, 2, case.cost.reference)
+    d, v, rev, a, own = defaults.approach_table(
+        case.system, case.cost.reference, case.output_constraints, limits
+    )
+    at = np.flatnonzero((d[0, :-1] >= 0) & (d[0, 1:] < 0)) + 1
+    assert at.size == 1 and own[0, at[0]] < 0
+    cap = min(a[0, at[0]], v[0, at[0]] / rev[0, at[0]]) - own[0, at[0]] / 2
+    need = defaults.entry_deceleration_standoff(d, v, a, rev, own)
+    assert need == pytest.approx(v[0, at[0]] ** 2 / (4 * cap))
+    assert need < defaults.entry_deceleration_standoff(d, v, a, rev)
+    ref, walls, limits = crossing(1.0, 1.0, 5)  # a fixed wall: its own acceleration is 0
+    d, v, rev, a, own = defaults.approach_table(ExactChain(), ref, walls, limits)
+    np.testing.assert_allclose(own, 0.0, atol=1e-9)
+    assert defaults.entry_deceleration_standoff(d, v, a, rev, own) == pytest.approx(
+        defaults.entry_deceleration_standoff(d, v, a, rev)
+    )
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.floats(0.8, 5.0), st.floats(-0.3, 1.0), st.floats(0.5, 4.0))
+def test_the_anticipating_law_reverses_the_approach_relative_to_a_moving_wall(
+    wall_speed: float, plant_speed: float, limit: float
+) -> None:
+    """The anticipating law's reversal time (its state ``T`` at the start) is on the closing
+    speed relative to the wall: a wall ``y_1 <= 0.5 - wall_speed t`` closing on the plant at
+    normal speed ``plant_speed`` gives ``(wall_speed + plant_speed) / A`` (base-class plug-in,
+    the double-integrator chain: ``A`` the limit along the normal), not ``plant_speed / A``."""
+    system = chain(2, 2)
+    wall = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=lambda t: -0.5 + wall_speed * t)
+    law = fc.AnticipatingBarrier(input_limits=[1.0, limit])
+    layer = fc.OutputTVO(fc.Tracking(np.zeros(2)), [wall], law=law)
+    z, t = ca.SX.sym("z", 4), ca.SX.sym("t")
+    start = ca.Function("start", [z, t], [law.initial(layer, system, z, t)])
+    xi = np.asarray(start([0.0, 0.0, 0.3, plant_speed], 0.0), float).reshape(-1)
+    closing = wall_speed + plant_speed
+    assert xi[0] == pytest.approx(closing)  # the filtered closing rate starts at fdot
+    assert xi[1] == pytest.approx(closing / limit, rel=1e-3)

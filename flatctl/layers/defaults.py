@@ -346,20 +346,26 @@ def approach_table(
             along = ca.substitute(ca.vertcat(f, grad), y, flag[0])
             norm = ca.norm_2(along[1:]) + 1e-300
             n = along[1:] / norm
-            closing = ca.jacobian(along[0], t) / norm
-            ydot = z[m : 2 * m] if k > 1 else ca.SX.zeros(m)
-            relative = ca.vertcat(z[:m], ydot - n * (ca.dot(n, ydot) - closing), z[2 * m :])
-            rev = system.reversal_time(relative, n, lim) if k > 1 else ca.SX(0)
+            fdot = ca.jacobian(along[0], t)
+            closing = fdot / norm
+            rev = system.reversal_time(z, n, lim, closing=closing) if k > 1 else ca.SX(0)
             b = ca.mtimes(n.T, gain)  # 1 x m: d(n . v)/du at the reference's input
             spare = ca.mtimes(ca.fabs(b), lim) + ca.mtimes(b, u_ref)
-            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare))
+            import os
+
+            if os.environ.get("CAR_VARIANT", "drift") == "accel":
+                accel = ca.jacobian(fdot, t) / norm
+            else:  # the boundary's own part: without the reference's acceleration
+                rdd = ca.jacobian(flag[1], t) if k > 1 else ca.jacobian(flag[1], t)
+                accel = (ca.jacobian(fdot, t) - ca.dot(along[1:], rdd)) / norm
+            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare, accel))
     if not rows:
         empty = np.zeros((0, _SAMPLES))
-        return empty, empty, empty, empty
+        return empty, empty, empty, empty, empty
     fn = ca.Function("approach", [t], [ca.horzcat(*rows)]).map(_SAMPLES)
     times = np.linspace(*_span(reference), _SAMPLES)
-    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(4, len(rows), _SAMPLES)
-    return table[0], table[1], table[2], table[3]
+    table = np.asarray(fn(times.reshape(1, -1)), float).reshape(5, len(rows), _SAMPLES)
+    return table[0], table[1], table[2], table[3], table[4]
 
 
 def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> np.ndarray:
@@ -388,7 +394,11 @@ def engaged(distance: np.ndarray, closing: np.ndarray, reversal: np.ndarray) -> 
 
 
 def entry_deceleration_standoff(
-    distance: np.ndarray, closing: np.ndarray, spare: np.ndarray, reversal: Any = None
+    distance: np.ndarray,
+    closing: np.ndarray,
+    spare: np.ndarray,
+    reversal: Any = None,
+    acceleration: Any = None,
 ) -> float:
     """``max v^2 / (4 a)`` over the samples where the reference enters a constraint (output units).
 
@@ -410,6 +420,8 @@ def entry_deceleration_standoff(
     if reversal is not None:  # the plant's mean deceleration over its reversal, v / T
         t_rev = np.nan_to_num(reversal[:, 1:], nan=np.inf)
         a = np.minimum(a, np.where(t_rev > 0, v / np.where(t_rev > 0, t_rev, 1.0), np.inf))
+    if acceleration is not None:  # the optimum follows half the reference's closing acceleration
+        a = a - 0.5 * np.nan_to_num(acceleration[:, 1:], nan=0.0)
     need = np.where(crossing & (a > 0), v**2 / (4.0 * np.where(a > 0, a, 1.0)), 0.0)
     need = np.where(crossing & (a <= 0) & (v > 0), np.inf, need)
     return float(np.max(need, initial=0.0))
@@ -505,8 +517,12 @@ def output_defaults(
     if limits is not None and constraints:
         table = approach_table(system, reference, constraints, limits)
         # no spare flat input at an entry (inf): no standoff is enough; the output's own scale
+        import os
+
+        accel = table[4] if os.environ.get("CAR_VARIANT", "drift") != "fix" else None
         braking = min(
-            entry_deceleration_standoff(table[0], table[1], table[3], table[2]), output_scale
+            entry_deceleration_standoff(table[0], table[1], table[3], table[2], accel),
+            output_scale,
         )
 
     def standoff_at(rate: float) -> float:
@@ -517,7 +533,7 @@ def output_defaults(
     rate = float(rate) if given else fast
     standoff = standoff_at(rate)
     if not given and table is not None and standoff > 0:
-        distance, closing, reversal, spare = table
+        distance, closing, reversal, spare = table[:4]
         where = engaged(distance, closing, reversal) & np.isfinite(spare)
         if np.any(where):
             capped = (max(float(np.min(spare[where])), 0.0) / standoff) ** (1.0 / order)

@@ -145,6 +145,16 @@ def _limits(owner: str, value: Any) -> np.ndarray:
     return limits
 
 
+def _reversal_times(system: Any, z: Any, normals: Any, limits: Any, closing: Any) -> Any:
+    """The plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` per inequality (p x 1):
+    along each unit normal (row of ``normals``), on the closing speed relative to the boundary
+    (``closing[i] = fdot_i / |grad f_i|``, which counts the boundary's own motion)."""
+    p = int(normals.size1())
+    return ca.vertcat(
+        *[system.reversal_time(z, normals[i, :].T, limits, closing=closing[i]) for i in range(p)]
+    )
+
+
 class AnticipatingBarrier(StatefulBarrier):
     """Log barrier, anticipation of the plant's reversal time, and offset removal (M12, M13).
 
@@ -152,7 +162,8 @@ class AnticipatingBarrier(StatefulBarrier):
     rate ``r_i`` (``rdot_i = (fdot_i - r_i) / tau``, ``fdot_i = grad f_i . ydot + df_i/dt``) and a
     filtered reversal time ``T_i`` (second order, critically damped at ``1/tau``, following the
     plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` along the unit normal
-    ``n_i = grad f_i / |grad f_i|``). The distance the constraint closes while the plant reverses
+    ``n_i = grad f_i / |grad f_i|``, on the closing speed relative to the boundary
+    ``fdot_i / |grad f_i|``). The distance the constraint closes while the plant reverses
     its approach is ``d_i = horizon T_i (r_i+ + (df_i/dt)+) / 2`` (``r+`` a softplus), and
 
         Phi = (1/c(t)) sum_i [ B(s_i) + beta h(d_i / s_i) + lambda_i s_i ]
@@ -323,7 +334,7 @@ class AnticipatingBarrier(StatefulBarrier):
         fdot = ca.mtimes(grad, ydot) + ft
         normals = grad / ca.repmat(gnorm, 1, m)
         limits = ca.DM(self.limits(system))
-        target = ca.vertcat(*[system.reversal_time(z, normals[i, :].T, limits) for i in range(p)])
+        target = _reversal_times(system, z, normals, limits, fdot / gnorm)
         w = 1.0 / self.tau
         rates = [(fdot - r) / self.tau, Td, w**2 * (target - T) - 2 * w * Td]
         terms = barrier + anticipation
@@ -368,8 +379,9 @@ class AnticipatingBarrier(StatefulBarrier):
         p = int(f.numel())
         normals = grad / ca.repmat(gnorm, 1, m)
         limits = ca.DM(self.limits(system))
-        T0 = ca.vertcat(*[system.reversal_time(z, normals[i, :].T, limits) for i in range(p)])
-        parts = [ca.mtimes(grad, ydot) + ft, T0, ca.DM.zeros(p)]
+        fdot = ca.mtimes(grad, ydot) + ft
+        T0 = _reversal_times(system, z, normals, limits, fdot / gnorm)
+        parts = [fdot, T0, ca.DM.zeros(p)]
         if self.offset is not None:
             parts.append(ca.DM.zeros(p))
         return ca.vertcat(*parts)
