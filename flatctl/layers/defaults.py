@@ -25,12 +25,15 @@ two speeds, :func:`approach_table` the entries):
   fastest normal speed where it enters a constraint (a reference that runs into a wall): the
   peak of ``(d/dt + lambda)^k eta = 0`` from ``eta = 0``, ``eta' = v_e``
   (:func:`stopping_factor`: ``kappa_2 = 1/e``, ``kappa_4 = 1.37``; 0 for ``k = 1``);
-- ``v^2 / (4 min(a, v / T))`` where the reference crosses a boundary closing at ``v``
-  (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum then
-  decelerates at ``v^2 / (4 l)``, which must stay within the flat input ``a`` the limits spare
-  and the plant's mean deceleration ``v / T`` over its reversal time ``T`` (the plug-in's
-  :meth:`~flatctl.system.FlatSystem.reversal_time`: for a unicycle its turn-around); at most
-  the output scale ``L`` (no spare input at an entry: no standoff is enough).
+- ``v^2 / (4 (min(a, v / T) - w / 2))`` where the reference crosses a boundary closing at
+  ``v`` (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum
+  then decelerates at ``v^2 / (4 l)`` relative to the boundary and follows half the
+  boundary's own closing acceleration ``w`` (negative for a boundary turning away), which
+  together must stay within the flat input ``a`` the limits spare and the plant's mean
+  deceleration ``v / T`` over its reversal time ``T`` (the plug-in's
+  :meth:`~flatctl.system.FlatSystem.reversal_time` on the closing speed ``v``, at the plant's
+  own speed: for a unicycle its turn-around); at most the output scale ``L`` (no spare input
+  at an entry: no standoff is enough).
 
 The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
 ``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
@@ -302,9 +305,14 @@ def approach_table(
     units; negative where the reference is inside the constraint), the closing speed
     ``v = (d/dt) f(r(t), t) / |grad_y f|`` (output units per s; positive while closing), the
     plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` ``T`` (s) to stop that relative
-    approach at the input limits (its flat state the reference's flag, the normal velocity set to
-    ``v``), and the spare authority ``a = sum_j |u_j|max |n . dv/du_j| - |n . r^(k)|`` (output
-    units per s^k): the flat input the limits deliver along ``n`` beyond what the reference uses.
+    approach at the input limits (its flat state the reference's flag, so the plant's own speed,
+    and ``closing = v``), the spare authority ``a = sum_j |u_j|max |n . dv/du_j| + (n . dv/du)
+    u_r`` (output units per s^k): the flat input the limits deliver along ``n`` beyond what the
+    reference's own input ``u_r`` uses, and the boundary's own closing acceleration
+    ``w = ((d/dt)^2 f(r(t), t) - grad_y f . rddot) / |grad_y f|`` (output units per s^2): what
+    the boundary's motion adds to the reference's closing acceleration (0 for a fixed affine
+    wall; for a half-space turning away from the reference, negative, minus the centripetal
+    ``|w_t|^2 / rho`` of their relative motion).
 
     Parameters
     ----------
@@ -318,7 +326,7 @@ def approach_table(
 
     Returns
     -------
-    d, v, T, a : numpy.ndarray, each shape (p, N)
+    d, v, T, a, w : numpy.ndarray, each shape (p, N)
     """
     k, m = system.order, system.n_inputs
     t = ca.SX.sym("t")
@@ -351,14 +359,11 @@ def approach_table(
             rev = system.reversal_time(z, n, lim, closing=closing) if k > 1 else ca.SX(0)
             b = ca.mtimes(n.T, gain)  # 1 x m: d(n . v)/du at the reference's input
             spare = ca.mtimes(ca.fabs(b), lim) + ca.mtimes(b, u_ref)
-            import os
-
-            if os.environ.get("CAR_VARIANT", "drift") == "accel":
-                accel = ca.jacobian(fdot, t) / norm
-            else:  # the boundary's own part: without the reference's acceleration
-                rdd = ca.jacobian(flag[1], t) if k > 1 else ca.jacobian(flag[1], t)
-                accel = (ca.jacobian(fdot, t) - ca.dot(along[1:], rdd)) / norm
-            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare, accel))
+            # the boundary's own closing acceleration: (d/dt)^2 f(r(t), t) without the
+            # reference's own acceleration, grad_y f . rddot
+            rdd = ca.jacobian(flag[1], t)
+            own = (ca.jacobian(fdot, t) - ca.dot(along[1:], rdd)) / norm
+            rows.append(ca.vertcat(-along[0] / norm, closing, rev, spare, own))
     if not rows:
         empty = np.zeros((0, _SAMPLES))
         return empty, empty, empty, empty, empty
@@ -400,19 +405,28 @@ def entry_deceleration_standoff(
     reversal: Any = None,
     acceleration: Any = None,
 ) -> float:
-    """``max v^2 / (4 a)`` over the samples where the reference enters a constraint (output units).
+    """``max v^2 / (4 (min(a, v / T) - w / 2))`` over the samples where the reference enters a
+    constraint (output units).
 
-    The barrier's optimum ``y*`` of a reference closing at ``v`` on a boundary decelerates along
-    the normal at ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (:func:`engaged`), ``v^2 / (4 l)`` where the
-    reference crosses it (``d = 0``): for that to stay within the flat input ``a`` the limits
-    spare there, ``l >= v^2 / (4 a)``. 0 where the reference enters no constraint; ``inf`` where
-    it enters one closing with no spare flat input (``a <= 0``; :func:`output_defaults` then takes
+    The barrier's optimum ``y*`` of a reference closing at ``v`` on a boundary keeps the slack
+    ``s* = (d + sqrt(d^2 + 4 l^2)) / 2`` and decelerates relative to the boundary at
+    ``v^2 2 l^2 / (d^2 + 4 l^2)^{3/2}`` (:func:`engaged`), ``v^2 / (4 l)`` where the reference
+    crosses it (``d = 0``); there ``ds*/dd = 1/2``, so of the boundary's own closing
+    acceleration ``w`` (:func:`approach_table`; negative for a boundary turning away) the
+    optimum takes half. For that to stay within the flat input ``a`` the limits spare there and
+    the plant's mean deceleration ``v / T`` over its reversal time,
+    ``l >= v^2 / (4 (min(a, v / T) - w / 2))``. 0 where the reference enters no constraint;
+    ``inf`` where it enters one closing with nothing left (:func:`output_defaults` then takes
     the output's scale ``L``).
 
     Parameters
     ----------
     distance, closing, spare : numpy.ndarray, shape (p, N)
         ``d``, ``v`` and ``a`` of :func:`approach_table`.
+    reversal : numpy.ndarray, shape (p, N), optional
+        ``T`` (None: no ``v / T`` term).
+    acceleration : numpy.ndarray, shape (p, N), optional
+        ``w`` (None: a fixed boundary, 0).
     """
     crossing = (distance[:, :-1] >= 0) & (distance[:, 1:] < 0)
     v = np.maximum(np.nan_to_num(closing[:, 1:], nan=0.0), 0.0)
@@ -420,7 +434,7 @@ def entry_deceleration_standoff(
     if reversal is not None:  # the plant's mean deceleration over its reversal, v / T
         t_rev = np.nan_to_num(reversal[:, 1:], nan=np.inf)
         a = np.minimum(a, np.where(t_rev > 0, v / np.where(t_rev > 0, t_rev, 1.0), np.inf))
-    if acceleration is not None:  # the optimum follows half the reference's closing acceleration
+    if acceleration is not None:  # the optimum takes half the boundary's own acceleration
         a = a - 0.5 * np.nan_to_num(acceleration[:, 1:], nan=0.0)
     need = np.where(crossing & (a > 0), v**2 / (4.0 * np.where(a > 0, a, 1.0)), 0.0)
     need = np.where(crossing & (a <= 0) & (v > 0), np.inf, need)
@@ -517,11 +531,8 @@ def output_defaults(
     if limits is not None and constraints:
         table = approach_table(system, reference, constraints, limits)
         # no spare flat input at an entry (inf): no standoff is enough; the output's own scale
-        import os
-
-        accel = table[4] if os.environ.get("CAR_VARIANT", "drift") != "fix" else None
         braking = min(
-            entry_deceleration_standoff(table[0], table[1], table[3], table[2], accel),
+            entry_deceleration_standoff(table[0], table[1], table[3], table[2], table[4]),
             output_scale,
         )
 
