@@ -66,9 +66,6 @@ class WheeledMobileRobot(FlatSystem):
     order = 2
     #: The input layer's regularity guard keeps the speed at least this far from 0 (m/s).
     regular_margin = (0.02,)
-    #: :meth:`reversal_time` reads the closing speed relative to a moving boundary (True) or the
-    #: heading's own angle to it (False: the bundled scenario's law was measured so).
-    relative_reversal = False
 
     def dynamics(self, x: Any, u: Any) -> Any:
         """Plant vector field ``(s cos th, s sin th, w, a)``.
@@ -156,11 +153,11 @@ class WheeledMobileRobot(FlatSystem):
         the turn-rate limit ``w_max = limits[1]`` takes ``alpha+ / w_max`` (the speed guard keeps
         the robot from stopping instead). ``alpha+`` is a softplus of width 0.02 rad.
 
-        With ``closing`` given (the approach relative to a moving boundary,
-        :meth:`~flatctl.system.FlatSystem.reversal_time`) the angle is that of the relative
-        velocity, ``atan2(closing, v_t)``. The anticipating law of the bundled WMR scenario was
-        tuned and measured (docs/tuning.md) with the heading's own angle, so it is kept there:
-        this hook reads ``closing`` only when :attr:`relative_reversal` is true (default False).
+        ``closing`` (the approach relative to a moving boundary,
+        :meth:`~flatctl.system.FlatSystem.reversal_time`) is not read: the angle is the
+        heading's own. The bundled WMR scenario's anticipating law was tuned and measured with
+        it (docs/tuning.md); the angle of the relative velocity, ``atan2(closing, v_t)``, would
+        change those runs and has not been measured on the WMR family.
 
         Parameters
         ----------
@@ -170,15 +167,16 @@ class WheeledMobileRobot(FlatSystem):
             Unit normal of the constraint, pointing out of the feasible set.
         limits : casadi.DM, shape (2, 1)
             ``(|a|max, |w|max)`` (m/s², rad/s).
+        closing : casadi.SX scalar, optional
+            The closing speed relative to the boundary (m/s); not read (above).
 
         Returns
         -------
         casadi.SX scalar
         """
+        del closing  # the heading's own angle (above)
         ydot = z[2:4]
         vn = normal[0] * ydot[0] + normal[1] * ydot[1]
-        if closing is not None and self.relative_reversal:
-            vn = closing
         cross = normal[0] * ydot[1] - normal[1] * ydot[0]
         alpha = ca.atan2(vn, ca.sqrt(cross**2 + 1e-6))
         return softplus(alpha, 0.02) / limits[1]
