@@ -12,7 +12,8 @@ default tunings (issue 25, item 2; docs/tuning.md, "Defaults").
 - :func:`untuned_scenario`: a bundled scenario (or one of its family draws) with every tuning
   key removed, so that its layers take the defaults.
 
-``python tests/robots.py SET`` (or ``family SEED [COUNT]``: :func:`car_family`) prints IC-TVO
+``python tests/robots.py SET [--option NAME]`` (or ``family SEED [COUNT]``: :func:`car_family`;
+``NAME`` in :data:`OPTIONS`) prints IC-TVO
 with default-built layers against the NMPC on the
 design cases, on fresh variations and on the untuned bundled scenarios (the command behind the
 numbers in docs/tuning.md, "Defaults"). With ``ROBOTS_NMPC_CACHE=FILE`` the NMPC's RMSE of each
@@ -22,6 +23,7 @@ case is read from (or recorded in) that JSON file.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import os
 import sys
@@ -229,7 +231,10 @@ def _cached_nmpc(name: str, run: Any) -> float:
     (recorded there)."""
     if not NMPC_CACHE:
         return float(run())
-    table = json.loads(open(NMPC_CACHE).read()) if os.path.exists(NMPC_CACHE) else {}
+    table = {}
+    if os.path.exists(NMPC_CACHE):
+        with open(NMPC_CACHE) as handle:
+            table = json.loads(handle.read())
     if name not in table:
         table[name] = float(run())
         with open(NMPC_CACHE, "w") as handle:
@@ -419,9 +424,48 @@ SCENARIOS = {
 }
 
 
-def main(which: str = "design", seed: str = "1", count: str = "8") -> None:
+#: ``--option NAME``: the options of the defaults measured beside them (docs/tuning.md,
+#: "Defaults"): the braking standoff with the boundary's own acceleration (every case), and on
+#: the robots the anti-windup (M14) or the anticipating law (M12) over the default layers.
+OPTIONS = ("boundary-motion", "anti-windup", "anticipating")
+
+
+def use_option(name: str) -> None:
+    """Switch the option ``name`` (:data:`OPTIONS`) on for the cases run after it."""
+    global default_cascade
+    if name not in OPTIONS:
+        raise SystemExit(f"--option must be one of {OPTIONS}, got {name!r}")
+    if name == "boundary-motion":
+        from flatctl.layers import defaults
+
+        defaults.output_defaults = functools.partial(defaults.output_defaults, boundary_motion=True)
+        return
+    plain = default_cascade
+
+    def with_option(case: Case, **output_kw: Any) -> fc.Cascade:
+        if name == "anti-windup":
+            output_kw["anti_windup"] = fc.AntiWindup()
+        else:
+            from flatctl.layers import defaults
+
+            size, ref = case.system.n_inputs, case.cost.reference
+            limits = defaults.input_limits(case.input_constraints, size, ref)
+            output_kw["law"] = fc.AnticipatingBarrier(input_limits=list(limits))
+        return plain(case, **output_kw)
+
+    default_cascade = with_option
+
+
+def main(which: str = "design", *args: str) -> None:
     """Print the table for ``which`` in {"design", "fresh", "holdout", "holdout2", "holdout3",
-    "scenarios", "scenarios99"}, or ``family SEED [COUNT]`` (:func:`car_family`)."""
+    "scenarios", "scenarios99"}, or ``family SEED [COUNT]`` (:func:`car_family`); ``--option
+    NAME`` anywhere after it switches an option of :data:`OPTIONS` on."""
+    rest = list(args)
+    while "--option" in rest:
+        at = rest.index("--option")
+        use_option(rest[at + 1])
+        del rest[at : at + 2]
+    seed, count = (rest + ["1", "8"][len(rest) :])[:2]
     if which == "family":
         rows = (run_case(case) for case in car_family(int(seed), int(count)))
     elif which in SCENARIOS:

@@ -357,7 +357,7 @@ def test_the_approach_of_a_moving_turning_boundary_is_relative_to_it() -> None:
     relative motion (the half-space turning away), all written out in closed form."""
     case = lane_change()
     limits = defaults.input_limits(case.input_constraints, 2, case.cost.reference)
-    d, v, rev, a, own = defaults.approach_table(
+    d, v, rev, _, own = defaults.approach_table(
         case.system, case.cost.reference, case.output_constraints, limits
     )
     w, rho, u, rdot = tangent_geometry(case)
@@ -365,7 +365,7 @@ def test_the_approach_of_a_moving_turning_boundary_is_relative_to_it() -> None:
     near[:5], near[-5:] = False, False
     np.testing.assert_allclose(d[0, near], rho[near] - 1.5, atol=1e-6)
     np.testing.assert_allclose(v[0, near], -np.sum(u * w, axis=1)[near], rtol=1e-3, atol=1e-3)
-    turning = -(w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0]) ** 2 / rho
+    turning = -((w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0]) ** 2) / rho
     np.testing.assert_allclose(own[0, near], turning[near], rtol=1e-2, atol=1e-2)
     speed = np.linalg.norm(rdot, axis=1)
     e = rdot / speed[:, None]
@@ -381,8 +381,10 @@ def test_the_approach_of_a_moving_turning_boundary_is_relative_to_it() -> None:
 def test_a_boundary_turning_away_at_the_crossing_needs_less_braking_standoff() -> None:
     """Where the reference crosses a boundary, the barrier's optimum ``s* = (d + sqrt(d^2 +
     4 l^2)) / 2`` follows half the boundary's own closing acceleration ``w`` (``ds*/dd = 1/2``
-    there), so the standoff is ``v^2 / (4 (min(a, v / T) - w / 2))``: smaller for a boundary
-    turning away (``w < 0``, the lane change), the same for a fixed one (``w = 0``)."""
+    there), so the braking term with it (the ``boundary_motion`` option) is
+    ``v^2 / (4 (min(a, v / T) - w / 2))``: smaller for a boundary turning away (``w < 0``, the
+    lane change), the same for a fixed one (``w = 0``); the default is ``v^2 / (4 min(a, v /
+    T))``."""
     case = lane_change()
     limits = defaults.input_limits(case.input_constraints, 2, case.cost.reference)
     d, v, rev, a, own = defaults.approach_table(
@@ -394,6 +396,13 @@ def test_a_boundary_turning_away_at_the_crossing_needs_less_braking_standoff() -
     need = defaults.entry_deceleration_standoff(d, v, a, rev, own)
     assert need == pytest.approx(v[0, at[0]] ** 2 / (4 * cap))
     assert need < defaults.entry_deceleration_standoff(d, v, a, rev)
+    ref = case.cost.reference
+    _, plain = defaults.output_defaults(case.system, ref, case.output_constraints, 1.0, limits)
+    _, option = defaults.output_defaults(
+        case.system, ref, case.output_constraints, 1.0, limits, boundary_motion=True
+    )
+    assert plain.reach >= defaults.entry_deceleration_standoff(d, v, a, rev) * (1 - 1e-9)
+    assert option.reach <= plain.reach  # the half-space turns away: a smaller braking term
     ref, walls, limits = crossing(1.0, 1.0, 5)  # a fixed wall: its own acceleration is 0
     d, v, rev, a, own = defaults.approach_table(ExactChain(), ref, walls, limits)
     np.testing.assert_allclose(own, 0.0, atol=1e-9)
@@ -412,7 +421,8 @@ def test_the_anticipating_law_reverses_the_approach_relative_to_a_moving_wall(
     normal speed ``plant_speed`` gives ``(wall_speed + plant_speed) / A`` (base-class plug-in,
     the double-integrator chain: ``A`` the limit along the normal), not ``plant_speed / A``."""
     system = chain(2, 2)
-    wall = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=lambda t: -0.5 + wall_speed * t)
+    offset = lambda t: -0.5 + wall_speed * t  # noqa: E731
+    wall = fc.load_constraint("halfspace", normal=[0.0, 1.0], offset=offset)
     law = fc.AnticipatingBarrier(input_limits=[1.0, limit])
     layer = fc.OutputTVO(fc.Tracking(np.zeros(2)), [wall], law=law)
     z, t = ca.SX.sym("z", 4), ca.SX.sym("t")

@@ -25,15 +25,15 @@ two speeds, :func:`approach_table` the entries):
   fastest normal speed where it enters a constraint (a reference that runs into a wall): the
   peak of ``(d/dt + lambda)^k eta = 0`` from ``eta = 0``, ``eta' = v_e``
   (:func:`stopping_factor`: ``kappa_2 = 1/e``, ``kappa_4 = 1.37``; 0 for ``k = 1``);
-- ``v^2 / (4 (min(a, v / T) - w / 2))`` where the reference crosses a boundary closing at
-  ``v`` (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum
-  then decelerates at ``v^2 / (4 l)`` relative to the boundary and follows half the
-  boundary's own closing acceleration ``w`` (negative for a boundary turning away), which
-  together must stay within the flat input ``a`` the limits spare and the plant's mean
-  deceleration ``v / T`` over its reversal time ``T`` (the plug-in's
-  :meth:`~flatctl.system.FlatSystem.reversal_time` on the closing speed ``v``, at the plant's
-  own speed: for a unicycle its turn-around); at most the output scale ``L`` (no spare input
-  at an entry: no standoff is enough).
+- ``v^2 / (4 min(a, v / T))`` where the reference crosses a boundary closing at ``v``
+  (:func:`entry_deceleration_standoff`, with a box downstream): the barrier's optimum then
+  decelerates at ``v^2 / (4 l)`` relative to the boundary, which must stay within the flat
+  input ``a`` the limits spare and the plant's mean deceleration ``v / T`` over its reversal
+  time ``T`` (the plug-in's :meth:`~flatctl.system.FlatSystem.reversal_time` on the closing
+  speed ``v``, at the plant's own speed: for a unicycle its turn-around); at most the output
+  scale ``L`` (no spare input at an entry: no standoff is enough). An option
+  (``boundary_motion``) also counts half the boundary's own closing acceleration ``w``,
+  ``v^2 / (4 (min(a, v / T) - w / 2))``.
 
 The barrier acts within its standoff: its reach (:class:`~flatctl.model.barrier.LogBarrier`) is
 ``l``, so a constraint farther than a few standoffs no longer drags the output off the reference.
@@ -486,6 +486,7 @@ def output_defaults(
     output_scale: float,
     limits: np.ndarray | None = None,
     rate: float | None = None,
+    boundary_motion: bool = False,
 ) -> tuple[float, LogBarrier]:
     """The output layer's target rate ``lambda`` (1/s) and barrier, by the module's formulas:
     ``lambda = rho omega_r`` capped by the spare flat input where the barrier engages, the
@@ -508,6 +509,11 @@ def output_defaults(
     rate : float, optional
         ``lambda`` (1/s) of target poles the user gave: the barrier is derived for it, and
         returned with it (no cap).
+    boundary_motion : bool
+        An option (default False, docs/tuning.md "Defaults, third pass"): the braking standoff
+        counts half the boundary's own closing acceleration ``w``
+        (:func:`entry_deceleration_standoff`): a softer barrier where the boundary turns towards
+        the reference or curves round it (a keep-in ball), a sharper one where it turns away.
 
     Returns
     -------
@@ -532,7 +538,9 @@ def output_defaults(
         table = approach_table(system, reference, constraints, limits)
         # no spare flat input at an entry (inf): no standoff is enough; the output's own scale
         braking = min(
-            entry_deceleration_standoff(table[0], table[1], table[3], table[2], table[4]),
+            entry_deceleration_standoff(
+                table[0], table[1], table[3], table[2], table[4] if boundary_motion else None
+            ),
             output_scale,
         )
 
