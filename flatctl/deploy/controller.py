@@ -29,6 +29,7 @@ from ..engine.loop_functions import (
     outputs_function,
     rhs_function,
 )
+from ..engine.preflight import start_state
 from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import Buffered
 
@@ -71,6 +72,15 @@ class SampledController:
         and ``atol``; needs a C compiler).
     max_step : float
         Largest RK4 step (s), with ``method="rk4"``.
+
+    Raises
+    ------
+    InfeasibleStartError
+        The first measured state is on or outside a constraint.
+    SingularityError
+        The flatness maps are singular at the first measured state, or the closed loop's law is
+        not defined there (a layer's ``M`` singular), as :func:`flatctl.simulate` refuses such a
+        start (:func:`flatctl.engine.preflight.start_state`, with the cause named).
 
     Examples
     --------
@@ -119,15 +129,26 @@ class SampledController:
         as a new controller would."""
         cascade = self.cascade
         loop = cascade.closed_loop
-        self._loop = loop
-        self._strict = np.asarray(loop.strict_indices(), dtype=int)  # must stay < 0
-        self._checked_until = t0
-        self._check_ahead(t0 + self._window)
+        loop.validate_time_varying(t0, t0 + self._window)  # the first window, checked ahead
         x0 = cascade.system.check_state(x0, t0, "measured state")
         # before the start: it compiles it too (the dopri5 driver is in the library)
         functions = loop_functions(loop, self.compiled)
-        self._X = cascade.initial_state(x0, t0)
-        self._t = t0
+        outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
+        # the start checked as simulate checks it (inside every guard, the law defined), before
+        # anything of the controller is replaced: a refused restart leaves it as it was
+        X0 = start_state(
+            cascade,
+            loop,
+            x0,
+            t0,
+            lambda X, t: outputs(X, t)[1:],
+            Buffered(functions.rhs, (0, 1), (0,)),
+            "controller: ",
+        )
+        self._loop = loop
+        self._strict = np.asarray(loop.strict_indices(), dtype=int)  # must stay < 0
+        self._checked_until = t0 + self._window
+        self._X, self._t, self._outputs = X0, t0, outputs
         options = self._options
         # One integrator for any interval [t_last, t]: CVODES' time tau runs over [0, 1] and the
         # start and length are parameters (loop_functions.dae_function). It integrates the
@@ -141,7 +162,6 @@ class SampledController:
             Buffered(f, (f.index_in("x0"), f.index_in("p")), (f.index_out("xf"),))
             for f in (flow, plain)
         )
-        self._outputs = Buffered(functions.outputs, (0, 1), (0, 1, 2))
         # dopri5: the loop library's driver over [t_last, t] as one output interval, and the
         # whole update (prediction, measurement, outputs and their checks) as one C call.
         self._dopri5 = (
@@ -394,6 +414,9 @@ class SampledController:
             a non-finite entry (the controller state is left as it was).
         ConstraintViolation
             The measured state violates a strict constraint.
+        InfeasibleStartError, SingularityError
+            At a restart (a parameter reassigned), the measurement is refused as a new
+            controller's first one would be; the controller is left as it was.
         """
         t = float(t)
         x = np.asarray(x_measured, dtype=float).reshape(-1)

@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import JIT_OPTIONS, compiling
 from .integrator import RUN_DEFAULTS, IntegratorOptions
+from .preflight import start_functions, start_state
 from .result import grid_steps
 
 __all__ = ["BatchRun", "BatchSimulator", "check_batch", "perturbed_starts"]
@@ -148,12 +149,21 @@ class BatchSimulator:
         )
         self._reference = None if reference is None else reference.numeric(self.times)
         self._t_all = np.tile(self.times, self.robots)[None, :]
+        self._start_functions = start_functions(loop)
 
     def run(self, x0s: Any) -> BatchRun:
         """Run the fleet from the plant starts ``x0s``, shape ``(robots, n)``.
 
         Raises
         ------
+        ConfigurationError
+            A start of the wrong size or with a non-finite entry (the robot named).
+        InfeasibleStartError
+            A robot starts on or outside a constraint (the robot, constraint and value named).
+        SingularityError
+            A robot starts where its flatness maps are singular, or where the closed loop's law
+            is not defined (a layer's ``M`` singular: the robot and the layer named), as
+            :func:`flatctl.simulate` refuses it (:func:`flatctl.engine.preflight.start_state`).
         IntegrationError
             CVODES failed (e.g. no step of some robot can stay inside its strict sets).
         ConstraintViolation
@@ -165,7 +175,13 @@ class BatchSimulator:
                 f"BatchSimulator.run: {x0s.shape[0]} starts for a fleet of {self.robots}"
             )
         nX, N = self.loop.n_states, self.times.size
-        X0 = np.concatenate([self.cascade.initial_state(x, 0.0) for x in x0s])
+        loop, system = self.loop, self.cascade.system
+        starts = []
+        for robot, x in enumerate(x0s):
+            who = f"batch robot {robot}: "
+            x = system.check_state(x, 0.0, f"{who}initial state")
+            starts.append(start_state(self.cascade, loop, x, 0.0, *self._start_functions, who))
+        X0 = np.concatenate(starts)
         try:
             out = np.asarray(self._integrator(x0=X0)["xf"])
         except RuntimeError as exc:

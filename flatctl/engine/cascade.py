@@ -33,7 +33,7 @@ from ..layers.base import BuildContext, Guard, Layer
 from ..model.jit import NumericFunction
 from ..system import FlatSystem
 
-__all__ = ["Cascade", "CascadeBuilder", "ClosedLoop", "register_deployment"]
+__all__ = ["Cascade", "CascadeBuilder", "ClosedLoop", "LoopPart", "register_deployment"]
 
 # What runs on a robot (``controller``, ``generate_c``, ``export_c``), filled by flatctl.deploy
 # when it is imported (``import flatctl`` imports it): the engine sits below deployment and
@@ -247,6 +247,32 @@ class CascadeBuilder:
         ]
 
 
+@dataclass(frozen=True)
+class LoopPart:
+    """One plant's share of a closed loop: the whole plant for a :class:`Cascade`, one agent's
+    for a :class:`~flatctl.engine.network.FleetCascade`.
+
+    Attributes
+    ----------
+    name : str
+        The cascade's name, or the agent's.
+    system : FlatSystem
+        The plant the part's layers were built for.
+    states : slice
+        Its plant state in the closed-loop state ``X``.
+    inputs : slice
+        Its input in the applied ``u``.
+    layers : tuple of Layer
+        Its layers (nested cascades flattened), in evaluation order.
+    """
+
+    name: str
+    system: Any
+    states: slice
+    inputs: slice
+    layers: tuple[Layer, ...]
+
+
 @dataclass
 class ClosedLoop:
     """The compiled closed loop of a cascade and its plant (built once per set of parameters).
@@ -272,6 +298,10 @@ class ClosedLoop:
         Every layer of the loop, nested cascades flattened, in evaluation order.
     validators : list
         Time-varying parameters and schedules checked over a run's interval.
+    parts : tuple of LoopPart
+        Each plant's share of the loop and the layers built for it: one for a cascade, one per
+        agent for a :class:`~flatctl.engine.network.FleetCascade` (whose :attr:`layers` hold only
+        its stacked reference's stand-in).
     monitor_names : tuple of str
         The ``"layer.name"`` signals, in the order of :attr:`signals`' outputs.
     diagnostic_names : tuple of str
@@ -290,6 +320,7 @@ class ClosedLoop:
     initializers: list[tuple[str, NumericFunction, slice, Any]]
     layers: tuple[Layer, ...] = ()
     validators: list[Any] = field(default_factory=list)
+    parts: tuple[LoopPart, ...] = ()
     monitor_names: tuple[str, ...] = ()
     diagnostic_names: tuple[str, ...] = ()
     has_nominal: bool = False
@@ -643,9 +674,23 @@ class Cascade(Layer):
             initializers=initializers,
             layers=tuple(ctx.layers),
             validators=ctx.validators,
+            parts=self._parts(ctx),
             monitor_names=tuple(ctx.monitors),
             diagnostic_names=("u_nominal", *ctx.diagnostics),
             has_nominal=has_nominal,
+        )
+
+    def _parts(self, ctx: BuildContext) -> tuple[LoopPart, ...]:
+        """The loop's one part: the whole plant and every layer (see :class:`LoopPart`)."""
+        system = self.system
+        return (
+            LoopPart(
+                self.name,
+                system,
+                slice(0, system.n_states),
+                slice(0, system.n_inputs),
+                tuple(ctx.layers),
+            ),
         )
 
     def initial_state(self, x0: Any, t0: float = 0.0) -> np.ndarray:  # type: ignore[override]
@@ -725,8 +770,12 @@ class Cascade(Layer):
         ConfigurationError
             A non-positive ``window``, a measured state of the wrong size or not finite, or a
             time-varying parameter that fails its check over ``[t0, t0 + window]``.
+        InfeasibleStartError
+            ``x0`` is on or outside a constraint.
         SingularityError
-            ``x0`` lies where the flatness maps are undefined.
+            ``x0`` lies where the flatness maps are undefined, or the closed loop's law is not
+            defined there (a layer's ``M`` singular: the layer named), as :func:`flatctl.simulate`
+            refuses such a start.
         """
         return _deployment("controller")(self, x0, t0, **options)
 

@@ -34,7 +34,7 @@ from ..layers.base import BuildContext, Layer
 from ..layers.output_tvo import OutputTVO
 from ..model.cost import Tracking
 from ..model.fleet import StackedReference
-from .cascade import Cascade, ClosedLoop
+from .cascade import Cascade, ClosedLoop, LoopPart
 
 __all__ = ["FleetCascade"]
 
@@ -343,6 +343,23 @@ class FleetCascade(Cascade):
         subs, ins_of = ctx._agents, ctx._agent_inputs  # type: ignore[attr-defined]
         for i in self._order:
             self.layers[i].state_rate(subs[i], ins_of[i])
+
+    def _parts(self, ctx: BuildContext) -> tuple[LoopPart, ...]:
+        """One part per agent: its plant's slices of the fleet's state and input, and the
+        layers built in its context (:class:`~flatctl.engine.cascade.LoopPart`)."""
+        fleet = self.system
+        return tuple(
+            LoopPart(
+                fleet.names[i],
+                agent,
+                fleet.state_slice(i),
+                fleet.input_slice(i),
+                tuple(sub.layers),
+            )
+            for i, (agent, sub) in enumerate(
+                zip(fleet.agents, ctx._agents, strict=True)  # type: ignore[attr-defined]
+            )
+        )
 
     def agent_layers(self) -> list[Layer]:
         """Every agent's layers, in the fleet's order (nested cascades flattened)."""

@@ -17,12 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from ..errors import (
-    ConfigurationError,
-    ConstraintViolation,
-    InfeasibleStartError,
-    IntegrationError,
-)
+from ..errors import ConfigurationError, ConstraintViolation, IntegrationError
 from ..model.jit import Buffered
 from .assembly import Assembly, _integration_message
 from .cascade import Cascade, ClosedLoop
@@ -128,22 +123,12 @@ class Simulator(StartChecks, Drivers, Assembly):
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.size != loop.n_plant or not np.all(np.isfinite(x0)):
             cascade.system.check_state(x0, t0, "initial state")  # names the size or the entries
-        # Regularity of the flatness maps: through the compiled outputs, with the start checks.
         self._validate_constraints(t0, t_final)
-        # Output constraints and regularity first: they depend on the plant state alone, and the
-        # input layer's initial state is undefined on an output boundary.
-        self._check_start(
-            np.r_[x0, np.zeros(loop.n_states - loop.n_plant)], t0, kinds=("output", "state")
-        )
+        # Regularity, the guards and the field at the start (engine/preflight.py), with the
+        # layers' initial states: their time is the run's initialisation.
         start = _time.perf_counter()
-        X0 = cascade._initial_state(loop, x0, t0)
+        X0 = self._start_state(x0, t0)
         init_s = _time.perf_counter() - start
-        if not np.all(np.isfinite(X0)):
-            raise InfeasibleStartError(
-                f"the controller's initial state at t = {t0:g} s is not finite: {X0.tolist()}"
-            )
-        self._check_start(X0, t0)
-        self._check_field(X0, t0)
         self.counts = {"steps": 0, "rhs": 0, "jacobians": 0}
         states, failure = self._integrate(X0, t0, n_total, progress)
         times = t0 + self.dt * np.arange(states.shape[0])
