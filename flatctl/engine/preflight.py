@@ -42,9 +42,7 @@ def start_functions(loop: ClosedLoop) -> tuple[Outputs, Field]:
         The closed loop.
     """
     signals = loop.signals
-    outputs = Buffered(
-        signals, (0, 1), (signals.index_out("guards"), signals.index_out("regular"))
-    )
+    outputs = Buffered(signals, (0, 1), (signals.index_out("guards"), signals.index_out("regular")))
     return outputs, Buffered(loop.rhs, (0, 1), (0,))
 
 
@@ -144,9 +142,7 @@ def check_field(loop: ClosedLoop, rhs: Field, X0: np.ndarray, t0: float, who: st
             cause = layer.singular_start(part.system, x, state, t0)
             if cause:
                 causes.append(cause)
-    bad = [
-        f"d{loop.state_labels[i]}/dt = {field[i]}" for i in np.flatnonzero(~np.isfinite(field))
-    ]
+    bad = [f"d{loop.state_labels[i]}/dt = {field[i]}" for i in np.flatnonzero(~np.isfinite(field))]
     shown = ", ".join(bad[:6]) + (f" and {len(bad) - 6} more" if len(bad) > 6 else "")
     cause = "; ".join(causes) if causes else "no layer names a cause"
     err = SingularityError(
