@@ -178,3 +178,54 @@ def test_a_fleet_cascade_of_independent_robots_matches_their_own_cascades():
         joint = fc.simulate(fc.FleetCascade(fleet, [part(0), part(1)]), x0, 1.0, method="rk4")
         alone = fc.simulate(part(1), x0[fleet.state_slice(1)], 1.0, method="rk4")
     assert np.max(np.abs(joint.y[:, 2:] - alone.y)) < 1e-9
+
+
+@settings(max_examples=5, deadline=None)
+@given(c_a=st.floats(1.0, 5.0), same=st.booleans(), wall=st.booleans())
+def test_a_fleet_cascade_reports_its_agents_fields_stacked(c_a, same, wall):
+    """The fleet's ``eta``, ``sigma``, input and output bounds are its agents' stacked in the
+    fleet's order (``eta_j`` of every agent, then ``eta_{j+1}``), each as that agent's own
+    cascade reports it; its ``c_output`` is the agents' common ``c(t)``, or NaN with the reason
+    in ``meta`` when they differ."""
+    problem = _pair_problem()
+    fleet = problem.fleet
+    c_b = c_a if same else c_a + 1.0
+
+    def part(i: int) -> fc.Cascade:
+        box = [Box([-3.0, -3.0], [3.0, 3.0])] if wall and i == 0 else []
+        return fc.Cascade(
+            fleet.agents[i],
+            [
+                fc.OutputTVO(
+                    fc.Tracking(problem.references[i]),
+                    box,
+                    barrier=fc.LogBarrier([c_a, c_b][i], 0.2),
+                    poles=[-3, -3],
+                    name=f"o{i}",
+                ),
+                fc.InputTVO([Box([-2.0 - i, -2.0], [2.0, 2.0 + i])], gain=20.0, name=f"i{i}"),
+            ],
+        )
+
+    x0 = problem.initial_state()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fc.FlatctlWarning)
+        joint = fc.simulate(fc.FleetCascade(fleet, [part(0), part(1)]), x0, 0.3, method="rk4")
+        alone = [fc.simulate(part(i), x0[fleet.state_slice(i)], 0.3, method="rk4") for i in (0, 1)]
+    n = joint.times.size
+    eta = np.concatenate([r.eta.reshape(n, 2, 2) for r in alone], axis=2).reshape(n, 8)
+    np.testing.assert_allclose(joint.eta, eta, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(joint.sigma, np.hstack([r.sigma for r in alone]), atol=1e-9)
+    for name in ("input_lower", "input_upper", "output_lower", "output_upper"):
+        want = np.hstack([getattr(r, name) for r in alone])
+        np.testing.assert_array_equal(getattr(joint, name), want)
+    assert np.all(np.isfinite(joint.input_lower)) and np.all(np.isfinite(joint.c_input))
+    assert np.isnan(joint.output_lower[:, 2:]).all()  # agent b has no box on its output
+    assert np.isfinite(joint.output_lower[:, :2]).all() == wall
+    if same:
+        np.testing.assert_array_equal(joint.c_output, alone[0].c_output)
+        assert "c_output" not in joint.meta
+    else:
+        assert np.isnan(joint.c_output).all()
+        assert "different barrier penalties" in joint.meta["c_output"]
+        np.testing.assert_array_equal(joint.signals["o1.c"].reshape(-1), alone[1].c_output)

@@ -79,7 +79,7 @@ class Assembly:
         loop, cascade = self.loop, self.cascade
         sig = self._evaluate_signals(times, states)
         n, m = loop.n_plant, cascade.system.n_inputs
-        outs, ins = loop.layers_of("output"), loop.layers_of("input")
+        outs = loop.layers_of("output")
         diagnostics: dict[str, np.ndarray] = {}
 
         def later(name: str) -> Deferred:
@@ -104,6 +104,37 @@ class Assembly:
                     return signals[f"{layer.name}.{key}"]
             return np.full((times.size, width), np.nan) if width else np.zeros((times.size, 0))
 
+        # A fleet of cascades (FleetCascade) has one part per agent, each with its own layers:
+        # its fields are the agents' stacked in the fleet's order (loop.parts).
+        parts = loop.parts
+        k = cascade.system.order
+        part_outs = [[x for x in part.layers if x.role == "output"] for part in parts]
+        part_ins = [[x for x in part.layers if x.role == "input"] for part in parts]
+
+        def agents(layers: list[list], key: str, widths: list[int]) -> list[Any]:
+            """``key`` of each part's first layer that reports it; for a part without one, NaN
+            of its width (nothing when no part reports it)."""
+            found = [
+                next(
+                    (signals[f"{x.name}.{key}"] for x in group if f"{x.name}.{key}" in signals),
+                    None,
+                )
+                for group in layers
+            ]
+            if all(v is None for v in found):
+                return [np.zeros((times.size, 0))]
+            return [
+                np.full((times.size, w), np.nan) if v is None else v
+                for v, w in zip(found, widths, strict=True)
+            ]
+
+        sizes = [part.inputs.stop - part.inputs.start for part in parts]
+        eta = _stacked(agents(part_outs, "eta", [k * w for w in sizes]), _stack_eta(k, sizes))
+        sigma = _stacked(agents(part_ins, "sigma", sizes), np.hstack)
+        notes: dict[str, str] = {}
+        c_output = _common(agents(part_outs, "c", [1] * len(parts)), parts, "output", notes)
+        c_input = _common(agents(part_ins, "c", [1] * len(parts)), parts, "input", notes)
+
         def guard_values(kind: str) -> tuple[np.ndarray, list[str]]:
             """Values and labels of every layer's guards of ``kind`` (user layers included)."""
             rows, labels, offset = [], [], 0
@@ -118,8 +149,16 @@ class Assembly:
 
         output_values, output_labels = guard_values("output")
         input_values, input_labels = guard_values("input")
-        lower, upper = self._box_bounds(ins, times, m)
-        out_lower, out_upper = self._box_bounds(outs, times, m, "output_bounds")
+        bounds = [
+            self._box_bounds(group, times, size, "bounds", i)
+            for i, (group, size) in enumerate(zip(part_ins, sizes, strict=True))
+        ]
+        lower, upper = (np.hstack([b[j] for b in bounds]) for j in (0, 1))
+        bounds = [
+            self._box_bounds(group, times, size, "output_bounds", i)
+            for i, (group, size) in enumerate(zip(part_outs, sizes, strict=True))
+        ]
+        out_lower, out_upper = (np.hstack([b[j] for b in bounds]) for j in (0, 1))
         result = Result(
             times=times,
             states=states[:, :n],
@@ -130,10 +169,10 @@ class Assembly:
             u_nominal=later("u_nominal") if loop.has_nominal else np.full((times.size, m), np.nan),
             output_constraints=output_values,
             input_constraints=input_values,
-            c_output=np.asarray(first(outs, "c", 1)).reshape(-1),
-            c_input=np.asarray(first(ins, "c", 1)).reshape(-1),
-            eta=first(outs, "eta", 0),
-            sigma=first(ins, "sigma", 0),
+            c_output=c_output,
+            c_input=c_input,
+            eta=eta,
+            sigma=sigma,
             input_lower=lower,
             input_upper=upper,
             output_lower=out_lower,
@@ -151,6 +190,7 @@ class Assembly:
                 "atol": self.atol,
                 "jit": self.jit,
                 "wall_s": integrate_s,
+                **notes,
             },
             signals=signals,
         )
@@ -162,10 +202,11 @@ class Assembly:
         return result
 
     def _box_bounds(
-        self, layers: list, times: np.ndarray, m: int, group: str = "bounds"
+        self, layers: list, times: np.ndarray, m: int, group: str = "bounds", part: int = 0
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Box bounds of the layers' constraints over time (NaN where none), shape (N, m) each."""
-        key = (group, times.size)
+        """Box bounds of the layers' constraints over time (NaN where none), shape (N, m) each;
+        ``part``: the loop part (agent) the layers belong to, for the cache."""
+        key = (group, part, times.size)
         if key not in self._maps:
             f = _box_bounds_function(layers, m, {})
             self._maps[key] = (
@@ -248,11 +289,81 @@ def _singular(loop: ClosedLoop, result: Result, i: int, j: int) -> SingularityEr
 _PRESSED = 1e-6  # a strict constraint value above -_PRESSED at a failure: pressed against it
 
 
-def _integration_message(
-    method: str, t: float, X: np.ndarray, message: str, loop: ClosedLoop, t_good: float
+def _law_matrices(loop: ClosedLoop, X: np.ndarray, t: float) -> dict[str, tuple[Any, ...]]:
+    """For each stateful output layer (a ``law`` or an ``anti_windup``, M11): the matrix its
+    law inverts, ``M = d eta_{k-1} / d z_{k-1}``, at ``X``: ``name -> (singular values, v, law,
+    k)``, each layer asked about its own plant's state (a fleet's agents')."""
+    slices = {owner: where for owner, _, where, _ in loop.initializers}
+    found: dict[str, tuple[Any, ...]] = {}
+    for part in loop.parts:
+        for layer in part.layers:
+            if not getattr(layer, "stateful", False) or layer.name not in slices:
+                continue
+            system = part.system
+            law = layer.state_law(system)
+            z = np.asarray(system.flat_state(np.asarray(X, float)[part.states]), float)
+            outs = law.call({"z": z.reshape(-1), "xi": X[slices[layer.name]], "t": t})
+            m = system.n_inputs
+            matrix = np.asarray(outs["M"], float).reshape(m, m)
+            if not np.all(np.isfinite(matrix)):
+                continue
+            values = np.linalg.svd(matrix, compute_uv=False)
+            v = np.asarray(outs["v"], float).reshape(-1)
+            found[layer.name] = (values, v, getattr(layer, "law", None), system.order)
+    return found
+
+
+#: ``M``'s smallest singular value at a failure, below this fraction of its value at the start
+#: while ``|v|`` grew at least as much as it fell: the law is approaching a point where ``M`` is
+#: singular (``v = -M^-1 [...]`` grows as ``1 / sigma_min(M)`` and diverges there).
+_M_FALL = 0.5
+
+
+def _singular_law_cause(
+    loop: ClosedLoop, X: np.ndarray, t_good: float, start: tuple[np.ndarray, float] | None
 ) -> str:
-    """The IntegrationError text: CVODES' flag and its likely cause, a flatness singularity or a
-    strict constraint the last good sample (``X`` at ``t_good``) is pressed against, the state."""
+    """The likely cause of a failure if a stateful output layer's ``M`` is losing rank: its
+    smallest singular value fell by more than ``1 / _M_FALL`` from the start to the last good
+    sample and ``|v|`` grew by at least as much (a law singular along the run, not only at its
+    start: ``v = -M^-1 [...]`` diverges as it gets there and the integrator gives up). Empty
+    otherwise."""
+    if start is None:
+        return ""
+    try:
+        before, after = _law_matrices(loop, *start), _law_matrices(loop, X, t_good)
+    except Exception:  # a diagnosis only: never hide the integrator's own failure
+        return ""
+    for name, (values, v, law, k) in after.items():
+        if name not in before:
+            continue
+        first, v_first = before[name][0][-1], np.abs(before[name][1]).max()
+        grown = np.abs(v).max() * values[-1] >= v_first * first  # |v| grew as sigma_min fell
+        if not (first > 0 and values[-1] < _M_FALL * first and grown):
+            continue
+        what = f"M = d eta_{k - 1} / d z_{k - 1}" if k > 1 else "M, the surrogate's Hessian"
+        with_law = "" if law is None else f" with the law {law!r}"
+        return (
+            f"{name}: {what} is losing rank along the run{with_law}: its smallest singular "
+            f"value fell from {first:.3g} at the start (t = {start[1]:g} s) to {values[-1]:.3g} at "
+            f"the last good sample (t = {t_good:.4f} s), where |v| = {np.abs(v).max():.3g}; "
+            "v = -M^-1 [...] diverges where M is singular, so the law is not defined past it "
+            "(a law, cost or target whose M stays invertible along the run is needed)"
+        )
+    return ""
+
+
+def _integration_message(
+    method: str,
+    t: float,
+    X: np.ndarray,
+    message: str,
+    loop: ClosedLoop,
+    t_good: float,
+    start: tuple[np.ndarray, float] | None = None,
+) -> str:
+    """The IntegrationError text: CVODES' flag and its likely cause, a flatness singularity, a
+    strict constraint the last good sample (``X`` at ``t_good``) is pressed against, or a
+    stateful law's ``M`` losing rank since the ``start`` (``(X0, t0)``), and the state."""
     flag = next((f for f in _CVODES_CAUSES if f in message), None)
     cause = _CVODES_CAUSES.get(flag, "") if flag else ""
     x = np.asarray(X, float)[: loop.n_plant]
@@ -276,6 +387,7 @@ def _integration_message(
             f"{loop.regular_labels[j]} = {regular[j]:.3g} (the maps divide by it; e.g. a reference "
             "that brings the robot to rest)"
         )
+    cause = _singular_law_cause(loop, np.asarray(X, float), t_good, start) or cause
     head = f"{method} failed at t = {t:.4f} s"
     detail = (
         f" ({flag}): {cause}"
@@ -311,3 +423,47 @@ def _box_bounds_function(input_layers: list, m: int, opts: dict) -> ca.Function 
     if not ca.depends_on(both, t):  # constant bounds: evaluated once, repeated over the grid
         return np.asarray(ca.evalf(both), dtype=float).reshape(-1)
     return ca.Function("input_bounds", [t], [both], opts)
+
+
+def _stacked(values: list[Any], combine: Any) -> Any:
+    """``combine(values)``, the parts' arrays of one field; when first read if any is still a
+    :class:`~flatctl.engine.result.Deferred` (a diagnostic). One part: its array as it is."""
+    if len(values) == 1:
+        return values[0]
+    if not any(type(v) is Deferred for v in values):
+        return combine(values)
+
+    def value() -> np.ndarray:
+        return combine([v.compute() if type(v) is Deferred else v for v in values])
+
+    return Deferred(value, "stacked")
+
+
+def _stack_eta(k: int, sizes: list[int]) -> Any:
+    """The parts' gradient stacks ``(eta_0, ..., eta_{k-1})``, each of shape (N, k m_i), as the
+    fleet's: ``eta_j`` of every agent stacked in the fleet's output order, shape (N, k m)."""
+
+    def combine(values: list[np.ndarray]) -> np.ndarray:
+        n = values[0].shape[0]
+        blocks = [np.asarray(v).reshape(n, k, w) for v, w in zip(values, sizes, strict=True)]
+        return np.concatenate(blocks, axis=2).reshape(n, -1)
+
+    return combine
+
+
+def _common(values: list[Any], parts: Any, role: str, notes: dict[str, str]) -> np.ndarray:
+    """The parts' barrier penalties ``c(t)`` as one, shape (N,): the one part's, or the agents'
+    when they agree at every sample; NaN when they differ (or none reports one), the reason in
+    ``notes["c_<role>"]`` (for the Result's ``meta``)."""
+    arrays = [np.asarray(v.compute() if type(v) is Deferred else v, float) for v in values]
+    if arrays[0].shape[1] == 0:
+        return np.full(arrays[0].shape[0], np.nan)
+    arrays = [a.reshape(-1) for a in arrays]
+    if len(arrays) == 1 or all(np.array_equal(a, arrays[0], equal_nan=True) for a in arrays):
+        return arrays[0]
+    names = [part.name for part in parts]
+    notes[f"c_{role}"] = (
+        f"NaN: the agents' {role} layers have different barrier penalties c(t) "
+        f"(agents {names}); each agent's is in result.signals['<its {role} layer>.c']"
+    )
+    return np.full(arrays[0].size, np.nan)

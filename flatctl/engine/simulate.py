@@ -141,7 +141,7 @@ class Simulator(StartChecks, Drivers, Assembly):
         if failure is not None:
             tf, Xf, message, t_good = failure
             raise IntegrationError(
-                _integration_message(self.method, tf, Xf, message, loop, t_good),
+                _integration_message(self.method, tf, Xf, message, loop, t_good, (X0, t0)),
                 time=tf,
                 state=np.asarray(Xf),
                 partial=result,

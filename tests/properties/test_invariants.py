@@ -37,7 +37,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from closed_forms import chain
-from hypothesis import event, given, reject, settings
+from hypothesis import event, example, given, reject, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -310,9 +310,73 @@ def scaled_target_flow(
     return sol.y.T.reshape(-1, k, m)
 
 
+class Replay:
+    """A recorded draw of a test that draws with ``st.data()`` (which ``@example`` cannot
+    give): ``draw`` returns the recorded values in order, for the plant they were drawn for."""
+
+    def __init__(self, plant: str, *values: Any) -> None:
+        self.plant, self.values = plant, values
+
+    def start(self, name: str) -> Replay | None:
+        """A fresh replay for a run on plant ``name``; None on another plant."""
+        return Replay(self.plant, *self.values) if name == self.plant else None
+
+    def draw(self, strategy: Any, label: str | None = None) -> Any:
+        value, self.values = self.values[0], self.values[1:]
+        return value
+
+
+#: The draw that hit CV_TOO_MUCH_WORK with ``@seed(276340874196939808817820372252698729577)``
+#: (not derandomized), shrunk: the user law ClosingSharpness(1.357, 2.659) makes ``M = d eta_1 /
+#: d z_1 = H - alpha rate gamma sech^2(.) grad f grad f^T`` indefinite (eigenvalues 2 and -0.61
+#: at the start) and its negative eigenvalue reaches 0 at t = 0.112 s, where ``v`` diverges: a
+#: law singular along the run, which the run's error names.
+SINGULAR_ALONG_THE_RUN = Replay(
+    "double_integrator_2",
+    [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0], 3,  # the reference: y_r = 0
+    [0.0, 0.0], [0.0, 0.0],  # the start: y(0) = (0.05, 0), at rest
+    1, [0.0, -0.2], 1.0, 0.0, False,  # one wall, y_1 >= -1, and no ball
+    [-1.0, -1.0], 1.0, 0.0,  # poles, c0, rate
+    True, True, 1.3567656143359397, 2.658743206423429,  # the user law: gamma, rate
+    0.542310095518653, 4.676471360711935, 0.5, 1.0, "shortfall",  # the anti-windup
+)  # fmt: skip
+
+
+def run_or_reject_a_singular_law(
+    system: FlatSystem, layer: fc.OutputTVO, scenario: Scenario
+) -> fc.Result:
+    """The run of ``layer`` alone; a drawn law singular at the start or along the run (``M``
+    losing rank: ``v`` diverges) is refused by name and rejected, after checking that the same
+    law without its anti-windup fails the same way (the anti-windup changes the target only,
+    not ``M``)."""
+    try:
+        return fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    except SingularityError as exc:
+        # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
+        # there): refused by name before the integrator starts.
+        assert exc.time == 0.0
+        assert "is singular" in str(exc), exc
+        said, error = "is singular", SingularityError
+    except IntegrationError as exc:
+        # ... or along the run: the integrator gives up where M reaches singular, and its
+        # error names M losing rank as the cause.
+        assert "is losing rank along the run" in str(exc), exc
+        said, error = "is losing rank along the run", IntegrationError
+    event(f"rejected: M {said}")
+    layer.anti_windup = None
+    with pytest.raises(error, match=said):
+        fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    reject()
+
+
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
 @given(data=st.data())
+@example(data=SINGULAR_ALONG_THE_RUN)
 def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: Any) -> None:
+    if isinstance(data, Replay):
+        data = data.start(name)
+        if data is None:
+            return
     system = plant(name)
     scenario = Scenario(data, system, t_final=1.5)
     layer = scenario.output_layer()
@@ -327,18 +391,7 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
         start=start,
         directions=data.draw(st.sampled_from(fc.AntiWindup.DIRECTIONS), label="directions"),
     )
-    try:
-        result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-    except SingularityError as exc:
-        # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
-        # there): refused by name before the integrator starts. Not the anti-windup's doing if
-        # the same run without it is refused as well.
-        assert exc.time == 0.0
-        assert "is singular" in str(exc), exc
-        layer.anti_windup = None
-        with pytest.raises(SingularityError, match="is singular"):
-            fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-        reject()
+    result = run_or_reject_a_singular_law(system, layer, scenario)
     k, m = system.order, system.n_inputs
     times = result.times
     s_of_t = lambda t: 1.0 - (1.0 - start) * np.exp(-recovery * (t - times[0]))  # noqa: E731
