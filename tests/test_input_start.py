@@ -163,3 +163,63 @@ def test_an_empty_input_set_raises_the_same_error(
     assert str(got.value) == str(expected.value)
     assert f"at t = {t0:g} s" in str(got.value)
     assert "Box.lower" in str(got.value) or "NormBound =" in str(got.value)  # the limit named
+
+
+def test_an_optimal_start_that_does_not_converge_is_refused_by_its_residual(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With the iteration cut to one damped Newton step (a cap reached), the start from far
+    outside a narrow box under a sharp barrier is not optimal: refused by name with its residual,
+    not returned with sigma(0) != 0; the full cap converges."""
+    import flatctl.layers.input_initial as initial
+
+    system = DoubleIntegrator(1)
+
+    def cascade() -> fc.Cascade:
+        return fc.Cascade(
+            system,
+            [
+                fc.OutputTVO(fc.Tracking(fc.ConstantReference([50.0])), poles=[-4.0, -4.0]),
+                fc.InputTVO([Box([-1.0], [1.0])], barrier=fc.LogBarrier(1e3, 0.0)),
+            ],
+        )
+
+    sharp = cascade()
+    result = fc.simulate(sharp, [0.0, 0.0], 0.01, method="rk4", jit=False)
+    assert abs(result.sigma[0, 0]) < 1e-6
+    monkeypatch.setattr(initial, "NEWTON_ITERATIONS", 1)
+    with pytest.raises(InfeasibleStartError) as caught:
+        fc.simulate(cascade(), [0.0, 0.0], 0.01, method="rk4", jit=False)
+    message = str(caught.value)
+    assert "input_tvo: the optimal start ub(0) did not converge at t = 0 s" in message
+    assert "|sigma| = " in message and "Newton step |Lam^-1 sigma| = " in message
+    # the projected start is not an optimum: nothing to converge
+    projected = cascade()
+    projected.layers[1].initial = "projected"
+    fc.simulate(projected, [0.0, 0.0], 0.01, method="rk4", jit=False)
+
+
+@given(
+    log_c=st.floats(-2.0, 7.0),
+    log_ur=st.floats(-1.0, 5.0),
+    direction=st.floats(-np.pi, np.pi),
+    widths=st.tuples(st.floats(-3.0, 2.0), st.floats(-3.0, 2.0)),
+    huber=st.booleans(),
+)
+def test_the_optimal_start_converges_within_the_cap(
+    log_c: float, log_ur: float, direction: float, widths: tuple[float, float], huber: bool
+) -> None:
+    """Sharp barriers, requests up to 1e5 outside boxes 1e-3 to 1e2 wide, quadratic or
+    pseudo-Huber deviation: the start converges (no refusal) to a Newton step at rounding."""
+    system = DoubleIntegrator(2)
+    upper = [10.0**w for w in widths]
+    layer = fc.InputTVO(
+        [Box([-u for u in upper], upper)],
+        barrier=fc.LogBarrier(10.0**log_c, 0.0),
+        **({"deviation_scale": "box"} if huber else {}),
+    )
+    layer.setup(system)
+    functions = layer.initial_functions(system, False)
+    ur = 10.0**log_ur * np.array([np.cos(direction), np.sin(direction)])
+    ub = layer._initial(system, functions, {"x": np.zeros(4), "u": ur}, 0.0)
+    assert np.all(np.abs(ub) < upper)

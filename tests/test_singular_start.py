@@ -236,3 +236,46 @@ def test_every_runner_refuses_exactly_where_simulate_does(
             assert caught.value.time == 0.0, name
         else:
             run()
+
+
+class Folding(StatefulBarrier):
+    """``Phi = xi y`` with ``xidot = -c y ydot`` (flat order 2, one output): ``eta_0 = 2 (y - r) -
+    c y^2 / 2`` and ``M = 2 - c y``, regular at the start ``y = 0`` and singular at ``y = 2 / c``,
+    where ``eta_0`` peaks below 0 for ``r = 1, c = 3``: the target ``eta_0 -> 0`` drives the run
+    into the singularity."""
+
+    def __init__(self, c: float) -> None:
+        self.c = c
+
+    def size(self, n_constraints: int, system: Any) -> int:
+        return 1
+
+    def terms(self, layer: Any, system: Any, z: Any, xi: Any, t: Any) -> tuple[Any, Any]:
+        return xi[0] * z[0], -self.c * z[0] * z[1]
+
+    def initial(self, layer: Any, system: Any, z: Any, t: Any) -> Any:
+        return ca.DM([0.0])
+
+
+@pytest.mark.parametrize("anti_windup", [False, True])
+def test_a_law_that_becomes_singular_along_the_run_is_named(anti_windup: bool) -> None:
+    layer = fc.OutputTVO(
+        fc.Tracking(fc.ConstantReference([1.0]), weight=1.0),
+        poles=[-2.0, -2.0],
+        law=Folding(3.0),
+        anti_windup=fc.AntiWindup() if anti_windup else None,
+    )
+    cascade = fc.Cascade(DoubleIntegrator(dims=1), [layer])
+    with pytest.raises(fc.IntegrationError) as caught:
+        fc.simulate(cascade, [0.0, 0.0], 5.0, method="cvodes", jit=False)
+    message = str(caught.value)
+    assert "output_tvo: M = d eta_1 / d z_1 is losing rank along the run" in message
+    assert "from 2 at the start (t = 0 s)" in message
+    # it fails where y nears 2 / c, M = 2 - c y = 0
+    y = caught.value.partial.y[-1, 0]
+    assert abs(2.0 - 3.0 * y) < 0.5 * 2.0
+    # a law whose M stays regular on the way runs: c = 1/2, eta_0 = 0 at y = 4 - 2 sqrt(2),
+    # where M = 2 - y / 2 = 1.41
+    layer.law = Folding(0.5)
+    result = fc.simulate(cascade, [0.0, 0.0], 5.0, method="cvodes", jit=False)
+    assert abs(result.y[-1, 0] - (4.0 - 2.0 * np.sqrt(2.0))) < 1e-2

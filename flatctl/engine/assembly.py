@@ -313,20 +313,22 @@ def _law_matrices(loop: ClosedLoop, X: np.ndarray, t: float) -> dict[str, tuple[
     return found
 
 
-#: ``M``'s smallest singular value at a failure, below this fraction of its value at the start
-#: while ``|v|`` grew at least as much as it fell: the law is approaching a point where ``M`` is
-#: singular (``v = -M^-1 [...]`` grows as ``1 / sigma_min(M)`` and diverges there).
+#: ``|det M|`` at a failure below this fraction of its value at the start, while ``|v|`` grew at
+#: least as much as it fell: the law is approaching a point where ``M`` is singular (``v = -M^-1
+#: [...]`` grows as ``1 / det M`` there and diverges; CVODES gives up just before). The
+#: determinant, not the smallest singular value: the direction that collapses need not be the
+#: weakest one at the start (measured: eigenvalues -4.9 and 2 at the start, -1.4 and 2 at the
+#: failure, the first crossing 0 at the next millisecond).
 _M_FALL = 0.5
 
 
 def _singular_law_cause(
     loop: ClosedLoop, X: np.ndarray, t_good: float, start: tuple[np.ndarray, float] | None
 ) -> str:
-    """The likely cause of a failure if a stateful output layer's ``M`` is losing rank: its
-    smallest singular value fell by more than ``1 / _M_FALL`` from the start to the last good
-    sample and ``|v|`` grew by at least as much (a law singular along the run, not only at its
-    start: ``v = -M^-1 [...]`` diverges as it gets there and the integrator gives up). Empty
-    otherwise."""
+    """The likely cause of a failure if a stateful output layer's ``M`` is losing rank: ``|det
+    M|`` fell by more than ``1 / _M_FALL`` from the start to the last good sample and ``|v|``
+    grew by at least as much (a law singular along the run, not only at its start: ``v = -M^-1
+    [...]`` diverges as it gets there and the integrator gives up). Empty otherwise."""
     if start is None:
         return ""
     try:
@@ -336,16 +338,17 @@ def _singular_law_cause(
     for name, (values, v, law, k) in after.items():
         if name not in before:
             continue
-        first, v_first = before[name][0][-1], np.abs(before[name][1]).max()
-        grown = np.abs(v).max() * values[-1] >= v_first * first  # |v| grew as sigma_min fell
-        if not (first > 0 and values[-1] < _M_FALL * first and grown):
+        first, now = float(np.prod(before[name][0])), float(np.prod(values))  # |det M|
+        grown = np.abs(v).max() * now >= np.abs(before[name][1]).max() * first  # |v| ~ 1 / det
+        if not (first > 0 and now < _M_FALL * first and grown):
             continue
         what = f"M = d eta_{k - 1} / d z_{k - 1}" if k > 1 else "M, the surrogate's Hessian"
         with_law = "" if law is None else f" with the law {law!r}"
         return (
-            f"{name}: {what} is losing rank along the run{with_law}: its smallest singular "
-            f"value fell from {first:.3g} at the start (t = {start[1]:g} s) to {values[-1]:.3g} at "
-            f"the last good sample (t = {t_good:.4f} s), where |v| = {np.abs(v).max():.3g}; "
+            f"{name}: {what} is losing rank along the run{with_law}: |det M| fell from "
+            f"{first:.3g} at the start (t = {start[1]:g} s) to {now:.3g} at the last good sample "
+            f"(t = {t_good:.4f} s; singular values {np.round(values, 4).tolist()}), where |v| = "
+            f"{np.abs(v).max():.3g}; "
             "v = -M^-1 [...] diverges where M is singular, so the law is not defined past it "
             "(a law, cost or target whose M stays invertible along the run is needed)"
         )

@@ -23,6 +23,7 @@ from .base import BuildContext
 __all__ = [
     "LINE_SEARCH_TRIALS",
     "NEWTON_ITERATIONS",
+    "START_STEP_TOL",
     "InitialState",
     "StartSolver",
     "newton_solver",
@@ -31,6 +32,12 @@ __all__ = [
 NEWTON_ITERATIONS = 100  # the most damped Newton steps of the start
 LINE_SEARCH_TRIALS = 40  # step lengths 1, 1/2, ..., 2**-39 (> 1e-12) tried per Newton step
 _NEWTON_TOL = 1e-12  # |sigma| below which the start is optimal
+#: The Newton step left at the end, ``|Lam^-1 sigma|``, relative to ``1 + |ub|``, above which the
+#: optimal start has not converged (and is refused by name, not returned). Where ``|sigma|``
+#: cannot reach 1e-12 in double precision (|ur| ~ 1e5, c_u ~ 1e6) the iteration stops with a
+#: step at rounding of ``ub`` (measured at most 1.2e-12 over 300 random boxes, penalties 1e-2 to
+#: 1e7 and requests up to 1e5, pseudo-Huber or not).
+START_STEP_TOL = 1e-8
 
 
 def newton_solver(newton: ca.Function, m: int) -> ca.Function:
@@ -316,12 +323,51 @@ class InitialState:
             functions["solve_call"] = Buffered(functions["solve"], (0, 1, 2, 3, 4), (0,))
         ub, inside, clip = functions["start_call"](ur0, np.array([t0]), x0, curvature)
         if inside.item() > 0:  # the clip is strictly inside: one call did everything
-            return ub.reshape(-1)
-        ub = self._strictly_inside(system, functions, clip.reshape(-1), ur0, t0, x0)
-        if self.initial == "projected":
-            return ub
-        (solved,) = functions["solve_call"](ub, ur0, np.array([t0]), x0, curvature)
-        return solved.reshape(-1)
+            solved = ub.reshape(-1)
+        else:
+            ub = self._strictly_inside(system, functions, clip.reshape(-1), ur0, t0, x0)
+            if self.initial == "projected":
+                return ub
+            (solved,) = functions["solve_call"](ub, ur0, np.array([t0]), x0, curvature)
+            solved = solved.reshape(-1)
+        if self.initial == "optimal":
+            self._check_converged(functions, solved, ur0, t0, x0, curvature)
+        return solved
+
+    def _check_converged(
+        self,
+        functions: dict[str, Any],
+        ub: np.ndarray,
+        ur0: np.ndarray,
+        t0: float,
+        x0: np.ndarray,
+        curvature: np.ndarray,
+    ) -> None:
+        """Refuse an optimal start the damped Newton iteration did not converge to: the step
+        ``|Lam^-1 sigma|`` left at ``ub`` above :data:`START_STEP_TOL` ``(1 + |ub|)``.
+
+        Raises
+        ------
+        InfeasibleStartError
+            Naming the layer, ``t0``, the residual ``|sigma|``, the step and the iteration cap.
+        """
+        _, sigma, lam, _ = functions["newton"](ub, ur0, t0, x0, curvature)
+        sigma = np.asarray(sigma, float).reshape(-1)
+        lam = np.asarray(lam, float).reshape(sigma.size, sigma.size)
+        try:
+            step = float(np.linalg.norm(np.linalg.solve(lam, sigma)))
+        except np.linalg.LinAlgError:
+            step = np.inf
+        if step <= START_STEP_TOL * (1.0 + float(np.linalg.norm(ub))):  # also False for NaN
+            return
+        raise InfeasibleStartError(
+            f"{self.name}: the optimal start ub(0) did not converge at t = {t0:g} s: after at "
+            f"most {NEWTON_ITERATIONS} damped Newton steps on sigma = 0 the residual is "
+            f"|sigma| = {np.linalg.norm(sigma):.3g} and the Newton step |Lam^-1 sigma| = "
+            f"{step:.3g} (must be <= {START_STEP_TOL:g} (1 + |ub|)) at ub = "
+            f"{np.round(ub, 6).tolist()} (requested {np.round(ur0, 6).tolist()}); "
+            'initial="projected" starts from the projection instead'
+        )
 
 
 class StartSolver:

@@ -341,6 +341,20 @@ SINGULAR_ALONG_THE_RUN = Replay(
     0.542310095518653, 4.676471360711935, 0.5, 1.0, "shortfall",  # the anti-windup
 )  # fmt: skip
 
+#: The same seed's first failing draw with ``HYPOTHESIS_PROFILE=heavy``, unshrunk: two walls on
+#: ``y_0``, ClosingSharpness(1.518, 3.887); M's eigenvalues -4.9 and 2 at the start, the first
+#: reaching 0 at t = 0.49 s.
+SINGULAR_ALONG_THE_RUN_HEAVY = Replay(
+    "double_integrator_2",
+    [4.350826722840433e-288, 6.103515625e-05], [0.7837552417915528, 1e-08],
+    [0.9746193678859989, 1.0097066162449302], [-2.225073858507203e-309, -2.700698570263029], 3,
+    [0.11177276389011648, 0.3], [0.0, 0.0],
+    2, [-0.34033098671724493, 0.0], 0.3748595717941542, 0.0, [-0.442554394549885, 0.0], 0.3, 0.0,
+    False, [-3.0, -3.0], 1.0, 0.0,
+    True, True, 1.5180054264672203, 3.887326182879805,
+    0.5261752807428285, 4.289121079841685, 0.5630422920994584, 0.13874634676632028, "shortfall",
+)  # fmt: skip
+
 
 def run_or_reject_a_singular_law(
     system: FlatSystem, layer: fc.OutputTVO, scenario: Scenario
@@ -372,6 +386,7 @@ def run_or_reject_a_singular_law(
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
 @given(data=st.data())
 @example(data=SINGULAR_ALONG_THE_RUN)
+@example(data=SINGULAR_ALONG_THE_RUN_HEAVY)
 def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: Any) -> None:
     if isinstance(data, Replay):
         data = data.start(name)
