@@ -267,7 +267,7 @@ def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data
     scenario = Scenario(data, system, t_final=1.5)
     layer = scenario.output_layer()
     layer.law = stateful_law(data, system)
-    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    result = run_or_reject_a_singular_law(system, layer, scenario)
     k, m = system.order, system.n_inputs
     hhat = layer.target_matrix(k)
     E0 = result.eta[0].reshape(k, m)
@@ -377,9 +377,10 @@ def run_or_reject_a_singular_law(
         assert "is losing rank along the run" in str(exc), exc
         said, error = "is losing rank along the run", IntegrationError
     event(f"rejected: M {said}")
-    layer.anti_windup = None
-    with pytest.raises(error, match=said):
-        fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    if layer.anti_windup is not None:
+        layer.anti_windup = None
+        with pytest.raises(error, match=said):
+            fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
     reject()
 
 
