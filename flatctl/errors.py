@@ -104,7 +104,9 @@ class FlatnessError(FlatctlError):
 
 
 class InfeasibleStartError(FlatctlError):
-    """The initial state violates an output or input constraint at ``t = t0``."""
+    """The initial state violates an output or input constraint at ``t = t0``, or the
+    controller's initial state cannot be computed there (not finite, no input strictly inside,
+    an optimal input start that did not converge)."""
 
 
 class SingularityError(FlatctlError):
