@@ -313,9 +313,9 @@ def _law_matrices(loop: ClosedLoop, X: np.ndarray, t: float) -> dict[str, tuple[
     return found
 
 
-#: ``|det M|`` at a failure below this fraction of its value at the start, while ``|v|`` grew at
-#: least as much as it fell: the law is approaching a point where ``M`` is singular (``v = -M^-1
-#: [...]`` grows as ``1 / det M`` there and diverges; CVODES gives up just before). The
+#: ``|det M|`` at a failure below this fraction of its value at the start, while ``|v|`` grew:
+#: the law is approaching a point where ``M`` is singular (``v = -M^-1 [...]`` grows as ``1 /
+#: det M`` there and diverges; CVODES gives up just before). The
 #: determinant, not the smallest singular value: the direction that collapses need not be the
 #: weakest one at the start (measured: eigenvalues -4.9 and 2 at the start, -1.4 and 2 at the
 #: failure, the first crossing 0 at the next millisecond).
@@ -327,8 +327,8 @@ def _singular_law_cause(
 ) -> str:
     """The likely cause of a failure if a stateful output layer's ``M`` is losing rank: ``|det
     M|`` fell by more than ``1 / _M_FALL`` from the start to the last good sample and ``|v|``
-    grew by at least as much (a law singular along the run, not only at its start: ``v = -M^-1
-    [...]`` diverges as it gets there and the integrator gives up). Empty otherwise."""
+    grew (a law singular along the run, not only at its start: ``v = -M^-1 [...]`` diverges
+    as it gets there and the integrator gives up). Empty otherwise."""
     if start is None:
         return ""
     try:
@@ -339,7 +339,7 @@ def _singular_law_cause(
         if name not in before:
             continue
         first, now = float(np.prod(before[name][0])), float(np.prod(values))  # |det M|
-        grown = np.abs(v).max() * now >= np.abs(before[name][1]).max() * first  # |v| ~ 1 / det
+        grown = np.abs(v).max() > np.abs(before[name][1]).max()  # v growing as det M falls
         if not (first > 0 and now < _M_FALL * first and grown):
             continue
         what = f"M = d eta_{k - 1} / d z_{k - 1}" if k > 1 else "M, the surrogate's Hessian"

@@ -260,56 +260,6 @@ def stateful_law(data: Any, system: FlatSystem) -> fc.StatefulBarrier:
     )
 
 
-@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
-@given(data=st.data())
-def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data: Any) -> None:
-    system = plant(name)
-    scenario = Scenario(data, system, t_final=1.5)
-    layer = scenario.output_layer()
-    layer.law = stateful_law(data, system)
-    result = run_or_reject_a_singular_law(system, layer, scenario)
-    k, m = system.order, system.n_inputs
-    hhat = layer.target_matrix(k)
-    E0 = result.eta[0].reshape(k, m)
-    scale = np.abs(E0).max()
-    assert scale > 1e-3
-    stride = 10
-    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
-    want, worst = E0, 0.0
-    for i in range(0, result.times.size, stride):
-        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
-        want = step @ want
-    assert worst <= 1e-6, worst
-    assert result.max_violation() < 0
-
-
-def scaled_target_flow(
-    coefficients: np.ndarray, scale: Any, E0: np.ndarray, times: np.ndarray
-) -> np.ndarray:
-    """``eta`` of the target whose poles are scaled by ``scale(t)``, shape (len(times), k, m)."""
-    k, m = E0.shape
-
-    def field(t: float, e: np.ndarray) -> np.ndarray:
-        E = e.reshape(k, m)
-        s = scale(t)
-        out = np.empty_like(E)
-        out[:-1] = E[1:]
-        out[-1] = -sum(coefficients[i] * s ** (k - i) * E[i] for i in range(k))
-        return out.reshape(-1)
-
-    sol = solve_ivp(
-        field,
-        (times[0], times[-1]),
-        E0.reshape(-1),
-        method="DOP853",
-        t_eval=times,
-        rtol=1e-12,
-        atol=1e-14,
-    )
-    assert sol.success, sol.message
-    return sol.y.T.reshape(-1, k, m)
-
-
 class Replay:
     """A recorded draw of a test that draws with ``st.data()`` (which ``@example`` cannot
     give): ``draw`` returns the recorded values in order, for the plant they were drawn for."""
@@ -382,6 +332,74 @@ def run_or_reject_a_singular_law(
         with pytest.raises(error, match=said):
             fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
     reject()
+
+
+#: A draw of the stateful-barrier property (derandomized, shrunk) whose user law
+#: ClosingSharpness(1.5, 3.0) takes M's second eigenvalue from 0.29 up to 1.64 and then to 0 at
+#: t = 0.437 s: a law singular along the run.
+STATEFUL_SINGULAR_ALONG_THE_RUN = Replay(
+    "double_integrator_2",
+    [0.0, 0.0], [0.0, 0.206075915120967], [0.9010279395746024, 1.3963233062534837], [0.0, 0.0], 3,
+    [0.0, 0.0], [0.0, 0.0],
+    1, [0.0, -0.2860036456530262], 0.7829020962610526, 0.0, True, 1.5819908968018292,
+    [-3.0, -3.0], 1.7840636069059186, 0.0,
+    True, 1.5, 3.0,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+@example(data=STATEFUL_SINGULAR_ALONG_THE_RUN)
+def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data: Any) -> None:
+    if isinstance(data, Replay):
+        data = data.start(name)
+        if data is None:
+            return
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    layer.law = stateful_law(data, system)
+    result = run_or_reject_a_singular_law(system, layer, scenario)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix(k)
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert result.max_violation() < 0
+
+
+def scaled_target_flow(
+    coefficients: np.ndarray, scale: Any, E0: np.ndarray, times: np.ndarray
+) -> np.ndarray:
+    """``eta`` of the target whose poles are scaled by ``scale(t)``, shape (len(times), k, m)."""
+    k, m = E0.shape
+
+    def field(t: float, e: np.ndarray) -> np.ndarray:
+        E = e.reshape(k, m)
+        s = scale(t)
+        out = np.empty_like(E)
+        out[:-1] = E[1:]
+        out[-1] = -sum(coefficients[i] * s ** (k - i) * E[i] for i in range(k))
+        return out.reshape(-1)
+
+    sol = solve_ivp(
+        field,
+        (times[0], times[-1]),
+        E0.reshape(-1),
+        method="DOP853",
+        t_eval=times,
+        rtol=1e-12,
+        atol=1e-14,
+    )
+    assert sol.success, sol.message
+    return sol.y.T.reshape(-1, k, m)
 
 
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
