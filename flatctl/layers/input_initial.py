@@ -330,7 +330,11 @@ class InitialState:
                 return ub
             (solved,) = functions["solve_call"](ub, ur0, np.array([t0]), x0, curvature)
             solved = solved.reshape(-1)
-        if self.initial == "optimal":
+        # A relaxed barrier's surrogate is finite past the limits, so its minimiser may lie
+        # outside the strict set the start keeps: the start is then the best point inside (on
+        # the way to the limit), not a failure to converge.
+        relaxed = getattr(getattr(self, "barrier_in_effect", None), "relaxed", False)
+        if self.initial == "optimal" and not relaxed:
             self._check_converged(functions, solved, ur0, t0, x0, curvature)
         return solved
 
@@ -344,7 +348,8 @@ class InitialState:
         curvature: np.ndarray,
     ) -> None:
         """Refuse an optimal start the damped Newton iteration did not converge to: the step
-        ``|Lam^-1 sigma|`` left at ``ub`` above :data:`START_STEP_TOL` ``(1 + |ub|)``.
+        ``|Lam^-1 sigma|`` left at ``ub`` above :data:`START_STEP_TOL` ``(1 + |ub|)`` (with a
+        strict barrier, whose minimiser is strictly inside the limits).
 
         Raises
         ------
