@@ -145,13 +145,19 @@ class WheeledMobileRobot(FlatSystem):
         w = (e_th[0] * v[1] - e_th[1] * v[0]) / s
         return ca.vertcat(z[0], z[1], th, s), ca.vertcat(a, w)
 
-    def reversal_time(self, z: Any, normal: Any, limits: Any) -> Any:
+    def reversal_time(self, z: Any, normal: Any, limits: Any, closing: Any = None) -> Any:
         """Turn-around time (s): the heading turn that stops the approach along ``normal``.
 
         With ``v_n = n . ydot`` and the tangential speed ``v_t = |n x ydot|``, the velocity makes
         the angle ``alpha = atan2(v_n, v_t)`` with the constraint's tangent; turning it away at
         the turn-rate limit ``w_max = limits[1]`` takes ``alpha+ / w_max`` (the speed guard keeps
         the robot from stopping instead). ``alpha+`` is a softplus of width 0.02 rad.
+
+        ``closing`` (the approach relative to a moving boundary,
+        :meth:`~flatctl.system.FlatSystem.reversal_time`) is not read: the angle is the
+        heading's own. The bundled WMR scenario's anticipating law was tuned and measured with
+        it (docs/tuning.md); the angle of the relative velocity, ``atan2(closing, v_t)``, would
+        change those runs and has not been measured on the WMR family.
 
         Parameters
         ----------
@@ -161,11 +167,14 @@ class WheeledMobileRobot(FlatSystem):
             Unit normal of the constraint, pointing out of the feasible set.
         limits : casadi.DM, shape (2, 1)
             ``(|a|max, |w|max)`` (m/s², rad/s).
+        closing : casadi.SX scalar, optional
+            The closing speed relative to the boundary (m/s); not read (above).
 
         Returns
         -------
         casadi.SX scalar
         """
+        del closing  # the heading's own angle (above)
         ydot = z[2:4]
         vn = normal[0] * ydot[0] + normal[1] * ydot[1]
         cross = normal[0] * ydot[1] - normal[1] * ydot[0]

@@ -54,10 +54,12 @@ class AntiWindup(Configurable):
         (dimensionless).
     start : float
         The initial scale, ``0 < start <= 1`` (default 1: the plain target).
-    directions : {"shortfall", "all"}
+    directions : {"shortfall", "all", "request"}
         ``"shortfall"`` (default): ``W`` as above, the target slowed along the shortfall's
         direction only; ``"all"``: ``W = w I`` with ``w = D^T D / (D^T D + ...)``, every
-        direction slowed alike while any is not delivered.
+        direction slowed alike while any is not delivered; ``"request"``:
+        ``W = w v v^T / (v^T v + V0^2)``, the target slowed along the nominal request's own
+        direction, as much as it is not delivered (docs/tuning.md, "The misaligned start").
 
     Raises
     ------
@@ -66,7 +68,7 @@ class AntiWindup(Configurable):
         range (the message names the parameter and the value).
     """
 
-    DIRECTIONS = ("shortfall", "all")
+    DIRECTIONS = ("shortfall", "all", "request")
 
     def __init__(
         self,
@@ -179,6 +181,10 @@ class AntiWindup(Configurable):
         denom = ca.sumsqr(D) + self.tolerance**2 * ca.sumsqr(nominal) + floor_scale**2
         if self.directions == "all":
             W = ca.sumsqr(D) / denom * ca.DM.eye(m)
+        elif self.directions == "request":
+            # the request's own direction, as much as it is not delivered
+            along = ca.mtimes(nominal, nominal.T) / (ca.sumsqr(nominal) + floor_scale**2)
+            W = ca.sumsqr(D) / denom * along
         else:
             W = ca.mtimes(D, D.T) / denom
         q = self.recovery * (1.0 - self.floor) / self.floor

@@ -12,6 +12,8 @@
     ``d eta_{k-1}/dt = -sum_i a_i s(t)^{k-i} eta_i`` (integrated alongside to 1e-12); with a
     saturating input layer, ``S`` stays symmetric with its eigenvalues in ``[min(floor, s0), 1]``
     and contracts.
+(a''') With a direction-preserving request (theory M15) whose box is far from every request of the
+    run: the law is that of M7 / M11 exactly (``alpha = 1``), and ``eta`` follows the target.
 (b) The input layer (``initial="projected"``, so ``sigma(0) != 0``):
     ``sigma(t) = exp(-b t) sigma(0)``.
 (c) Strict feasibility: on every generated run that raises no error, every output and input
@@ -37,7 +39,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from closed_forms import chain
-from hypothesis import event, given, reject, settings
+from hypothesis import event, example, given, reject, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -260,14 +262,106 @@ def stateful_law(data: Any, system: FlatSystem) -> fc.StatefulBarrier:
     )
 
 
+class Replay:
+    """A recorded draw of a test that draws with ``st.data()`` (which ``@example`` cannot
+    give): ``draw`` returns the recorded values in order, for the plant they were drawn for."""
+
+    def __init__(self, plant: str, *values: Any) -> None:
+        self.plant, self.values = plant, values
+
+    def start(self, name: str) -> Replay | None:
+        """A fresh replay for a run on plant ``name``; None on another plant."""
+        return Replay(self.plant, *self.values) if name == self.plant else None
+
+    def draw(self, strategy: Any, label: str | None = None) -> Any:
+        value, self.values = self.values[0], self.values[1:]
+        return value
+
+
+#: The draw that hit CV_TOO_MUCH_WORK with ``@seed(276340874196939808817820372252698729577)``
+#: (not derandomized), shrunk: the user law ClosingSharpness(1.357, 2.659) makes ``M = d eta_1 /
+#: d z_1 = H - alpha rate gamma sech^2(.) grad f grad f^T`` indefinite (eigenvalues 2 and -0.61
+#: at the start) and its negative eigenvalue reaches 0 at t = 0.112 s, where ``v`` diverges: a
+#: law singular along the run, which the run's error names.
+SINGULAR_ALONG_THE_RUN = Replay(
+    "double_integrator_2",
+    [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0], 3,  # the reference: y_r = 0
+    [0.0, 0.0], [0.0, 0.0],  # the start: y(0) = (0.05, 0), at rest
+    1, [0.0, -0.2], 1.0, 0.0, False,  # one wall, y_1 >= -1, and no ball
+    [-1.0, -1.0], 1.0, 0.0,  # poles, c0, rate
+    True, True, 1.3567656143359397, 2.658743206423429,  # the user law: gamma, rate
+    0.542310095518653, 4.676471360711935, 0.5, 1.0, "shortfall",  # the anti-windup
+)  # fmt: skip
+
+#: The same seed's first failing draw with ``HYPOTHESIS_PROFILE=heavy``, unshrunk: two walls on
+#: ``y_0``, ClosingSharpness(1.518, 3.887); M's eigenvalues -4.9 and 2 at the start, the first
+#: reaching 0 at t = 0.49 s.
+SINGULAR_ALONG_THE_RUN_HEAVY = Replay(
+    "double_integrator_2",
+    [4.350826722840433e-288, 6.103515625e-05], [0.7837552417915528, 1e-08],
+    [0.9746193678859989, 1.0097066162449302], [-2.225073858507203e-309, -2.700698570263029], 3,
+    [0.11177276389011648, 0.3], [0.0, 0.0],
+    2, [-0.34033098671724493, 0.0], 0.3748595717941542, 0.0, [-0.442554394549885, 0.0], 0.3, 0.0,
+    False, [-3.0, -3.0], 1.0, 0.0,
+    True, True, 1.5180054264672203, 3.887326182879805,
+    0.5261752807428285, 4.289121079841685, 0.5630422920994584, 0.13874634676632028, "shortfall",
+)  # fmt: skip
+
+
+def run_or_reject_a_singular_law(
+    system: FlatSystem, layer: fc.OutputTVO, scenario: Scenario
+) -> fc.Result:
+    """The run of ``layer`` alone; a drawn law singular at the start or along the run (``M``
+    losing rank: ``v`` diverges) is refused by name and rejected, after checking that the same
+    law without its anti-windup fails the same way (the anti-windup changes the target only,
+    not ``M``)."""
+    try:
+        return fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    except SingularityError as exc:
+        # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
+        # there): refused by name before the integrator starts.
+        assert exc.time == 0.0
+        assert "is singular" in str(exc), exc
+        said, error = "is singular", SingularityError
+    except IntegrationError as exc:
+        # ... or along the run: the integrator gives up where M reaches singular, and its
+        # error names M losing rank as the cause.
+        assert "is losing rank along the run" in str(exc), exc
+        said, error = "is losing rank along the run", IntegrationError
+    event(f"rejected: M {said}")
+    if layer.anti_windup is not None:
+        layer.anti_windup = None
+        with pytest.raises(error, match=said):
+            fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    reject()
+
+
+#: A draw of the stateful-barrier property (derandomized, shrunk) whose user law
+#: ClosingSharpness(1.5, 3.0) takes M's second eigenvalue from 0.29 up to 1.64 and then to 0 at
+#: t = 0.437 s: a law singular along the run.
+STATEFUL_SINGULAR_ALONG_THE_RUN = Replay(
+    "double_integrator_2",
+    [0.0, 0.0], [0.0, 0.206075915120967], [0.9010279395746024, 1.3963233062534837], [0.0, 0.0], 3,
+    [0.0, 0.0], [0.0, 0.0],
+    1, [0.0, -0.2860036456530262], 0.7829020962610526, 0.0, True, 1.5819908968018292,
+    [-3.0, -3.0], 1.7840636069059186, 0.0,
+    True, 1.5, 3.0,
+)  # fmt: skip
+
+
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
 @given(data=st.data())
+@example(data=STATEFUL_SINGULAR_ALONG_THE_RUN)
 def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data: Any) -> None:
+    if isinstance(data, Replay):
+        data = data.start(name)
+        if data is None:
+            return
     system = plant(name)
     scenario = Scenario(data, system, t_final=1.5)
     layer = scenario.output_layer()
     layer.law = stateful_law(data, system)
-    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    result = run_or_reject_a_singular_law(system, layer, scenario)
     k, m = system.order, system.n_inputs
     hhat = layer.target_matrix(k)
     E0 = result.eta[0].reshape(k, m)
@@ -312,7 +406,13 @@ def scaled_target_flow(
 
 @pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
 @given(data=st.data())
+@example(data=SINGULAR_ALONG_THE_RUN)
+@example(data=SINGULAR_ALONG_THE_RUN_HEAVY)
 def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: Any) -> None:
+    if isinstance(data, Replay):
+        data = data.start(name)
+        if data is None:
+            return
     system = plant(name)
     scenario = Scenario(data, system, t_final=1.5)
     layer = scenario.output_layer()
@@ -327,18 +427,7 @@ def test_a_eta_follows_the_slowed_target_with_an_anti_windup(name: str, data: An
         start=start,
         directions=data.draw(st.sampled_from(fc.AntiWindup.DIRECTIONS), label="directions"),
     )
-    try:
-        result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-    except SingularityError as exc:
-        # Some drawn user laws make M = d eta_{k-1}/d z_{k-1} singular at the start (v = -inf
-        # there): refused by name before the integrator starts. Not the anti-windup's doing if
-        # the same run without it is refused as well.
-        assert exc.time == 0.0
-        assert "is singular" in str(exc), exc
-        layer.anti_windup = None
-        with pytest.raises(SingularityError, match="is singular"):
-            fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-        reject()
+    result = run_or_reject_a_singular_law(system, layer, scenario)
     k, m = system.order, system.n_inputs
     times = result.times
     s_of_t = lambda t: 1.0 - (1.0 - start) * np.exp(-recovery * (t - times[0]))  # noqa: E731
@@ -385,6 +474,42 @@ def test_a_anti_windup_contracts_within_its_bounds_under_saturation(
     # S falls below the scale of the nominal loop, 1 - (1 - s0) e^{-r t}
     free = 1.0 - (1.0 - start) * np.exp(-recovery * result.times)
     assert np.min(eig[:, 0] - free) < -0.01
+
+
+@pytest.mark.parametrize("name", ["double_integrator_2", "wmr", "chain3x1", "chain1x2"])
+@given(data=st.data())
+def test_a_eta_follows_the_target_with_a_far_direction_preserving_box(name: str, data: Any) -> None:
+    system = plant(name)
+    scenario = Scenario(data, system, t_final=1.5)
+    layer = scenario.output_layer()
+    if data.draw(st.booleans(), label="stateful barrier"):
+        layer.law = stateful_law(data, system)
+    # a box 100 times every nominal input of the run (the plain layer's, the same run when
+    # alpha = 1): rho stays below the onset and nothing is scaled
+    try:
+        plain = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    except SingularityError:
+        reject()
+    peak = np.abs(plain.u_nominal).max(axis=0)
+    layer.preserve = fc.DirectionPreserving(
+        limits=100.0 * (peak + 1.0),
+        onset=data.draw(st.floats(0.2, 0.9), label="onset"),
+        width=0.2,
+    )
+    result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
+    k, m = system.order, system.n_inputs
+    hhat = layer.target_matrix(k)
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    stride = 10
+    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    assert worst <= 1e-6, worst
+    assert np.abs(result.u_nominal - plain.u_nominal).max() <= 1e-6 * (1.0 + peak.max())
 
 
 # ----------------------------------------------------------------------------- (b)
