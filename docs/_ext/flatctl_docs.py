@@ -472,13 +472,16 @@ def _cbf_qp_table(env: Any) -> list[str]:
 def _campaign_table(env: Any) -> list[str]:
     """The 1 000-run campaigns against the NMPC, from docs/results/campaign_against_nmpc_*.json."""
     rows = []
-    for path in sorted((DOCS / "results").glob("campaign_against_nmpc_seed*.json")):
+    paths = sorted((DOCS / "results").glob("campaign_against_nmpc_seed*.json"))
+    paths += sorted((DOCS / "results").glob("campaign_defaults_seed*.json"))
+    for path in paths:
         env.note_dependency(str(path))
         d = json.loads(path.read_text())
         runs = d["runs"]
         rows.append(
             [
                 str(d["seed"]),
+                str(d.get("tuning", "drawn")),
                 str(runs),
                 str(d["ok"]),
                 f"{d['failures_feasible']} ({100 * d['failures_feasible'] / runs:.1f} %)",
@@ -487,10 +490,10 @@ def _campaign_table(env: Any) -> list[str]:
                 _pair(d, "rmse_ratio_median", "rmse_ratio_p90"),
             ]
         )
-    head = ["seed", "runs", "complete", "IC-TVO failures where the NMPC succeeds",
+    head = ["seed", "tuning", "runs", "complete", "IC-TVO failures where the NMPC succeeds",
             "failures on problems no controller solves", "silent violations",
             "RMSE ratio IC-TVO / NMPC, median / p90"]  # fmt: skip
-    return _table(head, rows, "8 8 10 22 20 12 20")
+    return _table(head, rows, "6 8 6 10 20 18 10 18")
 
 
 class Results(_RstDirective):
