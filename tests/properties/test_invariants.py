@@ -195,26 +195,33 @@ def nominal_peak(scenario: Scenario) -> np.ndarray:
 # ----------------------------------------------------------------------------- (a)
 
 
-@pytest.mark.parametrize("name", PLANTS)
+def target_drift(system: FlatSystem, layer: Any, result: fc.Result) -> float:
+    """Largest ``|eta(t) - exp((Hhat ⊗ I) t) eta(0)|`` over the run, relative to ``|eta(0)|``.
+
+    ``(Hhat ⊗ I_m) eta`` is ``Hhat E`` for ``E = eta`` as ``(k, m)``: the exact flow is stepped
+    from sample to sample (every tenth).
+    """
+    k, m = system.order, system.n_inputs
+    E0 = result.eta[0].reshape(k, m)
+    scale = np.abs(E0).max()
+    assert scale > 1e-3
+    stride = 10
+    step = sla.expm(layer.target_matrix(k) * (result.times[stride] - result.times[0]))
+    want, worst = E0, 0.0
+    for i in range(0, result.times.size, stride):
+        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
+        want = step @ want
+    return worst
+
+
 @given(data=st.data())
+@pytest.mark.parametrize("name", PLANTS)
 def test_a_eta_follows_the_target_system(name: str, data: Any) -> None:
     system = plant(name)
     scenario = Scenario(data, system, t_final=2.0)
     layer = scenario.output_layer()
     result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-    k, m = system.order, system.n_inputs
-    hhat = layer.target_matrix(system.order)
-    E0 = result.eta[0].reshape(k, m)
-    scale = np.abs(E0).max()
-    assert scale > 1e-3
-    # (Hhat ⊗ I_m) eta is Hhat E for E = eta as (k, m); step the exact flow from sample to sample
-    stride = 10
-    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
-    want, worst = E0, 0.0
-    for i in range(0, result.times.size, stride):
-        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
-        want = step @ want
-    assert worst <= 1e-6, worst
+    assert target_drift(system, layer, result) <= 1e-6
     assert result.max_violation() < 0
 
 
@@ -362,18 +369,7 @@ def test_a_eta_follows_the_target_system_with_a_stateful_barrier(name: str, data
     layer = scenario.output_layer()
     layer.law = stateful_law(data, system)
     result = run_or_reject_a_singular_law(system, layer, scenario)
-    k, m = system.order, system.n_inputs
-    hhat = layer.target_matrix(k)
-    E0 = result.eta[0].reshape(k, m)
-    scale = np.abs(E0).max()
-    assert scale > 1e-3
-    stride = 10
-    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
-    want, worst = E0, 0.0
-    for i in range(0, result.times.size, stride):
-        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
-        want = step @ want
-    assert worst <= 1e-6, worst
+    assert target_drift(system, layer, result) <= 1e-6
     assert result.max_violation() < 0
 
 
@@ -497,18 +493,7 @@ def test_a_eta_follows_the_target_with_a_far_direction_preserving_box(name: str,
         width=0.2,
     )
     result = fc.simulate(fc.Cascade(system, [layer]), scenario.x0, scenario.t_final, **TOL)
-    k, m = system.order, system.n_inputs
-    hhat = layer.target_matrix(k)
-    E0 = result.eta[0].reshape(k, m)
-    scale = np.abs(E0).max()
-    assert scale > 1e-3
-    stride = 10
-    step = sla.expm(hhat * (result.times[stride] - result.times[0]))
-    want, worst = E0, 0.0
-    for i in range(0, result.times.size, stride):
-        worst = max(worst, np.abs(result.eta[i].reshape(k, m) - want).max() / scale)
-        want = step @ want
-    assert worst <= 1e-6, worst
+    assert target_drift(system, layer, result) <= 1e-6
     assert np.abs(result.u_nominal - plain.u_nominal).max() <= 1e-6 * (1.0 + peak.max())
 
 
