@@ -197,6 +197,17 @@ def test_box_rate_with_the_output_layer_upstream(data: Any, plant_name: str) -> 
     assert np.allclose(got, want, rtol=1e-6, atol=1e-6 * scale), (got, want)
 
 
+def _draw_near_the_wall(data: st.DataObject) -> tuple[float, np.ndarray, np.ndarray]:
+    """A time, a WMR state within 0.05-0.5 of the wall of :func:`_wall_cascade`, and an ``ub``."""
+    t = data.draw(st.floats(0.0, 3.0), label="t")
+    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.5))
+    px = data.draw(st.floats(-1.0, 0.5))
+    py = (1.0 - px) / 2.0 - data.draw(st.floats(0.05, 0.5), label="slack")  # near the wall
+    x = np.r_[px, py, th, s]
+    ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
+    return t, x, ub
+
+
 def _assert_rate_is_the_general_law(
     loop: Any, x: np.ndarray, ub: np.ndarray, t: float, b: float
 ) -> None:
@@ -326,12 +337,7 @@ def test_output_weight_keeps_the_general_law(data: Any) -> None:
     cascade, _ = _wall_cascade(beta, data.draw(st.sampled_from([None, 0.3]), label="reach"))
     loop = cascade.closed_loop
     b = 20.0
-    t = data.draw(st.floats(0.0, 3.0), label="t")
-    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.5))
-    px = data.draw(st.floats(-1.0, 0.5))
-    py = (1.0 - px) / 2.0 - data.draw(st.floats(0.05, 0.5), label="slack")  # near the wall
-    x = np.r_[px, py, th, s]
-    ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
+    t, x, ub = _draw_near_the_wall(data)
 
     _assert_rate_is_the_general_law(loop, x, ub, t, b)
 
@@ -371,12 +377,7 @@ def test_receding_band_keeps_the_general_law(data: Any) -> None:
     band = data.draw(st.floats(0.2, 5.0), label="band")
     reach = data.draw(st.sampled_from([None, 0.3]), label="reach")
     cascade, _ = _wall_cascade(beta, reach, band)
-    t = data.draw(st.floats(0.0, 3.0), label="t")
-    th, s = data.draw(st.floats(-3.0, 3.0)), data.draw(st.floats(0.5, 1.5))
-    px = data.draw(st.floats(-1.0, 0.5))
-    py = (1.0 - px) / 2.0 - data.draw(st.floats(0.05, 0.5), label="slack")  # near the wall
-    x = np.r_[px, py, th, s]
-    ub = np.r_[data.draw(st.floats(-2.5, 2.5)), data.draw(st.floats(-1.8, 1.8))]
+    t, x, ub = _draw_near_the_wall(data)
 
     _assert_rate_is_the_general_law(cascade.closed_loop, x, ub, t, 20.0)
 
